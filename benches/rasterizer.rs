@@ -1,0 +1,199 @@
+//! Rasterizer benchmark: forward and forward+backward time and memory vs Gaussian count and
+//! resolution on the wgpu device, with the dense reference beside it where it fits.
+//!
+//! `cargo bench --bench rasterizer` (add `-- --quick` for one repetition per row). Writes
+//! `docs/benchmarks.md`. Gaussians are initialised from `../shared/data/garden_points`
+//! (replicated with jitter above its 138 766 points); without that folder a random scene is used.
+
+#![allow(deprecated)]
+use anyhow::Result;
+use burn::tensor::{Device, Tensor, TensorData};
+use prisplat::camera::Camera;
+use prisplat::gaussians::{GaussianData, Gaussians};
+use prisplat::init::gaussians_from_points;
+use prisplat::render::splat::LAST_INTERSECTIONS;
+use prisplat::render::{RenderOptions, Rasterizer, render};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::time::Instant;
+
+/// Dense reference rows are run while `pixels × N` stays below this.
+const REFERENCE_LIMIT: f64 = 3e8;
+
+struct Garden {
+    points: Vec<[f32; 3]>,
+    colors: Vec<[f32; 3]>,
+    camera: Camera,
+}
+
+fn load_garden() -> Option<Garden> {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/garden_points/assets/test_garden.npz");
+    let arrays = prisplat::npz::read_npz(&path).ok()?;
+    let means = &arrays["means3d"].values;
+    let colors = &arrays["colors"].values;
+    let view = &arrays["viewmats"].values[0..16];
+    let k = &arrays["Ks"].values[0..9];
+    let rotation = glam::Mat3::from_cols_array(&[
+        view[0] as f32, view[4] as f32, view[8] as f32,
+        view[1] as f32, view[5] as f32, view[9] as f32,
+        view[2] as f32, view[6] as f32, view[10] as f32,
+    ]);
+    let camera = Camera {
+        width: arrays["width"].values[0] as u32,
+        height: arrays["height"].values[0] as u32,
+        fx: k[0] as f32,
+        fy: k[4] as f32,
+        cx: k[2] as f32,
+        cy: k[5] as f32,
+        rotation,
+        translation: glam::Vec3::new(view[3] as f32, view[7] as f32, view[11] as f32),
+    };
+    Some(Garden {
+        points: means.chunks(3).map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect(),
+        colors: colors.chunks(3).map(|c| [c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0]).collect(),
+        camera,
+    })
+}
+
+/// `n` Gaussians from the garden points (cycled with a small deterministic jitter).
+fn garden_gaussians(garden: &Garden, n: usize) -> GaussianData {
+    let m = garden.points.len();
+    let (points, colors): (Vec<[f32; 3]>, Vec<[f32; 3]>) = (0..n)
+        .map(|i| {
+            let p = garden.points[(i * 7919) % m];
+            let round = (i / m) as f32;
+            let j = 0.01 * round * ((i as f32 * 0.37).sin());
+            ([p[0] + j, p[1] - j, p[2] + j], garden.colors[(i * 7919) % m])
+        })
+        .unzip();
+    let mut data = gaussians_from_points(&points, &colors, 3);
+    // Trained scenes are far more opaque than the 0.1 init; use 0.5 so blending work is typical.
+    data.opacity_logits.iter_mut().for_each(|o| *o = 0.0);
+    data
+}
+
+fn with_size(camera: &Camera, width: u32, height: u32) -> Camera {
+    let sx = width as f32 / camera.width as f32;
+    let sy = height as f32 / camera.height as f32;
+    Camera {
+        width,
+        height,
+        fx: camera.fx * sx,
+        fy: camera.fy * sy,
+        cx: camera.cx * sx,
+        cy: camera.cy * sy,
+        ..camera.clone()
+    }
+}
+
+#[derive(Default)]
+struct Timing {
+    forward_s: f64,
+    backward_s: f64,
+    reserved_bytes: u64,
+    intersections: u64,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn time_render(data: &GaussianData, camera: &Camera, device: &Device, rasterizer: Rasterizer, reps: usize) -> Timing {
+    device.memory_cleanup();
+    let options = RenderOptions { rasterizer, ..RenderOptions::default() };
+    let plain = Gaussians::from_data(data, device);
+    let tracked = Gaussians::from_data(data, &device.clone().autodiff());
+    let (h, w) = (camera.height as usize, camera.width as usize);
+    let weights = Tensor::<3>::from_data(TensorData::new(vec![0.25f32; h * w * 4], [h, w, 4]), &device.clone().autodiff());
+    let mut forward = Vec::new();
+    let mut backward = Vec::new();
+    for rep in 0..reps + 1 {
+        let start = Instant::now();
+        let out = render(&plain, camera, &options);
+        device.sync().expect("device sync");
+        let t_fwd = start.elapsed().as_secs_f64();
+        drop(out);
+        let start = Instant::now();
+        let out = render(&tracked, camera, &options);
+        let grads = (out.rgba() * weights.clone()).sum().backward();
+        let g = tracked.means.grad(&grads);
+        device.sync().expect("device sync");
+        let t_bwd = start.elapsed().as_secs_f64();
+        drop((g, grads));
+        if rep > 0 {
+            // The first repetition compiles kernels and fills the pools.
+            forward.push(t_fwd);
+            backward.push(t_bwd);
+        }
+    }
+    Timing {
+        forward_s: median(forward),
+        backward_s: median(backward),
+        reserved_bytes: device.memory_pool_usage().map(|u| u.bytes_reserved).unwrap_or(0),
+        intersections: LAST_INTERSECTIONS.load(Ordering::Relaxed),
+    }
+}
+
+fn main() -> Result<()> {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let device = prisplat::device::wgpu_device();
+    let cpu = Device::ndarray();
+    let adapter = prisplat::device::adapter_name(&device);
+    let garden = load_garden().ok_or_else(|| anyhow::anyhow!("../shared/data/garden_points is required for this benchmark"))?;
+    let base = with_size(&garden.camera, 648, 420);
+    let mut table = String::new();
+    writeln!(table, "| Gaussians | resolution | intersections | forward s | fwd+bwd s | reserved MiB | Mblend/s fwd | Mblend/s fwd+bwd | reference fwd s | reference fwd+bwd s | kernel speed-up fwd+bwd |")?;
+    writeln!(table, "|---|---|---|---|---|---|---|---|---|---|---|")?;
+    let mut rows: Vec<(usize, u32, u32)> = vec![(1_000, 648, 420), (10_000, 648, 420), (100_000, 648, 420), (1_000_000, 648, 420)];
+    rows.extend([(100_000, 256, 256), (100_000, 512, 512), (100_000, 1920, 1080)]);
+    for (n, w, h) in rows {
+        let data = garden_gaussians(&garden, n);
+        let camera = with_size(&base, w, h);
+        let reps = if quick || n >= 1_000_000 || w * h > 1_000_000 { 1 } else { 3 };
+        let t = time_render(&data, &camera, &device, Rasterizer::Kernel, reps);
+        let blends = t.intersections as f64 * 256.0;
+        let pixels = (w * h) as f64;
+        let (ref_f, ref_b, speedup) = if pixels * n as f64 <= REFERENCE_LIMIT {
+            let r = time_render(&data, &camera, &cpu, Rasterizer::Reference, 1);
+            (
+                format!("{:.3}", r.forward_s),
+                format!("{:.3}", r.backward_s),
+                format!("{:.1}×", r.backward_s / t.backward_s),
+            )
+        } else {
+            ("does not fit".to_string(), "–".to_string(), "–".to_string())
+        };
+        let line = format!(
+            "| {n} | {w}×{h} | {} | {:.3} | {:.3} | {:.0} | {:.0} | {:.0} | {} | {} | {} |",
+            t.intersections,
+            t.forward_s,
+            t.backward_s,
+            t.reserved_bytes as f64 / (1 << 20) as f64,
+            blends / t.forward_s / 1e6,
+            blends / t.backward_s / 1e6,
+            ref_f,
+            ref_b,
+            speedup,
+        );
+        println!("{line}");
+        writeln!(table, "{line}")?;
+    }
+    let doc = format!(
+        "# Rasterizer benchmarks\n\nProduced by `cargo bench --bench rasterizer{}` on `{adapter}` ({}).\n\n\
+         Gaussians from `shared/data/garden_points` (3-NN scales, opacity 0.5, SH degree 3), garden camera 0 \
+         rescaled to each resolution. Times are medians after one warm-up (kernel compile) run; \
+         forward = render + sync; fwd+bwd = render + `Σ rgba·w` + backward + sync. \
+         Blends = 256 × tile intersections (an upper bound of pixel×Gaussian evaluations; early \
+         termination skips some). Reserved MiB = the device memory pool after the row (≈ peak). \
+         Reference = the dense tensor-op rasterizer on NdArray (CPU, f32), where `pixels × N ≤ 3e8`.\n\n{table}",
+        if quick { " -- --quick" } else { "" },
+        std::env::consts::ARCH,
+    );
+    let out = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("docs/benchmarks.md");
+    prisplat::image_io::write_atomic(&out, doc.as_bytes())?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+

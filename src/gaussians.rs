@@ -1,0 +1,176 @@
+//! The Gaussian scene: a burn [`Module`] holding every optimised per-Gaussian parameter.
+
+use burn::module::{Module, Param};
+use burn::tensor::{Device, Tensor, TensorData};
+
+/// Largest supported spherical-harmonics degree (3DGS uses 3: 16 coefficients per channel).
+pub const MAX_SH_DEGREE: u32 = 3;
+
+/// Number of SH coefficients per colour channel for a degree, `(d+1)²`.
+pub const fn sh_coeff_count(degree: u32) -> usize {
+    ((degree + 1) * (degree + 1)) as usize
+}
+
+/// 3D Gaussians in the 3DGS parameterisation.
+///
+/// - `means [N,3]` world positions
+/// - `log_scales [N,3]` per-axis log standard deviation (scale = exp)
+/// - `quats [N,4]` rotation (w, x, y, z), normalised on use (unnormalised and zero allowed)
+/// - `sh_coeffs [N,(d+1)²,3]` SH colour coefficients, DC first (colour = SH + 0.5, ≥ 0)
+/// - `opacity_logits [N]` opacity = sigmoid(logit)
+#[derive(Module, Debug)]
+pub struct Gaussians {
+    /// `[N,3]` world-space centres.
+    pub means: Param<Tensor<2>>,
+    /// `[N,3]` log of the per-axis standard deviations.
+    pub log_scales: Param<Tensor<2>>,
+    /// `[N,4]` rotations as (w, x, y, z) quaternions.
+    pub quats: Param<Tensor<2>>,
+    /// `[N,(d+1)²,3]` spherical-harmonics coefficients.
+    pub sh_coeffs: Param<Tensor<3>>,
+    /// `[N]` opacity logits.
+    pub opacity_logits: Param<Tensor<1>>,
+}
+
+/// Why host-side Gaussian data was rejected.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum GaussiansError {
+    /// A tensor has the wrong shape.
+    #[error("`{name}` has shape {actual:?}, expected {expected}")]
+    Shape {
+        /// Tensor name.
+        name: &'static str,
+        /// Shape found.
+        actual: Vec<usize>,
+        /// Description of the expected shape.
+        expected: String,
+    },
+    /// A value is NaN or infinite.
+    #[error("`{name}` holds a non-finite value ({value}) at flat index {index}")]
+    NonFinite {
+        /// Tensor name.
+        name: &'static str,
+        /// Flat element index.
+        index: usize,
+        /// The value.
+        value: f32,
+    },
+}
+
+/// Host copy of Gaussian parameters (row-major), the exchange format of files and tests.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GaussianData {
+    /// `[N*3]`.
+    pub means: Vec<f32>,
+    /// `[N*3]`.
+    pub log_scales: Vec<f32>,
+    /// `[N*4]`.
+    pub quats: Vec<f32>,
+    /// `[N*K*3]`, K = (d+1)².
+    pub sh_coeffs: Vec<f32>,
+    /// `[N]`.
+    pub opacity_logits: Vec<f32>,
+    /// SH degree d.
+    pub sh_degree: u32,
+}
+
+impl GaussianData {
+    /// Number of Gaussians.
+    pub fn len(&self) -> usize {
+        self.opacity_logits.len()
+    }
+
+    /// True when there are no Gaussians.
+    pub fn is_empty(&self) -> bool {
+        self.opacity_logits.is_empty()
+    }
+
+    /// Checks lengths against N and the SH degree, and that every value is finite.
+    pub fn validate(&self) -> Result<(), GaussiansError> {
+        let n = self.len();
+        let k = sh_coeff_count(self.sh_degree);
+        let checks: [(&'static str, &Vec<f32>, usize, String); 4] = [
+            ("means", &self.means, n * 3, format!("[{n}, 3]")),
+            ("log_scales", &self.log_scales, n * 3, format!("[{n}, 3]")),
+            ("quats", &self.quats, n * 4, format!("[{n}, 4]")),
+            ("sh_coeffs", &self.sh_coeffs, n * k * 3, format!("[{n}, {k}, 3]")),
+        ];
+        if self.sh_degree > MAX_SH_DEGREE {
+            return Err(GaussiansError::Shape {
+                name: "sh_coeffs",
+                actual: vec![n, k, 3],
+                expected: format!("SH degree ≤ {MAX_SH_DEGREE}"),
+            });
+        }
+        for (name, values, len, expected) in checks {
+            if values.len() != len {
+                return Err(GaussiansError::Shape {
+                    name,
+                    actual: vec![values.len()],
+                    expected,
+                });
+            }
+        }
+        for (name, values) in [
+            ("means", &self.means),
+            ("log_scales", &self.log_scales),
+            ("quats", &self.quats),
+            ("sh_coeffs", &self.sh_coeffs),
+            ("opacity_logits", &self.opacity_logits),
+        ] {
+            if let Some((index, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                return Err(GaussiansError::NonFinite { name, index, value });
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Gaussians {
+    /// Uploads host data (not validated: see [`GaussianData::validate`]; the renderer masks out
+    /// Gaussians with non-finite parameters).
+    pub fn from_data(data: &GaussianData, device: &Device) -> Self {
+        let n = data.len();
+        let k = sh_coeff_count(data.sh_degree);
+        let t2 = |v: &Vec<f32>, c: usize| {
+            Tensor::<2>::from_data(TensorData::new(v.clone(), [n, c]), device)
+        };
+        Self {
+            means: Param::from_tensor(t2(&data.means, 3)),
+            log_scales: Param::from_tensor(t2(&data.log_scales, 3)),
+            quats: Param::from_tensor(t2(&data.quats, 4)),
+            sh_coeffs: Param::from_tensor(Tensor::<3>::from_data(
+                TensorData::new(data.sh_coeffs.clone(), [n, k, 3]),
+                device,
+            )),
+            opacity_logits: Param::from_tensor(Tensor::<1>::from_data(
+                TensorData::new(data.opacity_logits.clone(), [n]),
+                device,
+            )),
+        }
+    }
+
+    /// Downloads the parameters to the host.
+    pub fn to_data(&self) -> GaussianData {
+        let read = |d: burn::tensor::TensorData| d.convert::<f32>().into_vec::<f32>().unwrap_or_default();
+        GaussianData {
+            means: read(self.means.val().into_data()),
+            log_scales: read(self.log_scales.val().into_data()),
+            quats: read(self.quats.val().into_data()),
+            sh_coeffs: read(self.sh_coeffs.val().into_data()),
+            opacity_logits: read(self.opacity_logits.val().into_data()),
+            sh_degree: self.sh_degree(),
+        }
+    }
+
+    /// Number of Gaussians N.
+    pub fn num_gaussians(&self) -> usize {
+        self.means.dims()[0]
+    }
+
+    /// SH degree stored (`sqrt(K) - 1`).
+    pub fn sh_degree(&self) -> u32 {
+        let k = self.sh_coeffs.dims()[1];
+        ((k as f64).sqrt().round() as u32).saturating_sub(1)
+    }
+}

@@ -1,0 +1,20 @@
+//! PriSplat-rs: distractor-free 3D Gaussian Splatting on burn + CubeCL.
+//!
+//! ```no_run
+//! use prisplat::{camera::Camera, gaussians::Gaussians, render::{render, RenderOptions}};
+//! # fn demo(gaussians: &Gaussians, camera: &Camera) {
+//! let out = render(gaussians, camera, &RenderOptions::default());
+//! let rgb = out.rgb; // [H, W, 3], differentiable w.r.t. every Gaussian parameter
+//! # }
+//! ```
+#![allow(deprecated)] // burn 0.22 marks NdArray deprecated in favour of Flex; it is our f64 oracle.
+
+pub mod camera;
+pub mod device;
+pub mod fixture;
+pub mod gaussians;
+pub mod image_io;
+pub mod init;
+pub mod npz;
+pub mod render;
+pub mod synthetic;

@@ -1,0 +1,199 @@
+//! Rendering Gaussians: `render(&gaussians, &camera, &options) -> RenderOutput`.
+//!
+//! [`project`] maps Gaussians to screen space in burn tensor ops (differentiated by autodiff);
+//! the blending runs either in the custom tile kernels ([`splat`], CubeCL devices) or in the
+//! dense [`reference`] rasterizer (any device; the test oracle).
+
+pub mod project;
+pub mod reference;
+pub mod sh;
+pub mod splat;
+
+use crate::camera::Camera;
+use crate::gaussians::{Gaussians, MAX_SH_DEGREE};
+use burn::backend::DispatchDevice;
+use burn::tensor::{Device, Tensor, TensorData};
+pub use splat::{AtomicMode, RasterConfig};
+
+/// Which blending implementation runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Rasterizer {
+    /// The tile kernels on CubeCL devices (wgpu), the reference elsewhere.
+    #[default]
+    Auto,
+    /// The custom CubeCL tile kernels (panics on a device that is not a CubeCL device).
+    Kernel,
+    /// The dense tensor-op reference.
+    Reference,
+}
+
+/// Options of one render.
+#[derive(Clone, Debug)]
+pub struct RenderOptions {
+    /// Background RGB in [0,1] composited behind the Gaussians.
+    pub background: [f32; 3],
+    /// Active SH degree (clamped to the stored degree).
+    pub sh_degree: u32,
+    /// Blending implementation.
+    pub rasterizer: Rasterizer,
+    /// Float accumulation strategy of the kernels.
+    pub atomics: AtomicMode,
+    /// Accumulate per-Gaussian pixel counts and `Σ mask·(α·T)²`.
+    pub accumulate_stats: bool,
+    /// `[H,W]` pixel weights for `weight_sq` (all ones when `None`); used with stats only.
+    pub stats_mask: Option<Tensor<2>>,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        Self {
+            background: [0.0; 3],
+            sh_degree: MAX_SH_DEGREE,
+            rasterizer: Rasterizer::Auto,
+            atomics: AtomicMode::Auto,
+            accumulate_stats: false,
+            stats_mask: None,
+        }
+    }
+}
+
+/// Everything one render produces.
+#[derive(Clone, Debug)]
+pub struct RenderOutput {
+    /// `[H,W,3]` RGB with the background composited.
+    pub rgb: Tensor<3>,
+    /// `[H,W]` accumulated opacity `1 − T_final`.
+    pub alpha: Tensor<2>,
+    /// `[H,W]` expected depth `Σ w·z / alpha` (0 where alpha = 0); not differentiated.
+    pub depth: Tensor<2>,
+    /// `[N]` screen radius in pixels, 0 for culled Gaussians.
+    pub radii: Tensor<1>,
+    /// `[N]` pixels each Gaussian contributed to (zeros unless `accumulate_stats`).
+    pub pixel_counts: Tensor<1>,
+    /// `[N]` `Σ mask·(α·T)²` over pixels (zeros unless `accumulate_stats`); times
+    /// `n_channels·(D+1)²/(4π)` it is the Fisher density of method.md §6.
+    pub weight_sq: Tensor<1>,
+    /// `[N,2]` zeros added to the projected centres: its gradient is `∂L/∂μ_2D` in pixels,
+    /// the view-space positional gradient that densification thresholds.
+    pub means2d_grad_holder: Tensor<2>,
+}
+
+impl RenderOutput {
+    /// `[H,W,4]` RGBA (rgb with background, alpha).
+    pub fn rgba(&self) -> Tensor<3> {
+        let [h, w, _] = self.rgb.dims();
+        Tensor::cat(vec![self.rgb.clone(), self.alpha.clone().reshape([h, w, 1])], 2)
+    }
+}
+
+/// True when `device` (or the device under its autodiff wrapper) is a CubeCL device.
+pub fn is_cube_device(device: &Device) -> bool {
+    matches!(device.clone().inner().as_dispatch(), DispatchDevice::Cube(_))
+}
+
+/// Renders `gaussians` from `camera`.
+///
+/// Differentiable w.r.t. every Gaussian parameter through rgb and alpha (depth is not). Works
+/// on any device with the reference rasterizer and on CubeCL devices with the kernels.
+pub fn render(gaussians: &Gaussians, camera: &Camera, options: &RenderOptions) -> RenderOutput {
+    let device = gaussians.means.device();
+    let n = gaussians.num_gaussians();
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    if n == 0 {
+        return empty_render(camera, options, &device);
+    }
+    let mut projected = project::project(gaussians, camera, options.sh_degree);
+    let means2d_grad_holder = Tensor::<2>::zeros([n, 2], &device).require_grad();
+    projected.means2d = projected.means2d + means2d_grad_holder.clone();
+    let use_kernel = match options.rasterizer {
+        Rasterizer::Auto => is_cube_device(&device),
+        Rasterizer::Kernel => true,
+        Rasterizer::Reference => false,
+    };
+    let (image, radii, pixel_counts, weight_sq) = if use_kernel {
+        let config = RasterConfig {
+            width: camera.width,
+            height: camera.height,
+            background: options.background,
+            accumulate_stats: options.accumulate_stats,
+            atomics: options.atomics,
+        };
+        let mask = match (&options.stats_mask, options.accumulate_stats) {
+            (Some(mask), true) => mask.clone(),
+            (None, true) => Tensor::ones([h, w], &device),
+            (_, false) => Tensor::zeros([1, 1], &device),
+        };
+        let out = splat::splat(
+            splat::SplatInputs {
+                means2d: projected.means2d,
+                conics: projected.conics,
+                colors: projected.colors,
+                opacities: projected.opacities,
+                depths: projected.depths,
+            },
+            mask,
+            config,
+        );
+        (out.image, out.radii, out.pixel_counts, out.weight_sq)
+    } else {
+        let radii = reference_radii(&projected);
+        let out = reference::rasterize_reference(
+            &projected,
+            camera.width,
+            camera.height,
+            options.background,
+            options.stats_mask.clone(),
+        );
+        let (counts, wsq) = if options.accumulate_stats {
+            (out.pixel_counts.detach(), out.weight_sq.detach())
+        } else {
+            (Tensor::zeros([n], &device), Tensor::zeros([n], &device))
+        };
+        (out.image, radii, counts, wsq)
+    };
+    let channel = |c: usize| image.clone().slice([0..h, 0..w, c..c + 1]).reshape([h, w]);
+    RenderOutput {
+        rgb: image.clone().slice([0..h, 0..w, 0..3]),
+        alpha: channel(3),
+        depth: channel(4).detach(),
+        radii: radii.detach(),
+        pixel_counts,
+        weight_sq,
+        means2d_grad_holder,
+    }
+}
+
+/// Radii the kernel's binning would compute, in tensor ops (reference path only).
+fn reference_radii(projected: &Projected) -> Tensor<1> {
+    use prisplat_kernels::constants::{ALPHA_THRESHOLD, MAX_EXTENT_SIGMA};
+    let n = projected.opacities.dims()[0];
+    let opacity = projected.opacities.clone().detach();
+    let extent = opacity
+        .clone()
+        .div_scalar(ALPHA_THRESHOLD)
+        .clamp_min(1.0)
+        .log()
+        .mul_scalar(2.0)
+        .sqrt()
+        .clamp_max(MAX_EXTENT_SIGMA);
+    let cov = projected.cov2d.clone().detach();
+    let var = |i: usize| cov.clone().slice([0..n, i..i + 1]).reshape([n]);
+    let radius = (var(0).max_pair(var(2))).sqrt().mul(extent).ceil();
+    radius.mask_fill(opacity.lower_elem(ALPHA_THRESHOLD), 0.0)
+}
+
+use project::Projected;
+
+fn empty_render(camera: &Camera, options: &RenderOptions, device: &Device) -> RenderOutput {
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let bg: Vec<f32> = (0..w * h).flat_map(|_| options.background).collect();
+    RenderOutput {
+        rgb: Tensor::from_data(TensorData::new(bg, [h, w, 3]), device),
+        alpha: Tensor::zeros([h, w], device),
+        depth: Tensor::zeros([h, w], device),
+        radii: Tensor::zeros([0], device),
+        pixel_counts: Tensor::zeros([0], device),
+        weight_sq: Tensor::zeros([0], device),
+        means2d_grad_holder: Tensor::zeros([0, 2], device),
+    }
+}

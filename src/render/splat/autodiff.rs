@@ -1,0 +1,141 @@
+//! `SplatBackend` for `Autodiff<B>`: records the forward and registers the custom backward.
+
+use super::{BackwardPrimitives, ForwardPrimitives, RasterConfig, SplatBackend};
+use burn::backend::AutodiffBackend;
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::Autodiff;
+use burn::backend::tensor::FloatTensor;
+
+/// What the backward pass needs from the forward: the inputs and the per-pixel state.
+#[derive(Debug, Clone)]
+struct SplatState<B: SplatBackend> {
+    means2d: FloatTensor<B>,
+    conics: FloatTensor<B>,
+    colors: FloatTensor<B>,
+    opacities: FloatTensor<B>,
+    depths: FloatTensor<B>,
+    aux: FloatTensor<B>,
+    config: RasterConfig,
+}
+
+/// Backward node of the splat op; parents: means2d, conics, colors, opacities.
+#[derive(Debug)]
+struct SplatBackward;
+
+impl<B: SplatBackend> Backward<B, 4> for SplatBackward {
+    type State = SplatState<B>;
+
+    fn backward(self, ops: Ops<Self::State, 4>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [p_means2d, p_conics, p_colors, p_opacities] = ops.parents;
+        let v_image = grads.consume::<B>(&ops.node);
+        let s = ops.state;
+        let (v_means2d, v_conics, v_colors, v_opacities) = B::splat_backward(
+            s.means2d,
+            s.conics,
+            s.colors,
+            s.opacities,
+            s.depths,
+            s.aux,
+            v_image,
+            s.config,
+        );
+        for (parent, grad) in [
+            (p_means2d, v_means2d),
+            (p_conics, v_conics),
+            (p_colors, v_colors),
+            (p_opacities, v_opacities),
+        ] {
+            if let Some(node) = parent {
+                grads.register::<B>(node.id, grad);
+            }
+        }
+    }
+}
+
+impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
+    fn splat_forward(
+        means2d: FloatTensor<Self>,
+        conics: FloatTensor<Self>,
+        colors: FloatTensor<Self>,
+        opacities: FloatTensor<Self>,
+        depths: FloatTensor<Self>,
+        stats_mask: FloatTensor<Self>,
+        config: RasterConfig,
+    ) -> ForwardPrimitives<Self> {
+        let nodes = [
+            means2d.node(),
+            conics.node(),
+            colors.node(),
+            opacities.node(),
+        ];
+        let means2d = means2d.into_primitive();
+        let conics = conics.into_primitive();
+        let colors = colors.into_primitive();
+        let opacities = opacities.into_primitive();
+        let depths = depths.into_primitive();
+        let stats_mask = stats_mask.into_primitive();
+        let (image, aux, radii, pixel_counts, weight_sq) = B::splat_forward(
+            means2d.clone(),
+            conics.clone(),
+            colors.clone(),
+            opacities.clone(),
+            depths.clone(),
+            stats_mask,
+            config.clone(),
+        );
+        let image = match SplatBackward.prepare::<C>(nodes).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let state = SplatState {
+                    means2d,
+                    conics,
+                    colors,
+                    opacities,
+                    depths,
+                    aux: aux.clone(),
+                    config,
+                };
+                prep.finish(state, image)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(image),
+        };
+        (
+            image,
+            Self::from_inner(aux),
+            Self::from_inner(radii),
+            Self::from_inner(pixel_counts),
+            Self::from_inner(weight_sq),
+        )
+    }
+
+    fn splat_backward(
+        means2d: FloatTensor<Self>,
+        conics: FloatTensor<Self>,
+        colors: FloatTensor<Self>,
+        opacities: FloatTensor<Self>,
+        depths: FloatTensor<Self>,
+        aux: FloatTensor<Self>,
+        v_image: FloatTensor<Self>,
+        config: RasterConfig,
+    ) -> BackwardPrimitives<Self> {
+        // Second-order gradients are not supported: the backward op is recorded as a constant.
+        let (a, b, c, d) = B::splat_backward(
+            Self::inner(means2d),
+            Self::inner(conics),
+            Self::inner(colors),
+            Self::inner(opacities),
+            Self::inner(depths),
+            Self::inner(aux),
+            Self::inner(v_image),
+            config,
+        );
+        (
+            Self::from_inner(a),
+            Self::from_inner(b),
+            Self::from_inner(c),
+            Self::from_inner(d),
+        )
+    }
+}

@@ -1,0 +1,432 @@
+//! `SplatBackend` for burn's CubeCL backend: buffer allocation and kernel launches.
+//!
+//! Per call: [`bin_gaussians`] (tile bounds → depth radix sort → scan of tile counts → one
+//! scalar readback of the intersection count → emission → tile-id radix sort → tile ranges),
+//! then the forward or backward tile kernel. The backward recomputes the binning instead of
+//! storing variable-size buffers across the fusion boundary (the sorts are stable, so it
+//! reproduces the forward's lists exactly).
+
+use super::{AtomicMode, BackwardPrimitives, ForwardPrimitives, RasterConfig, SplatBackend};
+use burn::backend::TensorMetadata;
+use burn::tensor::{DType, Shape};
+use std::sync::atomic::{AtomicU64, Ordering};
+use burn_cubecl::CubeBackend;
+use burn_cubecl::kernel::into_contiguous;
+use burn_cubecl::ops::numeric::{empty_device_contiguous_dtype, zeros_client};
+use burn_cubecl::tensor::CubeTensor;
+use cubecl::client::Client;
+use cubecl::features::AtomicUsage;
+use cubecl::prelude::*;
+use prisplat_kernels::binning::{
+    ImageGridLaunch, emit_intersections, gather_u32, tile_bounds, tile_ranges,
+};
+use prisplat_kernels::constants::{BLOCK, RADIX_BITS, RADIX_BINS, TILE_SIZE, WORKGROUP};
+use prisplat_kernels::radix::{radix_count, radix_scatter};
+use prisplat_kernels::rasterize::{cas, native};
+use prisplat_kernels::scan::{add_block_offsets, scan_blocks};
+
+/// Largest number of 1024-element blocks one scan / radix launch covers (one cube per block
+/// along x, the dispatch limit of WebGPU/Vulkan).
+const MAX_BLOCKS: usize = 65_535;
+
+/// Intersections binned by the most recent splat call (diagnostics for benchmarks: blends
+/// evaluated ≤ 256 × intersections).
+pub static LAST_INTERSECTIONS: AtomicU64 = AtomicU64::new(0);
+
+/// Whether the adapter behind `tensor` supports float atomic add on storage buffers.
+pub fn supports_float_atomic_add(tensor: &CubeTensor) -> bool {
+    tensor
+        .client
+        .properties()
+        .atomic_type_usage(Type::atomic(f32::elem_type_native()))
+        .contains(AtomicUsage::Add)
+}
+
+/// Resolves [`AtomicMode::Auto`] for this adapter: `true` means native float atomics.
+fn use_native_atomics(mode: AtomicMode, tensor: &CubeTensor) -> bool {
+    match mode {
+        AtomicMode::Auto => supports_float_atomic_add(tensor),
+        AtomicMode::FloatAdd => true,
+        AtomicMode::CompareExchange => false,
+    }
+}
+
+/// Allocation helper bound to one client/device.
+struct Alloc<'a> {
+    like: &'a CubeTensor,
+}
+
+impl Alloc<'_> {
+    fn empty(&self, shape: Shape, dtype: DType) -> CubeTensor {
+        empty_device_contiguous_dtype(
+            self.like.client.clone(),
+            self.like.device.clone(),
+            shape,
+            dtype,
+        )
+    }
+    /// Uninitialised `u32` buffer of `len.max(1)` elements (no zero-size bindings).
+    fn u32s(&self, len: usize) -> CubeTensor {
+        self.empty(Shape::new([len.max(1)]), DType::U32)
+    }
+    fn zeros(&self, shape: Shape, dtype: DType) -> CubeTensor {
+        zeros_client(
+            self.like.client.clone(),
+            self.like.device.clone(),
+            shape,
+            dtype,
+        )
+    }
+}
+
+fn elementwise(client: &Client, n: usize) -> (CubeCount, CubeDim) {
+    let dim = CubeDim::new_1d(WORKGROUP);
+    (cubecl::calculate_cube_count_elemwise(client, n.max(1), dim), dim)
+}
+
+fn blocks(n: usize) -> usize {
+    let count = n.div_ceil(BLOCK as usize).max(1);
+    assert!(
+        count <= MAX_BLOCKS,
+        "splat: {n} elements exceed the scan/sort limit of {} elements",
+        MAX_BLOCKS * BLOCK as usize
+    );
+    count
+}
+
+/// Exclusive scan of the first `n` `u32`s of `input`. Returns the scanned buffer and a
+/// one-element buffer holding the total.
+fn scan_exclusive(alloc: &Alloc, input: &CubeTensor, n: usize) -> (CubeTensor, CubeTensor) {
+    let client = &alloc.like.client;
+    let num_blocks = blocks(n);
+    let output = alloc.u32s(n);
+    let sums = alloc.u32s(num_blocks);
+    scan_blocks::launch(
+        client,
+        CubeCount::Static(num_blocks as u32, 1, 1),
+        CubeDim::new_1d(WORKGROUP),
+        input.clone().into_buffer_arg(),
+        output.clone().into_buffer_arg(),
+        sums.clone().into_buffer_arg(),
+        n as u32,
+    );
+    if num_blocks == 1 {
+        return (output, sums);
+    }
+    let (offsets, total) = scan_exclusive(alloc, &sums, num_blocks);
+    let (count, dim) = elementwise(client, n);
+    add_block_offsets::launch(
+        client,
+        count,
+        dim,
+        output.clone().into_buffer_arg(),
+        offsets.into_buffer_arg(),
+        n as u32,
+    );
+    (output, total)
+}
+
+/// Stable LSD radix sort of `n` (key, value) pairs on the low `bits` bits of the keys.
+fn radix_sort(
+    alloc: &Alloc,
+    mut keys: CubeTensor,
+    mut values: CubeTensor,
+    n: usize,
+    bits: u32,
+) -> (CubeTensor, CubeTensor) {
+    let client = &alloc.like.client;
+    let num_blocks = blocks(n);
+    for pass in 0..bits.div_ceil(RADIX_BITS) {
+        let shift = pass * RADIX_BITS;
+        let hist_len = RADIX_BINS as usize * num_blocks;
+        let hist = alloc.u32s(hist_len);
+        radix_count::launch(
+            client,
+            CubeCount::Static(num_blocks as u32, 1, 1),
+            CubeDim::new_1d(WORKGROUP),
+            keys.clone().into_buffer_arg(),
+            hist.clone().into_buffer_arg(),
+            n as u32,
+            shift,
+            num_blocks as u32,
+        );
+        let (offsets, _) = scan_exclusive(alloc, &hist, hist_len);
+        let keys_out = alloc.u32s(n);
+        let values_out = alloc.u32s(n);
+        radix_scatter::launch(
+            client,
+            CubeCount::Static(num_blocks as u32, 1, 1),
+            CubeDim::new_1d(WORKGROUP),
+            keys.into_buffer_arg(),
+            values.into_buffer_arg(),
+            keys_out.clone().into_buffer_arg(),
+            values_out.clone().into_buffer_arg(),
+            offsets.into_buffer_arg(),
+            n as u32,
+            shift,
+            num_blocks as u32,
+        );
+        keys = keys_out;
+        values = values_out;
+    }
+    (keys, values)
+}
+
+/// Tile grid of an image.
+#[derive(Clone, Copy, Debug)]
+struct Grid {
+    width: u32,
+    height: u32,
+    tiles_x: u32,
+    tiles_y: u32,
+}
+
+impl Grid {
+    fn new(config: &RasterConfig) -> Self {
+        Self {
+            width: config.width,
+            height: config.height,
+            tiles_x: config.width.div_ceil(TILE_SIZE),
+            tiles_y: config.height.div_ceil(TILE_SIZE),
+        }
+    }
+    fn num_tiles(&self) -> usize {
+        (self.tiles_x * self.tiles_y) as usize
+    }
+    fn launch_arg(&self) -> ImageGridLaunch {
+        ImageGridLaunch::new(self.width, self.height, self.tiles_x, self.tiles_y)
+    }
+    fn tile_launch(&self) -> (CubeCount, CubeDim) {
+        (
+            CubeCount::Static(self.tiles_x, self.tiles_y, 1),
+            CubeDim::new_2d(TILE_SIZE, TILE_SIZE),
+        )
+    }
+}
+
+/// Result of binning: which Gaussians each tile blends, in depth order.
+struct Binning {
+    /// `[M]` Gaussian id of each intersection, sorted by (tile, depth).
+    gaussian_ids: CubeTensor,
+    /// `[T,2]` per-tile `[start, end)` into `gaussian_ids`.
+    ranges: CubeTensor,
+    /// `[N]` screen radius in pixels, 0 when culled.
+    radii: CubeTensor,
+}
+
+/// Bins `n` projected Gaussians into tiles (see the module docs).
+fn bin_gaussians(
+    alloc: &Alloc,
+    means2d: &CubeTensor,
+    conics: &CubeTensor,
+    opacities: &CubeTensor,
+    depths: &CubeTensor,
+    grid: Grid,
+) -> Binning {
+    let client = &alloc.like.client;
+    let n = means2d.shape()[0];
+    let bounds = alloc.u32s(4 * n);
+    let tile_counts = alloc.u32s(n);
+    let radii = alloc.empty(Shape::new([n]), DType::F32);
+    let depth_keys = alloc.u32s(n);
+    let ids = alloc.u32s(n);
+    let (count, dim) = elementwise(client, n);
+    tile_bounds::launch(
+        client,
+        count.clone(),
+        dim,
+        means2d.clone().into_buffer_arg(),
+        conics.clone().into_buffer_arg(),
+        opacities.clone().into_buffer_arg(),
+        depths.clone().into_buffer_arg(),
+        bounds.clone().into_buffer_arg(),
+        tile_counts.clone().into_buffer_arg(),
+        radii.clone().into_buffer_arg(),
+        depth_keys.clone().into_buffer_arg(),
+        ids.clone().into_buffer_arg(),
+        grid.launch_arg(),
+        n as u32,
+    );
+    let (_, sorted_ids) = radix_sort(alloc, depth_keys, ids, n, 32);
+    let sorted_counts = alloc.u32s(n);
+    gather_u32::launch(
+        client,
+        count.clone(),
+        dim,
+        tile_counts.into_buffer_arg(),
+        sorted_ids.clone().into_buffer_arg(),
+        sorted_counts.clone().into_buffer_arg(),
+        n as u32,
+    );
+    let (offsets, total) = scan_exclusive(alloc, &sorted_counts, n);
+    // The one readback per call: the intersection count sizes the next buffers.
+    let total_bytes = client.read_one_unchecked(total.handle.clone());
+    let num_intersections = u32::from_bytes(&total_bytes)[0] as usize;
+    LAST_INTERSECTIONS.store(num_intersections as u64, Ordering::Relaxed);
+
+    let ranges = alloc.zeros(Shape::new([grid.num_tiles() * 2]), DType::U32);
+    if num_intersections == 0 {
+        return Binning {
+            gaussian_ids: alloc.u32s(1),
+            ranges,
+            radii,
+        };
+    }
+    let tile_keys = alloc.u32s(num_intersections);
+    let gaussian_ids = alloc.u32s(num_intersections);
+    emit_intersections::launch(
+        client,
+        count,
+        dim,
+        sorted_ids.into_buffer_arg(),
+        offsets.into_buffer_arg(),
+        bounds.into_buffer_arg(),
+        tile_keys.clone().into_buffer_arg(),
+        gaussian_ids.clone().into_buffer_arg(),
+        grid.launch_arg(),
+        n as u32,
+    );
+    let tile_bits = u32::BITS - (grid.num_tiles().max(2) as u32 - 1).leading_zeros();
+    let (tile_keys, gaussian_ids) =
+        radix_sort(alloc, tile_keys, gaussian_ids, num_intersections, tile_bits);
+    let (count, dim) = elementwise(client, num_intersections);
+    tile_ranges::launch(
+        client,
+        count,
+        dim,
+        tile_keys.into_buffer_arg(),
+        ranges.clone().into_buffer_arg(),
+        num_intersections as u32,
+    );
+    Binning {
+        gaussian_ids,
+        ranges,
+        radii,
+    }
+}
+
+impl SplatBackend for CubeBackend {
+    fn splat_forward(
+        means2d: CubeTensor,
+        conics: CubeTensor,
+        colors: CubeTensor,
+        opacities: CubeTensor,
+        depths: CubeTensor,
+        stats_mask: CubeTensor,
+        config: RasterConfig,
+    ) -> ForwardPrimitives<Self> {
+        let means2d = into_contiguous(means2d);
+        let conics = into_contiguous(conics);
+        let colors = into_contiguous(colors);
+        let opacities = into_contiguous(opacities);
+        let depths = into_contiguous(depths);
+        let stats_mask = into_contiguous(stats_mask);
+        let alloc = Alloc { like: &means2d };
+        let client = &means2d.client;
+        let n = means2d.shape()[0];
+        let grid = Grid::new(&config);
+        let binning = bin_gaussians(&alloc, &means2d, &conics, &opacities, &depths, grid);
+        let (h, w) = (config.height as usize, config.width as usize);
+        let image = alloc.empty(Shape::new([h, w, 5]), DType::F32);
+        let aux = alloc.empty(Shape::new([h, w, 2]), DType::F32);
+        let pixel_counts = alloc.zeros(Shape::new([n]), DType::F32);
+        let weight_sq = alloc.zeros(Shape::new([n]), DType::F32);
+        let (count, dim) = grid.tile_launch();
+        let [bg_r, bg_g, bg_b] = config.background;
+        macro_rules! launch_forward {
+            ($module:ident) => {
+                $module::rasterize_forward::launch(
+                    client,
+                    count,
+                    dim,
+                    means2d.clone().into_buffer_arg(),
+                    conics.into_buffer_arg(),
+                    colors.into_buffer_arg(),
+                    opacities.into_buffer_arg(),
+                    depths.into_buffer_arg(),
+                    binning.gaussian_ids.into_buffer_arg(),
+                    binning.ranges.into_buffer_arg(),
+                    image.clone().into_buffer_arg(),
+                    aux.clone().into_buffer_arg(),
+                    stats_mask.into_buffer_arg(),
+                    pixel_counts.clone().into_buffer_arg(),
+                    weight_sq.clone().into_buffer_arg(),
+                    grid.launch_arg(),
+                    bg_r,
+                    bg_g,
+                    bg_b,
+                    config.accumulate_stats,
+                )
+            };
+        }
+        let native = use_native_atomics(config.atomics, &means2d);
+        if native {
+            launch_forward!(native);
+        } else {
+            launch_forward!(cas);
+        }
+        (image, aux, binning.radii, pixel_counts, weight_sq)
+    }
+
+    fn splat_backward(
+        means2d: CubeTensor,
+        conics: CubeTensor,
+        colors: CubeTensor,
+        opacities: CubeTensor,
+        depths: CubeTensor,
+        aux: CubeTensor,
+        v_image: CubeTensor,
+        config: RasterConfig,
+    ) -> BackwardPrimitives<Self> {
+        let means2d = into_contiguous(means2d);
+        let conics = into_contiguous(conics);
+        let colors = into_contiguous(colors);
+        let opacities = into_contiguous(opacities);
+        let depths = into_contiguous(depths);
+        let aux = into_contiguous(aux);
+        let v_image = into_contiguous(v_image);
+        let alloc = Alloc { like: &means2d };
+        let client = &means2d.client;
+        let n = means2d.shape()[0];
+        let grid = Grid::new(&config);
+        let binning = bin_gaussians(&alloc, &means2d, &conics, &opacities, &depths, grid);
+        let v_means2d = alloc.zeros(Shape::new([n, 2]), DType::F32);
+        let v_conics = alloc.zeros(Shape::new([n, 3]), DType::F32);
+        let v_colors = alloc.zeros(Shape::new([n, 3]), DType::F32);
+        let v_opacities = alloc.zeros(Shape::new([n]), DType::F32);
+        let (count, dim) = grid.tile_launch();
+        let [bg_r, bg_g, bg_b] = config.background;
+        let native = use_native_atomics(config.atomics, &means2d);
+        macro_rules! launch_backward {
+            ($module:ident) => {
+                $module::rasterize_backward::launch(
+                    client,
+                    count,
+                    dim,
+                    means2d.clone().into_buffer_arg(),
+                    conics.into_buffer_arg(),
+                    colors.into_buffer_arg(),
+                    opacities.into_buffer_arg(),
+                    binning.gaussian_ids.into_buffer_arg(),
+                    binning.ranges.into_buffer_arg(),
+                    aux.into_buffer_arg(),
+                    v_image.into_buffer_arg(),
+                    v_means2d.clone().into_buffer_arg(),
+                    v_conics.clone().into_buffer_arg(),
+                    v_colors.clone().into_buffer_arg(),
+                    v_opacities.clone().into_buffer_arg(),
+                    grid.launch_arg(),
+                    bg_r,
+                    bg_g,
+                    bg_b,
+                )
+            };
+        }
+        if native {
+            launch_backward!(native);
+        } else {
+            launch_backward!(cas);
+        }
+        (v_means2d, v_conics, v_colors, v_opacities)
+    }
+}
