@@ -61,7 +61,7 @@ fn parse_floats<const N: usize>(s: &str) -> Result<[f32; N], String> {
 
 fn host<const D: usize>(t: Tensor<D>) -> Result<HostTensor> {
     let shape = t.dims().to_vec();
-    let values = t.into_data().convert::<f32>().into_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let values = t.into_data().convert::<f32>().try_into_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
     Ok(HostTensor { shape, values })
 }
 

@@ -126,27 +126,25 @@ impl GaussianData {
     }
 }
 
+/// A float tensor from host `f32` values in the device's default float dtype (f64 on an NdArray
+/// device configured for f64), so host data never silently pins a computation to f32.
+pub fn float_tensor<const D: usize>(values: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
+    Tensor::<D>::from_data(TensorData::new(values, shape), device).cast(device.settings().float_dtype)
+}
+
 impl Gaussians {
     /// Uploads host data (not validated: see [`GaussianData::validate`]; the renderer masks out
     /// Gaussians with non-finite parameters).
     pub fn from_data(data: &GaussianData, device: &Device) -> Self {
         let n = data.len();
         let k = sh_coeff_count(data.sh_degree);
-        let t2 = |v: &Vec<f32>, c: usize| {
-            Tensor::<2>::from_data(TensorData::new(v.clone(), [n, c]), device)
-        };
+        let t2 = |v: &Vec<f32>, c: usize| float_tensor::<2>(v.clone(), [n, c], device);
         Self {
             means: Param::from_tensor(t2(&data.means, 3)),
             log_scales: Param::from_tensor(t2(&data.log_scales, 3)),
             quats: Param::from_tensor(t2(&data.quats, 4)),
-            sh_coeffs: Param::from_tensor(Tensor::<3>::from_data(
-                TensorData::new(data.sh_coeffs.clone(), [n, k, 3]),
-                device,
-            )),
-            opacity_logits: Param::from_tensor(Tensor::<1>::from_data(
-                TensorData::new(data.opacity_logits.clone(), [n]),
-                device,
-            )),
+            sh_coeffs: Param::from_tensor(float_tensor(data.sh_coeffs.clone(), [n, k, 3], device)),
+            opacity_logits: Param::from_tensor(float_tensor(data.opacity_logits.clone(), [n], device)),
         }
     }
 

@@ -103,7 +103,10 @@ pub fn render(gaussians: &Gaussians, camera: &Camera, options: &RenderOptions) -
         return empty_render(camera, options, &device);
     }
     let mut projected = project::project(gaussians, camera, options.sh_degree);
-    let means2d_grad_holder = Tensor::<2>::zeros([n, 2], &device).require_grad();
+    let mut means2d_grad_holder = Tensor::<2>::zeros([n, 2], &device);
+    if device.is_autodiff() {
+        means2d_grad_holder = means2d_grad_holder.require_grad();
+    }
     projected.means2d = projected.means2d + means2d_grad_holder.clone();
     let use_kernel = match options.rasterizer {
         Rasterizer::Auto => is_cube_device(&device),

@@ -10,7 +10,6 @@
 use super::sh::sh_to_rgb;
 use crate::camera::Camera;
 use crate::gaussians::Gaussians;
-use burn::tensor::activation::sigmoid;
 use burn::tensor::{Bool, Tensor};
 
 /// Near clipping depth in camera units (gsplat default `near_plane = 0.01`).
@@ -47,6 +46,17 @@ pub struct Projected {
     pub opacities: Tensor<1>,
     /// `[N]` camera-space depth z.
     pub depths: Tensor<1>,
+}
+
+/// Logistic sigmoid in the input's own precision (burn's `activation::sigmoid` computes in
+/// f32), stable at both ends: `e = exp(−|x|)`, `σ = 1/(1+e)` for x ≥ 0 and `e/(1+e)` below,
+/// so neither the value nor its autodiff gradient overflows.
+pub fn sigmoid(x: Tensor<1>) -> Tensor<1> {
+    let e = x.clone().abs().neg().exp();
+    let denom = e.clone().add_scalar(1.0);
+    let positive = denom.clone().recip();
+    let negative = e / denom;
+    positive.mask_where(x.lower_elem(0.0), negative)
 }
 
 fn column(t: &Tensor<2>, i: usize) -> Tensor<1> {

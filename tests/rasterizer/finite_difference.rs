@@ -82,7 +82,8 @@ fn reference_and_kernel_gradients_match_finite_differences() {
         let scale = max_abs(&fd_all).max(1e-6);
         let kernel_err = max_abs_diff(&kernel_all, &fd_all) / scale;
         eprintln!("{name}: {} entries, |fd|∞ {scale:.3e}, kernel max error / |fd|∞ = {kernel_err:.2e}", fd_all.len());
-        assert!(kernel_err <= 1e-3, "{name}: kernel gradient off by {kernel_err:.3e} of its scale");
+        assert!(kernel_err <= 1e-4, "{name}: kernel gradient off by {kernel_err:.3e} of its scale");
         assert!(scale > 1e-6, "{name}: gradients vanish, the test scene does not exercise it");
     }
 }
+
