@@ -12,7 +12,7 @@ use prisplat::camera::Camera;
 use prisplat::gaussians::{GaussianData, Gaussians};
 use prisplat::init::gaussians_from_points;
 use prisplat::render::splat::LAST_INTERSECTIONS;
-use prisplat::render::{RenderOptions, Rasterizer, render};
+use prisplat::render::{Rasterizer, RenderOptions, render};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
@@ -28,16 +28,23 @@ struct Garden {
 }
 
 fn load_garden() -> Option<Garden> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/garden_points/assets/test_garden.npz");
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/garden_points/assets/test_garden.npz");
     let arrays = prisplat::npz::read_npz(&path).ok()?;
     let means = &arrays["means3d"].values;
     let colors = &arrays["colors"].values;
     let view = &arrays["viewmats"].values[0..16];
     let k = &arrays["Ks"].values[0..9];
     let rotation = glam::Mat3::from_cols_array(&[
-        view[0] as f32, view[4] as f32, view[8] as f32,
-        view[1] as f32, view[5] as f32, view[9] as f32,
-        view[2] as f32, view[6] as f32, view[10] as f32,
+        view[0] as f32,
+        view[4] as f32,
+        view[8] as f32,
+        view[1] as f32,
+        view[5] as f32,
+        view[9] as f32,
+        view[2] as f32,
+        view[6] as f32,
+        view[10] as f32,
     ]);
     let camera = Camera {
         width: arrays["width"].values[0] as u32,
@@ -50,10 +57,34 @@ fn load_garden() -> Option<Garden> {
         translation: glam::Vec3::new(view[3] as f32, view[7] as f32, view[11] as f32),
     };
     Some(Garden {
-        points: means.chunks(3).map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect(),
-        colors: colors.chunks(3).map(|c| [c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0]).collect(),
+        points: means
+            .chunks(3)
+            .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+            .collect(),
+        colors: colors
+            .chunks(3)
+            .map(|c| {
+                [
+                    c[0] as f32 / 255.0,
+                    c[1] as f32 / 255.0,
+                    c[2] as f32 / 255.0,
+                ]
+            })
+            .collect(),
         camera,
     })
+}
+
+/// WebGPU's default `maxStorageBufferBindingSize` (128 MiB), also lavapipe's
+/// `maxStorageBufferRange`: no single tensor may be larger.
+const MAX_BINDING_BYTES: usize = 128 << 20;
+
+/// Largest SH degree (≤ 3) whose `[N,(d+1)²,3]` f32 coefficients fit one binding.
+fn sh_degree_for(n: usize) -> u32 {
+    (0..=3u32)
+        .rev()
+        .find(|d| n * prisplat::gaussians::sh_coeff_count(*d) * 3 * 4 <= MAX_BINDING_BYTES)
+        .unwrap_or(0)
 }
 
 /// `n` Gaussians from the garden points (cycled with a small deterministic jitter).
@@ -64,10 +95,13 @@ fn garden_gaussians(garden: &Garden, n: usize) -> GaussianData {
             let p = garden.points[(i * 7919) % m];
             let round = (i / m) as f32;
             let j = 0.01 * round * ((i as f32 * 0.37).sin());
-            ([p[0] + j, p[1] - j, p[2] + j], garden.colors[(i * 7919) % m])
+            (
+                [p[0] + j, p[1] - j, p[2] + j],
+                garden.colors[(i * 7919) % m],
+            )
         })
         .unzip();
-    let mut data = gaussians_from_points(&points, &colors, 3);
+    let mut data = gaussians_from_points(&points, &colors, sh_degree_for(n));
     // Trained scenes are far more opaque than the 0.1 init; use 0.5 so blending work is typical.
     data.opacity_logits.iter_mut().for_each(|o| *o = 0.0);
     data
@@ -100,13 +134,25 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn time_render(data: &GaussianData, camera: &Camera, device: &Device, rasterizer: Rasterizer, reps: usize) -> Timing {
+fn time_render(
+    data: &GaussianData,
+    camera: &Camera,
+    device: &Device,
+    rasterizer: Rasterizer,
+    reps: usize,
+) -> Timing {
     device.memory_cleanup();
-    let options = RenderOptions { rasterizer, ..RenderOptions::default() };
+    let options = RenderOptions {
+        rasterizer,
+        ..RenderOptions::default()
+    };
     let plain = Gaussians::from_data(data, device);
     let tracked = Gaussians::from_data(data, &device.clone().autodiff());
     let (h, w) = (camera.height as usize, camera.width as usize);
-    let weights = Tensor::<3>::from_data(TensorData::new(vec![0.25f32; h * w * 4], [h, w, 4]), &device.clone().autodiff());
+    let weights = Tensor::<3>::from_data(
+        TensorData::new(vec![0.25f32; h * w * 4], [h, w, 4]),
+        &device.clone().autodiff(),
+    );
     let mut forward = Vec::new();
     let mut backward = Vec::new();
     for rep in 0..reps + 1 {
@@ -131,7 +177,10 @@ fn time_render(data: &GaussianData, camera: &Camera, device: &Device, rasterizer
     Timing {
         forward_s: median(forward),
         backward_s: median(backward),
-        reserved_bytes: device.memory_pool_usage().map(|u| u.bytes_reserved).unwrap_or(0),
+        reserved_bytes: device
+            .memory_pool_usage()
+            .map(|u| u.bytes_reserved)
+            .unwrap_or(0),
         intersections: LAST_INTERSECTIONS.load(Ordering::Relaxed),
     }
 }
@@ -141,17 +190,35 @@ fn main() -> Result<()> {
     let device = prisplat::device::wgpu_device();
     let cpu = Device::ndarray();
     let adapter = prisplat::device::adapter_name(&device);
-    let garden = load_garden().ok_or_else(|| anyhow::anyhow!("../shared/data/garden_points is required for this benchmark"))?;
+    let garden = load_garden().ok_or_else(|| {
+        anyhow::anyhow!("../shared/data/garden_points is required for this benchmark")
+    })?;
     let base = with_size(&garden.camera, 648, 420);
     let mut table = String::new();
-    writeln!(table, "| Gaussians | resolution | intersections | forward s | fwd+bwd s | reserved MiB | Mblend/s fwd | Mblend/s fwd+bwd | reference fwd s | reference fwd+bwd s | kernel speed-up fwd+bwd |")?;
-    writeln!(table, "|---|---|---|---|---|---|---|---|---|---|---|")?;
-    let mut rows: Vec<(usize, u32, u32)> = vec![(1_000, 648, 420), (10_000, 648, 420), (100_000, 648, 420), (1_000_000, 648, 420)];
-    rows.extend([(100_000, 256, 256), (100_000, 512, 512), (100_000, 1920, 1080)]);
+    writeln!(
+        table,
+        "| Gaussians | resolution | intersections | forward s | fwd+bwd s | reserved MiB | Mblend/s fwd | Mblend/s fwd+bwd | reference fwd s | reference fwd+bwd s | kernel speed-up fwd+bwd |"
+    )?;
+    writeln!(table, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
+    let mut rows: Vec<(usize, u32, u32)> = vec![
+        (1_000, 648, 420),
+        (10_000, 648, 420),
+        (100_000, 648, 420),
+        (1_000_000, 648, 420),
+    ];
+    rows.extend([
+        (100_000, 256, 256),
+        (100_000, 512, 512),
+        (100_000, 1920, 1080),
+    ]);
     for (n, w, h) in rows {
         let data = garden_gaussians(&garden, n);
         let camera = with_size(&base, w, h);
-        let reps = if quick || n >= 1_000_000 || w * h > 1_000_000 { 1 } else { 3 };
+        let reps = if quick || n >= 1_000_000 || w * h > 1_000_000 {
+            1
+        } else {
+            3
+        };
         let t = time_render(&data, &camera, &device, Rasterizer::Kernel, reps);
         let blends = t.intersections as f64 * 256.0;
         let pixels = (w * h) as f64;
@@ -166,7 +233,8 @@ fn main() -> Result<()> {
             ("does not fit".to_string(), "–".to_string(), "–".to_string())
         };
         let line = format!(
-            "| {n} | {w}×{h} | {} | {:.3} | {:.3} | {:.0} | {:.0} | {:.0} | {} | {} | {} |",
+            "| {n} | {} | {w}×{h} | {} | {:.3} | {:.3} | {:.0} | {:.0} | {:.0} | {} | {} | {} |",
+            data.sh_degree,
             t.intersections,
             t.forward_s,
             t.backward_s,
@@ -182,7 +250,7 @@ fn main() -> Result<()> {
     }
     let doc = format!(
         "# Rasterizer benchmarks\n\nProduced by `cargo bench --bench rasterizer{}` on `{adapter}` ({}).\n\n\
-         Gaussians from `shared/data/garden_points` (3-NN scales, opacity 0.5, SH degree 3), garden camera 0 \
+         Gaussians from `shared/data/garden_points` (3-NN scales, opacity 0.5, SH degree 3, or the largest that fits one 128 MiB storage binding, lavapipe's and WebGPU's default limit), garden camera 0 \
          rescaled to each resolution. Times are medians after one warm-up (kernel compile) run; \
          forward = render + sync; fwd+bwd = render + `Σ rgba·w` + backward + sync. \
          Blends = 256 × tile intersections (an upper bound of pixel×Gaussian evaluations; early \
@@ -196,4 +264,3 @@ fn main() -> Result<()> {
     println!("wrote {}", out.display());
     Ok(())
 }
-

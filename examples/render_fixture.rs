@@ -8,9 +8,11 @@ use anyhow::{Context, Result, ensure};
 use burn::tensor::{Tensor, TensorData};
 use clap::Parser;
 use prisplat::camera::Camera;
-use prisplat::fixture::{HostTensor, gaussians_from_tensors, read_safetensors, upstream_gradient, write_safetensors};
+use prisplat::fixture::{
+    HostTensor, gaussians_from_tensors, read_safetensors, upstream_gradient, write_safetensors,
+};
 use prisplat::gaussians::Gaussians;
-use prisplat::render::{RenderOptions, Rasterizer, render};
+use prisplat::render::{Rasterizer, RenderOptions, render};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
@@ -56,12 +58,17 @@ fn parse_floats<const N: usize>(s: &str) -> Result<[f32; N], String> {
         .split(',')
         .map(|p| p.trim().parse::<f32>().map_err(|e| format!("`{p}`: {e}")))
         .collect::<Result<_, _>>()?;
-    v.try_into().map_err(|v: Vec<f32>| format!("expected {N} comma-separated numbers, got {}", v.len()))
+    v.try_into()
+        .map_err(|v: Vec<f32>| format!("expected {N} comma-separated numbers, got {}", v.len()))
 }
 
 fn host<const D: usize>(t: Tensor<D>) -> Result<HostTensor> {
     let shape = t.dims().to_vec();
-    let values = t.into_data().convert::<f32>().try_into_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let values = t
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     Ok(HostTensor { shape, values })
 }
 
@@ -78,10 +85,18 @@ fn main() -> Result<()> {
     let data = gaussians_from_tensors(&tensors, &args.input)?;
     let (h, w) = (args.height as usize, args.width as usize);
     let v_out = upstream_gradient(&tensors, &args.input, h, w)?;
-    ensure!(!args.output.is_dir(), "--output {} is a directory", args.output.display());
+    ensure!(
+        !args.output.is_dir(),
+        "--output {} is a directory",
+        args.output.display()
+    );
 
     let device = prisplat::device::wgpu_device();
-    let device = if v_out.is_some() { device.autodiff() } else { device };
+    let device = if v_out.is_some() {
+        device.autodiff()
+    } else {
+        device
+    };
     let gaussians = Gaussians::from_data(&data, &device);
     let options = RenderOptions {
         rasterizer: Rasterizer::Kernel,
@@ -96,13 +111,35 @@ fn main() -> Result<()> {
         let grad = |name: &str, g: Option<Tensor<2>>| -> Result<HostTensor> {
             host(g.with_context(|| format!("no gradient for {name}"))?)
         };
-        result.insert("v_means".into(), grad("means", gaussians.means.grad(&grads))?);
-        result.insert("v_scales".into(), grad("scales", gaussians.log_scales.grad(&grads))?);
-        result.insert("v_quats".into(), grad("quats", gaussians.quats.grad(&grads))?);
-        result.insert("v_coeffs".into(), host(gaussians.sh_coeffs.grad(&grads).context("no gradient for coeffs")?)?);
+        result.insert(
+            "v_means".into(),
+            grad("means", gaussians.means.grad(&grads))?,
+        );
+        result.insert(
+            "v_scales".into(),
+            grad("scales", gaussians.log_scales.grad(&grads))?,
+        );
+        result.insert(
+            "v_quats".into(),
+            grad("quats", gaussians.quats.grad(&grads))?,
+        );
+        result.insert(
+            "v_coeffs".into(),
+            host(
+                gaussians
+                    .sh_coeffs
+                    .grad(&grads)
+                    .context("no gradient for coeffs")?,
+            )?,
+        );
         result.insert(
             "v_opacities".into(),
-            host(gaussians.opacity_logits.grad(&grads).context("no gradient for opacities")?)?,
+            host(
+                gaussians
+                    .opacity_logits
+                    .grad(&grads)
+                    .context("no gradient for opacities")?,
+            )?,
         );
     }
     result.insert("out_img".into(), host(rgba.detach())?);

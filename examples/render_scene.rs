@@ -34,7 +34,10 @@ struct Args {
 fn main() -> Result<()> {
     let args = Args::parse();
     anyhow::ensure!(args.views > 0, "--views must be at least 1");
-    anyhow::ensure!(args.width > 0 && args.height > 0, "--width and --height must be positive");
+    anyhow::ensure!(
+        args.width > 0 && args.height > 0,
+        "--width and --height must be positive"
+    );
     let device = prisplat::device::wgpu_device();
     println!("device: {}", prisplat::device::adapter_name(&device));
     let (data, cameras) = builtin_scene(args.views, args.width, args.height, 0);

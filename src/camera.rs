@@ -172,9 +172,15 @@ mod tests {
             Vec3::ZERO,
         );
         cam.fy = f32::NAN;
-        assert!(matches!(cam.validate(), Err(CameraError::InvalidField { field: "fy", .. })));
+        assert!(matches!(
+            cam.validate(),
+            Err(CameraError::InvalidField { field: "fy", .. })
+        ));
         cam.fy = 50.0;
         cam.rotation = Mat3::from_diagonal(Vec3::new(1.0, 1.0, 2.0));
-        assert!(matches!(cam.validate(), Err(CameraError::NotARotation { .. })));
+        assert!(matches!(
+            cam.validate(),
+            Err(CameraError::NotARotation { .. })
+        ));
     }
 }

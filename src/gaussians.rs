@@ -93,7 +93,12 @@ impl GaussianData {
             ("means", &self.means, n * 3, format!("[{n}, 3]")),
             ("log_scales", &self.log_scales, n * 3, format!("[{n}, 3]")),
             ("quats", &self.quats, n * 4, format!("[{n}, 4]")),
-            ("sh_coeffs", &self.sh_coeffs, n * k * 3, format!("[{n}, {k}, 3]")),
+            (
+                "sh_coeffs",
+                &self.sh_coeffs,
+                n * k * 3,
+                format!("[{n}, {k}, 3]"),
+            ),
         ];
         if self.sh_degree > MAX_SH_DEGREE {
             return Err(GaussiansError::Shape {
@@ -128,8 +133,13 @@ impl GaussianData {
 
 /// A float tensor from host `f32` values in the device's default float dtype (f64 on an NdArray
 /// device configured for f64), so host data never silently pins a computation to f32.
-pub fn float_tensor<const D: usize>(values: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
-    Tensor::<D>::from_data(TensorData::new(values, shape), device).cast(device.settings().float_dtype)
+pub fn float_tensor<const D: usize>(
+    values: Vec<f32>,
+    shape: [usize; D],
+    device: &Device,
+) -> Tensor<D> {
+    Tensor::<D>::from_data(TensorData::new(values, shape), device)
+        .cast(device.settings().float_dtype)
 }
 
 impl Gaussians {
@@ -144,13 +154,18 @@ impl Gaussians {
             log_scales: Param::from_tensor(t2(&data.log_scales, 3)),
             quats: Param::from_tensor(t2(&data.quats, 4)),
             sh_coeffs: Param::from_tensor(float_tensor(data.sh_coeffs.clone(), [n, k, 3], device)),
-            opacity_logits: Param::from_tensor(float_tensor(data.opacity_logits.clone(), [n], device)),
+            opacity_logits: Param::from_tensor(float_tensor(
+                data.opacity_logits.clone(),
+                [n],
+                device,
+            )),
         }
     }
 
     /// Downloads the parameters to the host.
     pub fn to_data(&self) -> GaussianData {
-        let read = |d: burn::tensor::TensorData| d.convert::<f32>().into_vec::<f32>().unwrap_or_default();
+        let read =
+            |d: burn::tensor::TensorData| d.convert::<f32>().into_vec::<f32>().unwrap_or_default();
         GaussianData {
             means: read(self.means.val().into_data()),
             log_scales: read(self.log_scales.val().into_data()),

@@ -14,7 +14,11 @@ const NEIGHBOURS: usize = 3;
 /// Gaussians at `points [N][3]` with colours `rgb [N][3]` in [0,1]: SH DC from the colour,
 /// isotropic scale `sqrt(mean squared distance to the 3 nearest neighbours)`, identity
 /// rotation, opacity 0.1, higher SH bands zero (`sh_degree` sets how many are stored).
-pub fn gaussians_from_points(points: &[[f32; 3]], rgb: &[[f32; 3]], sh_degree: u32) -> GaussianData {
+pub fn gaussians_from_points(
+    points: &[[f32; 3]],
+    rgb: &[[f32; 3]],
+    sh_degree: u32,
+) -> GaussianData {
     assert_eq!(points.len(), rgb.len(), "one colour per point");
     let n = points.len();
     let k = sh_coeff_count(sh_degree);

@@ -11,7 +11,11 @@ use rand::{Rng, SeedableRng};
 /// world −y), with square pixels of focal `focal` px and the principal point at the centre.
 pub fn look_at(eye: Vec3, target: Vec3, width: u32, height: u32, focal: f32) -> Camera {
     let forward = (target - eye).normalize();
-    let up_hint = if forward.y.abs() > 0.99 { Vec3::Z } else { Vec3::Y };
+    let up_hint = if forward.y.abs() > 0.99 {
+        Vec3::Z
+    } else {
+        Vec3::Y
+    };
     let right = forward.cross(up_hint).normalize();
     let down = forward.cross(right);
     // Rows of world-to-camera are the camera axes in world coordinates.
@@ -43,7 +47,11 @@ pub fn random_gaussians(n: usize, sh_degree: u32, seed: u64) -> GaussianData {
     };
     for _ in 0..n {
         let z: f32 = rng.random_range(2.0..8.0);
-        data.means.extend([rng.random_range(-0.6..0.6) * z, rng.random_range(-0.45..0.45) * z, z]);
+        data.means.extend([
+            rng.random_range(-0.6..0.6) * z,
+            rng.random_range(-0.45..0.45) * z,
+            z,
+        ]);
         for _ in 0..3 {
             data.log_scales.push(rng.random_range(-4.0f32..-0.5));
         }
@@ -62,7 +70,12 @@ pub fn random_gaussians(n: usize, sh_degree: u32, seed: u64) -> GaussianData {
 /// The built-in demo scene: a textured ground disc, three coloured blobs and a ring of small
 /// Gaussians, about `2_000 + 12·detail²` Gaussians, SH degree 1. Returns the Gaussians and
 /// `num_views` cameras on a circle around the scene (`width × height`).
-pub fn builtin_scene(num_views: usize, width: u32, height: u32, seed: u64) -> (GaussianData, Vec<Camera>) {
+pub fn builtin_scene(
+    num_views: usize,
+    width: u32,
+    height: u32,
+    seed: u64,
+) -> (GaussianData, Vec<Camera>) {
     let mut rng = StdRng::seed_from_u64(seed);
     let degree = 1;
     let k = sh_coeff_count(degree);
@@ -94,7 +107,13 @@ pub fn builtin_scene(num_views: usize, width: u32, height: u32, seed: u64) -> (G
             }
             let checker = ((i / 4 + j / 4) % 2) as f32;
             let rgb = Vec3::new(0.25 + 0.5 * checker, 0.3 + 0.3 * checker, 0.2);
-            push(&mut data, Vec3::new(x, 1.0, z), Vec3::new(0.06, 0.01, 0.06), rgb, 0.95);
+            push(
+                &mut data,
+                Vec3::new(x, 1.0, z),
+                Vec3::new(0.06, 0.01, 0.06),
+                rgb,
+                0.95,
+            );
         }
     }
     // Three blobs made of many small Gaussians (spheres of different colours and sizes).
@@ -114,14 +133,26 @@ pub fn builtin_scene(num_views: usize, width: u32, height: u32, seed: u64) -> (G
             let shade = 0.75 + 0.25 * (-dir.y);
             let stripe = if (dir.x * 6.0).sin() > 0.0 { 1.0 } else { 0.7 };
             let p = centre + dir * radius * rng.random_range(0.9f32..1.0);
-            push(&mut data, p, Vec3::splat(radius * 0.12), colour * shade * stripe, 0.9);
+            push(
+                &mut data,
+                p,
+                Vec3::splat(radius * 0.12),
+                colour * shade * stripe,
+                0.9,
+            );
         }
     }
     let cameras = (0..num_views)
         .map(|v| {
             let angle = v as f32 / num_views as f32 * std::f32::consts::TAU;
             let eye = Vec3::new(3.8 * angle.cos(), -1.4, 3.8 * angle.sin());
-            look_at(eye, Vec3::new(0.0, 0.5, 0.0), width, height, 0.9 * width as f32)
+            look_at(
+                eye,
+                Vec3::new(0.0, 0.5, 0.0),
+                width,
+                height,
+                0.9 * width as f32,
+            )
         })
         .collect();
     (data, cameras)

@@ -48,133 +48,228 @@ fn footprint(dx: f32, dy: f32, a: f32, b: f32, c: f32) -> f32 {
 
 macro_rules! rasterize_kernels {
     ($module:ident, $elem:ty, $add:ident, $doc:literal) => {
-    #[doc = $doc]
-    pub mod $module {
-        use super::*;
-        use super::$add as accumulate;
-        /// Forward tile blending (front to back, early stop at `TRANSMITTANCE_EPS`).
-        /// Launch: cube count `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE, TILE_SIZE)`.
-        #[cube(launch)]
-        pub fn rasterize_forward(
-            means2d: &[f32],
-            conics: &[f32],
-            colors: &[f32],
-            opacities: &[f32],
-            depths: &[f32],
-            gaussian_ids: &[u32],
-            ranges: &[u32],
-            image: &mut [f32],
-            aux: &mut [u32],
-            stats_mask: &[f32],
-            pixel_counts: &[Atomic<$elem>],
-            weight_sq: &[Atomic<$elem>],
-            grid: ImageGrid,
-            background_r: f32,
-            background_g: f32,
-            background_b: f32,
-            #[comptime] accumulate_stats: bool,
-        ) {
-            let t = UNIT_POS;
-            let px = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
-            let py = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y;
-            let inside = px < grid.width && py < grid.height;
-            let pixel = (py * grid.width + px) as usize;
-            let pix_x = px as f32 + 0.5f32;
-            let pix_y = py as f32 + 0.5f32;
-            let tile = (CUBE_POS_Y * grid.tiles_x + CUBE_POS_X) as usize;
-            let start = ranges[2 * tile];
-            let end = ranges[2 * tile + 1];
+        #[doc = $doc]
+        pub mod $module {
+            use super::$add as accumulate;
+            use super::*;
+            /// Forward tile blending (front to back, early stop at `TRANSMITTANCE_EPS`).
+            /// Launch: cube count `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE, TILE_SIZE)`.
+            #[cube(launch)]
+            pub fn rasterize_forward(
+                means2d: &[f32],
+                conics: &[f32],
+                colors: &[f32],
+                opacities: &[f32],
+                depths: &[f32],
+                gaussian_ids: &[u32],
+                ranges: &[u32],
+                image: &mut [f32],
+                aux: &mut [u32],
+                stats_mask: &[f32],
+                pixel_counts: &[Atomic<$elem>],
+                weight_sq: &[Atomic<$elem>],
+                grid: ImageGrid,
+                background_r: f32,
+                background_g: f32,
+                background_b: f32,
+                #[comptime] accumulate_stats: bool,
+            ) {
+                let t = UNIT_POS;
+                let px = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
+                let py = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y;
+                let inside = px < grid.width && py < grid.height;
+                let pixel = (py * grid.width + px) as usize;
+                let pix_x = px as f32 + 0.5f32;
+                let pix_y = py as f32 + 0.5f32;
+                let tile = (CUBE_POS_Y * grid.tiles_x + CUBE_POS_X) as usize;
+                let start = ranges[2 * tile];
+                let end = ranges[2 * tile + 1];
 
-            let mut s_xy = Shared::<[f32]>::new_slice((2 * TILE_PIXELS) as usize);
-            let mut s_conic = Shared::<[f32]>::new_slice((3 * TILE_PIXELS) as usize);
-            let mut s_color = Shared::<[f32]>::new_slice((3 * TILE_PIXELS) as usize);
-            let mut s_opacity = Shared::<[f32]>::new_slice(TILE_PIXELS as usize);
-            let mut s_depth = Shared::<[f32]>::new_slice(TILE_PIXELS as usize);
-            let mut s_id = Shared::<[u32]>::new_slice(TILE_PIXELS as usize);
-            let done_count = Shared::<[Atomic<u32>]>::new_slice(1usize);
-            if t == 0u32 {
-                done_count[0].store(0u32);
-            }
-            sync_cube();
-
-            let mut done = !inside;
-            if done {
-                done_count[0].fetch_add(1u32);
-            }
-            let mut transmittance = 1.0f32;
-            let mut acc_r = 0.0f32;
-            let mut acc_g = 0.0f32;
-            let mut acc_b = 0.0f32;
-            let mut acc_depth = 0.0f32;
-            let mut contributed = 0u32;
-            let mut mask_value = 0.0f32;
-            if comptime![accumulate_stats] {
-                if inside {
-                    mask_value = stats_mask[pixel];
-                }
-            }
-
-            let total = end - start;
-            let num_batches = (total + TILE_PIXELS - 1) / TILE_PIXELS;
-            for batch in 0..num_batches {
-                let batch_start = start + batch * TILE_PIXELS;
-                let idx = batch_start + t;
-                if idx < end {
-                    let g = gaussian_ids[idx as usize];
-                    let gi = g as usize;
-                    let s = t as usize;
-                    s_id[s] = g;
-                    s_xy[2 * s] = means2d[2 * gi];
-                    s_xy[2 * s + 1] = means2d[2 * gi + 1];
-                    s_conic[3 * s] = conics[3 * gi];
-                    s_conic[3 * s + 1] = conics[3 * gi + 1];
-                    s_conic[3 * s + 2] = conics[3 * gi + 2];
-                    s_color[3 * s] = colors[3 * gi];
-                    s_color[3 * s + 1] = colors[3 * gi + 1];
-                    s_color[3 * s + 2] = colors[3 * gi + 2];
-                    s_opacity[s] = opacities[gi];
-                    s_depth[s] = depths[gi];
+                let mut s_xy = Shared::<[f32]>::new_slice((2 * TILE_PIXELS) as usize);
+                let mut s_conic = Shared::<[f32]>::new_slice((3 * TILE_PIXELS) as usize);
+                let mut s_color = Shared::<[f32]>::new_slice((3 * TILE_PIXELS) as usize);
+                let mut s_opacity = Shared::<[f32]>::new_slice(TILE_PIXELS as usize);
+                let mut s_depth = Shared::<[f32]>::new_slice(TILE_PIXELS as usize);
+                let mut s_id = Shared::<[u32]>::new_slice(TILE_PIXELS as usize);
+                let done_count = Shared::<[Atomic<u32>]>::new_slice(1usize);
+                if t == 0u32 {
+                    done_count[0].store(0u32);
                 }
                 sync_cube();
-                let batch_len = u32::min(TILE_PIXELS, end - batch_start);
-                if !done {
-                    for k in 0..batch_len {
-                        let s = k as usize;
-                        let dx = s_xy[2 * s] - pix_x;
-                        let dy = s_xy[2 * s + 1] - pix_y;
-                        let sigma =
-                            footprint(dx, dy, s_conic[3 * s], s_conic[3 * s + 1], s_conic[3 * s + 2]);
-                        let alpha = f32::min(MAX_ALPHA, s_opacity[s] * f32::exp(-sigma));
-                        if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
-                            let next_t = transmittance * (1.0f32 - alpha);
-                            if next_t <= TRANSMITTANCE_EPS {
-                                done = true;
-                                done_count[0].fetch_add(1u32);
-                                break;
-                            }
-                            let weight = alpha * transmittance;
-                            acc_r += weight * s_color[3 * s];
-                            acc_g += weight * s_color[3 * s + 1];
-                            acc_b += weight * s_color[3 * s + 2];
-                            acc_depth += weight * s_depth[s];
-                            transmittance = next_t;
-                            contributed = batch * TILE_PIXELS + k + 1u32;
-                            if comptime![accumulate_stats] {
-                                let gi = s_id[s] as usize;
-                                accumulate(pixel_counts, gi, 1.0f32);
-                                accumulate(weight_sq, gi, mask_value * weight * weight);
+
+                let mut done = !inside;
+                if done {
+                    done_count[0].fetch_add(1u32);
+                }
+                let mut transmittance = 1.0f32;
+                let mut acc_r = 0.0f32;
+                let mut acc_g = 0.0f32;
+                let mut acc_b = 0.0f32;
+                let mut acc_depth = 0.0f32;
+                let mut contributed = 0u32;
+                let mut mask_value = 0.0f32;
+                if comptime![accumulate_stats] {
+                    if inside {
+                        mask_value = stats_mask[pixel];
+                    }
+                }
+
+                let total = end - start;
+                let num_batches = (total + TILE_PIXELS - 1) / TILE_PIXELS;
+                for batch in 0..num_batches {
+                    let batch_start = start + batch * TILE_PIXELS;
+                    let idx = batch_start + t;
+                    if idx < end {
+                        let g = gaussian_ids[idx as usize];
+                        let gi = g as usize;
+                        let s = t as usize;
+                        s_id[s] = g;
+                        s_xy[2 * s] = means2d[2 * gi];
+                        s_xy[2 * s + 1] = means2d[2 * gi + 1];
+                        s_conic[3 * s] = conics[3 * gi];
+                        s_conic[3 * s + 1] = conics[3 * gi + 1];
+                        s_conic[3 * s + 2] = conics[3 * gi + 2];
+                        s_color[3 * s] = colors[3 * gi];
+                        s_color[3 * s + 1] = colors[3 * gi + 1];
+                        s_color[3 * s + 2] = colors[3 * gi + 2];
+                        s_opacity[s] = opacities[gi];
+                        s_depth[s] = depths[gi];
+                    }
+                    sync_cube();
+                    let batch_len = u32::min(TILE_PIXELS, end - batch_start);
+                    if !done {
+                        for k in 0..batch_len {
+                            let s = k as usize;
+                            let dx = s_xy[2 * s] - pix_x;
+                            let dy = s_xy[2 * s + 1] - pix_y;
+                            let sigma = footprint(
+                                dx,
+                                dy,
+                                s_conic[3 * s],
+                                s_conic[3 * s + 1],
+                                s_conic[3 * s + 2],
+                            );
+                            let alpha = f32::min(MAX_ALPHA, s_opacity[s] * f32::exp(-sigma));
+                            if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
+                                let next_t = transmittance * (1.0f32 - alpha);
+                                if next_t <= TRANSMITTANCE_EPS {
+                                    done = true;
+                                    done_count[0].fetch_add(1u32);
+                                    break;
+                                }
+                                let weight = alpha * transmittance;
+                                acc_r += weight * s_color[3 * s];
+                                acc_g += weight * s_color[3 * s + 1];
+                                acc_b += weight * s_color[3 * s + 2];
+                                acc_depth += weight * s_depth[s];
+                                transmittance = next_t;
+                                contributed = batch * TILE_PIXELS + k + 1u32;
+                                if comptime![accumulate_stats] {
+                                    let gi = s_id[s] as usize;
+                                    accumulate(pixel_counts, gi, 1.0f32);
+                                    accumulate(weight_sq, gi, mask_value * weight * weight);
+                                }
                             }
                         }
                     }
+                    sync_cube();
+                    let finished = workgroup_uniform_load_atomic(&done_count[0]);
+                    if finished >= TILE_PIXELS {
+                        break;
+                    }
                 }
-                sync_cube();
-                let finished = workgroup_uniform_load_atomic(&done_count[0]);
-                if finished >= TILE_PIXELS {
-                    break;
+
+                if inside {
+                    let alpha = 1.0f32 - transmittance;
+                    image[5 * pixel] = acc_r + transmittance * background_r;
+                    image[5 * pixel + 1] = acc_g + transmittance * background_g;
+                    image[5 * pixel + 2] = acc_b + transmittance * background_b;
+                    image[5 * pixel + 3] = alpha;
+                    let mut depth = 0.0f32;
+                    if alpha > 0.0f32 {
+                        depth = acc_depth / alpha;
+                    }
+                    image[5 * pixel + 4] = depth;
+                    aux[2 * pixel] = u32::reinterpret(transmittance);
+                    aux[2 * pixel + 1] = contributed;
                 }
             }
 
-            if inside {
+            /// Forward blending without shared memory or barriers: each thread reads its tile's
+            /// Gaussians straight from global memory. Same results as [`rasterize_forward`]; faster
+            /// on CPU adapters (lavapipe), where workgroup barriers are expensive and caches already
+            /// serve repeated reads. Launch shape as [`rasterize_forward`].
+            #[cube(launch)]
+            pub fn rasterize_forward_direct(
+                means2d: &[f32],
+                conics: &[f32],
+                colors: &[f32],
+                opacities: &[f32],
+                depths: &[f32],
+                gaussian_ids: &[u32],
+                ranges: &[u32],
+                image: &mut [f32],
+                aux: &mut [u32],
+                stats_mask: &[f32],
+                pixel_counts: &[Atomic<$elem>],
+                weight_sq: &[Atomic<$elem>],
+                grid: ImageGrid,
+                background_r: f32,
+                background_g: f32,
+                background_b: f32,
+                #[comptime] accumulate_stats: bool,
+            ) {
+                let px = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
+                let py = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y;
+                if px >= grid.width || py >= grid.height {
+                    terminate!();
+                }
+                let pixel = (py * grid.width + px) as usize;
+                let pix_x = px as f32 + 0.5f32;
+                let pix_y = py as f32 + 0.5f32;
+                let tile = (CUBE_POS_Y * grid.tiles_x + CUBE_POS_X) as usize;
+                let start = ranges[2 * tile];
+                let end = ranges[2 * tile + 1];
+                let mut transmittance = 1.0f32;
+                let mut acc_r = 0.0f32;
+                let mut acc_g = 0.0f32;
+                let mut acc_b = 0.0f32;
+                let mut acc_depth = 0.0f32;
+                let mut contributed = 0u32;
+                let mut mask_value = 0.0f32;
+                if comptime![accumulate_stats] {
+                    mask_value = stats_mask[pixel];
+                }
+                for idx in start..end {
+                    let gi = gaussian_ids[idx as usize] as usize;
+                    let dx = means2d[2 * gi] - pix_x;
+                    let dy = means2d[2 * gi + 1] - pix_y;
+                    let sigma = footprint(
+                        dx,
+                        dy,
+                        conics[3 * gi],
+                        conics[3 * gi + 1],
+                        conics[3 * gi + 2],
+                    );
+                    let alpha = f32::min(MAX_ALPHA, opacities[gi] * f32::exp(-sigma));
+                    if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
+                        let next_t = transmittance * (1.0f32 - alpha);
+                        if next_t <= TRANSMITTANCE_EPS {
+                            break;
+                        }
+                        let weight = alpha * transmittance;
+                        acc_r += weight * colors[3 * gi];
+                        acc_g += weight * colors[3 * gi + 1];
+                        acc_b += weight * colors[3 * gi + 2];
+                        acc_depth += weight * depths[gi];
+                        transmittance = next_t;
+                        contributed = idx - start + 1u32;
+                        if comptime![accumulate_stats] {
+                            accumulate(pixel_counts, gi, 1.0f32);
+                            accumulate(weight_sq, gi, mask_value * weight * weight);
+                        }
+                    }
+                }
                 let alpha = 1.0f32 - transmittance;
                 image[5 * pixel] = acc_r + transmittance * background_r;
                 image[5 * pixel + 1] = acc_g + transmittance * background_g;
@@ -188,140 +283,144 @@ macro_rules! rasterize_kernels {
                 aux[2 * pixel] = u32::reinterpret(transmittance);
                 aux[2 * pixel + 1] = contributed;
             }
-        }
 
-        /// Backward tile pass (back to front from each pixel's last contributor). Takes the
-        /// upstream gradient `v_image [H,W,5]` (the depth channel is not differentiated) and
-        /// accumulates per-Gaussian gradients. Same launch shape as the forward.
-        #[cube(launch)]
-        pub fn rasterize_backward(
-            means2d: &[f32],
-            conics: &[f32],
-            colors: &[f32],
-            opacities: &[f32],
-            gaussian_ids: &[u32],
-            ranges: &[u32],
-            aux: &[u32],
-            v_image: &[f32],
-            v_means2d: &[Atomic<$elem>],
-            v_conics: &[Atomic<$elem>],
-            v_colors: &[Atomic<$elem>],
-            v_opacities: &[Atomic<$elem>],
-            grid: ImageGrid,
-            background_r: f32,
-            background_g: f32,
-            background_b: f32,
-        ) {
-            let t = UNIT_POS;
-            let px = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
-            let py = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y;
-            let inside = px < grid.width && py < grid.height;
-            let pixel = (py * grid.width + px) as usize;
-            let pix_x = px as f32 + 0.5f32;
-            let pix_y = py as f32 + 0.5f32;
-            let tile = (CUBE_POS_Y * grid.tiles_x + CUBE_POS_X) as usize;
-            let start = ranges[2 * tile];
-            let end = ranges[2 * tile + 1];
+            /// Backward tile pass (back to front from each pixel's last contributor). Takes the
+            /// upstream gradient `v_image [H,W,5]` (the depth channel is not differentiated) and
+            /// accumulates per-Gaussian gradients. Same launch shape as the forward.
+            #[cube(launch)]
+            pub fn rasterize_backward(
+                means2d: &[f32],
+                conics: &[f32],
+                colors: &[f32],
+                opacities: &[f32],
+                gaussian_ids: &[u32],
+                ranges: &[u32],
+                aux: &[u32],
+                v_image: &[f32],
+                v_means2d: &[Atomic<$elem>],
+                v_conics: &[Atomic<$elem>],
+                v_colors: &[Atomic<$elem>],
+                v_opacities: &[Atomic<$elem>],
+                grid: ImageGrid,
+                background_r: f32,
+                background_g: f32,
+                background_b: f32,
+            ) {
+                let t = UNIT_POS;
+                let px = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
+                let py = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y;
+                let inside = px < grid.width && py < grid.height;
+                let pixel = (py * grid.width + px) as usize;
+                let pix_x = px as f32 + 0.5f32;
+                let pix_y = py as f32 + 0.5f32;
+                let tile = (CUBE_POS_Y * grid.tiles_x + CUBE_POS_X) as usize;
+                let start = ranges[2 * tile];
+                let end = ranges[2 * tile + 1];
 
-            let mut s_xy = Shared::<[f32]>::new_slice((2 * TILE_PIXELS) as usize);
-            let mut s_conic = Shared::<[f32]>::new_slice((3 * TILE_PIXELS) as usize);
-            let mut s_color = Shared::<[f32]>::new_slice((3 * TILE_PIXELS) as usize);
-            let mut s_opacity = Shared::<[f32]>::new_slice(TILE_PIXELS as usize);
-            let mut s_id = Shared::<[u32]>::new_slice(TILE_PIXELS as usize);
+                let mut s_xy = Shared::<[f32]>::new_slice((2 * TILE_PIXELS) as usize);
+                let mut s_conic = Shared::<[f32]>::new_slice((3 * TILE_PIXELS) as usize);
+                let mut s_color = Shared::<[f32]>::new_slice((3 * TILE_PIXELS) as usize);
+                let mut s_opacity = Shared::<[f32]>::new_slice(TILE_PIXELS as usize);
+                let mut s_id = Shared::<[u32]>::new_slice(TILE_PIXELS as usize);
 
-            let mut final_t = 1.0f32;
-            let mut contributed = 0u32;
-            let mut v_r = 0.0f32;
-            let mut v_g = 0.0f32;
-            let mut v_b = 0.0f32;
-            let mut v_alpha_out = 0.0f32;
-            if inside {
-                final_t = f32::reinterpret(aux[2 * pixel]);
-                contributed = aux[2 * pixel + 1];
-                v_r = v_image[5 * pixel];
-                v_g = v_image[5 * pixel + 1];
-                v_b = v_image[5 * pixel + 2];
-                v_alpha_out = v_image[5 * pixel + 3];
-            }
-            // d(rgb·v)/dα_k through the background term and d(alpha_out)/dα_k, both ∝ T_final.
-            let v_final_t = background_r * v_r + background_g * v_g + background_b * v_b - v_alpha_out;
-            let mut transmittance = final_t;
-            let mut buf_r = 0.0f32;
-            let mut buf_g = 0.0f32;
-            let mut buf_b = 0.0f32;
-
-            let total = end - start;
-            let num_batches = (total + TILE_PIXELS - 1) / TILE_PIXELS;
-            for batch in 0..num_batches {
-                // Batches walk back from the end of the tile's list; within a batch, slot 0
-                // holds the back-most Gaussian.
-                let batch_end = end - batch * TILE_PIXELS;
-                let batch_len = u32::min(TILE_PIXELS, batch_end - start);
-                if t < batch_len {
-                    let idx = batch_end - 1u32 - t;
-                    let g = gaussian_ids[idx as usize];
-                    let gi = g as usize;
-                    let s = t as usize;
-                    s_id[s] = g;
-                    s_xy[2 * s] = means2d[2 * gi];
-                    s_xy[2 * s + 1] = means2d[2 * gi + 1];
-                    s_conic[3 * s] = conics[3 * gi];
-                    s_conic[3 * s + 1] = conics[3 * gi + 1];
-                    s_conic[3 * s + 2] = conics[3 * gi + 2];
-                    s_color[3 * s] = colors[3 * gi];
-                    s_color[3 * s + 1] = colors[3 * gi + 1];
-                    s_color[3 * s + 2] = colors[3 * gi + 2];
-                    s_opacity[s] = opacities[gi];
+                let mut final_t = 1.0f32;
+                let mut contributed = 0u32;
+                let mut v_r = 0.0f32;
+                let mut v_g = 0.0f32;
+                let mut v_b = 0.0f32;
+                let mut v_alpha_out = 0.0f32;
+                if inside {
+                    final_t = f32::reinterpret(aux[2 * pixel]);
+                    contributed = aux[2 * pixel + 1];
+                    v_r = v_image[5 * pixel];
+                    v_g = v_image[5 * pixel + 1];
+                    v_b = v_image[5 * pixel + 2];
+                    v_alpha_out = v_image[5 * pixel + 3];
                 }
-                sync_cube();
-                for k in 0..batch_len {
-                    let s = k as usize;
-                    // Position of this entry in the tile's list, counted from `start`.
-                    let rel = batch_end - 1u32 - k - start;
-                    if rel < contributed {
-                        let dx = s_xy[2 * s] - pix_x;
-                        let dy = s_xy[2 * s + 1] - pix_y;
-                        let ca = s_conic[3 * s];
-                        let cb = s_conic[3 * s + 1];
-                        let cc = s_conic[3 * s + 2];
-                        let sigma = footprint(dx, dy, ca, cb, cc);
-                        let opacity = s_opacity[s];
-                        let vis = f32::exp(-sigma);
-                        let alpha = f32::min(MAX_ALPHA, opacity * vis);
-                        if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
-                            let ra = 1.0f32 / (1.0f32 - alpha);
-                            transmittance *= ra;
-                            let fac = alpha * transmittance;
-                            let col_r = s_color[3 * s];
-                            let col_g = s_color[3 * s + 1];
-                            let col_b = s_color[3 * s + 2];
-                            let v_alpha = (col_r * transmittance - buf_r * ra) * v_r
-                                + (col_g * transmittance - buf_g * ra) * v_g
-                                + (col_b * transmittance - buf_b * ra) * v_b
-                                - final_t * ra * v_final_t;
-                            buf_r += col_r * fac;
-                            buf_g += col_g * fac;
-                            buf_b += col_b * fac;
-                            let gi = s_id[s] as usize;
-                            accumulate(v_colors, 3 * gi, fac * v_r);
-                            accumulate(v_colors, 3 * gi + 1, fac * v_g);
-                            accumulate(v_colors, 3 * gi + 2, fac * v_b);
-                            if opacity * vis <= MAX_ALPHA {
-                                let v_sigma = -opacity * vis * v_alpha;
-                                accumulate(v_conics, 3 * gi, 0.5f32 * v_sigma * dx * dx);
-                                accumulate(v_conics, 3 * gi + 1, v_sigma * dx * dy);
-                                accumulate(v_conics, 3 * gi + 2, 0.5f32 * v_sigma * dy * dy);
-                                accumulate(v_means2d, 2 * gi, v_sigma * (ca * dx + cb * dy));
-                                accumulate(v_means2d, 2 * gi + 1, v_sigma * (cb * dx + cc * dy));
-                                accumulate(v_opacities, gi, vis * v_alpha);
+                // d(rgb·v)/dα_k through the background term and d(alpha_out)/dα_k, both ∝ T_final.
+                let v_final_t =
+                    background_r * v_r + background_g * v_g + background_b * v_b - v_alpha_out;
+                let mut transmittance = final_t;
+                let mut buf_r = 0.0f32;
+                let mut buf_g = 0.0f32;
+                let mut buf_b = 0.0f32;
+
+                let total = end - start;
+                let num_batches = (total + TILE_PIXELS - 1) / TILE_PIXELS;
+                for batch in 0..num_batches {
+                    // Batches walk back from the end of the tile's list; within a batch, slot 0
+                    // holds the back-most Gaussian.
+                    let batch_end = end - batch * TILE_PIXELS;
+                    let batch_len = u32::min(TILE_PIXELS, batch_end - start);
+                    if t < batch_len {
+                        let idx = batch_end - 1u32 - t;
+                        let g = gaussian_ids[idx as usize];
+                        let gi = g as usize;
+                        let s = t as usize;
+                        s_id[s] = g;
+                        s_xy[2 * s] = means2d[2 * gi];
+                        s_xy[2 * s + 1] = means2d[2 * gi + 1];
+                        s_conic[3 * s] = conics[3 * gi];
+                        s_conic[3 * s + 1] = conics[3 * gi + 1];
+                        s_conic[3 * s + 2] = conics[3 * gi + 2];
+                        s_color[3 * s] = colors[3 * gi];
+                        s_color[3 * s + 1] = colors[3 * gi + 1];
+                        s_color[3 * s + 2] = colors[3 * gi + 2];
+                        s_opacity[s] = opacities[gi];
+                    }
+                    sync_cube();
+                    for k in 0..batch_len {
+                        let s = k as usize;
+                        // Position of this entry in the tile's list, counted from `start`.
+                        let rel = batch_end - 1u32 - k - start;
+                        if rel < contributed {
+                            let dx = s_xy[2 * s] - pix_x;
+                            let dy = s_xy[2 * s + 1] - pix_y;
+                            let ca = s_conic[3 * s];
+                            let cb = s_conic[3 * s + 1];
+                            let cc = s_conic[3 * s + 2];
+                            let sigma = footprint(dx, dy, ca, cb, cc);
+                            let opacity = s_opacity[s];
+                            let vis = f32::exp(-sigma);
+                            let alpha = f32::min(MAX_ALPHA, opacity * vis);
+                            if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
+                                let ra = 1.0f32 / (1.0f32 - alpha);
+                                transmittance *= ra;
+                                let fac = alpha * transmittance;
+                                let col_r = s_color[3 * s];
+                                let col_g = s_color[3 * s + 1];
+                                let col_b = s_color[3 * s + 2];
+                                let v_alpha = (col_r * transmittance - buf_r * ra) * v_r
+                                    + (col_g * transmittance - buf_g * ra) * v_g
+                                    + (col_b * transmittance - buf_b * ra) * v_b
+                                    - final_t * ra * v_final_t;
+                                buf_r += col_r * fac;
+                                buf_g += col_g * fac;
+                                buf_b += col_b * fac;
+                                let gi = s_id[s] as usize;
+                                accumulate(v_colors, 3 * gi, fac * v_r);
+                                accumulate(v_colors, 3 * gi + 1, fac * v_g);
+                                accumulate(v_colors, 3 * gi + 2, fac * v_b);
+                                if opacity * vis <= MAX_ALPHA {
+                                    let v_sigma = -opacity * vis * v_alpha;
+                                    accumulate(v_conics, 3 * gi, 0.5f32 * v_sigma * dx * dx);
+                                    accumulate(v_conics, 3 * gi + 1, v_sigma * dx * dy);
+                                    accumulate(v_conics, 3 * gi + 2, 0.5f32 * v_sigma * dy * dy);
+                                    accumulate(v_means2d, 2 * gi, v_sigma * (ca * dx + cb * dy));
+                                    accumulate(
+                                        v_means2d,
+                                        2 * gi + 1,
+                                        v_sigma * (cb * dx + cc * dy),
+                                    );
+                                    accumulate(v_opacities, gi, vis * v_alpha);
+                                }
                             }
                         }
                     }
+                    sync_cube();
                 }
-                sync_cube();
             }
         }
-    }
     };
 }
 

@@ -13,7 +13,7 @@ use crate::camera::Camera;
 use crate::gaussians::{Gaussians, MAX_SH_DEGREE};
 use burn::backend::DispatchDevice;
 use burn::tensor::{Device, Tensor, TensorData};
-pub use splat::{AtomicMode, RasterConfig};
+pub use splat::{AtomicMode, ForwardKernel, RasterConfig};
 
 /// Which blending implementation runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -38,6 +38,8 @@ pub struct RenderOptions {
     pub rasterizer: Rasterizer,
     /// Float accumulation strategy of the kernels.
     pub atomics: AtomicMode,
+    /// Forward tile kernel variant (`Auto` picks by adapter type).
+    pub forward_kernel: ForwardKernel,
     /// Accumulate per-Gaussian pixel counts and `Σ mask·(α·T)²`.
     pub accumulate_stats: bool,
     /// `[H,W]` pixel weights for `weight_sq` (all ones when `None`); used with stats only.
@@ -51,6 +53,7 @@ impl Default for RenderOptions {
             sh_degree: MAX_SH_DEGREE,
             rasterizer: Rasterizer::Auto,
             atomics: AtomicMode::Auto,
+            forward_kernel: ForwardKernel::Auto,
             accumulate_stats: false,
             stats_mask: None,
         }
@@ -82,13 +85,24 @@ impl RenderOutput {
     /// `[H,W,4]` RGBA (rgb with background, alpha).
     pub fn rgba(&self) -> Tensor<3> {
         let [h, w, _] = self.rgb.dims();
-        Tensor::cat(vec![self.rgb.clone(), self.alpha.clone().reshape([h, w, 1])], 2)
+        Tensor::cat(
+            vec![self.rgb.clone(), self.alpha.clone().reshape([h, w, 1])],
+            2,
+        )
     }
 }
 
 /// True when `device` (or the device under its autodiff wrapper) is a CubeCL device.
 pub fn is_cube_device(device: &Device) -> bool {
-    matches!(device.clone().inner().as_dispatch(), DispatchDevice::Cube(_))
+    matches!(
+        device.clone().inner().as_dispatch(),
+        DispatchDevice::Cube(_)
+    )
+}
+
+/// True for adapters without a physical card (CPU / software rasterizers such as lavapipe).
+pub fn is_software_adapter(device: &Device) -> bool {
+    device.identity().is_some_and(|id| id.physical.is_none())
 }
 
 /// Renders `gaussians` from `camera`.
@@ -120,6 +134,11 @@ pub fn render(gaussians: &Gaussians, camera: &Camera, options: &RenderOptions) -
             background: options.background,
             accumulate_stats: options.accumulate_stats,
             atomics: options.atomics,
+            forward_kernel: match options.forward_kernel {
+                ForwardKernel::Auto if is_software_adapter(&device) => ForwardKernel::Direct,
+                ForwardKernel::Auto => ForwardKernel::SharedMemory,
+                chosen => chosen,
+            },
         };
         let mask = match (&options.stats_mask, options.accumulate_stats) {
             (Some(mask), true) => mask.clone(),

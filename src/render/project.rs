@@ -89,13 +89,29 @@ fn rotation_from_quats(quats: &Tensor<2>) -> Mat3T {
     let q = quats.clone() / norm;
     let (w, x, y, z) = (column(&q, 0), column(&q, 1), column(&q, 2), column(&q, 3));
     let two = |a: Tensor<1>| a.mul_scalar(2.0);
-    let (xx, yy, zz) = (x.clone() * x.clone(), y.clone() * y.clone(), z.clone() * z.clone());
-    let (xy, xz, yz) = (x.clone() * y.clone(), x.clone() * z.clone(), y.clone() * z.clone());
+    let (xx, yy, zz) = (
+        x.clone() * x.clone(),
+        y.clone() * y.clone(),
+        z.clone() * z.clone(),
+    );
+    let (xy, xz, yz) = (
+        x.clone() * y.clone(),
+        x.clone() * z.clone(),
+        y.clone() * z.clone(),
+    );
     let (wx, wy, wz) = (w.clone() * x, w.clone() * y, w * z);
     let one_minus = |a: Tensor<1>| a.mul_scalar(-2.0).add_scalar(1.0);
     [
-        [one_minus(yy.clone() + zz.clone()), two(xy.clone() - wz.clone()), two(xz.clone() + wy.clone())],
-        [two(xy + wz), one_minus(xx.clone() + zz), two(yz.clone() - wx.clone())],
+        [
+            one_minus(yy.clone() + zz.clone()),
+            two(xy.clone() - wz.clone()),
+            two(xz.clone() + wy.clone()),
+        ],
+        [
+            two(xy + wz),
+            one_minus(xx.clone() + zz),
+            two(yz.clone() - wx.clone()),
+        ],
         [two(xz - wy), two(yz + wx), one_minus(xx + yy)],
     ]
 }
@@ -132,7 +148,10 @@ pub fn project(gaussians: &Gaussians, camera: &Camera, sh_degree: u32) -> Projec
             + t[row] as f64
     };
     let (xc, yc, zc) = (cam_axis(0), cam_axis(1), cam_axis(2));
-    let depth_ok = zc.clone().greater_elem(NEAR_PLANE).bool_and(zc.clone().lower_elem(FAR_PLANE));
+    let depth_ok = zc
+        .clone()
+        .greater_elem(NEAR_PLANE)
+        .bool_and(zc.clone().lower_elem(FAR_PLANE));
     let z = zc.clone().mask_fill(depth_ok.clone().bool_not(), 1.0);
 
     // Camera-space factor M' = W·R·S of the covariance Σc = M' M'ᵀ.
@@ -152,7 +171,14 @@ pub fn project(gaussians: &Gaussians, camera: &Camera, sh_degree: u32) -> Projec
             + m[i][1].clone() * m[j][1].clone()
             + m[i][2].clone() * m[j][2].clone()
     };
-    let (c00, c01, c02, c11, c12, c22) = (cov(0, 0), cov(0, 1), cov(0, 2), cov(1, 1), cov(1, 2), cov(2, 2));
+    let (c00, c01, c02, c11, c12, c22) = (
+        cov(0, 0),
+        cov(0, 1),
+        cov(0, 2),
+        cov(1, 1),
+        cov(1, 2),
+        cov(2, 2),
+    );
 
     // Perspective Jacobian with gsplat's frustum clamp.
     let (w, h) = (camera.width as f32, camera.height as f32);
@@ -186,10 +212,18 @@ pub fn project(gaussians: &Gaussians, camera: &Camera, sh_degree: u32) -> Projec
     let a = a.add_scalar(BLUR_2D);
     let c = c.add_scalar(BLUR_2D);
     // Uniform shrink of huge covariances (keeps the shape, keeps det in range).
-    let shrink = (a.clone().max_pair(c.clone()).recip().mul_scalar(MAX_VARIANCE_2D)).clamp_max(1.0);
+    let shrink = (a
+        .clone()
+        .max_pair(c.clone())
+        .recip()
+        .mul_scalar(MAX_VARIANCE_2D))
+    .clamp_max(1.0);
     let (a, b, c) = (a * shrink.clone(), b * shrink.clone(), c * shrink);
     let det = a.clone() * c.clone() - b.clone() * b.clone();
-    let det_ok = det.clone().greater_elem(0.0).bool_and(det.clone().is_finite());
+    let det_ok = det
+        .clone()
+        .greater_elem(0.0)
+        .bool_and(det.clone().is_finite());
     let valid = finite.bool_and(depth_ok).bool_and(det_ok);
     let invalid = valid.clone().bool_not();
     let det = det.mask_fill(invalid.clone(), 1.0);
@@ -221,7 +255,13 @@ pub fn project(gaussians: &Gaussians, camera: &Camera, sh_degree: u32) -> Projec
         .sqrt()
         .recip();
     let degree = sh_degree.min(gaussians.sh_degree());
-    let colors = sh_to_rgb(sh, dx * inv_len.clone(), dy * inv_len.clone(), dz * inv_len, degree);
+    let colors = sh_to_rgb(
+        sh,
+        dx * inv_len.clone(),
+        dy * inv_len.clone(),
+        dz * inv_len,
+        degree,
+    );
 
     let invalid2 = invalid.clone().unsqueeze_dim::<2>(1);
     let opacities = sigmoid(logits).mask_fill(invalid.clone(), 0.0);

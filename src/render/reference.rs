@@ -79,18 +79,29 @@ pub fn rasterize_reference(
             + (acc_alpha.clone().neg().add_scalar(1.0)).matmul(bg.clone());
         let depth_sum = weight.clone().matmul(depths.clone().reshape([n, 1]));
         let has_alpha = acc_alpha.clone().greater_elem(0.0);
-        let depth = (depth_sum / acc_alpha.clone().mask_fill(has_alpha.clone().bool_not(), 1.0))
-            .mask_fill(has_alpha.bool_not(), 0.0);
+        let depth = (depth_sum
+            / acc_alpha
+                .clone()
+                .mask_fill(has_alpha.clone().bool_not(), 1.0))
+        .mask_fill(has_alpha.bool_not(), 0.0);
         chunks.push(Tensor::cat(vec![rgb, acc_alpha, depth], 1).reshape([rows, w, 5]));
-        counts.push(weight.clone().greater_elem(0.0).float().cast(means2d.dtype()).sum_dim(0));
+        counts.push(
+            weight
+                .clone()
+                .greater_elem(0.0)
+                .float()
+                .cast(means2d.dtype())
+                .sum_dim(0),
+        );
         let wsq = weight.clone() * weight;
         let wsq = match &stats_mask {
-            Some(mask) => mask
-                .clone()
-                .slice([y0..y0 + rows, 0..w])
-                .reshape([p, 1])
-                .cast(means2d.dtype())
-                * wsq,
+            Some(mask) => {
+                mask.clone()
+                    .slice([y0..y0 + rows, 0..w])
+                    .reshape([p, 1])
+                    .cast(means2d.dtype())
+                    * wsq
+            }
             None => wsq,
         };
         weight_sqs.push(wsq.sum_dim(0));

@@ -32,20 +32,28 @@ pub fn sh_basis(x: Tensor<1>, y: Tensor<1>, z: Tensor<1>, degree: u32) -> Tensor
         basis.push(x.clone().mul_scalar(-SH_C1));
     }
     if degree >= 2 {
-        let (xx, yy, zz) = (x.clone() * x.clone(), y.clone() * y.clone(), z.clone() * z.clone());
+        let (xx, yy, zz) = (
+            x.clone() * x.clone(),
+            y.clone() * y.clone(),
+            z.clone() * z.clone(),
+        );
         basis.push((x.clone() * y.clone()).mul_scalar(SH_C2[0]));
         basis.push((y.clone() * z.clone()).mul_scalar(SH_C2[1]));
         basis.push((zz.clone().mul_scalar(2.0) - xx.clone() - yy.clone()).mul_scalar(SH_C2[2]));
         basis.push((x.clone() * z.clone()).mul_scalar(SH_C2[3]));
         basis.push((xx.clone() - yy.clone()).mul_scalar(SH_C2[4]));
         if degree >= 3 {
-            basis.push((y.clone() * (xx.clone().mul_scalar(3.0) - yy.clone())).mul_scalar(SH_C3[0]));
+            basis
+                .push((y.clone() * (xx.clone().mul_scalar(3.0) - yy.clone())).mul_scalar(SH_C3[0]));
             basis.push((x.clone() * y.clone() * z.clone()).mul_scalar(SH_C3[1]));
             let four_zz = zz.clone().mul_scalar(4.0) - xx.clone() - yy.clone();
             basis.push((y.clone() * four_zz.clone()).mul_scalar(SH_C3[2]));
             basis.push(
-                (z.clone() * (zz.clone().mul_scalar(2.0) - xx.clone().mul_scalar(3.0) - yy.clone().mul_scalar(3.0)))
-                    .mul_scalar(SH_C3[3]),
+                (z.clone()
+                    * (zz.clone().mul_scalar(2.0)
+                        - xx.clone().mul_scalar(3.0)
+                        - yy.clone().mul_scalar(3.0)))
+                .mul_scalar(SH_C3[3]),
             );
             basis.push((x.clone() * four_zz).mul_scalar(SH_C3[4]));
             basis.push((z * (xx.clone() - yy.clone())).mul_scalar(SH_C3[5]));
@@ -57,11 +65,19 @@ pub fn sh_basis(x: Tensor<1>, y: Tensor<1>, z: Tensor<1>, degree: u32) -> Tensor
 
 /// View-dependent RGB `[N,3]` = `max(Σ_k basis_k · sh_k + 0.5, 0)` using the first `(d+1)²`
 /// coefficients of `sh [N,K,3]` and unit directions `[N]`×3 (Gaussian minus camera centre).
-pub fn sh_to_rgb(sh: Tensor<3>, x: Tensor<1>, y: Tensor<1>, z: Tensor<1>, degree: u32) -> Tensor<2> {
+pub fn sh_to_rgb(
+    sh: Tensor<3>,
+    x: Tensor<1>,
+    y: Tensor<1>,
+    z: Tensor<1>,
+    degree: u32,
+) -> Tensor<2> {
     let [n, _, _] = sh.dims();
     let basis = sh_basis(x, y, z, degree);
     let k = basis.dims()[1];
     let used = sh.slice([0..n, 0..k, 0..3]);
-    let rgb = (basis.unsqueeze_dim::<3>(2) * used).sum_dim(1).reshape([n, 3]);
+    let rgb = (basis.unsqueeze_dim::<3>(2) * used)
+        .sum_dim(1)
+        .reshape([n, 3]);
     rgb.add_scalar(0.5).clamp_min(0.0)
 }

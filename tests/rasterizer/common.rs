@@ -3,7 +3,7 @@
 use burn::tensor::{Device, FloatDType, Tensor, TensorData};
 use prisplat::camera::Camera;
 use prisplat::gaussians::{GaussianData, Gaussians};
-use prisplat::render::{RenderOptions, RenderOutput, Rasterizer, render};
+use prisplat::render::{Rasterizer, RenderOptions, RenderOutput, render};
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
@@ -25,7 +25,8 @@ pub fn cpu64() -> Device {
     DEVICE
         .get_or_init(|| {
             let mut d = Device::ndarray();
-            d.configure(FloatDType::F64).expect("configure NdArray f64 before first use");
+            d.configure(FloatDType::F64)
+                .expect("configure NdArray f64 before first use");
             d
         })
         .clone()
@@ -37,20 +38,29 @@ pub fn shared_data(what: &str) -> Option<PathBuf> {
     if dir.join(what).exists() {
         Some(dir)
     } else {
-        eprintln!("SKIP: {} not found (../shared/data is absent on this machine)", dir.join(what).display());
+        eprintln!(
+            "SKIP: {} not found (../shared/data is absent on this machine)",
+            dir.join(what).display()
+        );
         None
     }
 }
 
 /// Host values of any tensor as f64.
 pub fn values<const D: usize>(t: Tensor<D>) -> Vec<f64> {
-    t.into_data().convert::<f64>().into_vec::<f64>().expect("readable tensor")
+    t.into_data()
+        .convert::<f64>()
+        .into_vec::<f64>()
+        .expect("readable tensor")
 }
 
 /// Largest |a − b|.
 pub fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
     assert_eq!(a.len(), b.len(), "length mismatch");
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
 }
 
 /// Largest |a|.
@@ -75,7 +85,12 @@ pub fn front_camera(width: u32, height: u32) -> Camera {
 }
 
 /// Renders with the chosen rasterizer.
-pub fn render_with(g: &Gaussians, cam: &Camera, rasterizer: Rasterizer, background: [f32; 3]) -> RenderOutput {
+pub fn render_with(
+    g: &Gaussians,
+    cam: &Camera,
+    rasterizer: Rasterizer,
+    background: [f32; 3],
+) -> RenderOutput {
     render(
         g,
         cam,
@@ -97,8 +112,20 @@ pub fn loss_weights(h: usize, w: usize, device: &Device) -> Tensor<3> {
 
 /// Gradients of `Σ rgba·weight` w.r.t. (means, log_scales, quats, sh_coeffs, opacity_logits),
 /// flattened, from an autodiff device.
-pub fn gradients(g: &Gaussians, cam: &Camera, rasterizer: Rasterizer, options: RenderOptions) -> [Vec<f64>; 5] {
-    let out = render(g, cam, &RenderOptions { rasterizer, ..options });
+pub fn gradients(
+    g: &Gaussians,
+    cam: &Camera,
+    rasterizer: Rasterizer,
+    options: RenderOptions,
+) -> [Vec<f64>; 5] {
+    let out = render(
+        g,
+        cam,
+        &RenderOptions {
+            rasterizer,
+            ..options
+        },
+    );
     let [h, w, _] = out.rgb.dims();
     let weights = loss_weights(h, w, &out.rgb.device()).cast(out.rgb.dtype());
     let loss = (out.rgba() * weights).sum();
@@ -113,7 +140,13 @@ pub fn gradients(g: &Gaussians, cam: &Camera, rasterizer: Rasterizer, options: R
 }
 
 /// Parameter names in the order of [`gradients`].
-pub const PARAM_NAMES: [&str; 5] = ["means", "log_scales", "quats", "sh_coeffs", "opacity_logits"];
+pub const PARAM_NAMES: [&str; 5] = [
+    "means",
+    "log_scales",
+    "quats",
+    "sh_coeffs",
+    "opacity_logits",
+];
 
 /// Uploads Gaussians to a device, tracked for gradients when the device is autodiff.
 pub fn upload(data: &GaussianData, device: &Device) -> Gaussians {

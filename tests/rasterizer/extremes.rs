@@ -2,7 +2,7 @@
 
 use crate::common::*;
 use prisplat::gaussians::GaussianData;
-use prisplat::render::{RenderOptions, Rasterizer, render};
+use prisplat::render::{Rasterizer, RenderOptions, render};
 use prisplat::synthetic::random_gaussians;
 
 /// Renders on the kernel path with autodiff and returns (rgba values, all gradients).
@@ -32,7 +32,13 @@ fn scene_with(edit: impl Fn(&mut GaussianData)) -> GaussianData {
 
 #[test]
 fn positions_behind_near_and_far() {
-    for (label, z) in [("behind", -5.0f32), ("at the camera", 0.0), ("on the near plane", 0.01), ("just past near", 0.010_001), ("far away", 1e6)] {
+    for (label, z) in [
+        ("behind", -5.0f32),
+        ("at the camera", 0.0),
+        ("on the near plane", 0.01),
+        ("just past near", 0.010_001),
+        ("far away", 1e6),
+    ] {
         let data = scene_with(|d| {
             d.means[0] = 0.0;
             d.means[1] = 0.0;
@@ -78,7 +84,10 @@ fn one_gaussian_covers_the_whole_image() {
     });
     let image = assert_finite("full-image Gaussian", &data, 64, 48);
     let alpha_min = image.chunks(4).map(|p| p[3]).fold(1.0, f64::min);
-    assert!(alpha_min > 0.3, "the big Gaussian should cover every pixel, min alpha {alpha_min}");
+    assert!(
+        alpha_min > 0.3,
+        "the big Gaussian should cover every pixel, min alpha {alpha_min}"
+    );
 }
 
 #[test]
@@ -88,7 +97,10 @@ fn zero_gaussians_render_the_background() {
         let g = upload(&data, &wgpu());
         let out = render_with(&g, &front_camera(9, 5), rasterizer, [0.25, 0.5, 0.75]);
         let rgb = values(out.rgb);
-        assert!(rgb.chunks(3).all(|p| p == [0.25, 0.5, 0.75]), "{rasterizer:?}: background expected");
+        assert!(
+            rgb.chunks(3).all(|p| p == [0.25, 0.5, 0.75]),
+            "{rasterizer:?}: background expected"
+        );
         assert!(values(out.alpha).iter().all(|&a| a == 0.0));
     }
 }
@@ -100,35 +112,61 @@ fn more_than_65536_intersections_in_one_tile() {
     let mut data = random_gaussians(n, 0, 5);
     for i in 0..n {
         let f = i as f32 / n as f32;
-        data.means[3 * i..3 * i + 3].copy_from_slice(&[-0.8 + 0.05 * f, -0.8 + 0.05 * (1.0 - f), 1.0 + f]);
+        data.means[3 * i..3 * i + 3].copy_from_slice(&[
+            -0.8 + 0.05 * f,
+            -0.8 + 0.05 * (1.0 - f),
+            1.0 + f,
+        ]);
         data.log_scales[3 * i..3 * i + 3].copy_from_slice(&[-6.0, -6.0, -6.0]);
         data.opacity_logits[i] = -4.0;
     }
     let image = assert_finite("one crowded tile", &data, 64, 64);
-    let reference = values(render_with(&upload(&data, &cpu64()), &front_camera(64, 64), Rasterizer::Reference, [0.0; 3]).rgba());
+    let reference = values(
+        render_with(
+            &upload(&data, &cpu64()),
+            &front_camera(64, 64),
+            Rasterizer::Reference,
+            [0.0; 3],
+        )
+        .rgba(),
+    );
     let err = max_abs_diff(&image, &reference);
     eprintln!("crowded tile: max error vs reference {err:.2e}");
-    assert!(err < 1e-3, "crowded tile differs from the reference by {err}");
+    assert!(
+        err < 1e-3,
+        "crowded tile differs from the reference by {err}"
+    );
 }
 
 #[test]
 fn non_finite_inputs_are_masked_out() {
     let clean = random_gaussians(40, 2, 3);
     let cam = front_camera(33, 17);
-    let reference_image = values(render(&upload(&clean, &wgpu()), &cam, &RenderOptions::default()).rgba());
+    let reference_image =
+        values(render(&upload(&clean, &wgpu()), &cam, &RenderOptions::default()).rgba());
     // Corrupt Gaussian 0..3 in every field; the image must equal the render without them.
     let mut without = clean.clone();
     for o in &mut without.opacity_logits[0..4] {
         *o = -100.0;
     }
-    let expected = values(render(&upload(&without, &wgpu()), &cam, &RenderOptions::default()).rgba());
+    let expected =
+        values(render(&upload(&without, &wgpu()), &cam, &RenderOptions::default()).rgba());
     let mut corrupt = clean.clone();
     corrupt.means[0] = f32::NAN;
     corrupt.log_scales[3] = f32::INFINITY;
     corrupt.quats[8] = f32::NEG_INFINITY;
     corrupt.opacity_logits[3] = f32::NAN;
-    assert!(corrupt.validate().is_err(), "validate() must report the NaN");
+    assert!(
+        corrupt.validate().is_err(),
+        "validate() must report the NaN"
+    );
     let image = assert_finite("NaN/Inf inputs", &corrupt, 33, 17);
-    assert!(max_abs_diff(&image, &expected) < 1e-6, "corrupt Gaussians must be dropped");
-    assert!(max_abs_diff(&reference_image, &expected) > 1e-4, "test Gaussians should be visible");
+    assert!(
+        max_abs_diff(&image, &expected) < 1e-6,
+        "corrupt Gaussians must be dropped"
+    );
+    assert!(
+        max_abs_diff(&reference_image, &expected) > 1e-4,
+        "test Gaussians should be visible"
+    );
 }

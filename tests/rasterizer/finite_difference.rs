@@ -5,7 +5,7 @@ use crate::common::*;
 use burn::module::Param;
 use burn::tensor::{Device, Tensor, TensorData};
 use prisplat::gaussians::Gaussians;
-use prisplat::render::{RenderOptions, Rasterizer, render};
+use prisplat::render::{Rasterizer, RenderOptions, render};
 use prisplat::synthetic::random_gaussians;
 
 const STEP: f64 = 1e-6;
@@ -21,10 +21,26 @@ fn bump<const D: usize>(t: Tensor<D>, index: usize, h: f64) -> Param<Tensor<D>> 
 
 fn perturbed(g: &Gaussians, kind: usize, index: usize, h: f64) -> Gaussians {
     Gaussians {
-        means: if kind == 0 { bump(g.means.val(), index, h) } else { Param::from_tensor(g.means.val()) },
-        log_scales: if kind == 1 { bump(g.log_scales.val(), index, h) } else { Param::from_tensor(g.log_scales.val()) },
-        quats: if kind == 2 { bump(g.quats.val(), index, h) } else { Param::from_tensor(g.quats.val()) },
-        sh_coeffs: if kind == 3 { bump(g.sh_coeffs.val(), index, h) } else { Param::from_tensor(g.sh_coeffs.val()) },
+        means: if kind == 0 {
+            bump(g.means.val(), index, h)
+        } else {
+            Param::from_tensor(g.means.val())
+        },
+        log_scales: if kind == 1 {
+            bump(g.log_scales.val(), index, h)
+        } else {
+            Param::from_tensor(g.log_scales.val())
+        },
+        quats: if kind == 2 {
+            bump(g.quats.val(), index, h)
+        } else {
+            Param::from_tensor(g.quats.val())
+        },
+        sh_coeffs: if kind == 3 {
+            bump(g.sh_coeffs.val(), index, h)
+        } else {
+            Param::from_tensor(g.sh_coeffs.val())
+        },
         opacity_logits: if kind == 4 {
             bump(g.opacity_logits.val(), index, h)
         } else {
@@ -55,8 +71,18 @@ fn reference_and_kernel_gradients_match_finite_differences() {
         background: [0.3, 0.1, 0.6],
         ..RenderOptions::default()
     };
-    let analytic = gradients(&upload(&data, &cpu64().autodiff()), &cam, Rasterizer::Reference, opts.clone());
-    let kernel = gradients(&upload(&data, &wgpu().autodiff()), &cam, Rasterizer::Kernel, opts);
+    let analytic = gradients(
+        &upload(&data, &cpu64().autodiff()),
+        &cam,
+        Rasterizer::Reference,
+        opts.clone(),
+    );
+    let kernel = gradients(
+        &upload(&data, &wgpu().autodiff()),
+        &cam,
+        Rasterizer::Kernel,
+        opts,
+    );
     let base = upload(&data, &cpu64());
     let device = cpu64();
     for (kind, name) in PARAM_NAMES.iter().enumerate() {
@@ -81,9 +107,17 @@ fn reference_and_kernel_gradients_match_finite_differences() {
         }
         let scale = max_abs(&fd_all).max(1e-6);
         let kernel_err = max_abs_diff(&kernel_all, &fd_all) / scale;
-        eprintln!("{name}: {} entries, |fd|∞ {scale:.3e}, kernel max error / |fd|∞ = {kernel_err:.2e}", fd_all.len());
-        assert!(kernel_err <= 1e-4, "{name}: kernel gradient off by {kernel_err:.3e} of its scale");
-        assert!(scale > 1e-6, "{name}: gradients vanish, the test scene does not exercise it");
+        eprintln!(
+            "{name}: {} entries, |fd|∞ {scale:.3e}, kernel max error / |fd|∞ = {kernel_err:.2e}",
+            fd_all.len()
+        );
+        assert!(
+            kernel_err <= 1e-4,
+            "{name}: kernel gradient off by {kernel_err:.3e} of its scale"
+        );
+        assert!(
+            scale > 1e-6,
+            "{name}: gradients vanish, the test scene does not exercise it"
+        );
     }
 }
-

@@ -3,7 +3,7 @@
 
 use crate::common::*;
 use prisplat::camera::Camera;
-use prisplat::render::{AtomicMode, RenderOptions, Rasterizer};
+use prisplat::render::{AtomicMode, ForwardKernel, Rasterizer, RenderOptions};
 use prisplat::synthetic::random_gaussians;
 
 /// Error summary of an image comparison: (max, 99.9th percentile, mean) of |a − b|.
@@ -30,37 +30,74 @@ fn images_match_on_random_scenes_and_odd_sizes() {
     for (seed, n, w, h, bg) in cases {
         let data = random_gaussians(n, 3, seed);
         let cam = camera(w, h);
-        let kernel = values(render_with(&upload(&data, &wgpu()), &cam, Rasterizer::Kernel, bg).rgba());
-        let reference = values(render_with(&upload(&data, &cpu64()), &cam, Rasterizer::Reference, bg).rgba());
+        let kernel =
+            values(render_with(&upload(&data, &wgpu()), &cam, Rasterizer::Kernel, bg).rgba());
+        let reference =
+            values(render_with(&upload(&data, &cpu64()), &cam, Rasterizer::Reference, bg).rgba());
         let (max, p999, mean) = image_errors(&kernel, &reference);
         eprintln!("seed {seed} N={n} {w}x{h}: max {max:.2e} p99.9 {p999:.2e} mean {mean:.2e}");
         assert!(all_finite(&kernel));
-        assert!(p999 <= 1e-4 && mean <= 1e-5 && max <= 2e-2, "seed {seed}: max {max} p99.9 {p999} mean {mean}");
+        assert!(
+            p999 <= 1e-5 && mean <= 1e-6 && max <= 1e-4,
+            "seed {seed}: max {max} p99.9 {p999} mean {mean}"
+        );
     }
 }
 
 fn relative_l2(a: &[f64], b: &[f64]) -> f64 {
-    let num: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
+    let num: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt();
     let den: f64 = b.iter().map(|y| y * y).sum::<f64>().sqrt();
     num / den.max(1e-12)
 }
 
-fn compare_gradients(seed: u64, n: usize, w: u32, h: u32, atomics: AtomicMode) {
+fn compare_gradients(
+    seed: u64,
+    n: usize,
+    w: u32,
+    h: u32,
+    atomics: AtomicMode,
+    forward_kernel: ForwardKernel,
+) {
     let data = random_gaussians(n, 3, seed);
     let cam = camera(w, h);
     let options = RenderOptions {
         atomics,
+        forward_kernel,
         background: [0.1, 0.2, 0.3],
         ..RenderOptions::default()
     };
-    let kernel = gradients(&upload(&data, &wgpu().autodiff()), &cam, Rasterizer::Kernel, options.clone());
-    let reference = gradients(&upload(&data, &cpu64().autodiff()), &cam, Rasterizer::Reference, options);
+    let kernel = gradients(
+        &upload(&data, &wgpu().autodiff()),
+        &cam,
+        Rasterizer::Kernel,
+        options.clone(),
+    );
+    let reference = gradients(
+        &upload(&data, &cpu64().autodiff()),
+        &cam,
+        Rasterizer::Reference,
+        options,
+    );
     for (name, (k, r)) in PARAM_NAMES.iter().zip(kernel.iter().zip(&reference)) {
         let rel = relative_l2(k, r);
-        eprintln!("seed {seed} N={n} {w}x{h} {atomics:?} {name}: relative L2 error {rel:.2e} (|ref|∞ {:.2e})", max_abs(r));
+        eprintln!(
+            "seed {seed} N={n} {w}x{h} {atomics:?} {name}: relative L2 error {rel:.2e} (|ref|∞ {:.2e})",
+            max_abs(r)
+        );
         assert!(all_finite(k), "{name}: non-finite kernel gradient");
-        assert!(max_abs(r) > 0.0, "{name}: reference gradient is all zero (test scene too weak)");
-        assert!(rel <= 2e-3, "seed {seed} {name}: relative L2 error {rel:.3e}");
+        assert!(
+            max_abs(r) > 0.0,
+            "{name}: reference gradient is all zero (test scene too weak)"
+        );
+        assert!(
+            rel <= 1e-4,
+            "seed {seed} {name}: relative L2 error {rel:.3e}"
+        );
     }
 }
 
@@ -70,14 +107,42 @@ fn gradients_match_reference_float_atomics() {
         eprintln!("SKIP: adapter has no float atomic add; the CAS test covers this adapter");
         return;
     }
-    compare_gradients(10, 300, 123, 82, AtomicMode::FloatAdd);
-    compare_gradients(11, 2000, 33, 17, AtomicMode::FloatAdd);
+    compare_gradients(
+        10,
+        300,
+        123,
+        82,
+        AtomicMode::FloatAdd,
+        ForwardKernel::Direct,
+    );
+    compare_gradients(
+        11,
+        2000,
+        33,
+        17,
+        AtomicMode::FloatAdd,
+        ForwardKernel::SharedMemory,
+    );
 }
 
 #[test]
 fn gradients_match_reference_compare_and_swap() {
-    compare_gradients(12, 300, 61, 47, AtomicMode::CompareExchange);
-    compare_gradients(13, 50, 1, 1, AtomicMode::CompareExchange);
+    compare_gradients(
+        12,
+        300,
+        61,
+        47,
+        AtomicMode::CompareExchange,
+        ForwardKernel::SharedMemory,
+    );
+    compare_gradients(
+        13,
+        50,
+        1,
+        1,
+        AtomicMode::CompareExchange,
+        ForwardKernel::Direct,
+    );
 }
 
 #[test]
@@ -94,12 +159,30 @@ fn stats_match_reference() {
     let (kc, rc) = (values(k.pixel_counts), values(r.pixel_counts));
     let (kw, rw) = (values(k.weight_sq), values(r.weight_sq));
     let (kr, rr) = (values(k.radii), values(r.radii));
-    let count_diff = kc.iter().zip(&rc).filter(|(a, b)| (*a - *b).abs() > 0.5).count();
-    eprintln!("stats: {count_diff} of {} pixel counts differ; weight_sq rel L2 {:.2e}", kc.len(), relative_l2(&kw, &rw));
+    let count_diff = kc
+        .iter()
+        .zip(&rc)
+        .filter(|(a, b)| (*a - *b).abs() > 0.5)
+        .count();
+    eprintln!(
+        "stats: {count_diff} of {} pixel counts differ; weight_sq rel L2 {:.2e}",
+        kc.len(),
+        relative_l2(&kw, &rw)
+    );
     assert!(count_diff <= 5, "{count_diff} pixel counts differ");
     assert!(relative_l2(&kw, &rw) < 1e-3);
-    assert!(rc.iter().sum::<f64>() > 100.0, "scene covers too few pixels");
+    assert!(
+        rc.iter().sum::<f64>() > 100.0,
+        "scene covers too few pixels"
+    );
     // Radii agree up to float rounding at the ceil.
-    let radius_diff = kr.iter().zip(&rr).filter(|(a, b)| (*a - *b).abs() > 1.0).count();
-    assert!(radius_diff <= 2, "{radius_diff} radii differ by more than a pixel");
+    let radius_diff = kr
+        .iter()
+        .zip(&rr)
+        .filter(|(a, b)| (*a - *b).abs() > 1.0)
+        .count();
+    assert!(
+        radius_diff <= 2,
+        "{radius_diff} radii differ by more than a pixel"
+    );
 }

@@ -16,17 +16,26 @@ fn basic_case_camera() -> Camera {
 }
 
 fn check(rasterizer: Rasterizer, device: burn::tensor::Device) {
-    let Some(dir) = shared_data("gsplat_reference/basic_case.safetensors") else { return };
+    let Some(dir) = shared_data("gsplat_reference/basic_case.safetensors") else {
+        return;
+    };
     let path = dir.join("gsplat_reference/basic_case.safetensors");
     let tensors = read_safetensors(&path).unwrap();
     let data = gaussians_from_tensors(&tensors, &path).unwrap();
-    let expected: Vec<f64> = tensors["out_img"].values.iter().map(|&v| v as f64).collect();
+    let expected: Vec<f64> = tensors["out_img"]
+        .values
+        .iter()
+        .map(|&v| v as f64)
+        .collect();
     let g = upload(&data, &device);
     let out = render_with(&g, &basic_case_camera(), rasterizer, [0.0; 3]);
     let got = values(out.rgba());
     let err = max_abs_diff(&got, &expected);
     eprintln!("basic_case {rasterizer:?}: max abs error {err:.3e}");
-    assert!(err <= 1e-4, "{rasterizer:?}: max abs error {err:.3e} > 1e-4");
+    assert!(
+        err <= 1e-4,
+        "{rasterizer:?}: max abs error {err:.3e} > 1e-4"
+    );
 }
 
 #[test]

@@ -2,11 +2,11 @@
 
 use super::{BackwardPrimitives, ForwardPrimitives, RasterConfig, SplatBackend};
 use burn::backend::AutodiffBackend;
+use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
-use burn::backend::autodiff::Autodiff;
 use burn::backend::tensor::FloatTensor;
 
 /// What the backward pass needs from the forward: the inputs and the per-pixel state.

@@ -6,10 +6,11 @@
 //! storing variable-size buffers across the fusion boundary (the sorts are stable, so it
 //! reproduces the forward's lists exactly).
 
-use super::{AtomicMode, BackwardPrimitives, ForwardPrimitives, RasterConfig, SplatBackend};
+use super::{
+    AtomicMode, BackwardPrimitives, ForwardKernel, ForwardPrimitives, RasterConfig, SplatBackend,
+};
 use burn::backend::TensorMetadata;
 use burn::tensor::{DType, Shape};
-use std::sync::atomic::{AtomicU64, Ordering};
 use burn_cubecl::CubeBackend;
 use burn_cubecl::kernel::into_contiguous;
 use burn_cubecl::ops::numeric::{empty_device_contiguous_dtype, zeros_client};
@@ -20,14 +21,23 @@ use cubecl::prelude::*;
 use prisplat_kernels::binning::{
     ImageGridLaunch, emit_intersections, gather_u32, tile_bounds, tile_ranges,
 };
-use prisplat_kernels::constants::{BLOCK, RADIX_BITS, RADIX_BINS, TILE_SIZE, WORKGROUP};
+use prisplat_kernels::constants::{BLOCK, RADIX_BINS, RADIX_BITS, TILE_SIZE, WORKGROUP};
 use prisplat_kernels::radix::{radix_count, radix_scatter};
 use prisplat_kernels::rasterize::{cas, native};
 use prisplat_kernels::scan::{add_block_offsets, scan_blocks};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Largest number of 1024-element blocks one scan / radix launch covers (one cube per block
 /// along x, the dispatch limit of WebGPU/Vulkan).
 const MAX_BLOCKS: usize = 65_535;
+
+fn stage(client: &Client, label: &str, start: &mut std::time::Instant) {
+    if std::env::var_os("PRISPLAT_PROFILE").is_some() {
+        cubecl::future::block_on(client.sync()).expect("sync");
+        eprintln!("  {label}: {:.1} ms", start.elapsed().as_secs_f64() * 1e3);
+        *start = std::time::Instant::now();
+    }
+}
 
 /// Intersections binned by the most recent splat call (diagnostics for benchmarks: blends
 /// evaluated ≤ 256 × intersections).
@@ -81,7 +91,10 @@ impl Alloc<'_> {
 
 fn elementwise(client: &Client, n: usize) -> (CubeCount, CubeDim) {
     let dim = CubeDim::new_1d(WORKGROUP);
-    (cubecl::calculate_cube_count_elemwise(client, n.max(1), dim), dim)
+    (
+        cubecl::calculate_cube_count_elemwise(client, n.max(1), dim),
+        dim,
+    )
 }
 
 fn blocks(n: usize) -> usize {
@@ -230,6 +243,8 @@ fn bin_gaussians(
     let radii = alloc.empty(Shape::new([n]), DType::F32);
     let depth_keys = alloc.u32s(n);
     let ids = alloc.u32s(n);
+    let mut t0 = std::time::Instant::now();
+    stage(client, "inputs", &mut t0);
     let (count, dim) = elementwise(client, n);
     tile_bounds::launch(
         client,
@@ -247,7 +262,9 @@ fn bin_gaussians(
         grid.launch_arg(),
         n as u32,
     );
+    stage(client, "bounds", &mut t0);
     let (_, sorted_ids) = radix_sort(alloc, depth_keys, ids, n, 32);
+    stage(client, "depth sort", &mut t0);
     let sorted_counts = alloc.u32s(n);
     gather_u32::launch(
         client,
@@ -263,6 +280,7 @@ fn bin_gaussians(
     let total_bytes = client.read_one_unchecked(total.handle.clone());
     let num_intersections = u32::from_bytes(&total_bytes)[0] as usize;
     LAST_INTERSECTIONS.store(num_intersections as u64, Ordering::Relaxed);
+    stage(client, "offsets+readback", &mut t0);
 
     let ranges = alloc.zeros(Shape::new([grid.num_tiles() * 2]), DType::U32);
     if num_intersections == 0 {
@@ -286,9 +304,11 @@ fn bin_gaussians(
         grid.launch_arg(),
         n as u32,
     );
+    stage(client, "emit", &mut t0);
     let tile_bits = u32::BITS - (grid.num_tiles().max(2) as u32 - 1).leading_zeros();
     let (tile_keys, gaussian_ids) =
         radix_sort(alloc, tile_keys, gaussian_ids, num_intersections, tile_bits);
+    stage(client, "tile sort", &mut t0);
     let (count, dim) = elementwise(client, num_intersections);
     tile_ranges::launch(
         client,
@@ -334,8 +354,8 @@ impl SplatBackend for CubeBackend {
         let (count, dim) = grid.tile_launch();
         let [bg_r, bg_g, bg_b] = config.background;
         macro_rules! launch_forward {
-            ($module:ident) => {
-                $module::rasterize_forward::launch(
+            ($module:ident, $kernel:ident) => {
+                $module::$kernel::launch(
                     client,
                     count,
                     dim,
@@ -360,11 +380,20 @@ impl SplatBackend for CubeBackend {
             };
         }
         let native = use_native_atomics(config.atomics, &means2d);
-        if native {
-            launch_forward!(native);
-        } else {
-            launch_forward!(cas);
+        let mut t0 = std::time::Instant::now();
+        let direct = match config.forward_kernel {
+            ForwardKernel::Direct => true,
+            ForwardKernel::SharedMemory => false,
+            // `render` resolves Auto from the adapter; direct callers get the GPU layout.
+            ForwardKernel::Auto => false,
+        };
+        match (native, direct) {
+            (true, false) => launch_forward!(native, rasterize_forward),
+            (true, true) => launch_forward!(native, rasterize_forward_direct),
+            (false, false) => launch_forward!(cas, rasterize_forward),
+            (false, true) => launch_forward!(cas, rasterize_forward_direct),
         }
+        stage(client, "rasterize forward", &mut t0);
         (image, aux, binning.radii, pixel_counts, weight_sq)
     }
 
@@ -422,11 +451,13 @@ impl SplatBackend for CubeBackend {
                 )
             };
         }
+        let mut t0 = std::time::Instant::now();
         if native {
             launch_backward!(native);
         } else {
             launch_backward!(cas);
         }
+        stage(client, "rasterize backward", &mut t0);
         (v_means2d, v_conics, v_colors, v_opacities)
     }
 }

@@ -28,6 +28,19 @@ pub enum AtomicMode {
     CompareExchange,
 }
 
+/// Which forward tile kernel runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum ForwardKernel {
+    /// `Direct` on CPU adapters (no physical card, e.g. lavapipe), `SharedMemory` on GPUs.
+    #[default]
+    Auto,
+    /// Gaussians staged through workgroup memory in batches (the GPU layout of gsplat/Brush).
+    SharedMemory,
+    /// Every thread reads its tile's Gaussians from global memory, no barriers (faster on
+    /// CPU adapters, where barriers are costly and caches serve the repeated reads).
+    Direct,
+}
+
 /// Host parameters of one rasterization (everything but the tensors).
 #[derive(Clone, Debug, PartialEq)]
 pub struct RasterConfig {
@@ -41,6 +54,8 @@ pub struct RasterConfig {
     pub accumulate_stats: bool,
     /// Float accumulation strategy.
     pub atomics: AtomicMode,
+    /// Forward kernel variant.
+    pub forward_kernel: ForwardKernel,
 }
 
 /// Outputs of [`SplatBackend::splat_forward`], as primitives.
@@ -53,7 +68,12 @@ pub type ForwardPrimitives<B> = (
 );
 
 /// Gradients of [`SplatBackend::splat_backward`], as primitives.
-pub type BackwardPrimitives<B> = (FloatTensor<B>, FloatTensor<B>, FloatTensor<B>, FloatTensor<B>);
+pub type BackwardPrimitives<B> = (
+    FloatTensor<B>,
+    FloatTensor<B>,
+    FloatTensor<B>,
+    FloatTensor<B>,
+);
 
 /// Output shapes of the forward op, shared by the fusion metadata and the kernels.
 fn forward_specs(num_gaussians: usize, config: &RasterConfig) -> [TensorSpec; 5] {
