@@ -1,5 +1,8 @@
 //! Per-Gaussian screen bounds, intersection emission and per-tile ranges.
 
+// `!(x > 0)` is deliberate: it rejects NaN as well, and `is_nan` is not a CubeCL intrinsic.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use crate::constants::{ALPHA_THRESHOLD, MAX_EXTENT_SIGMA, TILE_SIZE};
 use cubecl::prelude::*;
 

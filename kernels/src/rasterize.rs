@@ -15,6 +15,9 @@
 //!   `accumulate_stats`
 //! - gradients `v_means2d [N,2]`, `v_conics [N,3]`, `v_colors [N,3]`, `v_opacities [N]`
 
+// Kernel code spells out `(a + b - 1) / b`: the CubeCL frontend expands plain arithmetic.
+#![allow(clippy::manual_div_ceil)]
+
 use crate::binning::ImageGrid;
 use crate::constants::{ALPHA_THRESHOLD, MAX_ALPHA, TILE_PIXELS, TILE_SIZE, TRANSMITTANCE_EPS};
 use cubecl::prelude::*;

@@ -125,6 +125,8 @@ fn backward_meta(
 /// Shapes: `means2d [N,2]` pixels, `conics [N,3]`, `colors [N,3]`, `opacities [N]`, `depths [N]`
 /// (camera z, not differentiated), `stats_mask [H,W]` (read only when
 /// `config.accumulate_stats`; any shape otherwise).
+// The extension macro needs output tuples spelled out (no type aliases).
+#[allow(clippy::type_complexity)]
 #[backend_extension(Cube, Fusion, Autodiff)]
 pub trait SplatBackend: Backend {
     /// Forward blending. Returns `image [H,W,5]` (rgb with background, alpha, expected depth),
