@@ -19,7 +19,9 @@
 #![allow(clippy::manual_div_ceil)]
 
 use crate::binning::ImageGrid;
-use crate::constants::{ALPHA_THRESHOLD, MAX_ALPHA, TILE_PIXELS, TILE_SIZE, TRANSMITTANCE_EPS};
+use crate::constants::{
+    ALPHA_THRESHOLD, MAX_ALPHA, ROWS_PER_THREAD, TILE_PIXELS, TILE_SIZE, TRANSMITTANCE_EPS,
+};
 use cubecl::prelude::*;
 
 /// `buf[i] += v` with the adapter's float atomic add.
@@ -198,10 +200,12 @@ macro_rules! rasterize_kernels {
                 }
             }
 
-            /// Forward blending without shared memory or barriers: each thread reads its tile's
-            /// Gaussians straight from global memory. Same results as [`rasterize_forward`]; faster
-            /// on CPU adapters (lavapipe), where workgroup barriers are expensive and caches already
-            /// serve repeated reads. Launch shape as [`rasterize_forward`].
+            /// Forward blending without shared memory or barriers, `ROWS_PER_THREAD` vertically
+            /// adjacent pixels per thread: each Gaussian is read once from global memory and
+            /// evaluated for all of them. Same results as [`rasterize_forward`]; much faster on
+            /// CPU adapters (lavapipe), where barriers are costly and every per-lane load is a
+            /// gather. Launch: cube count `(tiles_x, tiles_y)`, cube dim
+            /// `(TILE_SIZE, TILE_SIZE / ROWS_PER_THREAD)`.
             #[cube(launch)]
             pub fn rasterize_forward_direct(
                 means2d: &[f32],
@@ -223,68 +227,248 @@ macro_rules! rasterize_kernels {
                 #[comptime] accumulate_stats: bool,
             ) {
                 let px = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
-                let py = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y;
-                if px >= grid.width || py >= grid.height {
+                let py0 = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y * ROWS_PER_THREAD;
+                if px >= grid.width || py0 >= grid.height {
                     terminate!();
                 }
-                let pixel = (py * grid.width + px) as usize;
                 let pix_x = px as f32 + 0.5f32;
-                let pix_y = py as f32 + 0.5f32;
                 let tile = (CUBE_POS_Y * grid.tiles_x + CUBE_POS_X) as usize;
                 let start = ranges[2 * tile];
                 let end = ranges[2 * tile + 1];
-                let mut transmittance = 1.0f32;
-                let mut acc_r = 0.0f32;
-                let mut acc_g = 0.0f32;
-                let mut acc_b = 0.0f32;
-                let mut acc_depth = 0.0f32;
-                let mut contributed = 0u32;
-                let mut mask_value = 0.0f32;
-                if comptime![accumulate_stats] {
-                    mask_value = stats_mask[pixel];
+                let rows = comptime![ROWS_PER_THREAD as usize];
+                let mut transmittance = Array::<f32>::new(rows);
+                let mut acc_r = Array::<f32>::new(rows);
+                let mut acc_g = Array::<f32>::new(rows);
+                let mut acc_b = Array::<f32>::new(rows);
+                let mut acc_depth = Array::<f32>::new(rows);
+                let mut contributed = Array::<u32>::new(rows);
+                let mut active = Array::<u32>::new(rows);
+                let mut mask_value = Array::<f32>::new(rows);
+                let mut num_active = 0u32;
+                #[unroll]
+                for r in 0..rows {
+                    transmittance[r] = 1.0f32;
+                    acc_r[r] = 0.0f32;
+                    acc_g[r] = 0.0f32;
+                    acc_b[r] = 0.0f32;
+                    acc_depth[r] = 0.0f32;
+                    contributed[r] = 0u32;
+                    active[r] = 0u32;
+                    mask_value[r] = 0.0f32;
+                    let py = py0 + r as u32;
+                    if py < grid.height {
+                        active[r] = 1u32;
+                        num_active += 1u32;
+                        if comptime![accumulate_stats] {
+                            mask_value[r] = stats_mask[(py * grid.width + px) as usize];
+                        }
+                    }
                 }
                 for idx in start..end {
                     let gi = gaussian_ids[idx as usize] as usize;
                     let dx = means2d[2 * gi] - pix_x;
-                    let dy = means2d[2 * gi + 1] - pix_y;
-                    let sigma = footprint(
-                        dx,
-                        dy,
-                        conics[3 * gi],
-                        conics[3 * gi + 1],
-                        conics[3 * gi + 2],
-                    );
-                    let alpha = f32::min(MAX_ALPHA, opacities[gi] * f32::exp(-sigma));
-                    if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
-                        let next_t = transmittance * (1.0f32 - alpha);
-                        if next_t <= TRANSMITTANCE_EPS {
-                            break;
-                        }
-                        let weight = alpha * transmittance;
-                        acc_r += weight * colors[3 * gi];
-                        acc_g += weight * colors[3 * gi + 1];
-                        acc_b += weight * colors[3 * gi + 2];
-                        acc_depth += weight * depths[gi];
-                        transmittance = next_t;
-                        contributed = idx - start + 1u32;
-                        if comptime![accumulate_stats] {
-                            accumulate(pixel_counts, gi, 1.0f32);
-                            accumulate(weight_sq, gi, mask_value * weight * weight);
+                    let my = means2d[2 * gi + 1];
+                    let ca = conics[3 * gi];
+                    let cb = conics[3 * gi + 1];
+                    let cc = conics[3 * gi + 2];
+                    let opacity = opacities[gi];
+                    let col_r = colors[3 * gi];
+                    let col_g = colors[3 * gi + 1];
+                    let col_b = colors[3 * gi + 2];
+                    let depth = depths[gi];
+                    #[unroll]
+                    for r in 0..rows {
+                        if active[r] == 1u32 {
+                            let dy = my - ((py0 + r as u32) as f32 + 0.5f32);
+                            let sigma = footprint(dx, dy, ca, cb, cc);
+                            let alpha = f32::min(MAX_ALPHA, opacity * f32::exp(-sigma));
+                            if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
+                                let next_t = transmittance[r] * (1.0f32 - alpha);
+                                if next_t <= TRANSMITTANCE_EPS {
+                                    active[r] = 0u32;
+                                    num_active -= 1u32;
+                                } else {
+                                    let weight = alpha * transmittance[r];
+                                    acc_r[r] += weight * col_r;
+                                    acc_g[r] += weight * col_g;
+                                    acc_b[r] += weight * col_b;
+                                    acc_depth[r] += weight * depth;
+                                    transmittance[r] = next_t;
+                                    contributed[r] = idx - start + 1u32;
+                                    if comptime![accumulate_stats] {
+                                        accumulate(pixel_counts, gi, 1.0f32);
+                                        accumulate(weight_sq, gi, mask_value[r] * weight * weight);
+                                    }
+                                }
+                            }
                         }
                     }
+                    if num_active == 0u32 {
+                        break;
+                    }
                 }
-                let alpha = 1.0f32 - transmittance;
-                image[5 * pixel] = acc_r + transmittance * background_r;
-                image[5 * pixel + 1] = acc_g + transmittance * background_g;
-                image[5 * pixel + 2] = acc_b + transmittance * background_b;
-                image[5 * pixel + 3] = alpha;
-                let mut depth = 0.0f32;
-                if alpha > 0.0f32 {
-                    depth = acc_depth / alpha;
+                #[unroll]
+                for r in 0..rows {
+                    let py = py0 + r as u32;
+                    if py < grid.height {
+                        let pixel = (py * grid.width + px) as usize;
+                        let t = transmittance[r];
+                        let alpha = 1.0f32 - t;
+                        image[5 * pixel] = acc_r[r] + t * background_r;
+                        image[5 * pixel + 1] = acc_g[r] + t * background_g;
+                        image[5 * pixel + 2] = acc_b[r] + t * background_b;
+                        image[5 * pixel + 3] = alpha;
+                        let mut d = 0.0f32;
+                        if alpha > 0.0f32 {
+                            d = acc_depth[r] / alpha;
+                        }
+                        image[5 * pixel + 4] = d;
+                        aux[2 * pixel] = u32::reinterpret(t);
+                        aux[2 * pixel + 1] = contributed[r];
+                    }
                 }
-                image[5 * pixel + 4] = depth;
-                aux[2 * pixel] = u32::reinterpret(transmittance);
-                aux[2 * pixel + 1] = contributed;
+            }
+
+            /// Backward counterpart of [`rasterize_forward_direct`] (same launch shape): each thread
+            /// walks back over its tile list for its `ROWS_PER_THREAD` pixels, sums a Gaussian's
+            /// gradient over them in registers and issues one set of atomics per Gaussian instead of
+            /// one per pixel.
+            #[cube(launch)]
+            pub fn rasterize_backward_direct(
+                means2d: &[f32],
+                conics: &[f32],
+                colors: &[f32],
+                opacities: &[f32],
+                gaussian_ids: &[u32],
+                ranges: &[u32],
+                aux: &[u32],
+                v_image: &[f32],
+                v_means2d: &[Atomic<$elem>],
+                v_conics: &[Atomic<$elem>],
+                v_colors: &[Atomic<$elem>],
+                v_opacities: &[Atomic<$elem>],
+                grid: ImageGrid,
+                background_r: f32,
+                background_g: f32,
+                background_b: f32,
+            ) {
+                let px = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
+                let py0 = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y * ROWS_PER_THREAD;
+                if px >= grid.width || py0 >= grid.height {
+                    terminate!();
+                }
+                let pix_x = px as f32 + 0.5f32;
+                let tile = (CUBE_POS_Y * grid.tiles_x + CUBE_POS_X) as usize;
+                let start = ranges[2 * tile];
+                let rows = comptime![ROWS_PER_THREAD as usize];
+                let mut transmittance = Array::<f32>::new(rows);
+                let mut final_t = Array::<f32>::new(rows);
+                let mut contributed = Array::<u32>::new(rows);
+                let mut v_r = Array::<f32>::new(rows);
+                let mut v_g = Array::<f32>::new(rows);
+                let mut v_b = Array::<f32>::new(rows);
+                let mut v_final_t = Array::<f32>::new(rows);
+                let mut buf_r = Array::<f32>::new(rows);
+                let mut buf_g = Array::<f32>::new(rows);
+                let mut buf_b = Array::<f32>::new(rows);
+                let mut longest = 0u32;
+                #[unroll]
+                for r in 0..rows {
+                    transmittance[r] = 1.0f32;
+                    final_t[r] = 1.0f32;
+                    contributed[r] = 0u32;
+                    v_r[r] = 0.0f32;
+                    v_g[r] = 0.0f32;
+                    v_b[r] = 0.0f32;
+                    v_final_t[r] = 0.0f32;
+                    buf_r[r] = 0.0f32;
+                    buf_g[r] = 0.0f32;
+                    buf_b[r] = 0.0f32;
+                    let py = py0 + r as u32;
+                    if py < grid.height {
+                        let pixel = (py * grid.width + px) as usize;
+                        final_t[r] = f32::reinterpret(aux[2 * pixel]);
+                        transmittance[r] = final_t[r];
+                        contributed[r] = aux[2 * pixel + 1];
+                        v_r[r] = v_image[5 * pixel];
+                        v_g[r] = v_image[5 * pixel + 1];
+                        v_b[r] = v_image[5 * pixel + 2];
+                        v_final_t[r] =
+                            background_r * v_r[r] + background_g * v_g[r] + background_b * v_b[r]
+                                - v_image[5 * pixel + 3];
+                        longest = u32::max(longest, contributed[r]);
+                    }
+                }
+                let mut rel = longest;
+                while rel > 0u32 {
+                    rel -= 1u32;
+                    let gi = gaussian_ids[(start + rel) as usize] as usize;
+                    let dx = means2d[2 * gi] - pix_x;
+                    let my = means2d[2 * gi + 1];
+                    let ca = conics[3 * gi];
+                    let cb = conics[3 * gi + 1];
+                    let cc = conics[3 * gi + 2];
+                    let opacity = opacities[gi];
+                    let col_r = colors[3 * gi];
+                    let col_g = colors[3 * gi + 1];
+                    let col_b = colors[3 * gi + 2];
+                    let mut g_col_r = 0.0f32;
+                    let mut g_col_g = 0.0f32;
+                    let mut g_col_b = 0.0f32;
+                    let mut g_conic_a = 0.0f32;
+                    let mut g_conic_b = 0.0f32;
+                    let mut g_conic_c = 0.0f32;
+                    let mut g_mean_x = 0.0f32;
+                    let mut g_mean_y = 0.0f32;
+                    let mut g_opacity = 0.0f32;
+                    let mut touched = false;
+                    #[unroll]
+                    for r in 0..rows {
+                        if rel < contributed[r] {
+                            let dy = my - ((py0 + r as u32) as f32 + 0.5f32);
+                            let sigma = footprint(dx, dy, ca, cb, cc);
+                            let vis = f32::exp(-sigma);
+                            let alpha = f32::min(MAX_ALPHA, opacity * vis);
+                            if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
+                                touched = true;
+                                let ra = 1.0f32 / (1.0f32 - alpha);
+                                transmittance[r] *= ra;
+                                let t = transmittance[r];
+                                let fac = alpha * t;
+                                let v_alpha = (col_r * t - buf_r[r] * ra) * v_r[r]
+                                    + (col_g * t - buf_g[r] * ra) * v_g[r]
+                                    + (col_b * t - buf_b[r] * ra) * v_b[r]
+                                    - final_t[r] * ra * v_final_t[r];
+                                buf_r[r] += col_r * fac;
+                                buf_g[r] += col_g * fac;
+                                buf_b[r] += col_b * fac;
+                                g_col_r += fac * v_r[r];
+                                g_col_g += fac * v_g[r];
+                                g_col_b += fac * v_b[r];
+                                if opacity * vis <= MAX_ALPHA {
+                                    let v_sigma = -opacity * vis * v_alpha;
+                                    g_conic_a += 0.5f32 * v_sigma * dx * dx;
+                                    g_conic_b += v_sigma * dx * dy;
+                                    g_conic_c += 0.5f32 * v_sigma * dy * dy;
+                                    g_mean_x += v_sigma * (ca * dx + cb * dy);
+                                    g_mean_y += v_sigma * (cb * dx + cc * dy);
+                                    g_opacity += vis * v_alpha;
+                                }
+                            }
+                        }
+                    }
+                    if touched {
+                        accumulate(v_colors, 3 * gi, g_col_r);
+                        accumulate(v_colors, 3 * gi + 1, g_col_g);
+                        accumulate(v_colors, 3 * gi + 2, g_col_b);
+                        accumulate(v_conics, 3 * gi, g_conic_a);
+                        accumulate(v_conics, 3 * gi + 1, g_conic_b);
+                        accumulate(v_conics, 3 * gi + 2, g_conic_c);
+                        accumulate(v_means2d, 2 * gi, g_mean_x);
+                        accumulate(v_means2d, 2 * gi + 1, g_mean_y);
+                        accumulate(v_opacities, gi, g_opacity);
+                    }
+                }
             }
 
             /// Backward tile pass (back to front from each pixel's last contributor). Takes the

@@ -13,7 +13,7 @@ use crate::camera::Camera;
 use crate::gaussians::{Gaussians, MAX_SH_DEGREE};
 use burn::backend::DispatchDevice;
 use burn::tensor::{Device, Tensor, TensorData};
-pub use splat::{AtomicMode, ForwardKernel, RasterConfig};
+pub use splat::{AtomicMode, RasterConfig, TileKernel};
 
 /// Which blending implementation runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -39,7 +39,7 @@ pub struct RenderOptions {
     /// Float accumulation strategy of the kernels.
     pub atomics: AtomicMode,
     /// Forward tile kernel variant (`Auto` picks by adapter type).
-    pub forward_kernel: ForwardKernel,
+    pub tile_kernel: TileKernel,
     /// Accumulate per-Gaussian pixel counts and `Σ mask·(α·T)²`.
     pub accumulate_stats: bool,
     /// `[H,W]` pixel weights for `weight_sq` (all ones when `None`); used with stats only.
@@ -53,7 +53,7 @@ impl Default for RenderOptions {
             sh_degree: MAX_SH_DEGREE,
             rasterizer: Rasterizer::Auto,
             atomics: AtomicMode::Auto,
-            forward_kernel: ForwardKernel::Auto,
+            tile_kernel: TileKernel::Auto,
             accumulate_stats: false,
             stats_mask: None,
         }
@@ -134,9 +134,9 @@ pub fn render(gaussians: &Gaussians, camera: &Camera, options: &RenderOptions) -
             background: options.background,
             accumulate_stats: options.accumulate_stats,
             atomics: options.atomics,
-            forward_kernel: match options.forward_kernel {
-                ForwardKernel::Auto if is_software_adapter(&device) => ForwardKernel::Direct,
-                ForwardKernel::Auto => ForwardKernel::SharedMemory,
+            tile_kernel: match options.tile_kernel {
+                TileKernel::Auto if is_software_adapter(&device) => TileKernel::Direct,
+                TileKernel::Auto => TileKernel::SharedMemory,
                 chosen => chosen,
             },
         };

@@ -3,7 +3,7 @@
 
 use crate::common::*;
 use prisplat::camera::Camera;
-use prisplat::render::{AtomicMode, ForwardKernel, Rasterizer, RenderOptions};
+use prisplat::render::{AtomicMode, Rasterizer, RenderOptions, TileKernel};
 use prisplat::synthetic::random_gaussians;
 
 /// Error summary of an image comparison: (max, 99.9th percentile, mean) of |a − b|.
@@ -61,13 +61,13 @@ fn compare_gradients(
     w: u32,
     h: u32,
     atomics: AtomicMode,
-    forward_kernel: ForwardKernel,
+    tile_kernel: TileKernel,
 ) {
     let data = random_gaussians(n, 3, seed);
     let cam = camera(w, h);
     let options = RenderOptions {
         atomics,
-        forward_kernel,
+        tile_kernel,
         background: [0.1, 0.2, 0.3],
         ..RenderOptions::default()
     };
@@ -107,21 +107,14 @@ fn gradients_match_reference_float_atomics() {
         eprintln!("SKIP: adapter has no float atomic add; the CAS test covers this adapter");
         return;
     }
-    compare_gradients(
-        10,
-        300,
-        123,
-        82,
-        AtomicMode::FloatAdd,
-        ForwardKernel::Direct,
-    );
+    compare_gradients(10, 300, 123, 82, AtomicMode::FloatAdd, TileKernel::Direct);
     compare_gradients(
         11,
         2000,
         33,
         17,
         AtomicMode::FloatAdd,
-        ForwardKernel::SharedMemory,
+        TileKernel::SharedMemory,
     );
 }
 
@@ -133,7 +126,7 @@ fn gradients_match_reference_compare_and_swap() {
         61,
         47,
         AtomicMode::CompareExchange,
-        ForwardKernel::SharedMemory,
+        TileKernel::SharedMemory,
     );
     compare_gradients(
         13,
@@ -141,7 +134,7 @@ fn gradients_match_reference_compare_and_swap() {
         1,
         1,
         AtomicMode::CompareExchange,
-        ForwardKernel::Direct,
+        TileKernel::Direct,
     );
 }
 

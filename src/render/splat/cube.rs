@@ -7,7 +7,7 @@
 //! reproduces the forward's lists exactly).
 
 use super::{
-    AtomicMode, BackwardPrimitives, ForwardKernel, ForwardPrimitives, RasterConfig, SplatBackend,
+    AtomicMode, BackwardPrimitives, ForwardPrimitives, RasterConfig, SplatBackend, TileKernel,
 };
 use burn::backend::TensorMetadata;
 use burn::tensor::{DType, Shape};
@@ -21,7 +21,9 @@ use cubecl::prelude::*;
 use prisplat_kernels::binning::{
     ImageGridLaunch, emit_intersections, gather_u32, tile_bounds, tile_ranges,
 };
-use prisplat_kernels::constants::{BLOCK, RADIX_BINS, RADIX_BITS, TILE_SIZE, WORKGROUP};
+use prisplat_kernels::constants::{
+    BLOCK, RADIX_BINS, RADIX_BITS, ROWS_PER_THREAD, TILE_SIZE, WORKGROUP,
+};
 use prisplat_kernels::radix::{radix_count, radix_scatter};
 use prisplat_kernels::rasterize::{cas, native};
 use prisplat_kernels::scan::{add_block_offsets, scan_blocks};
@@ -209,10 +211,13 @@ impl Grid {
     fn launch_arg(&self) -> ImageGridLaunch {
         ImageGridLaunch::new(self.width, self.height, self.tiles_x, self.tiles_y)
     }
-    fn tile_launch(&self) -> (CubeCount, CubeDim) {
+    /// Launch shape of the tile kernels: one cube per tile, one thread per pixel (shared-memory
+    /// kernels) or per `ROWS_PER_THREAD` pixels (direct kernels).
+    fn tile_launch(&self, direct: bool) -> (CubeCount, CubeDim) {
+        let rows = if direct { ROWS_PER_THREAD } else { 1 };
         (
             CubeCount::Static(self.tiles_x, self.tiles_y, 1),
-            CubeDim::new_2d(TILE_SIZE, TILE_SIZE),
+            CubeDim::new_2d(TILE_SIZE, TILE_SIZE / rows),
         )
     }
 }
@@ -351,7 +356,8 @@ impl SplatBackend for CubeBackend {
         let aux = alloc.empty(Shape::new([h, w, 2]), DType::F32);
         let pixel_counts = alloc.zeros(Shape::new([n]), DType::F32);
         let weight_sq = alloc.zeros(Shape::new([n]), DType::F32);
-        let (count, dim) = grid.tile_launch();
+        let direct = config.tile_kernel == TileKernel::Direct;
+        let (count, dim) = grid.tile_launch(direct);
         let [bg_r, bg_g, bg_b] = config.background;
         macro_rules! launch_forward {
             ($module:ident, $kernel:ident) => {
@@ -381,12 +387,7 @@ impl SplatBackend for CubeBackend {
         }
         let native = use_native_atomics(config.atomics, &means2d);
         let mut t0 = std::time::Instant::now();
-        let direct = match config.forward_kernel {
-            ForwardKernel::Direct => true,
-            ForwardKernel::SharedMemory => false,
-            // `render` resolves Auto from the adapter; direct callers get the GPU layout.
-            ForwardKernel::Auto => false,
-        };
+
         match (native, direct) {
             (true, false) => launch_forward!(native, rasterize_forward),
             (true, true) => launch_forward!(native, rasterize_forward_direct),
@@ -423,12 +424,13 @@ impl SplatBackend for CubeBackend {
         let v_conics = alloc.zeros(Shape::new([n, 3]), DType::F32);
         let v_colors = alloc.zeros(Shape::new([n, 3]), DType::F32);
         let v_opacities = alloc.zeros(Shape::new([n]), DType::F32);
-        let (count, dim) = grid.tile_launch();
+        let direct = config.tile_kernel == TileKernel::Direct;
+        let (count, dim) = grid.tile_launch(direct);
         let [bg_r, bg_g, bg_b] = config.background;
         let native = use_native_atomics(config.atomics, &means2d);
         macro_rules! launch_backward {
-            ($module:ident) => {
-                $module::rasterize_backward::launch(
+            ($module:ident, $kernel:ident) => {
+                $module::$kernel::launch(
                     client,
                     count,
                     dim,
@@ -452,10 +454,11 @@ impl SplatBackend for CubeBackend {
             };
         }
         let mut t0 = std::time::Instant::now();
-        if native {
-            launch_backward!(native);
-        } else {
-            launch_backward!(cas);
+        match (native, direct) {
+            (true, false) => launch_backward!(native, rasterize_backward),
+            (true, true) => launch_backward!(native, rasterize_backward_direct),
+            (false, false) => launch_backward!(cas, rasterize_backward),
+            (false, true) => launch_backward!(cas, rasterize_backward_direct),
         }
         stage(client, "rasterize backward", &mut t0);
         (v_means2d, v_conics, v_colors, v_opacities)

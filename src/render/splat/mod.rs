@@ -28,16 +28,18 @@ pub enum AtomicMode {
     CompareExchange,
 }
 
-/// Which forward tile kernel runs.
+/// Which pair of tile kernels (forward and backward) runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-pub enum ForwardKernel {
+pub enum TileKernel {
     /// `Direct` on CPU adapters (no physical card, e.g. lavapipe), `SharedMemory` on GPUs.
     #[default]
     Auto,
     /// Gaussians staged through workgroup memory in batches (the GPU layout of gsplat/Brush).
     SharedMemory,
-    /// Every thread reads its tile's Gaussians from global memory, no barriers (faster on
-    /// CPU adapters, where barriers are costly and caches serve the repeated reads).
+    /// No workgroup memory or barriers; each thread reads its tile's Gaussians from global
+    /// memory for `ROWS_PER_THREAD` pixels at once and the backward sums over those pixels
+    /// before its atomics (faster on CPU adapters: barriers are costly there, every per-lane
+    /// load is a gather, and float atomics are compare-and-swap loops).
     Direct,
 }
 
@@ -54,8 +56,8 @@ pub struct RasterConfig {
     pub accumulate_stats: bool,
     /// Float accumulation strategy.
     pub atomics: AtomicMode,
-    /// Forward kernel variant.
-    pub forward_kernel: ForwardKernel,
+    /// Tile kernel variant (resolved: `Auto` is treated as `SharedMemory`).
+    pub tile_kernel: TileKernel,
 }
 
 /// Outputs of [`SplatBackend::splat_forward`], as primitives.
