@@ -123,6 +123,7 @@ fn with_size(camera: &Camera, width: u32, height: u32) -> Camera {
 
 #[derive(Default)]
 struct Timing {
+    projection_s: f64,
     forward_s: f64,
     backward_s: f64,
     reserved_bytes: u64,
@@ -155,7 +156,13 @@ fn time_render(
     );
     let mut forward = Vec::new();
     let mut backward = Vec::new();
+    let mut projection = Vec::new();
     for rep in 0..reps + 1 {
+        let start = Instant::now();
+        let projected = prisplat::render::project::project(&plain, camera, options.sh_degree);
+        device.sync().expect("device sync");
+        let t_proj = start.elapsed().as_secs_f64();
+        drop(projected);
         let start = Instant::now();
         let out = render(&plain, camera, &options);
         device.sync().expect("device sync");
@@ -171,10 +178,12 @@ fn time_render(
         if rep > 0 {
             // The first repetition compiles kernels and fills the pools.
             forward.push(t_fwd);
+            projection.push(t_proj);
             backward.push(t_bwd);
         }
     }
     Timing {
+        projection_s: median(projection),
         forward_s: median(forward),
         backward_s: median(backward),
         reserved_bytes: device
@@ -197,9 +206,12 @@ fn main() -> Result<()> {
     let mut table = String::new();
     writeln!(
         table,
-        "| Gaussians | resolution | intersections | forward s | fwd+bwd s | reserved MiB | Mblend/s fwd | Mblend/s fwd+bwd | reference fwd s | reference fwd+bwd s | kernel speed-up fwd+bwd |"
+        "| Gaussians | resolution | intersections | projection fwd s | forward s | fwd+bwd s | reserved MiB | Mblend/s fwd | Mblend/s fwd+bwd | reference fwd s | reference fwd+bwd s | kernel speed-up fwd+bwd |"
     )?;
-    writeln!(table, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
+    writeln!(
+        table,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    )?;
     let mut rows: Vec<(usize, u32, u32)> = vec![
         (1_000, 648, 420),
         (10_000, 648, 420),
@@ -233,9 +245,10 @@ fn main() -> Result<()> {
             ("does not fit".to_string(), "–".to_string(), "–".to_string())
         };
         let line = format!(
-            "| {n} | {} | {w}×{h} | {} | {:.3} | {:.3} | {:.0} | {:.0} | {:.0} | {} | {} | {} |",
+            "| {n} | {} | {w}×{h} | {} | {:.3} | {:.3} | {:.3} | {:.0} | {:.0} | {:.0} | {} | {} | {} |",
             data.sh_degree,
             t.intersections,
+            t.projection_s,
             t.forward_s,
             t.backward_s,
             t.reserved_bytes as f64 / (1 << 20) as f64,
@@ -252,7 +265,7 @@ fn main() -> Result<()> {
         "# Rasterizer benchmarks\n\nProduced by `cargo bench --bench rasterizer{}` on `{adapter}` ({}).\n\n\
          Gaussians from `shared/data/garden_points` (3-NN scales, opacity 0.5, SH degree 3, or the largest that fits one 128 MiB storage binding, lavapipe's and WebGPU's default limit), garden camera 0 \
          rescaled to each resolution. Times are medians after one warm-up (kernel compile) run; \
-         forward = render + sync; fwd+bwd = render + `Σ rgba·w` + backward + sync. \
+         projection fwd = the tensor-op projection alone (part of forward); forward = render + sync; fwd+bwd = render + `Σ rgba·w` + backward + sync. \
          Blends = 256 × tile intersections (an upper bound of pixel×Gaussian evaluations; early \
          termination skips some). Reserved MiB = the device memory pool after the row (≈ peak). \
          Reference = the dense tensor-op rasterizer on NdArray (CPU, f32), where `pixels × N ≤ 3e8`.\n\n{table}",

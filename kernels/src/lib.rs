@@ -17,6 +17,7 @@
 
 pub mod binning;
 pub mod constants;
+pub mod project;
 pub mod radix;
 pub mod rasterize;
 pub mod scan;

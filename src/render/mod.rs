@@ -116,17 +116,16 @@ pub fn render(gaussians: &Gaussians, camera: &Camera, options: &RenderOptions) -
     if n == 0 {
         return empty_render(camera, options, &device);
     }
-    let mut projected = project::project(gaussians, camera, options.sh_degree);
     let mut means2d_grad_holder = Tensor::<2>::zeros([n, 2], &device);
     if device.is_autodiff() {
         means2d_grad_holder = means2d_grad_holder.require_grad();
     }
-    projected.means2d = projected.means2d + means2d_grad_holder.clone();
     let use_kernel = match options.rasterizer {
         Rasterizer::Auto => is_cube_device(&device),
         Rasterizer::Kernel => true,
         Rasterizer::Reference => false,
     };
+    let degree = options.sh_degree.min(gaussians.sh_degree());
     let (image, radii, pixel_counts, weight_sq) = if use_kernel {
         let config = RasterConfig {
             width: camera.width,
@@ -145,19 +144,14 @@ pub fn render(gaussians: &Gaussians, camera: &Camera, options: &RenderOptions) -
             (None, true) => Tensor::ones([h, w], &device),
             (_, false) => Tensor::zeros([1, 1], &device),
         };
-        let out = splat::splat(
-            splat::SplatInputs {
-                means2d: projected.means2d,
-                conics: projected.conics,
-                colors: projected.colors,
-                opacities: projected.opacities,
-                depths: projected.depths,
-            },
-            mask,
-            config,
-        );
+        let packed = splat::project_packed(gaussians, project_config(camera, degree));
+        let mut inputs = splat::SplatInputs::from_packed(packed);
+        inputs.means2d = inputs.means2d + means2d_grad_holder.clone();
+        let out = splat::splat(inputs, mask, config);
         (out.image, out.radii, out.pixel_counts, out.weight_sq)
     } else {
+        let mut projected = project::project(gaussians, camera, degree);
+        projected.means2d = projected.means2d + means2d_grad_holder.clone();
         let radii = reference_radii(&projected);
         let out = reference::rasterize_reference(
             &projected,
@@ -182,6 +176,18 @@ pub fn render(gaussians: &Gaussians, camera: &Camera, options: &RenderOptions) -
         pixel_counts,
         weight_sq,
         means2d_grad_holder,
+    }
+}
+
+/// Host parameters of the projection kernel for `camera` at SH degree `degree`.
+fn project_config(camera: &Camera, degree: u32) -> splat::ProjectConfig {
+    splat::ProjectConfig {
+        rotation: camera.rotation.transpose().to_cols_array(),
+        translation: camera.translation.to_array(),
+        center: camera.center().to_array(),
+        intrinsics: [camera.fx, camera.fy, camera.cx, camera.cy],
+        size: [camera.width as f32, camera.height as f32],
+        sh_used: crate::gaussians::sh_coeff_count(degree) as u32,
     }
 }
 

@@ -1,6 +1,6 @@
 //! `SplatBackend` for `Autodiff<B>`: records the forward and registers the custom backward.
 
-use super::{BackwardPrimitives, ForwardPrimitives, RasterConfig, SplatBackend};
+use super::{BackwardPrimitives, ForwardPrimitives, ProjectConfig, RasterConfig, SplatBackend};
 use burn::backend::AutodiffBackend;
 use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -55,7 +55,120 @@ impl<B: SplatBackend> Backward<B, 4> for SplatBackward {
     }
 }
 
+/// Inputs the projection backward recomputes from.
+#[derive(Debug, Clone)]
+struct ProjectState<B: SplatBackend> {
+    means: FloatTensor<B>,
+    log_scales: FloatTensor<B>,
+    quats: FloatTensor<B>,
+    sh: FloatTensor<B>,
+    logits: FloatTensor<B>,
+    config: ProjectConfig,
+}
+
+/// Backward node of the projection op; parents: the five Gaussian parameter tensors.
+#[derive(Debug)]
+struct ProjectBackward;
+
+impl<B: SplatBackend> Backward<B, 5> for ProjectBackward {
+    type State = ProjectState<B>;
+
+    fn backward(self, ops: Ops<Self::State, 5>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let v_projected = grads.consume::<B>(&ops.node);
+        let s = ops.state;
+        let (a, b, c, d, e) = B::project_backward(
+            s.means,
+            s.log_scales,
+            s.quats,
+            s.sh,
+            s.logits,
+            v_projected,
+            s.config,
+        );
+        for (parent, grad) in ops.parents.into_iter().zip([a, b, c, d, e]) {
+            if let Some(node) = parent {
+                grads.register::<B>(node.id, grad);
+            }
+        }
+    }
+}
+
 impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
+    fn project_forward(
+        means: FloatTensor<Self>,
+        log_scales: FloatTensor<Self>,
+        quats: FloatTensor<Self>,
+        sh: FloatTensor<Self>,
+        logits: FloatTensor<Self>,
+        config: ProjectConfig,
+    ) -> FloatTensor<Self> {
+        let nodes = [
+            means.node(),
+            log_scales.node(),
+            quats.node(),
+            sh.node(),
+            logits.node(),
+        ];
+        let state: ProjectState<B> = ProjectState {
+            means: means.into_primitive(),
+            log_scales: log_scales.into_primitive(),
+            quats: quats.into_primitive(),
+            sh: sh.into_primitive(),
+            logits: logits.into_primitive(),
+            config,
+        };
+        let out = B::project_forward(
+            state.means.clone(),
+            state.log_scales.clone(),
+            state.quats.clone(),
+            state.sh.clone(),
+            state.logits.clone(),
+            state.config.clone(),
+        );
+        match ProjectBackward
+            .prepare::<C>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => prep.finish(state, out),
+            OpsKind::UnTracked(prep) => prep.finish(out),
+        }
+    }
+
+    fn project_backward(
+        means: FloatTensor<Self>,
+        log_scales: FloatTensor<Self>,
+        quats: FloatTensor<Self>,
+        sh: FloatTensor<Self>,
+        logits: FloatTensor<Self>,
+        v_projected: FloatTensor<Self>,
+        config: ProjectConfig,
+    ) -> (
+        FloatTensor<Self>,
+        FloatTensor<Self>,
+        FloatTensor<Self>,
+        FloatTensor<Self>,
+        FloatTensor<Self>,
+    ) {
+        // Second-order gradients are not supported: recorded as a constant.
+        let (a, b, c, d, e) = B::project_backward(
+            Self::inner(means),
+            Self::inner(log_scales),
+            Self::inner(quats),
+            Self::inner(sh),
+            Self::inner(logits),
+            Self::inner(v_projected),
+            config,
+        );
+        (
+            Self::from_inner(a),
+            Self::from_inner(b),
+            Self::from_inner(c),
+            Self::from_inner(d),
+            Self::from_inner(e),
+        )
+    }
+
     fn splat_forward(
         means2d: FloatTensor<Self>,
         conics: FloatTensor<Self>,

@@ -7,7 +7,8 @@
 //! reproduces the forward's lists exactly).
 
 use super::{
-    AtomicMode, BackwardPrimitives, ForwardPrimitives, RasterConfig, SplatBackend, TileKernel,
+    AtomicMode, BackwardPrimitives, ForwardPrimitives, ProjectConfig, RasterConfig, SplatBackend,
+    TileKernel,
 };
 use burn::backend::TensorMetadata;
 use burn::tensor::{DType, Shape};
@@ -23,6 +24,9 @@ use prisplat_kernels::binning::{
 };
 use prisplat_kernels::constants::{
     BLOCK, RADIX_BINS, RADIX_BITS, ROWS_PER_THREAD, TILE_SIZE, WORKGROUP,
+};
+use prisplat_kernels::project::{
+    PROJECTED_WIDTH, ProjectionCameraLaunch, project_backward, project_forward,
 };
 use prisplat_kernels::radix::{radix_count, radix_scatter};
 use prisplat_kernels::rasterize::{cas, native};
@@ -330,7 +334,119 @@ fn bin_gaussians(
     }
 }
 
+fn camera_arg(config: &ProjectConfig, sh_stored: usize) -> ProjectionCameraLaunch {
+    let r = config.rotation;
+    let t = config.translation;
+    let c = config.center;
+    let [fx, fy, cx, cy] = config.intrinsics;
+    let [w, h] = config.size;
+    ProjectionCameraLaunch::new(
+        r[0],
+        r[1],
+        r[2],
+        r[3],
+        r[4],
+        r[5],
+        r[6],
+        r[7],
+        r[8],
+        t[0],
+        t[1],
+        t[2],
+        c[0],
+        c[1],
+        c[2],
+        fx,
+        fy,
+        cx,
+        cy,
+        w,
+        h,
+        sh_stored as u32,
+        config.sh_used.min(sh_stored as u32),
+    )
+}
+
 impl SplatBackend for CubeBackend {
+    fn project_forward(
+        means: CubeTensor,
+        log_scales: CubeTensor,
+        quats: CubeTensor,
+        sh: CubeTensor,
+        logits: CubeTensor,
+        config: ProjectConfig,
+    ) -> CubeTensor {
+        let means = into_contiguous(means);
+        let log_scales = into_contiguous(log_scales);
+        let quats = into_contiguous(quats);
+        let sh = into_contiguous(sh);
+        let logits = into_contiguous(logits);
+        let n = means.shape()[0];
+        let sh_stored = sh.shape()[1];
+        let alloc = Alloc { like: &means };
+        let projected = alloc.empty(Shape::new([n, PROJECTED_WIDTH]), DType::F32);
+        let (count, dim) = elementwise(&means.client, n);
+        project_forward::launch(
+            &means.client,
+            count,
+            dim,
+            means.clone().into_buffer_arg(),
+            log_scales.into_buffer_arg(),
+            quats.into_buffer_arg(),
+            sh.into_buffer_arg(),
+            logits.into_buffer_arg(),
+            projected.clone().into_buffer_arg(),
+            camera_arg(&config, sh_stored),
+            n as u32,
+        );
+        projected
+    }
+
+    fn project_backward(
+        means: CubeTensor,
+        log_scales: CubeTensor,
+        quats: CubeTensor,
+        sh: CubeTensor,
+        logits: CubeTensor,
+        v_projected: CubeTensor,
+        config: ProjectConfig,
+    ) -> (CubeTensor, CubeTensor, CubeTensor, CubeTensor, CubeTensor) {
+        let means = into_contiguous(means);
+        let log_scales = into_contiguous(log_scales);
+        let quats = into_contiguous(quats);
+        let sh = into_contiguous(sh);
+        let logits = into_contiguous(logits);
+        let v_projected = into_contiguous(v_projected);
+        let n = means.shape()[0];
+        let sh_stored = sh.shape()[1];
+        let alloc = Alloc { like: &means };
+        let v_means = alloc.empty(means.shape(), DType::F32);
+        let v_log_scales = alloc.empty(log_scales.shape(), DType::F32);
+        let v_quats = alloc.empty(quats.shape(), DType::F32);
+        let v_sh = alloc.empty(sh.shape(), DType::F32);
+        let v_logits = alloc.empty(logits.shape(), DType::F32);
+        let (count, dim) = elementwise(&means.client, n);
+        project_backward::launch(
+            &means.client,
+            count,
+            dim,
+            means.clone().into_buffer_arg(),
+            log_scales.into_buffer_arg(),
+            quats.into_buffer_arg(),
+            sh.into_buffer_arg(),
+            logits.into_buffer_arg(),
+            v_projected.into_buffer_arg(),
+            v_means.clone().into_buffer_arg(),
+            v_log_scales.clone().into_buffer_arg(),
+            v_quats.clone().into_buffer_arg(),
+            v_sh.clone().into_buffer_arg(),
+            v_logits.clone().into_buffer_arg(),
+            camera_arg(&config, sh_stored),
+            n as u32,
+        );
+        (v_means, v_log_scales, v_quats, v_sh, v_logits)
+    }
+
     fn splat_forward(
         means2d: CubeTensor,
         conics: CubeTensor,

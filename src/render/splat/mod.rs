@@ -15,6 +15,9 @@ use burn::backend::fusion::custom::TensorSpec;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, Dispatch, backend_extension};
 use burn::tensor::{DType, Shape, Tensor};
+pub use prisplat_kernels::project::{
+    P_COLOR, P_CONIC, P_DEPTH, P_MEAN2D, P_OPACITY, PROJECTED_WIDTH,
+};
 
 /// How the backward pass (and the forward statistics) accumulate floats across threads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -58,6 +61,53 @@ pub struct RasterConfig {
     pub atomics: AtomicMode,
     /// Tile kernel variant (resolved: `Auto` is treated as `SharedMemory`).
     pub tile_kernel: TileKernel,
+}
+
+/// Camera and SH layout of one projection (host values, see `prisplat_kernels::project`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ProjectConfig {
+    /// World-to-camera rotation, row-major.
+    pub rotation: [f32; 9],
+    /// World-to-camera translation.
+    pub translation: [f32; 3],
+    /// Camera centre in world coordinates.
+    pub center: [f32; 3],
+    /// Intrinsics `[fx, fy, cx, cy]`, pixels.
+    pub intrinsics: [f32; 4],
+    /// Image `[width, height]`, pixels.
+    pub size: [f32; 2],
+    /// SH coefficients used per channel, `(d+1)²` clamped to the stored count.
+    pub sh_used: u32,
+}
+
+fn project_meta(
+    means: &TensorSpec,
+    _: &TensorSpec,
+    _: &TensorSpec,
+    _: &TensorSpec,
+    _: &TensorSpec,
+    _: &ProjectConfig,
+) -> TensorSpec {
+    TensorSpec::new(Shape::new([means.shape[0], PROJECTED_WIDTH]), DType::F32)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn project_backward_meta(
+    means: &TensorSpec,
+    log_scales: &TensorSpec,
+    quats: &TensorSpec,
+    sh: &TensorSpec,
+    logits: &TensorSpec,
+    _: &TensorSpec,
+    _: &ProjectConfig,
+) -> (TensorSpec, TensorSpec, TensorSpec, TensorSpec, TensorSpec) {
+    (
+        means.clone(),
+        log_scales.clone(),
+        quats.clone(),
+        sh.clone(),
+        logits.clone(),
+    )
 }
 
 /// Outputs of [`SplatBackend::splat_forward`], as primitives.
@@ -151,6 +201,38 @@ pub trait SplatBackend: Backend {
         FloatTensor<Self>,
     );
 
+    /// Per-Gaussian projection kernel: packed `[N, PROJECTED_WIDTH]` (centre, conic, colour,
+    /// opacity, depth) from `means [N,3]`, `log_scales [N,3]`, `quats [N,4]`, `sh [N,K,3]`,
+    /// `logits [N]`.
+    #[fusion(meta = project_meta)]
+    fn project_forward(
+        means: FloatTensor<Self>,
+        log_scales: FloatTensor<Self>,
+        quats: FloatTensor<Self>,
+        sh: FloatTensor<Self>,
+        logits: FloatTensor<Self>,
+        config: ProjectConfig,
+    ) -> FloatTensor<Self>;
+
+    /// Backward of [`SplatBackend::project_forward`] given the packed gradient.
+    #[fusion(meta = project_backward_meta)]
+    #[allow(clippy::too_many_arguments)]
+    fn project_backward(
+        means: FloatTensor<Self>,
+        log_scales: FloatTensor<Self>,
+        quats: FloatTensor<Self>,
+        sh: FloatTensor<Self>,
+        logits: FloatTensor<Self>,
+        v_projected: FloatTensor<Self>,
+        config: ProjectConfig,
+    ) -> (
+        FloatTensor<Self>,
+        FloatTensor<Self>,
+        FloatTensor<Self>,
+        FloatTensor<Self>,
+        FloatTensor<Self>,
+    );
+
     /// Backward blending: gradients of the loss w.r.t. `means2d`, `conics`, `colors`,
     /// `opacities`, given `v_image [H,W,5]` (depth channel ignored).
     #[fusion(meta = backward_meta)]
@@ -214,5 +296,33 @@ pub fn splat(inputs: SplatInputs, stats_mask: Tensor<2>, config: RasterConfig) -
         radii: Tensor::from_dispatch(radii),
         pixel_counts: Tensor::from_dispatch(pixel_counts),
         weight_sq: Tensor::from_dispatch(weight_sq),
+    }
+}
+
+/// Projects Gaussians with the CubeCL kernel: `[N, PROJECTED_WIDTH]` packed as the `P_*`
+/// columns, differentiable w.r.t. every Gaussian parameter.
+pub fn project_packed(gaussians: &crate::gaussians::Gaussians, config: ProjectConfig) -> Tensor<2> {
+    Tensor::from_dispatch(Dispatch::project_forward(
+        gaussians.means.val().into_dispatch(),
+        gaussians.log_scales.val().into_dispatch(),
+        gaussians.quats.val().into_dispatch(),
+        gaussians.sh_coeffs.val().into_dispatch(),
+        gaussians.opacity_logits.val().into_dispatch(),
+        config,
+    ))
+}
+
+impl SplatInputs {
+    /// Splits a packed projection (see [`project_packed`]) into the rasterizer inputs.
+    pub fn from_packed(packed: Tensor<2>) -> Self {
+        let n = packed.dims()[0];
+        let cols = |start: usize, len: usize| packed.clone().slice([0..n, start..start + len]);
+        Self {
+            means2d: cols(P_MEAN2D, 2),
+            conics: cols(P_CONIC, 3),
+            colors: cols(P_COLOR, 3),
+            opacities: cols(P_OPACITY, 1).reshape([n]),
+            depths: cols(P_DEPTH, 1).reshape([n]).detach(),
+        }
     }
 }
