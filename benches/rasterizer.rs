@@ -159,7 +159,13 @@ fn time_render(
     let mut projection = Vec::new();
     for rep in 0..reps + 1 {
         let start = Instant::now();
-        let projected = prisplat::render::project::project(&plain, camera, options.sh_degree);
+        let projected = if rasterizer == Rasterizer::Kernel {
+            let config =
+                prisplat::render::project_config(camera, options.sh_degree.min(plain.sh_degree()));
+            prisplat::render::splat::project_packed(&plain, config)
+        } else {
+            prisplat::render::project::project(&plain, camera, options.sh_degree).conics
+        };
         device.sync().expect("device sync");
         let t_proj = start.elapsed().as_secs_f64();
         drop(projected);
@@ -265,7 +271,7 @@ fn main() -> Result<()> {
         "# Rasterizer benchmarks\n\nProduced by `cargo bench --bench rasterizer{}` on `{adapter}` ({}).\n\n\
          Gaussians from `shared/data/garden_points` (3-NN scales, opacity 0.5, SH degree 3, or the largest that fits one 128 MiB storage binding, lavapipe's and WebGPU's default limit), garden camera 0 \
          rescaled to each resolution. Times are medians after one warm-up (kernel compile) run; \
-         projection fwd = the tensor-op projection alone (part of forward); forward = render + sync; fwd+bwd = render + `Σ rgba·w` + backward + sync. \
+         projection fwd = the projection alone (CubeCL kernel on the kernel rows; part of forward); forward = render + sync; fwd+bwd = render + `Σ rgba·w` + backward + sync. \
          Blends = 256 × tile intersections (an upper bound of pixel×Gaussian evaluations; early \
          termination skips some). Reserved MiB = the device memory pool after the row (≈ peak). \
          Reference = the dense tensor-op rasterizer on NdArray (CPU, f32), where `pixels × N ≤ 3e8`.\n\n{table}",

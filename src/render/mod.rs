@@ -180,7 +180,7 @@ pub fn render(gaussians: &Gaussians, camera: &Camera, options: &RenderOptions) -
 }
 
 /// Host parameters of the projection kernel for `camera` at SH degree `degree`.
-fn project_config(camera: &Camera, degree: u32) -> splat::ProjectConfig {
+pub fn project_config(camera: &Camera, degree: u32) -> splat::ProjectConfig {
     splat::ProjectConfig {
         rotation: camera.rotation.transpose().to_cols_array(),
         translation: camera.translation.to_array(),

@@ -12,23 +12,9 @@ use crate::camera::Camera;
 use crate::gaussians::Gaussians;
 use burn::tensor::{Bool, Tensor};
 
-/// Near clipping depth in camera units (gsplat default `near_plane = 0.01`).
-pub const NEAR_PLANE: f32 = 0.01;
-/// Far clipping depth (gsplat default `far_plane = 1e10`).
-pub const FAR_PLANE: f32 = 1e10;
-/// Screen-space blur added to the 2D covariance diagonal, px² (gsplat `eps2d = 0.3`).
-pub const BLUR_2D: f32 = 0.3;
-/// Frustum margin of the Jacobian clamp as a fraction of the half field of view (gsplat 0.3,
-/// i.e. positions are clamped to 1.3× the image half-extent before computing J).
-pub const FRUSTUM_MARGIN: f32 = 0.3;
-/// Largest 2D variance kept, px² (σ = 10⁴ px, flat across any image). Larger covariances are
-/// scaled down uniformly (shape kept) so the determinant stays inside f32 range.
-pub const MAX_VARIANCE_2D: f32 = 1e8;
-/// Log-scales are clamped to `±LOG_SCALE_LIMIT` (scales 1e-13 … 1e13 world units) so that
-/// squared scales and their products with the Jacobian stay finite in f32.
-pub const LOG_SCALE_LIMIT: f32 = 30.0;
-/// Squared-norm floor when normalising quaternions and view directions.
-const NORM_EPS_SQ: f32 = 1e-24;
+pub use prisplat_kernels::project::{
+    BLUR_2D, FAR_PLANE, FRUSTUM_MARGIN, LOG_SCALE_LIMIT, MAX_VARIANCE_2D, NEAR_PLANE, NORM_EPS_SQ,
+};
 
 /// Screen-space Gaussians, the input of both rasterizers. All `[N, ..]`, rows aligned with the
 /// Gaussians; rejected Gaussians have opacity 0 and finite placeholder values.
