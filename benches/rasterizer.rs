@@ -212,7 +212,7 @@ fn main() -> Result<()> {
     let mut table = String::new();
     writeln!(
         table,
-        "| Gaussians | resolution | intersections | projection fwd s | forward s | fwd+bwd s | reserved MiB | Mblend/s fwd | Mblend/s fwd+bwd | reference fwd s | reference fwd+bwd s | kernel speed-up fwd+bwd |"
+        "| Gaussians | SH degree | resolution | intersections | projection fwd s | forward s | fwd+bwd s | reserved MiB | Mblend/s fwd | Mblend/s fwd+bwd | reference fwd s | reference fwd+bwd s | kernel speed-up fwd+bwd |"
     )?;
     writeln!(
         table,
