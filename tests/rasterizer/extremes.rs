@@ -107,33 +107,54 @@ fn zero_gaussians_render_the_background() {
 
 #[test]
 fn more_than_65536_intersections_in_one_tile() {
-    // 70 000 faint, tiny Gaussians all projecting into the first 16×16 tile.
+    // 70 000 faint, tiny Gaussians whose footprints all lie inside the first 16×16 tile.
     let n = 70_000;
+    let (w, h) = (32u32, 32u32);
+    let cam = front_camera(w, h);
     let mut data = random_gaussians(n, 0, 5);
     for i in 0..n {
         let f = i as f32 / n as f32;
-        data.means[3 * i..3 * i + 3].copy_from_slice(&[
-            -0.8 + 0.05 * f,
-            -0.8 + 0.05 * (1.0 - f),
-            1.0 + f,
-        ]);
-        data.log_scales[3 * i..3 * i + 3].copy_from_slice(&[-6.0, -6.0, -6.0]);
+        let z = 1.0 + 3.0 * f;
+        // Pixel centre (8 ± 2, 8 ± 2): x/z = (u − cx)/fx.
+        let u = 8.0 + 2.0 * (i as f32 * 0.37).sin();
+        let v = 8.0 + 2.0 * (i as f32 * 0.91).cos();
+        let x = (u - cam.cx) / cam.fx * z;
+        let y = (v - cam.cy) / cam.fy * z;
+        data.means[3 * i..3 * i + 3].copy_from_slice(&[x, y, z]);
+        data.log_scales[3 * i..3 * i + 3].copy_from_slice(&[-7.0, -7.0, -7.0]);
         data.opacity_logits[i] = -4.0;
     }
-    let image = assert_finite("one crowded tile", &data, 64, 64);
+    let g = upload(&data, &wgpu());
+    let out = render(&g, &cam, &RenderOptions::default());
+    // Every footprint (centre ± radius) must sit inside tile 0 for the test to mean anything.
+    let radii = values(out.radii.clone());
+    let inside = (0..n)
+        .filter(|&i| {
+            let z = data.means[3 * i + 2];
+            let u = cam.fx * data.means[3 * i] / z + cam.cx;
+            let v = cam.fy * data.means[3 * i + 1] / z + cam.cy;
+            let r = radii[i] as f32;
+            r > 0.0 && u - r >= 0.0 && u + r < 16.0 && v - r >= 0.0 && v + r < 16.0
+        })
+        .count();
+    assert!(
+        inside > 65_536,
+        "only {inside} Gaussians fall entirely inside tile 0"
+    );
+    let image = assert_finite("one crowded tile", &data, w, h);
     let reference = values(
         render_with(
             &upload(&data, &cpu64()),
-            &front_camera(64, 64),
+            &cam,
             Rasterizer::Reference,
             [0.0; 3],
         )
         .rgba(),
     );
     let err = max_abs_diff(&image, &reference);
-    eprintln!("crowded tile: max error vs reference {err:.2e}");
+    eprintln!("crowded tile: {inside} Gaussians in tile 0, max error vs reference {err:.2e}");
     assert!(
-        err < 1e-3,
+        err < 1e-4,
         "crowded tile differs from the reference by {err}"
     );
 }
