@@ -1,7 +1,8 @@
 //! Rasterizer benchmark: forward and forward+backward time and memory vs Gaussian count and
 //! resolution on the wgpu device, with the dense reference beside it where it fits.
 //!
-//! `cargo bench --bench rasterizer` (add `-- --quick` for one repetition per row). Writes
+//! `cargo bench --bench rasterizer` (add `-- --quick` for one repetition per row, `-- --only N`
+//! for the rows with N Gaussians without writing the doc). Writes
 //! `docs/benchmarks.md`. Gaussians are initialised from `../shared/data/garden_points`
 //! (replicated with jitter above its 138 766 points); without that folder a random scene is used.
 
@@ -201,7 +202,14 @@ fn time_render(
 }
 
 fn main() -> Result<()> {
-    let quick = std::env::args().any(|a| a == "--quick");
+    let args: Vec<String> = std::env::args().collect();
+    let quick = args.iter().any(|a| a == "--quick");
+    // `--only N`: just the rows with N Gaussians (for quick comparisons; the doc is not written).
+    let only: Option<usize> = args
+        .iter()
+        .position(|a| a == "--only")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok());
     let device = prisplat::device::wgpu_device();
     let cpu = Device::ndarray();
     let adapter = prisplat::device::adapter_name(&device);
@@ -230,6 +238,9 @@ fn main() -> Result<()> {
         (100_000, 1920, 1080),
     ]);
     for (n, w, h) in rows {
+        if only.is_some_and(|o| o != n) {
+            continue;
+        }
         let data = garden_gaussians(&garden, n);
         let camera = with_size(&base, w, h);
         let reps = if quick || n >= 1_000_000 || w * h > 1_000_000 {
@@ -240,7 +251,7 @@ fn main() -> Result<()> {
         let t = time_render(&data, &camera, &device, Rasterizer::Kernel, reps);
         let blends = t.intersections as f64 * 256.0;
         let pixels = (w * h) as f64;
-        let (ref_f, ref_b, speedup) = if pixels * n as f64 <= REFERENCE_LIMIT {
+        let (ref_f, ref_b, speedup) = if only.is_none() && pixels * n as f64 <= REFERENCE_LIMIT {
             let r = time_render(&data, &camera, &cpu, Rasterizer::Reference, 1);
             (
                 format!("{:.3}", r.forward_s),
@@ -278,6 +289,9 @@ fn main() -> Result<()> {
         if quick { " -- --quick" } else { "" },
         std::env::consts::ARCH,
     );
+    if only.is_some() {
+        return Ok(());
+    }
     let out = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("docs/benchmarks.md");
     prisplat::image_io::write_atomic(&out, doc.as_bytes())?;
     println!("wrote {}", out.display());

@@ -13,10 +13,12 @@ pub const TRANSMITTANCE_EPS: f32 = 1e-4;
 /// Upper bound of the screen extent in standard deviations (gsplat 3.33); the opacity-aware
 /// extent `sqrt(2 ln(255·o))` is used when smaller, so every pixel with α ≥ 1/255 is inside.
 pub const MAX_EXTENT_SIGMA: f32 = 3.33;
-/// Vertically adjacent pixels one thread blends in the direct (CPU-adapter) kernels: each
+/// Vertically adjacent pixels one thread blends in the direct (CPU-adapter) kernels (a whole
+/// tile column; measured on lavapipe at 100k Gaussians, 648×420, fwd+bwd: 4 rows 2.1–2.4 s,
+/// 8 rows 1.6 s, 16 rows 1.35–1.5 s, alternating runs of `cargo bench -- --only 100000`): each
 /// Gaussian load is shared by this many pixels and the backward issues its atomics once per
 /// Gaussian for all of them.
-pub const ROWS_PER_THREAD: u32 = 4;
+pub const ROWS_PER_THREAD: u32 = 16;
 /// Threads per workgroup of the 1D kernels (scan, radix sort, per-Gaussian work).
 pub const WORKGROUP: u32 = 256;
 /// Elements each thread of the scan / radix kernels handles.

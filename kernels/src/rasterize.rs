@@ -19,9 +19,7 @@
 #![allow(clippy::manual_div_ceil)]
 
 use crate::binning::ImageGrid;
-use crate::constants::{
-    ALPHA_THRESHOLD, MAX_ALPHA, ROWS_PER_THREAD, TILE_PIXELS, TILE_SIZE, TRANSMITTANCE_EPS,
-};
+use crate::constants::{ALPHA_THRESHOLD, MAX_ALPHA, TILE_PIXELS, TILE_SIZE, TRANSMITTANCE_EPS};
 use cubecl::prelude::*;
 
 /// `buf[i] += v` with the adapter's float atomic add.
@@ -205,7 +203,7 @@ macro_rules! rasterize_kernels {
             /// evaluated for all of them. Same results as [`rasterize_forward`]; much faster on
             /// CPU adapters (lavapipe), where barriers are costly and every per-lane load is a
             /// gather. Launch: cube count `(tiles_x, tiles_y)`, cube dim
-            /// `(TILE_SIZE, TILE_SIZE / ROWS_PER_THREAD)`.
+            /// `(TILE_SIZE, TILE_SIZE / rows_per_thread)`.
             #[cube(launch)]
             pub fn rasterize_forward_direct(
                 means2d: &[f32],
@@ -225,9 +223,10 @@ macro_rules! rasterize_kernels {
                 background_g: f32,
                 background_b: f32,
                 #[comptime] accumulate_stats: bool,
+                #[comptime] rows_per_thread: u32,
             ) {
                 let px = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
-                let py0 = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y * ROWS_PER_THREAD;
+                let py0 = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y * rows_per_thread;
                 if px >= grid.width || py0 >= grid.height {
                     terminate!();
                 }
@@ -235,7 +234,7 @@ macro_rules! rasterize_kernels {
                 let tile = (CUBE_POS_Y * grid.tiles_x + CUBE_POS_X) as usize;
                 let start = ranges[2 * tile];
                 let end = ranges[2 * tile + 1];
-                let rows = comptime![ROWS_PER_THREAD as usize];
+                let rows = comptime![rows_per_thread as usize];
                 let mut transmittance = Array::<f32>::new(rows);
                 let mut acc_r = Array::<f32>::new(rows);
                 let mut acc_g = Array::<f32>::new(rows);
@@ -330,7 +329,7 @@ macro_rules! rasterize_kernels {
             }
 
             /// Backward counterpart of [`rasterize_forward_direct`] (same launch shape): each thread
-            /// walks back over its tile list for its `ROWS_PER_THREAD` pixels, sums a Gaussian's
+            /// walks back over its tile list for its `rows_per_thread` pixels, sums a Gaussian's
             /// gradient over them in registers and issues one set of atomics per Gaussian instead of
             /// one per pixel.
             #[cube(launch)]
@@ -351,16 +350,17 @@ macro_rules! rasterize_kernels {
                 background_r: f32,
                 background_g: f32,
                 background_b: f32,
+                #[comptime] rows_per_thread: u32,
             ) {
                 let px = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
-                let py0 = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y * ROWS_PER_THREAD;
+                let py0 = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y * rows_per_thread;
                 if px >= grid.width || py0 >= grid.height {
                     terminate!();
                 }
                 let pix_x = px as f32 + 0.5f32;
                 let tile = (CUBE_POS_Y * grid.tiles_x + CUBE_POS_X) as usize;
                 let start = ranges[2 * tile];
-                let rows = comptime![ROWS_PER_THREAD as usize];
+                let rows = comptime![rows_per_thread as usize];
                 let mut transmittance = Array::<f32>::new(rows);
                 let mut final_t = Array::<f32>::new(rows);
                 let mut contributed = Array::<u32>::new(rows);

@@ -45,6 +45,16 @@ fn stage(client: &Client, label: &str, start: &mut std::time::Instant) {
     }
 }
 
+/// Pixels per thread of the direct kernels: `ROWS_PER_THREAD`, or `PRISPLAT_ROWS_PER_THREAD`
+/// (1, 2, 4, 8 or 16) for experiments.
+fn rows_per_thread() -> u32 {
+    std::env::var("PRISPLAT_ROWS_PER_THREAD")
+        .ok()
+        .and_then(|v| v.parse::<u32>().ok())
+        .filter(|r| [1, 2, 4, 8, 16].contains(r))
+        .unwrap_or(ROWS_PER_THREAD)
+}
+
 /// Intersections binned by the most recent splat call (diagnostics for benchmarks: blends
 /// evaluated ≤ 256 × intersections).
 pub static LAST_INTERSECTIONS: AtomicU64 = AtomicU64::new(0);
@@ -218,7 +228,7 @@ impl Grid {
     /// Launch shape of the tile kernels: one cube per tile, one thread per pixel (shared-memory
     /// kernels) or per `ROWS_PER_THREAD` pixels (direct kernels).
     fn tile_launch(&self, direct: bool) -> (CubeCount, CubeDim) {
-        let rows = if direct { ROWS_PER_THREAD } else { 1 };
+        let rows = if direct { rows_per_thread() } else { 1 };
         (
             CubeCount::Static(self.tiles_x, self.tiles_y, 1),
             CubeDim::new_2d(TILE_SIZE, TILE_SIZE / rows),
@@ -476,7 +486,7 @@ impl SplatBackend for CubeBackend {
         let (count, dim) = grid.tile_launch(direct);
         let [bg_r, bg_g, bg_b] = config.background;
         macro_rules! launch_forward {
-            ($module:ident, $kernel:ident) => {
+            ($module:ident, $kernel:ident $(, $extra:expr)*) => {
                 $module::$kernel::launch(
                     client,
                     count,
@@ -498,6 +508,7 @@ impl SplatBackend for CubeBackend {
                     bg_g,
                     bg_b,
                     config.accumulate_stats,
+                    $($extra,)*
                 )
             };
         }
@@ -506,9 +517,9 @@ impl SplatBackend for CubeBackend {
 
         match (native, direct) {
             (true, false) => launch_forward!(native, rasterize_forward),
-            (true, true) => launch_forward!(native, rasterize_forward_direct),
+            (true, true) => launch_forward!(native, rasterize_forward_direct, rows_per_thread()),
             (false, false) => launch_forward!(cas, rasterize_forward),
-            (false, true) => launch_forward!(cas, rasterize_forward_direct),
+            (false, true) => launch_forward!(cas, rasterize_forward_direct, rows_per_thread()),
         }
         stage(client, "rasterize forward", &mut t0);
         (image, aux, binning.radii, pixel_counts, weight_sq)
@@ -545,7 +556,7 @@ impl SplatBackend for CubeBackend {
         let [bg_r, bg_g, bg_b] = config.background;
         let native = use_native_atomics(config.atomics, &means2d);
         macro_rules! launch_backward {
-            ($module:ident, $kernel:ident) => {
+            ($module:ident, $kernel:ident $(, $extra:expr)*) => {
                 $module::$kernel::launch(
                     client,
                     count,
@@ -566,15 +577,16 @@ impl SplatBackend for CubeBackend {
                     bg_r,
                     bg_g,
                     bg_b,
+                    $($extra,)*
                 )
             };
         }
         let mut t0 = std::time::Instant::now();
         match (native, direct) {
             (true, false) => launch_backward!(native, rasterize_backward),
-            (true, true) => launch_backward!(native, rasterize_backward_direct),
+            (true, true) => launch_backward!(native, rasterize_backward_direct, rows_per_thread()),
             (false, false) => launch_backward!(cas, rasterize_backward),
-            (false, true) => launch_backward!(cas, rasterize_backward_direct),
+            (false, true) => launch_backward!(cas, rasterize_backward_direct, rows_per_thread()),
         }
         stage(client, "rasterize backward", &mut t0);
         (v_means2d, v_conics, v_colors, v_opacities)
