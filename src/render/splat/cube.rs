@@ -236,6 +236,29 @@ impl Grid {
     }
 }
 
+/// The rasterizer's per-Gaussian inputs, made contiguous for linear indexing.
+struct ScreenGaussians {
+    means2d: CubeTensor,
+    conics: CubeTensor,
+    colors: CubeTensor,
+    opacities: CubeTensor,
+    depths: CubeTensor,
+}
+
+impl ScreenGaussians {
+    /// From `[means2d, conics, colors, opacities, depths]` in any layout.
+    fn contiguous(tensors: [CubeTensor; 5]) -> Self {
+        let [means2d, conics, colors, opacities, depths] = tensors.map(into_contiguous);
+        Self {
+            means2d,
+            conics,
+            colors,
+            opacities,
+            depths,
+        }
+    }
+}
+
 /// Result of binning: which Gaussians each tile blends, in depth order.
 struct Binning {
     /// `[M]` Gaussian id of each intersection, sorted by (tile, depth).
@@ -466,11 +489,13 @@ impl SplatBackend for CubeBackend {
         stats_mask: CubeTensor,
         config: RasterConfig,
     ) -> ForwardPrimitives<Self> {
-        let means2d = into_contiguous(means2d);
-        let conics = into_contiguous(conics);
-        let colors = into_contiguous(colors);
-        let opacities = into_contiguous(opacities);
-        let depths = into_contiguous(depths);
+        let ScreenGaussians {
+            means2d,
+            conics,
+            colors,
+            opacities,
+            depths,
+        } = ScreenGaussians::contiguous([means2d, conics, colors, opacities, depths]);
         let stats_mask = into_contiguous(stats_mask);
         let alloc = Alloc { like: &means2d };
         let client = &means2d.client;
@@ -535,11 +560,13 @@ impl SplatBackend for CubeBackend {
         v_image: CubeTensor,
         config: RasterConfig,
     ) -> BackwardPrimitives<Self> {
-        let means2d = into_contiguous(means2d);
-        let conics = into_contiguous(conics);
-        let colors = into_contiguous(colors);
-        let opacities = into_contiguous(opacities);
-        let depths = into_contiguous(depths);
+        let ScreenGaussians {
+            means2d,
+            conics,
+            colors,
+            opacities,
+            depths,
+        } = ScreenGaussians::contiguous([means2d, conics, colors, opacities, depths]);
         let aux = into_contiguous(aux);
         let v_image = into_contiguous(v_image);
         let alloc = Alloc { like: &means2d };
