@@ -81,6 +81,17 @@ pub struct ProjectionCamera {
     pub sh_used: u32,
 }
 
+/// Logistic sigmoid, stable at both ends (same form as `prisplat::render::project::sigmoid`).
+#[cube]
+fn sigmoid(x: f32) -> f32 {
+    let e = f32::exp(-f32::abs(x));
+    let mut o = 1.0f32 / (1.0f32 + e);
+    if x < 0.0f32 {
+        o = e / (1.0f32 + e);
+    }
+    o
+}
+
 #[cube]
 fn finite(x: f32) -> bool {
     f32::abs(x) <= 3.402_823_5e38f32
@@ -425,12 +436,7 @@ pub fn project_forward(
             }
             projected[out + P_COLOR + c] = f32::max(v, 0.0f32);
         }
-        let e = f32::exp(-f32::abs(logits[g]));
-        let mut o = 1.0f32 / (1.0f32 + e);
-        if logits[g] < 0.0f32 {
-            o = e / (1.0f32 + e);
-        }
-        projected[out + P_OPACITY] = o;
+        projected[out + P_OPACITY] = sigmoid(logits[g]);
         projected[out + P_DEPTH] = z;
     }
 }
@@ -480,11 +486,7 @@ pub fn project_backward(
     let vp = g * PROJECTED_WIDTH;
 
     // Opacity.
-    let e = f32::exp(-f32::abs(logits[g]));
-    let mut o = 1.0f32 / (1.0f32 + e);
-    if logits[g] < 0.0f32 {
-        o = e / (1.0f32 + e);
-    }
+    let o = sigmoid(logits[g]);
     v_logits[g] = v_projected[vp + P_OPACITY] * o * (1.0f32 - o);
 
     // Colour: SH coefficients and the view direction.
