@@ -7,11 +7,13 @@
 //! (replicated with jitter above its 138 766 points); without that folder a random scene is used.
 
 #![allow(deprecated)]
+mod common;
 use anyhow::Result;
 use burn::tensor::{Device, Tensor, TensorData};
+use common::{garden_gaussians, load_garden, with_size};
 use prisplat::camera::Camera;
-use prisplat::gaussians::{GaussianData, Gaussians};
-use prisplat::init::gaussians_from_points;
+use prisplat::gaussians::GaussianData;
+use prisplat::gaussians::Gaussians;
 use prisplat::render::splat::LAST_INTERSECTIONS;
 use prisplat::render::{Rasterizer, RenderOptions, render};
 use std::fmt::Write as _;
@@ -21,106 +23,6 @@ use std::time::Instant;
 
 /// Dense reference rows are run while `pixels × N` stays below this.
 const REFERENCE_LIMIT: f64 = 3e8;
-
-struct Garden {
-    points: Vec<[f32; 3]>,
-    colors: Vec<[f32; 3]>,
-    camera: Camera,
-}
-
-fn load_garden() -> Option<Garden> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data/garden_points/assets/test_garden.npz");
-    let arrays = prisplat::npz::read_npz(&path).ok()?;
-    let means = &arrays["means3d"].values;
-    let colors = &arrays["colors"].values;
-    let view = &arrays["viewmats"].values[0..16];
-    let k = &arrays["Ks"].values[0..9];
-    let rotation = glam::Mat3::from_cols_array(&[
-        view[0] as f32,
-        view[4] as f32,
-        view[8] as f32,
-        view[1] as f32,
-        view[5] as f32,
-        view[9] as f32,
-        view[2] as f32,
-        view[6] as f32,
-        view[10] as f32,
-    ]);
-    let camera = Camera {
-        width: arrays["width"].values[0] as u32,
-        height: arrays["height"].values[0] as u32,
-        fx: k[0] as f32,
-        fy: k[4] as f32,
-        cx: k[2] as f32,
-        cy: k[5] as f32,
-        rotation,
-        translation: glam::Vec3::new(view[3] as f32, view[7] as f32, view[11] as f32),
-    };
-    Some(Garden {
-        points: means
-            .chunks(3)
-            .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
-            .collect(),
-        colors: colors
-            .chunks(3)
-            .map(|c| {
-                [
-                    c[0] as f32 / 255.0,
-                    c[1] as f32 / 255.0,
-                    c[2] as f32 / 255.0,
-                ]
-            })
-            .collect(),
-        camera,
-    })
-}
-
-/// WebGPU's default `maxStorageBufferBindingSize` (128 MiB), also lavapipe's
-/// `maxStorageBufferRange`: no single tensor may be larger.
-const MAX_BINDING_BYTES: usize = 128 << 20;
-
-/// Largest SH degree (≤ 3) whose `[N,(d+1)²,3]` f32 coefficients fit one binding.
-fn sh_degree_for(n: usize) -> u32 {
-    (0..=3u32)
-        .rev()
-        .find(|d| n * prisplat::gaussians::sh_coeff_count(*d) * 3 * 4 <= MAX_BINDING_BYTES)
-        .unwrap_or(0)
-}
-
-/// `n` Gaussians from the garden points (cycled with a small deterministic jitter).
-fn garden_gaussians(garden: &Garden, n: usize) -> GaussianData {
-    let m = garden.points.len();
-    let (points, colors): (Vec<[f32; 3]>, Vec<[f32; 3]>) = (0..n)
-        .map(|i| {
-            let p = garden.points[(i * 7919) % m];
-            let round = (i / m) as f32;
-            let j = 0.01 * round * ((i as f32 * 0.37).sin());
-            (
-                [p[0] + j, p[1] - j, p[2] + j],
-                garden.colors[(i * 7919) % m],
-            )
-        })
-        .unzip();
-    let mut data = gaussians_from_points(&points, &colors, sh_degree_for(n));
-    // Trained scenes are far more opaque than the 0.1 init; use 0.5 so blending work is typical.
-    data.opacity_logits.iter_mut().for_each(|o| *o = 0.0);
-    data
-}
-
-fn with_size(camera: &Camera, width: u32, height: u32) -> Camera {
-    let sx = width as f32 / camera.width as f32;
-    let sy = height as f32 / camera.height as f32;
-    Camera {
-        width,
-        height,
-        fx: camera.fx * sx,
-        fy: camera.fy * sy,
-        cx: camera.cx * sx,
-        cy: camera.cy * sy,
-        ..camera.clone()
-    }
-}
 
 #[derive(Default)]
 struct Timing {

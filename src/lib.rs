@@ -11,10 +11,17 @@
 
 pub mod camera;
 pub mod device;
+pub mod fit;
 pub mod fixture;
+pub mod fused_ssim;
 pub mod gaussians;
 pub mod image_io;
 pub mod init;
+pub mod lpips;
+pub mod metrics;
 pub mod npz;
+pub mod ply;
 pub mod render;
+pub mod scene;
 pub mod synthetic;
+pub mod train;

@@ -12,6 +12,8 @@
 //! 5. [`rasterize::native::rasterize_backward`] / [`rasterize::cas::rasterize_backward`] — the
 //!    reverse walk, gradients accumulated with float atomics or a compare-and-swap loop.
 //!
+//! Also [`ssim`]: the fused SSIM loss forward/backward.
+//!
 //! Conventions: pixel centres at `(x + 0.5, y + 0.5)`; conics are the upper triangle `(a, b, c)`
 //! of the inverse 2D covariance; all buffers are flat and contiguous.
 
@@ -21,5 +23,6 @@ pub mod project;
 pub mod radix;
 pub mod rasterize;
 pub mod scan;
+pub mod ssim;
 
 pub use rasterize::{atomic_add_cas, atomic_add_native};

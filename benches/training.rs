@@ -1,0 +1,88 @@
+//! One training iteration (render + loss + backward + Adam) at 480×270 (the pixel count of fox
+//! at 1/4 resolution) with 100k Gaussians from ../shared/data/garden_points, on the wgpu device.
+//!
+//! `cargo bench --bench training` (add `-- --quick` for fewer steps). Writes
+//! `docs/training_benchmark.md`. Target on this 2-core lavapipe machine: ≤ 0.5 s per iteration.
+
+#![allow(deprecated)]
+mod common;
+
+use anyhow::Result;
+use common::{garden_gaussians, load_garden, with_size};
+use prisplat::gaussians::Gaussians;
+use prisplat::render::{RenderOptions, render};
+use prisplat::train::{TrainConfig, TrainView, Trainer};
+use std::fmt::Write as _;
+use std::time::Instant;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() -> Result<()> {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let device = prisplat::device::wgpu_device();
+    let adapter = prisplat::device::adapter_name(&device);
+    let garden =
+        load_garden().ok_or_else(|| anyhow::anyhow!("../shared/data/garden_points is required"))?;
+    let camera = with_size(&garden.camera, 480, 270);
+    let mut table = String::from(
+        "| Gaussians | SH degree | resolution | median s/iteration | min s | max s | steps |\n|---|---|---|---|---|---|---|\n",
+    );
+    for (n, degree) in [(10_000usize, 3u32), (100_000, 3)] {
+        let mut data = garden_gaussians(&garden, n);
+        data = prisplat::train::trainer::with_sh_degree(&data, degree);
+        // Target: the same Gaussians with shifted colours, so the loss and gradients are real.
+        let mut target = data.clone();
+        target
+            .sh_coeffs
+            .iter_mut()
+            .step_by(3)
+            .for_each(|c| *c += 0.3);
+        let target_image = render(
+            &Gaussians::from_data(&target, &device),
+            &camera,
+            &RenderOptions::default(),
+        )
+        .rgb;
+        let view = TrainView {
+            name: "garden".into(),
+            camera: camera.clone(),
+            image: target_image,
+        };
+        let mut config = TrainConfig::default();
+        config.model.sh_degree = degree;
+        config.schedule.sh_degree_interval = 1; // full SH degree from the first step
+        config.densify.stop = 0; // no density control: time the iteration itself
+        config.exposure.mode = prisplat::train::config::ExposureMode::Off;
+        let mut trainer = Trainer::new(config, &data, vec![view], 1.0, &device);
+        let (warmup, steps) = if quick { (2, 5) } else { (3, 15) };
+        for _ in 0..warmup {
+            trainer.step();
+        }
+        let mut times = Vec::new();
+        for _ in 0..steps {
+            let t = Instant::now();
+            let result = trainer.step(); // reads the loss back: the step has finished
+            times.push(t.elapsed().as_secs_f64());
+            assert!(result.loss.is_finite());
+        }
+        let med = median(times.clone());
+        let (lo, hi) = times
+            .iter()
+            .fold((f64::MAX, 0.0f64), |(a, b), &t| (a.min(t), b.max(t)));
+        println!("{n} Gaussians: median {med:.3} s/it (min {lo:.3}, max {hi:.3})");
+        writeln!(
+            table,
+            "| {n} | {degree} | 480×270 | {med:.3} | {lo:.3} | {hi:.3} | {steps} |"
+        )?;
+    }
+    let doc = format!(
+        "# Training-iteration benchmark\n\nOne step of `Trainer::step` (render, (1−λ)·L1 + λ·D-SSIM, backward, Adam on six parameter groups, densification statistics, loss read-back) at 480×270 pixels.\nCommand: `cargo bench --bench training`. Adapter: {adapter}. Gaussians from `garden_points` (opacity 0.5), full SH degree, no density control.\nTarget: ≤ 0.5 s per iteration at 100k Gaussians on this 2-core machine.\n\n{table}\nThese machines are shared and noisy: medians over the steps, min and max shown.\n"
+    );
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/training_benchmark.md");
+    prisplat::image_io::write_atomic(&path, doc.as_bytes())?;
+    println!("wrote {}", path.display());
+    Ok(())
+}

@@ -1,0 +1,146 @@
+//! Fits a Gaussian scene to posed photos (or, with no `--data`, to the built-in synthetic scene)
+//! and writes a run folder with the PLY, test renders, metrics, training curve and report.
+//!
+//! ```text
+//! cargo run --release --example fit_scene -- --data PATH --config configs/cpu.toml --out runs/x
+//! ```
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use prisplat::fit::{FitOptions, FitOutcome, fit};
+use prisplat::scene::SplitRule;
+use prisplat::train::TrainConfig;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+#[derive(Parser, Debug)]
+#[command(
+    about = "Fit 3D Gaussians to posed photos (COLMAP model or transforms.json folder)",
+    long_about = "Fit 3D Gaussians to posed photos. --data takes a folder with a COLMAP model (sparse/0 or sparse, binary or text, images in images/) or a transforms.json. Without --data the built-in procedural scene is fitted, so the command works on a fresh machine. Ctrl-C writes a checkpoint; --resume continues it."
+)]
+struct Args {
+    /// Scene folder (COLMAP or transforms.json); omitted: the built-in synthetic scene.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// TOML preset (configs/paper.toml, configs/cpu.toml, configs/tiny.toml); omitted: the
+    /// built-in defaults (= cpu.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Run folder.
+    #[arg(long, default_value = "runs/fit")]
+    out: PathBuf,
+    /// Continue the run in --out from its checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Test views: a file with one name per line or comma-separated names (stems such as 0005
+    /// match images/0005.jpg). Default: the layout's own rule (On-the-go split.json,
+    /// train_list.txt/test_list.txt, RobustNeRF clutter/extra) or every 8th view.
+    #[arg(long)]
+    test_list: Option<String>,
+    /// Hold out every n-th view instead (overrides the layout's rule).
+    #[arg(long, conflicts_with = "test_list")]
+    test_every: Option<usize>,
+    /// Override `data.downscale` (divide photo sides by this factor).
+    #[arg(long)]
+    downscale: Option<f32>,
+    /// Override `data.max_side` (longest side in pixels).
+    #[arg(long)]
+    max_side: Option<u32>,
+    /// Override `schedule.iterations`.
+    #[arg(long)]
+    iterations: Option<usize>,
+    /// Image cache folder.
+    #[arg(long, default_value = "runs/.cache/images")]
+    cache: PathBuf,
+    /// Do not cache decoded images.
+    #[arg(long)]
+    no_cache: bool,
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let (mut config, config_name) = match &args.config {
+        Some(path) => (TrainConfig::load(path)?, path.display().to_string()),
+        None => (
+            TrainConfig::default(),
+            "built-in defaults (cpu schedule)".to_string(),
+        ),
+    };
+    if let Some(d) = args.downscale {
+        config.data.downscale = d;
+        config.data.max_side = 0;
+    }
+    if let Some(m) = args.max_side {
+        config.data.max_side = m;
+    }
+    if let Some(n) = args.iterations {
+        config.schedule.iterations = n;
+    }
+    config.validate("command line")?;
+    let split = match (&args.test_list, args.test_every) {
+        (Some(list), _) => SplitRule::test_names_from(list)?,
+        (None, Some(n)) => SplitRule::EveryNth(n),
+        (None, None) => SplitRule::Auto,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::SeqCst) {
+                eprintln!("second Ctrl-C: exiting without a checkpoint");
+                std::process::exit(130);
+            }
+            eprintln!(
+                "\nCtrl-C: finishing this step and writing a checkpoint (Ctrl-C again to quit now)"
+            );
+        })
+        .context("installing the Ctrl-C handler")?;
+    }
+    let device = prisplat::device::wgpu_device();
+    println!("device: {}", prisplat::device::adapter_name(&device));
+    println!(
+        "data: {} | config: {config_name} | out: {}",
+        args.data
+            .as_ref()
+            .map_or("built-in synthetic scene".to_string(), |d| d
+                .display()
+                .to_string()),
+        args.out.display()
+    );
+    let options = FitOptions {
+        data: args.data.clone(),
+        config,
+        config_name,
+        out: args.out.clone(),
+        resume: args.resume,
+        split,
+        cache_dir: (!args.no_cache).then(|| args.cache.clone()),
+        progress: true,
+        stop,
+        stop_after: None,
+    };
+    match fit(&options, &device)? {
+        FitOutcome::Finished(m) => {
+            let lpips = m
+                .mean
+                .lpips
+                .map_or("n/a".to_string(), |v| format!("{v:.4}"));
+            println!(
+                "test PSNR {:.2} dB | SSIM {:.4} | LPIPS {lpips} | {} Gaussians | {:.1} s | peak {:.2} GiB",
+                m.mean.psnr,
+                m.mean.ssim,
+                m.num_gaussians,
+                m.wall_time_s,
+                m.peak_memory_bytes as f64 / (1u64 << 30) as f64
+            );
+            println!("report: {}", args.out.join("report.md").display());
+        }
+        FitOutcome::Interrupted { iteration } => {
+            println!(
+                "stopped at iteration {iteration}; continue with the same command plus --resume"
+            );
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,223 @@
+//! Turning a data folder (or nothing: the built-in synthetic scene) into device-resident
+//! training and test views plus initial Gaussians.
+
+use crate::gaussians::{GaussianData, Gaussians};
+use crate::init::gaussians_from_points;
+use crate::render::{RenderOptions, render};
+use crate::scene::images::{Resolution, load_view};
+use crate::scene::{Scene, Split, SplitRule, load_scene};
+use crate::synthetic::builtin_scene;
+use crate::train::TrainView;
+use anyhow::{Context, Result};
+use burn::tensor::Device;
+use glam::Vec3;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use std::path::Path;
+
+/// Views of the built-in scene (every 8th is a test view).
+pub const BUILTIN_VIEWS: usize = 24;
+/// Image size of the built-in scene, pixels (width, height).
+pub const BUILTIN_SIZE: (u32, u32) = (160, 120);
+/// Half-size of the random-initialisation cube around the cameras' focus point, as a fraction
+/// of the mean camera distance to it.
+const RANDOM_INIT_HALF_SIZE: f32 = 0.5;
+/// Opacity of random-initialisation Gaussians (Inria's point init uses 0.1 as well).
+const RANDOM_INIT_OPACITY: f32 = 0.1;
+
+/// Everything a fit needs besides the configuration.
+pub struct PreparedData {
+    /// Where the data came from (a folder, or `builtin`).
+    pub source: String,
+    /// Training views.
+    pub train: Vec<TrainView>,
+    /// Held-out views.
+    pub test: Vec<TrainView>,
+    /// Initial Gaussians.
+    pub init: GaussianData,
+    /// How they were initialised (for the report).
+    pub init_kind: String,
+    /// Scene extent E.
+    pub extent: f32,
+}
+
+/// Loads the scene at `folder` with `rule` at `resolution`; images are cached in `cache_dir`.
+/// `sh_degree` and `random_count` shape the initial Gaussians; `seed` drives the random init.
+pub struct DataRequest<'a> {
+    /// Scene folder; `None` for the built-in scene.
+    pub folder: Option<&'a Path>,
+    /// Train/test split rule.
+    pub split: SplitRule,
+    /// Fitting resolution.
+    pub resolution: Resolution,
+    /// Image cache folder.
+    pub cache_dir: Option<&'a Path>,
+    /// SH degree of the initial Gaussians.
+    pub sh_degree: u32,
+    /// Gaussians of a random initialisation.
+    pub random_count: usize,
+    /// Seed of the random initialisation.
+    pub seed: u64,
+    /// Show a progress bar while loading images.
+    pub progress: bool,
+}
+
+/// Prepares data for a fit (see [`DataRequest`]).
+pub fn prepare(request: &DataRequest, device: &Device) -> Result<PreparedData> {
+    match request.folder {
+        None => Ok(builtin(request, device)),
+        Some(folder) => from_folder(folder, request, device),
+    }
+}
+
+/// Random Gaussians uniformly inside the cube `centre ± half_size`, random colours.
+pub fn random_init(
+    count: usize,
+    centre: Vec3,
+    half_size: f32,
+    sh_degree: u32,
+    seed: u64,
+) -> GaussianData {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let points: Vec<[f32; 3]> = (0..count)
+        .map(|_| {
+            (centre
+                + Vec3::new(
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                ) * half_size)
+                .to_array()
+        })
+        .collect();
+    let colors: Vec<[f32; 3]> = (0..count)
+        .map(|_| [rng.random(), rng.random(), rng.random()])
+        .collect();
+    let mut data = gaussians_from_points(&points, &colors, sh_degree);
+    let logit = (RANDOM_INIT_OPACITY / (1.0 - RANDOM_INIT_OPACITY)).ln();
+    data.opacity_logits.iter_mut().for_each(|o| *o = logit);
+    data
+}
+
+fn builtin(request: &DataRequest, device: &Device) -> PreparedData {
+    let (w, h) = BUILTIN_SIZE;
+    let (truth, cameras) = builtin_scene(BUILTIN_VIEWS, w, h, 0);
+    let gaussians = Gaussians::from_data(&truth, device);
+    let options = RenderOptions::default();
+    let mut train = Vec::new();
+    let mut test = Vec::new();
+    for (i, camera) in cameras.into_iter().enumerate() {
+        let image = render(&gaussians, &camera, &options).rgb;
+        let image = crate::train::eval::quantise(image);
+        let view = TrainView {
+            name: format!("view_{i:02}"),
+            camera,
+            image,
+        };
+        if i % crate::scene::split::DEFAULT_TEST_EVERY == 0 {
+            test.push(view)
+        } else {
+            train.push(view)
+        }
+    }
+    let scene = as_scene(&train);
+    let extent = scene.camera_extent();
+    let (centre, distance) = scene.camera_focus();
+    let half = RANDOM_INIT_HALF_SIZE * distance;
+    PreparedData {
+        source: "builtin".into(),
+        init: random_init(
+            request.random_count,
+            centre,
+            half,
+            request.sh_degree,
+            request.seed,
+        ),
+        init_kind: format!(
+            "random ({} Gaussians in a cube of half-size {half:.2} around the cameras' focus)",
+            request.random_count
+        ),
+        train,
+        test,
+        extent,
+    }
+}
+
+fn as_scene(views: &[TrainView]) -> Scene {
+    Scene {
+        root: ".".into(),
+        views: views
+            .iter()
+            .map(|v| crate::scene::SceneView {
+                name: v.name.clone(),
+                image_path: ".".into(),
+                camera: v.camera.clone(),
+                distortion: Default::default(),
+                split: Split::Train,
+            })
+            .collect(),
+        points: None,
+    }
+}
+
+fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<PreparedData> {
+    let scene = load_scene(folder, &request.split)?;
+    anyhow::ensure!(
+        scene.train_views().next().is_some(),
+        "{}: the split leaves no training views",
+        folder.display()
+    );
+    let bar = if request.progress {
+        indicatif::ProgressBar::new(scene.views.len() as u64).with_message("loading images")
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} {elapsed}")
+            .expect("valid template"),
+    );
+    let mut train = Vec::new();
+    let mut test = Vec::new();
+    for view in &scene.views {
+        let loaded = load_view(view, request.resolution, request.cache_dir)
+            .with_context(|| format!("loading view {}", view.name))?;
+        let tv = TrainView::new(&loaded.name, loaded.camera, &loaded.rgb, device);
+        match loaded.split {
+            Split::Train => train.push(tv),
+            Split::Test => test.push(tv),
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let extent = scene.camera_extent();
+    let (init, init_kind) = match &scene.points {
+        Some(points) if !points.positions.is_empty() => (
+            gaussians_from_points(&points.positions, &points.colors, request.sh_degree),
+            format!("{} SfM points", points.positions.len()),
+        ),
+        _ => (
+            {
+                let (centre, distance) = scene.camera_focus();
+                random_init(
+                    request.random_count,
+                    centre,
+                    RANDOM_INIT_HALF_SIZE * distance,
+                    request.sh_degree,
+                    request.seed,
+                )
+            },
+            format!(
+                "random ({} Gaussians; the scene has no points)",
+                request.random_count
+            ),
+        ),
+    };
+    Ok(PreparedData {
+        source: folder.display().to_string(),
+        train,
+        test,
+        init,
+        init_kind,
+        extent,
+    })
+}

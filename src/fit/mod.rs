@@ -1,0 +1,286 @@
+//! A whole fit as one call: prepare data, train with checkpoints (resumable, Ctrl-C safe),
+//! evaluate the test views and write the run folder:
+//!
+//! ```text
+//! OUT/config.toml            effective configuration
+//! OUT/checkpoint.safetensors latest checkpoint (atomic)
+//! OUT/scene.ply              standard 3DGS PLY
+//! OUT/renders/NAME.png       test renders;  OUT/compare/NAME.png  render | ground truth
+//! OUT/metrics.json           {"mean": {psnr, ssim, lpips}, "views": [...], "wall_time_s", ...}
+//! OUT/curve.png, curve.svg   training curve;  OUT/report.md  everything together
+//! ```
+
+pub mod data;
+pub mod report;
+
+use crate::lpips::{Lpips, LpipsNet};
+use crate::train::eval::{evaluate, mean};
+use crate::train::{TrainConfig, Trainer, checkpoint};
+use anyhow::{Context, Result, bail};
+use data::{DataRequest, prepare};
+use report::{EvalPoint, History, HistoryPoint, RunMetrics};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+/// Name of the checkpoint file in a run folder.
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+
+/// What to fit and where to write it.
+pub struct FitOptions {
+    /// Scene folder; `None` fits the built-in synthetic scene.
+    pub data: Option<PathBuf>,
+    /// Configuration.
+    pub config: TrainConfig,
+    /// Name shown in the report (the preset's file name).
+    pub config_name: String,
+    /// Run folder.
+    pub out: PathBuf,
+    /// Continue from `out/checkpoint.safetensors`.
+    pub resume: bool,
+    /// Train/test split rule.
+    pub split: crate::scene::SplitRule,
+    /// Image cache folder (`None`: no cache).
+    pub cache_dir: Option<PathBuf>,
+    /// Show progress bars.
+    pub progress: bool,
+    /// Set to stop after the current step with a checkpoint (Ctrl-C).
+    pub stop: Arc<AtomicBool>,
+    /// Stop (with a checkpoint) after this many iterations in total, before the schedule ends
+    /// (for tests of resuming; `None` runs the schedule).
+    pub stop_after: Option<usize>,
+}
+
+/// How a fit ended.
+#[derive(Debug)]
+pub enum FitOutcome {
+    /// The schedule finished; metrics were written.
+    Finished(Box<RunMetrics>),
+    /// Stopped early (Ctrl-C or `stop_after`); `--resume` continues from this iteration.
+    Interrupted {
+        /// Iterations done.
+        iteration: usize,
+    },
+}
+
+/// Fits a scene (see the module docs for what is written).
+pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOutcome> {
+    let config = &options.config;
+    let out = &options.out;
+    let checkpoint_path = out.join(CHECKPOINT_FILE);
+    if options.resume && !checkpoint_path.is_file() {
+        bail!("--resume: {} does not exist", checkpoint_path.display());
+    }
+    if !options.resume && checkpoint_path.is_file() {
+        bail!(
+            "{} already holds a run ({}); pass --resume to continue it or choose another --out",
+            out.display(),
+            checkpoint_path.display()
+        );
+    }
+    let mut history = History::default();
+    let mut elapsed_before = 0.0;
+    if options.resume {
+        let meta = checkpoint::read_metadata(&checkpoint_path)?;
+        let saved = meta.get("config").context("checkpoint has no config")?;
+        let saved = TrainConfig::from_toml(saved, &checkpoint_path.display().to_string())?;
+        if &saved != config {
+            bail!(
+                "{}: the run was started with a different configuration; resume with the same --config (its copy is {})",
+                checkpoint_path.display(),
+                out.join("config.toml").display()
+            );
+        }
+        if let Some(h) = meta.get("history") {
+            history = serde_json::from_str(h).context("checkpoint history is not valid JSON")?;
+        }
+        elapsed_before = meta
+            .get("elapsed_s")
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0.0);
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    crate::image_io::write_atomic(&out.join("config.toml"), config.to_toml().as_bytes())?;
+
+    let request = DataRequest {
+        folder: options.data.as_deref(),
+        split: options.split.clone(),
+        resolution: config.resolution(),
+        cache_dir: options.cache_dir.as_deref(),
+        sh_degree: config.model.sh_degree,
+        random_count: config.model.random_init_count,
+        seed: config.schedule.seed,
+        progress: options.progress,
+    };
+    let prepared = prepare(&request, device)?;
+    let mut trainer = Trainer::new(
+        config.clone(),
+        &prepared.init,
+        prepared.train.clone(),
+        prepared.extent,
+        device,
+    );
+    if options.resume {
+        checkpoint::load(&checkpoint_path, &mut trainer)?;
+    }
+    let start = Instant::now();
+    let elapsed = |start: &Instant| elapsed_before + start.elapsed().as_secs_f64();
+    let save = |trainer: &Trainer, history: &History, elapsed_s: f64| -> Result<()> {
+        let mut extra = BTreeMap::new();
+        extra.insert("history".to_string(), serde_json::to_string(history)?);
+        extra.insert("elapsed_s".to_string(), elapsed_s.to_string());
+        checkpoint::save(&checkpoint_path, trainer, &extra)
+    };
+
+    let total = config.schedule.iterations;
+    let bar = if options.progress {
+        indicatif::ProgressBar::new(total as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} {msg} [{elapsed_precise} < {eta_precise}]",
+        )
+        .expect("valid template"),
+    );
+    bar.set_position(trainer.iteration as u64);
+    let mut steps_this_run = 0usize;
+    while trainer.iteration < total {
+        let step = trainer.step();
+        let t = elapsed(&start);
+        history.steps.push(HistoryPoint {
+            iteration: step.iteration,
+            loss: step.loss,
+            train_psnr: step.psnr,
+            num_gaussians: step.num_gaussians,
+            elapsed_s: t,
+        });
+        if !step.loss.is_finite() {
+            save(&trainer, &history, t)?;
+            bail!(
+                "the loss became {} at iteration {} (checkpoint written to {})",
+                step.loss,
+                step.iteration,
+                checkpoint_path.display()
+            );
+        }
+        let every = config.schedule.eval_every;
+        if every > 0 && step.iteration % every == 0 && !prepared.test.is_empty() {
+            let views = evaluate(&trainer, &prepared.test, None, |_, _| {});
+            history.evals.push(EvalPoint {
+                iteration: step.iteration,
+                test_psnr: mean(&views).psnr,
+            });
+        }
+        steps_this_run += 1;
+        bar.set_message(format!(
+            "loss {:.4} | psnr {:.2} dB | {} Gaussians | {:.2} s/it{}",
+            step.loss,
+            step.psnr,
+            step.num_gaussians,
+            start.elapsed().as_secs_f64() / steps_this_run as f64,
+            history
+                .evals
+                .last()
+                .map_or(String::new(), |e| format!(" | test {:.2} dB", e.test_psnr))
+        ));
+        bar.set_position(step.iteration as u64);
+        let stop_requested = options.stop.load(Ordering::SeqCst);
+        let stop_here = options.stop_after.is_some_and(|n| step.iteration >= n);
+        let periodic = config.schedule.checkpoint_every > 0
+            && step.iteration % config.schedule.checkpoint_every == 0;
+        if stop_requested || stop_here || periodic {
+            save(&trainer, &history, elapsed(&start))?;
+        }
+        if stop_requested || stop_here {
+            bar.abandon_with_message(format!(
+                "stopped at iteration {}; continue with --resume",
+                step.iteration
+            ));
+            return Ok(FitOutcome::Interrupted {
+                iteration: step.iteration,
+            });
+        }
+    }
+    bar.finish_and_clear();
+    let wall_time_s = elapsed(&start);
+    save(&trainer, &history, wall_time_s)?;
+    finish(options, &trainer, &prepared, &history, wall_time_s, device)
+        .map(|m| FitOutcome::Finished(Box::new(m)))
+}
+
+/// Final evaluation and every output file.
+fn finish(
+    options: &FitOptions,
+    trainer: &Trainer,
+    prepared: &data::PreparedData,
+    history: &History,
+    wall_time_s: f64,
+    device: &burn::tensor::Device,
+) -> Result<RunMetrics> {
+    let out = &options.out;
+    let weights = Path::new(&options.config.eval.lpips_weights);
+    let lpips = if weights.is_file() {
+        Some(Lpips::load(weights, LpipsNet::Alex, device)?)
+    } else {
+        eprintln!(
+            "warning: LPIPS weights {} not found; LPIPS is left out of the metrics",
+            weights.display()
+        );
+        None
+    };
+    let mut compare = Vec::new();
+    let mut save_error = None;
+    let views = evaluate(trainer, &prepared.test, lpips.as_ref(), |view, render| {
+        let file = format!("{}.png", sanitize(&view.name));
+        let side_by_side = burn::tensor::Tensor::cat(vec![render.clone(), view.image.clone()], 1);
+        let r1 = crate::image_io::save_png(render, &out.join("renders").join(&file));
+        let r2 = crate::image_io::save_png(side_by_side, &out.join("compare").join(&file));
+        if let Err(e) = r1.and(r2) {
+            save_error.get_or_insert(e);
+        }
+        compare.push((view.name.clone(), format!("compare/{file}")));
+    });
+    if let Some(e) = save_error {
+        return Err(e);
+    }
+    let data = trainer.params.to_data();
+    crate::ply::write_ply(&out.join("scene.ply"), &data)?;
+    let metrics = RunMetrics {
+        mean: mean(&views),
+        views,
+        wall_time_s,
+        peak_memory_bytes: report::peak_memory_bytes(),
+        num_gaussians: data.len(),
+        iterations: trainer.iteration,
+        source: prepared.source.clone(),
+        train_views: prepared.train.len(),
+        device: crate::device::adapter_name(device),
+        init: prepared.init_kind.clone(),
+        seconds_per_iteration: wall_time_s / trainer.iteration.max(1) as f64,
+    };
+    crate::image_io::write_atomic(
+        &out.join("metrics.json"),
+        serde_json::to_string_pretty(&metrics)?.as_bytes(),
+    )?;
+    report::write_curves(out, history)?;
+    report::write_report(out, &metrics, &options.config_name, &compare)?;
+    Ok(metrics)
+}
+
+/// A view name as a file name (`images/0005.jpg` → `images_0005`).
+fn sanitize(name: &str) -> String {
+    let stem = name.rsplit_once('.').map_or(name, |(s, _)| s);
+    stem.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}

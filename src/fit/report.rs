@@ -1,0 +1,275 @@
+//! What a fit leaves behind for people and scripts: `metrics.json`, the training curve (PNG
+//! and labelled SVG) and `report.md` tying the pictures and numbers together.
+
+use crate::train::eval::{MeanMetrics, ViewMetrics};
+use anyhow::{Context, Result};
+use plotters::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// One logged training step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HistoryPoint {
+    /// 1-based iteration.
+    pub iteration: usize,
+    /// Photometric loss.
+    pub loss: f32,
+    /// Training-view PSNR (dB).
+    pub train_psnr: f32,
+    /// Gaussians after the step.
+    pub num_gaussians: usize,
+    /// Seconds since the run (including earlier resumed parts) started.
+    pub elapsed_s: f64,
+}
+
+/// One periodic evaluation on the test views.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalPoint {
+    /// 1-based iteration.
+    pub iteration: usize,
+    /// Mean test PSNR (dB).
+    pub test_psnr: f64,
+}
+
+/// Training history (kept in checkpoints so resumed runs plot the whole curve).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct History {
+    /// Per-step log (every step).
+    pub steps: Vec<HistoryPoint>,
+    /// Periodic test evaluations.
+    pub evals: Vec<EvalPoint>,
+}
+
+/// `metrics.json`. The first six fields are the stable interface scripts read.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunMetrics {
+    /// Means over test views.
+    pub mean: MeanMetrics,
+    /// Per test view.
+    pub views: Vec<ViewMetrics>,
+    /// Wall time of the whole fit (all resumed parts), seconds.
+    pub wall_time_s: f64,
+    /// Peak resident memory of the process, bytes (on lavapipe this includes "GPU" buffers;
+    /// on a discrete GPU it does not include device memory).
+    pub peak_memory_bytes: u64,
+    /// Final Gaussian count.
+    pub num_gaussians: usize,
+    /// Iterations done.
+    pub iterations: usize,
+    /// Data source.
+    pub source: String,
+    /// Training views.
+    pub train_views: usize,
+    /// Adapter name.
+    pub device: String,
+    /// How the Gaussians were initialised.
+    pub init: String,
+    /// Mean seconds per iteration.
+    pub seconds_per_iteration: f64,
+}
+
+/// Peak resident set size of this process (`VmHWM`), bytes; 0 where /proc is unavailable.
+pub fn peak_memory_bytes() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|kb| kb.parse::<u64>().ok())
+            })
+        })
+        .map_or(0, |kb| kb * 1024)
+}
+
+/// Chart size in pixels.
+const CHART_SIZE: (u32, u32) = (900, 420);
+
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    history: &History,
+    labels: bool,
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let (left, right) = root.split_horizontally(CHART_SIZE.0 / 2);
+    let last = history.steps.last().map_or(1, |p| p.iteration).max(1);
+    // Left: PSNR (train, smoothed over a window, and test evaluations).
+    let window = (history.steps.len() / 50).max(1);
+    let smooth: Vec<(f64, f64)> = history
+        .steps
+        .chunks(window)
+        .map(|c| {
+            let it = c.last().map_or(0, |p| p.iteration) as f64;
+            let psnr = c
+                .iter()
+                .map(|p| p.train_psnr as f64)
+                .filter(|v| v.is_finite())
+                .sum::<f64>()
+                / c.len() as f64;
+            (it, psnr)
+        })
+        .collect();
+    let test: Vec<(f64, f64)> = history
+        .evals
+        .iter()
+        .map(|e| (e.iteration as f64, e.test_psnr))
+        .collect();
+    let values = smooth
+        .iter()
+        .chain(&test)
+        .map(|p| p.1)
+        .filter(|v| v.is_finite());
+    let (lo, hi) = values.fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
+    let (lo, hi) = if lo < hi {
+        (lo - 0.5, hi + 0.5)
+    } else {
+        (0.0, 40.0)
+    };
+    let mut chart = ChartBuilder::on(&left);
+    chart
+        .margin(12)
+        .x_label_area_size(if labels { 32 } else { 8 })
+        .y_label_area_size(if labels { 44 } else { 8 });
+    if labels {
+        chart.caption("PSNR (dB): train (blue), test (red)", ("sans-serif", 16));
+    }
+    let mut chart = chart
+        .build_cartesian_2d(0f64..last as f64, lo..hi)
+        .map_err(|e| e.to_string())?;
+    let mut mesh = chart.configure_mesh();
+    if !labels {
+        mesh.disable_x_axis().disable_y_axis();
+    } else {
+        mesh.x_desc("iteration");
+    }
+    mesh.draw().map_err(|e| e.to_string())?;
+    chart
+        .draw_series(LineSeries::new(smooth, &BLUE))
+        .map_err(|e| e.to_string())?;
+    chart
+        .draw_series(LineSeries::new(test.clone(), RED.stroke_width(2)))
+        .map_err(|e| e.to_string())?;
+    chart
+        .draw_series(test.iter().map(|p| Circle::new(*p, 3, RED.filled())))
+        .map_err(|e| e.to_string())?;
+    // Right: Gaussian count.
+    let counts: Vec<(f64, f64)> = history
+        .steps
+        .iter()
+        .map(|p| (p.iteration as f64, p.num_gaussians as f64))
+        .collect();
+    let max_count = counts.iter().map(|p| p.1).fold(1.0, f64::max) * 1.05;
+    let mut chart = ChartBuilder::on(&right);
+    chart
+        .margin(12)
+        .x_label_area_size(if labels { 32 } else { 8 })
+        .y_label_area_size(if labels { 60 } else { 8 });
+    if labels {
+        chart.caption("Gaussians", ("sans-serif", 16));
+    }
+    let mut chart = chart
+        .build_cartesian_2d(0f64..last as f64, 0f64..max_count)
+        .map_err(|e| e.to_string())?;
+    let mut mesh = chart.configure_mesh();
+    if !labels {
+        mesh.disable_x_axis().disable_y_axis();
+    } else {
+        mesh.x_desc("iteration");
+    }
+    mesh.draw().map_err(|e| e.to_string())?;
+    chart
+        .draw_series(LineSeries::new(counts, &BLACK))
+        .map_err(|e| e.to_string())?;
+    root.present().map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// Writes `curve.svg` (labelled) and `curve.png` (same chart; axis text is left out because no
+/// font is bundled — the SVG and the report carry the labels) into `dir`.
+pub fn write_curves(dir: &Path, history: &History) -> Result<()> {
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, CHART_SIZE).into_drawing_area();
+        draw(root, history, true).map_err(|e| anyhow::anyhow!("drawing curve.svg: {e}"))?;
+    }
+    crate::image_io::write_atomic(&dir.join("curve.svg"), svg.as_bytes())?;
+    let mut buffer = vec![0u8; (CHART_SIZE.0 * CHART_SIZE.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buffer, CHART_SIZE).into_drawing_area();
+        draw(root, history, false).map_err(|e| anyhow::anyhow!("drawing curve.png: {e}"))?;
+    }
+    let image = image::RgbImage::from_raw(CHART_SIZE.0, CHART_SIZE.1, buffer)
+        .context("chart buffer size")?;
+    let mut png = Vec::new();
+    image.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+    crate::image_io::write_atomic(&dir.join("curve.png"), &png)
+}
+
+/// Writes `report.md`: summary, per-view table with render-vs-truth pictures, the curve.
+pub fn write_report(
+    dir: &Path,
+    metrics: &RunMetrics,
+    config_name: &str,
+    compare_images: &[(String, String)],
+) -> Result<()> {
+    let mut md = String::new();
+    let lpips = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.4}"));
+    let _ = writeln!(md, "# Fit report\n");
+    let _ = writeln!(md, "| | |\n|---|---|");
+    let _ = writeln!(md, "| data | `{}` |", metrics.source);
+    let _ = writeln!(md, "| config | `{config_name}` |");
+    let _ = writeln!(md, "| device | {} |", metrics.device);
+    let _ = writeln!(md, "| initialisation | {} |", metrics.init);
+    let _ = writeln!(
+        md,
+        "| train / test views | {} / {} |",
+        metrics.train_views,
+        metrics.views.len()
+    );
+    let _ = writeln!(md, "| iterations | {} |", metrics.iterations);
+    let _ = writeln!(md, "| Gaussians | {} |", metrics.num_gaussians);
+    let _ = writeln!(
+        md,
+        "| wall time | {:.1} s ({:.3} s/it) |",
+        metrics.wall_time_s, metrics.seconds_per_iteration
+    );
+    let _ = writeln!(
+        md,
+        "| peak memory | {:.2} GiB |",
+        metrics.peak_memory_bytes as f64 / (1u64 << 30) as f64
+    );
+    let _ = writeln!(
+        md,
+        "| **test PSNR / SSIM / LPIPS** | **{:.2} / {:.4} / {}** |\n",
+        metrics.mean.psnr,
+        metrics.mean.ssim,
+        lpips(metrics.mean.lpips)
+    );
+    let _ = writeln!(
+        md,
+        "## Training curve\n\nLeft: PSNR in dB over iterations (blue: training view, smoothed; red: mean over test views). Right: number of Gaussians.\n\n![training curve](curve.svg)\n"
+    );
+    let _ = writeln!(
+        md,
+        "## Test views (render | ground truth)\n\n| view | PSNR | SSIM | LPIPS |\n|---|---|---|---|"
+    );
+    for v in &metrics.views {
+        let _ = writeln!(
+            md,
+            "| {} | {:.2} | {:.4} | {} |",
+            v.name,
+            v.psnr,
+            v.ssim,
+            lpips(v.lpips)
+        );
+    }
+    let _ = writeln!(md);
+    for (name, file) in compare_images {
+        let _ = writeln!(md, "**{name}**\n\n![{name}]({file})\n");
+    }
+    crate::image_io::write_atomic(&dir.join("report.md"), md.as_bytes())
+}

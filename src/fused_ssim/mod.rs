@@ -1,0 +1,119 @@
+//! Fused SSIM as a burn backend extension: two CubeCL kernels forward, two backward (see
+//! `prisplat_kernels::ssim`), instead of ~30 tensor ops and ten depthwise convolutions whose
+//! forward+backward cost 0.23 s at 160×120 on lavapipe (`examples`-free measurement in
+//! docs/results.md). Zero-padded 11-tap Gaussian window (σ 1.5): the 3DGS training loss.
+//!
+//! Differentiable w.r.t. the first image only (the render); the second (the photo) is a
+//! constant. On devices that are not CubeCL devices, [`ssim_zero_padded`] falls back to the
+//! tensor-op SSIM of [`crate::metrics`].
+
+mod autodiff;
+mod cube;
+
+use burn::backend::fusion::custom::TensorSpec;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Backend, Dispatch, backend_extension};
+use burn::tensor::{DType, Shape, Tensor, TensorData};
+
+/// Geometry of the `[H,W,C]` images.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SsimShape {
+    /// Width W.
+    pub width: u32,
+    /// Height H.
+    pub height: u32,
+    /// Channels C.
+    pub channels: u32,
+}
+
+impl SsimShape {
+    /// Elements per image, `H·W·C`.
+    pub fn len(&self) -> usize {
+        self.width as usize * self.height as usize * self.channels as usize
+    }
+
+    /// True for an empty image.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+fn forward_meta(a: &TensorSpec, _: &TensorSpec, _: &TensorSpec, shape: &SsimShape) -> TensorSpec {
+    TensorSpec::new(Shape::new([4 * shape.len()]), a.dtype)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn backward_meta(
+    a: &TensorSpec,
+    _: &TensorSpec,
+    _: &TensorSpec,
+    _: &TensorSpec,
+    _: &TensorSpec,
+    _: &SsimShape,
+) -> TensorSpec {
+    a.clone()
+}
+
+/// Backend extension of the fused SSIM. `a`, `b`: `[n]` flat `[H,W,C]` images; `window`:
+/// `[11]` normalised Gaussian taps. Forward returns `[4n]`: map, ∂S/∂μ_a, ∂S/∂E[a²], ∂S/∂E[ab].
+#[backend_extension(Cube, Fusion, Autodiff)]
+pub trait SsimBackend: Backend {
+    /// Forward: packed map and partials `[4n]`.
+    #[fusion(meta = forward_meta)]
+    fn ssim_forward(
+        a: FloatTensor<Self>,
+        b: FloatTensor<Self>,
+        window: FloatTensor<Self>,
+        shape: SsimShape,
+    ) -> FloatTensor<Self>;
+
+    /// Backward: `∂L/∂a [n]` from the packed forward and its gradient `v_packed [4n]` (only the
+    /// map part is read).
+    #[fusion(meta = backward_meta)]
+    fn ssim_backward(
+        a: FloatTensor<Self>,
+        b: FloatTensor<Self>,
+        window: FloatTensor<Self>,
+        packed: FloatTensor<Self>,
+        v_packed: FloatTensor<Self>,
+        shape: SsimShape,
+    ) -> FloatTensor<Self>;
+}
+
+/// The zero-padded SSIM map `[H,W,C]` of `render` against `target` (both `[H,W,C]`), fused on
+/// CubeCL devices, tensor ops elsewhere. Gradients flow to `render` only.
+pub fn ssim_map_zero_padded(render: Tensor<3>, target: Tensor<3>) -> Tensor<3> {
+    let device = render.device();
+    let [h, w, c] = render.dims();
+    if !crate::render::is_cube_device(&device) || render.dtype() != DType::F32 {
+        let map =
+            crate::metrics::ssim_map(render, target.detach(), crate::metrics::SsimPadding::Zero);
+        return map.reshape([c, h, w]).permute([1, 2, 0]);
+    }
+    let shape = SsimShape {
+        width: w as u32,
+        height: h as u32,
+        channels: c as u32,
+    };
+    let n = shape.len();
+    let window = Tensor::<1>::from_data(
+        TensorData::new(
+            crate::metrics::gaussian_window(),
+            [crate::metrics::SSIM_WINDOW],
+        ),
+        &device.clone().inner(),
+    );
+    let target = target.detach().inner();
+    let packed = Tensor::<1>::from_dispatch(Dispatch::ssim_forward(
+        render.reshape([n]).into_dispatch(),
+        target.reshape([n]).into_dispatch(),
+        window.into_dispatch(),
+        shape,
+    ));
+    packed.slice([0..n]).reshape([h, w, c])
+}
+
+/// Mean zero-padded SSIM (one-element tensor), see [`ssim_map_zero_padded`].
+pub fn ssim_zero_padded(render: Tensor<3>, target: Tensor<3>) -> Tensor<1> {
+    ssim_map_zero_padded(render, target).mean()
+}

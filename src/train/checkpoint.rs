@@ -1,0 +1,208 @@
+//! Checkpoints: every tensor of a [`Trainer`] (parameters, Adam moments and step counts,
+//! densification statistics, exposure) plus run metadata in one safetensors file, written
+//! atomically so an interrupted write never replaces a good checkpoint.
+
+use super::params::{GaussianParams, ParamTensor};
+use super::trainer::Trainer;
+use anyhow::{Context, Result, bail, ensure};
+use burn::optim::{AdamState, AdaptiveMomentumState};
+use burn::tensor::{Device, Tensor, TensorData};
+use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+/// Host tensors by name: `(shape, values)`.
+type HostMap = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
+
+fn host<const D: usize>(t: &Tensor<D>) -> (Vec<usize>, Vec<f32>) {
+    (
+        t.dims().to_vec(),
+        t.clone()
+            .into_data()
+            .convert::<f32>()
+            .into_vec()
+            .unwrap_or_default(),
+    )
+}
+
+fn put<const D: usize>(
+    map: &mut HostMap,
+    meta: &mut HashMap<String, String>,
+    name: &str,
+    p: &ParamTensor<D>,
+) {
+    map.insert(format!("{name}.value"), host(&p.value));
+    if let Some(state) = &p.state {
+        let m = &state.momentum;
+        map.insert(format!("{name}.moment_1"), host(&m.moment_1));
+        map.insert(format!("{name}.moment_2"), host(&m.moment_2));
+        meta.insert(format!("{name}.time"), m.time.to_string());
+    }
+}
+
+fn get<const D: usize>(
+    map: &HostMap,
+    meta: &HashMap<String, String>,
+    name: &str,
+    device: &Device,
+    path: &Path,
+) -> Result<ParamTensor<D>> {
+    let tensor = |key: &str| -> Result<Tensor<D>> {
+        let (shape, values) = map
+            .get(key)
+            .with_context(|| format!("{}: tensor `{key}` is missing", path.display()))?;
+        ensure!(
+            shape.len() == D,
+            "{}: tensor `{key}` has rank {}, expected {D}",
+            path.display(),
+            shape.len()
+        );
+        let dims: [usize; D] = std::array::from_fn(|i| shape[i]);
+        Ok(crate::gaussians::float_tensor(values.clone(), dims, device))
+    };
+    let value = tensor(&format!("{name}.value"))?;
+    let state = match meta.get(&format!("{name}.time")) {
+        Some(time) => {
+            let time: usize = time
+                .parse()
+                .with_context(|| format!("{}: `{name}.time` is not a count", path.display()))?;
+            let m1 = tensor(&format!("{name}.moment_1"))?;
+            let m2 = tensor(&format!("{name}.moment_2"))?;
+            ensure!(
+                m1.dims() == value.dims() && m2.dims() == value.dims(),
+                "{}: moments of `{name}` do not match its shape",
+                path.display()
+            );
+            Some(AdamState::new(AdaptiveMomentumState::new(time, m1, m2)))
+        }
+        None => None,
+    };
+    Ok(ParamTensor { value, state })
+}
+
+/// Writes `trainer` and `extra` metadata (e.g. the loss history as JSON) to `path`.
+pub fn save(path: &Path, trainer: &Trainer, extra: &BTreeMap<String, String>) -> Result<()> {
+    let mut map = HostMap::new();
+    let mut meta: HashMap<String, String> =
+        extra.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    let p = &trainer.params;
+    put(&mut map, &mut meta, "means", &p.means);
+    put(&mut map, &mut meta, "log_scales", &p.log_scales);
+    put(&mut map, &mut meta, "quats", &p.quats);
+    put(&mut map, &mut meta, "sh_dc", &p.sh_dc);
+    if let Some(rest) = &p.sh_rest {
+        put(&mut map, &mut meta, "sh_rest", rest);
+    }
+    put(&mut map, &mut meta, "opacity_logits", &p.opacity_logits);
+    map.insert("stats.grad_sum".into(), host(&trainer.stats.grad_sum));
+    map.insert(
+        "stats.visible_count".into(),
+        host(&trainer.stats.visible_count),
+    );
+    map.insert("stats.max_radius".into(), host(&trainer.stats.max_radius));
+    for (i, view) in trainer.exposure.views.iter().enumerate() {
+        put(&mut map, &mut meta, &format!("exposure.{i}"), view);
+    }
+    meta.insert("iteration".into(), trainer.iteration.to_string());
+    meta.insert("config".into(), trainer.config.to_toml());
+    meta.insert("num_views".into(), trainer.views.len().to_string());
+    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = map
+        .into_iter()
+        .map(|(k, (shape, values))| {
+            (
+                k,
+                values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+                shape,
+            )
+        })
+        .collect();
+    let views: Vec<(String, TensorView)> = bytes
+        .iter()
+        .map(|(k, b, s)| Ok((k.clone(), TensorView::new(Dtype::F32, s.clone(), b)?)))
+        .collect::<Result<_, safetensors::SafeTensorError>>()?;
+    let data = safetensors::serialize(views, Some(meta))?;
+    crate::image_io::write_atomic(path, &data)
+}
+
+/// Metadata of a checkpoint file (iteration, config, and what the writer added).
+pub fn read_metadata(path: &Path) -> Result<HashMap<String, String>> {
+    let bytes =
+        std::fs::read(path).with_context(|| format!("reading checkpoint {}", path.display()))?;
+    let (_, meta) = SafeTensors::read_metadata(&bytes)
+        .map_err(|e| anyhow::anyhow!("{}: not a checkpoint: {e}", path.display()))?;
+    Ok(meta.metadata().clone().unwrap_or_default())
+}
+
+/// Restores `trainer` (built with the same views and config) from `path`.
+pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
+    let bytes =
+        std::fs::read(path).with_context(|| format!("reading checkpoint {}", path.display()))?;
+    let file = SafeTensors::deserialize(&bytes)
+        .map_err(|e| anyhow::anyhow!("{}: not a checkpoint: {e}", path.display()))?;
+    let (_, header) = SafeTensors::read_metadata(&bytes)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let meta = header.metadata().clone().unwrap_or_default();
+    let mut map = HostMap::new();
+    for (name, view) in file.tensors() {
+        if view.dtype() != Dtype::F32 {
+            bail!("{}: tensor `{name}` is not F32", path.display());
+        }
+        let values = view
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        map.insert(name, (view.shape().to_vec(), values));
+    }
+    let views: usize = meta
+        .get("num_views")
+        .and_then(|v| v.parse().ok())
+        .context("checkpoint has no `num_views`")?;
+    ensure!(
+        views == trainer.views.len(),
+        "{}: checkpoint was written for {views} training views, this run has {}",
+        path.display(),
+        trainer.views.len()
+    );
+    let device = trainer.device().clone();
+    let params = GaussianParams {
+        means: get(&map, &meta, "means", &device, path)?,
+        log_scales: get(&map, &meta, "log_scales", &device, path)?,
+        quats: get(&map, &meta, "quats", &device, path)?,
+        sh_dc: get(&map, &meta, "sh_dc", &device, path)?,
+        sh_rest: if map.contains_key("sh_rest.value") {
+            Some(get(&map, &meta, "sh_rest", &device, path)?)
+        } else {
+            None
+        },
+        opacity_logits: get(&map, &meta, "opacity_logits", &device, path)?,
+    };
+    ensure!(
+        params.sh_degree() == trainer.config.model.sh_degree,
+        "{}: checkpoint has SH degree {}, the config asks for {}",
+        path.display(),
+        params.sh_degree(),
+        trainer.config.model.sh_degree
+    );
+    let stat = |key: &str| -> Result<Tensor<1>> {
+        let (shape, values) = map
+            .get(key)
+            .with_context(|| format!("{}: tensor `{key}` is missing", path.display()))?;
+        Ok(Tensor::from_data(
+            TensorData::new(values.clone(), [shape[0]]),
+            &device,
+        ))
+    };
+    trainer.stats.grad_sum = stat("stats.grad_sum")?;
+    trainer.stats.visible_count = stat("stats.visible_count")?;
+    trainer.stats.max_radius = stat("stats.max_radius")?;
+    for i in 0..trainer.exposure.views.len() {
+        trainer.exposure.views[i] = get(&map, &meta, &format!("exposure.{i}"), &device, path)?;
+    }
+    trainer.params = params;
+    trainer.iteration = meta
+        .get("iteration")
+        .and_then(|v| v.parse().ok())
+        .context("checkpoint has no `iteration`")?;
+    Ok(())
+}

@@ -1,0 +1,430 @@
+//! Training configuration: TOML presets in `configs/` (`paper.toml`, `cpu.toml`, `tiny.toml`).
+//!
+//! Every field has a default (the CPU schedule of method.md §1.1: the paper's iteration
+//! constants × 0.1, learning rates unchanged), unknown keys are rejected so a typo never
+//! silently falls back to a default, and [`TrainConfig::validate`] checks ranges.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Iteration schedule (1-based iteration numbers, as in the reference code).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScheduleConfig {
+    /// Total optimisation steps (one view each). Paper 30 000, CPU 3 000.
+    pub iterations: usize,
+    /// Raise the active SH degree by one every this many steps (Inria 1 000; CPU 100).
+    pub sh_degree_interval: usize,
+    /// Evaluate PSNR on the test views every this many steps for the training curve (0 = never).
+    pub eval_every: usize,
+    /// Write a checkpoint every this many steps (0 = only at the end and on Ctrl-C).
+    pub checkpoint_every: usize,
+    /// Seed of view order, random initialisation and split sampling.
+    pub seed: u64,
+}
+
+impl Default for ScheduleConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 3000,
+            sh_degree_interval: 100,
+            eval_every: 250,
+            checkpoint_every: 500,
+            seed: 0,
+        }
+    }
+}
+
+/// The Gaussian model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    /// Largest SH degree (0–3; 3DGS uses 3).
+    pub sh_degree: u32,
+    /// Hard cap on the number of Gaussians; densification stops growing at it.
+    pub max_gaussians: usize,
+    /// Gaussians of the random initialisation used when the scene has no points.
+    pub random_init_count: usize,
+    /// Background colour composited behind the Gaussians (method: black).
+    pub background: [f32; 3],
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self {
+            sh_degree: 3,
+            max_gaussians: 200_000,
+            random_init_count: 20_000,
+            background: [0.0; 3],
+        }
+    }
+}
+
+/// Learning rates (method.md §2, Inria defaults). Position rates are multiplied by the scene
+/// extent E and decay log-linearly from `means_start` to `means_end` over all iterations.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearningRateConfig {
+    /// Initial position LR (× E).
+    pub means_start: f64,
+    /// Final position LR (× E).
+    pub means_end: f64,
+    /// SH DC LR.
+    pub sh_dc: f64,
+    /// Higher SH bands LR (Inria: DC / 20).
+    pub sh_rest: f64,
+    /// Opacity-logit LR (Inria current: 0.025).
+    pub opacity: f64,
+    /// Log-scale LR.
+    pub scaling: f64,
+    /// Quaternion LR.
+    pub rotation: f64,
+    /// Adam epsilon (Inria 1e-15; burn's default 1e-5 would damp small gradients).
+    pub adam_epsilon: f32,
+}
+
+impl Default for LearningRateConfig {
+    fn default() -> Self {
+        Self {
+            means_start: 1.6e-4,
+            means_end: 1.6e-6,
+            sh_dc: 2.5e-3,
+            sh_rest: 1.25e-4,
+            opacity: 0.025,
+            scaling: 5e-3,
+            rotation: 1e-3,
+            adam_epsilon: 1e-15,
+        }
+    }
+}
+
+/// Adaptive density control (method.md §2). Bounds are exclusive like the reference code:
+/// densify when `start < it < stop` and `it % interval == 0`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DensifyConfig {
+    /// Densify after this iteration (Inria 500; CPU 50).
+    pub start: usize,
+    /// Stop densifying at this iteration (Inria 15 000; CPU 1 500).
+    pub stop: usize,
+    /// Steps between densifications (Inria 100; CPU 10).
+    pub interval: usize,
+    /// Mean NDC-space positional gradient that triggers clone/split (Inria 2e-4).
+    pub grad_threshold: f32,
+    /// Prune Gaussians below this opacity (Inria 0.005).
+    pub min_opacity: f32,
+    /// Clone if the largest scale ≤ this fraction of E, else split (Inria 0.01).
+    pub percent_dense: f32,
+    /// Reset opacities every this many steps while densifying (Inria 3 000; CPU 300; 0 = off).
+    pub opacity_reset_interval: usize,
+    /// Inria also prunes Gaussians wider than 20 px on screen or 0.1·E in the world after the
+    /// first reset; RobustSplat/PriSplat switch it off.
+    pub prune_large: bool,
+}
+
+impl Default for DensifyConfig {
+    fn default() -> Self {
+        Self {
+            start: 50,
+            stop: 1500,
+            interval: 10,
+            grad_threshold: 2e-4,
+            min_opacity: 0.005,
+            percent_dense: 0.01,
+            opacity_reset_interval: 300,
+            prune_large: true,
+        }
+    }
+}
+
+/// Photometric loss `(1 − λ)·L1 + λ·(1 − SSIM)`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LossConfig {
+    /// λ (method: 0.2).
+    pub ssim_weight: f32,
+}
+
+impl Default for LossConfig {
+    fn default() -> Self {
+        Self { ssim_weight: 0.2 }
+    }
+}
+
+/// Per-view colour correction of training renders (never applied to test views).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ExposureMode {
+    /// No correction.
+    Off,
+    /// One scalar gain per view (the method's exposure, method.md D7).
+    Gain,
+    /// A 3×3 colour matrix plus offset per view (appearance correction).
+    Affine,
+}
+
+/// Per-view exposure / appearance correction.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExposureConfig {
+    /// Which correction.
+    pub mode: ExposureMode,
+    /// Enabled from this iteration on (method 3 000; CPU 300).
+    pub start: usize,
+    /// LR at the first iteration (method 5e-3), decaying linearly to `lr_end` at the last.
+    pub lr_start: f64,
+    /// LR at the last iteration (method 1e-3).
+    pub lr_end: f64,
+}
+
+impl Default for ExposureConfig {
+    fn default() -> Self {
+        Self {
+            mode: ExposureMode::Affine,
+            start: 300,
+            lr_start: 5e-3,
+            lr_end: 1e-3,
+        }
+    }
+}
+
+/// Where images come from and at which resolution they are fitted.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DataConfig {
+    /// Divide photo sides by this factor (ignored when `max_side` is set).
+    pub downscale: f32,
+    /// When > 0, scale so the longer side is at most this many pixels.
+    pub max_side: u32,
+}
+
+impl Default for DataConfig {
+    fn default() -> Self {
+        Self {
+            downscale: 4.0,
+            max_side: 0,
+        }
+    }
+}
+
+/// Evaluation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// LPIPS(AlexNet) weights (safetensors); LPIPS is skipped with a warning when missing.
+    pub lpips_weights: String,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            lpips_weights: "../shared/data/lpips/alex.safetensors".into(),
+        }
+    }
+}
+
+/// The whole configuration, one TOML file.
+#[derive(Clone, Debug, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Iteration schedule.
+    pub schedule: ScheduleConfig,
+    /// Gaussian model.
+    pub model: ModelConfig,
+    /// Learning rates.
+    pub lr: LearningRateConfig,
+    /// Density control.
+    pub densify: DensifyConfig,
+    /// Loss weights.
+    pub loss: LossConfig,
+    /// Exposure correction.
+    pub exposure: ExposureConfig,
+    /// Data loading.
+    pub data: DataConfig,
+    /// Evaluation.
+    pub eval: EvalConfig,
+}
+
+/// Why a configuration was rejected.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// TOML syntax, an unknown key or a wrongly typed value (the message names the key).
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// The parser's message, naming the key and line.
+        message: String,
+    },
+    /// A value outside its range.
+    #[error("{path}: `{key}` = {value}: {reason}")]
+    Range {
+        /// The file.
+        path: String,
+        /// Dotted key (`densify.interval`).
+        key: &'static str,
+        /// The value.
+        value: String,
+        /// The allowed range.
+        reason: &'static str,
+    },
+}
+
+impl TrainConfig {
+    /// Reads and validates a TOML file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: name.clone(),
+            source,
+        })?;
+        Self::from_toml(&text, &name)
+    }
+
+    /// Parses and validates TOML text; `source` names it in errors.
+    pub fn from_toml(text: &str, source: &str) -> Result<Self, ConfigError> {
+        let config: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: source.to_string(),
+            message: e.to_string(),
+        })?;
+        config.validate(source)?;
+        Ok(config)
+    }
+
+    /// The configuration as TOML (written into every run folder).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("config serialises")
+    }
+
+    /// Checks value ranges.
+    pub fn validate(&self, source: &str) -> Result<(), ConfigError> {
+        let range = |key: &'static str, value: String, reason: &'static str| ConfigError::Range {
+            path: source.to_string(),
+            key,
+            value,
+            reason,
+        };
+        let s = &self.schedule;
+        if s.iterations == 0 {
+            return Err(range("schedule.iterations", "0".into(), "must be ≥ 1"));
+        }
+        if s.sh_degree_interval == 0 {
+            return Err(range(
+                "schedule.sh_degree_interval",
+                "0".into(),
+                "must be ≥ 1",
+            ));
+        }
+        if self.model.sh_degree > crate::gaussians::MAX_SH_DEGREE {
+            return Err(range(
+                "model.sh_degree",
+                self.model.sh_degree.to_string(),
+                "must be 0–3",
+            ));
+        }
+        if self.model.max_gaussians == 0 {
+            return Err(range("model.max_gaussians", "0".into(), "must be ≥ 1"));
+        }
+        if self.densify.interval == 0 {
+            return Err(range("densify.interval", "0".into(), "must be ≥ 1"));
+        }
+        if !(0.0..=1.0).contains(&self.loss.ssim_weight) {
+            return Err(range(
+                "loss.ssim_weight",
+                self.loss.ssim_weight.to_string(),
+                "must be in [0, 1]",
+            ));
+        }
+        if !(self.data.downscale.is_finite() && self.data.downscale >= 1.0) {
+            return Err(range(
+                "data.downscale",
+                self.data.downscale.to_string(),
+                "must be ≥ 1",
+            ));
+        }
+        if self
+            .model
+            .background
+            .iter()
+            .any(|c| !(0.0..=1.0).contains(c))
+        {
+            return Err(range(
+                "model.background",
+                format!("{:?}", self.model.background),
+                "each channel in [0, 1]",
+            ));
+        }
+        let lrs = [
+            ("lr.means_start", self.lr.means_start),
+            ("lr.means_end", self.lr.means_end),
+            ("lr.sh_dc", self.lr.sh_dc),
+            ("lr.sh_rest", self.lr.sh_rest),
+            ("lr.opacity", self.lr.opacity),
+            ("lr.scaling", self.lr.scaling),
+            ("lr.rotation", self.lr.rotation),
+            ("exposure.lr_start", self.exposure.lr_start),
+            ("exposure.lr_end", self.exposure.lr_end),
+        ];
+        for (key, value) in lrs {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(range(key, value.to_string(), "must be finite and ≥ 0"));
+            }
+        }
+        if self.lr.means_start > 0.0 && self.lr.means_end <= 0.0 {
+            return Err(range(
+                "lr.means_end",
+                self.lr.means_end.to_string(),
+                "must be > 0 for the log-linear decay",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Image resolution the data section asks for.
+    pub fn resolution(&self) -> crate::scene::images::Resolution {
+        use crate::scene::images::Resolution;
+        if self.data.max_side > 0 {
+            Resolution::MaxSide(self.data.max_side)
+        } else if self.data.downscale > 1.0 {
+            Resolution::Downscale(self.data.downscale)
+        } else {
+            Resolution::Full
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_keys_are_rejected_with_their_name() {
+        let err = TrainConfig::from_toml("[densify]\nintervall = 3\n", "x.toml").unwrap_err();
+        let text = err.to_string();
+        assert!(
+            text.contains("intervall") && text.contains("x.toml"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn ranges_are_checked() {
+        let err = TrainConfig::from_toml("[densify]\ninterval = 0\n", "y.toml").unwrap_err();
+        assert!(err.to_string().contains("densify.interval"), "{err}");
+    }
+
+    #[test]
+    fn defaults_round_trip_through_toml() {
+        let config = TrainConfig::default();
+        let back = TrainConfig::from_toml(&config.to_toml(), "default").unwrap();
+        assert_eq!(back, config);
+    }
+}

@@ -1,0 +1,16 @@
+//! The photometric loss of 3DGS: `(1 − λ)·L1 + λ·(1 − SSIM)` (method.md §1, λ = 0.2).
+
+use crate::fused_ssim::ssim_zero_padded;
+use burn::tensor::Tensor;
+
+/// `(1 − λ)·mean|render − target| + λ·(1 − SSIM(render, target))` with the zero-padded SSIM of
+/// the reference code (fused kernels on CubeCL devices); both images `[H,W,3]`, gradients flow
+/// to `render`. Returns a one-element tensor.
+pub fn photometric_loss(render: Tensor<3>, target: Tensor<3>, ssim_weight: f32) -> Tensor<1> {
+    let l1 = (render.clone() - target.clone()).abs().mean();
+    if ssim_weight == 0.0 {
+        return l1;
+    }
+    let dssim = ssim_zero_padded(render, target).neg().add_scalar(1.0);
+    l1.mul_scalar(1.0 - ssim_weight) + dssim.mul_scalar(ssim_weight)
+}

@@ -1,0 +1,15 @@
+//! Fitting Gaussians to posed photos: configuration, parameters with per-tensor Adam, density
+//! control, loss, exposure, the training loop, checkpoints and evaluation.
+
+pub mod checkpoint;
+pub mod config;
+pub mod density;
+pub mod eval;
+pub mod exposure;
+pub mod loss;
+pub mod params;
+pub mod schedule;
+pub mod trainer;
+
+pub use config::TrainConfig;
+pub use trainer::{StepResult, TrainView, Trainer};

@@ -1,0 +1,321 @@
+//! Trainable Gaussian parameters with their Adam state held per tensor, so densification can
+//! slice and extend parameters and moments together (burn's `ModuleOptimizer` keys state by
+//! parameter id and cannot resize it: ../shared/burn-notes.md §5).
+
+use crate::gaussians::{GaussianData, Gaussians};
+use burn::module::{Param, ParamId};
+use burn::optim::{Adam, AdamConfig, AdamState, Optimizer};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+
+/// One optimised tensor (rows = Gaussians) and its Adam moments (`None` before the first step).
+#[derive(Clone)]
+pub struct ParamTensor<const D: usize> {
+    /// Current value, on the training device without autodiff.
+    pub value: Tensor<D>,
+    /// Adam moments and step count.
+    pub state: Option<AdamState<D>>,
+}
+
+impl<const D: usize> ParamTensor<D> {
+    /// A parameter with no optimiser history.
+    pub fn new(value: Tensor<D>) -> Self {
+        Self { value, state: None }
+    }
+
+    /// One Adam step with learning rate `lr`.
+    pub fn step(&mut self, adam: &Adam, lr: f64, grad: Tensor<D>) {
+        let (value, state) = adam.step(lr, self.value.clone(), grad, self.state.take());
+        self.value = value;
+        self.state = state;
+    }
+
+    /// Keeps rows `rows` (`[M]` int indices) of the value and both moments.
+    pub fn select_rows(&mut self, rows: &Tensor<1, Int>) {
+        self.value = self.value.clone().select(0, rows.clone());
+        if let Some(state) = &mut self.state {
+            let m = &mut state.momentum;
+            m.moment_1 = m.moment_1.clone().select(0, rows.clone());
+            m.moment_2 = m.moment_2.clone().select(0, rows.clone());
+        }
+    }
+
+    /// Appends rows to the value; their moments start at zero (Inria `cat_tensors_to_optimizer`)
+    /// and they share the tensor's step count.
+    pub fn append_rows(&mut self, rows: Tensor<D>) {
+        if let Some(state) = &mut self.state {
+            let zeros = Tensor::<D>::zeros(rows.dims(), &rows.device());
+            let m = &mut state.momentum;
+            m.moment_1 = Tensor::cat(vec![m.moment_1.clone(), zeros.clone()], 0);
+            m.moment_2 = Tensor::cat(vec![m.moment_2.clone(), zeros], 0);
+        }
+        self.value = Tensor::cat(vec![self.value.clone(), rows], 0);
+    }
+
+    /// Zeroes both moments (Inria's opacity reset replaces the optimiser state with zeros).
+    pub fn reset_moments(&mut self) {
+        if let Some(state) = &mut self.state {
+            let m = &mut state.momentum;
+            m.moment_1 = m.moment_1.clone().zeros_like();
+            m.moment_2 = m.moment_2.clone().zeros_like();
+        }
+    }
+
+    /// An autodiff leaf of the value whose gradient the backward pass retains.
+    pub fn leaf(&self) -> Tensor<D> {
+        self.value.clone().autodiff().require_grad()
+    }
+}
+
+/// The Gaussian parameter groups of 3DGS with separate learning rates: SH DC `[N,1,3]` and the
+/// higher bands `[N,K−1,3]` are separate tensors (absent at SH degree 0).
+#[derive(Clone)]
+pub struct GaussianParams {
+    /// `[N,3]` positions.
+    pub means: ParamTensor<2>,
+    /// `[N,3]` log-scales.
+    pub log_scales: ParamTensor<2>,
+    /// `[N,4]` quaternions (w, x, y, z).
+    pub quats: ParamTensor<2>,
+    /// `[N,1,3]` SH DC.
+    pub sh_dc: ParamTensor<3>,
+    /// `[N,K−1,3]` SH bands 1..d; `None` at degree 0.
+    pub sh_rest: Option<ParamTensor<3>>,
+    /// `[N]` opacity logits.
+    pub opacity_logits: ParamTensor<1>,
+}
+
+/// The autodiff leaves of one step: the module to render and the leaves to read gradients from.
+pub struct Leaves {
+    /// Module built from the leaves (SH = cat(DC, rest)).
+    pub gaussians: Gaussians,
+    /// Leaf of `means`.
+    pub means: Tensor<2>,
+    /// Leaf of `log_scales`.
+    pub log_scales: Tensor<2>,
+    /// Leaf of `quats`.
+    pub quats: Tensor<2>,
+    /// Leaf of `sh_dc`.
+    pub sh_dc: Tensor<3>,
+    /// Leaf of `sh_rest`.
+    pub sh_rest: Option<Tensor<3>>,
+    /// Leaf of `opacity_logits`.
+    pub opacity_logits: Tensor<1>,
+}
+
+/// Learning rates of one step.
+#[derive(Clone, Copy, Debug)]
+pub struct StepRates {
+    /// Positions (already × extent and decayed).
+    pub means: f64,
+    /// Log-scales.
+    pub scaling: f64,
+    /// Quaternions.
+    pub rotation: f64,
+    /// SH DC.
+    pub sh_dc: f64,
+    /// SH rest.
+    pub sh_rest: f64,
+    /// Opacity logits.
+    pub opacity: f64,
+}
+
+impl GaussianParams {
+    /// Uploads host Gaussians to `device` (no optimiser history).
+    pub fn from_data(data: &GaussianData, device: &Device) -> Self {
+        let module = Gaussians::from_data(data, device);
+        let sh = module.sh_coeffs.val();
+        let [n, k, _] = sh.dims();
+        Self {
+            means: ParamTensor::new(module.means.val()),
+            log_scales: ParamTensor::new(module.log_scales.val()),
+            quats: ParamTensor::new(module.quats.val()),
+            sh_dc: ParamTensor::new(sh.clone().slice([0..n, 0..1, 0..3])),
+            sh_rest: (k > 1).then(|| ParamTensor::new(sh.slice([0..n, 1..k, 0..3]))),
+            opacity_logits: ParamTensor::new(module.opacity_logits.val()),
+        }
+    }
+
+    /// Number of Gaussians.
+    pub fn len(&self) -> usize {
+        self.means.value.dims()[0]
+    }
+
+    /// True when there are no Gaussians.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Stored SH degree.
+    pub fn sh_degree(&self) -> u32 {
+        let k = 1 + self.sh_rest.as_ref().map_or(0, |r| r.value.dims()[1]);
+        ((k as f64).sqrt().round() as u32).saturating_sub(1)
+    }
+
+    /// `[N,K,3]` SH coefficients (DC and rest joined).
+    pub fn sh_coeffs(&self) -> Tensor<3> {
+        match &self.sh_rest {
+            Some(rest) => Tensor::cat(vec![self.sh_dc.value.clone(), rest.value.clone()], 1),
+            None => self.sh_dc.value.clone(),
+        }
+    }
+
+    /// A plain (non-autodiff) module of the current values, for rendering without gradients.
+    pub fn module(&self) -> Gaussians {
+        Gaussians {
+            means: Param::from_tensor(self.means.value.clone()),
+            log_scales: Param::from_tensor(self.log_scales.value.clone()),
+            quats: Param::from_tensor(self.quats.value.clone()),
+            sh_coeffs: Param::from_tensor(self.sh_coeffs()),
+            opacity_logits: Param::from_tensor(self.opacity_logits.value.clone()),
+        }
+    }
+
+    /// Fresh autodiff leaves for one optimisation step.
+    pub fn leaves(&self) -> Leaves {
+        let means = self.means.leaf();
+        let log_scales = self.log_scales.leaf();
+        let quats = self.quats.leaf();
+        let sh_dc = self.sh_dc.leaf();
+        let sh_rest = self.sh_rest.as_ref().map(ParamTensor::leaf);
+        let opacity_logits = self.opacity_logits.leaf();
+        let sh = match &sh_rest {
+            Some(rest) => Tensor::cat(vec![sh_dc.clone(), rest.clone()], 1),
+            None => sh_dc.clone(),
+        };
+        Leaves {
+            // `Param::initialized` wraps the tensors as they are: `from_tensor` would call
+            // `require_grad` on the joined SH, which is not a leaf.
+            gaussians: Gaussians {
+                means: Param::initialized(ParamId::new(), means.clone()),
+                log_scales: Param::initialized(ParamId::new(), log_scales.clone()),
+                quats: Param::initialized(ParamId::new(), quats.clone()),
+                sh_coeffs: Param::initialized(ParamId::new(), sh),
+                opacity_logits: Param::initialized(ParamId::new(), opacity_logits.clone()),
+            },
+            means,
+            log_scales,
+            quats,
+            sh_dc,
+            sh_rest,
+            opacity_logits,
+        }
+    }
+
+    /// Applies one Adam step to every group from the gradients of `leaves`.
+    pub fn step(
+        &mut self,
+        adam: &Adam,
+        rates: StepRates,
+        leaves: &Leaves,
+        grads: &burn::tensor::Gradients,
+    ) {
+        fn apply<const D: usize>(
+            p: &mut ParamTensor<D>,
+            adam: &Adam,
+            lr: f64,
+            leaf: &Tensor<D>,
+            grads: &burn::tensor::Gradients,
+        ) {
+            // A leaf without gradient (unused this step) keeps its value and moments.
+            if let Some(g) = leaf.grad(grads) {
+                p.step(adam, lr, g);
+            }
+        }
+        apply(&mut self.means, adam, rates.means, &leaves.means, grads);
+        apply(
+            &mut self.log_scales,
+            adam,
+            rates.scaling,
+            &leaves.log_scales,
+            grads,
+        );
+        apply(&mut self.quats, adam, rates.rotation, &leaves.quats, grads);
+        apply(&mut self.sh_dc, adam, rates.sh_dc, &leaves.sh_dc, grads);
+        if let (Some(p), Some(leaf)) = (&mut self.sh_rest, &leaves.sh_rest) {
+            apply(p, adam, rates.sh_rest, leaf, grads);
+        }
+        apply(
+            &mut self.opacity_logits,
+            adam,
+            rates.opacity,
+            &leaves.opacity_logits,
+            grads,
+        );
+    }
+
+    /// Keeps the Gaussians at `rows` (values and moments).
+    pub fn select_rows(&mut self, rows: &[u32]) {
+        let device = self.means.value.device();
+        let idx = Tensor::<1, Int>::from_data(
+            TensorData::new(
+                rows.iter().map(|&r| r as i64).collect::<Vec<_>>(),
+                [rows.len()],
+            ),
+            &device,
+        );
+        self.means.select_rows(&idx);
+        self.log_scales.select_rows(&idx);
+        self.quats.select_rows(&idx);
+        self.sh_dc.select_rows(&idx);
+        if let Some(rest) = &mut self.sh_rest {
+            rest.select_rows(&idx);
+        }
+        self.opacity_logits.select_rows(&idx);
+    }
+
+    /// Appends host Gaussians (same SH degree) with zero moments.
+    pub fn append(&mut self, data: &GaussianData) {
+        if data.is_empty() {
+            return;
+        }
+        let device = self.means.value.device();
+        let other = GaussianParams::from_data(data, &device);
+        self.means.append_rows(other.means.value);
+        self.log_scales.append_rows(other.log_scales.value);
+        self.quats.append_rows(other.quats.value);
+        self.sh_dc.append_rows(other.sh_dc.value);
+        if let (Some(rest), Some(new)) = (&mut self.sh_rest, other.sh_rest) {
+            rest.append_rows(new.value);
+        }
+        self.opacity_logits.append_rows(other.opacity_logits.value);
+    }
+
+    /// Downloads the values.
+    pub fn to_data(&self) -> GaussianData {
+        self.module().to_data()
+    }
+}
+
+/// Adam with the 3DGS epsilon (β = 0.9, 0.999).
+pub fn gaussian_adam(epsilon: f32) -> Adam {
+    AdamConfig::new().with_epsilon(epsilon).build()
+}
+
+impl GaussianParams {
+    /// Appends copies of the Gaussians at `rows` (Inria `densify_and_clone`) with zero moments.
+    pub fn duplicate_rows(&mut self, rows: &[u32]) {
+        if rows.is_empty() {
+            return;
+        }
+        let device = self.means.value.device();
+        let idx = Tensor::<1, Int>::from_data(
+            TensorData::new(
+                rows.iter().map(|&r| r as i64).collect::<Vec<_>>(),
+                [rows.len()],
+            ),
+            &device,
+        );
+        fn dup<const D: usize>(p: &mut ParamTensor<D>, idx: &Tensor<1, Int>) {
+            let rows = p.value.clone().select(0, idx.clone());
+            p.append_rows(rows);
+        }
+        dup(&mut self.means, &idx);
+        dup(&mut self.log_scales, &idx);
+        dup(&mut self.quats, &idx);
+        dup(&mut self.sh_dc, &idx);
+        if let Some(rest) = &mut self.sh_rest {
+            dup(rest, &idx);
+        }
+        dup(&mut self.opacity_logits, &idx);
+    }
+}

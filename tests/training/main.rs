@@ -1,0 +1,448 @@
+//! Training: metrics against references, density control invariants (counts and optimiser
+//! state), checkpoints and resume, the PLY round trip, and a small end-to-end fit that must
+//! reach a PSNR floor on the built-in scene.
+
+#![allow(deprecated)] // TensorData::into_vec, as in the library
+
+use burn::tensor::{Device, Tensor, TensorData};
+use prisplat::fit::{FitOptions, FitOutcome, fit};
+use prisplat::lpips::{Lpips, LpipsNet};
+use prisplat::metrics::{SsimPadding, psnr, ssim_value};
+use prisplat::train::TrainConfig;
+use prisplat::train::density::{DensifyStep, DensityStats, densify_and_prune, reset_opacity};
+use prisplat::train::params::{GaussianParams, StepRates, gaussian_adam};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+fn device() -> Device {
+    prisplat::device::wgpu_device()
+}
+
+fn shared(rel: &str) -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(rel);
+    if p.exists() {
+        Some(p)
+    } else {
+        println!("skipped: {} is absent", p.display());
+        None
+    }
+}
+
+fn png(path: &Path, device: &Device) -> Tensor<3> {
+    let img = image::open(path).unwrap().to_rgb8();
+    let (w, h) = img.dimensions();
+    let values: Vec<f32> = img
+        .into_raw()
+        .into_iter()
+        .map(|v| v as f32 / 255.0)
+        .collect();
+    Tensor::from_data(TensorData::new(values, [h as usize, w as usize, 3]), device)
+}
+
+fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().into_vec().unwrap()
+}
+
+#[test]
+fn lpips_reproduces_the_reference_distances() {
+    let Some(dir) = shared("lpips") else { return };
+    let device = device();
+    let expected: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("expected.json")).unwrap()).unwrap();
+    let reference = png(&dir.join("ex_ref.png"), &device);
+    for (net, file, key) in [
+        (LpipsNet::Alex, "alex.safetensors", "alex"),
+        (LpipsNet::Vgg16, "vgg16.safetensors", "vgg16"),
+    ] {
+        let lpips = Lpips::load(&dir.join(file), net, &device).unwrap();
+        for p in ["p0", "p1"] {
+            let other = png(&dir.join(format!("ex_{p}.png")), &device);
+            let terms: Vec<f64> = lpips
+                .layer_terms(reference.clone(), other.clone())
+                .into_iter()
+                .map(|t| t.into_scalar::<f32>() as f64)
+                .collect();
+            let want = expected[key][format!("d_ref_{p}")].as_f64().unwrap();
+            let d = lpips.distance_value(reference.clone(), other);
+            println!("LPIPS {key} ref-{p}: {d:.5} (expected {want})");
+            assert!((d - want).abs() < 1e-3, "{key} {p}: {d} vs {want}");
+            for (l, t) in terms.iter().enumerate() {
+                let w = expected[key][format!("layers_ref_{p}")][l]
+                    .as_f64()
+                    .unwrap();
+                assert!((t - w).abs() < 1e-3, "{key} {p} layer {l}: {t} vs {w}");
+            }
+        }
+    }
+    // A missing tensor is named.
+    let err = Lpips::load(&dir.join("alex.safetensors"), LpipsNet::Vgg16, &device)
+        .err()
+        .unwrap();
+    assert!(
+        format!("{err:#}").contains("features.0.weight")
+            || format!("{err:#}").contains("features.2"),
+        "{err:#}"
+    );
+}
+
+#[test]
+fn ssim_and_psnr_match_a_numpy_reference() {
+    let Some(dir) = shared("lpips") else { return };
+    let device = device();
+    let a = png(&dir.join("ex_ref.png"), &device);
+    let b = png(&dir.join("ex_p0.png"), &device);
+    // Values from a float64 numpy implementation of the same definitions (see docs/results.md).
+    let valid = ssim_value(a.clone(), b.clone(), SsimPadding::Valid);
+    let zero = ssim_value(a.clone(), b.clone(), SsimPadding::Zero);
+    let p = psnr(a.clone(), b);
+    assert!((valid - 0.436_746).abs() < 1e-4, "valid SSIM {valid}");
+    assert!((zero - 0.527_240).abs() < 1e-4, "zero-padded SSIM {zero}");
+    assert!((p - 18.045_54).abs() < 1e-3, "PSNR {p}");
+    assert!((ssim_value(a.clone(), a, SsimPadding::Valid) - 1.0).abs() < 1e-5);
+}
+
+#[test]
+fn fused_ssim_matches_the_tensor_op_ssim_and_its_gradient() {
+    let device = device();
+    for (h, w, seed) in [(7usize, 9usize, 1u64), (37, 50, 2), (64, 48, 3)] {
+        let noise = |s: u64| {
+            let mut x = s.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+            (0..h * w * 3)
+                .map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    (x % 10_000) as f32 / 10_000.0
+                })
+                .collect::<Vec<f32>>()
+        };
+        let a = Tensor::<3>::from_data(TensorData::new(noise(seed), [h, w, 3]), &device);
+        let b = Tensor::<3>::from_data(TensorData::new(noise(seed + 7), [h, w, 3]), &device);
+        let b = (a.clone() * 0.6 + b * 0.4).clamp(0.0, 1.0);
+        let weights = Tensor::<3>::from_data(TensorData::new(noise(seed + 11), [h, w, 3]), &device);
+        let run = |fused: bool| {
+            let leaf = a.clone().autodiff().require_grad();
+            let map = if fused {
+                prisplat::fused_ssim::ssim_map_zero_padded(leaf.clone(), b.clone())
+            } else {
+                let m = prisplat::metrics::ssim_map(leaf.clone(), b.clone(), SsimPadding::Zero);
+                m.reshape([3, h, w]).permute([1, 2, 0])
+            };
+            let loss = (map.clone() * weights.clone()).sum();
+            let grads = loss.backward();
+            (host(map.inner()), host(leaf.grad(&grads).unwrap()))
+        };
+        let (map_f, grad_f) = run(true);
+        let (map_t, grad_t) = run(false);
+        let max_diff = |x: &[f32], y: &[f32]| {
+            x.iter()
+                .zip(y)
+                .map(|(p, q)| (p - q).abs())
+                .fold(0.0f32, f32::max)
+        };
+        let scale = grad_t.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        println!(
+            "fused SSIM {h}x{w}: map max diff {:.2e}, grad max diff {:.2e} (|grad|∞ {scale:.2e})",
+            max_diff(&map_f, &map_t),
+            max_diff(&grad_f, &grad_t)
+        );
+        assert!(max_diff(&map_f, &map_t) < 1e-4);
+        assert!(max_diff(&grad_f, &grad_t) < 1e-3 * scale.max(1e-3));
+    }
+}
+
+/// Params with one Adam step taken (so moments are non-zero).
+fn params_with_moments(
+    data: &prisplat::gaussians::GaussianData,
+    device: &Device,
+) -> GaussianParams {
+    let mut params = GaussianParams::from_data(data, device);
+    let leaves = params.leaves();
+    let g = &leaves.gaussians;
+    let loss = g.means.val().sum()
+        + g.log_scales.val().sum()
+        + g.quats.val().powi_scalar(2).sum()
+        + g.sh_coeffs.val().sum()
+        + g.opacity_logits.val().sum();
+    let grads = loss.backward();
+    let rates = StepRates {
+        means: 0.01,
+        scaling: 0.01,
+        rotation: 0.01,
+        sh_dc: 0.01,
+        sh_rest: 0.01,
+        opacity: 0.01,
+    };
+    params.step(&gaussian_adam(1e-15), rates, &leaves, &grads);
+    params
+}
+
+#[test]
+fn densification_counts_and_optimizer_state_are_consistent() {
+    let device = device();
+    let n = 6;
+    let mut data = prisplat::synthetic::random_gaussians(n, 1, 3);
+    // Rows 0,1 small (clone), 2,3 large (split), 4 faint (prune), 5 untouched.
+    for (i, s) in [-6.0f32, -6.0, 0.0, 0.0, -6.0, -6.0].iter().enumerate() {
+        data.log_scales[i * 3..i * 3 + 3].copy_from_slice(&[*s; 3]);
+    }
+    data.opacity_logits = vec![2.0, 2.0, 2.0, 2.0, -8.0, 2.0];
+    let mut params = params_with_moments(&data, &device);
+    let m1_before = host(params.means.state.clone().unwrap().momentum.moment_1);
+    let mut stats = DensityStats::zeros(n, &device);
+    let f = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [n]), &device);
+    stats.grad_sum = f(vec![1e-3, 1e-3, 1e-3, 1e-3, 0.0, 1e-5]);
+    stats.visible_count = f(vec![1.0; n]);
+    let config = prisplat::train::config::DensifyConfig {
+        prune_large: false,
+        ..Default::default()
+    };
+    let step = DensifyStep {
+        config: &config,
+        extent: 1.0,
+        iteration: 100,
+        max_gaussians: 1000,
+        seed: 1,
+        grow: true,
+    };
+    let before = params.to_data();
+    let report = densify_and_prune(&mut params, &stats, &step);
+    assert_eq!(
+        (report.cloned, report.split, report.pruned),
+        (2, 2, 1),
+        "{report:?}"
+    );
+    // 6 + 2 clones + 4 children − 2 split parents − 1 pruned = 9.
+    assert_eq!(report.after, 9);
+    assert_eq!(params.len(), 9);
+    let m1 = host(params.means.state.clone().unwrap().momentum.moment_1);
+    let m2 = host(
+        params
+            .opacity_logits
+            .state
+            .clone()
+            .unwrap()
+            .momentum
+            .moment_2,
+    );
+    assert_eq!(m1.len(), 27);
+    assert_eq!(m2.len(), 9);
+    // Survivors in order: rows 0, 1, 5, then clones of 0 and 1, then 4 children.
+    for (new_row, old_row) in [(0usize, 0usize), (1, 1), (2, 5)] {
+        assert_eq!(
+            &m1[new_row * 3..new_row * 3 + 3],
+            &m1_before[old_row * 3..old_row * 3 + 3]
+        );
+    }
+    assert!(
+        m1[9..].iter().all(|&v| v == 0.0),
+        "new Gaussians start with zero moments"
+    );
+    let after = params.to_data();
+    assert_eq!(
+        &after.means[9..15],
+        &before.means[0..6],
+        "clones copy their parents"
+    );
+    // Children are 1.6× smaller than their parent and near it.
+    for c in 0..4 {
+        let row = 5 + c;
+        let parent = 2 + c / 2;
+        assert!(
+            (after.log_scales[row * 3] - (before.log_scales[parent * 3] - 1.6f32.ln())).abs()
+                < 1e-5
+        );
+        let d: f32 = (0..3)
+            .map(|k| (after.means[row * 3 + k] - before.means[parent * 3 + k]).powi(2))
+            .sum::<f32>()
+            .sqrt();
+        assert!(d < 5.0, "child {c} is {d} from its parent");
+    }
+    // The budget caps growth, strongest gradients first.
+    let mut params = params_with_moments(&data, &device);
+    let step = DensifyStep {
+        max_gaussians: 7,
+        ..step
+    };
+    let report = densify_and_prune(&mut params, &stats, &step);
+    assert_eq!(report.cloned + report.split, 1);
+    assert_eq!(report.over_budget, 3);
+    // Opacity reset caps opacities at 0.01 and zeroes their moments.
+    reset_opacity(&mut params);
+    let opacity: Vec<f32> = host(params.opacity_logits.value.clone())
+        .iter()
+        .map(|l| 1.0 / (1.0 + (-l).exp()))
+        .collect();
+    assert!(opacity.iter().all(|&o| o <= 0.010_001), "{opacity:?}");
+    assert!(
+        host(
+            params
+                .opacity_logits
+                .state
+                .clone()
+                .unwrap()
+                .momentum
+                .moment_1
+        )
+        .iter()
+        .all(|&v| v == 0.0)
+    );
+}
+
+fn tiny_config() -> TrainConfig {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/tiny.toml");
+    TrainConfig::load(&path).unwrap()
+}
+
+fn options(out: &Path, config: TrainConfig) -> FitOptions {
+    FitOptions {
+        data: None,
+        config,
+        config_name: "tiny".into(),
+        out: out.to_path_buf(),
+        resume: false,
+        split: Default::default(),
+        cache_dir: None,
+        progress: false,
+        stop: Arc::new(AtomicBool::new(false)),
+        stop_after: None,
+    }
+}
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("prisplat_train_{tag}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+#[test]
+fn builtin_scene_fit_reaches_the_psnr_floor_and_writes_every_output() {
+    let device = device();
+    let out = temp_dir("e2e");
+    let FitOutcome::Finished(metrics) = fit(&options(&out, tiny_config()), &device).unwrap() else {
+        panic!("the fit did not finish")
+    };
+    println!(
+        "tiny fit: test PSNR {:.2} dB, SSIM {:.4}, LPIPS {:?}, {} Gaussians, {:.1} s",
+        metrics.mean.psnr,
+        metrics.mean.ssim,
+        metrics.mean.lpips,
+        metrics.num_gaussians,
+        metrics.wall_time_s
+    );
+    assert!(
+        metrics.mean.psnr > 17.0,
+        "test PSNR {} below the floor",
+        metrics.mean.psnr
+    );
+    for file in [
+        "scene.ply",
+        "metrics.json",
+        "report.md",
+        "curve.png",
+        "curve.svg",
+        "config.toml",
+        "checkpoint.safetensors",
+        "compare/view_00.png",
+        "renders/view_00.png",
+    ] {
+        assert!(out.join(file).is_file(), "{file} missing");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    for key in ["psnr", "ssim", "lpips"] {
+        assert!(json["mean"].get(key).is_some(), "mean.{key}");
+    }
+    assert!(json["views"][0]["name"].is_string() && json["views"][0]["psnr"].is_number());
+    for key in [
+        "wall_time_s",
+        "peak_memory_bytes",
+        "num_gaussians",
+        "iterations",
+    ] {
+        assert!(json[key].is_number(), "{key}");
+    }
+    // PLY round trip renders identically.
+    let data = prisplat::ply::read_ply(&out.join("scene.ply")).unwrap();
+    let (_, cameras) = prisplat::synthetic::builtin_scene(24, 160, 120, 0);
+    let a = prisplat::render::render(
+        &prisplat::gaussians::Gaussians::from_data(&data, &device),
+        &cameras[0],
+        &Default::default(),
+    )
+    .rgb;
+    let ckpt =
+        prisplat::train::checkpoint::read_metadata(&out.join("checkpoint.safetensors")).unwrap();
+    assert_eq!(ckpt["iteration"], "300");
+    let again = prisplat::ply::read_ply(&out.join("scene.ply")).unwrap();
+    let b = prisplat::render::render(
+        &prisplat::gaussians::Gaussians::from_data(&again, &device),
+        &cameras[0],
+        &Default::default(),
+    )
+    .rgb;
+    assert_eq!(host(a), host(b));
+    // An existing run is never overwritten without --resume.
+    let err = fit(&options(&out, tiny_config()), &device)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("--resume"), "{err}");
+    std::fs::remove_dir_all(out).ok();
+}
+
+#[test]
+fn a_resumed_run_matches_the_uninterrupted_one() {
+    let device = device();
+    let mut config = tiny_config();
+    config.schedule.iterations = 80;
+    config.schedule.eval_every = 0;
+    config.densify.stop = 70;
+    let straight = temp_dir("straight");
+    let FitOutcome::Finished(a) = fit(&options(&straight, config.clone()), &device).unwrap() else {
+        panic!()
+    };
+    let split = temp_dir("resumed");
+    let mut first = options(&split, config.clone());
+    first.stop_after = Some(40);
+    assert!(matches!(
+        fit(&first, &device).unwrap(),
+        FitOutcome::Interrupted { iteration: 40 }
+    ));
+    let mut second = options(&split, config.clone());
+    second.resume = true;
+    let FitOutcome::Finished(b) = fit(&second, &device).unwrap() else {
+        panic!()
+    };
+    println!(
+        "straight {:.4} dB / {} G, resumed {:.4} dB / {} G",
+        a.mean.psnr, a.num_gaussians, b.mean.psnr, b.num_gaussians
+    );
+    assert_eq!(a.iterations, b.iterations);
+    assert_eq!(a.num_gaussians, b.num_gaussians);
+    assert!(
+        (a.mean.psnr - b.mean.psnr).abs() < 0.05,
+        "{} vs {}",
+        a.mean.psnr,
+        b.mean.psnr
+    );
+    // A different config cannot resume the run.
+    let mut other = options(
+        &split,
+        TrainConfig {
+            loss: prisplat::train::config::LossConfig { ssim_weight: 0.5 },
+            ..config
+        },
+    );
+    other.resume = true;
+    assert!(
+        fit(&other, &device)
+            .unwrap_err()
+            .to_string()
+            .contains("different configuration")
+    );
+    std::fs::remove_dir_all(straight).ok();
+    std::fs::remove_dir_all(split).ok();
+}
