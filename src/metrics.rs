@@ -117,14 +117,25 @@ pub fn ssim(a: Tensor<3>, b: Tensor<3>, padding: SsimPadding) -> Tensor<1> {
     ssim_map(a, b, padding).mean()
 }
 
-/// Mean SSIM as a number. Images smaller than the window fall back to zero padding.
+/// Mean SSIM as a number (no gradients). Images smaller than the window fall back to zero
+/// padding. On CubeCL devices the fused kernels compute the zero-padded map and the valid
+/// score is its mean over the pixels whose window lies inside the image (where both
+/// paddings agree): the tensor-op path costs seconds per 270×480 image on lavapipe.
 pub fn ssim_value(a: Tensor<3>, b: Tensor<3>, padding: SsimPadding) -> f64 {
-    let [h, w, _] = a.dims();
-    let padding = if h < SSIM_WINDOW || w < SSIM_WINDOW {
-        SsimPadding::Zero
-    } else {
-        padding
-    };
+    let [h, w, c] = a.dims();
+    let padding = if h < SSIM_WINDOW || w < SSIM_WINDOW { SsimPadding::Zero } else { padding };
+    let device = a.device();
+    if crate::render::is_cube_device(&device) && a.dtype() == burn::tensor::DType::F32 {
+        let map = crate::fused_ssim::ssim_map_zero_padded(a.inner(), b.inner());
+        let map = match padding {
+            SsimPadding::Zero => map,
+            SsimPadding::Valid => {
+                let r = SSIM_WINDOW / 2;
+                map.slice([r..h - r, r..w - r, 0..c])
+            }
+        };
+        return map.mean().into_scalar::<f32>() as f64;
+    }
     ssim(a, b, padding).into_scalar::<f32>() as f64
 }
 

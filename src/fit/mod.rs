@@ -28,6 +28,9 @@ use std::time::Instant;
 /// Name of the checkpoint file in a run folder.
 pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 
+/// Iterations between progress lines when stderr is not a terminal.
+const LOG_EVERY: usize = 50;
+
 /// What to fit and where to write it.
 pub struct FitOptions {
     /// Scene folder; `None` fits the built-in synthetic scene.
@@ -148,6 +151,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     );
     bar.set_position(trainer.iteration as u64);
     let mut steps_this_run = 0usize;
+    let log_is_terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
     while trainer.iteration < total {
         let step = trainer.step();
         let t = elapsed(&start);
@@ -168,7 +172,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
             );
         }
         let every = config.schedule.eval_every;
-        if every > 0 && step.iteration % every == 0 && !prepared.test.is_empty() {
+        if every > 0 && step.iteration.is_multiple_of(every) && !prepared.test.is_empty() {
             let views = evaluate(&trainer, &prepared.test, None, |_, _| {});
             history.evals.push(EvalPoint {
                 iteration: step.iteration,
@@ -176,7 +180,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
             });
         }
         steps_this_run += 1;
-        bar.set_message(format!(
+        let message = format!(
             "loss {:.4} | psnr {:.2} dB | {} Gaussians | {:.2} s/it{}",
             step.loss,
             step.psnr,
@@ -186,12 +190,17 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
                 .evals
                 .last()
                 .map_or(String::new(), |e| format!(" | test {:.2} dB", e.test_psnr))
-        ));
+        );
+        // Without a terminal (logs, CI) the bar is hidden: print a line now and then instead.
+        if options.progress && !log_is_terminal && step.iteration.is_multiple_of(LOG_EVERY) {
+            eprintln!("[{}/{total}] {message}", step.iteration);
+        }
+        bar.set_message(message);
         bar.set_position(step.iteration as u64);
         let stop_requested = options.stop.load(Ordering::SeqCst);
         let stop_here = options.stop_after.is_some_and(|n| step.iteration >= n);
         let periodic = config.schedule.checkpoint_every > 0
-            && step.iteration % config.schedule.checkpoint_every == 0;
+            && step.iteration.is_multiple_of(config.schedule.checkpoint_every);
         if stop_requested || stop_here || periodic {
             save(&trainer, &history, elapsed(&start))?;
         }

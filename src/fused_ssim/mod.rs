@@ -110,7 +110,7 @@ pub fn ssim_map_zero_padded(render: Tensor<3>, target: Tensor<3>) -> Tensor<3> {
         window.into_dispatch(),
         shape,
     ));
-    packed.slice([0..n]).reshape([h, w, c])
+    packed.narrow(0, 0, n).reshape([h, w, c])
 }
 
 /// Mean zero-padded SSIM (one-element tensor), see [`ssim_map_zero_padded`].

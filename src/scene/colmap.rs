@@ -105,7 +105,7 @@ pub fn load(model: &ModelFiles, image_dir: &Path, root: &Path) -> Result<Scene, 
         })?;
         let [w, x, y, z] = image.qvec;
         let norm = (w * w + x * x + y * y + z * z).sqrt();
-        if !(norm.is_finite() && norm > 0.0) || !image.tvec.iter().all(|v| v.is_finite()) {
+        if !(norm.is_finite() && norm > 0.0 && image.tvec.iter().all(|v| v.is_finite())) {
             return Err(SceneError::invalid(
                 &images_path,
                 format!("image {}", image.name),

@@ -57,8 +57,8 @@ impl Exposure {
             ExposureMode::Off => rgb,
             ExposureMode::Gain => rgb * params.add_scalar(1.0).clamp_min(0.0).reshape([1, 1, 1]),
             ExposureMode::Affine => {
-                let matrix = params.clone().slice([0..9]).reshape([3, 3]);
-                let offset = params.slice([9..12]).reshape([1, 3]);
+                let matrix = params.clone().narrow(0, 0, 9).reshape([3, 3]);
+                let offset = params.narrow(0, 9, 3).reshape([1, 3]);
                 (rgb.reshape([h * w, 3]).matmul(matrix.transpose()) + offset).reshape([h, w, 3])
             }
         }

@@ -206,7 +206,7 @@ impl Trainer {
         let (loss_value, mse_value) = (scalar(&values[0]), scalar(&values[1]));
 
         let mut densified = None;
-        if densifying && it > cfg.densify.start && it % cfg.densify.interval == 0 {
+        if densifying && it > cfg.densify.start && it.is_multiple_of(cfg.densify.interval) {
             let step = DensifyStep {
                 config: &cfg.densify,
                 extent: self.extent,
@@ -220,7 +220,7 @@ impl Trainer {
         }
         if densifying
             && cfg.densify.opacity_reset_interval > 0
-            && it % cfg.densify.opacity_reset_interval == 0
+            && it.is_multiple_of(cfg.densify.opacity_reset_interval)
         {
             reset_opacity(&mut self.params);
         }

@@ -101,7 +101,12 @@ fn ssim_and_psnr_match_a_numpy_reference() {
     assert!((valid - 0.436_746).abs() < 1e-4, "valid SSIM {valid}");
     assert!((zero - 0.527_240).abs() < 1e-4, "zero-padded SSIM {zero}");
     assert!((p - 18.045_54).abs() < 1e-3, "PSNR {p}");
-    assert!((ssim_value(a.clone(), a, SsimPadding::Valid) - 1.0).abs() < 1e-5);
+    assert!((ssim_value(a.clone(), a.clone(), SsimPadding::Valid) - 1.0).abs() < 1e-5);
+    // The tensor-op path (used off CubeCL devices) gives the same numbers.
+    let b = png(&dir.join("ex_p0.png"), &device);
+    let tensor_valid = prisplat::metrics::ssim(a.clone(), b.clone(), SsimPadding::Valid).into_scalar::<f32>() as f64;
+    let tensor_zero = prisplat::metrics::ssim(a, b, SsimPadding::Zero).into_scalar::<f32>() as f64;
+    assert!((tensor_valid - 0.436_746).abs() < 1e-4 && (tensor_zero - 0.527_240).abs() < 1e-4);
 }
 
 #[test]
