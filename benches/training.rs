@@ -8,8 +8,10 @@
 mod common;
 
 use anyhow::Result;
+use burn::tensor::{Distribution, Tensor};
 use common::{garden_gaussians, load_garden, with_size};
 use prisplat::gaussians::Gaussians;
+use prisplat::metrics::SsimPadding;
 use prisplat::render::{RenderOptions, render};
 use prisplat::train::{TrainConfig, TrainView, Trainer};
 use std::fmt::Write as _;
@@ -78,8 +80,46 @@ fn main() -> Result<()> {
             "| {n} | {degree} | 480×270 | {med:.3} | {lo:.3} | {hi:.3} | {steps} |"
         )?;
     }
+    // The SSIM term alone, fused kernels vs tensor ops (zero padding, forward + backward).
+    let mut ssim_table =
+        String::from("| SSIM implementation | resolution | median s (fwd+bwd) |\n|---|---|---|\n");
+    let a = Tensor::<3>::random([270, 480, 3], Distribution::Default, &device);
+    let b = Tensor::<3>::random([270, 480, 3], Distribution::Default, &device);
+    for fused in [true, false] {
+        let run = || {
+            let leaf = a.clone().autodiff().require_grad();
+            let value = if fused {
+                prisplat::fused_ssim::ssim_zero_padded(leaf.clone(), b.clone())
+            } else {
+                prisplat::metrics::ssim(leaf.clone(), b.clone(), SsimPadding::Zero)
+            };
+            let grads = value.backward();
+            let _ = leaf
+                .grad(&grads)
+                .expect("gradient")
+                .sum()
+                .into_scalar::<f32>();
+        };
+        run();
+        let reps = if quick { 2 } else { 5 };
+        let times: Vec<f64> = (0..reps)
+            .map(|_| {
+                let t = Instant::now();
+                run();
+                t.elapsed().as_secs_f64()
+            })
+            .collect();
+        let name = if fused {
+            "fused CubeCL kernels"
+        } else {
+            "burn tensor ops (depthwise conv2d)"
+        };
+        let med = median(times);
+        println!("SSIM {name}: {med:.3} s");
+        writeln!(ssim_table, "| {name} | 480×270 | {med:.3} |")?;
+    }
     let doc = format!(
-        "# Training-iteration benchmark\n\nOne step of `Trainer::step` (render, (1−λ)·L1 + λ·D-SSIM, backward, Adam on six parameter groups, densification statistics, loss read-back) at 480×270 pixels.\nCommand: `cargo bench --bench training`. Adapter: {adapter}. Gaussians from `garden_points` (opacity 0.5), full SH degree, no density control.\nTarget: ≤ 0.5 s per iteration at 100k Gaussians on this 2-core machine.\n\n{table}\nThese machines are shared and noisy: medians over the steps, min and max shown.\n"
+        "# Training-iteration benchmark\n\nOne step of `Trainer::step` (render, (1−λ)·L1 + λ·D-SSIM, backward, Adam on six parameter groups, densification statistics, loss read-back) at 480×270 pixels.\nCommand: `cargo bench --bench training`. Adapter: {adapter}. Gaussians from `garden_points` (opacity 0.5), full SH degree, no density control.\nTarget: ≤ 0.5 s per iteration at 100k Gaussians on this 2-core machine.\n\n{table}\nThese machines are shared and noisy: medians over the steps, min and max shown.\n\n## The SSIM term alone\n\n{ssim_table}"
     );
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/training_benchmark.md");
     prisplat::image_io::write_atomic(&path, doc.as_bytes())?;

@@ -123,7 +123,11 @@ pub fn ssim(a: Tensor<3>, b: Tensor<3>, padding: SsimPadding) -> Tensor<1> {
 /// paddings agree): the tensor-op path costs seconds per 270×480 image on lavapipe.
 pub fn ssim_value(a: Tensor<3>, b: Tensor<3>, padding: SsimPadding) -> f64 {
     let [h, w, c] = a.dims();
-    let padding = if h < SSIM_WINDOW || w < SSIM_WINDOW { SsimPadding::Zero } else { padding };
+    let padding = if h < SSIM_WINDOW || w < SSIM_WINDOW {
+        SsimPadding::Zero
+    } else {
+        padding
+    };
     let device = a.device();
     if crate::render::is_cube_device(&device) && a.dtype() == burn::tensor::DType::F32 {
         let map = crate::fused_ssim::ssim_map_zero_padded(a.inner(), b.inner());

@@ -96,15 +96,5 @@ pub fn garden_gaussians(garden: &Garden, n: usize) -> GaussianData {
 
 /// `camera` resized to `width × height` (intrinsics scaled per axis).
 pub fn with_size(camera: &Camera, width: u32, height: u32) -> Camera {
-    let sx = width as f32 / camera.width as f32;
-    let sy = height as f32 / camera.height as f32;
-    Camera {
-        width,
-        height,
-        fx: camera.fx * sx,
-        fy: camera.fy * sy,
-        cx: camera.cx * sx,
-        cy: camera.cy * sy,
-        ..camera.clone()
-    }
+    prisplat::scene::images::scale_camera(camera, width, height)
 }

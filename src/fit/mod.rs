@@ -200,7 +200,9 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         let stop_requested = options.stop.load(Ordering::SeqCst);
         let stop_here = options.stop_after.is_some_and(|n| step.iteration >= n);
         let periodic = config.schedule.checkpoint_every > 0
-            && step.iteration.is_multiple_of(config.schedule.checkpoint_every);
+            && step
+                .iteration
+                .is_multiple_of(config.schedule.checkpoint_every);
         if stop_requested || stop_here || periodic {
             save(&trainer, &history, elapsed(&start))?;
         }

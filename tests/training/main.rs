@@ -104,7 +104,8 @@ fn ssim_and_psnr_match_a_numpy_reference() {
     assert!((ssim_value(a.clone(), a.clone(), SsimPadding::Valid) - 1.0).abs() < 1e-5);
     // The tensor-op path (used off CubeCL devices) gives the same numbers.
     let b = png(&dir.join("ex_p0.png"), &device);
-    let tensor_valid = prisplat::metrics::ssim(a.clone(), b.clone(), SsimPadding::Valid).into_scalar::<f32>() as f64;
+    let tensor_valid = prisplat::metrics::ssim(a.clone(), b.clone(), SsimPadding::Valid)
+        .into_scalar::<f32>() as f64;
     let tensor_zero = prisplat::metrics::ssim(a, b, SsimPadding::Zero).into_scalar::<f32>() as f64;
     assert!((tensor_valid - 0.436_746).abs() < 1e-4 && (tensor_zero - 0.527_240).abs() < 1e-4);
 }
