@@ -1,7 +1,7 @@
 //! Fused SSIM as a burn backend extension: two CubeCL kernels forward, two backward (see
-//! `prisplat_kernels::ssim`), instead of ~30 tensor ops and ten depthwise convolutions whose
-//! forward+backward cost 0.23 s at 160×120 on lavapipe (`examples`-free measurement in
-//! docs/results.md). Zero-padded 11-tap Gaussian window (σ 1.5): the 3DGS training loss.
+//! `prisplat_kernels::ssim`), instead of ~30 tensor ops and ten depthwise convolutions
+//! (forward+backward at 480×270 on lavapipe: 0.178 s fused, 1.137 s as tensor ops;
+//! docs/training_benchmark.md). Zero-padded 11-tap Gaussian window (σ 1.5): the 3DGS loss.
 //!
 //! Differentiable w.r.t. the first image only (the render); the second (the photo) is a
 //! constant. On devices that are not CubeCL devices, [`ssim_zero_padded`] falls back to the

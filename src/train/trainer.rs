@@ -221,6 +221,9 @@ impl Trainer {
         if densifying
             && cfg.densify.opacity_reset_interval > 0
             && it.is_multiple_of(cfg.densify.opacity_reset_interval)
+            // A reset needs that many steps to recover; never reset in the schedule's last
+            // window (Inria's 30k schedule never does, short runs with `--iterations` would).
+            && it + cfg.densify.opacity_reset_interval <= cfg.schedule.iterations
         {
             reset_opacity(&mut self.params);
         }
