@@ -14,6 +14,9 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+/// The built-in scene's preset, compiled in so the command works from any folder.
+const DEMO_CONFIG: &str = include_str!("../configs/demo.toml");
+
 #[derive(Parser, Debug)]
 #[command(
     about = "Fit 3D Gaussians to posed photos (COLMAP model or transforms.json folder)",
@@ -23,8 +26,8 @@ struct Args {
     /// Scene folder (COLMAP or transforms.json); omitted: the built-in synthetic scene.
     #[arg(long)]
     data: Option<PathBuf>,
-    /// TOML preset (configs/paper.toml, configs/cpu.toml, configs/tiny.toml); omitted: the
-    /// built-in defaults (= cpu.toml).
+    /// TOML preset (configs/paper.toml, cpu.toml, fast.toml, tiny.toml, demo.toml); omitted:
+    /// configs/demo.toml for the built-in scene, the built-in defaults (= cpu.toml) with --data.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Run folder.
@@ -60,9 +63,14 @@ struct Args {
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    let (mut config, config_name) = match &args.config {
-        Some(path) => (TrainConfig::load(path)?, path.display().to_string()),
-        None => (
+    let (mut config, config_name) = match (&args.config, &args.data) {
+        (Some(path), _) => (TrainConfig::load(path)?, path.display().to_string()),
+        // The built-in scene gets a preset sized for it (configs/demo.toml, compiled in).
+        (None, None) => (
+            TrainConfig::from_toml(DEMO_CONFIG, "configs/demo.toml")?,
+            "configs/demo.toml (built-in scene preset)".to_string(),
+        ),
+        (None, Some(_)) => (
             TrainConfig::default(),
             "built-in defaults (cpu schedule)".to_string(),
         ),

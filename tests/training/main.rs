@@ -452,3 +452,20 @@ fn a_resumed_run_matches_the_uninterrupted_one() {
     std::fs::remove_dir_all(straight).ok();
     std::fs::remove_dir_all(split).ok();
 }
+
+#[test]
+fn every_preset_in_configs_parses_and_validates() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    let mut count = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            TrainConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
+            count += 1;
+        }
+    }
+    assert!(
+        count >= 5,
+        "expected the demo, tiny, fast, cpu and paper presets, found {count}"
+    );
+}
