@@ -92,8 +92,6 @@ pub struct DensifyStep<'a> {
     pub max_gaussians: usize,
     /// Seed of the split sampling (derive from the run seed and iteration for resumability).
     pub seed: u64,
-    /// Grow (clone/split) in this step; pruning always runs.
-    pub grow: bool,
 }
 
 fn host(t: Tensor<1>) -> Vec<f32> {
@@ -129,31 +127,29 @@ pub fn densify_and_prune(
     // Candidates, strongest gradient first, cut to the budget.
     let mut clone_rows = Vec::new();
     let mut split_rows = Vec::new();
-    if step.grow {
-        let mut candidates: Vec<(f32, u32)> = (0..n)
-            .filter_map(|i| {
-                let g = if count[i] > 0.0 {
-                    grad_sum[i] / count[i]
-                } else {
-                    0.0
-                };
-                (g >= step.config.grad_threshold && g.is_finite()).then_some((g, i as u32))
-            })
-            .collect();
-        candidates.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let room = step.max_gaussians.saturating_sub(n);
-        report.over_budget = candidates.len().saturating_sub(room);
-        candidates.truncate(room);
-        for (_, i) in candidates {
-            if max_scale[i as usize] <= threshold_scale {
-                clone_rows.push(i);
+    let mut candidates: Vec<(f32, u32)> = (0..n)
+        .filter_map(|i| {
+            let g = if count[i] > 0.0 {
+                grad_sum[i] / count[i]
             } else {
-                split_rows.push(i);
-            }
+                0.0
+            };
+            (g >= step.config.grad_threshold && g.is_finite()).then_some((g, i as u32))
+        })
+        .collect();
+    candidates.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let room = step.max_gaussians.saturating_sub(n);
+    report.over_budget = candidates.len().saturating_sub(room);
+    candidates.truncate(room);
+    for (_, i) in candidates {
+        if max_scale[i as usize] <= threshold_scale {
+            clone_rows.push(i);
+        } else {
+            split_rows.push(i);
         }
-        clone_rows.sort_unstable();
-        split_rows.sort_unstable();
     }
+    clone_rows.sort_unstable();
+    split_rows.sort_unstable();
     report.cloned = clone_rows.len();
     report.split = split_rows.len();
 

@@ -213,7 +213,6 @@ impl Trainer {
                 iteration: it,
                 max_gaussians: cfg.model.max_gaussians,
                 seed: cfg.schedule.seed ^ (it as u64).wrapping_mul(0xD1B5_4A32_D192_ED03),
-                grow: true,
             };
             densified = Some(densify_and_prune(&mut self.params, &self.stats, &step));
             self.stats = DensityStats::zeros(self.params.len(), &self.device);

@@ -2,24 +2,15 @@
 //! message when absent), the On-the-go / RobustNeRF layouts on small folders built here, and
 //! bad input of every kind the issue lists.
 
+#[path = "../common/mod.rs"]
+mod common;
+use common::shared;
 use glam::{Mat3, Vec3};
 use prisplat::camera::Camera;
 use prisplat::scene::colmap::write_text_model;
 use prisplat::scene::images::{Resolution, load_view};
 use prisplat::scene::{PointCloud, Scene, SceneError, Split, SplitRule, load_scene};
 use std::path::{Path, PathBuf};
-
-fn shared(rel: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data")
-        .join(rel);
-    if p.exists() {
-        Some(p)
-    } else {
-        println!("skipped: {} is absent", p.display());
-        None
-    }
-}
 
 fn temp_dir(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("prisplat_scene_{tag}_{}", std::process::id()));

@@ -4,7 +4,10 @@
 
 #![allow(deprecated)] // TensorData::into_vec, as in the library
 
+#[path = "../common/mod.rs"]
+mod common;
 use burn::tensor::{Device, Tensor, TensorData};
+use common::shared;
 use prisplat::fit::{FitOptions, FitOutcome, fit};
 use prisplat::lpips::{Lpips, LpipsNet};
 use prisplat::metrics::{SsimPadding, psnr, ssim_value};
@@ -17,18 +20,6 @@ use std::sync::atomic::AtomicBool;
 
 fn device() -> Device {
     prisplat::device::wgpu_device()
-}
-
-fn shared(rel: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data")
-        .join(rel);
-    if p.exists() {
-        Some(p)
-    } else {
-        println!("skipped: {} is absent", p.display());
-        None
-    }
 }
 
 fn png(path: &Path, device: &Device) -> Tensor<3> {
@@ -212,7 +203,6 @@ fn densification_counts_and_optimizer_state_are_consistent() {
         iteration: 100,
         max_gaussians: 1000,
         seed: 1,
-        grow: true,
     };
     let before = params.to_data();
     let report = densify_and_prune(&mut params, &stats, &step);
