@@ -58,7 +58,8 @@ fn main() -> Result<()> {
         config.schedule.sh_degree_interval = 1; // full SH degree from the first step
         config.densify.stop = 0; // no density control: time the iteration itself
         config.exposure.mode = prisplat::train::config::ExposureMode::Off;
-        let mut trainer = Trainer::new(config, &data, vec![view], 1.0, &device);
+        let mut trainer =
+            Trainer::new(config, &data, vec![view], 1.0, &device).expect("vanilla trainer");
         let (warmup, steps) = if quick { (2, 5) } else { (3, 15) };
         for _ in 0..warmup {
             trainer.step();

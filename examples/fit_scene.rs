@@ -50,6 +50,10 @@ struct Args {
     /// Override `data.max_side` (longest side in pixels).
     #[arg(long)]
     max_side: Option<u32>,
+    /// Method (overrides `stages.method`): vanilla 3DGS, mask (mask MLP + delayed growth, no
+    /// harmonizer), or prisplat (mask + the harmonisation window).
+    #[arg(long, value_enum)]
+    method: Option<prisplat::train::stages::Method>,
     /// Override `schedule.iterations`.
     #[arg(long)]
     iterations: Option<usize>,
@@ -81,6 +85,9 @@ fn main() -> Result<()> {
     }
     if let Some(m) = args.max_side {
         config.data.max_side = m;
+    }
+    if let Some(m) = args.method {
+        config.stages.method = m;
     }
     if let Some(n) = args.iterations {
         config.schedule.iterations = n;

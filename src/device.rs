@@ -30,3 +30,12 @@ pub fn float_atomic_add_supported(device: &Device) -> bool {
         _ => false,
     }
 }
+
+/// Whether `device` is a CPU implementation of Vulkan (Mesa lavapipe "llvmpipe", SwiftShader):
+/// there, some work is faster on the CPU tensor backend.
+pub fn is_cpu_adapter(device: &Device) -> bool {
+    let name = adapter_name(device).to_ascii_lowercase();
+    ["llvmpipe", "lavapipe", "swiftshader"]
+        .iter()
+        .any(|cpu| name.contains(cpu))
+}

@@ -18,6 +18,7 @@ pub mod gaussians;
 pub mod image_io;
 pub mod init;
 pub mod lpips;
+pub mod mask;
 pub mod metrics;
 pub mod npz;
 pub mod ply;

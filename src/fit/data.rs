@@ -39,6 +39,9 @@ pub struct PreparedData {
     pub init_kind: String,
     /// Scene extent E.
     pub extent: f32,
+    /// Ground-truth distractor alpha `[H·W]` of each training view (1 = distractor), from the
+    /// benchmark layout's `masks/NAME.png`; `None` where the data has no mask.
+    pub train_masks: Vec<Option<Vec<f32>>>,
 }
 
 /// Loads the scene at `folder` with `rule` at `resolution`; images are cached in `cache_dir`.
@@ -137,6 +140,7 @@ fn builtin(request: &DataRequest, device: &Device) -> PreparedData {
             "random ({} Gaussians in a cube of half-size {half:.2} around the cameras' focus)",
             request.random_count
         ),
+        train_masks: vec![None; train.len()],
         train,
         test,
         extent,
@@ -178,12 +182,25 @@ fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<
     );
     let mut train = Vec::new();
     let mut test = Vec::new();
+    let mut train_masks = Vec::new();
     for view in &scene.views {
         let loaded = load_view(view, request.resolution, request.cache_dir)
             .with_context(|| format!("loading view {}", view.name))?;
-        let tv = TrainView::new(&loaded.name, loaded.camera, &loaded.rgb, device);
+        let mask_file = folder.join("masks").join(format!("{}.png", view.stem()));
+        let tv = TrainView::new(&loaded.name, loaded.camera.clone(), &loaded.rgb, device);
         match loaded.split {
-            Split::Train => train.push(tv),
+            Split::Train => {
+                train.push(tv);
+                train_masks.push(if mask_file.is_file() {
+                    Some(crate::scene::benchmark::read_mask(
+                        &mask_file,
+                        loaded.camera.width,
+                        loaded.camera.height,
+                    )?)
+                } else {
+                    None
+                });
+            }
             Split::Test => test.push(tv),
         }
         bar.inc(1);
@@ -213,6 +230,7 @@ fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<
         ),
     };
     Ok(PreparedData {
+        train_masks,
         source: folder.display().to_string(),
         train,
         test,

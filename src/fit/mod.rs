@@ -124,7 +124,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         prepared.train.clone(),
         prepared.extent,
         device,
-    );
+    )?;
     if options.resume {
         checkpoint::load(&checkpoint_path, &mut trainer)?;
     }
@@ -258,6 +258,7 @@ fn finish(
     if let Some(e) = save_error {
         return Err(e);
     }
+    let (mask_scores, train_panels) = write_train_views(out, trainer, prepared)?;
     let data = trainer.params.to_data();
     crate::ply::write_ply(&out.join("scene.ply"), &data)?;
     let metrics = RunMetrics {
@@ -272,14 +273,86 @@ fn finish(
         device: crate::device::adapter_name(device),
         init: prepared.init_kind.clone(),
         seconds_per_iteration: wall_time_s / trainer.iteration.max(1) as f64,
+        method: options.config.stages.method,
+        mask_backbone: trainer.mask.as_ref().map(|m| m.backbone_name.clone()),
+        mask: mask_scores,
     };
     crate::image_io::write_atomic(
         &out.join("metrics.json"),
         serde_json::to_string_pretty(&metrics)?.as_bytes(),
     )?;
     report::write_curves(out, history)?;
-    report::write_report(out, &metrics, &options.config_name, &compare)?;
+    report::write_report(
+        out,
+        &metrics,
+        &options.config_name,
+        &compare,
+        &train_panels,
+    )?;
     Ok(metrics)
+}
+
+/// Training views shown as panels in the report.
+const REPORT_TRAIN_PANELS: usize = 6;
+
+/// Writes `masks/NAME.png` (predicted distractor probability `1 − m`, white = distractor) for
+/// every training view of a masked method and `train_views/NAME.png` panels (image | truth |
+/// loss mask overlay | render) for the first few; scores the loss masks against the data's
+/// ground-truth masks (all-static for `vanilla`).
+fn write_train_views(
+    out: &Path,
+    trainer: &Trainer,
+    prepared: &data::PreparedData,
+) -> Result<(Option<crate::mask::scores::MaskScores>, Vec<(String, String)>)> {
+    use burn::tensor::Tensor;
+    let mut counts = crate::mask::scores::MaskCounts::default();
+    let has_truth = prepared.train_masks.iter().any(Option::is_some);
+    let mut panels = Vec::new();
+    let host = |t: Tensor<2>| -> Vec<f32> {
+        t.into_data().convert::<f32>().into_vec().unwrap_or_default()
+    };
+    for (i, view) in trainer.views.iter().enumerate() {
+        let (w, h) = (view.camera.width as usize, view.camera.height as usize);
+        let device = view.image.device();
+        let predicted = trainer.predicted_mask(i);
+        let loss_mask = match &predicted {
+            Some((probability, loss_mask)) => {
+                let file = out.join("masks").join(format!("{}.png", sanitize(&view.name)));
+                crate::scene::benchmark::save_gray(
+                    &host(probability.clone().neg().add_scalar(1.0)),
+                    w,
+                    h,
+                    &file,
+                )?;
+                host(loss_mask.clone())
+            }
+            None => vec![1.0; w * h],
+        };
+        if let Some(Some(truth)) = prepared.train_masks.get(i) {
+            counts.add(&loss_mask, truth);
+        }
+        if i < REPORT_TRAIN_PANELS {
+            let truth = prepared.train_masks.get(i).cloned().flatten().unwrap_or(vec![0.0; w * h]);
+            let grey = |v: Vec<f32>| {
+                Tensor::<3>::from_data(burn::tensor::TensorData::new(v, [h, w, 1]), &device)
+                    .repeat_dim(2, 3)
+            };
+            let keep = Tensor::<3>::from_data(
+                burn::tensor::TensorData::new(loss_mask, [h, w, 1]),
+                &device,
+            );
+            let red = Tensor::<1>::from_floats([1.0, 0.0, 0.0], &device).reshape([1, 1, 3]);
+            let overlay = view.image.clone() * keep.clone()
+                + (view.image.clone().mul_scalar(0.4) + red.mul_scalar(0.6))
+                    * keep.neg().add_scalar(1.0);
+            let render = crate::train::eval::quantise(trainer.render(&view.camera));
+            let panel = Tensor::cat(vec![view.image.clone(), grey(truth), overlay, render], 1);
+            let file = format!("train_views/{}.png", sanitize(&view.name));
+            crate::image_io::save_png(panel, &out.join(&file))?;
+            panels.push((view.name.clone(), file));
+        }
+    }
+    Ok((has_truth.then(|| counts.scores()), panels))
 }
 
 /// A view name as a file name (`images/0005.jpg` → `images_0005`).

@@ -67,6 +67,16 @@ pub struct RunMetrics {
     pub init: String,
     /// Mean seconds per iteration.
     pub seconds_per_iteration: f64,
+    /// The method fitted (`vanilla`, `mask`, `prisplat`).
+    pub method: crate::train::stages::Method,
+    /// Mask backbone (masked methods).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mask_backbone: Option<String>,
+    /// Predicted loss masks of the training views against the data's ground-truth distractor
+    /// masks (distractor class, all pixels of all training views). Present when the data has
+    /// masks; for `vanilla` the prediction is "all static".
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mask: Option<crate::mask::scores::MaskScores>,
 }
 
 /// Peak resident set size of this process (`VmHWM`), bytes; 0 where /proc is unavailable.
@@ -215,6 +225,7 @@ pub fn write_report(
     metrics: &RunMetrics,
     config_name: &str,
     compare_images: &[(String, String)],
+    train_panels: &[(String, String)],
 ) -> Result<()> {
     let mut md = String::new();
     let lpips = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.4}"));
@@ -230,6 +241,17 @@ pub fn write_report(
         metrics.train_views,
         metrics.views.len()
     );
+    let _ = writeln!(md, "| method | {:?} |", metrics.method);
+    if let Some(b) = &metrics.mask_backbone {
+        let _ = writeln!(md, "| mask features | {b} |");
+    }
+    if let Some(m) = &metrics.mask {
+        let _ = writeln!(
+            md,
+            "| mask IoU / precision / recall | {:.3} / {:.3} / {:.3} |",
+            m.iou, m.precision, m.recall
+        );
+    }
     let _ = writeln!(md, "| iterations | {} |", metrics.iterations);
     let _ = writeln!(md, "| Gaussians | {} |", metrics.num_gaussians);
     let _ = writeln!(
@@ -270,6 +292,15 @@ pub fn write_report(
     let _ = writeln!(md);
     for (name, file) in compare_images {
         let _ = writeln!(md, "**{name}**\n\n![{name}]({file})\n");
+    }
+    if !train_panels.is_empty() {
+        let _ = writeln!(
+            md,
+            "## Training views\n\nTraining image | ground-truth distractor mask (white = distractor; black when the data has none) | predicted loss mask (red = excluded from the loss) | render.\n"
+        );
+        for (name, file) in train_panels {
+            let _ = writeln!(md, "**{name}**\n\n![{name}]({file})\n");
+        }
     }
     crate::image_io::write_atomic(&dir.join("report.md"), md.as_bytes())
 }

@@ -5,6 +5,7 @@
 //! photos' full resolution; lens distortion is kept per view and removed when images are loaded
 //! ([`images`]); images are RGB f32 in [0,1].
 
+pub mod benchmark;
 pub mod colmap;
 pub mod distortion;
 pub mod images;

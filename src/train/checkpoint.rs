@@ -103,6 +103,18 @@ pub fn save(path: &Path, trainer: &Trainer, extra: &BTreeMap<String, String>) ->
     for (i, view) in trainer.exposure.views.iter().enumerate() {
         put(&mut map, &mut meta, &format!("exposure.{i}"), view);
     }
+    if let Some(mask) = &trainer.mask {
+        let mlp = &mask.mlp;
+        put(&mut map, &mut meta, "mask.hidden_weight", &mlp.hidden_weight);
+        put(&mut map, &mut meta, "mask.hidden_bias", &mlp.hidden_bias);
+        put(&mut map, &mut meta, "mask.output_weight", &mlp.output_weight);
+        put(&mut map, &mut meta, "mask.output_bias", &mlp.output_bias);
+        // f64 bins as JSON metadata: exact, so a resumed run repeats the uninterrupted one.
+        meta.insert(
+            "mask.histogram".into(),
+            serde_json::to_string(&mask.histogram.bins).expect("numbers serialise"),
+        );
+    }
     meta.insert("iteration".into(), trainer.iteration.to_string());
     meta.insert("config".into(), trainer.config.to_toml());
     meta.insert("num_views".into(), trainer.views.len().to_string());
@@ -198,6 +210,25 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
     trainer.stats.max_radius = stat("stats.max_radius")?;
     for i in 0..trainer.exposure.views.len() {
         trainer.exposure.views[i] = get(&map, &meta, &format!("exposure.{i}"), &device, path)?;
+    }
+    if let Some(mask) = &mut trainer.mask {
+        let mlp = &mut mask.mlp;
+        mlp.hidden_weight = get(&map, &meta, "mask.hidden_weight", &device, path)?;
+        mlp.hidden_bias = get(&map, &meta, "mask.hidden_bias", &device, path)?;
+        mlp.output_weight = get(&map, &meta, "mask.output_weight", &device, path)?;
+        mlp.output_bias = get(&map, &meta, "mask.output_bias", &device, path)?;
+        let bins: Vec<f64> = meta
+            .get("mask.histogram")
+            .and_then(|h| serde_json::from_str(h).ok())
+            .with_context(|| format!("{}: `mask.histogram` is missing or invalid", path.display()))?;
+        ensure!(
+            bins.len() == mask.histogram.bins.len(),
+            "{}: `mask.histogram` has {} bins, the config asks for {}",
+            path.display(),
+            bins.len(),
+            mask.histogram.bins.len()
+        );
+        mask.histogram.bins = bins;
     }
     trainer.params = params;
     trainer.iteration = meta

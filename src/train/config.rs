@@ -243,6 +243,12 @@ pub struct TrainConfig {
     pub data: DataConfig,
     /// Evaluation.
     pub eval: EvalConfig,
+    /// Method and stage boundaries.
+    pub stages: super::stages::StagesConfig,
+    /// Density control of the masked methods.
+    pub robust_densify: super::stages::RobustDensifyConfig,
+    /// Mask MLP and its supervision.
+    pub mask: crate::mask::config::MaskConfig,
 }
 
 /// Why a configuration was rejected.
@@ -262,6 +268,14 @@ pub enum ConfigError {
         /// The file.
         path: String,
         /// The parser's message, naming the key and line.
+        message: String,
+    },
+    /// A value outside its range, in a section that explains itself.
+    #[error("{path}: {message}")]
+    Invalid {
+        /// The file.
+        path: String,
+        /// The message, naming the key.
         message: String,
     },
     /// A value outside its range.
@@ -384,6 +398,31 @@ impl TrainConfig {
                 self.lr.means_end.to_string(),
                 "must be > 0 for the log-linear decay",
             ));
+        }
+        let invalid = |message: String| ConfigError::Invalid {
+            path: source.to_string(),
+            message,
+        };
+        self.mask.validate().map_err(invalid)?;
+        let st = &self.stages;
+        if st.harmonize_end < st.harmonize_at {
+            return Err(invalid(format!(
+                "stages.harmonize_end {} is before stages.harmonize_at {}",
+                st.harmonize_end, st.harmonize_at
+            )));
+        }
+        if !(st.prior_decay > 0.0 && st.prior_decay.is_finite()) {
+            return Err(invalid(format!(
+                "stages.prior_decay {} must be positive",
+                st.prior_decay
+            )));
+        }
+        let rd = &self.robust_densify;
+        if rd.fine_window[1] < rd.fine_window[0] {
+            return Err(invalid(format!(
+                "robust_densify.fine_window {:?} must be [from, to] with from ≤ to",
+                rd.fine_window
+            )));
         }
         Ok(())
     }

@@ -14,3 +14,16 @@ pub fn photometric_loss(render: Tensor<3>, target: Tensor<3>, ssim_weight: f32) 
     let dssim = ssim_zero_padded(render, target).neg().add_scalar(1.0);
     l1.mul_scalar(1.0 - ssim_weight) + dssim.mul_scalar(ssim_weight)
 }
+
+/// The masked loss of the reference code (method.md §1): `L1 = mean(S·|R − T|)` over all pixels
+/// (not the mask area) and SSIM of the masked images `S⊙R`, `S⊙T` (masked-out pixels score
+/// SSIM = 1). `static_mask` is `[H,W]` in [0,1] (1 = static), treated as a constant.
+pub fn masked_photometric_loss(
+    render: Tensor<3>,
+    target: Tensor<3>,
+    static_mask: Tensor<2>,
+    ssim_weight: f32,
+) -> Tensor<1> {
+    let mask = static_mask.unsqueeze_dim::<3>(2);
+    photometric_loss(render * mask.clone(), target * mask, ssim_weight)
+}

@@ -9,6 +9,7 @@ pub mod exposure;
 pub mod loss;
 pub mod params;
 pub mod schedule;
+pub mod stages;
 pub mod trainer;
 
 pub use config::TrainConfig;

@@ -1,10 +1,12 @@
 //! The optimisation loop of vanilla 3DGS: one random training view per step, photometric loss,
 //! Adam per parameter group, density control, opacity resets, SH degree ramp, exposure.
 
-use super::config::{ExposureMode, TrainConfig};
+use super::config::{DensifyConfig, ExposureMode, TrainConfig};
 use super::density::{DensifyReport, DensifyStep, DensityStats, densify_and_prune, reset_opacity};
 use super::exposure::Exposure;
-use super::loss::photometric_loss;
+use super::loss::{masked_photometric_loss, photometric_loss};
+use super::stages::{Method, Stage};
+use crate::mask::{DistractorMask, Supervision};
 use super::params::{GaussianParams, StepRates, gaussian_adam};
 use super::schedule::{linear, log_linear, view_for_iteration};
 use crate::camera::Camera;
@@ -56,6 +58,22 @@ pub struct StepResult {
     pub num_gaussians: usize,
     /// Densification done in this step, if any.
     pub densified: Option<DensifyReport>,
+    /// Stage of the step.
+    pub stage: Stage,
+    /// MLP loss when the mask MLP was trained this step.
+    pub mask_loss: Option<f32>,
+    /// Fraction of the view's pixels the loss mask kept (1 without a mask).
+    pub static_fraction: f32,
+}
+
+/// What density control does at one iteration.
+struct DensityPlan {
+    /// Accumulate view-space gradients this step.
+    accumulate: bool,
+    /// Densify and prune after this step with these settings.
+    densify: Option<DensifyConfig>,
+    /// Reset opacities after this step.
+    reset_opacity: bool,
 }
 
 /// Vanilla 3DGS training state. Everything needed to continue lives here (see
@@ -76,25 +94,40 @@ pub struct Trainer {
     pub extent: f32,
     /// Training views.
     pub views: Vec<TrainView>,
+    /// Distractor mask (methods `mask` and `prisplat`).
+    pub mask: Option<DistractorMask>,
     adam: Adam,
     device: Device,
 }
 
 impl Trainer {
-    /// A trainer at iteration 0 starting from `init` (SH degree raised to the config's).
+    /// A trainer at iteration 0 starting from `init` (SH degree raised to the config's). With
+    /// a masked method the mask backbone is loaded and the training images' features cached
+    /// (errors: unreadable backbone weights).
     pub fn new(
         config: TrainConfig,
         init: &GaussianData,
         views: Vec<TrainView>,
         extent: f32,
         device: &Device,
-    ) -> Self {
-        assert!(!views.is_empty(), "training needs at least one view");
+    ) -> anyhow::Result<Self> {
+        anyhow::ensure!(!views.is_empty(), "training needs at least one view");
+        let mask = if config.stages.uses_mask() {
+            let images: Vec<_> = views.iter().map(|v| v.image.clone()).collect();
+            Some(DistractorMask::new(
+                &config.mask,
+                &images,
+                config.schedule.seed,
+                device,
+            )?)
+        } else {
+            None
+        };
         let init = with_sh_degree(init, config.model.sh_degree);
         let params = GaussianParams::from_data(&init, device);
         let stats = DensityStats::zeros(params.len(), device);
         let exposure = Exposure::new(config.exposure.mode, views.len(), device);
-        Self {
+        Ok(Self {
             adam: gaussian_adam(config.lr.adam_epsilon),
             config,
             params,
@@ -103,8 +136,70 @@ impl Trainer {
             iteration: 0,
             extent,
             views,
+            mask,
             device: device.clone(),
+        })
+    }
+
+    /// Density control at 1-based iteration `it`: Inria's window and resets for `vanilla`,
+    /// RobustSplat's delayed growth with PriSplat's tweaks for the masked methods.
+    fn density_plan(&self, it: usize) -> DensityPlan {
+        let cfg = &self.config;
+        let d = &cfg.densify;
+        let last_window_ok = |it: usize| it + d.opacity_reset_interval <= cfg.schedule.iterations;
+        let on_interval = |it: usize| d.interval > 0 && it.is_multiple_of(d.interval);
+        if cfg.stages.method == Method::Vanilla {
+            let densifying = it < d.stop;
+            return DensityPlan {
+                accumulate: densifying,
+                densify: (densifying && it > d.start && on_interval(it)).then(|| d.clone()),
+                // A reset needs that many steps to recover; never reset in the schedule's last
+                // window (Inria's 30k schedule never does, short runs with `--iterations` would).
+                reset_opacity: densifying
+                    && d.opacity_reset_interval > 0
+                    && it.is_multiple_of(d.opacity_reset_interval)
+                    && last_window_ok(it),
+            };
         }
+        let r = &cfg.robust_densify;
+        let densifying = it < r.stop;
+        let densify = (densifying && it > r.start && on_interval(it)).then(|| {
+            let fine = r.fine_window[0] < it && it < r.fine_window[1];
+            DensifyConfig {
+                grad_threshold: if fine { r.fine_grad_threshold } else { d.grad_threshold },
+                min_opacity: if fine { r.fine_min_opacity } else { d.min_opacity },
+                // RobustSplat / PriSplat pass no screen-size limit (method.md §2).
+                prune_large: false,
+                ..d.clone()
+            }
+        });
+        let regular = densifying
+            && d.opacity_reset_interval > 0
+            && it >= r.reset_start
+            && (it - r.reset_start).is_multiple_of(d.opacity_reset_interval);
+        DensityPlan {
+            accumulate: densifying,
+            densify,
+            reset_opacity: (regular || r.extra_resets.contains(&it)) && last_window_ok(it),
+        }
+    }
+
+    /// Whether the mask MLP is trained at `it`: from `mask_start` on, except for
+    /// `mlp_pause_after_reset` steps after each regular opacity reset of the robust schedule.
+    fn mlp_trains_at(&self, it: usize) -> bool {
+        let st = &self.config.stages;
+        let r = &self.config.robust_densify;
+        let interval = self.config.densify.opacity_reset_interval;
+        if it < st.mask_start {
+            return false;
+        }
+        if interval == 0 || it <= r.reset_start {
+            return true;
+        }
+        // The last regular reset point at or before `it` (regular points r = reset_start + k·interval).
+        let since = (it - r.reset_start) % interval;
+        let point = it - since;
+        !(point < r.stop && since > 0 && since < st.mlp_pause_after_reset)
     }
 
     /// The device the trainer runs on.
@@ -147,8 +242,10 @@ impl Trainer {
     pub fn step(&mut self) -> StepResult {
         let it = self.iteration + 1;
         let cfg = self.config.clone();
+        let stage = cfg.stages.stage_at(it);
         let v = view_for_iteration(cfg.schedule.seed, it, self.views.len());
         let view = self.views[v].clone();
+        let (width, height) = (view.camera.width as usize, view.camera.height as usize);
         let leaves = self.params.leaves();
         let options = RenderOptions {
             background: cfg.model.background,
@@ -163,14 +260,57 @@ impl Trainer {
             Some(leaf) => self.exposure.apply(leaf.clone(), out.rgb.clone()),
             None => out.rgb.clone(),
         };
-        let loss = photometric_loss(rgb.clone(), view.image.clone(), cfg.loss.ssim_weight);
-        let mse = (rgb.detach().inner() - view.image.clone())
+        let masked = stage != Stage::Warmup;
+        let pixel_features = match (&self.mask, masked) {
+            (Some(mask), true) => Some(mask.pixel_features(v, height, width)),
+            _ => None,
+        };
+        let static_mask = match (&self.mask, &pixel_features) {
+            (Some(mask), Some(f)) => Some(mask.loss_mask_from(f.clone(), height, width)),
+            _ => None,
+        };
+        let loss = match &static_mask {
+            Some(s) => masked_photometric_loss(
+                rgb.clone(),
+                view.image.clone(),
+                s.clone(),
+                cfg.loss.ssim_weight,
+            ),
+            None => photometric_loss(rgb.clone(), view.image.clone(), cfg.loss.ssim_weight),
+        };
+        let train_mlp = masked && self.mlp_trains_at(it);
+        let supervision = if it > cfg.stages.bootstrap {
+            Supervision::Fine
+        } else {
+            Supervision::Coarse
+        };
+        let mask_loss = match (&mut self.mask, &pixel_features, train_mlp) {
+            (Some(mask), Some(features), true) => Some(mask.supervision_loss(
+                v,
+                features.clone(),
+                rgb.clone().detach().inner(),
+                view.image.clone(),
+                it,
+                cfg.stages.prior_decay,
+                supervision,
+            )),
+            _ => None,
+        };
+        let mse = (rgb.clone().detach().inner() - view.image.clone())
             .powi_scalar(2)
             .mean();
-        let grads = loss.backward();
+        // One backward pass: the MLP loss sees only the detached render and the 3DGS loss only
+        // the detached mask, so the two gradients do not mix.
+        let total = match &mask_loss {
+            Some(m) => loss.clone() + m.total.clone(),
+            None => loss.clone(),
+        };
+        let grads = total.backward();
 
-        let densifying = it < cfg.densify.stop;
-        if densifying && let Some(g) = out.means2d_grad_holder.grad(&grads) {
+        let plan = self.density_plan(it);
+        if plan.accumulate
+            && let Some(g) = out.means2d_grad_holder.grad(&grads)
+        {
             self.stats.add(
                 g,
                 out.radii.clone().inner(),
@@ -180,6 +320,9 @@ impl Trainer {
         }
         self.params
             .step(&self.adam, self.rates_at(it), &leaves, &grads);
+        if let (Some(mask), Some(m)) = (&mut self.mask, &mask_loss) {
+            mask.step(&m.leaves, &grads);
+        }
         if let Some(leaf) = &exposure_leaf
             && let Some(g) = leaf.grad(&grads)
         {
@@ -191,10 +334,16 @@ impl Trainer {
             );
             self.exposure.step(v, lr, g);
         }
-        let values = Transaction::default()
+        let mut transaction = Transaction::default()
             .register(loss.inner())
-            .register(mse)
-            .execute();
+            .register(mse);
+        if let Some(m) = &mask_loss {
+            transaction = transaction.register(m.total.clone().inner());
+        }
+        if let Some(s) = &static_mask {
+            transaction = transaction.register(s.clone().mean());
+        }
+        let values = transaction.execute();
         let scalar = |d: &TensorData| {
             d.clone()
                 .convert::<f32>()
@@ -204,11 +353,17 @@ impl Trainer {
                 .unwrap_or(f32::NAN)
         };
         let (loss_value, mse_value) = (scalar(&values[0]), scalar(&values[1]));
+        let mut next = 2;
+        let mask_loss_value = mask_loss.as_ref().map(|_| {
+            next += 1;
+            scalar(&values[next - 1])
+        });
+        let static_fraction = static_mask.as_ref().map_or(1.0, |_| scalar(&values[next]));
 
         let mut densified = None;
-        if densifying && it > cfg.densify.start && it.is_multiple_of(cfg.densify.interval) {
+        if let Some(densify_config) = &plan.densify {
             let step = DensifyStep {
-                config: &cfg.densify,
+                config: densify_config,
                 extent: self.extent,
                 iteration: it,
                 max_gaussians: cfg.model.max_gaussians,
@@ -217,14 +372,11 @@ impl Trainer {
             densified = Some(densify_and_prune(&mut self.params, &self.stats, &step));
             self.stats = DensityStats::zeros(self.params.len(), &self.device);
         }
-        if densifying
-            && cfg.densify.opacity_reset_interval > 0
-            && it.is_multiple_of(cfg.densify.opacity_reset_interval)
-            // A reset needs that many steps to recover; never reset in the schedule's last
-            // window (Inria's 30k schedule never does, short runs with `--iterations` would).
-            && it + cfg.densify.opacity_reset_interval <= cfg.schedule.iterations
-        {
+        if plan.reset_opacity {
             reset_opacity(&mut self.params);
+        }
+        if cfg.stages.method == Method::Prisplat && it == cfg.stages.harmonize_at {
+            self.harmonize();
         }
         self.iteration = it;
         StepResult {
@@ -234,7 +386,27 @@ impl Trainer {
             psnr: (-10.0 * (mse_value as f64).log10()) as f32,
             num_gaussians: self.params.len(),
             densified,
+            stage,
+            mask_loss: mask_loss_value,
+            static_fraction,
         }
+    }
+
+    /// The harmonisation event of method.md §1 (once, at `stages.harmonize_at`): the slot the
+    /// LaCT harmonizer fills. Without a harmonizer no view gets a pseudo ground truth, every
+    /// view keeps its masked loss, and — as in the reference code, where the reset belongs to
+    /// the event — the residual histogram is kept. Returns the number of harmonised views.
+    pub fn harmonize(&mut self) -> usize {
+        0
+    }
+
+    /// Predicted static probability `m` `[H,W]` and loss mask `S'` `[H,W]` of training view
+    /// `view` (`None` without a mask).
+    pub fn predicted_mask(&self, view: usize) -> Option<(Tensor<2>, Tensor<2>)> {
+        let mask = self.mask.as_ref()?;
+        let c = &self.views[view].camera;
+        let (w, h) = (c.width as usize, c.height as usize);
+        Some((mask.probability(view, h, w), mask.loss_mask(view, h, w)))
     }
 
     /// Renders `camera` with the current Gaussians (no exposure, no gradients): `[H,W,3]`.

@@ -1,0 +1,285 @@
+//! Distractor masks (method.md §3): frozen per-pixel features, the RobustSplat mask MLP and its
+//! residual-based supervision, and the eroded binary loss mask the 3DGS loss uses.
+//!
+//! Convention (method.md D13): `S(p) = 1` static / trusted, `0` distractor. Images are `[H,W,3]`,
+//! masks `[H,W]`, feature grids `[C,G,G]`.
+//!
+//! Per training view the features of the ground-truth image are computed once (fine grid for
+//! the MLP input and the fine supervision, coarse grid for the coarse supervision). Each step
+//! [`DistractorMask::supervision_loss`] builds the targets from the detached render:
+//! residual masks L/U from a running residual histogram ([`residual`]) and the feature
+//! agreement `τ_f = clip(2·cos(F_gt, F_render) − 1, 0, 1)`, and returns
+//! `0.5·mean|m − τ_f| + 0.5·mean(relu(m − U) + relu(L − m)) + 2·exp(−t/β)·mean(1 − m)`.
+
+pub mod backbone;
+pub mod config;
+pub mod mlp;
+pub mod residual;
+pub mod scores;
+
+use anyhow::Result;
+use backbone::Backbone;
+use burn::optim::{Adam, AdamConfig};
+use burn::tensor::module::{avg_pool2d, interpolate, max_pool2d};
+use burn::tensor::ops::{
+    AvgPoolOptions, InterpolateMode, InterpolateOptions, MaxPoolOptions, PadMode,
+};
+use burn::tensor::{Device, Tensor, TensorData};
+use config::{BackboneKind, FeatureDevice, MaskConfig};
+use mlp::{MaskMlpLeaves, MaskMlpParams};
+use residual::{ResidualHistogram, residual_masks};
+use std::path::Path;
+
+/// Adam epsilon of the MLP optimiser (PyTorch's default, as in the reference code).
+const MLP_ADAM_EPSILON: f32 = 1e-8;
+
+/// Which supervision resolution a step uses (method.md §3: coarse before `bootstrap`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Supervision {
+    /// Residuals at 1/`coarse_factor` resolution, coarse feature grid.
+    Coarse,
+    /// Full-resolution residuals, fine feature grid.
+    Fine,
+}
+
+/// The MLP loss of one step and the leaves it differentiates.
+pub struct MaskLoss {
+    /// Total, one element, differentiable w.r.t. the MLP leaves.
+    pub total: Tensor<1>,
+    /// The leaves whose gradients [`DistractorMask::step`] applies.
+    pub leaves: MaskMlpLeaves,
+}
+
+/// Mask state of one scene: backbone, cached ground-truth features, MLP and histogram.
+pub struct DistractorMask {
+    /// Settings.
+    pub config: MaskConfig,
+    /// Frozen feature extractor.
+    pub backbone: Backbone,
+    /// What the backbone is, for reports (`mobilenet_v2 blocks [6, 13]` / `random_cnn`).
+    pub backbone_name: String,
+    /// `[C,Gf,Gf]` features of each training image (fine grid).
+    fine: Vec<Tensor<3>>,
+    /// `[C,Gc,Gc]` features of each training image (coarse grid).
+    coarse: Vec<Tensor<3>>,
+    /// The MLP with its Adam moments.
+    pub mlp: MaskMlpParams,
+    /// Device the backbone runs on.
+    pub feature_device: Device,
+    /// Running residual histogram.
+    pub histogram: ResidualHistogram,
+    adam: Adam,
+}
+
+/// Bilinear resize of `[N,C,h,w]` to `[N,C,H,W]` (half-pixel centres).
+fn resize(x: Tensor<4>, height: usize, width: usize) -> Tensor<4> {
+    interpolate(
+        x,
+        InterpolateOptions::new(InterpolateMode::Bilinear)
+            .with_align_corners(false)
+            .with_output_size([height, width]),
+    )
+}
+
+/// A `[h,w]` host map as a `[H,W]` tensor, bilinearly upsampled.
+fn upload_map(values: Vec<f32>, h: usize, w: usize, height: usize, width: usize, device: &Device) -> Tensor<2> {
+    let t = Tensor::<4>::from_data(TensorData::new(values, [1, 1, h, w]), device);
+    resize(t, height, width).reshape([height, width])
+}
+
+/// `[H,W,3]` → `[1,3,H,W]`.
+fn channels_first(image: Tensor<3>) -> Tensor<4> {
+    image.permute([2, 0, 1]).unsqueeze_dim(0)
+}
+
+/// Erodes a binary static mask `[H,W]` with a `size × size` min-pool (stride 1, borders
+/// replicated so the image edge does not count as distractor).
+pub fn erode(mask: Tensor<2>, size: usize) -> Tensor<2> {
+    if size <= 1 {
+        return mask;
+    }
+    let [h, w] = mask.dims();
+    let r = size / 2;
+    let x = mask.neg().reshape([1, 1, h, w]).pad([(r, r), (r, r)], PadMode::Edge);
+    max_pool2d(x, MaxPoolOptions::new([size, size]).with_stride([1, 1]))
+        .neg()
+        .reshape([h, w])
+}
+
+/// Backbone features of `image` computed on `feature_device`, returned on `device`.
+fn features_on(
+    backbone: &Backbone,
+    feature_device: &Device,
+    image: Tensor<3>,
+    grid: usize,
+    device: &Device,
+) -> Tensor<3> {
+    if feature_device == device {
+        return backbone.features(image, grid);
+    }
+    let moved = Tensor::<3>::from_data(image.into_data(), feature_device);
+    Tensor::from_data(backbone.features(moved, grid).into_data(), device)
+}
+
+impl DistractorMask {
+    /// Builds the backbone (MobileNetV2 from `config.weights`, or the random CNN — also when the
+    /// weights file is missing, with a warning) and caches features of the training `images`
+    /// (`[H,W,3]` each). `seed` initialises the MLP.
+    pub fn new(config: &MaskConfig, images: &[Tensor<3>], seed: u64, device: &Device) -> Result<Self> {
+        let weights = Path::new(&config.weights);
+        let on_cpu_driver = crate::device::is_cpu_adapter(device);
+        let feature_device = match config.feature_device {
+            FeatureDevice::Cpu => Device::ndarray(),
+            FeatureDevice::Auto if on_cpu_driver => Device::ndarray(),
+            _ => device.clone(),
+        };
+        let fd = &feature_device;
+        let (backbone, backbone_name) = match config.backbone {
+            BackboneKind::MobilenetV2 if weights.is_file() => (
+                Backbone::mobilenet_v2(weights, &config.taps, fd)?,
+                format!("mobilenet_v2 blocks {:?}", config.taps),
+            ),
+            BackboneKind::MobilenetV2 => {
+                eprintln!(
+                    "warning: MobileNetV2 weights {} not found; the mask MLP uses the frozen random CNN features instead (weaker masks)",
+                    weights.display()
+                );
+                (Backbone::random_cnn(fd), "random_cnn (fallback)".to_string())
+            }
+            BackboneKind::RandomCnn => (Backbone::random_cnn(fd), "random_cnn".to_string()),
+        };
+        let extract = |image: &Tensor<3>, grid: usize| {
+            features_on(&backbone, fd, image.clone(), grid, device)
+        };
+        let fine = images.iter().map(|i| extract(i, config.fine_grid)).collect();
+        let coarse = images.iter().map(|i| extract(i, config.coarse_grid)).collect();
+        let mlp = MaskMlpParams::init(backbone.channels(), config.hidden, seed, device);
+        Ok(Self {
+            config: config.clone(),
+            histogram: ResidualHistogram::new(config.histogram_bins, config.histogram_decay),
+            adam: AdamConfig::new().with_epsilon(MLP_ADAM_EPSILON).build(),
+            backbone,
+            backbone_name: if feature_device == *device {
+                backbone_name
+            } else {
+                format!("{backbone_name} on the CPU backend")
+            },
+            feature_device,
+            fine,
+            coarse,
+            mlp,
+        })
+    }
+
+    /// Fine features of training view `view` bilinearly upsampled to `[H·W, C]` (the MLP's
+    /// input; compute once per step and pass to [`Self::loss_mask_from`] and
+    /// [`Self::supervision_loss`]).
+    pub fn pixel_features(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
+        let f = self.fine[view].clone();
+        let c = f.dims()[0];
+        resize(f.unsqueeze_dim(0), height, width)
+            .reshape([c, height * width])
+            .transpose()
+    }
+
+    /// Static probability `m` of training view `view` at `[H,W]` (no gradients).
+    pub fn probability(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
+        self.mlp
+            .module()
+            .forward(self.pixel_features(view, height, width))
+            .reshape([height, width])
+    }
+
+    /// The loss mask `S' = erode(m > threshold)` of view `view`, `[H,W]` in {0,1}.
+    pub fn loss_mask(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
+        self.loss_mask_from(self.pixel_features(view, height, width), height, width)
+    }
+
+    /// [`Self::loss_mask`] from precomputed [`Self::pixel_features`].
+    pub fn loss_mask_from(&self, features: Tensor<2>, height: usize, width: usize) -> Tensor<2> {
+        let binary = self
+            .mlp
+            .module()
+            .forward(features)
+            .reshape([height, width])
+            .greater_elem(self.config.threshold)
+            .float();
+        erode(binary, self.config.erosion)
+    }
+
+    /// The MLP loss of one step for view `view` with ground truth `image` and the detached
+    /// `render` (both `[H,W,3]`), at 1-based iteration `iteration` (drives the prior's decay
+    /// `exp(−t / prior_decay)`). `features` are the view's [`Self::pixel_features`]. Updates the
+    /// residual histogram.
+    #[allow(clippy::too_many_arguments)]
+    pub fn supervision_loss(
+        &mut self,
+        view: usize,
+        features: Tensor<2>,
+        render: Tensor<3>,
+        image: Tensor<3>,
+        iteration: usize,
+        prior_decay: f32,
+        supervision: Supervision,
+    ) -> MaskLoss {
+        let [height, width, _] = image.dims();
+        let device = image.device();
+        let cfg = &self.config;
+        // 1. Residual masks L (θ_lo) and U (θ_hi).
+        let factor = match supervision {
+            Supervision::Coarse => cfg.coarse_factor.min(height).min(width).max(1),
+            Supervision::Fine => 1,
+        };
+        let pool = |x: Tensor<4>| {
+            if factor > 1 {
+                avg_pool2d(x, AvgPoolOptions::new([factor, factor]).with_stride([factor, factor]))
+            } else {
+                x
+            }
+        };
+        let residual = (pool(channels_first(image.clone())) - pool(channels_first(render.clone())))
+            .abs()
+            .mean_dim(1);
+        let [_, _, h, w] = residual.dims();
+        let residual: Vec<f32> = residual
+            .into_data()
+            .convert::<f32>()
+            .into_vec()
+            .expect("f32 residuals");
+        let (lower, upper) = residual_masks(
+            &mut self.histogram,
+            &residual,
+            w,
+            h,
+            cfg.lower_percentile,
+            cfg.upper_percentile,
+        );
+        let lower = upload_map(lower, h, w, height, width, &device);
+        let upper = upload_map(upper, h, w, height, width, &device);
+        // 2. Feature agreement on the supervision grid.
+        let (grid, gt) = match supervision {
+            Supervision::Coarse => (cfg.coarse_grid, &self.coarse[view]),
+            Supervision::Fine => (cfg.fine_grid, &self.fine[view]),
+        };
+        let rendered = features_on(&self.backbone, &self.feature_device, render, grid, &device);
+        let cosine = (gt.clone() * rendered).sum_dim(0); // [1,G,G]
+        let target = cosine.mul_scalar(2.0).sub_scalar(1.0).clamp(0.0, 1.0);
+        let target = resize(target.unsqueeze_dim(0), height, width).reshape([height, width]);
+        // 3. The MLP on the fine ground-truth features.
+        let leaves = self.mlp.leaves();
+        let m = leaves.module.forward(features).reshape([height, width]);
+        let feature_term = (m.clone() - target).abs().mean();
+        let hinge = ((m.clone() - upper).clamp_min(0.0) + (lower - m.clone()).clamp_min(0.0)).mean();
+        let prior = (-(iteration as f32) / prior_decay).exp();
+        let prior_term = m.neg().add_scalar(1.0).mean();
+        let total = feature_term.mul_scalar(cfg.feature_weight)
+            + hinge.mul_scalar(cfg.residual_weight)
+            + prior_term.mul_scalar(cfg.prior_weight * prior);
+        MaskLoss { total, leaves }
+    }
+
+    /// Applies the MLP's Adam step from `grads`.
+    pub fn step(&mut self, leaves: &MaskMlpLeaves, grads: &burn::tensor::Gradients) {
+        self.mlp.step(&self.adam, self.config.lr, leaves, grads);
+    }
+}

@@ -1,0 +1,288 @@
+//! The distractor benchmark and the mask MLP: determinism, mask/image alignment, parameter
+//! errors, gradient isolation of the MLP, frozen features, and a small masked fit that writes
+//! mask scores and resumes to the same result.
+
+#![allow(deprecated)] // TensorData::into_vec, as in the library
+
+#[path = "../common/mod.rs"]
+mod common;
+use burn::tensor::{Device, Tensor, TensorData};
+use common::shared;
+use prisplat::fit::{FitOptions, FitOutcome, fit};
+use prisplat::mask::config::{BackboneKind, MaskConfig};
+use prisplat::mask::{DistractorMask, Supervision};
+use prisplat::scene::Split;
+use prisplat::scene::benchmark::{
+    BenchmarkSource, BenchmarkSpec, MASK_ALPHA_THRESHOLD, generate, read_mask, write,
+};
+use prisplat::train::TrainConfig;
+use prisplat::train::loss::masked_photometric_loss;
+use prisplat::train::stages::Method;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+fn device() -> Device {
+    prisplat::device::wgpu_device()
+}
+
+fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().into_vec().unwrap()
+}
+
+fn small_spec(occlusion: f32, seed: u64) -> BenchmarkSpec {
+    BenchmarkSpec {
+        source: BenchmarkSource::Procedural {
+            width: 64,
+            height: 48,
+            train_views: 8,
+            test_views: 2,
+        },
+        occlusion,
+        exposure_jitter: 0.1,
+        seed,
+        texture_photos: shared("sacre_coeur/images"),
+    }
+}
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("prisplat_mask_{tag}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+#[test]
+fn the_benchmark_is_deterministic_and_its_files_align() {
+    let device = device();
+    let a = generate(&small_spec(0.15, 7), &device).unwrap();
+    let b = generate(&small_spec(0.15, 7), &device).unwrap();
+    let c = generate(&small_spec(0.15, 8), &device).unwrap();
+    for (x, y) in a.views.iter().zip(&b.views) {
+        assert_eq!(x.image, y.image, "{} differs between runs", x.name);
+        assert_eq!(x.distractor_alpha, y.distractor_alpha);
+    }
+    assert!(a.views.iter().zip(&c.views).any(|(x, y)| x.image != y.image), "the seed matters");
+    let coverage = a.mean_coverage();
+    assert!((0.07..0.25).contains(&coverage), "coverage {coverage}");
+    for v in &a.views {
+        match v.split {
+            // Test views are clean; train views equal the clean render (× exposure gain) wherever
+            // no distractor touches them, and differ where one covers them.
+            Split::Test => {
+                assert_eq!(v.image, v.clean);
+                assert!(v.distractor_alpha.iter().all(|&a| a == 0.0));
+            }
+            Split::Train => {
+                let mut differs = 0;
+                let mut covered = 0;
+                for (i, &alpha) in v.distractor_alpha.iter().enumerate() {
+                    for k in 0..3 {
+                        let shown = v.image.rgb[i * 3 + k];
+                        let clean = ((v.clean.rgb[i * 3 + k] * v.gain).min(1.0) * 255.0).round() / 255.0;
+                        if alpha == 0.0 {
+                            assert!((shown - clean).abs() <= 1.5 / 255.0, "{} pixel {i}", v.name);
+                        }
+                    }
+                    if alpha > MASK_ALPHA_THRESHOLD {
+                        covered += 1;
+                        let d: f32 = (0..3)
+                            .map(|k| (v.image.rgb[i * 3 + k] - v.clean.rgb[i * 3 + k]).abs())
+                            .sum();
+                        differs += usize::from(d > 1e-3);
+                    }
+                }
+                assert!(covered > 0, "{} has no distractor", v.name);
+                assert!(differs * 10 >= covered * 8, "{}: distractors barely change the image", v.name);
+            }
+        }
+    }
+    // On disk: the mask PNG is the alpha, the image PNG the view; the loader finds the split.
+    let dir = temp_dir("layout");
+    write(&a, &dir, false).unwrap();
+    let err = write(&a, &dir, false).unwrap_err().to_string();
+    assert!(err.contains("--overwrite"), "{err}");
+    let train = a.views.iter().find(|v| v.split == Split::Train).unwrap();
+    let mask = read_mask(&dir.join(format!("masks/{}.png", train.name)), 64, 48).unwrap();
+    assert_eq!(mask, train.distractor_alpha);
+    let scene = prisplat::scene::load_scene(&dir, &Default::default()).unwrap();
+    assert_eq!(scene.train_views().count(), 8);
+    assert_eq!(scene.views.len(), 10);
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn bad_benchmark_parameters_get_clear_errors() {
+    let device = device();
+    for (occlusion, needle) in [(1.2, "occlusion"), (0.0, "occlusion"), (f32::NAN, "occlusion")] {
+        let err = generate(&small_spec(occlusion, 0), &device).unwrap_err().to_string();
+        assert!(err.contains(needle), "{err}");
+    }
+    let mut spec = small_spec(0.1, 0);
+    spec.source = BenchmarkSource::Procedural {
+        width: 64,
+        height: 48,
+        train_views: 0,
+        test_views: 2,
+    };
+    let err = generate(&spec, &device).unwrap_err().to_string();
+    assert!(err.contains("train views = 0"), "{err}");
+    spec.exposure_jitter = -1.0;
+    assert!(generate(&spec, &device).unwrap_err().to_string().contains("exposure"));
+}
+
+fn views_of(spec: &BenchmarkSpec, device: &Device) -> (Vec<Tensor<3>>, Vec<Tensor<3>>) {
+    let bench = generate(spec, device).unwrap();
+    let tensor = |i: &prisplat::scene::benchmark::HostImage| {
+        Tensor::from_data(TensorData::new(i.rgb.clone(), [i.height, i.width, 3]), device)
+    };
+    bench
+        .views
+        .iter()
+        .filter(|v| v.split == Split::Train)
+        .map(|v| (tensor(&v.image), tensor(&v.clean)))
+        .unzip()
+}
+
+#[test]
+fn the_mlp_learns_only_from_its_own_loss_and_features_stay_frozen() {
+    let device = device();
+    let (images, cleans) = views_of(&small_spec(0.2, 1), &device);
+    let config = MaskConfig {
+        // The random CNN needs no weights file, so this runs without ../shared too.
+        backbone: BackboneKind::RandomCnn,
+        fine_grid: 8,
+        coarse_grid: 4,
+        ..MaskConfig::default()
+    };
+    let mut mask = DistractorMask::new(&config, &images, 0, &device).unwrap();
+    let features_before = host(mask.backbone.features(images[0].clone(), 8));
+    let (h, w) = (48, 64);
+    // The "render": an autodiff leaf standing in for the rasterizer output.
+    let render = cleans[0].clone().autodiff().require_grad();
+    let photometric = |render: Tensor<3>, mask: &DistractorMask| {
+        masked_photometric_loss(render, images[0].clone(), mask.loss_mask(0, h, w), 0.2)
+    };
+    let alone = photometric(render.clone(), &mask).backward();
+    let render_grad_alone = host(render.grad(&alone).unwrap());
+    let mlp_loss = mask.supervision_loss(0, mask.pixel_features(0, h, w), render.clone().detach().inner(), images[0].clone(), 100, 67.0, Supervision::Coarse);
+    let total = photometric(render.clone(), &mask) + mlp_loss.total.clone();
+    let grads = total.backward();
+    // The render's gradient is the photometric loss's alone (the MLP saw a detached render).
+    let render_grad = host(render.grad(&grads).unwrap());
+    let largest = render_grad_alone.iter().fold(0f32, |m, v| m.max(v.abs()));
+    for (a, b) in render_grad.iter().zip(&render_grad_alone) {
+        assert!((a - b).abs() <= 1e-6 * largest.max(1e-12) + 1e-12, "{a} vs {b}");
+    }
+    // The MLP's step equals a step from its own loss alone (the loss mask is a constant for
+    // 3DGS): checked against a fresh mask below.
+    let weights_before = host(mask.mlp.hidden_weight.value.clone());
+    mask.step(&mlp_loss.leaves, &grads);
+    let weights_after = host(mask.mlp.hidden_weight.value.clone());
+    assert!(weights_before != weights_after, "the MLP was not updated");
+    assert_eq!(features_before, host(mask.backbone.features(images[0].clone(), 8)), "features changed");
+
+    let mut fresh = DistractorMask::new(&config, &images, 0, &device).unwrap();
+    let fresh_loss = fresh.supervision_loss(0, fresh.pixel_features(0, h, w), render.clone().detach().inner(), images[0].clone(), 100, 67.0, Supervision::Coarse);
+    let fresh_grads = fresh_loss.total.backward();
+    let mut fresh_stepped = fresh.mlp.clone();
+    let adam = burn::optim::AdamConfig::new().with_epsilon(1e-8).build();
+    fresh_stepped.step(&adam, config.lr, &fresh_loss.leaves, &fresh_grads);
+    let expected = host(fresh_stepped.hidden_weight.value);
+    for (a, b) in weights_after.iter().zip(&expected) {
+        assert!((a - b).abs() < 1e-6, "combined-backward MLP step {a} vs own-loss step {b}");
+    }
+}
+
+fn bench_config() -> TrainConfig {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/tiny.toml");
+    let mut config = TrainConfig::load(&path).unwrap();
+    config.schedule.iterations = 60;
+    config.schedule.eval_every = 0;
+    config.schedule.checkpoint_every = 0;
+    config.model.sh_degree = 0;
+    config.data.downscale = 1.0;
+    config.stages.method = Method::Mask;
+    config.stages.mask_start = 5;
+    config.stages.bootstrap = 40;
+    config.stages.prior_decay = 10.0;
+    config.stages.harmonize_at = 20;
+    config.stages.harmonize_end = 40;
+    config.stages.mlp_pause_after_reset = 3;
+    config.robust_densify.start = 20;
+    config.robust_densify.stop = 45;
+    config.robust_densify.reset_start = 30;
+    config.robust_densify.extra_resets = vec![22];
+    config.robust_densify.fine_window = [20, 30];
+    config.densify.interval = 5;
+    config.densify.opacity_reset_interval = 10;
+    config.mask.fine_grid = 8;
+    config.mask.coarse_grid = 4;
+    config.mask.weights = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/mobilenet_v2/mobilenet_v2.safetensors")
+        .display()
+        .to_string();
+    config.eval.lpips_weights = String::new();
+    config
+}
+
+fn options(data: &Path, out: &Path, config: TrainConfig) -> FitOptions {
+    FitOptions {
+        data: Some(data.to_path_buf()),
+        config,
+        config_name: "test".into(),
+        out: out.to_path_buf(),
+        resume: false,
+        split: Default::default(),
+        cache_dir: None,
+        progress: false,
+        stop: Arc::new(AtomicBool::new(false)),
+        stop_after: None,
+    }
+}
+
+#[test]
+fn a_masked_fit_scores_its_masks_and_resumes_to_the_same_result() {
+    if shared("mobilenet_v2").is_none() {
+        return;
+    }
+    let device = device();
+    let data = temp_dir("fit_data");
+    write(&generate(&small_spec(0.2, 3), &device).unwrap(), &data, false).unwrap();
+    let config = bench_config();
+    let straight = temp_dir("fit_straight");
+    let FitOutcome::Finished(a) = fit(&options(&data, &straight, config.clone()), &device).unwrap()
+    else {
+        panic!("the fit did not finish")
+    };
+    let scores = a.mask.expect("benchmark data has ground-truth masks");
+    println!("masked fit: {:.2} dB, mask {scores:?}", a.mean.psnr);
+    for v in [scores.iou, scores.precision, scores.recall] {
+        assert!((0.0..=1.0).contains(&v));
+    }
+    assert!(scores.recall > 0.0, "the mask found no distractor pixel at all");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(straight.join("metrics.json")).unwrap()).unwrap();
+    for key in ["iou", "precision", "recall"] {
+        assert!(json["mask"][key].is_number(), "mask.{key}");
+    }
+    assert_eq!(json["method"], "mask");
+    assert!(straight.join("masks/images_train_000.png").is_file());
+    assert!(straight.join("train_views/images_train_000.png").is_file());
+
+    let split = temp_dir("fit_split");
+    let mut first = options(&data, &split, config.clone());
+    first.stop_after = Some(25);
+    assert!(matches!(fit(&first, &device).unwrap(), FitOutcome::Interrupted { iteration: 25 }));
+    let mut second = options(&data, &split, config);
+    second.resume = true;
+    let FitOutcome::Finished(b) = fit(&second, &device).unwrap() else {
+        panic!()
+    };
+    assert_eq!(a.num_gaussians, b.num_gaussians);
+    assert!((a.mean.psnr - b.mean.psnr).abs() < 0.05, "{} vs {}", a.mean.psnr, b.mean.psnr);
+    let (sa, sb) = (scores, b.mask.unwrap());
+    assert!((sa.iou - sb.iou).abs() < 0.02, "{sa:?} vs {sb:?}");
+    for d in [data, straight, split] {
+        std::fs::remove_dir_all(d).ok();
+    }
+}
