@@ -15,6 +15,7 @@ pub mod fit;
 pub mod fixture;
 pub mod fused_ssim;
 pub mod gaussians;
+pub mod harmonizer;
 pub mod image_io;
 pub mod init;
 pub mod lpips;

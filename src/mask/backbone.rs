@@ -235,6 +235,14 @@ impl Backbone {
         Self::RandomCnn { convs }
     }
 
+    /// The device the weights live on.
+    pub fn device(&self) -> Device {
+        match self {
+            Self::MobileNetV2 { blocks, .. } => blocks[0].convs[0].weight.device(),
+            Self::RandomCnn { convs } => convs[0].weight.device(),
+        }
+    }
+
     /// Output stride of the feature grid.
     pub fn stride(&self) -> usize {
         match self {
@@ -255,8 +263,15 @@ impl Backbone {
 
     /// Features of `image` (`[H,W,3]` in [0,1]) on a `grid × grid` lattice: `[C, grid, grid]`,
     /// unit length over channels. The image is resized to `(stride·grid)²` first.
+    /// The input is moved to the backbone's device when it lives elsewhere; the output stays on
+    /// the backbone's device.
     pub fn features(&self, image: Tensor<3>, grid: usize) -> Tensor<3> {
-        let device = image.device();
+        let device = self.device();
+        let image = if image.device() == device {
+            image
+        } else {
+            Tensor::from_data(image.into_data(), &device)
+        };
         let side = self.stride() * grid;
         let x = image.permute([2, 0, 1]).unsqueeze_dim::<4>(0);
         let x = interpolate(

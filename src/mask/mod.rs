@@ -114,11 +114,12 @@ fn features_on(
     grid: usize,
     device: &Device,
 ) -> Tensor<3> {
+    let features = backbone.features(image, grid);
     if feature_device == device {
-        return backbone.features(image, grid);
+        features
+    } else {
+        Tensor::from_data(features.into_data(), device)
     }
-    let moved = Tensor::<3>::from_data(image.into_data(), feature_device);
-    Tensor::from_data(backbone.features(moved, grid).into_data(), device)
 }
 
 impl DistractorMask {

@@ -164,9 +164,13 @@ mod tests {
 
     #[test]
     fn a_hand_made_residual_gives_the_expected_labels() {
-        // 20×20: small residuals (0.01…0.05) everywhere, a 6×6 distractor block of 0.8.
+        // 20×20: background residual 0.01 (columns x % 10 < 7) or 0.03 (stripes 3 px wide),
+        // a 6×6 distractor block of 0.8 (9 % of pixels). The 60th percentile falls among the
+        // 0.01s, the 80th among the 0.03s.
         let (w, h) = (20, 20);
-        let mut r: Vec<f32> = (0..w * h).map(|i| 0.01 + 0.04 * ((i * 7) % 11) as f32 / 10.0).collect();
+        let mut r: Vec<f32> = (0..w * h)
+            .map(|i| if i % w % 10 < 7 { 0.01 } else { 0.03 })
+            .collect();
         for y in 5..11 {
             for x in 8..14 {
                 r[y * w + x] = 0.8;
@@ -181,7 +185,8 @@ mod tests {
                 assert_eq!(lower[y * w + x], 0.0, "L at ({x},{y})");
             }
         }
-        // The 80th percentile lies among the small residuals: U keeps the whole background.
+        // U keeps the whole background; L drops the 0.03 stripes (3 px wide: no pixel of them
+        // has an inlier majority among its neighbours).
         for y in 0..h {
             for x in 0..w {
                 if !(4..12).contains(&y) || !(7..15).contains(&x) {
@@ -189,8 +194,9 @@ mod tests {
                 }
             }
         }
+        assert_eq!(lower[w + 18], 0.0, "middle of a 0.03 stripe");
+        assert!(lower.iter().sum::<f32>() < upper.iter().sum::<f32>());
         // L is a subset of U: a pixel surely static is also allowed to be static.
         assert!(lower.iter().zip(&upper).all(|(l, u)| l <= u));
-        assert!(lower.iter().sum::<f32>() < upper.iter().sum::<f32>());
     }
 }

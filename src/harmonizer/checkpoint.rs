@@ -1,0 +1,65 @@
+//! Harmonizer checkpoints: the weights in safetensors (burn-store) with the configuration as
+//! JSON in the file's metadata, written atomically.
+
+use super::config::HarmonizerConfig;
+use super::model::Harmonizer;
+use anyhow::{Context, Result, bail};
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use burn::tensor::Device;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Metadata key holding the configuration.
+const CONFIG_KEY: &str = "harmonizer_config";
+
+/// Writes `model` (built from `config`) and `extra` metadata to `path` atomically.
+pub fn save_with(
+    model: &Harmonizer,
+    config: &HarmonizerConfig,
+    extra: &BTreeMap<String, String>,
+    path: &Path,
+) -> Result<()> {
+    let mut store = SafetensorsStore::from_bytes(None).metadata(CONFIG_KEY, serde_json::to_string(config)?);
+    for (k, v) in extra {
+        store = store.metadata(k.clone(), v.clone());
+    }
+    model
+        .save_into(&mut store)
+        .map_err(|e| anyhow::anyhow!("serialising the harmonizer: {e:?}"))?;
+    let bytes = store
+        .get_bytes()
+        .map_err(|e| anyhow::anyhow!("serialising the harmonizer: {e:?}"))?;
+    crate::image_io::write_atomic(path, &bytes)
+}
+
+/// [`save_with`] without extra metadata.
+pub fn save(model: &Harmonizer, config: &HarmonizerConfig, path: &Path) -> Result<()> {
+    save_with(model, config, &BTreeMap::new(), path)
+}
+
+/// All metadata of a checkpoint.
+pub fn metadata(path: &Path) -> Result<std::collections::HashMap<String, String>> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading harmonizer checkpoint {}", path.display()))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+        .map_err(|e| anyhow::anyhow!("{}: not a safetensors file: {e}", path.display()))?;
+    Ok(header.metadata().clone().unwrap_or_default())
+}
+
+/// Loads a checkpoint: builds the model from the stored configuration and applies the weights.
+pub fn load(path: &Path, device: &Device) -> Result<(Harmonizer, HarmonizerConfig)> {
+    let meta = metadata(path)?;
+    let config: HarmonizerConfig = serde_json::from_str(
+        meta.get(CONFIG_KEY)
+            .with_context(|| format!("{}: no `{CONFIG_KEY}` metadata (not a harmonizer checkpoint)", path.display()))?,
+    )
+    .with_context(|| format!("{}: `{CONFIG_KEY}` is not a valid configuration", path.display()))?;
+    let mut model = Harmonizer::new(&config, device)?;
+    let mut store = SafetensorsStore::from_file(path);
+    let result = model
+        .load_from(&mut store)
+        .map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))?;
+    if !result.is_success() || !result.missing.is_empty() {
+        bail!("{}: weights do not fit the configuration: {result:?}", path.display());
+    }
+    Ok((model, config))
+}

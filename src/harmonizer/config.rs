@@ -1,0 +1,152 @@
+//! Harmonizer sizes (method.md §4.4): the paper's LaCT model for reference and small CPU sizes.
+//! [`HarmonizerConfig::parameter_count`] counts parameters from the configuration alone, so the
+//! 0.31 B paper model can be sized without building it.
+
+use serde::{Deserialize, Serialize};
+
+/// Architecture and input size of a LaCT harmonizer.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HarmonizerConfig {
+    /// Token width d.
+    pub dim: usize,
+    /// Blocks L.
+    pub layers: usize,
+    /// Patch side p (pixels); tokens carry 12·p² raw values.
+    pub patch: usize,
+    /// Head size of the per-view attention (64 in the paper).
+    pub attention_head_dim: usize,
+    /// Hidden width multiplier r of the SwiGLU fast weights (`inter_multi`, 2).
+    pub ttt_inter_multi: usize,
+    /// Base token learning rate η (softplus⁻¹(base) is added to the lr head's output; 0.01).
+    pub ttt_base_lr: f64,
+    /// Newton–Schulz iterations of the Muon update (5).
+    pub muon_steps: usize,
+    /// Square image side S the model runs at (multiple of `patch`).
+    pub image_size: usize,
+    /// Mask-aware update: per-token weight β = σ(⟨q,k⟩) (method.md D1); `false` is LaCT's
+    /// plain update (β ≡ 1, ablation f).
+    pub mask_aware: bool,
+}
+
+impl HarmonizerConfig {
+    /// The paper's model (`lact_l24_d768_ttt2x`, ≈ 312.3 M parameters) at 512².
+    pub fn paper() -> Self {
+        Self {
+            dim: 768,
+            layers: 24,
+            patch: 8,
+            attention_head_dim: 64,
+            ttt_inter_multi: 2,
+            ttt_base_lr: 0.01,
+            muon_steps: 5,
+            image_size: 512,
+            mask_aware: true,
+        }
+    }
+
+    /// H-S (method.md §4.4): d 64, 2 blocks, ≈ 0.243 M parameters, 128².
+    pub fn small_cpu() -> Self {
+        Self {
+            dim: 64,
+            layers: 2,
+            attention_head_dim: 16,
+            image_size: 128,
+            ..Self::paper()
+        }
+    }
+
+    /// H-M: d 128, 4 blocks, ≈ 1.57 M parameters, 128².
+    pub fn medium_cpu() -> Self {
+        Self {
+            dim: 128,
+            layers: 4,
+            attention_head_dim: 32,
+            image_size: 128,
+            ..Self::paper()
+        }
+    }
+
+    /// Attention heads (`dim / attention_head_dim`).
+    pub fn attention_heads(&self) -> usize {
+        self.dim / self.attention_head_dim
+    }
+
+    /// Fast-weight hidden width r·d.
+    pub fn ttt_hidden(&self) -> usize {
+        self.ttt_inter_multi * self.dim
+    }
+
+    /// Tokens per view, (S/p)².
+    pub fn tokens_per_view(&self) -> usize {
+        (self.image_size / self.patch).pow(2)
+    }
+
+    /// Raw values per token: 12 channels (o, d, o×d, colour) × p².
+    pub fn raw_token_len(&self) -> usize {
+        12 * self.patch * self.patch
+    }
+
+    /// Parameters of one block: LayerNorm gains, per-view attention (qkv, q/k RMS gains, output),
+    /// the TTT layer (qkv, lr head with bias, W0/W1/W2, output RMS gain, output) and the MLP.
+    pub fn block_parameter_count(&self) -> usize {
+        let d = self.dim;
+        let rh = self.ttt_hidden();
+        let attention = d * 3 * d + 2 * self.attention_head_dim + d * d;
+        let ttt = d * 3 * d + (d * 3 + 3) + 3 * d * rh + d + d * d;
+        let mlp = 2 * d * 4 * d;
+        3 * d + attention + ttt + mlp
+    }
+
+    /// All parameters: tokenizer (linear + LayerNorm gain), blocks, head (LayerNorm gain + linear).
+    pub fn parameter_count(&self) -> usize {
+        let d = self.dim;
+        let tokenizer = self.raw_token_len() * d + d;
+        let head = d + d * 3 * self.patch * self.patch;
+        tokenizer + self.layers * self.block_parameter_count() + head
+    }
+
+    /// Checks the shape constraints; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.dim == 0 || self.layers == 0 || self.patch == 0 {
+            return Err("harmonizer dim, layers and patch must be positive".into());
+        }
+        if self.attention_head_dim == 0 || !self.dim.is_multiple_of(self.attention_head_dim) {
+            return Err(format!(
+                "harmonizer dim {} must be a multiple of attention_head_dim {}",
+                self.dim, self.attention_head_dim
+            ));
+        }
+        if self.image_size == 0 || !self.image_size.is_multiple_of(self.patch) {
+            return Err(format!(
+                "harmonizer image_size {} must be a positive multiple of patch {}",
+                self.image_size, self.patch
+            ));
+        }
+        if self.ttt_inter_multi == 0 || self.muon_steps == 0 {
+            return Err("harmonizer ttt_inter_multi and muon_steps must be positive".into());
+        }
+        if !(self.ttt_base_lr > 0.0 && self.ttt_base_lr.is_finite()) {
+            return Err(format!("harmonizer ttt_base_lr {} must be positive", self.ttt_base_lr));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parameter_counts_match_the_method() {
+        // method.md §4.4: 12.98 M per block and ≈ 312.3 M for the paper model; H-S 90 595 per
+        // block, ≈ 0.243 M; H-M 361 411 per block, ≈ 1.57 M.
+        let paper = HarmonizerConfig::paper();
+        assert_eq!(paper.block_parameter_count(), 12_981_635);
+        assert!((paper.parameter_count() as f64 / 1e6 - 312.3).abs() < 0.05);
+        assert_eq!(HarmonizerConfig::small_cpu().block_parameter_count(), 90_595);
+        assert!((HarmonizerConfig::small_cpu().parameter_count() as f64 / 1e6 - 0.243).abs() < 0.001);
+        assert_eq!(HarmonizerConfig::medium_cpu().block_parameter_count(), 361_411);
+        assert!((HarmonizerConfig::medium_cpu().parameter_count() as f64 / 1e6 - 1.57).abs() < 0.01);
+    }
+}
