@@ -15,7 +15,7 @@ pub fn adapter_name(device: &Device) -> String {
     device
         .identity()
         .map(|id| id.name.to_string())
-        .unwrap_or_else(|| "unknown adapter".to_string())
+        .unwrap_or_else(|| "CPU tensor backend (NdArray)".to_string())
 }
 
 /// Whether a CubeCL device supports `atomicAdd` on `f32` storage (checked at run time; the

@@ -22,6 +22,7 @@ pub mod lpips;
 pub mod mask;
 pub mod metrics;
 pub mod npz;
+pub mod plot;
 pub mod ply;
 pub mod render;
 pub mod scene;

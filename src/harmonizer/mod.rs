@@ -10,8 +10,11 @@
 
 pub mod checkpoint;
 pub mod config;
+pub mod data;
+pub mod masks;
 pub mod model;
 pub mod rays;
+pub mod train;
 pub mod ttt;
 
 pub use config::HarmonizerConfig;

@@ -1,0 +1,293 @@
+//! Trains the LaCT harmonizer on synthetic masked views (procedural scenes rendered here and the
+//! fox photos), validates on held-out scenes, and writes `DIR/harmonizer.safetensors` (what
+//! `fit_scene` loads), `DIR/eval.json`, `DIR/curve.svg` and example panels.
+//!
+//! ```text
+//! cargo run --release --example train_harmonizer -- --config configs/harmonizer-tiny.toml --out runs/harmonizer
+//! ```
+
+#![allow(deprecated)] // Device::ndarray (the CPU backend of this crate) and TensorData::into_vec
+
+use anyhow::{Context, Result, bail};
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use clap::Parser;
+use prisplat::harmonizer::data::{Example, ViewSet, group_for, make_example, photo_scene, procedural_scene};
+use prisplat::harmonizer::train::{HarmonizerPreset, HarmonizerTrainer, MODEL_FILE, predictions, weighted_psnr};
+use prisplat::harmonizer::{Harmonizer, HarmonizerConfig};
+use prisplat::plot::{Series, write_line_charts};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Geometry seeds of the held-out procedural validation scenes (training uses 0..n).
+const VALIDATION_SEEDS: [u64; 2] = [1000, 1001];
+/// Seed of the validation examples' masks and targets.
+const VALIDATION_SEED: u64 = 0xA11CE;
+
+#[derive(Parser, Debug)]
+#[command(about = "Train the mask-aware LaCT harmonizer on synthetic masked views")]
+struct Args {
+    /// Preset (configs/harmonizer-tiny.toml, configs/harmonizer-small.toml).
+    #[arg(long, default_value = "configs/harmonizer-tiny.toml")]
+    config: PathBuf,
+    /// Output folder.
+    #[arg(long, default_value = "runs/harmonizer")]
+    out: PathBuf,
+    /// Continue the run in --out.
+    #[arg(long)]
+    resume: bool,
+    /// Override `training.steps`.
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Where the network runs: `cpu` (NdArray), `wgpu`, or `auto` (cpu on a CPU Vulkan driver
+    /// such as lavapipe, else wgpu).
+    #[arg(long, default_value = "auto")]
+    device: String,
+}
+
+#[derive(Serialize, Deserialize, Default, Clone)]
+struct History {
+    loss: Vec<(usize, f32)>,
+    validation: Vec<(usize, f64, f64)>,
+}
+
+#[derive(Serialize)]
+struct Scores {
+    psnr_masked: f64,
+    psnr_full: f64,
+    lpips_full: Option<f64>,
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let mut preset = HarmonizerPreset::load(&args.config)?;
+    if let Some(s) = args.steps {
+        preset.training.steps = s;
+    }
+    let render_device = prisplat::device::wgpu_device();
+    let device = match args.device.as_str() {
+        "cpu" => Device::ndarray(),
+        "wgpu" => render_device.clone(),
+        "auto" if prisplat::device::is_cpu_adapter(&render_device) => Device::ndarray(),
+        "auto" => render_device.clone(),
+        other => bail!("--device {other}: expected auto, cpu or wgpu"),
+    };
+    let model_file = args.out.join(MODEL_FILE);
+    if model_file.exists() && !args.resume {
+        bail!("{} already holds a run; pass --resume or choose another --out", args.out.display());
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let t = &preset.training;
+    let s = preset.model.image_size;
+    println!(
+        "model: {} parameters (d {}, {} blocks, {}²) | paper model for reference: {} parameters",
+        preset.model.parameter_count(),
+        preset.model.dim,
+        preset.model.layers,
+        s,
+        HarmonizerConfig::paper().parameter_count()
+    );
+
+    // Data: procedural training scenes, photo training views; held-out validation scenes.
+    let mut rng = StdRng::seed_from_u64(t.seed);
+    let mut scenes: Vec<ViewSet> = (0..t.procedural_scenes as u64)
+        .map(|seed| procedural_scene(seed, t.views_per_scene, s, &mut rng, &render_device))
+        .collect();
+    let held_out: Vec<String> = prisplat::scene::benchmark::FOX_TEST_FRAMES.iter().map(|s| s.to_string()).collect();
+    let photos = Path::new(&t.photos);
+    let mut validation_sets: Vec<ViewSet> = VALIDATION_SEEDS
+        .iter()
+        .map(|&seed| procedural_scene(seed, t.views_per_scene, s, &mut rng, &render_device))
+        .collect();
+    if !t.photos.is_empty() && photos.is_dir() {
+        scenes.push(photo_scene(photos, &held_out, s, false)?);
+        validation_sets.push(photo_scene(photos, &held_out, s, true)?);
+    } else if !t.photos.is_empty() {
+        eprintln!("warning: photo scene {} not found; training on procedural scenes only", photos.display());
+    }
+    let mut val_rng = StdRng::seed_from_u64(VALIDATION_SEED);
+    let validation: Vec<Example> = validation_sets
+        .iter()
+        .flat_map(|set| {
+            let targets: Vec<usize> = (0..set.views.len()).filter(|&i| set.views[i].target).collect();
+            (0..t.validation_examples)
+                .map(|k| {
+                    let target = targets[(k * 7919) % targets.len()];
+                    let group = group_for(set, target, t.context_views);
+                    make_example(set, &group, s, &mut val_rng)
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    println!(
+        "data: {} training scenes ({} views), {} validation examples from {} held-out scenes | device: {}",
+        scenes.len(),
+        scenes.iter().map(|s| s.views.len()).sum::<usize>(),
+        validation.len(),
+        validation_sets.len(),
+        prisplat::device::adapter_name(&device)
+    );
+
+    let mut trainer = HarmonizerTrainer::new(preset.clone(), scenes, &device)?;
+    let mut history = History::default();
+    if args.resume {
+        let meta = trainer.resume(&args.out)?;
+        if let Some(h) = meta.get("history") {
+            history = serde_json::from_str(h).context("history in the checkpoint")?;
+        }
+        println!("resumed at step {}", trainer.step);
+    }
+    let validate = |model: &Harmonizer| -> Result<(f64, f64)> {
+        let (mut masked, mut full) = (0.0, 0.0);
+        for ex in &validation {
+            let out: Vec<f32> = model.forward(&ex.input, &device)?.into_data().convert::<f32>().into_vec().unwrap_or_default();
+            masked += weighted_psnr(&out, &ex.target_rgb, Some(&ex.hidden));
+            full += weighted_psnr(&out, &ex.target_rgb, None);
+        }
+        let n = validation.len().max(1) as f64;
+        Ok((masked / n, full / n))
+    };
+    let bar = indicatif::ProgressBar::new(preset.training.steps as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg} [{elapsed_precise} < {eta_precise}]").expect("template"));
+    bar.set_position(trainer.step as u64);
+    let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let start = Instant::now();
+    let first = trainer.step;
+    while trainer.step < preset.training.steps {
+        let loss = trainer.train_step()?;
+        if !loss.is_finite() {
+            bail!("the loss became {loss} at step {}", trainer.step);
+        }
+        history.loss.push((trainer.step, loss));
+        let step = trainer.step;
+        if step.is_multiple_of(preset.training.validate_every) || step == preset.training.steps {
+            let (m, f) = validate(&trainer.model.valid())?;
+            history.validation.push((step, m, f));
+        }
+        let msg = format!(
+            "loss {loss:.4} | {:.2} s/step{}",
+            start.elapsed().as_secs_f64() / (step - first) as f64,
+            history.validation.last().map_or(String::new(), |v| format!(" | val PSNR masked {:.2} / full {:.2} dB", v.1, v.2))
+        );
+        if !terminal && step.is_multiple_of(25) {
+            eprintln!("[{step}/{}] {msg}", preset.training.steps);
+        }
+        bar.set_message(msg);
+        bar.set_position(step as u64);
+        if step.is_multiple_of(preset.training.checkpoint_every) || step == preset.training.steps {
+            let mut extra = BTreeMap::new();
+            extra.insert("history".to_string(), serde_json::to_string(&history)?);
+            trainer.save(&args.out, &extra)?;
+        }
+    }
+    bar.finish_and_clear();
+    let train_seconds = start.elapsed().as_secs_f64();
+
+    // Held-out evaluation: the model, the plain update and two simple baselines.
+    let model = trainer.model.valid();
+    let lpips_path = Path::new("../shared/data/lpips/alex.safetensors");
+    let lpips = lpips_path
+        .is_file()
+        .then(|| prisplat::lpips::Lpips::load(lpips_path, prisplat::lpips::LpipsNet::Alex, &render_device))
+        .transpose()?;
+    let names = ["model", "plain_update", "mean_fill", "nearest_view", "model_composited"];
+    let mut sums = vec![(0.0f64, 0.0f64, 0.0f64); 5];
+    let mut seconds = 0.0;
+    for (k, ex) in validation.iter().enumerate() {
+        let timer = Instant::now();
+        let [aware, plain, mean_fill, nearest] = predictions(&model, ex, s, &device)?;
+        seconds += timer.elapsed().as_secs_f64() / 2.0; // two network passes (aware + plain)
+        // Method D5's option: real pixels where visible, the harmonizer inside the mask.
+        let composited: Vec<f32> = (0..s * s * 3)
+            .map(|i| if ex.hidden[i / 3] > 0.5 { aware[i] } else { ex.target_rgb[i] })
+            .collect();
+        let preds = [aware, plain, mean_fill, nearest, composited];
+        for (j, p) in preds.iter().enumerate() {
+            sums[j].0 += weighted_psnr(p, &ex.target_rgb, Some(&ex.hidden));
+            sums[j].1 += weighted_psnr(p, &ex.target_rgb, None);
+            if let Some(l) = &lpips {
+                let a = Tensor::<3>::from_data(TensorData::new(p.clone(), [s, s, 3]), &render_device);
+                let b = Tensor::<3>::from_data(TensorData::new(ex.target_rgb.clone(), [s, s, 3]), &render_device);
+                sums[j].2 += l.distance(a, b).into_data().convert::<f64>().into_vec::<f64>().unwrap_or_default()[0];
+            }
+        }
+        if k < 4 {
+            let masked: Vec<f32> = (0..s * s * 3)
+                .map(|i| if ex.hidden[i / 3] > 0.5 { 0.0 } else { ex.target_rgb[i] })
+                .collect();
+            let row: Vec<Tensor<3>> = [&masked, &preds[0], &preds[1], &preds[2], &ex.target_rgb]
+                .iter()
+                .map(|v| Tensor::<3>::from_data(TensorData::new((*v).clone(), [s, s, 3]), &render_device))
+                .collect();
+            prisplat::image_io::save_png(Tensor::cat(row, 1), &args.out.join(format!("examples/{k}.png")))?;
+        }
+    }
+    let n = validation.len().max(1) as f64;
+    let score = |j: usize| Scores {
+        psnr_masked: sums[j].0 / n,
+        psnr_full: sums[j].1 / n,
+        lpips_full: lpips.as_ref().map(|_| sums[j].2 / n),
+    };
+    // Timing at 256² with the same architecture (weights do not change the cost).
+    let config256 = HarmonizerConfig { image_size: 256, ..preset.model.clone() };
+    let model256 = Harmonizer::new(&config256, &device)?;
+    let example256 = {
+        let set = procedural_scene(VALIDATION_SEEDS[0], preset.training.context_views + 2, 256, &mut StdRng::seed_from_u64(1), &render_device);
+        let group = group_for(&set, 0, preset.training.context_views);
+        make_example(&set, &group, 256, &mut StdRng::seed_from_u64(2))
+    };
+    let _ = model256.forward(&example256.input, &device)?; // warm-up
+    let timer = Instant::now();
+    let _ = model256.forward(&example256.input, &device)?.into_data();
+    let seconds_256 = timer.elapsed().as_secs_f64();
+    let mut baselines = serde_json::Map::new();
+    for (j, name) in names.iter().enumerate().take(4).skip(1) {
+        baselines.insert(name.to_string(), serde_json::to_value(score(j))?);
+    }
+    let eval = serde_json::json!({
+        "model": score(0),
+        "model_composited": score(4),
+        "baselines": baselines,
+        "seconds_per_target_view": seconds / n,
+        "seconds_per_target_view_256": seconds_256,
+        "image_size": s,
+        "context_views": preset.training.context_views,
+        "params": model.parameter_count(),
+        "steps": trainer.step,
+        "train_seconds_this_run": train_seconds,
+        "validation_examples": validation.len(),
+        "device": prisplat::device::adapter_name(&device),
+        "nearest_view_note": "copies the nearest support's pixels at the same image position (the scenes carry no depth for reprojection)",
+    });
+    prisplat::image_io::write_atomic(&args.out.join("eval.json"), serde_json::to_string_pretty(&eval)?.as_bytes())?;
+    write_line_charts(
+        &args.out.join("curve.svg"),
+        "step",
+        &[
+            ("training loss", vec![Series {
+                label: "MSE + masked MSE".into(),
+                color: plotters::style::BLUE,
+                points: history.loss.iter().map(|&(i, l)| (i as f64, l as f64)).collect(),
+            }]),
+            ("validation PSNR (dB)", vec![
+                Series {
+                    label: "inside the mask".into(),
+                    color: plotters::style::RED,
+                    points: history.validation.iter().map(|&(i, m, _)| (i as f64, m)).collect(),
+                },
+                Series {
+                    label: "whole view".into(),
+                    color: plotters::style::BLACK,
+                    points: history.validation.iter().map(|&(i, _, f)| (i as f64, f)).collect(),
+                },
+            ]),
+        ],
+    )?;
+    println!("{}", serde_json::to_string_pretty(&eval)?);
+    println!("wrote {}", args.out.display());
+    Ok(())
+}

@@ -1,0 +1,316 @@
+//! Training the harmonizer on synthetic masked views (method.md §4.5, CPU proposal): random
+//! masks on the target (context view 0), supervision with the clean target over the whole view
+//! and inside the mask, AdamW with warm-up and cosine decay, periodic validation on held-out
+//! scenes, atomic checkpoints and exact resume.
+
+use super::checkpoint;
+use super::config::HarmonizerConfig;
+use super::data::{Example, ViewSet, group_for, make_example};
+use super::model::Harmonizer;
+use super::ttt::TokenWeighting;
+use anyhow::{Context, Result};
+use burn::module::{Module, ModuleMapper, Param, ParamId};
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// `[training]` of a harmonizer preset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainingConfig {
+    /// Optimiser steps (one example each).
+    pub steps: usize,
+    /// Peak AdamW learning rate (method.md CPU proposal: 1e-3).
+    pub lr: f64,
+    /// Linear warm-up steps, then cosine decay to 0.
+    pub warmup: usize,
+    /// AdamW weight decay (0.05).
+    pub weight_decay: f32,
+    /// Gradient-norm clip (1.0).
+    pub grad_clip: f32,
+    /// Views per group including the target (4 context views in the reference fine-tuning).
+    pub context_views: usize,
+    /// Weight of the MSE inside the mask, added to the whole-view MSE.
+    pub masked_weight: f32,
+    /// Procedural training scenes (geometry seeds 0..n).
+    pub procedural_scenes: usize,
+    /// Views per procedural scene.
+    pub views_per_scene: usize,
+    /// Photo scene trained on (its held-out frames are validation targets); empty = none.
+    pub photos: String,
+    /// Validation examples per held-out scene.
+    pub validation_examples: usize,
+    /// Validate every this many steps.
+    pub validate_every: usize,
+    /// Checkpoint every this many steps.
+    pub checkpoint_every: usize,
+    /// Seed.
+    pub seed: u64,
+}
+
+impl Default for TrainingConfig {
+    fn default() -> Self {
+        Self {
+            steps: 2000,
+            lr: 1e-3,
+            warmup: 200,
+            weight_decay: 0.05,
+            grad_clip: 1.0,
+            context_views: 4,
+            masked_weight: 1.0,
+            procedural_scenes: 6,
+            views_per_scene: 24,
+            photos: "../shared/data/fox".into(),
+            validation_examples: 12,
+            validate_every: 250,
+            checkpoint_every: 250,
+            seed: 0,
+        }
+    }
+}
+
+/// A harmonizer preset (`configs/harmonizer-*.toml`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HarmonizerPreset {
+    /// Architecture.
+    pub model: HarmonizerConfig,
+    /// Training.
+    #[serde(default)]
+    pub training: TrainingConfig,
+}
+
+impl HarmonizerPreset {
+    /// Reads and validates a preset; errors name the file and key.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let preset: Self = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        preset
+            .model
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        anyhow::ensure!(
+            preset.training.context_views >= 2,
+            "{}: training.context_views must be at least 2 (target + one support)",
+            path.display()
+        );
+        Ok(preset)
+    }
+}
+
+/// Gives every parameter an id from a counter in visiting order, so a model rebuilt from the
+/// same config in another process has the same ids and a saved optimiser state applies to it.
+struct StableIds(u64);
+
+impl ModuleMapper for StableIds {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (_, value, mapper) = param.consume();
+        self.0 += 1;
+        Param::from_mapped_value(ParamId::from(self.0), value, mapper)
+    }
+}
+
+/// A model with [`StableIds`].
+pub fn with_stable_ids(model: Harmonizer) -> Harmonizer {
+    model.map(&mut StableIds(0))
+}
+
+/// Learning rate at 0-based `step`: linear warm-up then cosine decay.
+pub fn learning_rate(config: &TrainingConfig, step: usize) -> f64 {
+    if step < config.warmup {
+        return config.lr * (step + 1) as f64 / config.warmup as f64;
+    }
+    let progress = (step - config.warmup) as f64 / (config.steps - config.warmup).max(1) as f64;
+    config.lr * 0.5 * (1.0 + (std::f64::consts::PI * progress.min(1.0)).cos())
+}
+
+/// `[S,S,3]` tensor of a host image.
+fn image_tensor(rgb: &[f32], size: usize, device: &Device) -> Tensor<3> {
+    Tensor::from_data(TensorData::new(rgb.to_vec(), [size, size, 3]), device)
+}
+
+/// `mean((pred − target)²)` over all pixels plus `masked_weight ×` the mean inside `hidden`.
+pub fn reconstruction_loss(
+    prediction: Tensor<3>,
+    example: &Example,
+    masked_weight: f32,
+    size: usize,
+    device: &Device,
+) -> Tensor<1> {
+    let target = image_tensor(&example.target_rgb, size, device);
+    let hidden = Tensor::<3>::from_data(TensorData::new(example.hidden.clone(), [size, size, 1]), device);
+    let squared = (prediction - target).powi_scalar(2);
+    let full = squared.clone().mean();
+    let count: f32 = example.hidden.iter().sum::<f32>().max(1.0);
+    let masked = (squared * hidden).sum().div_scalar(3.0 * count);
+    full + masked.mul_scalar(masked_weight)
+}
+
+/// The training state.
+pub struct HarmonizerTrainer {
+    /// Preset.
+    pub preset: HarmonizerPreset,
+    /// The model (on the autodiff device).
+    pub model: Harmonizer,
+    /// AdamW.
+    pub optimizer: ModuleOptimizer,
+    /// Steps done.
+    pub step: usize,
+    /// Training scenes.
+    pub scenes: Vec<ViewSet>,
+    device: Device,
+}
+
+impl HarmonizerTrainer {
+    /// A fresh model on `device` (autodiff is added here).
+    pub fn new(preset: HarmonizerPreset, scenes: Vec<ViewSet>, device: &Device) -> Result<Self> {
+        anyhow::ensure!(
+            scenes.iter().any(|s| s.views.len() >= preset.training.context_views),
+            "no training scene has {} views",
+            preset.training.context_views
+        );
+        let device = device.clone().autodiff();
+        let model = with_stable_ids(Harmonizer::new(&preset.model, &device)?);
+        let t = &preset.training;
+        let optimizer = AdamWConfig::new()
+            .with_beta_2(0.95)
+            .with_weight_decay(t.weight_decay)
+            .with_grad_clipping(Some(burn::grad_clipping::GradientClippingConfig::Norm(t.grad_clip)))
+            .init();
+        Ok(Self {
+            preset,
+            model,
+            optimizer,
+            step: 0,
+            scenes,
+            device,
+        })
+    }
+
+    /// The example of 0-based `step` (a function of the seed and step, so resumed runs repeat).
+    pub fn example_at(&self, step: usize) -> Example {
+        let mut rng = StdRng::seed_from_u64(self.preset.training.seed ^ (step as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let usable: Vec<&ViewSet> = self
+            .scenes
+            .iter()
+            .filter(|s| s.views.len() >= self.preset.training.context_views)
+            .collect();
+        use rand::Rng;
+        let set = usable[rng.random_range(0..usable.len())];
+        let targets: Vec<usize> = (0..set.views.len()).filter(|&i| set.views[i].target).collect();
+        let target = targets[rng.random_range(0..targets.len())];
+        let group = group_for(set, target, self.preset.training.context_views);
+        make_example(set, &group, self.preset.model.image_size, &mut rng)
+    }
+
+    /// One optimisation step; returns the loss.
+    pub fn train_step(&mut self) -> Result<f32> {
+        let example = self.example_at(self.step);
+        let s = self.preset.model.image_size;
+        let prediction = self
+            .model
+            .forward(&example.input, &self.device)?
+            .reshape([s, s, 3]);
+        let loss = reconstruction_loss(prediction, &example, self.preset.training.masked_weight, s, &self.device);
+        let value: f32 = loss.clone().into_data().convert::<f32>().into_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?[0];
+        let grads = GradientsParams::from_grads(loss.backward(), &self.model);
+        let lr = learning_rate(&self.preset.training, self.step);
+        self.model = self.optimizer.step(lr, self.model.clone(), grads);
+        self.step += 1;
+        Ok(value)
+    }
+
+    /// Writes the model (`DIR/harmonizer.safetensors`, with the step and `extra` metadata) and
+    /// the optimiser state (`DIR/optimizer.bin`), both atomically.
+    pub fn save(&self, dir: &Path, extra: &std::collections::BTreeMap<String, String>) -> Result<()> {
+        let mut meta = extra.clone();
+        meta.insert("step".into(), self.step.to_string());
+        meta.insert("preset".into(), toml::to_string(&self.preset)?);
+        let record = self
+            .optimizer
+            .to_record()
+            .into_bytes()
+            .map_err(|e| anyhow::anyhow!("serialising the optimiser: {e:?}"))?;
+        crate::image_io::write_atomic(&dir.join(OPTIMIZER_FILE), &record)?;
+        checkpoint::save_with(&self.model.valid(), &self.preset.model, &meta, &dir.join(MODEL_FILE))
+    }
+
+    /// Restores the state written by [`Self::save`] (same preset).
+    pub fn resume(&mut self, dir: &Path) -> Result<std::collections::HashMap<String, String>> {
+        let path = dir.join(MODEL_FILE);
+        let meta = checkpoint::metadata(&path)?;
+        let saved: HarmonizerPreset = toml::from_str(meta.get("preset").context("checkpoint has no preset")?)?;
+        anyhow::ensure!(
+            saved == self.preset,
+            "{}: the run was started with a different preset; resume with the same --config",
+            path.display()
+        );
+        let mut store = burn::store::SafetensorsStore::from_file(&path);
+        use burn::store::ModuleSnapshot;
+        let mut model = self.model.clone();
+        let result = model
+            .load_from(&mut store)
+            .map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))?;
+        anyhow::ensure!(result.missing.is_empty(), "{}: missing tensors {:?}", path.display(), result.missing);
+        self.model = model;
+        let bytes = std::fs::read(dir.join(OPTIMIZER_FILE)).with_context(|| format!("reading {}", dir.join(OPTIMIZER_FILE).display()))?;
+        let record = burn::optim::OptimizerRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+            .map_err(|e| anyhow::anyhow!("{}: {e:?}", dir.join(OPTIMIZER_FILE).display()))?;
+        self.optimizer = self.optimizer.clone().load_record(record);
+        self.step = meta.get("step").and_then(|s| s.parse().ok()).context("checkpoint has no step")?;
+        Ok(meta)
+    }
+}
+
+/// Model file in a training folder (what `fit_scene` loads).
+pub const MODEL_FILE: &str = "harmonizer.safetensors";
+/// Optimiser state file in a training folder.
+pub const OPTIMIZER_FILE: &str = "optimizer.bin";
+
+/// PSNR of `prediction` vs `truth` over the pixels where `weights` is 1 (`[S·S]`), dB.
+pub fn weighted_psnr(prediction: &[f32], truth: &[f32], weights: Option<&[f32]>) -> f64 {
+    let mut se = 0.0f64;
+    let mut n = 0.0f64;
+    for (i, (p, t)) in prediction.iter().zip(truth).enumerate() {
+        let w = weights.map_or(1.0, |w| w[i / 3] as f64);
+        se += w * ((p - t) as f64).powi(2);
+        n += w;
+    }
+    if n == 0.0 {
+        return f64::NAN;
+    }
+    -10.0 * (se / n).max(1e-12).log10()
+}
+
+/// The four predictions of one validation example: the model (mask-aware), the same weights
+/// with the plain update, mean-colour fill and a copy from the nearest support view.
+pub fn predictions(model: &Harmonizer, example: &Example, size: usize, device: &Device) -> Result<[Vec<f32>; 4]> {
+    let host = |t: Tensor<4>| -> Vec<f32> { t.into_data().convert::<f32>().into_vec().unwrap_or_default() };
+    let aware = host(model.forward_with(&example.input, TokenWeighting::MaskAware, device)?);
+    let plain = host(model.forward_with(&example.input, TokenWeighting::Plain, device)?);
+    let target = &example.input.context[0];
+    let mut visible = [0.0f64; 3];
+    let mut count = 0.0f64;
+    for (i, &s) in target.static_mask.iter().enumerate() {
+        if s >= 0.5 {
+            for c in 0..3 {
+                visible[c] += target.rgb[i * 3 + c] as f64;
+            }
+            count += 1.0;
+        }
+    }
+    let mean: Vec<f32> = visible.iter().map(|v| (v / count.max(1.0)) as f32).collect();
+    let fill = |source: &dyn Fn(usize, usize) -> f32| -> Vec<f32> {
+        (0..size * size * 3)
+            .map(|j| if target.static_mask[j / 3] >= 0.5 { target.rgb[j] } else { source(j / 3, j % 3) })
+            .collect()
+    };
+    let mean_fill = fill(&|_, c| mean[c]);
+    let nearest = &example.input.context.get(1).unwrap_or(target).rgb;
+    let nearest_view = fill(&|p, c| nearest[p * 3 + c]);
+    let _ = size;
+    Ok([aware, plain, mean_fill, nearest_view])
+}
