@@ -15,7 +15,7 @@
 use anyhow::Result;
 use burn::optim::AdamConfig;
 use burn::tensor::{Device, Tensor, TensorData};
-use prisplat::mask::config::{BackboneKind, MaskConfig};
+use prisplat::mask::config::{BackboneKind, FeatureDevice, MaskConfig};
 use prisplat::mask::mlp::MaskMlpParams;
 use prisplat::mask::scores::MaskCounts;
 use prisplat::mask::{DistractorMask, Supervision};
@@ -87,10 +87,26 @@ fn main() -> Result<()> {
     let mobilenet = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data/mobilenet_v2/mobilenet_v2.safetensors");
     let choices: Vec<(&str, BackboneKind, Vec<usize>)> = vec![
-        ("MobileNetV2 blocks 6+13 (128 ch, stride 16)", BackboneKind::MobilenetV2, vec![6, 13]),
-        ("MobileNetV2 block 6 (32 ch, stride 8)", BackboneKind::MobilenetV2, vec![6]),
-        ("MobileNetV2 block 13 (96 ch, stride 16)", BackboneKind::MobilenetV2, vec![13]),
-        ("random 3-layer CNN (64 ch, stride 8)", BackboneKind::RandomCnn, vec![6]),
+        (
+            "MobileNetV2 blocks 6+13 (128 ch, stride 16)",
+            BackboneKind::MobilenetV2,
+            vec![6, 13],
+        ),
+        (
+            "MobileNetV2 block 6 (32 ch, stride 8)",
+            BackboneKind::MobilenetV2,
+            vec![6],
+        ),
+        (
+            "MobileNetV2 block 13 (96 ch, stride 16)",
+            BackboneKind::MobilenetV2,
+            vec![13],
+        ),
+        (
+            "random 3-layer CNN (64 ch, stride 8)",
+            BackboneKind::RandomCnn,
+            vec![6],
+        ),
     ];
     let mut table = String::from(
         "| features | s / extraction 12² | s / extraction 24² | s / loss mask | s / supervision step | probe IoU | probe precision | probe recall |\n|---|---|---|---|---|---|---|---|\n",
@@ -102,14 +118,24 @@ fn main() -> Result<()> {
             taps,
             fine_grid: 24,
             coarse_grid: 12,
+            // The rows time the backbone on the training device; the NdArray row follows.
+            feature_device: FeatureDevice::Train,
             ..MaskConfig::default()
         };
         let mut mask = DistractorMask::new(&config, &images, 0, &device)?;
         let sync3 = |t: &Tensor<3>| {
             let _ = t.clone().sum().into_data();
         };
-        let extract_coarse = time(reps, || mask.backbone.features(images[0].clone(), 12), sync3);
-        let extract_fine = time(reps, || mask.backbone.features(images[0].clone(), 24), sync3);
+        let extract_coarse = time(
+            reps,
+            || mask.backbone.features(images[0].clone(), 12),
+            sync3,
+        );
+        let extract_fine = time(
+            reps,
+            || mask.backbone.features(images[0].clone(), 24),
+            sync3,
+        );
         let loss_mask = time(
             reps,
             || mask.loss_mask(0, h, w),
@@ -122,8 +148,15 @@ fn main() -> Result<()> {
             reps,
             || {
                 it += 1;
-                let loss =
-                    mask.supervision_loss(0, mask.pixel_features(0, h, w), cleans[0].clone(), images[0].clone(), it, 67.0, Supervision::Coarse);
+                let loss = mask.supervision_loss(
+                    0,
+                    mask.pixel_features(0, h, w),
+                    cleans[0].clone(),
+                    images[0].clone(),
+                    it,
+                    67.0,
+                    Supervision::Coarse,
+                );
                 let grads = loss.total.backward();
                 mask.step(&loss.leaves, &grads);
                 loss.total.inner()
@@ -166,7 +199,10 @@ fn main() -> Result<()> {
         for step in 0..probe_steps {
             let k = step % 24;
             let leaves = probe.leaves();
-            let m = leaves.module.forward(features[k].clone()).clamp(1e-6, 1.0 - 1e-6);
+            let m = leaves
+                .module
+                .forward(features[k].clone())
+                .clamp(1e-6, 1.0 - 1e-6);
             let y = labels[k].clone();
             let bce = (y.clone() * m.clone().log()
                 + y.neg().add_scalar(1.0) * m.neg().add_scalar(1.0).log())
@@ -196,7 +232,10 @@ fn main() -> Result<()> {
             "| {label} | {extract_coarse:.3} | {extract_fine:.3} | {loss_mask:.3} | {supervision:.3} | {:.3} | {:.3} | {:.3} |",
             s.iou, s.precision, s.recall
         );
-        println!("{label}: extraction {extract_coarse:.3}/{extract_fine:.3} s, loss mask {loss_mask:.3} s, supervision {supervision:.3} s, probe IoU {:.3}", s.iou);
+        println!(
+            "{label}: extraction {extract_coarse:.3}/{extract_fine:.3} s, loss mask {loss_mask:.3} s, supervision {supervision:.3} s, probe IoU {:.3}",
+            s.iou
+        );
     }
     // The backbone alone on the CPU tensor backend (NdArray) instead of wgpu/lavapipe.
     let cpu = Device::ndarray();

@@ -87,9 +87,7 @@ fn main() -> Result<()> {
     };
     let spec = BenchmarkSpec {
         source,
-        occlusion: args
-            .occlusion_fraction
-            .unwrap_or(args.occlusion.fraction()),
+        occlusion: args.occlusion_fraction.unwrap_or(args.occlusion.fraction()),
         exposure_jitter: args.exposure_jitter,
         seed: args.seed,
         texture_photos: Some(args.textures.clone()),

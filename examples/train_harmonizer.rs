@@ -12,8 +12,12 @@ use anyhow::{Context, Result, bail};
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use clap::Parser;
-use prisplat::harmonizer::data::{Example, ViewSet, group_for, make_example, photo_scene, procedural_scene};
-use prisplat::harmonizer::train::{HarmonizerPreset, HarmonizerTrainer, MODEL_FILE, predictions, weighted_psnr};
+use prisplat::harmonizer::data::{
+    Example, ViewSet, group_for, make_example, photo_scene, procedural_scene,
+};
+use prisplat::harmonizer::train::{
+    HarmonizerPreset, HarmonizerTrainer, MODEL_FILE, predictions, weighted_psnr,
+};
 use prisplat::harmonizer::{Harmonizer, HarmonizerConfig};
 use prisplat::plot::{Series, write_line_charts};
 use rand::SeedableRng;
@@ -78,9 +82,13 @@ fn main() -> Result<()> {
     };
     let model_file = args.out.join(MODEL_FILE);
     if model_file.exists() && !args.resume {
-        bail!("{} already holds a run; pass --resume or choose another --out", args.out.display());
+        bail!(
+            "{} already holds a run; pass --resume or choose another --out",
+            args.out.display()
+        );
     }
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
     let t = &preset.training;
     let s = preset.model.image_size;
     println!(
@@ -97,7 +105,10 @@ fn main() -> Result<()> {
     let mut scenes: Vec<ViewSet> = (0..t.procedural_scenes as u64)
         .map(|seed| procedural_scene(seed, t.views_per_scene, s, &mut rng, &render_device))
         .collect();
-    let held_out: Vec<String> = prisplat::scene::benchmark::FOX_TEST_FRAMES.iter().map(|s| s.to_string()).collect();
+    let held_out: Vec<String> = prisplat::scene::benchmark::FOX_TEST_FRAMES
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     let photos = Path::new(&t.photos);
     let mut validation_sets: Vec<ViewSet> = VALIDATION_SEEDS
         .iter()
@@ -107,13 +118,18 @@ fn main() -> Result<()> {
         scenes.push(photo_scene(photos, &held_out, s, false)?);
         validation_sets.push(photo_scene(photos, &held_out, s, true)?);
     } else if !t.photos.is_empty() {
-        eprintln!("warning: photo scene {} not found; training on procedural scenes only", photos.display());
+        eprintln!(
+            "warning: photo scene {} not found; training on procedural scenes only",
+            photos.display()
+        );
     }
     let mut val_rng = StdRng::seed_from_u64(VALIDATION_SEED);
     let validation: Vec<Example> = validation_sets
         .iter()
         .flat_map(|set| {
-            let targets: Vec<usize> = (0..set.views.len()).filter(|&i| set.views[i].target).collect();
+            let targets: Vec<usize> = (0..set.views.len())
+                .filter(|&i| set.views[i].target)
+                .collect();
             (0..t.validation_examples)
                 .map(|k| {
                     let target = targets[(k * 7919) % targets.len()];
@@ -144,7 +160,12 @@ fn main() -> Result<()> {
     let validate = |model: &Harmonizer| -> Result<(f64, f64)> {
         let (mut masked, mut full) = (0.0, 0.0);
         for ex in &validation {
-            let out: Vec<f32> = model.forward(&ex.input, &device)?.into_data().convert::<f32>().into_vec().unwrap_or_default();
+            let out: Vec<f32> = model
+                .forward(&ex.input, &device)?
+                .into_data()
+                .convert::<f32>()
+                .into_vec()
+                .unwrap_or_default();
             masked += weighted_psnr(&out, &ex.target_rgb, Some(&ex.hidden));
             full += weighted_psnr(&out, &ex.target_rgb, None);
         }
@@ -152,7 +173,12 @@ fn main() -> Result<()> {
         Ok((masked / n, full / n))
     };
     let bar = indicatif::ProgressBar::new(preset.training.steps as u64);
-    bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg} [{elapsed_precise} < {eta_precise}]").expect("template"));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} {msg} [{elapsed_precise} < {eta_precise}]",
+        )
+        .expect("template"),
+    );
     bar.set_position(trainer.step as u64);
     let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let start = Instant::now();
@@ -171,7 +197,10 @@ fn main() -> Result<()> {
         let msg = format!(
             "loss {loss:.4} | {:.2} s/step{}",
             start.elapsed().as_secs_f64() / (step - first) as f64,
-            history.validation.last().map_or(String::new(), |v| format!(" | val PSNR masked {:.2} / full {:.2} dB", v.1, v.2))
+            history.validation.last().map_or(String::new(), |v| format!(
+                " | val PSNR masked {:.2} / full {:.2} dB",
+                v.1, v.2
+            ))
         );
         if !terminal && step.is_multiple_of(25) {
             eprintln!("[{step}/{}] {msg}", preset.training.steps);
@@ -192,10 +221,22 @@ fn main() -> Result<()> {
     let lpips_path = Path::new("../shared/data/lpips/alex.safetensors");
     let lpips = lpips_path
         .is_file()
-        .then(|| prisplat::lpips::Lpips::load(lpips_path, prisplat::lpips::LpipsNet::Alex, &render_device))
+        .then(|| {
+            prisplat::lpips::Lpips::load(
+                lpips_path,
+                prisplat::lpips::LpipsNet::Alex,
+                &render_device,
+            )
+        })
         .transpose()?;
-    let names = ["model", "plain_update", "mean_fill", "nearest_view", "model_composited"];
-    let mut sums = vec![(0.0f64, 0.0f64, 0.0f64); 5];
+    let names = [
+        "model",
+        "plain_update",
+        "mean_fill",
+        "nearest_view",
+        "model_composited",
+    ];
+    let mut sums = [(0.0f64, 0.0f64, 0.0f64); 5];
     let mut seconds = 0.0;
     for (k, ex) in validation.iter().enumerate() {
         let timer = Instant::now();
@@ -203,27 +244,53 @@ fn main() -> Result<()> {
         seconds += timer.elapsed().as_secs_f64() / 2.0; // two network passes (aware + plain)
         // Method D5's option: real pixels where visible, the harmonizer inside the mask.
         let composited: Vec<f32> = (0..s * s * 3)
-            .map(|i| if ex.hidden[i / 3] > 0.5 { aware[i] } else { ex.target_rgb[i] })
+            .map(|i| {
+                if ex.hidden[i / 3] > 0.5 {
+                    aware[i]
+                } else {
+                    ex.target_rgb[i]
+                }
+            })
             .collect();
         let preds = [aware, plain, mean_fill, nearest, composited];
         for (j, p) in preds.iter().enumerate() {
             sums[j].0 += weighted_psnr(p, &ex.target_rgb, Some(&ex.hidden));
             sums[j].1 += weighted_psnr(p, &ex.target_rgb, None);
             if let Some(l) = &lpips {
-                let a = Tensor::<3>::from_data(TensorData::new(p.clone(), [s, s, 3]), &render_device);
-                let b = Tensor::<3>::from_data(TensorData::new(ex.target_rgb.clone(), [s, s, 3]), &render_device);
-                sums[j].2 += l.distance(a, b).into_data().convert::<f64>().into_vec::<f64>().unwrap_or_default()[0];
+                let a =
+                    Tensor::<3>::from_data(TensorData::new(p.clone(), [s, s, 3]), &render_device);
+                let b = Tensor::<3>::from_data(
+                    TensorData::new(ex.target_rgb.clone(), [s, s, 3]),
+                    &render_device,
+                );
+                sums[j].2 += l
+                    .distance(a, b)
+                    .into_data()
+                    .convert::<f64>()
+                    .into_vec::<f64>()
+                    .unwrap_or_default()[0];
             }
         }
         if k < 4 {
             let masked: Vec<f32> = (0..s * s * 3)
-                .map(|i| if ex.hidden[i / 3] > 0.5 { 0.0 } else { ex.target_rgb[i] })
+                .map(|i| {
+                    if ex.hidden[i / 3] > 0.5 {
+                        0.0
+                    } else {
+                        ex.target_rgb[i]
+                    }
+                })
                 .collect();
             let row: Vec<Tensor<3>> = [&masked, &preds[0], &preds[1], &preds[2], &ex.target_rgb]
                 .iter()
-                .map(|v| Tensor::<3>::from_data(TensorData::new((*v).clone(), [s, s, 3]), &render_device))
+                .map(|v| {
+                    Tensor::<3>::from_data(TensorData::new((*v).clone(), [s, s, 3]), &render_device)
+                })
                 .collect();
-            prisplat::image_io::save_png(Tensor::cat(row, 1), &args.out.join(format!("examples/{k}.png")))?;
+            prisplat::image_io::save_png(
+                Tensor::cat(row, 1),
+                &args.out.join(format!("examples/{k}.png")),
+            )?;
         }
     }
     let n = validation.len().max(1) as f64;
@@ -233,10 +300,19 @@ fn main() -> Result<()> {
         lpips_full: lpips.as_ref().map(|_| sums[j].2 / n),
     };
     // Timing at 256² with the same architecture (weights do not change the cost).
-    let config256 = HarmonizerConfig { image_size: 256, ..preset.model.clone() };
+    let config256 = HarmonizerConfig {
+        image_size: 256,
+        ..preset.model.clone()
+    };
     let model256 = Harmonizer::new(&config256, &device)?;
     let example256 = {
-        let set = procedural_scene(VALIDATION_SEEDS[0], preset.training.context_views + 2, 256, &mut StdRng::seed_from_u64(1), &render_device);
+        let set = procedural_scene(
+            VALIDATION_SEEDS[0],
+            preset.training.context_views + 2,
+            256,
+            &mut StdRng::seed_from_u64(1),
+            &render_device,
+        );
         let group = group_for(&set, 0, preset.training.context_views);
         make_example(&set, &group, 256, &mut StdRng::seed_from_u64(2))
     };
@@ -263,28 +339,49 @@ fn main() -> Result<()> {
         "device": prisplat::device::adapter_name(&device),
         "nearest_view_note": "copies the nearest support's pixels at the same image position (the scenes carry no depth for reprojection)",
     });
-    prisplat::image_io::write_atomic(&args.out.join("eval.json"), serde_json::to_string_pretty(&eval)?.as_bytes())?;
+    prisplat::image_io::write_atomic(
+        &args.out.join("eval.json"),
+        serde_json::to_string_pretty(&eval)?.as_bytes(),
+    )?;
     write_line_charts(
         &args.out.join("curve.svg"),
         "step",
         &[
-            ("training loss", vec![Series {
-                label: "MSE + masked MSE".into(),
-                color: plotters::style::BLUE,
-                points: history.loss.iter().map(|&(i, l)| (i as f64, l as f64)).collect(),
-            }]),
-            ("validation PSNR (dB)", vec![
-                Series {
-                    label: "inside the mask".into(),
-                    color: plotters::style::RED,
-                    points: history.validation.iter().map(|&(i, m, _)| (i as f64, m)).collect(),
-                },
-                Series {
-                    label: "whole view".into(),
-                    color: plotters::style::BLACK,
-                    points: history.validation.iter().map(|&(i, _, f)| (i as f64, f)).collect(),
-                },
-            ]),
+            (
+                "training loss",
+                vec![Series {
+                    label: "MSE + masked MSE".into(),
+                    color: plotters::style::BLUE,
+                    points: history
+                        .loss
+                        .iter()
+                        .map(|&(i, l)| (i as f64, l as f64))
+                        .collect(),
+                }],
+            ),
+            (
+                "validation PSNR (dB)",
+                vec![
+                    Series {
+                        label: "inside the mask".into(),
+                        color: plotters::style::RED,
+                        points: history
+                            .validation
+                            .iter()
+                            .map(|&(i, m, _)| (i as f64, m))
+                            .collect(),
+                    },
+                    Series {
+                        label: "whole view".into(),
+                        color: plotters::style::BLACK,
+                        points: history
+                            .validation
+                            .iter()
+                            .map(|&(i, _, f)| (i as f64, f))
+                            .collect(),
+                    },
+                ],
+            ),
         ],
     )?;
     println!("{}", serde_json::to_string_pretty(&eval)?);

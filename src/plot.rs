@@ -23,11 +23,18 @@ pub fn write_line_charts(path: &Path, x_label: &str, panels: &[(&str, Vec<Series
         root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
         let areas = root.split_evenly((1, panels.len().max(1)));
         for ((title, series), area) in panels.iter().zip(areas) {
-            let points = series.iter().flat_map(|s| s.points.iter()).filter(|p| p.1.is_finite());
+            let points = series
+                .iter()
+                .flat_map(|s| s.points.iter())
+                .filter(|p| p.1.is_finite());
             let (x_max, lo, hi) = points.fold((1.0f64, f64::MAX, f64::MIN), |(x, lo, hi), p| {
                 (x.max(p.0), lo.min(p.1), hi.max(p.1))
             });
-            let (lo, hi) = if lo < hi { (lo, hi + 0.05 * (hi - lo)) } else { (0.0, 1.0) };
+            let (lo, hi) = if lo < hi {
+                (lo, hi + 0.05 * (hi - lo))
+            } else {
+                (0.0, 1.0)
+            };
             let mut chart = ChartBuilder::on(&area)
                 .caption(*title, ("sans-serif", 16))
                 .margin(12)

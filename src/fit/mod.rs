@@ -180,8 +180,14 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
             });
         }
         steps_this_run += 1;
+        let mask_info = step.mask_loss.map_or(String::new(), |l| {
+            format!(
+                " | mask loss {l:.3}, {:.1} % static",
+                100.0 * step.static_fraction
+            )
+        });
         let message = format!(
-            "loss {:.4} | psnr {:.2} dB | {} Gaussians | {:.2} s/it{}",
+            "loss {:.4} | psnr {:.2} dB | {} Gaussians | {:.2} s/it{mask_info}{}",
             step.loss,
             step.psnr,
             step.num_gaussians,
@@ -282,15 +288,15 @@ fn finish(
         serde_json::to_string_pretty(&metrics)?.as_bytes(),
     )?;
     report::write_curves(out, history)?;
-    report::write_report(
-        out,
-        &metrics,
-        &options.config_name,
-        &compare,
-        &train_panels,
-    )?;
+    report::write_report(out, &metrics, &options.config_name, &compare, &train_panels)?;
     Ok(metrics)
 }
+
+/// Mask scores (when the data has ground-truth masks) and `(view name, panel file)` pairs.
+type TrainViewOutputs = (
+    Option<crate::mask::scores::MaskScores>,
+    Vec<(String, String)>,
+);
 
 /// Training views shown as panels in the report.
 const REPORT_TRAIN_PANELS: usize = 6;
@@ -303,13 +309,16 @@ fn write_train_views(
     out: &Path,
     trainer: &Trainer,
     prepared: &data::PreparedData,
-) -> Result<(Option<crate::mask::scores::MaskScores>, Vec<(String, String)>)> {
+) -> Result<TrainViewOutputs> {
     use burn::tensor::Tensor;
     let mut counts = crate::mask::scores::MaskCounts::default();
     let has_truth = prepared.train_masks.iter().any(Option::is_some);
     let mut panels = Vec::new();
     let host = |t: Tensor<2>| -> Vec<f32> {
-        t.into_data().convert::<f32>().into_vec().unwrap_or_default()
+        t.into_data()
+            .convert::<f32>()
+            .into_vec()
+            .unwrap_or_default()
     };
     for (i, view) in trainer.views.iter().enumerate() {
         let (w, h) = (view.camera.width as usize, view.camera.height as usize);
@@ -317,7 +326,9 @@ fn write_train_views(
         let predicted = trainer.predicted_mask(i);
         let loss_mask = match &predicted {
             Some((probability, loss_mask)) => {
-                let file = out.join("masks").join(format!("{}.png", sanitize(&view.name)));
+                let file = out
+                    .join("masks")
+                    .join(format!("{}.png", sanitize(&view.name)));
                 crate::scene::benchmark::save_gray(
                     &host(probability.clone().neg().add_scalar(1.0)),
                     w,
@@ -332,7 +343,12 @@ fn write_train_views(
             counts.add(&loss_mask, truth);
         }
         if i < REPORT_TRAIN_PANELS {
-            let truth = prepared.train_masks.get(i).cloned().flatten().unwrap_or(vec![0.0; w * h]);
+            let truth = prepared
+                .train_masks
+                .get(i)
+                .cloned()
+                .flatten()
+                .unwrap_or(vec![0.0; w * h]);
             let grey = |v: Vec<f32>| {
                 Tensor::<3>::from_data(burn::tensor::TensorData::new(v, [h, w, 1]), &device)
                     .repeat_dim(2, 3)

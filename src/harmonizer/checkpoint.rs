@@ -19,7 +19,8 @@ pub fn save_with(
     extra: &BTreeMap<String, String>,
     path: &Path,
 ) -> Result<()> {
-    let mut store = SafetensorsStore::from_bytes(None).metadata(CONFIG_KEY, serde_json::to_string(config)?);
+    let mut store =
+        SafetensorsStore::from_bytes(None).metadata(CONFIG_KEY, serde_json::to_string(config)?);
     for (k, v) in extra {
         store = store.metadata(k.clone(), v.clone());
     }
@@ -39,7 +40,8 @@ pub fn save(model: &Harmonizer, config: &HarmonizerConfig, path: &Path) -> Resul
 
 /// All metadata of a checkpoint.
 pub fn metadata(path: &Path) -> Result<std::collections::HashMap<String, String>> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading harmonizer checkpoint {}", path.display()))?;
+    let bytes = std::fs::read(path)
+        .with_context(|| format!("reading harmonizer checkpoint {}", path.display()))?;
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
         .map_err(|e| anyhow::anyhow!("{}: not a safetensors file: {e}", path.display()))?;
     Ok(header.metadata().clone().unwrap_or_default())
@@ -48,18 +50,29 @@ pub fn metadata(path: &Path) -> Result<std::collections::HashMap<String, String>
 /// Loads a checkpoint: builds the model from the stored configuration and applies the weights.
 pub fn load(path: &Path, device: &Device) -> Result<(Harmonizer, HarmonizerConfig)> {
     let meta = metadata(path)?;
-    let config: HarmonizerConfig = serde_json::from_str(
-        meta.get(CONFIG_KEY)
-            .with_context(|| format!("{}: no `{CONFIG_KEY}` metadata (not a harmonizer checkpoint)", path.display()))?,
-    )
-    .with_context(|| format!("{}: `{CONFIG_KEY}` is not a valid configuration", path.display()))?;
+    let config: HarmonizerConfig =
+        serde_json::from_str(meta.get(CONFIG_KEY).with_context(|| {
+            format!(
+                "{}: no `{CONFIG_KEY}` metadata (not a harmonizer checkpoint)",
+                path.display()
+            )
+        })?)
+        .with_context(|| {
+            format!(
+                "{}: `{CONFIG_KEY}` is not a valid configuration",
+                path.display()
+            )
+        })?;
     let mut model = Harmonizer::new(&config, device)?;
     let mut store = SafetensorsStore::from_file(path);
     let result = model
         .load_from(&mut store)
         .map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))?;
     if !result.is_success() || !result.missing.is_empty() {
-        bail!("{}: weights do not fit the configuration: {result:?}", path.display());
+        bail!(
+            "{}: weights do not fit the configuration: {result:?}",
+            path.display()
+        );
     }
     Ok((model, config))
 }

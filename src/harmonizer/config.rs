@@ -127,7 +127,10 @@ impl HarmonizerConfig {
             return Err("harmonizer ttt_inter_multi and muon_steps must be positive".into());
         }
         if !(self.ttt_base_lr > 0.0 && self.ttt_base_lr.is_finite()) {
-            return Err(format!("harmonizer ttt_base_lr {} must be positive", self.ttt_base_lr));
+            return Err(format!(
+                "harmonizer ttt_base_lr {} must be positive",
+                self.ttt_base_lr
+            ));
         }
         Ok(())
     }
@@ -144,9 +147,19 @@ mod tests {
         let paper = HarmonizerConfig::paper();
         assert_eq!(paper.block_parameter_count(), 12_981_635);
         assert!((paper.parameter_count() as f64 / 1e6 - 312.3).abs() < 0.05);
-        assert_eq!(HarmonizerConfig::small_cpu().block_parameter_count(), 90_595);
-        assert!((HarmonizerConfig::small_cpu().parameter_count() as f64 / 1e6 - 0.243).abs() < 0.001);
-        assert_eq!(HarmonizerConfig::medium_cpu().block_parameter_count(), 361_411);
-        assert!((HarmonizerConfig::medium_cpu().parameter_count() as f64 / 1e6 - 1.57).abs() < 0.01);
+        assert_eq!(
+            HarmonizerConfig::small_cpu().block_parameter_count(),
+            90_595
+        );
+        assert!(
+            (HarmonizerConfig::small_cpu().parameter_count() as f64 / 1e6 - 0.243).abs() < 0.001
+        );
+        assert_eq!(
+            HarmonizerConfig::medium_cpu().block_parameter_count(),
+            361_411
+        );
+        assert!(
+            (HarmonizerConfig::medium_cpu().parameter_count() as f64 / 1e6 - 1.57).abs() < 0.01
+        );
     }
 }

@@ -46,15 +46,29 @@ pub struct ViewSet {
 
 /// The procedural benchmark scene with geometry seed `seed`, seen by `count` cameras on a
 /// jittered circle (angle offset and radius from `rng`), rendered at `size²` on `device`.
-pub fn procedural_scene(seed: u64, count: usize, size: usize, rng: &mut StdRng, device: &Device) -> ViewSet {
+pub fn procedural_scene(
+    seed: u64,
+    count: usize,
+    size: usize,
+    rng: &mut StdRng,
+    device: &Device,
+) -> ViewSet {
     let gaussians = Gaussians::from_data(&procedural::scene_gaussians(seed), device);
     let offset: f32 = rng.random_range(0.0..std::f32::consts::TAU);
     let views = (0..count)
         .map(|i| {
             let angle = offset + i as f32 / count as f32 * std::f32::consts::TAU;
             let radius = 2.7 * rng.random_range(0.9f32..1.05);
-            let eye = Vec3::new(radius * angle.cos(), -0.6 + rng.random_range(-0.2f32..0.2), radius * angle.sin());
-            let target = Vec3::new(rng.random_range(-0.3f32..0.3), 0.6, rng.random_range(-0.3f32..0.3));
+            let eye = Vec3::new(
+                radius * angle.cos(),
+                -0.6 + rng.random_range(-0.2f32..0.2),
+                radius * angle.sin(),
+            );
+            let target = Vec3::new(
+                rng.random_range(-0.3f32..0.3),
+                0.6,
+                rng.random_range(-0.3f32..0.3),
+            );
             let s = size as u32;
             let camera = crate::synthetic::look_at(eye, target, s, s, 0.65 * size as f32);
             let rgb = render(&gaussians, &camera, &RenderOptions::default())
@@ -81,7 +95,12 @@ pub fn procedural_scene(seed: u64, count: usize, size: usize, rng: &mut StdRng, 
 /// A photo scene (COLMAP or transforms.json) stretched to `size²`. Views named in
 /// `held_out` are targets only (`validation`) or left out (training); the others are supports
 /// (and targets in training).
-pub fn photo_scene(folder: &Path, held_out: &[String], size: usize, validation: bool) -> Result<ViewSet> {
+pub fn photo_scene(
+    folder: &Path,
+    held_out: &[String],
+    size: usize,
+    validation: bool,
+) -> Result<ViewSet> {
     let scene = load_scene(folder, &SplitRule::TestNames(held_out.to_vec()))?;
     let mut views = Vec::new();
     for view in &scene.views {
@@ -94,7 +113,8 @@ pub fn photo_scene(folder: &Path, held_out: &[String], size: usize, validation: 
         let (w, h) = (loaded.camera.width, loaded.camera.height);
         let buffer = image::Rgb32FImage::from_raw(w, h, loaded.rgb).context("image buffer size")?;
         let s = size as u32;
-        let rgb = image::imageops::resize(&buffer, s, s, image::imageops::FilterType::Triangle).into_raw();
+        let rgb = image::imageops::resize(&buffer, s, s, image::imageops::FilterType::Triangle)
+            .into_raw();
         views.push(PosedImage {
             name: view.stem().to_string(),
             camera: scale_camera(&loaded.camera, s, s),
@@ -128,7 +148,11 @@ pub fn group_for(set: &ViewSet, target: usize, count: usize) -> Vec<usize> {
         .collect();
     let median = |mut values: Vec<f32>| {
         values.sort_by(f32::total_cmp);
-        values.get(values.len() / 2).copied().unwrap_or(1.0).max(1e-6)
+        values
+            .get(values.len() / 2)
+            .copied()
+            .unwrap_or(1.0)
+            .max(1e-6)
     };
     let dm = median(candidates.iter().map(|c| c.1).collect());
     let am = median(candidates.iter().map(|c| c.2).collect());
@@ -138,7 +162,12 @@ pub fn group_for(set: &ViewSet, target: usize, count: usize) -> Vec<usize> {
         .collect();
     scored.sort_by(|a, b| a.1.total_cmp(&b.1));
     std::iter::once(target)
-        .chain(scored.into_iter().take(count.saturating_sub(1)).map(|s| s.0))
+        .chain(
+            scored
+                .into_iter()
+                .take(count.saturating_sub(1))
+                .map(|s| s.0),
+        )
         .collect()
 }
 

@@ -7,7 +7,12 @@ use rand::Rng;
 use rand::rngs::StdRng;
 
 /// Blob area segments (fractions of the image, before the per-step factor A).
-const AREA_SEGMENTS: [(f64, f64); 4] = [(0.002, 0.004), (0.004, 0.008), (0.008, 0.015), (0.015, 0.03)];
+const AREA_SEGMENTS: [(f64, f64); 4] = [
+    (0.002, 0.004),
+    (0.004, 0.008),
+    (0.008, 0.015),
+    (0.015, 0.03),
+];
 /// Aspect-ratio segments.
 const ASPECT_SEGMENTS: [(f64, f64); 4] = [(0.5, 0.8), (0.8, 1.2), (1.2, 1.8), (1.8, 2.5)];
 /// Range of the per-step area factor A.
@@ -33,11 +38,20 @@ impl Superellipse {
         let (dx, dy) = (x - self.centre.0, y - self.centre.1);
         let (s, c) = self.angle.sin_cos();
         let (u, v) = (c * dx + s * dy, -s * dx + c * dy);
-        (u / self.semi_axes.0).abs().powf(self.exponent) + (v / self.semi_axes.1).abs().powf(self.exponent) <= 1.0
+        (u / self.semi_axes.0).abs().powf(self.exponent)
+            + (v / self.semi_axes.1).abs().powf(self.exponent)
+            <= 1.0
     }
 }
 
-fn random_shape(rng: &mut StdRng, size: f64, area: f64, min_aspect: f64, exponent: (f64, f64), margin: bool) -> Superellipse {
+fn random_shape(
+    rng: &mut StdRng,
+    size: f64,
+    area: f64,
+    min_aspect: f64,
+    exponent: (f64, f64),
+    margin: bool,
+) -> Superellipse {
     let (lo, hi) = ASPECT_SEGMENTS[rng.random_range(0..ASPECT_SEGMENTS.len())];
     let aspect = rng.random_range(lo..hi).max(min_aspect);
     let b = (area / (std::f64::consts::PI * aspect)).sqrt();
@@ -85,7 +99,8 @@ pub fn random_static_mask(size: usize, rng: &mut StdRng) -> Vec<f32> {
     for y in 0..size {
         for x in 0..size {
             let (px, py) = (x as f64 + 0.5, y as f64 + 0.5);
-            let inside = blobs.iter().any(|b| b.contains(px, py)) && !holes.iter().any(|h| h.contains(px, py));
+            let inside = blobs.iter().any(|b| b.contains(px, py))
+                && !holes.iter().any(|h| h.contains(px, py));
             hidden[y * size + x] = if inside { 1.0 } else { 0.0 };
         }
     }

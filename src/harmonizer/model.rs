@@ -52,7 +52,12 @@ fn linear(input: usize, output: usize, std: f64, device: &Device) -> Linear {
 
 /// RMS-normalises the last axis of `x` and multiplies by `gain` (broadcast).
 fn rms_norm<const D: usize>(x: Tensor<D>, gain: Tensor<D>) -> Tensor<D> {
-    let rms = x.clone().powi_scalar(2).mean_dim(D - 1).add_scalar(QK_RMS_EPS).sqrt();
+    let rms = x
+        .clone()
+        .powi_scalar(2)
+        .mean_dim(D - 1)
+        .add_scalar(QK_RMS_EPS)
+        .sqrt();
     x / rms * gain
 }
 
@@ -87,7 +92,10 @@ impl ViewAttention {
         let k = rms_norm(split(1), gain(&self.k_gain));
         let values = split(2);
         let scores = q.matmul(k.swap_dims(2, 3)).div_scalar((hd as f64).sqrt());
-        let out = softmax(scores, 3).matmul(values).swap_dims(1, 2).reshape([v, t, d]);
+        let out = softmax(scores, 3)
+            .matmul(values)
+            .swap_dims(1, 2)
+            .reshape([v, t, d]);
         self.out_proj.forward(out)
     }
 }
@@ -119,15 +127,28 @@ pub struct Block {
 }
 
 impl Block {
-    fn forward(&self, x: Tensor<2>, views: usize, context: usize, weighting: TokenWeighting) -> Tensor<2> {
+    fn forward(
+        &self,
+        x: Tensor<2>,
+        views: usize,
+        context: usize,
+        weighting: TokenWeighting,
+    ) -> Tensor<2> {
         let [n, d] = x.dims();
         let per_view = n / views;
         let a = self
             .attention
-            .forward(self.attention_norm.forward(x.clone()).reshape([views, per_view, d]))
+            .forward(
+                self.attention_norm
+                    .forward(x.clone())
+                    .reshape([views, per_view, d]),
+            )
             .reshape([n, d]);
         let x = x + a;
-        let x = x.clone() + self.ttt.forward(self.ttt_norm.forward(x), context, weighting);
+        let x = x.clone()
+            + self
+                .ttt
+                .forward(self.ttt_norm.forward(x), context, weighting);
         let h = self.mlp_norm.forward(x.clone());
         x + self.mlp.down.forward(gelu(self.mlp.up.forward(h)))
     }
@@ -169,7 +190,14 @@ impl Harmonizer {
                     heads: config.attention_heads(),
                 },
                 ttt_norm: weight_only_norm(d, device),
-                ttt: TttLayer::new(d, config.ttt_hidden(), config.ttt_base_lr, config.muon_steps, out_std, device),
+                ttt: TttLayer::new(
+                    d,
+                    config.ttt_hidden(),
+                    config.ttt_base_lr,
+                    config.muon_steps,
+                    out_std,
+                    device,
+                ),
                 mlp_norm: weight_only_norm(d, device),
                 mlp: Mlp {
                     up: linear(d, 4 * d, INIT_STD, device),
@@ -227,12 +255,23 @@ impl Harmonizer {
         }
         for (i, view) in input.context.iter().enumerate() {
             if view.rgb.len() != s * s * 3 {
-                bail!("harmonizer context view {i}: rgb has {} values, expected {s}·{s}·3", view.rgb.len());
+                bail!(
+                    "harmonizer context view {i}: rgb has {} values, expected {s}·{s}·3",
+                    view.rgb.len()
+                );
             }
             if view.static_mask.len() != s * s {
-                bail!("harmonizer context view {i}: static_mask has {} values, expected {s}·{s}", view.static_mask.len());
+                bail!(
+                    "harmonizer context view {i}: static_mask has {} values, expected {s}·{s}",
+                    view.static_mask.len()
+                );
             }
-            if view.rgb.iter().chain(&view.static_mask).any(|v| !v.is_finite()) {
+            if view
+                .rgb
+                .iter()
+                .chain(&view.static_mask)
+                .any(|v| !v.is_finite())
+            {
                 bail!("harmonizer context view {i}: rgb or static_mask holds NaN or infinity");
             }
         }
@@ -252,7 +291,12 @@ impl Harmonizer {
 
     /// [`Self::forward`] with an explicit token weighting (the `plain_update` baseline runs the
     /// same weights with [`TokenWeighting::Plain`]).
-    pub fn forward_with(&self, input: &HarmonizerInput, weighting: TokenWeighting, device: &Device) -> Result<Tensor<4>> {
+    pub fn forward_with(
+        &self,
+        input: &HarmonizerInput,
+        weighting: TokenWeighting,
+        device: &Device,
+    ) -> Result<Tensor<4>> {
         self.validate(input)?;
         let (s, p) = (self.image_size, self.patch);
         let cameras: Vec<&Camera> = input
@@ -268,7 +312,13 @@ impl Harmonizer {
                 .rgb
                 .iter()
                 .enumerate()
-                .map(|(j, &c)| if view.static_mask[j / 3] >= 0.5 { c } else { 0.0 })
+                .map(|(j, &c)| {
+                    if view.static_mask[j / 3] >= 0.5 {
+                        c
+                    } else {
+                        0.0
+                    }
+                })
                 .collect();
             raw.extend(view_tokens(&view.camera, poses[i], Some(&hidden), s, p));
         }
@@ -279,7 +329,8 @@ impl Harmonizer {
         let views = nc + input.queries.len();
         let per_view = (s / p) * (s / p);
         let token_len = 12 * p * p;
-        let tokens = Tensor::<2>::from_data(TensorData::new(raw, [views * per_view, token_len]), device);
+        let tokens =
+            Tensor::<2>::from_data(TensorData::new(raw, [views * per_view, token_len]), device);
         let mut x = self.embed_norm.forward(self.embed.forward(tokens));
         let context = nc * per_view;
         for block in &self.blocks {

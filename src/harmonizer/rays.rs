@@ -13,7 +13,11 @@ pub fn normalised_poses(cameras: &[&Camera]) -> Vec<(Mat3, Vec3)> {
         .collect();
     let n = c2w.len().max(1) as f32;
     let centre = c2w.iter().map(|(_, c)| *c).sum::<Vec3>() / n;
-    let z = c2w.iter().map(|(r, _)| r.col(2)).sum::<Vec3>().normalize_or(Vec3::Z);
+    let z = c2w
+        .iter()
+        .map(|(r, _)| r.col(2))
+        .sum::<Vec3>()
+        .normalize_or(Vec3::Z);
     let y = c2w.iter().map(|(r, _)| r.col(1)).sum::<Vec3>();
     let x = y.cross(z).normalize_or(Vec3::X);
     let y = z.cross(x).normalize_or(Vec3::Y);
@@ -88,7 +92,10 @@ mod tests {
         let poses = normalised_poses(&[&a, &b]);
         let mean = (poses[0].1 + poses[1].1) / 2.0;
         assert!(mean.length() < 1e-5);
-        let largest = poses.iter().map(|(_, c)| c.abs().max_element()).fold(0.0, f32::max);
+        let largest = poses
+            .iter()
+            .map(|(_, c)| c.abs().max_element())
+            .fold(0.0, f32::max);
         assert!((largest - 1.0).abs() < 1e-5);
         for (r, _) in &poses {
             assert!((r.determinant() - 1.0).abs() < 1e-4);
@@ -103,6 +110,9 @@ mod tests {
         let at = 3 * 12 * 64;
         let d = Vec3::new(tokens[at + 3], tokens[at + 4], tokens[at + 5]);
         assert!((d - Vec3::Z).length() < 0.05, "{d}");
-        assert!(tokens[at + 9..at + 12].iter().all(|&c| c == 0.0), "query colour is zero");
+        assert!(
+            tokens[at + 9..at + 12].iter().all(|&c| c == 0.0),
+            "query colour is zero"
+        );
     }
 }

@@ -86,8 +86,10 @@ pub struct HarmonizerPreset {
 impl HarmonizerPreset {
     /// Reads and validates a preset; errors name the file and key.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let preset: Self = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let preset: Self =
+            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         preset
             .model
             .validate()
@@ -141,7 +143,10 @@ pub fn reconstruction_loss(
     device: &Device,
 ) -> Tensor<1> {
     let target = image_tensor(&example.target_rgb, size, device);
-    let hidden = Tensor::<3>::from_data(TensorData::new(example.hidden.clone(), [size, size, 1]), device);
+    let hidden = Tensor::<3>::from_data(
+        TensorData::new(example.hidden.clone(), [size, size, 1]),
+        device,
+    );
     let squared = (prediction - target).powi_scalar(2);
     let full = squared.clone().mean();
     let count: f32 = example.hidden.iter().sum::<f32>().max(1.0);
@@ -168,7 +173,9 @@ impl HarmonizerTrainer {
     /// A fresh model on `device` (autodiff is added here).
     pub fn new(preset: HarmonizerPreset, scenes: Vec<ViewSet>, device: &Device) -> Result<Self> {
         anyhow::ensure!(
-            scenes.iter().any(|s| s.views.len() >= preset.training.context_views),
+            scenes
+                .iter()
+                .any(|s| s.views.len() >= preset.training.context_views),
             "no training scene has {} views",
             preset.training.context_views
         );
@@ -178,7 +185,9 @@ impl HarmonizerTrainer {
         let optimizer = AdamWConfig::new()
             .with_beta_2(0.95)
             .with_weight_decay(t.weight_decay)
-            .with_grad_clipping(Some(burn::grad_clipping::GradientClippingConfig::Norm(t.grad_clip)))
+            .with_grad_clipping(Some(burn::grad_clipping::GradientClippingConfig::Norm(
+                t.grad_clip,
+            )))
             .init();
         Ok(Self {
             preset,
@@ -192,7 +201,9 @@ impl HarmonizerTrainer {
 
     /// The example of 0-based `step` (a function of the seed and step, so resumed runs repeat).
     pub fn example_at(&self, step: usize) -> Example {
-        let mut rng = StdRng::seed_from_u64(self.preset.training.seed ^ (step as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut rng = StdRng::seed_from_u64(
+            self.preset.training.seed ^ (step as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        );
         let usable: Vec<&ViewSet> = self
             .scenes
             .iter()
@@ -200,7 +211,9 @@ impl HarmonizerTrainer {
             .collect();
         use rand::Rng;
         let set = usable[rng.random_range(0..usable.len())];
-        let targets: Vec<usize> = (0..set.views.len()).filter(|&i| set.views[i].target).collect();
+        let targets: Vec<usize> = (0..set.views.len())
+            .filter(|&i| set.views[i].target)
+            .collect();
         let target = targets[rng.random_range(0..targets.len())];
         let group = group_for(set, target, self.preset.training.context_views);
         make_example(set, &group, self.preset.model.image_size, &mut rng)
@@ -214,8 +227,19 @@ impl HarmonizerTrainer {
             .model
             .forward(&example.input, &self.device)?
             .reshape([s, s, 3]);
-        let loss = reconstruction_loss(prediction, &example, self.preset.training.masked_weight, s, &self.device);
-        let value: f32 = loss.clone().into_data().convert::<f32>().into_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?[0];
+        let loss = reconstruction_loss(
+            prediction,
+            &example,
+            self.preset.training.masked_weight,
+            s,
+            &self.device,
+        );
+        let value: f32 = loss
+            .clone()
+            .into_data()
+            .convert::<f32>()
+            .into_vec::<f32>()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?[0];
         let grads = GradientsParams::from_grads(loss.backward(), &self.model);
         let lr = learning_rate(&self.preset.training, self.step);
         self.model = self.optimizer.step(lr, self.model.clone(), grads);
@@ -225,7 +249,11 @@ impl HarmonizerTrainer {
 
     /// Writes the model (`DIR/harmonizer.safetensors`, with the step and `extra` metadata) and
     /// the optimiser state (`DIR/optimizer.bin`), both atomically.
-    pub fn save(&self, dir: &Path, extra: &std::collections::BTreeMap<String, String>) -> Result<()> {
+    pub fn save(
+        &self,
+        dir: &Path,
+        extra: &std::collections::BTreeMap<String, String>,
+    ) -> Result<()> {
         let mut meta = extra.clone();
         meta.insert("step".into(), self.step.to_string());
         meta.insert("preset".into(), toml::to_string(&self.preset)?);
@@ -235,14 +263,20 @@ impl HarmonizerTrainer {
             .into_bytes()
             .map_err(|e| anyhow::anyhow!("serialising the optimiser: {e:?}"))?;
         crate::image_io::write_atomic(&dir.join(OPTIMIZER_FILE), &record)?;
-        checkpoint::save_with(&self.model.valid(), &self.preset.model, &meta, &dir.join(MODEL_FILE))
+        checkpoint::save_with(
+            &self.model.valid(),
+            &self.preset.model,
+            &meta,
+            &dir.join(MODEL_FILE),
+        )
     }
 
     /// Restores the state written by [`Self::save`] (same preset).
     pub fn resume(&mut self, dir: &Path) -> Result<std::collections::HashMap<String, String>> {
         let path = dir.join(MODEL_FILE);
         let meta = checkpoint::metadata(&path)?;
-        let saved: HarmonizerPreset = toml::from_str(meta.get("preset").context("checkpoint has no preset")?)?;
+        let saved: HarmonizerPreset =
+            toml::from_str(meta.get("preset").context("checkpoint has no preset")?)?;
         anyhow::ensure!(
             saved == self.preset,
             "{}: the run was started with a different preset; resume with the same --config",
@@ -254,13 +288,23 @@ impl HarmonizerTrainer {
         let result = model
             .load_from(&mut store)
             .map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))?;
-        anyhow::ensure!(result.missing.is_empty(), "{}: missing tensors {:?}", path.display(), result.missing);
+        anyhow::ensure!(
+            result.missing.is_empty(),
+            "{}: missing tensors {:?}",
+            path.display(),
+            result.missing
+        );
         self.model = model;
-        let bytes = std::fs::read(dir.join(OPTIMIZER_FILE)).with_context(|| format!("reading {}", dir.join(OPTIMIZER_FILE).display()))?;
-        let record = burn::optim::OptimizerRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
-            .map_err(|e| anyhow::anyhow!("{}: {e:?}", dir.join(OPTIMIZER_FILE).display()))?;
+        let bytes = std::fs::read(dir.join(OPTIMIZER_FILE))
+            .with_context(|| format!("reading {}", dir.join(OPTIMIZER_FILE).display()))?;
+        let record =
+            burn::optim::OptimizerRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+                .map_err(|e| anyhow::anyhow!("{}: {e:?}", dir.join(OPTIMIZER_FILE).display()))?;
         self.optimizer = self.optimizer.clone().load_record(record);
-        self.step = meta.get("step").and_then(|s| s.parse().ok()).context("checkpoint has no step")?;
+        self.step = meta
+            .get("step")
+            .and_then(|s| s.parse().ok())
+            .context("checkpoint has no step")?;
         Ok(meta)
     }
 }
@@ -287,8 +331,18 @@ pub fn weighted_psnr(prediction: &[f32], truth: &[f32], weights: Option<&[f32]>)
 
 /// The four predictions of one validation example: the model (mask-aware), the same weights
 /// with the plain update, mean-colour fill and a copy from the nearest support view.
-pub fn predictions(model: &Harmonizer, example: &Example, size: usize, device: &Device) -> Result<[Vec<f32>; 4]> {
-    let host = |t: Tensor<4>| -> Vec<f32> { t.into_data().convert::<f32>().into_vec().unwrap_or_default() };
+pub fn predictions(
+    model: &Harmonizer,
+    example: &Example,
+    size: usize,
+    device: &Device,
+) -> Result<[Vec<f32>; 4]> {
+    let host = |t: Tensor<4>| -> Vec<f32> {
+        t.into_data()
+            .convert::<f32>()
+            .into_vec()
+            .unwrap_or_default()
+    };
     let aware = host(model.forward_with(&example.input, TokenWeighting::MaskAware, device)?);
     let plain = host(model.forward_with(&example.input, TokenWeighting::Plain, device)?);
     let target = &example.input.context[0];
@@ -296,16 +350,25 @@ pub fn predictions(model: &Harmonizer, example: &Example, size: usize, device: &
     let mut count = 0.0f64;
     for (i, &s) in target.static_mask.iter().enumerate() {
         if s >= 0.5 {
-            for c in 0..3 {
-                visible[c] += target.rgb[i * 3 + c] as f64;
+            for (c, sum) in visible.iter_mut().enumerate() {
+                *sum += target.rgb[i * 3 + c] as f64;
             }
             count += 1.0;
         }
     }
-    let mean: Vec<f32> = visible.iter().map(|v| (v / count.max(1.0)) as f32).collect();
+    let mean: Vec<f32> = visible
+        .iter()
+        .map(|v| (v / count.max(1.0)) as f32)
+        .collect();
     let fill = |source: &dyn Fn(usize, usize) -> f32| -> Vec<f32> {
         (0..size * size * 3)
-            .map(|j| if target.static_mask[j / 3] >= 0.5 { target.rgb[j] } else { source(j / 3, j % 3) })
+            .map(|j| {
+                if target.static_mask[j / 3] >= 0.5 {
+                    target.rgb[j]
+                } else {
+                    source(j / 3, j % 3)
+                }
+            })
             .collect()
     };
     let mean_fill = fill(&|_, c| mean[c]);

@@ -42,7 +42,12 @@ pub fn newton_schulz(g: Tensor<2>, steps: usize) -> Tensor<2> {
     let [m, n] = g.dims();
     let transposed = m > n;
     let g = if transposed { g.transpose() } else { g };
-    let norm = g.clone().powi_scalar(2).sum().sqrt().add_scalar(NEWTON_SCHULZ_EPS);
+    let norm = g
+        .clone()
+        .powi_scalar(2)
+        .sum()
+        .sqrt()
+        .add_scalar(NEWTON_SCHULZ_EPS);
     let mut x = g / norm.unsqueeze_dim::<2>(0);
     let (a, b, c) = NEWTON_SCHULZ_COEFFICIENTS;
     for _ in 0..steps {
@@ -57,13 +62,23 @@ pub fn newton_schulz(g: Tensor<2>, steps: usize) -> Tensor<2> {
 /// `reference` (treated as a constant).
 fn weight_norm(w: Tensor<2>, reference: Tensor<2>) -> Tensor<2> {
     let target = reference.detach().powi_scalar(2).sum_dim(0).sqrt();
-    let current = w.clone().powi_scalar(2).sum_dim(0).sqrt().add_scalar(WEIGHT_NORM_EPS);
+    let current = w
+        .clone()
+        .powi_scalar(2)
+        .sum_dim(0)
+        .sqrt()
+        .add_scalar(WEIGHT_NORM_EPS);
     w * target / current
 }
 
 /// `x / ‖x‖` along the last axis.
 fn unit_rows(x: Tensor<2>) -> Tensor<2> {
-    let norm = x.clone().powi_scalar(2).sum_dim(1).sqrt().add_scalar(QK_NORM_EPS);
+    let norm = x
+        .clone()
+        .powi_scalar(2)
+        .sum_dim(1)
+        .sqrt()
+        .add_scalar(QK_NORM_EPS);
     x / norm
 }
 
@@ -81,7 +96,8 @@ pub struct FastWeights {
 impl FastWeights {
     /// `f_W(x) = (SiLU(x·W0) ⊙ (x·W2))·W1` for `x` `[N, h]`.
     pub fn apply(&self, x: Tensor<2>) -> Tensor<2> {
-        (silu(x.clone().matmul(self.w0.clone())) * x.matmul(self.w2.clone())).matmul(self.w1.clone())
+        (silu(x.clone().matmul(self.w0.clone())) * x.matmul(self.w2.clone()))
+            .matmul(self.w1.clone())
     }
 }
 
@@ -100,7 +116,11 @@ pub struct UpdateInputs {
 
 /// One large-chunk update of `initial` from `inputs` (method.md §4.3), `steps` Newton–Schulz
 /// iterations, then weight normalisation to the initial column norms.
-pub fn fast_weight_update(initial: &FastWeights, inputs: &UpdateInputs, steps: usize) -> FastWeights {
+pub fn fast_weight_update(
+    initial: &FastWeights,
+    inputs: &UpdateInputs,
+    steps: usize,
+) -> FastWeights {
     let k = inputs.keys.clone();
     let v = inputs.values.clone();
     let lr = inputs.learning_rates.clone() * inputs.token_weights.clone();
@@ -115,7 +135,8 @@ pub fn fast_weight_update(initial: &FastWeights, inputs: &UpdateInputs, steps: u
     let err = v.clone().matmul(initial.w1.clone().transpose()); // [C, rh]
     let d_w1 = (hidden * lr1).transpose().matmul(v); // [rh, h]
     let d_w2 = k.clone().transpose().matmul(err.clone() * gate_silu * lr2); // [h, rh]
-    let silu_grad = gate_sigmoid.clone() * (gate * gate_sigmoid.neg().add_scalar(1.0)).add_scalar(1.0);
+    let silu_grad =
+        gate_sigmoid.clone() * (gate * gate_sigmoid.neg().add_scalar(1.0)).add_scalar(1.0);
     let d_w0 = k.transpose().matmul(err * up * silu_grad * lr0); // [h, rh]
     let step = |w: &Tensor<2>, delta: Tensor<2>| {
         weight_norm(w.clone() + newton_schulz(delta, steps), w.clone())
@@ -162,7 +183,14 @@ pub enum TokenWeighting {
 impl TttLayer {
     /// A layer of width `dim`, fast hidden `hidden`, with LaCT's init (projections N(0, 0.02),
     /// output projection N(0, `out_std`), fast weights N(0, 2/fan_in)).
-    pub fn new(dim: usize, hidden: usize, base_lr: f64, muon_steps: usize, out_std: f64, device: &Device) -> Self {
+    pub fn new(
+        dim: usize,
+        hidden: usize,
+        base_lr: f64,
+        muon_steps: usize,
+        out_std: f64,
+        device: &Device,
+    ) -> Self {
         let normal = |std: f64| Initializer::Normal { mean: 0.0, std };
         let w = |rows: usize, cols: usize, fan_in: usize| {
             Param::from_tensor(Tensor::random(
@@ -200,7 +228,10 @@ impl TttLayer {
         let k = unit_rows(qkv.clone().narrow(1, dim, dim));
         let v = qkv.narrow(1, 2 * dim, dim);
         let lr = softplus(self.lr_head.forward(x).add_scalar(self.lr_offset), 1.0);
-        let (qc, kc) = (q.clone().narrow(0, 0, context), k.clone().narrow(0, 0, context));
+        let (qc, kc) = (
+            q.clone().narrow(0, 0, context),
+            k.clone().narrow(0, 0, context),
+        );
         let token_weights = match weighting {
             TokenWeighting::MaskAware => sigmoid((qc * kc.clone()).sum_dim(1)),
             TokenWeighting::Plain => Tensor::ones([context, 1], &k.device()),
@@ -213,7 +244,12 @@ impl TttLayer {
         };
         let fast = fast_weight_update(&self.initial(), &inputs, self.muon_steps);
         let out = fast.apply(q);
-        let rms = out.clone().powi_scalar(2).mean_dim(1).add_scalar(RMS_EPS).sqrt();
+        let rms = out
+            .clone()
+            .powi_scalar(2)
+            .mean_dim(1)
+            .add_scalar(RMS_EPS)
+            .sqrt();
         let out = out / rms * self.out_norm.val().unsqueeze_dim::<2>(0);
         self.out_proj.forward(out)
     }

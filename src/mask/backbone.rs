@@ -187,13 +187,25 @@ impl Backbone {
                 let p = format!("features.{index}.conv");
                 let convs = if t == 1 {
                     vec![
-                        folded(&format!("{p}.0.0"), &format!("{p}.0.1"), stride, hidden, true)?,
+                        folded(
+                            &format!("{p}.0.0"),
+                            &format!("{p}.0.1"),
+                            stride,
+                            hidden,
+                            true,
+                        )?,
                         folded(&format!("{p}.1"), &format!("{p}.2"), 1, 1, false)?,
                     ]
                 } else {
                     vec![
                         folded(&format!("{p}.0.0"), &format!("{p}.0.1"), 1, 1, true)?,
-                        folded(&format!("{p}.1.0"), &format!("{p}.1.1"), stride, hidden, true)?,
+                        folded(
+                            &format!("{p}.1.0"),
+                            &format!("{p}.1.1"),
+                            stride,
+                            hidden,
+                            true,
+                        )?,
                         folded(&format!("{p}.2"), &format!("{p}.3"), 1, 1, false)?,
                     ]
                 };

@@ -41,6 +41,12 @@ pub struct MaskConfig {
     /// MobileNetV2 blocks whose outputs are concatenated (6: 32 ch stride 8, 13: 96 ch stride
     /// 16); shallower taps are average-pooled to the deepest tap's grid.
     pub taps: Vec<usize>,
+    /// MobileNetV2 blocks whose features are compared between render and ground truth for the
+    /// feature-agreement target τ_f (block 6: 32 ch, stride 8). Shallower than `taps` because
+    /// the early, blurry renders of short CPU schedules must still match the sharp photos where
+    /// the scene is static (docs/masks.md: cos 0.80–0.87 for a σ = 2 px blurred render with
+    /// block 6, 0.61–0.68 with block 13, whose τ_f would be ≈ 0 everywhere).
+    pub supervision_taps: Vec<usize>,
     /// Feature grid side of the mask MLP's input and of the fine supervision (DINOv2: 36).
     pub fine_grid: usize,
     /// Feature grid side of the coarse supervision before `stages.bootstrap` (DINOv2: 16).
@@ -78,6 +84,7 @@ impl Default for MaskConfig {
             weights: "../shared/data/mobilenet_v2/mobilenet_v2.safetensors".into(),
             feature_device: FeatureDevice::Auto,
             taps: vec![6, 13],
+            supervision_taps: vec![6],
             fine_grid: 36,
             coarse_grid: 16,
             hidden: 16,
@@ -111,10 +118,19 @@ impl MaskConfig {
             "taps",
             "must list MobileNetV2 blocks in 0..=17",
         )?;
+        check(
+            !self.supervision_taps.is_empty() && self.supervision_taps.iter().all(|&t| t <= 17),
+            "supervision_taps",
+            "must list MobileNetV2 blocks in 0..=17",
+        )?;
         check(self.fine_grid >= 2, "fine_grid", "must be at least 2")?;
         check(self.coarse_grid >= 2, "coarse_grid", "must be at least 2")?;
         check(self.hidden >= 1, "hidden", "must be at least 1")?;
-        check(self.lr > 0.0 && self.lr.is_finite(), "lr", "must be positive")?;
+        check(
+            self.lr > 0.0 && self.lr.is_finite(),
+            "lr",
+            "must be positive",
+        )?;
         check(
             self.threshold > 0.0 && self.threshold < 1.0,
             "threshold",
@@ -128,12 +144,20 @@ impl MaskConfig {
             "lower_percentile/upper_percentile",
             "must satisfy 0 < lower < upper < 1",
         )?;
-        check(self.histogram_bins >= 2, "histogram_bins", "must be at least 2")?;
+        check(
+            self.histogram_bins >= 2,
+            "histogram_bins",
+            "must be at least 2",
+        )?;
         check(
             (0.0..=1.0).contains(&self.histogram_decay),
             "histogram_decay",
             "must be in [0,1]",
         )?;
-        check(self.coarse_factor >= 1, "coarse_factor", "must be at least 1")
+        check(
+            self.coarse_factor >= 1,
+            "coarse_factor",
+            "must be at least 1",
+        )
     }
 }

@@ -34,8 +34,8 @@ impl MaskMlp {
             features.matmul(self.hidden_weight.val())
                 + self.hidden_bias.val().unsqueeze_dim::<2>(0),
         );
-        let logit = hidden.matmul(self.output_weight.val())
-            + self.output_bias.val().unsqueeze_dim::<2>(0);
+        let logit =
+            hidden.matmul(self.output_weight.val()) + self.output_bias.val().unsqueeze_dim::<2>(0);
         sigmoid(logit).squeeze_dim::<1>(1)
     }
 

@@ -58,10 +58,14 @@ pub struct DistractorMask {
     pub backbone: Backbone,
     /// What the backbone is, for reports (`mobilenet_v2 blocks [6, 13]` / `random_cnn`).
     pub backbone_name: String,
-    /// `[C,Gf,Gf]` features of each training image (fine grid).
+    /// Frozen extractor of the feature-agreement target (`supervision_taps`).
+    pub supervision_backbone: Backbone,
+    /// `[C,Gf,Gf]` MLP-input features of each training image (fine grid).
     fine: Vec<Tensor<3>>,
-    /// `[C,Gc,Gc]` features of each training image (coarse grid).
-    coarse: Vec<Tensor<3>>,
+    /// `[C',Gf,Gf]` supervision features of each training image (fine grid).
+    target_fine: Vec<Tensor<3>>,
+    /// `[C',Gc,Gc]` supervision features of each training image (coarse grid).
+    target_coarse: Vec<Tensor<3>>,
     /// The MLP with its Adam moments.
     pub mlp: MaskMlpParams,
     /// Device the backbone runs on.
@@ -82,7 +86,14 @@ fn resize(x: Tensor<4>, height: usize, width: usize) -> Tensor<4> {
 }
 
 /// A `[h,w]` host map as a `[H,W]` tensor, bilinearly upsampled.
-fn upload_map(values: Vec<f32>, h: usize, w: usize, height: usize, width: usize, device: &Device) -> Tensor<2> {
+fn upload_map(
+    values: Vec<f32>,
+    h: usize,
+    w: usize,
+    height: usize,
+    width: usize,
+    device: &Device,
+) -> Tensor<2> {
     let t = Tensor::<4>::from_data(TensorData::new(values, [1, 1, h, w]), device);
     resize(t, height, width).reshape([height, width])
 }
@@ -100,7 +111,10 @@ pub fn erode(mask: Tensor<2>, size: usize) -> Tensor<2> {
     }
     let [h, w] = mask.dims();
     let r = size / 2;
-    let x = mask.neg().reshape([1, 1, h, w]).pad([(r, r), (r, r)], PadMode::Edge);
+    let x = mask
+        .neg()
+        .reshape([1, 1, h, w])
+        .pad([(r, r), (r, r)], PadMode::Edge);
     max_pool2d(x, MaxPoolOptions::new([size, size]).with_stride([1, 1]))
         .neg()
         .reshape([h, w])
@@ -126,7 +140,12 @@ impl DistractorMask {
     /// Builds the backbone (MobileNetV2 from `config.weights`, or the random CNN — also when the
     /// weights file is missing, with a warning) and caches features of the training `images`
     /// (`[H,W,3]` each). `seed` initialises the MLP.
-    pub fn new(config: &MaskConfig, images: &[Tensor<3>], seed: u64, device: &Device) -> Result<Self> {
+    pub fn new(
+        config: &MaskConfig,
+        images: &[Tensor<3>],
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self> {
         let weights = Path::new(&config.weights);
         let on_cpu_driver = crate::device::is_cpu_adapter(device);
         let feature_device = match config.feature_device {
@@ -135,25 +154,48 @@ impl DistractorMask {
             _ => device.clone(),
         };
         let fd = &feature_device;
-        let (backbone, backbone_name) = match config.backbone {
+        let (backbone, supervision_backbone, backbone_name) = match config.backbone {
             BackboneKind::MobilenetV2 if weights.is_file() => (
                 Backbone::mobilenet_v2(weights, &config.taps, fd)?,
-                format!("mobilenet_v2 blocks {:?}", config.taps),
+                Backbone::mobilenet_v2(weights, &config.supervision_taps, fd)?,
+                format!(
+                    "mobilenet_v2 blocks {:?} (τ_f from blocks {:?})",
+                    config.taps, config.supervision_taps
+                ),
             ),
             BackboneKind::MobilenetV2 => {
                 eprintln!(
                     "warning: MobileNetV2 weights {} not found; the mask MLP uses the frozen random CNN features instead (weaker masks)",
                     weights.display()
                 );
-                (Backbone::random_cnn(fd), "random_cnn (fallback)".to_string())
+                (
+                    Backbone::random_cnn(fd),
+                    Backbone::random_cnn(fd),
+                    "random_cnn (fallback)".to_string(),
+                )
             }
-            BackboneKind::RandomCnn => (Backbone::random_cnn(fd), "random_cnn".to_string()),
+            BackboneKind::RandomCnn => (
+                Backbone::random_cnn(fd),
+                Backbone::random_cnn(fd),
+                "random_cnn".to_string(),
+            ),
         };
-        let extract = |image: &Tensor<3>, grid: usize| {
-            features_on(&backbone, fd, image.clone(), grid, device)
+        let extract = |net: &Backbone, image: &Tensor<3>, grid: usize| {
+            features_on(net, fd, image.clone(), grid, device)
         };
-        let fine = images.iter().map(|i| extract(i, config.fine_grid)).collect();
-        let coarse = images.iter().map(|i| extract(i, config.coarse_grid)).collect();
+        let fine = images
+            .iter()
+            .map(|i| extract(&backbone, i, config.fine_grid))
+            .collect();
+        let sup = &supervision_backbone;
+        let target_fine = images
+            .iter()
+            .map(|i| extract(sup, i, config.fine_grid))
+            .collect();
+        let target_coarse = images
+            .iter()
+            .map(|i| extract(sup, i, config.coarse_grid))
+            .collect();
         let mlp = MaskMlpParams::init(backbone.channels(), config.hidden, seed, device);
         Ok(Self {
             config: config.clone(),
@@ -166,8 +208,10 @@ impl DistractorMask {
                 format!("{backbone_name} on the CPU backend")
             },
             feature_device,
+            supervision_backbone,
             fine,
-            coarse,
+            target_fine,
+            target_coarse,
             mlp,
         })
     }
@@ -233,7 +277,10 @@ impl DistractorMask {
         };
         let pool = |x: Tensor<4>| {
             if factor > 1 {
-                avg_pool2d(x, AvgPoolOptions::new([factor, factor]).with_stride([factor, factor]))
+                avg_pool2d(
+                    x,
+                    AvgPoolOptions::new([factor, factor]).with_stride([factor, factor]),
+                )
             } else {
                 x
             }
@@ -259,10 +306,16 @@ impl DistractorMask {
         let upper = upload_map(upper, h, w, height, width, &device);
         // 2. Feature agreement on the supervision grid.
         let (grid, gt) = match supervision {
-            Supervision::Coarse => (cfg.coarse_grid, &self.coarse[view]),
-            Supervision::Fine => (cfg.fine_grid, &self.fine[view]),
+            Supervision::Coarse => (cfg.coarse_grid, &self.target_coarse[view]),
+            Supervision::Fine => (cfg.fine_grid, &self.target_fine[view]),
         };
-        let rendered = features_on(&self.backbone, &self.feature_device, render, grid, &device);
+        let rendered = features_on(
+            &self.supervision_backbone,
+            &self.feature_device,
+            render,
+            grid,
+            &device,
+        );
         let cosine = (gt.clone() * rendered).sum_dim(0); // [1,G,G]
         let target = cosine.mul_scalar(2.0).sub_scalar(1.0).clamp(0.0, 1.0);
         let target = resize(target.unsqueeze_dim(0), height, width).reshape([height, width]);
@@ -270,7 +323,8 @@ impl DistractorMask {
         let leaves = self.mlp.leaves();
         let m = leaves.module.forward(features).reshape([height, width]);
         let feature_term = (m.clone() - target).abs().mean();
-        let hinge = ((m.clone() - upper).clamp_min(0.0) + (lower - m.clone()).clamp_min(0.0)).mean();
+        let hinge =
+            ((m.clone() - upper).clamp_min(0.0) + (lower - m.clone()).clamp_min(0.0)).mean();
         let prior = (-(iteration as f32) / prior_decay).exp();
         let prior_term = m.neg().add_scalar(1.0).mean();
         let total = feature_term.mul_scalar(cfg.feature_weight)

@@ -157,7 +157,11 @@ mod tests {
             }
         }
         let m = inlier_mask(&r, w, h, 0.5);
-        assert_eq!(m[w + 1], 1.0, "an isolated outlier among inliers is kept as static");
+        assert_eq!(
+            m[w + 1],
+            1.0,
+            "an isolated outlier among inliers is kept as static"
+        );
         assert_eq!(m[3 * w + 4], 0.0, "the centre of an outlier block is not");
         assert_eq!(m[0], 1.0);
     }

@@ -105,9 +105,19 @@ pub fn save(path: &Path, trainer: &Trainer, extra: &BTreeMap<String, String>) ->
     }
     if let Some(mask) = &trainer.mask {
         let mlp = &mask.mlp;
-        put(&mut map, &mut meta, "mask.hidden_weight", &mlp.hidden_weight);
+        put(
+            &mut map,
+            &mut meta,
+            "mask.hidden_weight",
+            &mlp.hidden_weight,
+        );
         put(&mut map, &mut meta, "mask.hidden_bias", &mlp.hidden_bias);
-        put(&mut map, &mut meta, "mask.output_weight", &mlp.output_weight);
+        put(
+            &mut map,
+            &mut meta,
+            "mask.output_weight",
+            &mlp.output_weight,
+        );
         put(&mut map, &mut meta, "mask.output_bias", &mlp.output_bias);
         // f64 bins as JSON metadata: exact, so a resumed run repeats the uninterrupted one.
         meta.insert(
@@ -220,7 +230,9 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
         let bins: Vec<f64> = meta
             .get("mask.histogram")
             .and_then(|h| serde_json::from_str(h).ok())
-            .with_context(|| format!("{}: `mask.histogram` is missing or invalid", path.display()))?;
+            .with_context(|| {
+                format!("{}: `mask.histogram` is missing or invalid", path.display())
+            })?;
         ensure!(
             bins.len() == mask.histogram.bins.len(),
             "{}: `mask.histogram` has {} bins, the config asks for {}",

@@ -16,6 +16,8 @@ pub const SPLIT_CHILDREN: usize = 2;
 const SPLIT_SCALE_DIVISOR: f32 = 0.8 * SPLIT_CHILDREN as f32;
 /// Opacity ceiling of a reset (Inria `reset_opacity`: min(opacity, 0.01)).
 pub const RESET_OPACITY: f32 = 0.01;
+/// Pruning never leaves fewer Gaussians than this (when it would remove all of them).
+const MIN_KEPT_GAUSSIANS: usize = 1000;
 /// Screen-radius prune threshold in pixels when `prune_large` (Inria `size_threshold = 20`).
 const PRUNE_SCREEN_RADIUS: f32 = 20.0;
 /// World-size prune threshold as a fraction of the extent when `prune_large` (Inria 0.1).
@@ -195,6 +197,20 @@ pub fn densify_and_prune(
         } else {
             keep.push(j as u32);
         }
+    }
+    if keep.is_empty() && total > 0 {
+        // Never prune the scene away (an all-masked loss leaves every opacity where a reset put
+        // it): keep the most opaque finite Gaussians so training can recover.
+        let mut order: Vec<u32> = (0..total as u32)
+            .filter(|&j| opacity[j as usize].is_finite())
+            .collect();
+        order.sort_by(|&a, &b| opacity[b as usize].total_cmp(&opacity[a as usize]));
+        keep = order
+            .into_iter()
+            .take(MIN_KEPT_GAUSSIANS.min(total))
+            .collect();
+        keep.sort_unstable();
+        report.pruned = total - keep.len();
     }
     if keep.len() != total {
         params.select_rows(&keep);

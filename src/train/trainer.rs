@@ -5,12 +5,12 @@ use super::config::{DensifyConfig, ExposureMode, TrainConfig};
 use super::density::{DensifyReport, DensifyStep, DensityStats, densify_and_prune, reset_opacity};
 use super::exposure::Exposure;
 use super::loss::{masked_photometric_loss, photometric_loss};
-use super::stages::{Method, Stage};
-use crate::mask::{DistractorMask, Supervision};
 use super::params::{GaussianParams, StepRates, gaussian_adam};
 use super::schedule::{linear, log_linear, view_for_iteration};
+use super::stages::{Method, Stage};
 use crate::camera::Camera;
 use crate::gaussians::GaussianData;
+use crate::mask::{DistractorMask, Supervision};
 use crate::render::{RenderOptions, render};
 use burn::optim::Adam;
 use burn::tensor::{Device, Tensor, TensorData, Transaction};
@@ -166,8 +166,16 @@ impl Trainer {
         let densify = (densifying && it > r.start && on_interval(it)).then(|| {
             let fine = r.fine_window[0] < it && it < r.fine_window[1];
             DensifyConfig {
-                grad_threshold: if fine { r.fine_grad_threshold } else { d.grad_threshold },
-                min_opacity: if fine { r.fine_min_opacity } else { d.min_opacity },
+                grad_threshold: if fine {
+                    r.fine_grad_threshold
+                } else {
+                    d.grad_threshold
+                },
+                min_opacity: if fine {
+                    r.fine_min_opacity
+                } else {
+                    d.min_opacity
+                },
                 // RobustSplat / PriSplat pass no screen-size limit (method.md §2).
                 prune_large: false,
                 ..d.clone()
@@ -184,22 +192,18 @@ impl Trainer {
         }
     }
 
-    /// Whether the mask MLP is trained at `it`: from `mask_start` on, except for
-    /// `mlp_pause_after_reset` steps after each regular opacity reset of the robust schedule.
+    /// Whether the mask MLP is trained at `it`: from `mask_start` on, except for the
+    /// `mlp_pause_after_reset` steps after an opacity reset (the reference code pauses after
+    /// its regular resets; here every reset pauses it, extra ones included, because on short
+    /// CPU schedules a reset's dark renders would otherwise teach the MLP that everything is a
+    /// distractor).
     fn mlp_trains_at(&self, it: usize) -> bool {
         let st = &self.config.stages;
-        let r = &self.config.robust_densify;
-        let interval = self.config.densify.opacity_reset_interval;
         if it < st.mask_start {
             return false;
         }
-        if interval == 0 || it <= r.reset_start {
-            return true;
-        }
-        // The last regular reset point at or before `it` (regular points r = reset_start + k·interval).
-        let since = (it - r.reset_start) % interval;
-        let point = it - since;
-        !(point < r.stop && since > 0 && since < st.mlp_pause_after_reset)
+        let pause = st.mlp_pause_after_reset;
+        !(it.saturating_sub(pause) + 1..it).any(|r| self.density_plan(r).reset_opacity)
     }
 
     /// The device the trainer runs on.
@@ -334,9 +338,7 @@ impl Trainer {
             );
             self.exposure.step(v, lr, g);
         }
-        let mut transaction = Transaction::default()
-            .register(loss.inner())
-            .register(mse);
+        let mut transaction = Transaction::default().register(loss.inner()).register(mse);
         if let Some(m) = &mask_loss {
             transaction = transaction.register(m.total.clone().inner());
         }

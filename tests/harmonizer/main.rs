@@ -31,10 +31,14 @@ fn f64_tensor<const D: usize>(values: Vec<f64>, shape: [usize; D], device: &Devi
 }
 
 fn pseudo_random(n: usize, seed: u64) -> Vec<f64> {
-    let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    let mut state = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
     (0..n)
         .map(|_| {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
         })
         .collect()
@@ -45,7 +49,10 @@ fn newton_schulz_output_is_near_orthogonal() {
     let device = cpu64();
     // A random matrix at a large scale: the Frobenius normalisation makes the result scale-free.
     let (m, n) = (8, 16);
-    let g: Vec<f64> = pseudo_random(m * n, 3).into_iter().map(|v| 1e4 * v).collect();
+    let g: Vec<f64> = pseudo_random(m * n, 3)
+        .into_iter()
+        .map(|v| 1e4 * v)
+        .collect();
     for (rows, cols, transpose) in [(m, n, false), (n, m, true)] {
         let t = f64_tensor(g.clone(), [m, n], &device);
         let t = if transpose { t.transpose() } else { t };
@@ -87,11 +94,21 @@ const C: usize = 5;
 
 fn problem() -> Problem {
     Problem {
-        initial: [pseudo_random(H * RH, 1), pseudo_random(RH * H, 2), pseudo_random(H * RH, 3)],
+        initial: [
+            pseudo_random(H * RH, 1),
+            pseudo_random(RH * H, 2),
+            pseudo_random(H * RH, 3),
+        ],
         keys: pseudo_random(C * H, 4),
         values: pseudo_random(C * H, 5),
-        rates: pseudo_random(C * 3, 6).into_iter().map(|v| 0.02 + 0.01 * v).collect(),
-        weights: pseudo_random(C, 7).into_iter().map(|v| 0.5 + 0.2 * v).collect(),
+        rates: pseudo_random(C * 3, 6)
+            .into_iter()
+            .map(|v| 0.02 + 0.01 * v)
+            .collect(),
+        weights: pseudo_random(C, 7)
+            .into_iter()
+            .map(|v| 0.5 + 0.2 * v)
+            .collect(),
         queries: pseudo_random(4 * H, 8),
     }
 }
@@ -99,7 +116,8 @@ fn problem() -> Problem {
 /// Σ over outputs of f_{W'}(q) ⊙ fixed weights, W' from one update; the tensors requiring grad
 /// are the keys, values, rates and the initial W0.
 fn objective(p: &Problem, device: &Device) -> (Tensor<1>, [Tensor<2>; 4]) {
-    let leaf = |v: &Vec<f64>, shape: [usize; 2]| f64_tensor(v.clone(), shape, device).require_grad();
+    let leaf =
+        |v: &Vec<f64>, shape: [usize; 2]| f64_tensor(v.clone(), shape, device).require_grad();
     let w0 = leaf(&p.initial[0], [H, RH]);
     let keys = leaf(&p.keys, [C, H]);
     let values = leaf(&p.values, [C, H]);
@@ -127,14 +145,21 @@ fn fast_weight_update_gradients_match_finite_differences() {
     let base = problem();
     let (loss, leaves) = objective(&base, &device);
     let grads = loss.backward();
-    let analytic: Vec<Vec<f64>> = leaves.iter().map(|l| host(l.grad(&grads).unwrap())).collect();
+    let analytic: Vec<Vec<f64>> = leaves
+        .iter()
+        .map(|l| host(l.grad(&grads).unwrap()))
+        .collect();
     let step = 1e-6;
     let value = |p: &Problem| host(objective(p, &device).0)[0];
     let mut checked = 0;
     // Keys, values and learning rates. (The initial W0 also receives a gradient, but the weight
     // normalisation treats the initial column norms as constants — LaCT detaches them — so a
     // finite difference of W0, which moves those norms too, measures a different derivative.)
-    assert!(analytic[3].iter().any(|g| *g != 0.0), "no gradient reaches the slow W0");
+    assert!(
+        analytic[3].iter().any(|g| *g != 0.0),
+        "no gradient reaches the slow W0"
+    );
+    #[allow(clippy::needless_range_loop)]
     for which in 0..3 {
         let len = analytic[which].len();
         for index in (0..len).step_by(2) {
@@ -184,7 +209,11 @@ fn a_token_with_weight_zero_leaves_the_fast_weights_unchanged() {
     let mut with_zero = p.weights[..4].to_vec();
     with_zero.push(0.0);
     let with = fast_weight_update(&initial, &inputs(5, with_zero), 5);
-    for (a, b) in [(without.w0, with.w0), (without.w1, with.w1), (without.w2, with.w2)] {
+    for (a, b) in [
+        (without.w0, with.w0),
+        (without.w1, with.w1),
+        (without.w2, with.w2),
+    ] {
         for (x, y) in host(a).iter().zip(host(b)) {
             assert!((x - y).abs() < 1e-12, "{x} vs {y}");
         }
@@ -212,7 +241,13 @@ fn input(size: u32, mask: f32) -> HarmonizerInput {
     let cameras: Vec<_> = (0..3)
         .map(|i| {
             let a = i as f32 * 0.3;
-            look_at(glam::Vec3::new(2.0 * a.cos(), -0.5, 2.0 * a.sin()), glam::Vec3::ZERO, size, size, size as f32)
+            look_at(
+                glam::Vec3::new(2.0 * a.cos(), -0.5, 2.0 * a.sin()),
+                glam::Vec3::ZERO,
+                size,
+                size,
+                size as f32,
+            )
         })
         .collect();
     let n = (size * size) as usize;
@@ -221,7 +256,10 @@ fn input(size: u32, mask: f32) -> HarmonizerInput {
         .enumerate()
         .map(|(i, c)| ContextView {
             camera: c.clone(),
-            rgb: pseudo_random(n * 3, 20 + i as u64).into_iter().map(|v| (0.5 + 0.4 * v) as f32).collect(),
+            rgb: pseudo_random(n * 3, 20 + i as u64)
+                .into_iter()
+                .map(|v| (0.5 + 0.4 * v) as f32)
+                .collect(),
             static_mask: vec![if i == 0 { mask } else { 1.0 }; n],
         })
         .collect();
@@ -240,7 +278,10 @@ fn outputs_are_finite_for_all_masked_and_unmasked_targets() {
         let out = model.forward(&input(16, mask), &device).unwrap();
         assert_eq!(out.dims(), [1, 16, 16, 3]);
         let values = host(out);
-        assert!(values.iter().all(|v| v.is_finite() && *v > 0.0 && *v < 1.0), "mask {mask}");
+        assert!(
+            values.iter().all(|v| v.is_finite() && *v > 0.0 && *v < 1.0),
+            "mask {mask}"
+        );
     }
 }
 
@@ -248,20 +289,46 @@ fn outputs_are_finite_for_all_masked_and_unmasked_targets() {
 fn wrong_size_inputs_get_clear_errors() {
     let device = cpu64();
     let model = Harmonizer::new(&tiny_config(), &device).unwrap();
-    let err = model.forward(&input(8, 1.0), &device).unwrap_err().to_string();
+    let err = model
+        .forward(&input(8, 1.0), &device)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("8x8") && err.contains("16x16"), "{err}");
     let mut bad = input(16, 1.0);
     bad.context[1].rgb.pop();
     let err = model.forward(&bad, &device).unwrap_err().to_string();
-    assert!(err.contains("context view 1") && err.contains("rgb"), "{err}");
+    assert!(
+        err.contains("context view 1") && err.contains("rgb"),
+        "{err}"
+    );
     let mut nan = input(16, 1.0);
     nan.context[0].rgb[5] = f32::NAN;
-    assert!(model.forward(&nan, &device).unwrap_err().to_string().contains("NaN"));
+    assert!(
+        model
+            .forward(&nan, &device)
+            .unwrap_err()
+            .to_string()
+            .contains("NaN")
+    );
     let mut empty = input(16, 1.0);
     empty.queries.clear();
-    assert!(model.forward(&empty, &device).unwrap_err().to_string().contains("query"));
-    let bad_config = HarmonizerConfig { image_size: 20, ..tiny_config() };
-    assert!(Harmonizer::new(&bad_config, &device).unwrap_err().to_string().contains("multiple of patch"));
+    assert!(
+        model
+            .forward(&empty, &device)
+            .unwrap_err()
+            .to_string()
+            .contains("query")
+    );
+    let bad_config = HarmonizerConfig {
+        image_size: 20,
+        ..tiny_config()
+    };
+    assert!(
+        Harmonizer::new(&bad_config, &device)
+            .unwrap_err()
+            .to_string()
+            .contains("multiple of patch")
+    );
 }
 
 #[test]
@@ -283,4 +350,3 @@ fn checkpoint_save_then_load_gives_bit_identical_outputs() {
     let _ = Tensor::<1>::random([1], Distribution::Default, &device);
     std::fs::remove_dir_all(dir).ok();
 }
-

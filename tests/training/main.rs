@@ -449,13 +449,21 @@ fn every_preset_in_configs_parses_and_validates() {
     let mut count = 0;
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
+        let harmonizer = path
+            .file_name()
+            .is_some_and(|n| n.to_string_lossy().starts_with("harmonizer-"));
         if path.extension().is_some_and(|e| e == "toml") {
-            TrainConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
+            if harmonizer {
+                prisplat::harmonizer::train::HarmonizerPreset::load(&path)
+                    .unwrap_or_else(|e| panic!("{e}"));
+            } else {
+                TrainConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
+            }
             count += 1;
         }
     }
     assert!(
-        count >= 5,
-        "expected the demo, tiny, fast, cpu and paper presets, found {count}"
+        count >= 8,
+        "expected the demo, tiny, fast, cpu, paper, bench and two harmonizer presets, found {count}"
     );
 }

@@ -123,7 +123,8 @@ fn signed_distance(shape: &Shape, x: f32, y: f32) -> f32 {
             let w = shape.size.0;
             let head = ((dx).hypot(dy + 0.75 * h)) - 0.16 * h;
             let torso = rounded_box(dx, dy + 0.2 * h, w, 0.38 * h, 0.3 * w);
-            let leg = |offset: f32| rounded_box(dx - offset, dy - 0.6 * h, 0.28 * w, 0.4 * h, 0.1 * w);
+            let leg =
+                |offset: f32| rounded_box(dx - offset, dy - 0.6 * h, 0.28 * w, 0.4 * h, 0.1 * w);
             head.min(torso).min(leg(-0.45 * w)).min(leg(0.45 * w))
         }
     }
@@ -313,7 +314,9 @@ pub fn add_distractors(
         }
         // Each shape covers a share of what is missing (2–6 shapes per view on average).
         let missing = target * pixels - covered as f32;
-        let area = (missing * rng.random_range(0.3..0.7)).max(0.004 * pixels).max(30.0);
+        let area = (missing * rng.random_range(0.3..0.7))
+            .max(0.004 * pixels)
+            .max(30.0);
         let shape = random_shape(rng, w as f32, h as f32, area);
         let texture = random_texture(rng, textures);
         for y in 0..h {

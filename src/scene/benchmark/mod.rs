@@ -13,6 +13,8 @@
 //!
 //! ```text
 //! DIR/transforms.json      pinhole cameras (distortion already removed), OpenGL c2w
+//! DIR/sparse/0/*.txt       procedural: the same cameras as a COLMAP text model with sparse
+//!                          points (jittered surface samples; fox has no points)
 //! DIR/images/NAME.png      training views with distractors; test views clean
 //! DIR/masks/NAME.png       training views: ground-truth distractor alpha (255 = distractor)
 //! DIR/clean/NAME.png       training views without distractors (reference only)
@@ -185,6 +187,9 @@ pub struct Benchmark {
     pub spec: BenchmarkSpec,
     /// Views, training first.
     pub views: Vec<BenchmarkView>,
+    /// Sparse "SfM" points (procedural scenes: jittered surface samples of the clean scene),
+    /// written as a COLMAP text model so fits start from points as they would on real data.
+    pub points: Option<crate::scene::PointCloud>,
 }
 
 impl Benchmark {
@@ -210,7 +215,14 @@ pub fn generate(spec: &BenchmarkSpec, device: &Device) -> Result<Benchmark> {
             height,
             train_views,
             test_views,
-        } => render_procedural(*width, *height, *train_views, *test_views, spec.seed, device),
+        } => render_procedural(
+            *width,
+            *height,
+            *train_views,
+            *test_views,
+            spec.seed,
+            device,
+        ),
         BenchmarkSource::Photos {
             folder,
             test_names,
@@ -256,9 +268,14 @@ pub fn generate(spec: &BenchmarkSpec, device: &Device) -> Result<Benchmark> {
         });
     }
     views.sort_by_key(|v| (v.split == Split::Test, v.name.clone()));
+    let points = match &spec.source {
+        BenchmarkSource::Procedural { .. } => Some(procedural::sparse_points(spec.seed)),
+        BenchmarkSource::Photos { .. } => None,
+    };
     Ok(Benchmark {
         spec: spec.clone(),
         views,
+        points,
     })
 }
 
@@ -312,7 +329,11 @@ fn render_procedural(
     out
 }
 
-fn load_photos(folder: &Path, test_names: &[String], resolution: Resolution) -> Result<Vec<CleanView>> {
+fn load_photos(
+    folder: &Path,
+    test_names: &[String],
+    resolution: Resolution,
+) -> Result<Vec<CleanView>> {
     let scene = load_scene(folder, &SplitRule::TestNames(test_names.to_vec()))?;
     let mut out = Vec::new();
     for view in &scene.views {
@@ -442,6 +463,15 @@ pub fn write(benchmark: &Benchmark, out: &Path, overwrite: bool) -> Result<()> {
         &out.join("benchmark.json"),
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
+    if let Some(points) = &benchmark.points {
+        let named: Vec<(String, Camera)> = benchmark
+            .views
+            .iter()
+            .map(|v| (format!("{}.png", v.name), v.camera.clone()))
+            .collect();
+        crate::scene::colmap::write_text_model(&out.join("sparse/0"), &named, points)
+            .with_context(|| format!("writing {}", out.join("sparse/0").display()))?;
+    }
     // transforms.json last: its presence marks a complete benchmark.
     let tmp = out.join(".transforms.json.tmp");
     crate::scene::nerf::write(&tmp, &cameras)
@@ -476,7 +506,10 @@ pub fn save_gray(values: &[f32], width: usize, height: usize, path: &Path) -> Re
 fn encode_and_write(image: &image::DynamicImage, path: &Path) -> Result<()> {
     let mut bytes = Vec::new();
     image
-        .write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+        .write_to(
+            &mut std::io::Cursor::new(&mut bytes),
+            image::ImageFormat::Png,
+        )
         .with_context(|| format!("encoding {}", path.display()))?;
     crate::image_io::write_atomic(path, &bytes)
 }

@@ -86,8 +86,11 @@ pub fn scene_gaussians(seed: u64) -> GaussianData {
             let checker = ((i / 8 + j / 8) % 2) as f32;
             let stripes = 0.85 + 0.15 * (x * 9.0).sin().signum();
             let tone = wobble(x, z);
-            let rgb = Vec3::new(0.35 + 0.35 * checker, 0.3 + 0.2 * tone, 0.18 + 0.1 * checker)
-                * stripes;
+            let rgb = Vec3::new(
+                0.35 + 0.35 * checker,
+                0.3 + 0.2 * tone,
+                0.18 + 0.1 * checker,
+            ) * stripes;
             b.push(
                 Vec3::new(x, GROUND_Y, z),
                 Vec3::new(0.6 * spacing, 0.01, 0.6 * spacing),
@@ -114,8 +117,11 @@ pub fn scene_gaussians(seed: u64) -> GaussianData {
             let stripe = 0.5 + 0.5 * (angle * frequency * 6.0).sin();
             let band = if (r / 5) % 2 == 0 { 1.0 } else { 0.75 };
             let tone = wobble(3.0 * angle, y);
-            let rgb = Vec3::new(0.2 + 0.5 * stripe * tone, 0.35 + 0.3 * tone, 0.55 - 0.25 * stripe)
-                * band;
+            let rgb = Vec3::new(
+                0.2 + 0.5 * stripe * tone,
+                0.35 + 0.3 * tone,
+                0.55 - 0.25 * stripe,
+            ) * band;
             b.push(
                 Vec3::new(BACKDROP_RADIUS * cos, y, BACKDROP_RADIUS * sin),
                 Vec3::new(0.65 * arc_step, 0.65 * row_step, 0.01),
@@ -127,11 +133,36 @@ pub fn scene_gaussians(seed: u64) -> GaussianData {
     }
     // Objects: textured spheres of different sizes and stripe frequencies.
     let objects = [
-        (Vec3::new(-0.9, 0.7, 0.3), 0.3, Vec3::new(0.9, 0.25, 0.15), 4.0),
-        (Vec3::new(0.8, 0.75, -0.4), 0.25, Vec3::new(0.2, 0.45, 0.9), 10.0),
-        (Vec3::new(0.15, 0.6, 0.9), 0.4, Vec3::new(0.95, 0.85, 0.25), 3.0),
-        (Vec3::new(0.2, 0.8, -1.2), 0.2, Vec3::new(0.85, 0.85, 0.85), 12.0),
-        (Vec3::new(-0.5, 0.82, -0.7), 0.18, Vec3::new(0.3, 0.8, 0.35), 7.0),
+        (
+            Vec3::new(-0.9, 0.7, 0.3),
+            0.3,
+            Vec3::new(0.9, 0.25, 0.15),
+            4.0,
+        ),
+        (
+            Vec3::new(0.8, 0.75, -0.4),
+            0.25,
+            Vec3::new(0.2, 0.45, 0.9),
+            10.0,
+        ),
+        (
+            Vec3::new(0.15, 0.6, 0.9),
+            0.4,
+            Vec3::new(0.95, 0.85, 0.25),
+            3.0,
+        ),
+        (
+            Vec3::new(0.2, 0.8, -1.2),
+            0.2,
+            Vec3::new(0.85, 0.85, 0.85),
+            12.0,
+        ),
+        (
+            Vec3::new(-0.5, 0.82, -0.7),
+            0.18,
+            Vec3::new(0.3, 0.8, 0.35),
+            7.0,
+        ),
     ];
     for (centre, radius, colour, frequency) in objects {
         for _ in 0..900 {
@@ -174,7 +205,11 @@ pub fn cameras(train: usize, test: usize, width: u32, height: u32) -> (Vec<Camer
     let train_cams = (0..train)
         .map(|i| {
             let angle = i as f32 / train as f32 * std::f32::consts::TAU;
-            camera(angle, 1.0 + 0.06 * (3.0 * angle).sin(), 0.2 * (2.0 * angle).cos())
+            camera(
+                angle,
+                1.0 + 0.06 * (3.0 * angle).sin(),
+                0.2 * (2.0 * angle).cos(),
+            )
         })
         .collect();
     let test_cams = (0..test)
@@ -185,3 +220,32 @@ pub fn cameras(train: usize, test: usize, width: u32, height: u32) -> (Vec<Camer
         .collect();
     (train_cams, test_cams)
 }
+
+/// Sparse points standing in for structure-from-motion (which would find points on the
+/// textured surfaces): every `SPARSE_POINT_STRIDE`-th Gaussian centre of the clean scene,
+/// jittered by N(0, `SPARSE_POINT_JITTER`²) per axis, with its colour.
+pub fn sparse_points(seed: u64) -> crate::scene::PointCloud {
+    let data = scene_gaussians(seed);
+    let mut rng = StdRng::seed_from_u64(seed ^ 0x5FA_C0DE);
+    let mut normal = || {
+        // Box–Muller.
+        let (u, v): (f32, f32) = (rng.random_range(1e-7..1.0), rng.random_range(0.0..1.0));
+        (-2.0 * u.ln()).sqrt() * (std::f32::consts::TAU * v).cos()
+    };
+    let k = sh_coeff_count(data.sh_degree) * 3;
+    let mut cloud = crate::scene::PointCloud::default();
+    for i in (0..data.len()).step_by(SPARSE_POINT_STRIDE) {
+        let p = [0, 1, 2].map(|a| data.means[i * 3 + a] + SPARSE_POINT_JITTER * normal());
+        let rgb =
+            [0, 1, 2].map(|c| (data.sh_coeffs[i * k + c] * SH_C0 as f32 + 0.5).clamp(0.0, 1.0));
+        cloud.positions.push(p);
+        cloud.colors.push(rgb);
+    }
+    cloud
+}
+
+/// Keep every this-many-th Gaussian centre as a sparse point (≈ 3 500 points).
+const SPARSE_POINT_STRIDE: usize = 4;
+/// Standard deviation of the point jitter, world units (SfM triangulation noise; the scene is
+/// about 6.6 units across).
+const SPARSE_POINT_JITTER: f32 = 0.01;
