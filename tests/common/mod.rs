@@ -1,4 +1,5 @@
 //! Helpers shared by the integration-test binaries.
+#![allow(dead_code)] // each binary uses a subset
 
 use std::path::{Path, PathBuf};
 
@@ -12,5 +13,36 @@ pub fn shared(rel: &str) -> Option<PathBuf> {
     } else {
         println!("skipped: {} is absent", p.display());
         None
+    }
+}
+
+/// An empty per-process temporary folder `prisplat_{binary}_{tag}_{pid}` (removed first).
+pub fn temp_dir(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!(
+        "prisplat_{}_{tag}_{}",
+        env!("CARGO_CRATE_NAME"),
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// Fit options for tests: no cache, no progress bars, never interrupted.
+pub fn fit_options(
+    data: Option<&Path>,
+    out: &Path,
+    config: prisplat::train::TrainConfig,
+) -> prisplat::fit::FitOptions {
+    prisplat::fit::FitOptions {
+        data: data.map(Path::to_path_buf),
+        config,
+        config_name: "test".into(),
+        out: out.to_path_buf(),
+        resume: false,
+        split: Default::default(),
+        cache_dir: None,
+        progress: false,
+        stop: std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false)),
+        stop_after: None,
     }
 }

@@ -7,8 +7,8 @@
 #[path = "../common/mod.rs"]
 mod common;
 use burn::tensor::{Device, Tensor, TensorData};
-use common::shared;
-use prisplat::fit::{FitOptions, FitOutcome, fit};
+use common::{fit_options, shared, temp_dir};
+use prisplat::fit::{FitOutcome, fit};
 use prisplat::mask::config::{BackboneKind, MaskConfig};
 use prisplat::mask::{DistractorMask, Supervision};
 use prisplat::scene::Split;
@@ -18,9 +18,7 @@ use prisplat::scene::benchmark::{
 use prisplat::train::TrainConfig;
 use prisplat::train::loss::masked_photometric_loss;
 use prisplat::train::stages::Method;
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
+use std::path::Path;
 
 fn device() -> Device {
     prisplat::device::wgpu_device()
@@ -43,12 +41,6 @@ fn small_spec(occlusion: f32, seed: u64) -> BenchmarkSpec {
         seed,
         texture_photos: shared("sacre_coeur/images"),
     }
-}
-
-fn temp_dir(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("prisplat_mask_{tag}_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
 }
 
 #[test]
@@ -278,21 +270,6 @@ fn bench_config() -> TrainConfig {
     config
 }
 
-fn options(data: &Path, out: &Path, config: TrainConfig) -> FitOptions {
-    FitOptions {
-        data: Some(data.to_path_buf()),
-        config,
-        config_name: "test".into(),
-        out: out.to_path_buf(),
-        resume: false,
-        split: Default::default(),
-        cache_dir: None,
-        progress: false,
-        stop: Arc::new(AtomicBool::new(false)),
-        stop_after: None,
-    }
-}
-
 #[test]
 fn a_masked_fit_scores_its_masks_and_resumes_to_the_same_result() {
     if shared("mobilenet_v2").is_none() {
@@ -308,8 +285,11 @@ fn a_masked_fit_scores_its_masks_and_resumes_to_the_same_result() {
     .unwrap();
     let config = bench_config();
     let straight = temp_dir("fit_straight");
-    let FitOutcome::Finished(a) = fit(&options(&data, &straight, config.clone()), &device).unwrap()
-    else {
+    let FitOutcome::Finished(a) = fit(
+        &fit_options(Some(&data), &straight, config.clone()),
+        &device,
+    )
+    .unwrap() else {
         panic!("the fit did not finish")
     };
     let scores = a.mask.expect("benchmark data has ground-truth masks");
@@ -328,13 +308,13 @@ fn a_masked_fit_scores_its_masks_and_resumes_to_the_same_result() {
     assert!(straight.join("train_views/train_000.png").is_file());
 
     let split = temp_dir("fit_split");
-    let mut first = options(&data, &split, config.clone());
+    let mut first = fit_options(Some(&data), &split, config.clone());
     first.stop_after = Some(25);
     assert!(matches!(
         fit(&first, &device).unwrap(),
         FitOutcome::Interrupted { iteration: 25 }
     ));
-    let mut second = options(&data, &split, config);
+    let mut second = fit_options(Some(&data), &split, config);
     second.resume = true;
     let FitOutcome::Finished(b) = fit(&second, &device).unwrap() else {
         panic!()

@@ -7,16 +7,14 @@
 #[path = "../common/mod.rs"]
 mod common;
 use burn::tensor::{Device, Tensor, TensorData};
-use common::shared;
-use prisplat::fit::{FitOptions, FitOutcome, fit};
+use common::{fit_options, shared, temp_dir};
+use prisplat::fit::{FitOutcome, fit};
 use prisplat::lpips::{Lpips, LpipsNet};
 use prisplat::metrics::{SsimPadding, psnr, ssim_value};
 use prisplat::train::TrainConfig;
 use prisplat::train::density::{DensifyStep, DensityStats, densify_and_prune, reset_opacity};
 use prisplat::train::params::{GaussianParams, StepRates, gaussian_adam};
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
+use std::path::Path;
 
 fn device() -> Device {
     prisplat::device::wgpu_device()
@@ -293,32 +291,13 @@ fn tiny_config() -> TrainConfig {
     TrainConfig::load(&path).unwrap()
 }
 
-fn options(out: &Path, config: TrainConfig) -> FitOptions {
-    FitOptions {
-        data: None,
-        config,
-        config_name: "tiny".into(),
-        out: out.to_path_buf(),
-        resume: false,
-        split: Default::default(),
-        cache_dir: None,
-        progress: false,
-        stop: Arc::new(AtomicBool::new(false)),
-        stop_after: None,
-    }
-}
-
-fn temp_dir(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("prisplat_train_{tag}_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
-
 #[test]
 fn builtin_scene_fit_reaches_the_psnr_floor_and_writes_every_output() {
     let device = device();
     let out = temp_dir("e2e");
-    let FitOutcome::Finished(metrics) = fit(&options(&out, tiny_config()), &device).unwrap() else {
+    let FitOutcome::Finished(metrics) =
+        fit(&fit_options(None, &out, tiny_config()), &device).unwrap()
+    else {
         panic!("the fit did not finish")
     };
     println!(
@@ -382,7 +361,7 @@ fn builtin_scene_fit_reaches_the_psnr_floor_and_writes_every_output() {
     .rgb;
     assert_eq!(host(a), host(b));
     // An existing run is never overwritten without --resume.
-    let err = fit(&options(&out, tiny_config()), &device)
+    let err = fit(&fit_options(None, &out, tiny_config()), &device)
         .unwrap_err()
         .to_string();
     assert!(err.contains("--resume"), "{err}");
@@ -397,17 +376,19 @@ fn a_resumed_run_matches_the_uninterrupted_one() {
     config.schedule.eval_every = 0;
     config.densify.stop = 70;
     let straight = temp_dir("straight");
-    let FitOutcome::Finished(a) = fit(&options(&straight, config.clone()), &device).unwrap() else {
+    let FitOutcome::Finished(a) =
+        fit(&fit_options(None, &straight, config.clone()), &device).unwrap()
+    else {
         panic!()
     };
     let split = temp_dir("resumed");
-    let mut first = options(&split, config.clone());
+    let mut first = fit_options(None, &split, config.clone());
     first.stop_after = Some(40);
     assert!(matches!(
         fit(&first, &device).unwrap(),
         FitOutcome::Interrupted { iteration: 40 }
     ));
-    let mut second = options(&split, config.clone());
+    let mut second = fit_options(None, &split, config.clone());
     second.resume = true;
     let FitOutcome::Finished(b) = fit(&second, &device).unwrap() else {
         panic!()
@@ -425,7 +406,8 @@ fn a_resumed_run_matches_the_uninterrupted_one() {
         b.mean.psnr
     );
     // A different config cannot resume the run.
-    let mut other = options(
+    let mut other = fit_options(
+        None,
         &split,
         TrainConfig {
             loss: prisplat::train::config::LossConfig { ssim_weight: 0.5 },
