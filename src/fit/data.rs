@@ -5,7 +5,7 @@ use crate::gaussians::{GaussianData, Gaussians};
 use crate::init::gaussians_from_points;
 use crate::render::{RenderOptions, render};
 use crate::scene::images::{Resolution, load_view};
-use crate::scene::{Scene, Split, SplitRule, load_scene};
+use crate::scene::{Split, SplitRule, load_scene};
 use crate::synthetic::builtin_scene;
 use crate::train::TrainView;
 use anyhow::{Context, Result};
@@ -123,9 +123,9 @@ fn builtin(request: &DataRequest, device: &Device) -> PreparedData {
             train.push(view)
         }
     }
-    let scene = as_scene(&train);
-    let extent = scene.camera_extent();
-    let (centre, distance) = scene.camera_focus();
+    let cameras: Vec<&crate::camera::Camera> = train.iter().map(|v| &v.camera).collect();
+    let extent = crate::scene::extent_of(&cameras);
+    let (centre, distance) = crate::scene::focus_or_centroid(&cameras);
     let half = RANDOM_INIT_HALF_SIZE * distance;
     PreparedData {
         source: "builtin".into(),
@@ -144,23 +144,6 @@ fn builtin(request: &DataRequest, device: &Device) -> PreparedData {
         train,
         test,
         extent,
-    }
-}
-
-fn as_scene(views: &[TrainView]) -> Scene {
-    Scene {
-        root: ".".into(),
-        views: views
-            .iter()
-            .map(|v| crate::scene::SceneView {
-                name: v.name.clone(),
-                image_path: ".".into(),
-                camera: v.camera.clone(),
-                distortion: Default::default(),
-                split: Split::Train,
-            })
-            .collect(),
-        points: None,
     }
 }
 

@@ -141,24 +141,11 @@ impl Scene {
     /// centre from their mean (all views when there are no training views). Learning rates and
     /// densification thresholds scale with it.
     pub fn camera_extent(&self) -> f32 {
-        let centres: Vec<Vec3> = if self.train_views().next().is_some() {
-            self.train_views().map(|v| v.camera.center()).collect()
+        let train: Vec<&Camera> = self.train_views().map(|v| &v.camera).collect();
+        if train.is_empty() {
+            extent_of(&self.views.iter().map(|v| &v.camera).collect::<Vec<_>>())
         } else {
-            self.views.iter().map(|v| v.camera.center()).collect()
-        };
-        if centres.is_empty() {
-            return 1.0;
-        }
-        let mean = centres.iter().copied().sum::<Vec3>() / centres.len() as f32;
-        let radius = centres
-            .iter()
-            .map(|c| c.distance(mean))
-            .fold(0.0f32, f32::max);
-        // One camera (or coincident ones): fall back to unit extent rather than zero.
-        if radius > 0.0 {
-            radius * EXTENT_MARGIN
-        } else {
-            1.0
+            extent_of(&train)
         }
     }
 
@@ -209,6 +196,37 @@ impl Scene {
 /// Smallest eigen-like conditioning accepted for the focus solve (determinant of the mean
 /// projector, 1 for mutually orthogonal axes, 0 for parallel ones).
 const FOCUS_MIN_DETERMINANT: f32 = 1e-3;
+
+/// 3DGS `cameras_extent` of `cameras`: 1.1 × the largest distance of a camera centre from their
+/// mean (1 for no camera or coincident cameras).
+pub fn extent_of(cameras: &[&Camera]) -> f32 {
+    if cameras.is_empty() {
+        return 1.0;
+    }
+    let centres: Vec<Vec3> = cameras.iter().map(|c| c.center()).collect();
+    let mean = centres.iter().copied().sum::<Vec3>() / centres.len() as f32;
+    let radius = centres
+        .iter()
+        .map(|c| c.distance(mean))
+        .fold(0.0f32, f32::max);
+    // One camera (or coincident ones): fall back to unit extent rather than zero.
+    if radius > 0.0 {
+        radius * EXTENT_MARGIN
+    } else {
+        1.0
+    }
+}
+
+/// [`focus_of`], or the centroid and extent of `cameras` when their axes are near parallel.
+pub fn focus_or_centroid(cameras: &[&Camera]) -> (Vec3, f32) {
+    focus_of(cameras).unwrap_or_else(|| {
+        let n = cameras.len().max(1) as f32;
+        (
+            cameras.iter().map(|c| c.center()).sum::<Vec3>() / n,
+            extent_of(cameras),
+        )
+    })
+}
 
 /// See [`Scene::camera_focus`].
 pub fn focus_of(cameras: &[&Camera]) -> Option<(Vec3, f32)> {
