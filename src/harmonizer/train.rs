@@ -374,6 +374,5 @@ pub fn predictions(
     let mean_fill = fill(&|_, c| mean[c]);
     let nearest = &example.input.context.get(1).unwrap_or(target).rgb;
     let nearest_view = fill(&|p, c| nearest[p * 3 + c]);
-    let _ = size;
     Ok([aware, plain, mean_fill, nearest_view])
 }

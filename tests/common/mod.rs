@@ -46,3 +46,11 @@ pub fn fit_options(
         stop_after: None,
     }
 }
+
+/// Gaussian counts of a resumed and an uninterrupted run agree within 1 %: float atomics in the
+/// rasterizer backward add in a nondeterministic order, so gradients differ in the last bits and
+/// a densification threshold can flip for a Gaussian or two.
+pub fn assert_similar_gaussian_counts(a: usize, b: usize) {
+    let (na, nb) = (a as f64, b as f64);
+    assert!((na - nb).abs() <= 0.01 * na, "{na} vs {nb} Gaussians");
+}

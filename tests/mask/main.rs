@@ -7,7 +7,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 use burn::tensor::{Device, Tensor, TensorData};
-use common::{fit_options, shared, temp_dir};
+use common::{assert_similar_gaussian_counts, fit_options, shared, temp_dir};
 use prisplat::fit::{FitOutcome, fit};
 use prisplat::mask::config::{BackboneKind, MaskConfig};
 use prisplat::mask::{DistractorMask, Supervision};
@@ -319,10 +319,7 @@ fn a_masked_fit_scores_its_masks_and_resumes_to_the_same_result() {
     let FitOutcome::Finished(b) = fit(&second, &device).unwrap() else {
         panic!()
     };
-    // Float atomics in the rasterizer backward add in a nondeterministic order, so gradients
-    // differ in the last bits and a densification threshold can flip for a Gaussian or two.
-    let (na, nb) = (a.num_gaussians as f64, b.num_gaussians as f64);
-    assert!((na - nb).abs() <= 0.01 * na, "{na} vs {nb} Gaussians");
+    assert_similar_gaussian_counts(a.num_gaussians, b.num_gaussians);
     assert!(
         (a.mean.psnr - b.mean.psnr).abs() < 0.05,
         "{} vs {}",

@@ -7,7 +7,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 use burn::tensor::{Device, Tensor, TensorData};
-use common::{fit_options, shared, temp_dir};
+use common::{assert_similar_gaussian_counts, fit_options, shared, temp_dir};
 use prisplat::fit::{FitOutcome, fit};
 use prisplat::lpips::{Lpips, LpipsNet};
 use prisplat::metrics::{SsimPadding, psnr, ssim_value};
@@ -398,10 +398,7 @@ fn a_resumed_run_matches_the_uninterrupted_one() {
         a.mean.psnr, a.num_gaussians, b.mean.psnr, b.num_gaussians
     );
     assert_eq!(a.iterations, b.iterations);
-    // Float atomics in the rasterizer backward add in a nondeterministic order, so gradients
-    // differ in the last bits and a densification threshold can flip for a Gaussian or two.
-    let (na, nb) = (a.num_gaussians as f64, b.num_gaussians as f64);
-    assert!((na - nb).abs() <= 0.01 * na, "{na} vs {nb} Gaussians");
+    assert_similar_gaussian_counts(a.num_gaussians, b.num_gaussians);
     assert!(
         (a.mean.psnr - b.mean.psnr).abs() < 0.05,
         "{} vs {}",
