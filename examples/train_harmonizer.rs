@@ -134,7 +134,7 @@ fn main() -> Result<()> {
                 .map(|k| {
                     let target = targets[(k * 7919) % targets.len()];
                     let group = group_for(set, target, t.context_views);
-                    make_example(set, &group, s, &mut val_rng)
+                    make_example(set, &group, s, t.mask_supports, &mut val_rng)
                 })
                 .collect::<Vec<_>>()
         })
@@ -236,11 +236,12 @@ fn main() -> Result<()> {
         "nearest_view",
         "model_composited",
     ];
-    let mut sums = [(0.0f64, 0.0f64, 0.0f64); 5];
+    // Per example: its scene and (masked PSNR, full PSNR, LPIPS) of each prediction.
+    let mut per_example: Vec<(String, [(f64, f64, f64); 5])> = Vec::new();
     let mut seconds = 0.0;
     for (k, ex) in validation.iter().enumerate() {
         let timer = Instant::now();
-        let [aware, plain, mean_fill, nearest] = predictions(&model, ex, s, &device)?;
+        let [aware, plain, mean_fill, nearest] = predictions(&model, ex, &device)?;
         seconds += timer.elapsed().as_secs_f64() / 2.0; // two network passes (aware + plain)
         // Method D5's option: real pixels where visible, the harmonizer inside the mask.
         let composited: Vec<f32> = (0..s * s * 3)
@@ -253,9 +254,10 @@ fn main() -> Result<()> {
             })
             .collect();
         let preds = [aware, plain, mean_fill, nearest, composited];
+        let mut sums = [(0.0f64, 0.0f64, 0.0f64); 5];
         for (j, p) in preds.iter().enumerate() {
-            sums[j].0 += weighted_psnr(p, &ex.target_rgb, Some(&ex.hidden));
-            sums[j].1 += weighted_psnr(p, &ex.target_rgb, None);
+            sums[j].0 = weighted_psnr(p, &ex.target_rgb, Some(&ex.hidden));
+            sums[j].1 = weighted_psnr(p, &ex.target_rgb, None);
             if let Some(l) = &lpips {
                 let a =
                     Tensor::<3>::from_data(TensorData::new(p.clone(), [s, s, 3]), &render_device);
@@ -263,7 +265,7 @@ fn main() -> Result<()> {
                     TensorData::new(ex.target_rgb.clone(), [s, s, 3]),
                     &render_device,
                 );
-                sums[j].2 += l
+                sums[j].2 = l
                     .distance(a, b)
                     .into_data()
                     .convert::<f64>()
@@ -271,6 +273,7 @@ fn main() -> Result<()> {
                     .unwrap_or_default()[0];
             }
         }
+        per_example.push((ex.scene.clone(), sums));
         if k < 4 {
             let masked: Vec<f32> = (0..s * s * 3)
                 .map(|i| {
@@ -293,12 +296,37 @@ fn main() -> Result<()> {
             )?;
         }
     }
-    let n = validation.len().max(1) as f64;
-    let score = |j: usize| Scores {
-        psnr_masked: sums[j].0 / n,
-        psnr_full: sums[j].1 / n,
-        lpips_full: lpips.as_ref().map(|_| sums[j].2 / n),
+    // Mean scores of prediction `j` over the examples of `scene` (all scenes: `None`).
+    let score_in = |j: usize, scene: Option<&str>| {
+        let chosen: Vec<&(f64, f64, f64)> = per_example
+            .iter()
+            .filter(|(name, _)| scene.is_none_or(|s| s == name))
+            .map(|(_, sums)| &sums[j])
+            .collect();
+        let n = chosen.len().max(1) as f64;
+        Scores {
+            psnr_masked: chosen.iter().map(|s| s.0).sum::<f64>() / n,
+            psnr_full: chosen.iter().map(|s| s.1).sum::<f64>() / n,
+            lpips_full: lpips
+                .as_ref()
+                .map(|_| chosen.iter().map(|s| s.2).sum::<f64>() / n),
+        }
     };
+    let score = |j: usize| score_in(j, None);
+    let mut scenes: Vec<&str> = per_example.iter().map(|(s, _)| s.as_str()).collect();
+    scenes.dedup();
+    let mut by_scene = serde_json::Map::new();
+    for scene in scenes {
+        let mut entry = serde_json::Map::new();
+        for (j, name) in names.iter().enumerate() {
+            entry.insert(
+                name.to_string(),
+                serde_json::to_value(score_in(j, Some(scene)))?,
+            );
+        }
+        by_scene.insert(scene.to_string(), entry.into());
+    }
+    let with_depth = validation.iter().filter(|e| e.depths.is_some()).count();
     // Timing at 256² with the same architecture (weights do not change the cost).
     let config256 = HarmonizerConfig {
         image_size: 256,
@@ -314,7 +342,7 @@ fn main() -> Result<()> {
             &render_device,
         );
         let group = group_for(&set, 0, preset.training.context_views);
-        make_example(&set, &group, 256, &mut StdRng::seed_from_u64(2))
+        make_example(&set, &group, 256, true, &mut StdRng::seed_from_u64(2))
     };
     let _ = model256.forward(&example256.input, &device)?; // warm-up
     let timer = Instant::now();
@@ -328,7 +356,7 @@ fn main() -> Result<()> {
         "model": score(0),
         "model_composited": score(4),
         "baselines": baselines,
-        "seconds_per_target_view": seconds / n,
+        "seconds_per_target_view": seconds / validation.len().max(1) as f64,
         "seconds_per_target_view_256": seconds_256,
         "image_size": s,
         "context_views": preset.training.context_views,
@@ -337,7 +365,8 @@ fn main() -> Result<()> {
         "train_seconds_this_run": train_seconds,
         "validation_examples": validation.len(),
         "device": prisplat::device::adapter_name(&device),
-        "nearest_view_note": "copies the nearest support's pixels at the same image position (the scenes carry no depth for reprojection)",
+        "by_scene": by_scene,
+        "nearest_view_note": format!("copies each hidden pixel from the nearest support that sees it: by depth reprojection in the {with_depth} examples with depth (rendered scenes), from the same image position in the other {} (photos)", validation.len() - with_depth),
     });
     prisplat::image_io::write_atomic(
         &args.out.join("eval.json"),

@@ -37,6 +37,8 @@ pub struct PreparedData {
     pub init: GaussianData,
     /// How they were initialised (for the report).
     pub init_kind: String,
+    /// `init` is a random cloud (the data has no points), not SfM points.
+    pub random_init: bool,
     /// Scene extent E.
     pub extent: f32,
     /// Ground-truth distractor alpha `[H·W]` of each training view (1 = distractor), from the
@@ -140,6 +142,7 @@ fn builtin(request: &DataRequest, device: &Device) -> PreparedData {
             "random ({} Gaussians in a cube of half-size {half:.2} around the cameras' focus)",
             request.random_count
         ),
+        random_init: true,
         train_masks: vec![None; train.len()],
         train,
         test,
@@ -190,10 +193,11 @@ fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<
     }
     bar.finish_and_clear();
     let extent = scene.camera_extent();
-    let (init, init_kind) = match &scene.points {
+    let (init, init_kind, random_init) = match &scene.points {
         Some(points) if !points.positions.is_empty() => (
             gaussians_from_points(&points.positions, &points.colors, request.sh_degree),
             format!("{} SfM points", points.positions.len()),
+            false,
         ),
         _ => (
             {
@@ -210,6 +214,7 @@ fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<
                 "random ({} Gaussians; the scene has no points)",
                 request.random_count
             ),
+            true,
         ),
     };
     Ok(PreparedData {
@@ -219,6 +224,7 @@ fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<
         test,
         init,
         init_kind,
+        random_init,
         extent,
     })
 }

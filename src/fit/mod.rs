@@ -10,6 +10,7 @@
 //! OUT/curve.png, curve.svg   training curve;  OUT/report.md  everything together
 //! ```
 
+pub mod bootstrap;
 pub mod data;
 pub mod report;
 
@@ -117,7 +118,28 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         seed: config.schedule.seed,
         progress: options.progress,
     };
-    let prepared = prepare(&request, device)?;
+    let mut prepared = prepare(&request, device)?;
+    let bootstrap_iterations = config.model.point_bootstrap_iterations;
+    if options.resume {
+        // The checkpoint holds the Gaussians; only the report's description is needed.
+        if let Some(kind) = checkpoint::read_metadata(&checkpoint_path)?.get("init_kind") {
+            prepared.init_kind = kind.clone();
+        }
+    } else if config.stages.uses_mask() && prepared.random_init && bootstrap_iterations > 0 {
+        let started = Instant::now();
+        if let Some(b) = bootstrap::bootstrap_points(
+            config,
+            &prepared,
+            bootstrap_iterations,
+            options.progress,
+            device,
+        )? {
+            prepared.init = b.init;
+            prepared.init_kind = b.description;
+        }
+        // The bootstrap is part of this fit's cost.
+        elapsed_before += started.elapsed().as_secs_f64();
+    }
     let mut trainer = Trainer::new(
         config.clone(),
         &prepared.init,
@@ -134,6 +156,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         let mut extra = BTreeMap::new();
         extra.insert("history".to_string(), serde_json::to_string(history)?);
         extra.insert("elapsed_s".to_string(), elapsed_s.to_string());
+        extra.insert("init_kind".to_string(), prepared.init_kind.clone());
         checkpoint::save(&checkpoint_path, trainer, &extra)
     };
 

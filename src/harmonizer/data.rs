@@ -29,6 +29,9 @@ pub struct PosedImage {
     pub camera: Camera,
     /// `[S][S][3]` in [0,1].
     pub rgb: Vec<f32>,
+    /// `[S][S]` camera-space depth (expected depth of the render, 0 where nothing is hit);
+    /// known for rendered scenes only (`None` for photos).
+    pub depth: Option<Vec<f32>>,
     /// Whether the view may serve as a target (held-out frames of a validation scene).
     pub target: bool,
     /// Whether the view may serve as a support.
@@ -71,16 +74,15 @@ pub fn procedural_scene(
             );
             let s = size as u32;
             let camera = crate::synthetic::look_at(eye, target, s, s, 0.65 * size as f32);
-            let rgb = render(&gaussians, &camera, &RenderOptions::default())
-                .rgb
-                .into_data()
-                .convert::<f32>()
-                .into_vec()
-                .expect("f32 render");
+            let output = render(&gaussians, &camera, &RenderOptions::default());
+            let host = |t: burn::tensor::TensorData| t.convert::<f32>().into_vec().expect("f32");
+            let rgb = host(output.rgb.into_data());
+            let depth = host(output.depth.into_data());
             PosedImage {
                 name: format!("procedural{seed}_{i:02}"),
                 camera,
                 rgb,
+                depth: Some(depth),
                 target: true,
                 support: true,
             }
@@ -119,6 +121,7 @@ pub fn photo_scene(
             name: view.stem().to_string(),
             camera: scale_camera(&loaded.camera, s, s),
             rgb,
+            depth: None,
             target: if validation { is_held_out } else { true },
             support: !is_held_out,
         });
@@ -171,8 +174,9 @@ pub fn group_for(set: &ViewSet, target: usize, count: usize) -> Vec<usize> {
         .collect()
 }
 
-/// One masked example: the input (target = context view 0 with a random mask hidden, supports
-/// whole; query = the target's camera), the clean target and its hidden pixels.
+/// One masked example: the input (target = context view 0 with a random mask hidden; supports
+/// whole, or each with its own random mask as in the reference fine-tuning; query = the target's
+/// camera), the clean target and its hidden pixels.
 #[derive(Clone, Debug)]
 pub struct Example {
     /// Model input.
@@ -181,10 +185,22 @@ pub struct Example {
     pub target_rgb: Vec<f32>,
     /// `[S][S]` 1 where the target is hidden.
     pub hidden: Vec<f32>,
+    /// `[S][S]` depth of each context view (same order), when the scene has depth.
+    pub depths: Option<Vec<Vec<f32>>>,
+    /// Name of the scene the example comes from (validation is reported per scene).
+    pub scene: String,
 }
 
-/// Builds an example for `group` (target first) with a random mask from `rng`.
-pub fn make_example(set: &ViewSet, group: &[usize], size: usize, rng: &mut StdRng) -> Example {
+/// Builds an example for `group` (target first) with a random mask on the target from `rng`;
+/// with `mask_supports` every support view gets its own random mask too (method.md §4.5 [code]:
+/// each context view is masked, as the supports are at inference, §5 step 3).
+pub fn make_example(
+    set: &ViewSet,
+    group: &[usize],
+    size: usize,
+    mask_supports: bool,
+    rng: &mut StdRng,
+) -> Example {
     let target = &set.views[group[0]];
     let static_mask = random_static_mask(size, rng);
     let hidden = static_mask.iter().map(|s| 1.0 - s).collect();
@@ -196,6 +212,8 @@ pub fn make_example(set: &ViewSet, group: &[usize], size: usize, rng: &mut StdRn
             rgb: set.views[i].rgb.clone(),
             static_mask: if k == 0 {
                 static_mask.clone()
+            } else if mask_supports {
+                random_static_mask(size, rng)
             } else {
                 vec![1.0; size * size]
             },
@@ -208,5 +226,7 @@ pub fn make_example(set: &ViewSet, group: &[usize], size: usize, rng: &mut StdRn
         },
         target_rgb: target.rgb.clone(),
         hidden,
+        depths: group.iter().map(|&i| set.views[i].depth.clone()).collect(),
+        scene: set.name.clone(),
     }
 }

@@ -6,8 +6,10 @@
 //! - [`rays`]: pose normalisation, Plücker rays, patch tokens;
 //! - [`ttt`]: Newton–Schulz, the fast-weight update, the TTT layer;
 //! - [`model`]: blocks, head, validation of inputs;
+//! - [`baselines`]: mean-colour fill and nearest-support copy (depth reprojection);
 //! - [`checkpoint`]: safetensors weights with the config in the metadata.
 
+pub mod baselines;
 pub mod checkpoint;
 pub mod config;
 pub mod data;

@@ -3,6 +3,7 @@
 //! and inside the mask, AdamW with warm-up and cosine decay, periodic validation on held-out
 //! scenes, atomic checkpoints and exact resume.
 
+use super::baselines;
 use super::checkpoint;
 use super::config::HarmonizerConfig;
 use super::data::{Example, ViewSet, group_for, make_example};
@@ -35,6 +36,9 @@ pub struct TrainingConfig {
     pub context_views: usize,
     /// Weight of the MSE inside the mask, added to the whole-view MSE.
     pub masked_weight: f32,
+    /// Give every support view its own random mask as well (method.md §4.5 [code]; supports are
+    /// masked at inference too). `false` = only the target is masked.
+    pub mask_supports: bool,
     /// Procedural training scenes (geometry seeds 0..n).
     pub procedural_scenes: usize,
     /// Views per procedural scene.
@@ -61,6 +65,7 @@ impl Default for TrainingConfig {
             grad_clip: 1.0,
             context_views: 4,
             masked_weight: 1.0,
+            mask_supports: true,
             procedural_scenes: 6,
             views_per_scene: 24,
             photos: "../shared/data/fox".into(),
@@ -216,7 +221,13 @@ impl HarmonizerTrainer {
             .collect();
         let target = targets[rng.random_range(0..targets.len())];
         let group = group_for(set, target, self.preset.training.context_views);
-        make_example(set, &group, self.preset.model.image_size, &mut rng)
+        make_example(
+            set,
+            &group,
+            self.preset.model.image_size,
+            self.preset.training.mask_supports,
+            &mut rng,
+        )
     }
 
     /// One optimisation step; returns the loss.
@@ -330,11 +341,10 @@ pub fn weighted_psnr(prediction: &[f32], truth: &[f32], weights: Option<&[f32]>)
 }
 
 /// The four predictions of one validation example: the model (mask-aware), the same weights
-/// with the plain update, mean-colour fill and a copy from the nearest support view.
+/// with the plain update, and the [`baselines`] mean-colour fill and nearest-support copy.
 pub fn predictions(
     model: &Harmonizer,
     example: &Example,
-    size: usize,
     device: &Device,
 ) -> Result<[Vec<f32>; 4]> {
     let host = |t: Tensor<4>| -> Vec<f32> {
@@ -345,34 +355,10 @@ pub fn predictions(
     };
     let aware = host(model.forward_with(&example.input, TokenWeighting::MaskAware, device)?);
     let plain = host(model.forward_with(&example.input, TokenWeighting::Plain, device)?);
-    let target = &example.input.context[0];
-    let mut visible = [0.0f64; 3];
-    let mut count = 0.0f64;
-    for (i, &s) in target.static_mask.iter().enumerate() {
-        if s >= 0.5 {
-            for (c, sum) in visible.iter_mut().enumerate() {
-                *sum += target.rgb[i * 3 + c] as f64;
-            }
-            count += 1.0;
-        }
-    }
-    let mean: Vec<f32> = visible
-        .iter()
-        .map(|v| (v / count.max(1.0)) as f32)
-        .collect();
-    let fill = |source: &dyn Fn(usize, usize) -> f32| -> Vec<f32> {
-        (0..size * size * 3)
-            .map(|j| {
-                if target.static_mask[j / 3] >= 0.5 {
-                    target.rgb[j]
-                } else {
-                    source(j / 3, j % 3)
-                }
-            })
-            .collect()
-    };
-    let mean_fill = fill(&|_, c| mean[c]);
-    let nearest = &example.input.context.get(1).unwrap_or(target).rgb;
-    let nearest_view = fill(&|p, c| nearest[p * 3 + c]);
-    Ok([aware, plain, mean_fill, nearest_view])
+    Ok([
+        aware,
+        plain,
+        baselines::mean_fill(example),
+        baselines::nearest_view_fill(example),
+    ])
 }

@@ -45,6 +45,11 @@ pub struct ModelConfig {
     pub max_gaussians: usize,
     /// Gaussians of the random initialisation used when the scene has no points.
     pub random_init_count: usize,
+    /// Masked methods on data without SfM points: iterations of a vanilla fit from the random
+    /// cloud whose opaque Gaussians then stand in for SfM points (0 = start the masked fit from
+    /// the random cloud). The mask's feature target needs renders that already resemble the
+    /// images; from random Gaussians it is ≈ 0 everywhere and the mask collapses (docs/masks.md).
+    pub point_bootstrap_iterations: usize,
     /// Background colour composited behind the Gaussians (method: black).
     pub background: [f32; 3],
 }
@@ -55,6 +60,7 @@ impl Default for ModelConfig {
             sh_degree: 3,
             max_gaussians: 200_000,
             random_init_count: 20_000,
+            point_bootstrap_iterations: 0,
             background: [0.0; 3],
         }
     }

@@ -334,6 +334,42 @@ fn a_masked_fit_scores_its_masks_and_resumes_to_the_same_result() {
 }
 
 #[test]
+fn a_masked_fit_without_points_starts_from_bootstrap_points() {
+    if shared("mobilenet_v2").is_none() {
+        return;
+    }
+    let device = device();
+    let data = temp_dir("bootstrap_data");
+    write(
+        &generate(&small_spec(0.2, 4), &device).unwrap(),
+        &data,
+        false,
+    )
+    .unwrap();
+    // Without the COLMAP model the folder is a transforms.json scene with no points.
+    std::fs::remove_dir_all(data.join("sparse")).unwrap();
+    let mut config = bench_config();
+    config.schedule.iterations = 30;
+    config.model.point_bootstrap_iterations = 20;
+    let out = temp_dir("bootstrap_fit");
+    let FitOutcome::Finished(metrics) =
+        fit(&fit_options(Some(&data), &out, config), &device).unwrap()
+    else {
+        panic!("the fit did not finish")
+    };
+    println!("init: {}", metrics.init);
+    assert!(
+        metrics.init.contains("20-iteration vanilla bootstrap"),
+        "{}",
+        metrics.init
+    );
+    assert!(metrics.mean.psnr.is_finite());
+    for d in [data, out] {
+        std::fs::remove_dir_all(d).ok();
+    }
+}
+
+#[test]
 fn the_mlp_learns_the_distractors_from_residuals_of_a_good_render() {
     if shared("mobilenet_v2").is_none() {
         return;
