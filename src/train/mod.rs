@@ -10,6 +10,7 @@ pub mod loss;
 pub mod params;
 pub mod schedule;
 pub mod stages;
+pub mod support;
 pub mod trainer;
 
 pub use config::TrainConfig;

@@ -449,3 +449,42 @@ fn every_preset_in_configs_parses_and_validates() {
         "expected the demo, tiny, fast, cpu, paper, bench and two harmonizer presets, found {count}"
     );
 }
+
+#[test]
+fn fisher_densities_split_by_the_mask_and_centres_land_on_the_masked_pixels() {
+    use prisplat::gaussians::Gaussians;
+    use prisplat::train::support::view_fisher;
+    let device = device();
+    let data = prisplat::synthetic::random_gaussians(200, 0, 7);
+    let gaussians = Gaussians::from_data(&data, &device);
+    let camera = prisplat::synthetic::look_at(glam::Vec3::ZERO, glam::Vec3::Z, 64, 48, 60.0);
+    // Left half static, right half masked.
+    let mask: Vec<f32> = (0..48 * 64)
+        .map(|p| if p % 64 < 32 { 1.0 } else { 0.0 })
+        .collect();
+    let mask = Tensor::<2>::from_data(TensorData::new(mask, [48, 64]), &device);
+    let f = view_fisher(&gaussians, &camera, mask, 0);
+    let all = view_fisher(&gaussians, &camera, Tensor::<2>::ones([48, 64], &device), 0);
+    let (mut left, mut right) = (0, 0);
+    for k in 0..200 {
+        // The two halves add up to the unmasked density.
+        let sum = f.clean[k] + f.distractor[k];
+        assert!(
+            (sum - all.clean[k]).abs() <= 1e-4 * all.clean[k].max(1e-3),
+            "Gaussian {k}: {sum} vs {}",
+            all.clean[k]
+        );
+        assert_eq!(all.distractor[k], 0.0);
+        assert!(!all.centre_on_distractor[k]);
+        let m = &data.means[k * 3..k * 3 + 3];
+        let p = camera.rotation * glam::Vec3::new(m[0], m[1], m[2]) + camera.translation;
+        let u = camera.fx * p.x / p.z + camera.cx;
+        if f.centre_on_distractor[k] {
+            assert!(u >= 32.0, "Gaussian {k} projects to u = {u}");
+            right += 1;
+        } else if u >= 0.0 && u < 32.0 {
+            left += 1;
+        }
+    }
+    assert!(left > 0 && right > 0, "{left} left, {right} right");
+}
