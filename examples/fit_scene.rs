@@ -54,6 +54,10 @@ struct Args {
     /// harmonizer), or prisplat (mask + the harmonisation window).
     #[arg(long, value_enum)]
     method: Option<prisplat::train::stages::Method>,
+    /// Harmonizer weights for `--method prisplat` (overrides `harmonize.checkpoint`): a
+    /// `train_harmonizer` folder's `harmonizer.safetensors`.
+    #[arg(long)]
+    harmonizer: Option<PathBuf>,
     /// Override `schedule.iterations`.
     #[arg(long)]
     iterations: Option<usize>,
@@ -88,6 +92,9 @@ fn main() -> Result<()> {
     }
     if let Some(m) = args.method {
         config.stages.method = m;
+    }
+    if let Some(h) = &args.harmonizer {
+        config.harmonize.checkpoint = h.display().to_string();
     }
     if let Some(n) = args.iterations {
         config.schedule.iterations = n;

@@ -59,6 +59,9 @@ struct History {
     validation: Vec<(usize, f64, f64)>,
 }
 
+/// (masked PSNR, full PSNR, LPIPS) of one prediction of one validation example.
+type PredictionScores = (f64, f64, f64);
+
 #[derive(Serialize)]
 struct Scores {
     psnr_masked: f64,
@@ -237,7 +240,7 @@ fn main() -> Result<()> {
         "model_composited",
     ];
     // Per example: its scene and (masked PSNR, full PSNR, LPIPS) of each prediction.
-    let mut per_example: Vec<(String, [(f64, f64, f64); 5])> = Vec::new();
+    let mut per_example: Vec<(String, [PredictionScores; 5])> = Vec::new();
     let mut seconds = 0.0;
     for (k, ex) in validation.iter().enumerate() {
         let timer = Instant::now();
@@ -298,7 +301,7 @@ fn main() -> Result<()> {
     }
     // Mean scores of prediction `j` over the examples of `scene` (all scenes: `None`).
     let score_in = |j: usize, scene: Option<&str>| {
-        let chosen: Vec<&(f64, f64, f64)> = per_example
+        let chosen: Vec<&PredictionScores> = per_example
             .iter()
             .filter(|(name, _)| scene.is_none_or(|s| s == name))
             .map(|(_, sums)| &sums[j])

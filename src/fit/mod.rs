@@ -176,6 +176,22 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     let mut steps_this_run = 0usize;
     let log_is_terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
     while trainer.iteration < total {
+        if trainer.harmonization_due() {
+            let started = Instant::now();
+            let (count, skipped) = trainer.harmonize().with_context(|| {
+                format!("harmonisation event at iteration {}", trainer.iteration)
+            })?;
+            bar.suspend(|| {
+                eprintln!(
+                    "harmonised {count} of {} training views at iteration {} ({:.1} s; {} without masked pixels, {} with too few supports)",
+                    trainer.views.len(),
+                    trainer.iteration,
+                    started.elapsed().as_secs_f64(),
+                    skipped.unmasked,
+                    skipped.too_few_supports
+                )
+            });
+        }
         let step = trainer.step();
         let t = elapsed(&start);
         history.steps.push(HistoryPoint {
@@ -305,14 +321,46 @@ fn finish(
         method: options.config.stages.method,
         mask_backbone: trainer.mask.as_ref().map(|m| m.backbone_name.clone()),
         mask: mask_scores,
+        harmonized_views: trainer
+            .harmonized
+            .as_ref()
+            .map(|_| trainer.harmonized_count()),
     };
     crate::image_io::write_atomic(
         &out.join("metrics.json"),
         serde_json::to_string_pretty(&metrics)?.as_bytes(),
     )?;
     report::write_curves(out, history)?;
-    report::write_report(out, &metrics, &options.config_name, &compare, &train_panels)?;
+    let harmonized_panels = write_harmonized_views(out, trainer)?;
+    report::write_report(
+        out,
+        &metrics,
+        &options.config_name,
+        &compare,
+        &train_panels,
+        &harmonized_panels,
+    )?;
     Ok(metrics)
+}
+
+/// Writes `harmonized/NAME.png` (training image with the frozen mask's distractor pixels black |
+/// Ĥ) for every harmonised view; returns `(view name, panel file)` pairs for the report.
+fn write_harmonized_views(out: &Path, trainer: &Trainer) -> Result<Vec<(String, String)>> {
+    let Some(all) = &trainer.harmonized else {
+        return Ok(Vec::new());
+    };
+    let mut panels = Vec::new();
+    for (view, h) in trainer.views.iter().zip(all) {
+        let Some(h) = h else { continue };
+        let hidden = view.image.clone() * h.frozen_mask.clone().unsqueeze_dim::<3>(2);
+        let file = format!("harmonized/{}.png", sanitize(&view.name));
+        crate::image_io::save_png(
+            burn::tensor::Tensor::cat(vec![hidden, h.image.clone()], 1),
+            &out.join(&file),
+        )?;
+        panels.push((view.name.clone(), file));
+    }
+    Ok(panels)
 }
 
 /// Mask scores (when the data has ground-truth masks) and `(view name, panel file)` pairs.

@@ -77,6 +77,9 @@ pub struct RunMetrics {
     /// masks; for `vanilla` the prediction is "all static".
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mask: Option<crate::mask::scores::MaskScores>,
+    /// Training views given a harmonised pseudo ground truth (method `prisplat`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub harmonized_views: Option<usize>,
 }
 
 /// Peak resident set size of this process (`VmHWM`), bytes; 0 where /proc is unavailable.
@@ -226,6 +229,7 @@ pub fn write_report(
     config_name: &str,
     compare_images: &[(String, String)],
     train_panels: &[(String, String)],
+    harmonized_panels: &[(String, String)],
 ) -> Result<()> {
     let mut md = String::new();
     let lpips = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.4}"));
@@ -299,6 +303,15 @@ pub fn write_report(
             "## Training views\n\nTraining image | ground-truth distractor mask (white = distractor; black when the data has none) | predicted loss mask (red = excluded from the loss) | render.\n"
         );
         for (name, file) in train_panels {
+            let _ = writeln!(md, "**{name}**\n\n![{name}]({file})\n");
+        }
+    }
+    if !harmonized_panels.is_empty() {
+        let _ = writeln!(
+            md,
+            "## Harmonised views\n\nTraining image with the frozen distractor mask blacked out (what the harmonizer sees of the target) | harmonizer output Ĥ (the pseudo ground truth of the harmonisation window).\n"
+        );
+        for (name, file) in harmonized_panels {
             let _ = writeln!(md, "**{name}**\n\n![{name}]({file})\n");
         }
     }

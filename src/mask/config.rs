@@ -14,12 +14,13 @@ pub enum BackboneKind {
 }
 
 /// Where the frozen backbone runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FeatureDevice {
     /// The CPU tensor backend when training runs on a CPU Vulkan driver (lavapipe, where
     /// convolutions are ~10× slower than NdArray's: docs/mask_features.md), else the training
     /// device.
+    #[default]
     Auto,
     /// The training device.
     Train,

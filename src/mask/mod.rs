@@ -216,6 +216,24 @@ impl DistractorMask {
         })
     }
 
+    /// Replaces the cached features of training view `view` (MLP input and supervision
+    /// targets) by those of `image` `[H,W,3]` — a harmonised view's Ĥ (method.md §5 step 4).
+    pub fn replace_features(&mut self, view: usize, image: &Tensor<3>) {
+        let device = image.device();
+        let fd = &self.feature_device;
+        let g = (self.config.fine_grid, self.config.coarse_grid);
+        self.fine[view] = features_on(&self.backbone, fd, image.clone(), g.0, &device);
+        let sup = &self.supervision_backbone;
+        self.target_fine[view] = features_on(sup, fd, image.clone(), g.0, &device);
+        self.target_coarse[view] = features_on(sup, fd, image.clone(), g.1, &device);
+    }
+
+    /// Empties the residual histogram (right after the harmonisation event, method.md §3).
+    pub fn reset_histogram(&mut self) {
+        self.histogram =
+            ResidualHistogram::new(self.config.histogram_bins, self.config.histogram_decay);
+    }
+
     /// Fine features of training view `view` bilinearly upsampled to `[H·W, C]` (the MLP's
     /// input; compute once per step and pass to [`Self::loss_mask_from`] and
     /// [`Self::supervision_loss`]).

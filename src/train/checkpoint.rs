@@ -125,6 +125,23 @@ pub fn save(path: &Path, trainer: &Trainer, extra: &BTreeMap<String, String>) ->
             serde_json::to_string(&mask.histogram.bins).expect("numbers serialise"),
         );
     }
+    if let Some(all) = &trainer.harmonized {
+        // Supports per view (null = not harmonised); Ĥ and S^{10k} as tensors.
+        let supports: Vec<Option<&Vec<usize>>> = all
+            .iter()
+            .map(|h| h.as_ref().map(|h| &h.supports))
+            .collect();
+        meta.insert(
+            "harmonized".into(),
+            serde_json::to_string(&supports).expect("indices serialise"),
+        );
+        for (i, h) in all.iter().enumerate() {
+            if let Some(h) = h {
+                map.insert(format!("harmonized.{i}.image"), host(&h.image));
+                map.insert(format!("harmonized.{i}.mask"), host(&h.frozen_mask));
+            }
+        }
+    }
     meta.insert("iteration".into(), trainer.iteration.to_string());
     meta.insert("config".into(), trainer.config.to_toml());
     meta.insert("num_views".into(), trainer.views.len().to_string());
@@ -241,6 +258,53 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
             mask.histogram.bins.len()
         );
         mask.histogram.bins = bins;
+    }
+    if let Some(text) = meta.get("harmonized") {
+        let supports: Vec<Option<Vec<usize>>> = serde_json::from_str(text)
+            .with_context(|| format!("{}: `harmonized` is not valid JSON", path.display()))?;
+        ensure!(
+            supports.len() == trainer.views.len(),
+            "{}: `harmonized` lists {} views, this run has {}",
+            path.display(),
+            supports.len(),
+            trainer.views.len()
+        );
+        let mut views = Vec::with_capacity(supports.len());
+        for (i, s) in supports.into_iter().enumerate() {
+            views.push(match s {
+                None => None,
+                Some(supports) => {
+                    let tensor = |key: String, rank: usize| -> Result<(Vec<usize>, Vec<f32>)> {
+                        let (shape, values) = map.get(&key).with_context(|| {
+                            format!("{}: tensor `{key}` is missing", path.display())
+                        })?;
+                        ensure!(
+                            shape.len() == rank,
+                            "{}: tensor `{key}` has rank {}, expected {rank}",
+                            path.display(),
+                            shape.len()
+                        );
+                        Ok((shape.clone(), values.clone()))
+                    };
+                    let (shape, values) = tensor(format!("harmonized.{i}.image"), 3)?;
+                    let image = Tensor::<3>::from_data(
+                        TensorData::new(values, [shape[0], shape[1], shape[2]]),
+                        &device,
+                    );
+                    let (shape, values) = tensor(format!("harmonized.{i}.mask"), 2)?;
+                    let frozen_mask = Tensor::<2>::from_data(
+                        TensorData::new(values, [shape[0], shape[1]]),
+                        &device,
+                    );
+                    Some(super::harmonize::HarmonizedView {
+                        image,
+                        frozen_mask,
+                        supports,
+                    })
+                }
+            });
+        }
+        trainer.set_harmonized(views);
     }
     trainer.params = params;
     trainer.iteration = meta

@@ -255,6 +255,8 @@ pub struct TrainConfig {
     pub robust_densify: super::stages::RobustDensifyConfig,
     /// Mask MLP and its supervision.
     pub mask: crate::mask::config::MaskConfig,
+    /// The harmonisation event (method `prisplat`).
+    pub harmonize: super::harmonize::HarmonizeConfig,
 }
 
 /// Why a configuration was rejected.
@@ -355,6 +357,24 @@ impl TrainConfig {
         }
         if self.densify.interval == 0 {
             return Err(range("densify.interval", "0".into(), "must be ≥ 1"));
+        }
+        let h = &self.harmonize;
+        if h.views < 2 {
+            return Err(range(
+                "harmonize.views",
+                h.views.to_string(),
+                "must be ≥ 2 (the target and at least one support)",
+            ));
+        }
+        if h.warmup == 0 {
+            return Err(range("harmonize.warmup", "0".into(), "must be ≥ 1"));
+        }
+        if !(h.min_score.is_finite() && h.min_score >= 0.0) {
+            return Err(range(
+                "harmonize.min_score",
+                h.min_score.to_string(),
+                "must be a number ≥ 0",
+            ));
         }
         if !(0.0..=1.0).contains(&self.loss.ssim_weight) {
             return Err(range(

@@ -6,6 +6,7 @@ pub mod config;
 pub mod density;
 pub mod eval;
 pub mod exposure;
+pub mod harmonize;
 pub mod loss;
 pub mod params;
 pub mod schedule;

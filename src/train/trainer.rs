@@ -4,6 +4,7 @@
 use super::config::{DensifyConfig, ExposureMode, TrainConfig};
 use super::density::{DensifyReport, DensifyStep, DensityStats, densify_and_prune, reset_opacity};
 use super::exposure::Exposure;
+use super::harmonize::{self, EventView, HarmonizedView, HarmonizerRunner, harmonize_views};
 use super::loss::{masked_photometric_loss, photometric_loss};
 use super::params::{GaussianParams, StepRates, gaussian_adam};
 use super::schedule::{linear, log_linear, view_for_iteration};
@@ -96,6 +97,11 @@ pub struct Trainer {
     pub views: Vec<TrainView>,
     /// Distractor mask (methods `mask` and `prisplat`).
     pub mask: Option<DistractorMask>,
+    /// Harmonised views, one entry per training view, once the harmonisation event ran
+    /// (`None` before it, and always for methods other than `prisplat`).
+    pub harmonized: Option<Vec<Option<HarmonizedView>>>,
+    /// The harmonizer (method `prisplat`).
+    harmonizer: Option<HarmonizerRunner>,
     adam: Adam,
     device: Device,
 }
@@ -123,6 +129,11 @@ impl Trainer {
         } else {
             None
         };
+        let harmonizer = if config.stages.method == Method::Prisplat {
+            Some(HarmonizerRunner::load(&config.harmonize, device)?)
+        } else {
+            None
+        };
         let init = with_sh_degree(init, config.model.sh_degree);
         let params = GaussianParams::from_data(&init, device);
         let stats = DensityStats::zeros(params.len(), device);
@@ -137,6 +148,8 @@ impl Trainer {
             extent,
             views,
             mask,
+            harmonized: None,
+            harmonizer,
             device: device.clone(),
         })
     }
@@ -273,16 +286,36 @@ impl Trainer {
             (Some(mask), Some(f)) => Some(mask.loss_mask_from(f.clone(), height, width)),
             _ => None,
         };
-        let loss = match &static_mask {
-            Some(s) => masked_photometric_loss(
-                rgb.clone(),
-                view.image.clone(),
-                s.clone(),
-                cfg.loss.ssim_weight,
+        // Harmonised views (method.md §5): Ĥ under the MLP's mask of Ĥ with a ramped weight in
+        // the window, then the real image under S'·S^{10k}; the MLP no longer learns from them.
+        let harmonized = self
+            .harmonized
+            .as_ref()
+            .and_then(|all| all[v].as_ref())
+            .cloned();
+        let (target, static_mask, weight) = match (&harmonized, stage, static_mask) {
+            (Some(h), Stage::Harmonized, Some(s)) => (
+                h.image.clone(),
+                Some(s),
+                harmonize::loss_weight(it, cfg.stages.harmonize_at, cfg.harmonize.warmup),
             ),
-            None => photometric_loss(rgb.clone(), view.image.clone(), cfg.loss.ssim_weight),
+            (Some(h), Stage::Refinement, Some(s)) => {
+                (view.image.clone(), Some(s * h.frozen_mask.clone()), 1.0)
+            }
+            (_, _, s) => (view.image.clone(), s, 1.0),
         };
-        let train_mlp = masked && self.mlp_trains_at(it);
+        let loss = match &static_mask {
+            Some(s) => {
+                masked_photometric_loss(rgb.clone(), target, s.clone(), cfg.loss.ssim_weight)
+            }
+            None => photometric_loss(rgb.clone(), target, cfg.loss.ssim_weight),
+        };
+        let loss = if weight == 1.0 {
+            loss
+        } else {
+            loss.mul_scalar(weight)
+        };
+        let train_mlp = masked && self.mlp_trains_at(it) && harmonized.is_none();
         let supervision = if it > cfg.stages.bootstrap {
             Supervision::Fine
         } else {
@@ -377,9 +410,6 @@ impl Trainer {
         if plan.reset_opacity {
             reset_opacity(&mut self.params);
         }
-        if cfg.stages.method == Method::Prisplat && it == cfg.stages.harmonize_at {
-            self.harmonize();
-        }
         self.iteration = it;
         StepResult {
             iteration: it,
@@ -394,21 +424,86 @@ impl Trainer {
         }
     }
 
-    /// The harmonisation event of method.md §1 (once, at `stages.harmonize_at`): the slot the
-    /// LaCT harmonizer fills. Without a harmonizer no view gets a pseudo ground truth, every
-    /// view keeps its masked loss, and — as in the reference code, where the reset belongs to
-    /// the event — the residual histogram is kept. Returns the number of harmonised views.
-    pub fn harmonize(&mut self) -> usize {
-        0
+    /// Whether the harmonisation event is due: method `prisplat`, `stages.harmonize_at`
+    /// iterations done, not yet run. [`Self::step`] does not run it (it can fail: the caller
+    /// calls [`Self::harmonize`] and reports errors).
+    pub fn harmonization_due(&self) -> bool {
+        self.harmonizer.is_some()
+            && self.harmonized.is_none()
+            && self.iteration >= self.config.stages.harmonize_at
+    }
+
+    /// The harmonisation event (method.md §5, once): freezes every view's loss mask S^{10k},
+    /// selects supports from the current Gaussians, runs the harmonizer and keeps Ĥ for the
+    /// views that pass; their cached mask features become Ĥ's and the residual histogram is
+    /// reset. Returns the number of harmonised views (0 without a harmonizer) and why the
+    /// others were not.
+    pub fn harmonize(&mut self) -> anyhow::Result<(usize, harmonize::Skipped)> {
+        let (Some(runner), Some(mask)) = (&self.harmonizer, &self.mask) else {
+            self.harmonized = Some(vec![None; self.views.len()]);
+            return Ok((0, Default::default()));
+        };
+        let views: Vec<EventView> = self
+            .views
+            .iter()
+            .enumerate()
+            .map(|(i, v)| {
+                let (w, h) = (v.camera.width as usize, v.camera.height as usize);
+                EventView {
+                    camera: &v.camera,
+                    image: &v.image,
+                    static_mask: mask.loss_mask(i, h, w),
+                }
+            })
+            .collect();
+        let (result, skipped) = harmonize_views(
+            runner,
+            &self.params.module(),
+            &views,
+            self.sh_degree_at(self.iteration.max(1)),
+            self.extent,
+            &self.config.harmonize,
+        )?;
+        self.set_harmonized(result);
+        if let Some(mask) = &mut self.mask {
+            mask.reset_histogram();
+        }
+        Ok((self.harmonized_count(), skipped))
+    }
+
+    /// Installs harmonised views (from the event or a checkpoint): the mask's cached features
+    /// of each harmonised view become those of its Ĥ.
+    pub fn set_harmonized(&mut self, views: Vec<Option<HarmonizedView>>) {
+        if let Some(mask) = &mut self.mask {
+            for (i, h) in views.iter().enumerate() {
+                if let Some(h) = h {
+                    mask.replace_features(i, &h.image);
+                }
+            }
+        }
+        self.harmonized = Some(views);
+    }
+
+    /// Number of harmonised training views (0 before the event).
+    pub fn harmonized_count(&self) -> usize {
+        self.harmonized
+            .as_ref()
+            .map_or(0, |all| all.iter().flatten().count())
     }
 
     /// Predicted static probability `m` `[H,W]` and loss mask `S'` `[H,W]` of training view
-    /// `view` (`None` without a mask).
+    /// `view` (`None` without a mask); for a harmonised view the loss mask is `S'·S^{10k}`.
     pub fn predicted_mask(&self, view: usize) -> Option<(Tensor<2>, Tensor<2>)> {
         let mask = self.mask.as_ref()?;
         let c = &self.views[view].camera;
         let (w, h) = (c.width as usize, c.height as usize);
-        Some((mask.probability(view, h, w), mask.loss_mask(view, h, w)))
+        let loss_mask = mask.loss_mask(view, h, w);
+        // A harmonised view's loss mask after the window is S'·S^{10k} (method.md §5).
+        let loss_mask = match self.harmonized.as_ref().and_then(|all| all[view].as_ref()) {
+            Some(hv) => loss_mask * hv.frozen_mask.clone(),
+            None => loss_mask,
+        };
+        Some((mask.probability(view, h, w), loss_mask))
     }
 
     /// Renders `camera` with the current Gaussians (no exposure, no gradients): `[H,W,3]`.

@@ -369,6 +369,211 @@ fn a_masked_fit_without_points_starts_from_bootstrap_points() {
     }
 }
 
+/// An untrained small harmonizer saved to `dir/harmonizer.safetensors` (enough to exercise the
+/// event end to end).
+fn untrained_harmonizer(dir: &Path) -> std::path::PathBuf {
+    use prisplat::harmonizer::{Harmonizer, HarmonizerConfig, checkpoint};
+    let weights = dir.join("harmonizer.safetensors");
+    let config = HarmonizerConfig {
+        dim: 32,
+        layers: 1,
+        attention_head_dim: 16,
+        image_size: 32,
+        ..HarmonizerConfig::small_cpu()
+    };
+    let model = Harmonizer::new(&config, &Device::ndarray()).unwrap();
+    checkpoint::save(&model, &config, &weights).unwrap();
+    weights
+}
+
+fn prisplat_config(weights: &Path) -> TrainConfig {
+    let mut config = bench_config();
+    config.stages.method = Method::Prisplat;
+    config.harmonize.checkpoint = weights.display().to_string();
+    config.harmonize.views = 3;
+    config.harmonize.warmup = 10;
+    config.harmonize.min_score = 0.0;
+    config.harmonize.min_distractor_fisher = 0.0;
+    config
+}
+
+#[test]
+fn the_harmonisation_event_fills_masked_views_from_selected_supports() {
+    use prisplat::gaussians::Gaussians;
+    use prisplat::scene::benchmark::procedural::scene_gaussians;
+    use prisplat::train::harmonize::{EventView, HarmonizerRunner, harmonize_views};
+    let device = device();
+    let dir = temp_dir("event");
+    let mut config = prisplat_config(&untrained_harmonizer(&dir)).harmonize;
+    let runner = HarmonizerRunner::load(&config, &device).unwrap();
+    let gaussians = Gaussians::from_data(&scene_gaussians(0), &device);
+    let spec = small_spec(0.2, 6);
+    let bench = generate(&spec, &device).unwrap();
+    let (w, h) = (64usize, 48usize);
+    // Hand-made frozen masks: the right quarter of every view is "distractor".
+    let mask: Vec<f32> = (0..w * h)
+        .map(|p| if p % w >= 3 * w / 4 { 0.0 } else { 1.0 })
+        .collect();
+    let mask = Tensor::<2>::from_data(TensorData::new(mask, [h, w]), &device);
+    let train: Vec<_> = bench
+        .views
+        .iter()
+        .filter(|v| v.split == Split::Train)
+        .collect();
+    let images: Vec<Tensor<3>> = train
+        .iter()
+        .map(|v| Tensor::from_data(TensorData::new(v.image.rgb.clone(), [h, w, 3]), &device))
+        .collect();
+    let views: Vec<EventView> = train
+        .iter()
+        .zip(&images)
+        .map(|(v, image)| EventView {
+            camera: &v.camera,
+            image,
+            static_mask: mask.clone(),
+        })
+        .collect();
+    let extent = prisplat::scene::extent_of(&train.iter().map(|v| &v.camera).collect::<Vec<_>>());
+    let (out, skipped) = harmonize_views(&runner, &gaussians, &views, 0, extent, &config).unwrap();
+    let done: Vec<_> = out.iter().flatten().collect();
+    println!("{} harmonised, skipped {skipped:?}", done.len());
+    assert!(!done.is_empty(), "no view harmonised: {skipped:?}");
+    assert_eq!(
+        done.len() + skipped.unmasked + skipped.too_few_supports,
+        train.len()
+    );
+    for (t, hv) in out.iter().enumerate() {
+        let Some(hv) = hv else { continue };
+        assert_eq!(hv.image.dims(), [h, w, 3]);
+        assert_eq!(hv.supports.len(), 2);
+        assert!(!hv.supports.contains(&t), "a view supports itself");
+        let values = host(hv.image.clone());
+        assert!(values.iter().all(|v| (0.0..=1.0).contains(v)));
+    }
+    // D5's composite keeps the real pixels where the frozen mask is static.
+    config.composite = true;
+    let (out, _) = harmonize_views(&runner, &gaussians, &views, 0, extent, &config).unwrap();
+    let (t, hv) = out
+        .iter()
+        .enumerate()
+        .find_map(|(t, h)| Some((t, h.as_ref()?)))
+        .unwrap();
+    let (a, b) = (host(hv.image.clone()), host(images[t].clone()));
+    for p in 0..w * h {
+        if p % w < 3 * w / 4 {
+            assert_eq!(a[p * 3], b[p * 3], "static pixel {p} changed");
+        }
+    }
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn a_prisplat_fit_runs_the_event_and_checkpoints_harmonised_views() {
+    use prisplat::train::harmonize::HarmonizedView;
+    use prisplat::train::{TrainView, Trainer, checkpoint};
+    if shared("mobilenet_v2").is_none() {
+        return;
+    }
+    let device = device();
+    let data = temp_dir("prisplat_data");
+    write(
+        &generate(&small_spec(0.2, 5), &device).unwrap(),
+        &data,
+        false,
+    )
+    .unwrap();
+    let weights = untrained_harmonizer(&data);
+    let config = prisplat_config(&weights);
+
+    let missing = temp_dir("prisplat_missing");
+    let mut bad = config.clone();
+    bad.harmonize.checkpoint = data.join("nope.safetensors").display().to_string();
+    let error = format!(
+        "{:#}",
+        fit(&fit_options(Some(&data), &missing, bad), &device).unwrap_err()
+    );
+    assert!(error.contains("nope.safetensors"), "{error}");
+
+    let out = temp_dir("prisplat_fit");
+    let FitOutcome::Finished(metrics) =
+        fit(&fit_options(Some(&data), &out, config.clone()), &device).unwrap()
+    else {
+        panic!("the fit did not finish")
+    };
+    println!(
+        "prisplat fit: {:.2} dB, {:?} harmonised views",
+        metrics.mean.psnr, metrics.harmonized_views
+    );
+    assert!(metrics.harmonized_views.is_some(), "the event did not run");
+    assert!(metrics.mean.psnr.is_finite());
+
+    // Harmonised views survive a checkpoint round trip.
+    let camera = prisplat::synthetic::look_at(
+        glam::Vec3::new(0.0, 0.0, -3.0),
+        glam::Vec3::ZERO,
+        16,
+        8,
+        16.0,
+    );
+    let views: Vec<TrainView> = (0..2)
+        .map(|i| {
+            TrainView::new(
+                &format!("v{i}"),
+                camera.clone(),
+                &vec![0.5; 16 * 8 * 3],
+                &device,
+            )
+        })
+        .collect();
+    let init = prisplat::synthetic::random_gaussians(50, 0, 1);
+    let mut trainer = Trainer::new(config.clone(), &init, views.clone(), 1.0, &device).unwrap();
+    let image = Tensor::<3>::from_data(
+        TensorData::new(
+            (0..16 * 8 * 3)
+                .map(|i| i as f32 / 400.0)
+                .collect::<Vec<_>>(),
+            [8, 16, 3],
+        ),
+        &device,
+    );
+    let frozen = Tensor::<2>::from_data(
+        TensorData::new(
+            (0..16 * 8).map(|i| (i % 2) as f32).collect::<Vec<_>>(),
+            [8, 16],
+        ),
+        &device,
+    );
+    trainer.set_harmonized(vec![
+        None,
+        Some(HarmonizedView {
+            image: image.clone(),
+            frozen_mask: frozen.clone(),
+            supports: vec![0],
+        }),
+    ]);
+    let file = out.join("roundtrip.safetensors");
+    checkpoint::save(&file, &trainer, &Default::default()).unwrap();
+    let mut restored = Trainer::new(config, &init, views, 1.0, &device).unwrap();
+    assert!(restored.harmonization_due() || restored.harmonized.is_none());
+    checkpoint::load(&file, &mut restored).unwrap();
+    let all = restored
+        .harmonized
+        .as_ref()
+        .expect("harmonised views restored");
+    assert!(all[0].is_none());
+    let hv = all[1].as_ref().unwrap();
+    assert_eq!(hv.supports, vec![0]);
+    assert_eq!(host(hv.image.clone()), host(image));
+    assert_eq!(host(hv.frozen_mask.clone()), host(frozen));
+    assert!(
+        !restored.harmonization_due(),
+        "the event must not run twice"
+    );
+    for d in [data, missing, out] {
+        std::fs::remove_dir_all(d).ok();
+    }
+}
+
 #[test]
 fn the_mlp_learns_the_distractors_from_residuals_of_a_good_render() {
     if shared("mobilenet_v2").is_none() {

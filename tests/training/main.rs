@@ -482,7 +482,7 @@ fn fisher_densities_split_by_the_mask_and_centres_land_on_the_masked_pixels() {
         if f.centre_on_distractor[k] {
             assert!(u >= 32.0, "Gaussian {k} projects to u = {u}");
             right += 1;
-        } else if u >= 0.0 && u < 32.0 {
+        } else if (0.0..32.0).contains(&u) {
             left += 1;
         }
     }

@@ -1,0 +1,308 @@
+//! The harmonisation event of method.md §5 (method `prisplat`): once, at `stages.harmonize_at`,
+//! freeze every training view's loss mask, pick geometry-aware supports ([`super::support`]),
+//! run the trained LaCT harmonizer on [target, supports…] with the distractor pixels hidden, and
+//! keep its output Ĥ as the view's pseudo ground truth for the harmonisation window.
+//!
+//! Group building follows §5 step 3: images stretched to the harmonizer's S² (Lanczos,
+//! intrinsics scaled per axis), masks resized nearest and eroded (15×15 at S = 512, scaled with
+//! S), the target is context view 0 with its own masked image and the query is its pose. The
+//! output is resized back (bicubic) and clamped; by default it replaces the whole image (code),
+//! `composite` keeps the real pixels where the frozen mask is static (D5's option).
+
+use super::support::{SupportConfig, select_supports, view_fisher};
+use crate::camera::Camera;
+use crate::gaussians::Gaussians;
+use crate::harmonizer::{ContextView, Harmonizer, HarmonizerInput};
+use crate::scene::images::scale_camera;
+use anyhow::{Context, Result};
+use burn::tensor::{Device, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Mask erosion before the harmonizer at S = 512, pixels (method.md §5 step 3).
+const EROSION_AT_512: usize = 15;
+/// The resolution [`EROSION_AT_512`] refers to.
+const REFERENCE_SIZE: usize = 512;
+
+/// `[harmonize]`: the harmonisation event of method `prisplat`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HarmonizeConfig {
+    /// Harmonizer weights (`harmonizer.safetensors` of a `train_harmonizer` folder).
+    pub checkpoint: String,
+    /// Views per group including the target (K_min = 8 in the paper; the CPU harmonizers were
+    /// trained with 4).
+    pub views: usize,
+    /// Keep the real pixels where the frozen mask is static (method.md D5 option); `false`
+    /// replaces the whole image as the reference code does.
+    pub composite: bool,
+    /// Iterations over which the harmonised views' loss weight ramps 0.2 → 1 (2 000; D4).
+    pub warmup: usize,
+    /// Support selection: τ (ρ must exceed it; 0.3). Sparse captures need less: ρ decays with
+    /// exp(−distance / (0.2·E)), so cameras 0.25·E apart already score below 0.3.
+    pub min_score: f32,
+    /// Support selection: τ_min on the distractor Fisher density (0.1).
+    pub min_distractor_fisher: f32,
+    /// Where the harmonizer runs: `auto` (the CPU backend on a CPU Vulkan driver, as the mask
+    /// backbone), `train` or `cpu`.
+    pub device: crate::mask::config::FeatureDevice,
+}
+
+impl Default for HarmonizeConfig {
+    fn default() -> Self {
+        let selection = SupportConfig::default();
+        Self {
+            checkpoint: "runs/harmonizer_small/harmonizer.safetensors".into(),
+            views: selection.supports + 1,
+            composite: false,
+            warmup: 2000,
+            min_score: selection.min_score,
+            min_distractor_fisher: selection.min_distractor_fisher,
+            device: Default::default(),
+        }
+    }
+}
+
+impl HarmonizeConfig {
+    /// The selection thresholds of this configuration.
+    pub fn selection(&self) -> SupportConfig {
+        SupportConfig {
+            min_score: self.min_score,
+            min_distractor_fisher: self.min_distractor_fisher,
+            supports: self.views.saturating_sub(1),
+            ..SupportConfig::default()
+        }
+    }
+}
+
+/// Loss weight of a harmonised view at 1-based iteration `it` (method.md §5):
+/// `min(1, 0.2 + 0.8·(it − harmonize_at)/warmup)`.
+pub fn loss_weight(it: usize, harmonize_at: usize, warmup: usize) -> f32 {
+    let progress = it.saturating_sub(harmonize_at) as f32 / warmup.max(1) as f32;
+    (0.2 + 0.8 * progress).min(1.0)
+}
+
+/// A loaded harmonizer and where it runs.
+pub struct HarmonizerRunner {
+    model: Harmonizer,
+    device: Device,
+}
+
+impl HarmonizerRunner {
+    /// Loads `config.checkpoint` for a fit on `train_device`.
+    pub fn load(config: &HarmonizeConfig, train_device: &Device) -> Result<Self> {
+        use crate::mask::config::FeatureDevice;
+        let path = Path::new(&config.checkpoint);
+        anyhow::ensure!(
+            path.is_file(),
+            "method prisplat needs a trained harmonizer: harmonize.checkpoint = {} does not exist \
+             (train one with `cargo run --release --example train_harmonizer -- --config \
+             configs/harmonizer-small.toml --out DIR` and pass DIR/harmonizer.safetensors)",
+            path.display()
+        );
+        let device = match config.device {
+            FeatureDevice::Cpu => Device::ndarray(),
+            FeatureDevice::Auto if crate::device::is_cpu_adapter(train_device) => Device::ndarray(),
+            _ => train_device.clone(),
+        };
+        let (model, _) = crate::harmonizer::checkpoint::load(path, &device)
+            .with_context(|| format!("loading harmonize.checkpoint {}", path.display()))?;
+        Ok(Self { model, device })
+    }
+
+    /// The harmonizer's square input size S.
+    pub fn image_size(&self) -> usize {
+        self.model.image_size()
+    }
+}
+
+/// A harmonised training view.
+#[derive(Clone, Debug)]
+pub struct HarmonizedView {
+    /// `[H,W,3]` pseudo ground truth Ĥ at training resolution.
+    pub image: Tensor<3>,
+    /// `[H,W]` the loss mask S^{10k} frozen at the event (1 = static).
+    pub frozen_mask: Tensor<2>,
+    /// Supports used (training-view indices, descending score).
+    pub supports: Vec<usize>,
+}
+
+/// One training view as the event sees it.
+pub struct EventView<'a> {
+    /// Camera at training resolution.
+    pub camera: &'a Camera,
+    /// `[H,W,3]` training image.
+    pub image: &'a Tensor<3>,
+    /// `[H,W]` frozen loss mask (1 = static).
+    pub static_mask: Tensor<2>,
+}
+
+/// Why views were not harmonised.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Skipped {
+    /// Views whose frozen mask has no masked pixel.
+    pub unmasked: usize,
+    /// Views with fewer passing supports than `views − 1`.
+    pub too_few_supports: usize,
+}
+
+/// Runs the event over `views`: one entry per view, `None` for views without masked pixels or
+/// with too few supports (they keep masked supervision; counted in [`Skipped`]). `sh_degree` is
+/// the active degree, `extent` the scene extent E.
+pub fn harmonize_views(
+    runner: &HarmonizerRunner,
+    gaussians: &Gaussians,
+    views: &[EventView],
+    sh_degree: u32,
+    extent: f32,
+    config: &HarmonizeConfig,
+) -> Result<(Vec<Option<HarmonizedView>>, Skipped)> {
+    let mut skipped = Skipped::default();
+    let fishers: Vec<_> = views
+        .iter()
+        .map(|v| view_fisher(gaussians, v.camera, v.static_mask.clone(), sh_degree))
+        .collect();
+    let cameras: Vec<Camera> = views.iter().map(|v| v.camera.clone()).collect();
+    let host_masks: Vec<Vec<f32>> = views.iter().map(|v| host(v.static_mask.clone())).collect();
+    let selection = config.selection();
+    let s = runner.image_size();
+    let erosion = odd_at_least_1(EROSION_AT_512 * s / REFERENCE_SIZE);
+    let mut out = Vec::with_capacity(views.len());
+    for (t, view) in views.iter().enumerate() {
+        if host_masks[t].iter().all(|&m| m >= 0.5) {
+            skipped.unmasked += 1;
+            out.push(None);
+            continue;
+        }
+        let supports = select_supports(t, &fishers, &cameras, extent, &selection);
+        if supports.is_empty() {
+            skipped.too_few_supports += 1;
+            out.push(None);
+            continue;
+        }
+        let group: Vec<usize> = std::iter::once(t)
+            .chain(supports.iter().map(|s| s.view))
+            .collect();
+        let context = group
+            .iter()
+            .map(|&i| {
+                let c = &cameras[i];
+                let (w, h) = (c.width, c.height);
+                let mask = resize_nearest(&host_masks[i], w as usize, h as usize, s);
+                let mask = host(crate::mask::erode(
+                    Tensor::from_data(TensorData::new(mask, [s, s]), &runner.device),
+                    erosion,
+                ));
+                ContextView {
+                    camera: scale_camera(c, s as u32, s as u32),
+                    rgb: resize_rgb(
+                        host(views[i].image.clone()),
+                        w,
+                        h,
+                        s as u32,
+                        s as u32,
+                        image::imageops::FilterType::Lanczos3,
+                    ),
+                    static_mask: mask,
+                }
+            })
+            .collect();
+        let input = HarmonizerInput {
+            context,
+            queries: vec![scale_camera(view.camera, s as u32, s as u32)],
+        };
+        let predicted = host(runner.model.forward(&input, &runner.device)?);
+        let (w, h) = (view.camera.width, view.camera.height);
+        let mut image = resize_rgb(
+            predicted,
+            s as u32,
+            s as u32,
+            w,
+            h,
+            image::imageops::FilterType::CatmullRom,
+        );
+        image.iter_mut().for_each(|v| *v = v.clamp(0.0, 1.0));
+        let device = view.image.device();
+        let mut image =
+            Tensor::<3>::from_data(TensorData::new(image, [h as usize, w as usize, 3]), &device);
+        if config.composite {
+            let keep = view.static_mask.clone().unsqueeze_dim::<3>(2);
+            image = view.image.clone() * keep.clone() + image * keep.neg().add_scalar(1.0);
+        }
+        out.push(Some(HarmonizedView {
+            image,
+            frozen_mask: view.static_mask.clone(),
+            supports: supports.iter().map(|s| s.view).collect(),
+        }));
+    }
+    Ok((out, skipped))
+}
+
+fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .into_vec()
+        .expect("f32 tensor")
+}
+
+/// The smallest odd number ≥ `n` (at least 1): a min-filter window with a centre pixel.
+fn odd_at_least_1(n: usize) -> usize {
+    n.max(1) | 1
+}
+
+/// `[h][w]` values resized to `[s][s]` by nearest neighbour (pixel centres).
+fn resize_nearest(values: &[f32], w: usize, h: usize, s: usize) -> Vec<f32> {
+    (0..s * s)
+        .map(|p| {
+            let (x, y) = (p % s, p / s);
+            let sx = ((x as f32 + 0.5) * w as f32 / s as f32) as usize;
+            let sy = ((y as f32 + 0.5) * h as f32 / s as f32) as usize;
+            values[sy.min(h - 1) * w + sx.min(w - 1)]
+        })
+        .collect()
+}
+
+/// `[h][w][3]` RGB resized (stretched) to `[nh][nw][3]` with `filter`.
+fn resize_rgb(
+    rgb: Vec<f32>,
+    w: u32,
+    h: u32,
+    nw: u32,
+    nh: u32,
+    filter: image::imageops::FilterType,
+) -> Vec<f32> {
+    let buffer = image::Rgb32FImage::from_raw(w, h, rgb).expect("buffer matches its size");
+    image::imageops::resize(&buffer, nw, nh, filter).into_raw()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_loss_weight_ramps_from_0_2_to_1_over_the_warm_up() {
+        assert_eq!(loss_weight(100, 100, 50), 0.2);
+        assert!((loss_weight(125, 100, 50) - 0.6).abs() < 1e-6);
+        assert_eq!(loss_weight(150, 100, 50), 1.0);
+        assert_eq!(loss_weight(400, 100, 50), 1.0);
+    }
+
+    #[test]
+    fn erosion_scales_with_the_harmonizer_size_and_stays_odd() {
+        assert_eq!(odd_at_least_1(EROSION_AT_512 * 512 / REFERENCE_SIZE), 15);
+        assert_eq!(odd_at_least_1(EROSION_AT_512 * 128 / REFERENCE_SIZE), 3);
+        assert_eq!(odd_at_least_1(0), 1);
+    }
+
+    #[test]
+    fn nearest_resize_keeps_blocks() {
+        let values = vec![0.0, 1.0, 2.0, 3.0]; // 2×2
+        let out = resize_nearest(&values, 2, 2, 4);
+        assert_eq!(
+            out,
+            vec![
+                0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0, 1.0, 2.0, 2.0, 3.0, 3.0, 2.0, 2.0, 3.0, 3.0
+            ]
+        );
+    }
+}
