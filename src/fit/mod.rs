@@ -183,11 +183,12 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
             })?;
             bar.suspend(|| {
                 eprintln!(
-                    "harmonised {count} of {} training views at iteration {} ({:.1} s; {} without masked pixels, {} with too few supports)",
+                    "harmonised {count} of {} training views at iteration {} ({:.1} s; not harmonised: {} without masked pixels, {} without relevant Gaussians, {} with too few supports)",
                     trainer.views.len(),
                     trainer.iteration,
                     started.elapsed().as_secs_f64(),
                     skipped.unmasked,
+                    skipped.no_relevant_gaussians,
                     skipped.too_few_supports
                 )
             });

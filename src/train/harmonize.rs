@@ -9,7 +9,7 @@
 //! output is resized back (bicubic) and clamped; by default it replaces the whole image (code),
 //! `composite` keeps the real pixels where the frozen mask is static (D5's option).
 
-use super::support::{SupportConfig, select_supports, view_fisher};
+use super::support::{SupportConfig, relevant_gaussians, select_supports, view_fisher};
 use crate::camera::Camera;
 use crate::gaussians::Gaussians;
 use crate::harmonizer::{ContextView, Harmonizer, HarmonizerInput};
@@ -41,6 +41,8 @@ pub struct HarmonizeConfig {
     /// Support selection: τ (ρ must exceed it; 0.3). Sparse captures need less: ρ decays with
     /// exp(−distance / (0.2·E)), so cameras 0.25·E apart already score below 0.3.
     pub min_score: f32,
+    /// Support selection: candidates need ρ ≥ this × the best candidate's ρ (0.4).
+    pub relative_score: f32,
     /// Support selection: τ_min on the distractor Fisher density (0.1).
     pub min_distractor_fisher: f32,
     /// Where the harmonizer runs: `auto` (the CPU backend on a CPU Vulkan driver, as the mask
@@ -57,6 +59,7 @@ impl Default for HarmonizeConfig {
             composite: false,
             warmup: 2000,
             min_score: selection.min_score,
+            relative_score: selection.relative_score,
             min_distractor_fisher: selection.min_distractor_fisher,
             device: Default::default(),
         }
@@ -68,6 +71,7 @@ impl HarmonizeConfig {
     pub fn selection(&self) -> SupportConfig {
         SupportConfig {
             min_score: self.min_score,
+            relative_score: self.relative_score,
             min_distractor_fisher: self.min_distractor_fisher,
             supports: self.views.saturating_sub(1),
             ..SupportConfig::default()
@@ -142,6 +146,8 @@ pub struct EventView<'a> {
 pub struct Skipped {
     /// Views whose frozen mask has no masked pixel.
     pub unmasked: usize,
+    /// Views with masked pixels but no relevant Gaussian (none with `Q > τ_min` centred on them).
+    pub no_relevant_gaussians: usize,
     /// Views with fewer passing supports than `views − 1`.
     pub too_few_supports: usize,
 }
@@ -171,6 +177,11 @@ pub fn harmonize_views(
     for (t, view) in views.iter().enumerate() {
         if host_masks[t].iter().all(|&m| m >= 0.5) {
             skipped.unmasked += 1;
+            out.push(None);
+            continue;
+        }
+        if relevant_gaussians(&fishers[t], &selection).is_empty() {
+            skipped.no_relevant_gaussians += 1;
             out.push(None);
             continue;
         }

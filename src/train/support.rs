@@ -22,7 +22,9 @@ const COLOUR_CHANNELS: f32 = 3.0;
 /// Thresholds of the selection (method.md §6 [code] values).
 #[derive(Clone, Debug, PartialEq)]
 pub struct SupportConfig {
-    /// τ_min: distractor Fisher density above which a Gaussian is relevant (0.1).
+    /// τ_min: distractor Fisher density above which a Gaussian is relevant (0.1). The density
+    /// sums over pixels, so it scales with the image area a Gaussian covers: at 160×120 with
+    /// 30 000 Gaussians the largest values were 0.004–0.01 (measured), far below 0.1.
     pub min_distractor_fisher: f32,
     /// Candidates observing fewer than this share of the relevant Gaussians are skipped (0.01).
     pub min_observed_share: f32,
@@ -140,6 +142,15 @@ pub struct Support {
     pub score: f32,
 }
 
+/// G_rel of a target: Gaussians with `Q > τ_min` whose projected centre lands on a masked pixel.
+pub fn relevant_gaussians(target: &ViewFisher, config: &SupportConfig) -> Vec<usize> {
+    (0..target.distractor.len())
+        .filter(|&k| {
+            target.distractor[k] > config.min_distractor_fisher && target.centre_on_distractor[k]
+        })
+        .collect()
+}
+
 /// The supports of `target` (descending ρ), or an empty list when fewer than
 /// `config.supports` pass — the target then keeps masked supervision. `extent` is E.
 pub fn select_supports(
@@ -149,10 +160,7 @@ pub fn select_supports(
     extent: f32,
     config: &SupportConfig,
 ) -> Vec<Support> {
-    let t = &fishers[target];
-    let relevant: Vec<usize> = (0..t.distractor.len())
-        .filter(|&k| t.distractor[k] > config.min_distractor_fisher && t.centre_on_distractor[k])
-        .collect();
+    let relevant = relevant_gaussians(&fishers[target], config);
     if relevant.is_empty() {
         return Vec::new();
     }
