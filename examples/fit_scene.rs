@@ -54,6 +54,10 @@ struct Args {
     /// harmonizer), or prisplat (mask + the harmonisation window).
     #[arg(long, value_enum)]
     method: Option<prisplat::train::stages::Method>,
+    /// Override one configuration value, `section.key=value` (repeatable), e.g.
+    /// `--set harmonize.composite=true --set schedule.iterations=500`; applied after `--config`.
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    overrides: Vec<String>,
     /// Harmonizer weights for `--method prisplat` (overrides `harmonize.checkpoint`): a
     /// `train_harmonizer` folder's `harmonizer.safetensors`.
     #[arg(long)]
@@ -98,6 +102,9 @@ fn main() -> Result<()> {
     }
     if let Some(n) = args.iterations {
         config.schedule.iterations = n;
+    }
+    for assignment in &args.overrides {
+        config = config.with_override(assignment)?;
     }
     config.validate("command line")?;
     let split = match (&args.test_list, args.test_every) {

@@ -321,6 +321,39 @@ impl TrainConfig {
         Ok(config)
     }
 
+    /// This configuration with one `section.key=value` assignment applied (`value` in TOML
+    /// syntax: `true`, `0.05`, `"text"`, `[1, 2]`; a bare word is taken as a string), checked
+    /// like a file: unknown keys and out-of-range values are errors naming the assignment.
+    pub fn with_override(&self, assignment: &str) -> Result<Self, ConfigError> {
+        let source = format!("--set {assignment}");
+        let invalid = |message: String| ConfigError::Invalid {
+            path: source.clone(),
+            message,
+        };
+        let (key, value) = assignment
+            .split_once('=')
+            .ok_or_else(|| invalid("expected section.key=value".into()))?;
+        let (section, field) = key
+            .trim()
+            .split_once('.')
+            .ok_or_else(|| invalid(format!("`{key}` is not of the form section.key")))?;
+        let value = value.trim();
+        let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_string()));
+        let mut table: toml::Table = toml::from_str(&self.to_toml()).expect("own TOML parses");
+        let entry = table
+            .entry(section.to_string())
+            .or_insert_with(|| toml::Value::Table(Default::default()));
+        let toml::Value::Table(section_table) = entry else {
+            return Err(invalid(format!("`{section}` is not a section")));
+        };
+        section_table.insert(field.to_string(), parsed);
+        let text = toml::to_string(&table).expect("table serialises");
+        Self::from_toml(&text, &source)
+    }
+
     /// The configuration as TOML (written into every run folder).
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("config serialises")
@@ -491,5 +524,31 @@ mod tests {
         let config = TrainConfig::default();
         let back = TrainConfig::from_toml(&config.to_toml(), "default").unwrap();
         assert_eq!(back, config);
+    }
+
+    #[test]
+    fn overrides_set_values_and_reject_unknown_keys() {
+        let config = TrainConfig::default()
+            .with_override("harmonize.composite=true")
+            .unwrap()
+            .with_override("harmonize.checkpoint=runs/h/harmonizer.safetensors")
+            .unwrap()
+            .with_override("schedule.iterations = 500")
+            .unwrap();
+        assert!(config.harmonize.composite);
+        assert_eq!(config.harmonize.checkpoint, "runs/h/harmonizer.safetensors");
+        assert_eq!(config.schedule.iterations, 500);
+        for bad in [
+            "harmonize.compsite=true",
+            "schedule.iterations=0",
+            "noequals",
+            "nodot=1",
+        ] {
+            let err = TrainConfig::default()
+                .with_override(bad)
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(bad), "{bad}: {err}");
+        }
     }
 }
