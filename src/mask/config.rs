@@ -28,6 +28,19 @@ pub enum FeatureDevice {
     Cpu,
 }
 
+impl FeatureDevice {
+    /// The device this choice means for a run on `train_device`.
+    pub fn resolve(self, train_device: &burn::tensor::Device) -> burn::tensor::Device {
+        match self {
+            Self::Cpu => burn::tensor::Device::ndarray(),
+            Self::Auto if crate::device::is_cpu_adapter(train_device) => {
+                burn::tensor::Device::ndarray()
+            }
+            _ => train_device.clone(),
+        }
+    }
+}
+
 /// Mask MLP and supervision settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

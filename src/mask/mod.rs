@@ -25,7 +25,7 @@ use burn::tensor::ops::{
     AvgPoolOptions, InterpolateMode, InterpolateOptions, MaxPoolOptions, PadMode,
 };
 use burn::tensor::{Device, Tensor, TensorData};
-use config::{BackboneKind, FeatureDevice, MaskConfig};
+use config::{BackboneKind, MaskConfig};
 use mlp::{MaskMlpLeaves, MaskMlpParams};
 use residual::{ResidualHistogram, residual_masks};
 use std::path::Path;
@@ -147,12 +147,7 @@ impl DistractorMask {
         device: &Device,
     ) -> Result<Self> {
         let weights = Path::new(&config.weights);
-        let on_cpu_driver = crate::device::is_cpu_adapter(device);
-        let feature_device = match config.feature_device {
-            FeatureDevice::Cpu => Device::ndarray(),
-            FeatureDevice::Auto if on_cpu_driver => Device::ndarray(),
-            _ => device.clone(),
-        };
+        let feature_device = config.feature_device.resolve(device);
         let fd = &feature_device;
         let (backbone, supervision_backbone, backbone_name) = match config.backbone {
             BackboneKind::MobilenetV2 if weights.is_file() => (

@@ -6,7 +6,7 @@ use super::params::{GaussianParams, ParamTensor};
 use super::trainer::Trainer;
 use anyhow::{Context, Result, bail, ensure};
 use burn::optim::{AdamState, AdaptiveMomentumState};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
@@ -40,6 +40,26 @@ fn put<const D: usize>(
     }
 }
 
+/// The rank-`D` tensor `key` of `map` on `device` (errors name `path` and the key).
+fn tensor_at<const D: usize>(
+    map: &HostMap,
+    key: &str,
+    device: &Device,
+    path: &Path,
+) -> Result<Tensor<D>> {
+    let (shape, values) = map
+        .get(key)
+        .with_context(|| format!("{}: tensor `{key}` is missing", path.display()))?;
+    ensure!(
+        shape.len() == D,
+        "{}: tensor `{key}` has rank {}, expected {D}",
+        path.display(),
+        shape.len()
+    );
+    let dims: [usize; D] = std::array::from_fn(|i| shape[i]);
+    Ok(crate::gaussians::float_tensor(values.clone(), dims, device))
+}
+
 fn get<const D: usize>(
     map: &HostMap,
     meta: &HashMap<String, String>,
@@ -47,19 +67,7 @@ fn get<const D: usize>(
     device: &Device,
     path: &Path,
 ) -> Result<ParamTensor<D>> {
-    let tensor = |key: &str| -> Result<Tensor<D>> {
-        let (shape, values) = map
-            .get(key)
-            .with_context(|| format!("{}: tensor `{key}` is missing", path.display()))?;
-        ensure!(
-            shape.len() == D,
-            "{}: tensor `{key}` has rank {}, expected {D}",
-            path.display(),
-            shape.len()
-        );
-        let dims: [usize; D] = std::array::from_fn(|i| shape[i]);
-        Ok(crate::gaussians::float_tensor(values.clone(), dims, device))
-    };
+    let tensor = |key: &str| tensor_at::<D>(map, key, device, path);
     let value = tensor(&format!("{name}.value"))?;
     let state = match meta.get(&format!("{name}.time")) {
         Some(time) => {
@@ -223,15 +231,7 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
         params.sh_degree(),
         trainer.config.model.sh_degree
     );
-    let stat = |key: &str| -> Result<Tensor<1>> {
-        let (shape, values) = map
-            .get(key)
-            .with_context(|| format!("{}: tensor `{key}` is missing", path.display()))?;
-        Ok(Tensor::from_data(
-            TensorData::new(values.clone(), [shape[0]]),
-            &device,
-        ))
-    };
+    let stat = |key: &str| tensor_at::<1>(&map, key, &device, path);
     trainer.stats.grad_sum = stat("stats.grad_sum")?;
     trainer.stats.visible_count = stat("stats.visible_count")?;
     trainer.stats.max_radius = stat("stats.max_radius")?;
@@ -274,28 +274,10 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
             views.push(match s {
                 None => None,
                 Some(supports) => {
-                    let tensor = |key: String, rank: usize| -> Result<(Vec<usize>, Vec<f32>)> {
-                        let (shape, values) = map.get(&key).with_context(|| {
-                            format!("{}: tensor `{key}` is missing", path.display())
-                        })?;
-                        ensure!(
-                            shape.len() == rank,
-                            "{}: tensor `{key}` has rank {}, expected {rank}",
-                            path.display(),
-                            shape.len()
-                        );
-                        Ok((shape.clone(), values.clone()))
-                    };
-                    let (shape, values) = tensor(format!("harmonized.{i}.image"), 3)?;
-                    let image = Tensor::<3>::from_data(
-                        TensorData::new(values, [shape[0], shape[1], shape[2]]),
-                        &device,
-                    );
-                    let (shape, values) = tensor(format!("harmonized.{i}.mask"), 2)?;
-                    let frozen_mask = Tensor::<2>::from_data(
-                        TensorData::new(values, [shape[0], shape[1]]),
-                        &device,
-                    );
+                    let image =
+                        tensor_at::<3>(&map, &format!("harmonized.{i}.image"), &device, path)?;
+                    let frozen_mask =
+                        tensor_at::<2>(&map, &format!("harmonized.{i}.mask"), &device, path)?;
                     Some(super::harmonize::HarmonizedView {
                         image,
                         frozen_mask,

@@ -95,7 +95,6 @@ pub struct HarmonizerRunner {
 impl HarmonizerRunner {
     /// Loads `config.checkpoint` for a fit on `train_device`.
     pub fn load(config: &HarmonizeConfig, train_device: &Device) -> Result<Self> {
-        use crate::mask::config::FeatureDevice;
         let path = Path::new(&config.checkpoint);
         anyhow::ensure!(
             path.is_file(),
@@ -104,11 +103,7 @@ impl HarmonizerRunner {
              configs/harmonizer-small.toml --out DIR` and pass DIR/harmonizer.safetensors)",
             path.display()
         );
-        let device = match config.device {
-            FeatureDevice::Cpu => Device::ndarray(),
-            FeatureDevice::Auto if crate::device::is_cpu_adapter(train_device) => Device::ndarray(),
-            _ => train_device.clone(),
-        };
+        let device = config.device.resolve(train_device);
         let (model, _) = crate::harmonizer::checkpoint::load(path, &device)
             .with_context(|| format!("loading harmonize.checkpoint {}", path.display()))?;
         Ok(Self { model, device })
