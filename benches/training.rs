@@ -13,6 +13,8 @@ use common::{garden_gaussians, load_garden, with_size};
 use prisplat::gaussians::Gaussians;
 use prisplat::metrics::SsimPadding;
 use prisplat::render::{RenderOptions, render};
+use prisplat::train::loss::photometric_loss;
+use prisplat::train::params::{GaussianParams, StepRates, gaussian_adam};
 use prisplat::train::{TrainConfig, TrainView, Trainer};
 use std::fmt::Write as _;
 use std::time::Instant;
@@ -22,6 +24,66 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// Medians (s) of the step's phases, each measured cumulatively with a device sync at its end:
+/// render forward, + loss forward, + backward, + Adam on every group. Differences give the
+/// cost of each phase without instrumenting `Trainer::step`.
+struct Phases {
+    render: f64,
+    loss: f64,
+    backward: f64,
+    adam: f64,
+}
+
+fn phase_breakdown(
+    data: &prisplat::gaussians::GaussianData,
+    view: &TrainView,
+    device: &burn::tensor::Device,
+    reps: usize,
+) -> Phases {
+    let mut params = GaussianParams::from_data(data, device);
+    let adam = gaussian_adam(1e-15);
+    let rates = StepRates {
+        means: 1.6e-4,
+        scaling: 5e-3,
+        rotation: 1e-3,
+        sh_dc: 2.5e-3,
+        sh_rest: 2.5e-3 / 20.0,
+        opacity: 2.5e-2,
+    };
+    let options = RenderOptions::default();
+    let (mut render_t, mut loss_t, mut backward_t, mut adam_t) = (vec![], vec![], vec![], vec![]);
+    for rep in 0..reps + 1 {
+        let sync = || device.sync().expect("device sync");
+        let start = Instant::now();
+        let leaves = params.leaves();
+        let out = render(&leaves.gaussians, &view.camera, &options);
+        sync();
+        let t_render = start.elapsed().as_secs_f64();
+        let loss = photometric_loss(out.rgb.clone(), view.image.clone(), 0.2);
+        sync();
+        let t_loss = start.elapsed().as_secs_f64();
+        let grads = loss.backward();
+        let _ = leaves.means.grad(&grads);
+        sync();
+        let t_backward = start.elapsed().as_secs_f64();
+        params.step(&adam, rates, &leaves, &grads);
+        sync();
+        let t_adam = start.elapsed().as_secs_f64();
+        if rep > 0 {
+            render_t.push(t_render);
+            loss_t.push(t_loss - t_render);
+            backward_t.push(t_backward - t_loss);
+            adam_t.push(t_adam - t_backward);
+        }
+    }
+    Phases {
+        render: median(render_t),
+        loss: median(loss_t),
+        backward: median(backward_t),
+        adam: median(adam_t),
+    }
+}
+
 fn main() -> Result<()> {
     let quick = std::env::args().any(|a| a == "--quick");
     let device = prisplat::device::wgpu_device();
@@ -29,6 +91,9 @@ fn main() -> Result<()> {
     let garden =
         load_garden().ok_or_else(|| anyhow::anyhow!("../shared/data/garden_points is required"))?;
     let camera = with_size(&garden.camera, 480, 270);
+    let mut phase_table = String::from(
+        "| Gaussians | render fwd s | loss fwd s | backward s | Adam s | sum s |\n|---|---|---|---|---|---|\n",
+    );
     let mut table = String::from(
         "| Gaussians | SH degree | resolution | median s/iteration | min s | max s | steps |\n|---|---|---|---|---|---|---|\n",
     );
@@ -53,6 +118,17 @@ fn main() -> Result<()> {
             camera: camera.clone(),
             image: target_image,
         };
+        let phases = phase_breakdown(&data, &view, &device, if quick { 3 } else { 7 });
+        let sum = phases.render + phases.loss + phases.backward + phases.adam;
+        println!(
+            "{n} Gaussians phases: render {:.3} s, loss {:.3} s, backward {:.3} s, Adam {:.3} s",
+            phases.render, phases.loss, phases.backward, phases.adam
+        );
+        writeln!(
+            phase_table,
+            "| {n} | {:.3} | {:.3} | {:.3} | {:.3} | {sum:.3} |",
+            phases.render, phases.loss, phases.backward, phases.adam
+        )?;
         let mut config = TrainConfig::default();
         config.model.sh_degree = degree;
         config.schedule.sh_degree_interval = 1; // full SH degree from the first step
@@ -120,7 +196,7 @@ fn main() -> Result<()> {
         writeln!(ssim_table, "| {name} | 480×270 | {med:.3} |")?;
     }
     let doc = format!(
-        "# Training-iteration benchmark\n\nOne step of `Trainer::step` (render, (1−λ)·L1 + λ·D-SSIM, backward, Adam on six parameter groups, densification statistics, loss read-back) at 480×270 pixels.\nCommand: `cargo bench --bench training`. Adapter: {adapter}. Gaussians from `garden_points` (opacity 0.5), full SH degree, no density control.\nTarget: ≤ 0.5 s per iteration at 100k Gaussians on this 2-core machine.\n\n{table}\nThese machines are shared and noisy: medians over the steps, min and max shown.\n\n## The SSIM term alone\n\n{ssim_table}"
+        "# Training-iteration benchmark\n\nOne step of `Trainer::step` (render, (1−λ)·L1 + λ·D-SSIM, backward, Adam on six parameter groups, densification statistics, loss read-back) at 480×270 pixels.\nCommand: `cargo bench --bench training`. Adapter: {adapter}. Gaussians from `garden_points` (opacity 0.5), full SH degree, no density control.\nTarget: ≤ 0.5 s per iteration at 100k Gaussians on this 2-core machine.\n\n{table}\nThese machines are shared and noisy: medians over the steps, min and max shown.\n\n## Where a step goes\n\nThe same Gaussians and view, phases timed cumulatively with a device sync after each (render forward; + (1−λ)·L1 + λ·D-SSIM forward; + backward through loss and rasterizer; + Adam on the six groups). Syncs cost a little, so the sum can exceed the step above.\n\n{phase_table}\n## The SSIM term alone\n\n{ssim_table}"
     );
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/training_benchmark.md");
     prisplat::image_io::write_atomic(&path, doc.as_bytes())?;

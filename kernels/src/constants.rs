@@ -16,8 +16,8 @@ pub const MAX_EXTENT_SIGMA: f32 = 3.33;
 /// Vertically adjacent pixels one thread blends in the direct (CPU-adapter) kernels (a whole
 /// tile column; measured on lavapipe at 100k Gaussians, 648×420, fwd+bwd: 4 rows 2.1–2.4 s,
 /// 8 rows 1.6 s, 16 rows 1.35–1.5 s, alternating runs of `cargo bench -- --only 100000`): each
-/// Gaussian load is shared by this many pixels and the backward issues its atomics once per
-/// Gaussian for all of them.
+/// Gaussian load is shared by this many pixels. It is also the number of Gaussians per batch
+/// of the tile-summed backward (`TILE_PIXELS` partial sums in shared memory).
 pub const ROWS_PER_THREAD: u32 = 16;
 /// Threads per workgroup of the 1D kernels (scan, radix sort, per-Gaussian work).
 pub const WORKGROUP: u32 = 256;

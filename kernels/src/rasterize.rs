@@ -2,7 +2,11 @@
 //!
 //! One workgroup of `TILE_SIZE × TILE_SIZE` threads per tile, one thread per pixel. The tile's
 //! Gaussians (depth-sorted, see `binning`) are staged through shared memory in batches of
-//! `TILE_PIXELS`. Each kernel exists twice: [`native`] accumulates with float atomic add,
+//! `TILE_PIXELS`. CPU adapters (lavapipe) get "direct" variants instead: one thread per
+//! `ROWS_PER_THREAD`-pixel column, no staging, and a backward that sums each Gaussian's gradient
+//! over the tile in shared memory before its atomics. On such SIMD CPU adapters both sides of
+//! every branch run (masked) and only loop trip counts skip work, so the backward loops over
+//! the tile-uniform rows a Gaussian can reach ([`visible_rows`]). Each kernel exists twice: [`native`] accumulates with float atomic add,
 //! [`cas`] with a compare-and-swap loop on the `u32` bits, for adapters without float atomics.
 //!
 //! Buffers (flat, contiguous):
@@ -42,6 +46,69 @@ pub fn atomic_add_cas(buf: &[Atomic<u32>], i: usize, v: f32) {
     }
 }
 
+/// Per-Gaussian gradient parts one pixel column contributes: colour (3), conic (3), 2D mean
+/// (2), opacity (1).
+pub const GRADIENT_PARTS: u32 = 9;
+
+/// Slack (in units of `σ`) added to the visibility cut of the culling tests, far above f32
+/// rounding of `ln`/`exp` (~1e-6 relative), so culling never changes which pixels blend.
+const SIGMA_CUT_MARGIN: f32 = 1e-3;
+
+/// Whether list entry `offset` (counted back from the tile's longest list `list_len`) can touch
+/// a thread whose own longest contributing list is `longest`.
+#[cube]
+fn rel_in_range(longest: u32, list_len: u32, offset: u32) -> bool {
+    list_len - 1u32 - offset < longest
+}
+
+/// Largest footprint exponent `σ` at which a Gaussian of `opacity` still reaches
+/// `ALPHA_THRESHOLD` (`o·e^{−σ} ≥ 1/255 ⟺ σ ≤ ln(255·o)`), plus `SIGMA_CUT_MARGIN` so rounding
+/// never culls a pixel the exact alpha test would blend. Used only to skip work: the exact
+/// test still decides.
+#[cube]
+fn visible_sigma(opacity: f32) -> f32 {
+    f32::ln(opacity / ALPHA_THRESHOLD) + SIGMA_CUT_MARGIN
+}
+
+/// Smallest footprint exponent along a pixel column at horizontal offset `dx`:
+/// `min over dy of σ = ½·dx²·(a − b²/c)` (conic `[a, b, c]`, `c > 0`). A Gaussian whose column
+/// minimum exceeds [`visible_sigma`] touches no pixel of the column.
+#[cube]
+fn column_sigma(dx: f32, a: f32, b: f32, c: f32) -> f32 {
+    0.5f32 * dx * dx * (a - b * b / c)
+}
+
+/// Rows `[lo, hi)` of a `rows`-pixel column starting at pixel row `py0` that a Gaussian (2D
+/// mean y `my`, conic `[a, b, c]`) can reach with `σ ≤ sigma_cut`: the ellipse's vertical
+/// half-extent is `sqrt(2·σ_cut·Σ_yy)`, `Σ_yy = a / (ac − b²)`. Uniform across a tile, so a
+/// loop over these rows skips work even on SIMD CPU adapters, which run both sides of every
+/// branch; a degenerate conic gets all rows.
+#[cube]
+fn visible_rows(
+    my: f32,
+    a: f32,
+    b: f32,
+    c: f32,
+    sigma_cut: f32,
+    py0: u32,
+    rows: u32,
+) -> (u32, u32) {
+    let det = a * c - b * b;
+    let mut lo = 0u32;
+    let mut hi = rows;
+    if sigma_cut <= 0.0f32 {
+        hi = 0u32;
+    } else if det > 0.0f32 {
+        let extent = f32::sqrt(2.0f32 * sigma_cut * a / det);
+        let top = my - extent - 0.5f32 - py0 as f32;
+        let bottom = my + extent - 0.5f32 - py0 as f32;
+        let rows_f = rows as f32;
+        lo = f32::clamp(f32::ceil(top), 0.0f32, rows_f) as u32;
+        hi = f32::clamp(f32::floor(bottom) + 1.0f32, 0.0f32, rows_f) as u32;
+    }
+    (lo, hi)
+}
+
 /// Gaussian footprint exponent at a pixel: `sigma` with
 /// `delta = mean - pixel` and `sigma = ½(a dx² + c dy²) + b dx dy`.
 #[cube]
@@ -55,6 +122,7 @@ macro_rules! rasterize_kernels {
         pub mod $module {
             use super::$add as accumulate;
             use super::*;
+
             /// Forward tile blending (front to back, early stop at `TRANSMITTANCE_EPS`).
             /// Launch: cube count `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE, TILE_SIZE)`.
             #[cube(launch)]
@@ -328,12 +396,14 @@ macro_rules! rasterize_kernels {
                 }
             }
 
-            /// Backward counterpart of [`rasterize_forward_direct`] (same launch shape): each thread
-            /// walks back over its tile list for its `rows_per_thread` pixels, sums a Gaussian's
-            /// gradient over them in registers and issues one set of atomics per Gaussian instead of
-            /// one per pixel.
+            /// Backward counterpart of [`rasterize_forward_direct`] that sums each Gaussian's
+            /// gradient over the whole tile before touching global memory: threads walk the
+            /// tile's list back to front in lockstep, `rows_per_thread` Gaussians per batch,
+            /// write their per-Gaussian partial sums (9 floats) to shared memory, and after one
+            /// barrier the cube reduces them and issues 9 atomics per (tile, Gaussian) instead of
+            /// 9 per (column, Gaussian). Same launch shape as [`rasterize_forward_direct`].
             #[cube(launch)]
-            pub fn rasterize_backward_direct(
+            pub fn rasterize_backward_tile_sum(
                 means2d: &[f32],
                 conics: &[f32],
                 colors: &[f32],
@@ -352,15 +422,23 @@ macro_rules! rasterize_kernels {
                 background_b: f32,
                 #[comptime] rows_per_thread: u32,
             ) {
+                let t = UNIT_POS as usize;
+                let threads = comptime![(TILE_SIZE * (TILE_SIZE / rows_per_thread)) as usize];
+                // Gaussians per batch: the shared buffer holds TILE_PIXELS partial sums.
+                let batch = comptime![rows_per_thread];
                 let px = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
                 let py0 = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y * rows_per_thread;
-                if px >= grid.width || py0 >= grid.height {
-                    terminate!();
-                }
                 let pix_x = px as f32 + 0.5f32;
                 let tile = (CUBE_POS_Y * grid.tiles_x + CUBE_POS_X) as usize;
                 let start = ranges[2 * tile];
                 let rows = comptime![rows_per_thread as usize];
+                let mut s_grad =
+                    Shared::<[f32]>::new_slice(comptime![(GRADIENT_PARTS * TILE_PIXELS) as usize]);
+                let tile_longest = Shared::<[Atomic<u32>]>::new_slice(1usize);
+                if t == 0 {
+                    tile_longest[0].store(0u32);
+                }
+                sync_cube();
                 let mut transmittance = Array::<f32>::new(rows);
                 let mut final_t = Array::<f32>::new(rows);
                 let mut contributed = Array::<u32>::new(rows);
@@ -385,7 +463,7 @@ macro_rules! rasterize_kernels {
                     buf_g[r] = 0.0f32;
                     buf_b[r] = 0.0f32;
                     let py = py0 + r as u32;
-                    if py < grid.height {
+                    if px < grid.width && py < grid.height {
                         let pixel = (py * grid.width + px) as usize;
                         final_t[r] = f32::reinterpret(aux[2 * pixel]);
                         transmittance[r] = final_t[r];
@@ -399,75 +477,115 @@ macro_rules! rasterize_kernels {
                         longest = u32::max(longest, contributed[r]);
                     }
                 }
-                let mut rel = longest;
-                while rel > 0u32 {
-                    rel -= 1u32;
-                    let gi = gaussian_ids[(start + rel) as usize] as usize;
-                    let dx = means2d[2 * gi] - pix_x;
-                    let my = means2d[2 * gi + 1];
-                    let ca = conics[3 * gi];
-                    let cb = conics[3 * gi + 1];
-                    let cc = conics[3 * gi + 2];
-                    let opacity = opacities[gi];
-                    let col_r = colors[3 * gi];
-                    let col_g = colors[3 * gi + 1];
-                    let col_b = colors[3 * gi + 2];
-                    let mut g_col_r = 0.0f32;
-                    let mut g_col_g = 0.0f32;
-                    let mut g_col_b = 0.0f32;
-                    let mut g_conic_a = 0.0f32;
-                    let mut g_conic_b = 0.0f32;
-                    let mut g_conic_c = 0.0f32;
-                    let mut g_mean_x = 0.0f32;
-                    let mut g_mean_y = 0.0f32;
-                    let mut g_opacity = 0.0f32;
-                    let mut touched = false;
+                tile_longest[0].fetch_max(longest);
+                sync_cube();
+                // Uniform across the cube, so the barriers below are in uniform control flow.
+                let list_len = workgroup_uniform_load_atomic(&tile_longest[0]);
+                let num_batches = (list_len + batch - 1) / batch;
+                for b in 0..num_batches {
                     #[unroll]
-                    for r in 0..rows {
-                        if rel < contributed[r] {
-                            let dy = my - ((py0 + r as u32) as f32 + 0.5f32);
-                            let sigma = footprint(dx, dy, ca, cb, cc);
-                            let vis = f32::exp(-sigma);
-                            let alpha = f32::min(MAX_ALPHA, opacity * vis);
-                            if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
-                                touched = true;
-                                let ra = 1.0f32 / (1.0f32 - alpha);
-                                transmittance[r] *= ra;
-                                let t = transmittance[r];
-                                let fac = alpha * t;
-                                let v_alpha = (col_r * t - buf_r[r] * ra) * v_r[r]
-                                    + (col_g * t - buf_g[r] * ra) * v_g[r]
-                                    + (col_b * t - buf_b[r] * ra) * v_b[r]
-                                    - final_t[r] * ra * v_final_t[r];
-                                buf_r[r] += col_r * fac;
-                                buf_g[r] += col_g * fac;
-                                buf_b[r] += col_b * fac;
-                                g_col_r += fac * v_r[r];
-                                g_col_g += fac * v_g[r];
-                                g_col_b += fac * v_b[r];
-                                if opacity * vis <= MAX_ALPHA {
-                                    let v_sigma = -opacity * vis * v_alpha;
-                                    g_conic_a += 0.5f32 * v_sigma * dx * dx;
-                                    g_conic_b += v_sigma * dx * dy;
-                                    g_conic_c += 0.5f32 * v_sigma * dy * dy;
-                                    g_mean_x += v_sigma * (ca * dx + cb * dy);
-                                    g_mean_y += v_sigma * (cb * dx + cc * dy);
-                                    g_opacity += vis * v_alpha;
+                    for j in 0..batch {
+                        let offset = b * batch + j;
+                        let mut g_col_r = 0.0f32;
+                        let mut g_col_g = 0.0f32;
+                        let mut g_col_b = 0.0f32;
+                        let mut g_conic_a = 0.0f32;
+                        let mut g_conic_b = 0.0f32;
+                        let mut g_conic_c = 0.0f32;
+                        let mut g_mean_x = 0.0f32;
+                        let mut g_mean_y = 0.0f32;
+                        let mut g_opacity = 0.0f32;
+                        if offset < list_len && rel_in_range(longest, list_len, offset) {
+                            let rel = list_len - 1u32 - offset;
+                            let gi = gaussian_ids[(start + rel) as usize] as usize;
+                            let dx = means2d[2 * gi] - pix_x;
+                            let my = means2d[2 * gi + 1];
+                            let ca = conics[3 * gi];
+                            let cb = conics[3 * gi + 1];
+                            let cc = conics[3 * gi + 2];
+                            let opacity = opacities[gi];
+                            let col_r = colors[3 * gi];
+                            let col_g = colors[3 * gi + 1];
+                            let col_b = colors[3 * gi + 2];
+                            let sigma_cut = visible_sigma(opacity);
+                            let (row_lo, row_hi) =
+                                visible_rows(my, ca, cb, cc, sigma_cut, py0, rows_per_thread);
+                            for r32 in row_lo..row_hi {
+                                let r = r32 as usize;
+                                let dy = my - ((py0 + r32) as f32 + 0.5f32);
+                                let sigma = footprint(dx, dy, ca, cb, cc);
+                                if rel < contributed[r] && sigma <= sigma_cut {
+                                    let vis = f32::exp(-sigma);
+                                    let alpha = f32::min(MAX_ALPHA, opacity * vis);
+                                    if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
+                                        let ra = 1.0f32 / (1.0f32 - alpha);
+                                        transmittance[r] *= ra;
+                                        let tr = transmittance[r];
+                                        let fac = alpha * tr;
+                                        let v_alpha = (col_r * tr - buf_r[r] * ra) * v_r[r]
+                                            + (col_g * tr - buf_g[r] * ra) * v_g[r]
+                                            + (col_b * tr - buf_b[r] * ra) * v_b[r]
+                                            - final_t[r] * ra * v_final_t[r];
+                                        buf_r[r] += col_r * fac;
+                                        buf_g[r] += col_g * fac;
+                                        buf_b[r] += col_b * fac;
+                                        g_col_r += fac * v_r[r];
+                                        g_col_g += fac * v_g[r];
+                                        g_col_b += fac * v_b[r];
+                                        if opacity * vis <= MAX_ALPHA {
+                                            let v_sigma = -opacity * vis * v_alpha;
+                                            g_conic_a += 0.5f32 * v_sigma * dx * dx;
+                                            g_conic_b += v_sigma * dx * dy;
+                                            g_conic_c += 0.5f32 * v_sigma * dy * dy;
+                                            g_mean_x += v_sigma * (ca * dx + cb * dy);
+                                            g_mean_y += v_sigma * (cb * dx + cc * dy);
+                                            g_opacity += vis * v_alpha;
+                                        }
+                                    }
                                 }
                             }
                         }
+                        let slot = (j as usize * threads + t) * GRADIENT_PARTS as usize;
+                        s_grad[slot] = g_col_r;
+                        s_grad[slot + 1] = g_col_g;
+                        s_grad[slot + 2] = g_col_b;
+                        s_grad[slot + 3] = g_conic_a;
+                        s_grad[slot + 4] = g_conic_b;
+                        s_grad[slot + 5] = g_conic_c;
+                        s_grad[slot + 6] = g_mean_x;
+                        s_grad[slot + 7] = g_mean_y;
+                        s_grad[slot + 8] = g_opacity;
                     }
-                    if touched {
-                        accumulate(v_colors, 3 * gi, g_col_r);
-                        accumulate(v_colors, 3 * gi + 1, g_col_g);
-                        accumulate(v_colors, 3 * gi + 2, g_col_b);
-                        accumulate(v_conics, 3 * gi, g_conic_a);
-                        accumulate(v_conics, 3 * gi + 1, g_conic_b);
-                        accumulate(v_conics, 3 * gi + 2, g_conic_c);
-                        accumulate(v_means2d, 2 * gi, g_mean_x);
-                        accumulate(v_means2d, 2 * gi + 1, g_mean_y);
-                        accumulate(v_opacities, gi, g_opacity);
+                    sync_cube();
+                    // Reduce: output `o` = (Gaussian j of the batch, gradient part c).
+                    let outputs = comptime![(batch * GRADIENT_PARTS) as usize];
+                    let mut o = t;
+                    while o < outputs {
+                        let j = o / GRADIENT_PARTS as usize;
+                        let c = o % GRADIENT_PARTS as usize;
+                        let offset = b * batch + j as u32;
+                        if offset < list_len {
+                            let mut sum = 0.0f32;
+                            for k in 0..threads {
+                                sum += s_grad[(j * threads + k) * GRADIENT_PARTS as usize + c];
+                            }
+                            if sum != 0.0f32 {
+                                let rel = list_len - 1u32 - offset;
+                                let gi = gaussian_ids[(start + rel) as usize] as usize;
+                                if c < 3 {
+                                    accumulate(v_colors, 3 * gi + c, sum);
+                                } else if c < 6 {
+                                    accumulate(v_conics, 3 * gi + c - 3, sum);
+                                } else if c < 8 {
+                                    accumulate(v_means2d, 2 * gi + c - 6, sum);
+                                } else {
+                                    accumulate(v_opacities, gi, sum);
+                                }
+                            }
+                        }
+                        o += threads;
                     }
+                    sync_cube();
                 }
             }
 

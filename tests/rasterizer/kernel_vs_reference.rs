@@ -179,3 +179,56 @@ fn stats_match_reference() {
         "{radius_diff} radii differ by more than a pixel"
     );
 }
+
+/// The backward normally reuses its forward's binning; when other renders have pushed that
+/// binning out it recomputes it. Both must give the same gradients (up to the order of atomic
+/// additions).
+#[test]
+fn gradients_are_the_same_with_a_reused_or_a_recomputed_binning() {
+    use prisplat::render::render;
+    use prisplat::render::splat::{KEPT_BINNINGS, binnings_reused};
+    let data = random_gaussians(400, 3, 21);
+    let cam = camera(70, 45);
+    let device = wgpu().autodiff();
+    let options = RenderOptions {
+        rasterizer: Rasterizer::Kernel,
+        ..RenderOptions::default()
+    };
+    let weights = loss_weights(45, 70, &device);
+    let grads_of = |evict: bool| {
+        let g = upload(&data, &device);
+        let out = render(&g, &cam, &options);
+        if evict {
+            // Untracked renders of other scenes in between: each leaves its own binning and
+            // together they push this render's out.
+            for seed in 0..KEPT_BINNINGS as u64 {
+                let other = upload(&random_gaussians(50, 3, 100 + seed), &wgpu());
+                let _ = values(render(&other, &cam, &options).rgb);
+            }
+        }
+        let before = binnings_reused();
+        let grads = (out.rgba() * weights.clone()).sum().backward();
+        let means = values(g.means.grad(&grads).expect("means grad"));
+        let opacity = values(g.opacity_logits.grad(&grads).expect("opacity grad"));
+        let reused = binnings_reused() > before;
+        (means, opacity, reused)
+    };
+    let (means_kept, opacity_kept, reused_kept) = grads_of(false);
+    // Other tests render concurrently, so only the reuse is asserted: the recompute is
+    // certain (this thread's renders alone fill the store).
+    let (means_new, opacity_new, _) = grads_of(true);
+    assert!(
+        reused_kept,
+        "the backward right after its forward should reuse the binning"
+    );
+    assert!(max_abs(&means_kept) > 0.0);
+    let (dm, dop) = (
+        relative_l2(&means_new, &means_kept),
+        relative_l2(&opacity_new, &opacity_kept),
+    );
+    eprintln!("reused vs recomputed binning: means {dm:.2e}, opacity {dop:.2e}");
+    assert!(
+        dm <= 1e-6 && dop <= 1e-6,
+        "means {dm:.3e} opacity {dop:.3e}"
+    );
+}

@@ -2,10 +2,11 @@
 //!
 //! Per call: [`bin_gaussians`] (tile bounds → depth radix sort → scan of tile counts → one
 //! scalar readback of the intersection count → emission → tile-id radix sort → tile ranges),
-//! then the forward or backward tile kernel. The backward recomputes the binning instead of
-//! storing variable-size buffers across the fusion boundary (the sorts are stable, so it
-//! reproduces the forward's lists exactly).
+//! then the forward or backward tile kernel. The backward takes the forward's binning from
+//! [`super::reuse`] when its inputs are the forward's buffers and recomputes it otherwise (the
+//! sorts are stable, so that reproduces the forward's lists exactly).
 
+use super::reuse::{BinningKey, BinningStore};
 use super::{
     AtomicMode, BackwardPrimitives, ForwardPrimitives, ProjectConfig, RasterConfig, SplatBackend,
     TileKernel,
@@ -53,6 +54,15 @@ fn rows_per_thread() -> u32 {
         .and_then(|v| v.parse::<u32>().ok())
         .filter(|r| [1, 2, 4, 8, 16].contains(r))
         .unwrap_or(ROWS_PER_THREAD)
+}
+
+/// Binnings the forward leaves for the backward of the same render (see [`super::reuse`]).
+static BINNINGS: BinningStore<Binning> = BinningStore::new();
+
+/// How many backward passes (process-wide) reused their forward's binning instead of
+/// recomputing it (diagnostics for benchmarks and tests).
+pub fn binnings_reused() -> u64 {
+    BINNINGS.reused()
 }
 
 /// Intersections binned by the most recent splat call (diagnostics for benchmarks: blends
@@ -260,6 +270,7 @@ impl ScreenGaussians {
 }
 
 /// Result of binning: which Gaussians each tile blends, in depth order.
+#[derive(Clone)]
 struct Binning {
     /// `[M]` Gaussian id of each intersection, sorted by (tile, depth).
     gaussian_ids: CubeTensor,
@@ -489,6 +500,11 @@ impl SplatBackend for CubeBackend {
         stats_mask: CubeTensor,
         config: RasterConfig,
     ) -> ForwardPrimitives<Self> {
+        let key = BinningKey::new(
+            [&means2d, &conics, &opacities, &depths],
+            config.width,
+            config.height,
+        );
         let ScreenGaussians {
             means2d,
             conics,
@@ -502,6 +518,7 @@ impl SplatBackend for CubeBackend {
         let n = means2d.shape()[0];
         let grid = Grid::new(&config);
         let binning = bin_gaussians(&alloc, &means2d, &conics, &opacities, &depths, grid);
+        BINNINGS.put(key, binning.clone());
         let (h, w) = (config.height as usize, config.width as usize);
         let image = alloc.empty(Shape::new([h, w, 5]), DType::F32);
         let aux = alloc.empty(Shape::new([h, w, 2]), DType::F32);
@@ -560,6 +577,11 @@ impl SplatBackend for CubeBackend {
         v_image: CubeTensor,
         config: RasterConfig,
     ) -> BackwardPrimitives<Self> {
+        let key = BinningKey::new(
+            [&means2d, &conics, &opacities, &depths],
+            config.width,
+            config.height,
+        );
         let ScreenGaussians {
             means2d,
             conics,
@@ -573,7 +595,9 @@ impl SplatBackend for CubeBackend {
         let client = &means2d.client;
         let n = means2d.shape()[0];
         let grid = Grid::new(&config);
-        let binning = bin_gaussians(&alloc, &means2d, &conics, &opacities, &depths, grid);
+        let binning = BINNINGS
+            .take(&key)
+            .unwrap_or_else(|| bin_gaussians(&alloc, &means2d, &conics, &opacities, &depths, grid));
         let v_means2d = alloc.zeros(Shape::new([n, 2]), DType::F32);
         let v_conics = alloc.zeros(Shape::new([n, 3]), DType::F32);
         let v_colors = alloc.zeros(Shape::new([n, 3]), DType::F32);
@@ -611,9 +635,11 @@ impl SplatBackend for CubeBackend {
         let mut t0 = std::time::Instant::now();
         match (native, direct) {
             (true, false) => launch_backward!(native, rasterize_backward),
-            (true, true) => launch_backward!(native, rasterize_backward_direct, rows_per_thread()),
+            (true, true) => {
+                launch_backward!(native, rasterize_backward_tile_sum, rows_per_thread())
+            }
             (false, false) => launch_backward!(cas, rasterize_backward),
-            (false, true) => launch_backward!(cas, rasterize_backward_direct, rows_per_thread()),
+            (false, true) => launch_backward!(cas, rasterize_backward_tile_sum, rows_per_thread()),
         }
         stage(client, "rasterize backward", &mut t0);
         (v_means2d, v_conics, v_colors, v_opacities)

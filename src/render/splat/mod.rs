@@ -8,8 +8,10 @@
 
 mod autodiff;
 mod cube;
+mod reuse;
 
-pub use cube::LAST_INTERSECTIONS;
+pub use cube::{LAST_INTERSECTIONS, binnings_reused};
+pub use reuse::KEPT_BINNINGS;
 
 use burn::backend::fusion::custom::TensorSpec;
 use burn::backend::tensor::FloatTensor;
