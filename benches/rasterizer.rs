@@ -65,7 +65,10 @@ fn time_render(
         let projected = if rasterizer == Rasterizer::Kernel {
             let config =
                 prisplat::render::project_config(camera, options.sh_degree.min(plain.sh_degree()));
-            prisplat::render::splat::project_packed(&plain, config)
+            prisplat::render::splat::project_packed(
+                &prisplat::gaussians::GaussianTensors::from_module(&plain),
+                config,
+            )
         } else {
             prisplat::render::project::project(&plain, camera, options.sh_degree).conics
         };

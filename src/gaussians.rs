@@ -187,3 +187,89 @@ impl Gaussians {
         ((k as f64).sqrt().round() as u32).saturating_sub(1)
     }
 }
+
+/// The Gaussian parameters as separate tensors, with the SH split into the DC band and the
+/// higher bands: what the projection kernel reads. The trainer optimises DC and rest at
+/// different learning rates, so handing them over separately avoids a concatenation in every
+/// forward pass, a split of its gradient in every backward pass and a strided gradient in the
+/// optimiser (together ~1 s of a 3 s step at 100k Gaussians on lavapipe;
+/// docs/training_benchmark.md). Shapes as in [`Gaussians`]; `sh_dc [N,1,3]`,
+/// `sh_rest [N,(d+1)²−1,3]` (`None` at degree 0).
+#[derive(Clone, Debug)]
+pub struct GaussianTensors {
+    /// `[N,3]` world-space centres.
+    pub means: Tensor<2>,
+    /// `[N,3]` log standard deviations.
+    pub log_scales: Tensor<2>,
+    /// `[N,4]` quaternions (w, x, y, z).
+    pub quats: Tensor<2>,
+    /// `[N,1,3]` SH DC band.
+    pub sh_dc: Tensor<3>,
+    /// `[N,K−1,3]` SH bands 1.. (`None` at SH degree 0).
+    pub sh_rest: Option<Tensor<3>>,
+    /// `[N]` opacity logits.
+    pub opacity_logits: Tensor<1>,
+}
+
+impl GaussianTensors {
+    /// The tensors of a module (the SH split by narrowing, which keeps gradients flowing to
+    /// `sh_coeffs`).
+    pub fn from_module(gaussians: &Gaussians) -> Self {
+        let sh = gaussians.sh_coeffs.val();
+        let k = sh.dims()[1];
+        Self {
+            means: gaussians.means.val(),
+            log_scales: gaussians.log_scales.val(),
+            quats: gaussians.quats.val(),
+            sh_dc: sh.clone().narrow(1, 0, 1),
+            sh_rest: (k > 1).then(|| sh.narrow(1, 1, k - 1)),
+            opacity_logits: gaussians.opacity_logits.val(),
+        }
+    }
+
+    /// A module holding these tensors as they are (SH concatenated; gradients flow back to
+    /// the parts).
+    pub fn to_module(&self) -> Gaussians {
+        // `Param::initialized` wraps the tensors unchanged: `from_tensor` would call
+        // `require_grad`, which panics on the concatenated SH of autodiff leaves.
+        let wrap2 = |t: &Tensor<2>| Param::initialized(burn::module::ParamId::new(), t.clone());
+        Gaussians {
+            means: wrap2(&self.means),
+            log_scales: wrap2(&self.log_scales),
+            quats: wrap2(&self.quats),
+            sh_coeffs: Param::initialized(burn::module::ParamId::new(), self.sh_coeffs()),
+            opacity_logits: Param::initialized(
+                burn::module::ParamId::new(),
+                self.opacity_logits.clone(),
+            ),
+        }
+    }
+
+    /// `[N,K,3]` all SH coefficients (a concatenation).
+    pub fn sh_coeffs(&self) -> Tensor<3> {
+        match &self.sh_rest {
+            Some(rest) => Tensor::cat(vec![self.sh_dc.clone(), rest.clone()], 1),
+            None => self.sh_dc.clone(),
+        }
+    }
+
+    /// Number of Gaussians N.
+    pub fn num_gaussians(&self) -> usize {
+        self.means.dims()[0]
+    }
+
+    /// SH coefficients stored per channel, K = (d+1)².
+    pub fn sh_coeff_count(&self) -> usize {
+        1 + self.sh_rest.as_ref().map_or(0, |rest| rest.dims()[1])
+    }
+
+    /// SH degree stored (`sqrt(K) − 1`).
+    pub fn sh_degree(&self) -> u32 {
+        ((self.sh_coeff_count() as f64).sqrt().round() as u32).saturating_sub(1)
+    }
+
+    /// The device of the tensors.
+    pub fn device(&self) -> Device {
+        self.means.device()
+    }
+}

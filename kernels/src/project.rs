@@ -3,7 +3,8 @@
 //! is the test oracle) operation for operation; the one difference: the uniform shrink of huge
 //! 2D covariances is treated as a constant in the backward.
 //!
-//! Buffers: `means [N,3]`, `log_scales [N,3]`, `quats [N,4]` (w,x,y,z), `sh [N,K,3]`,
+//! Buffers: `means [N,3]`, `log_scales [N,3]`, `quats [N,4]` (w,x,y,z), `sh_dc [N,1,3]`,
+//! `sh_rest [N,K−1,3]` (a 1-element placeholder when K = 1),
 //! `logits [N]` in; one packed `[N, PROJECTED_WIDTH]` out (centre, conic, colour, opacity,
 //! depth: see the `P_*` columns), so autodiff sees a single differentiable output. Rejected Gaussians (non-finite input, outside the depth range, degenerate
 //! covariance) get zeros everywhere (opacity 0) and zero gradients.
@@ -395,13 +396,48 @@ fn forward_state(
     ok
 }
 
+/// SH coefficient `k` of channel `c` of Gaussian `g`: the DC band lives in `sh_dc [N,1,3]`,
+/// bands 1.. in `sh_rest [N,K−1,3]` (two tensors because 3DGS trains them at different
+/// learning rates, so the trainer never concatenates or splits them).
+#[cube]
+fn sh_coeff(
+    sh_dc: &[f32],
+    sh_rest: &[f32],
+    g: usize,
+    k: u32,
+    c: usize,
+    cam: &ProjectionCamera,
+) -> f32 {
+    if k == 0 {
+        sh_dc[3 * g + c]
+    } else {
+        let rest = cam.sh_stored as usize - 1;
+        sh_rest[(g * rest + k as usize - 1) * 3 + c]
+    }
+}
+
+/// Whether every stored SH coefficient of Gaussian `g` is finite.
+#[cube]
+fn sh_finite(sh_dc: &[f32], sh_rest: &[f32], g: usize, cam: &ProjectionCamera) -> bool {
+    let mut ok = true;
+    for c in 0..3usize {
+        ok = ok && finite(sh_dc[3 * g + c]);
+    }
+    let rest = cam.sh_stored as usize - 1;
+    for i in 0..rest * 3 {
+        ok = ok && finite(sh_rest[g * rest * 3 + i]);
+    }
+    ok
+}
+
 /// Per-Gaussian projection. Launch one thread per Gaussian (elementwise).
 #[cube(launch)]
 pub fn project_forward(
     means: &[f32],
     log_scales: &[f32],
     quats: &[f32],
-    sh: &[f32],
+    sh_dc: &[f32],
+    sh_rest: &[f32],
     logits: &[f32],
     projected: &mut [f32],
     cam: ProjectionCamera,
@@ -413,10 +449,7 @@ pub fn project_forward(
     }
     let mut st = Array::<f32>::new(STATE_LEN);
     let mut ok = forward_state(means, log_scales, quats, logits, g, &cam, &mut st);
-    let stored = cam.sh_stored as usize;
-    for i in 0..stored * 3 {
-        ok = ok && finite(sh[g * stored * 3 + i]);
-    }
+    ok = ok && sh_finite(sh_dc, sh_rest, g, &cam);
     let out = g * PROJECTED_WIDTH;
     for i in 0..PROJECTED_WIDTH {
         projected[out + i] = 0.0f32;
@@ -432,7 +465,7 @@ pub fn project_forward(
         for c in 0..3usize {
             let mut v = 0.5f32;
             for k in 0..cam.sh_used {
-                v += sh_basis(k, ux, uy, uz) * sh[(g * stored + k as usize) * 3 + c];
+                v += sh_basis(k, ux, uy, uz) * sh_coeff(sh_dc, sh_rest, g, k, c, &cam);
             }
             projected[out + P_COLOR + c] = f32::max(v, 0.0f32);
         }
@@ -448,13 +481,15 @@ pub fn project_backward(
     means: &[f32],
     log_scales: &[f32],
     quats: &[f32],
-    sh: &[f32],
+    sh_dc: &[f32],
+    sh_rest: &[f32],
     logits: &[f32],
     v_projected: &[f32],
     v_means: &mut [f32],
     v_log_scales: &mut [f32],
     v_quats: &mut [f32],
-    v_sh: &mut [f32],
+    v_sh_dc: &mut [f32],
+    v_sh_rest: &mut [f32],
     v_logits: &mut [f32],
     cam: ProjectionCamera,
     n: u32,
@@ -463,23 +498,22 @@ pub fn project_backward(
     if g >= n as usize {
         terminate!();
     }
-    let stored = cam.sh_stored as usize;
+    let rest = cam.sh_stored as usize - 1;
     for i in 0..3usize {
         v_means[3 * g + i] = 0.0f32;
         v_log_scales[3 * g + i] = 0.0f32;
+        v_sh_dc[3 * g + i] = 0.0f32;
     }
     for i in 0..4usize {
         v_quats[4 * g + i] = 0.0f32;
     }
-    for i in 0..stored * 3 {
-        v_sh[g * stored * 3 + i] = 0.0f32;
+    for i in 0..rest * 3 {
+        v_sh_rest[g * rest * 3 + i] = 0.0f32;
     }
     v_logits[g] = 0.0f32;
     let mut st = Array::<f32>::new(STATE_LEN);
     let mut ok = forward_state(means, log_scales, quats, logits, g, &cam, &mut st);
-    for i in 0..stored * 3 {
-        ok = ok && finite(sh[g * stored * 3 + i]);
-    }
+    ok = ok && sh_finite(sh_dc, sh_rest, g, &cam);
     if !ok {
         terminate!();
     }
@@ -499,7 +533,7 @@ pub fn project_backward(
     for c in 0..3usize {
         let mut pre = 0.5f32;
         for k in 0..cam.sh_used {
-            pre += sh_basis(k, ux, uy, uz) * sh[(g * stored + k as usize) * 3 + c];
+            pre += sh_basis(k, ux, uy, uz) * sh_coeff(sh_dc, sh_rest, g, k, c, &cam);
         }
         v_col[c] = 0.0f32;
         if pre > 0.0f32 {
@@ -508,11 +542,14 @@ pub fn project_backward(
     }
     for k in 0..cam.sh_used {
         let basis = sh_basis(k, ux, uy, uz);
-        let base = (g * stored + k as usize) * 3;
         let mut w = 0.0f32;
         for c in 0..3usize {
-            v_sh[base + c] = basis * v_col[c];
-            w += sh[base + c] * v_col[c];
+            if k == 0 {
+                v_sh_dc[3 * g + c] = basis * v_col[c];
+            } else {
+                v_sh_rest[(g * rest + k as usize - 1) * 3 + c] = basis * v_col[c];
+            }
+            w += sh_coeff(sh_dc, sh_rest, g, k, c, &cam) * v_col[c];
         }
         sh_basis_grad(k, ux, uy, uz, w, &mut v_dir);
     }

@@ -10,7 +10,7 @@ pub mod sh;
 pub mod splat;
 
 use crate::camera::Camera;
-use crate::gaussians::{Gaussians, MAX_SH_DEGREE};
+use crate::gaussians::{GaussianTensors, Gaussians, MAX_SH_DEGREE};
 use burn::backend::DispatchDevice;
 use burn::tensor::{Device, Tensor, TensorData};
 pub use splat::{AtomicMode, RasterConfig, TileKernel};
@@ -110,7 +110,16 @@ pub fn is_software_adapter(device: &Device) -> bool {
 /// Differentiable w.r.t. every Gaussian parameter through rgb and alpha (depth is not). Works
 /// on any device with the reference rasterizer and on CubeCL devices with the kernels.
 pub fn render(gaussians: &Gaussians, camera: &Camera, options: &RenderOptions) -> RenderOutput {
-    let device = gaussians.means.device();
+    render_tensors(&GaussianTensors::from_module(gaussians), camera, options)
+}
+
+/// [`render`] from the parameter tensors (SH DC and rest apart), as the trainer holds them.
+pub fn render_tensors(
+    gaussians: &GaussianTensors,
+    camera: &Camera,
+    options: &RenderOptions,
+) -> RenderOutput {
+    let device = gaussians.device();
     let n = gaussians.num_gaussians();
     let (w, h) = (camera.width as usize, camera.height as usize);
     if n == 0 {
@@ -150,7 +159,7 @@ pub fn render(gaussians: &Gaussians, camera: &Camera, options: &RenderOptions) -
         let out = splat::splat(inputs, mask, config);
         (out.image, out.radii, out.pixel_counts, out.weight_sq)
     } else {
-        let mut projected = project::project(gaussians, camera, degree);
+        let mut projected = project::project(&gaussians.to_module(), camera, degree);
         projected.means2d = projected.means2d + means2d_grad_holder.clone();
         let radii = reference_radii(&projected);
         let out = reference::rasterize_reference(
@@ -188,6 +197,8 @@ pub fn project_config(camera: &Camera, degree: u32) -> splat::ProjectConfig {
         intrinsics: [camera.fx, camera.fy, camera.cx, camera.cy],
         size: [camera.width as f32, camera.height as f32],
         sh_used: crate::gaussians::sh_coeff_count(degree) as u32,
+        // Filled in from the tensors by `splat::project_packed`.
+        sh_stored: 1,
     }
 }
 

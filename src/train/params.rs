@@ -2,8 +2,8 @@
 //! slice and extend parameters and moments together (burn's `ModuleOptimizer` keys state by
 //! parameter id and cannot resize it: ../shared/burn-notes.md §5).
 
-use crate::gaussians::{GaussianData, Gaussians};
-use burn::module::{Param, ParamId};
+use crate::gaussians::{GaussianData, GaussianTensors, Gaussians};
+use burn::module::Param;
 use burn::optim::{Adam, AdamConfig, AdamState, Optimizer};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
@@ -86,8 +86,8 @@ pub struct GaussianParams {
 
 /// The autodiff leaves of one step: the module to render and the leaves to read gradients from.
 pub struct Leaves {
-    /// Module built from the leaves (SH = cat(DC, rest)).
-    pub gaussians: Gaussians,
+    /// The leaves as render input (SH DC and rest kept apart).
+    pub gaussians: GaussianTensors,
     /// Leaf of `means`.
     pub means: Tensor<2>,
     /// Leaf of `log_scales`.
@@ -100,6 +100,18 @@ pub struct Leaves {
     pub sh_rest: Option<Tensor<3>>,
     /// Leaf of `opacity_logits`.
     pub opacity_logits: Tensor<1>,
+}
+
+/// Runs the queued work of one parameter group's Adam update before the next group's is
+/// queued. Left queued, burn's fusion merges the elementwise updates of all six groups (shapes
+/// `[N,3]`, `[N,4]`, `[N,1,3]`, `[N,15,3]`, `[N]` broadcast together) into one kernel that
+/// indexes every operand through the general strided path; on lavapipe that kernel took
+/// 0.81 s at 100k Gaussians against 0.06 s for the six updates run one by one, and the whole
+/// step went from 2.80 s to 1.23 s (docs/training_benchmark.md). A sync per group costs well
+/// under a millisecond.
+fn flush_group<const D: usize>(value: &Tensor<D>) {
+    // A failed sync surfaces again, with its cause, at the step's loss read-back.
+    let _ = value.device().sync();
 }
 
 /// Learning rates of one step.
@@ -170,6 +182,18 @@ impl GaussianParams {
         }
     }
 
+    /// The current values as separate tensors (no autodiff), for rendering without gradients.
+    pub fn tensors(&self) -> GaussianTensors {
+        GaussianTensors {
+            means: self.means.value.clone(),
+            log_scales: self.log_scales.value.clone(),
+            quats: self.quats.value.clone(),
+            sh_dc: self.sh_dc.value.clone(),
+            sh_rest: self.sh_rest.as_ref().map(|rest| rest.value.clone()),
+            opacity_logits: self.opacity_logits.value.clone(),
+        }
+    }
+
     /// Fresh autodiff leaves for one optimisation step.
     pub fn leaves(&self) -> Leaves {
         let means = self.means.leaf();
@@ -178,19 +202,14 @@ impl GaussianParams {
         let sh_dc = self.sh_dc.leaf();
         let sh_rest = self.sh_rest.as_ref().map(ParamTensor::leaf);
         let opacity_logits = self.opacity_logits.leaf();
-        let sh = match &sh_rest {
-            Some(rest) => Tensor::cat(vec![sh_dc.clone(), rest.clone()], 1),
-            None => sh_dc.clone(),
-        };
         Leaves {
-            // `Param::initialized` wraps the tensors as they are: `from_tensor` would call
-            // `require_grad` on the joined SH, which is not a leaf.
-            gaussians: Gaussians {
-                means: Param::initialized(ParamId::new(), means.clone()),
-                log_scales: Param::initialized(ParamId::new(), log_scales.clone()),
-                quats: Param::initialized(ParamId::new(), quats.clone()),
-                sh_coeffs: Param::initialized(ParamId::new(), sh),
-                opacity_logits: Param::initialized(ParamId::new(), opacity_logits.clone()),
+            gaussians: GaussianTensors {
+                means: means.clone(),
+                log_scales: log_scales.clone(),
+                quats: quats.clone(),
+                sh_dc: sh_dc.clone(),
+                sh_rest: sh_rest.clone(),
+                opacity_logits: opacity_logits.clone(),
             },
             means,
             log_scales,
@@ -219,6 +238,7 @@ impl GaussianParams {
             // A leaf without gradient (unused this step) keeps its value and moments.
             if let Some(g) = leaf.grad(grads) {
                 p.step(adam, lr, g);
+                flush_group(&p.value);
             }
         }
         apply(&mut self.means, adam, rates.means, &leaves.means, grads);

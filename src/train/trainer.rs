@@ -12,7 +12,7 @@ use super::stages::{Method, Stage};
 use crate::camera::Camera;
 use crate::gaussians::GaussianData;
 use crate::mask::{DistractorMask, Supervision};
-use crate::render::{RenderOptions, render};
+use crate::render::{RenderOptions, render_tensors};
 use burn::optim::Adam;
 use burn::tensor::{Device, Tensor, TensorData, Transaction};
 
@@ -269,7 +269,7 @@ impl Trainer {
             sh_degree: self.sh_degree_at(it),
             ..RenderOptions::default()
         };
-        let out = render(&leaves.gaussians, &view.camera, &options);
+        let out = render_tensors(&leaves.gaussians, &view.camera, &options);
         let exposure_leaf = self
             .exposure_active(it)
             .then(|| self.exposure.views[v].leaf());
@@ -517,7 +517,7 @@ impl Trainer {
                 .min(self.sh_degree_at(self.iteration.max(1))),
             ..RenderOptions::default()
         };
-        render(&self.params.module(), camera, &options).rgb
+        render_tensors(&self.params.tensors(), camera, &options).rgb
     }
 }
 

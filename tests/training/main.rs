@@ -157,11 +157,11 @@ fn params_with_moments(
     let mut params = GaussianParams::from_data(data, device);
     let leaves = params.leaves();
     let g = &leaves.gaussians;
-    let loss = g.means.val().sum()
-        + g.log_scales.val().sum()
-        + g.quats.val().powi_scalar(2).sum()
-        + g.sh_coeffs.val().sum()
-        + g.opacity_logits.val().sum();
+    let loss = g.means.clone().sum()
+        + g.log_scales.clone().sum()
+        + g.quats.clone().powi_scalar(2).sum()
+        + g.sh_coeffs().sum()
+        + g.opacity_logits.clone().sum();
     let grads = loss.backward();
     let rates = StepRates {
         means: 0.01,

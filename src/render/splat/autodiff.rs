@@ -61,31 +61,33 @@ struct ProjectState<B: SplatBackend> {
     means: FloatTensor<B>,
     log_scales: FloatTensor<B>,
     quats: FloatTensor<B>,
-    sh: FloatTensor<B>,
+    sh_dc: FloatTensor<B>,
+    sh_rest: FloatTensor<B>,
     logits: FloatTensor<B>,
     config: ProjectConfig,
 }
 
-/// Backward node of the projection op; parents: the five Gaussian parameter tensors.
+/// Backward node of the projection op; parents: the six Gaussian parameter tensors.
 #[derive(Debug)]
 struct ProjectBackward;
 
-impl<B: SplatBackend> Backward<B, 5> for ProjectBackward {
+impl<B: SplatBackend> Backward<B, 6> for ProjectBackward {
     type State = ProjectState<B>;
 
-    fn backward(self, ops: Ops<Self::State, 5>, grads: &mut Gradients, _: &mut Checkpointer) {
+    fn backward(self, ops: Ops<Self::State, 6>, grads: &mut Gradients, _: &mut Checkpointer) {
         let v_projected = grads.consume::<B>(&ops.node);
         let s = ops.state;
-        let (a, b, c, d, e) = B::project_backward(
+        let (a, b, c, d, e, f) = B::project_backward(
             s.means,
             s.log_scales,
             s.quats,
-            s.sh,
+            s.sh_dc,
+            s.sh_rest,
             s.logits,
             v_projected,
             s.config,
         );
-        for (parent, grad) in ops.parents.into_iter().zip([a, b, c, d, e]) {
+        for (parent, grad) in ops.parents.into_iter().zip([a, b, c, d, e, f]) {
             if let Some(node) = parent {
                 grads.register::<B>(node.id, grad);
             }
@@ -98,7 +100,8 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
         means: FloatTensor<Self>,
         log_scales: FloatTensor<Self>,
         quats: FloatTensor<Self>,
-        sh: FloatTensor<Self>,
+        sh_dc: FloatTensor<Self>,
+        sh_rest: FloatTensor<Self>,
         logits: FloatTensor<Self>,
         config: ProjectConfig,
     ) -> FloatTensor<Self> {
@@ -106,14 +109,16 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
             means.node(),
             log_scales.node(),
             quats.node(),
-            sh.node(),
+            sh_dc.node(),
+            sh_rest.node(),
             logits.node(),
         ];
         let state: ProjectState<B> = ProjectState {
             means: means.into_primitive(),
             log_scales: log_scales.into_primitive(),
             quats: quats.into_primitive(),
-            sh: sh.into_primitive(),
+            sh_dc: sh_dc.into_primitive(),
+            sh_rest: sh_rest.into_primitive(),
             logits: logits.into_primitive(),
             config,
         };
@@ -121,7 +126,8 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
             state.means.clone(),
             state.log_scales.clone(),
             state.quats.clone(),
-            state.sh.clone(),
+            state.sh_dc.clone(),
+            state.sh_rest.clone(),
             state.logits.clone(),
             state.config.clone(),
         );
@@ -139,7 +145,8 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
         means: FloatTensor<Self>,
         log_scales: FloatTensor<Self>,
         quats: FloatTensor<Self>,
-        sh: FloatTensor<Self>,
+        sh_dc: FloatTensor<Self>,
+        sh_rest: FloatTensor<Self>,
         logits: FloatTensor<Self>,
         v_projected: FloatTensor<Self>,
         config: ProjectConfig,
@@ -149,13 +156,15 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
         FloatTensor<Self>,
         FloatTensor<Self>,
         FloatTensor<Self>,
+        FloatTensor<Self>,
     ) {
         // Second-order gradients are not supported: recorded as a constant.
-        let (a, b, c, d, e) = B::project_backward(
+        let (a, b, c, d, e, f) = B::project_backward(
             Self::inner(means),
             Self::inner(log_scales),
             Self::inner(quats),
-            Self::inner(sh),
+            Self::inner(sh_dc),
+            Self::inner(sh_rest),
             Self::inner(logits),
             Self::inner(v_projected),
             config,
@@ -166,6 +175,7 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
             Self::from_inner(c),
             Self::from_inner(d),
             Self::from_inner(e),
+            Self::from_inner(f),
         )
     }
 

@@ -378,7 +378,8 @@ fn bin_gaussians(
     }
 }
 
-fn camera_arg(config: &ProjectConfig, sh_stored: usize) -> ProjectionCameraLaunch {
+fn camera_arg(config: &ProjectConfig) -> ProjectionCameraLaunch {
+    let sh_stored = config.sh_stored.max(1);
     let r = config.rotation;
     let t = config.translation;
     let c = config.center;
@@ -406,8 +407,8 @@ fn camera_arg(config: &ProjectConfig, sh_stored: usize) -> ProjectionCameraLaunc
         cy,
         w,
         h,
-        sh_stored as u32,
-        config.sh_used.min(sh_stored as u32),
+        sh_stored,
+        config.sh_used.min(sh_stored),
     )
 }
 
@@ -416,17 +417,14 @@ impl SplatBackend for CubeBackend {
         means: CubeTensor,
         log_scales: CubeTensor,
         quats: CubeTensor,
-        sh: CubeTensor,
+        sh_dc: CubeTensor,
+        sh_rest: CubeTensor,
         logits: CubeTensor,
         config: ProjectConfig,
     ) -> CubeTensor {
-        let means = into_contiguous(means);
-        let log_scales = into_contiguous(log_scales);
-        let quats = into_contiguous(quats);
-        let sh = into_contiguous(sh);
-        let logits = into_contiguous(logits);
+        let [means, log_scales, quats, sh_dc, sh_rest, logits] =
+            [means, log_scales, quats, sh_dc, sh_rest, logits].map(into_contiguous);
         let n = means.shape()[0];
-        let sh_stored = sh.shape()[1];
         let alloc = Alloc { like: &means };
         let projected = alloc.empty(Shape::new([n, PROJECTED_WIDTH]), DType::F32);
         let (count, dim) = elementwise(&means.client, n);
@@ -437,10 +435,11 @@ impl SplatBackend for CubeBackend {
             means.clone().into_buffer_arg(),
             log_scales.into_buffer_arg(),
             quats.into_buffer_arg(),
-            sh.into_buffer_arg(),
+            sh_dc.into_buffer_arg(),
+            sh_rest.into_buffer_arg(),
             logits.into_buffer_arg(),
             projected.clone().into_buffer_arg(),
-            camera_arg(&config, sh_stored),
+            camera_arg(&config),
             n as u32,
         );
         projected
@@ -450,25 +449,42 @@ impl SplatBackend for CubeBackend {
         means: CubeTensor,
         log_scales: CubeTensor,
         quats: CubeTensor,
-        sh: CubeTensor,
+        sh_dc: CubeTensor,
+        sh_rest: CubeTensor,
         logits: CubeTensor,
         v_projected: CubeTensor,
         config: ProjectConfig,
-    ) -> (CubeTensor, CubeTensor, CubeTensor, CubeTensor, CubeTensor) {
-        let means = into_contiguous(means);
-        let log_scales = into_contiguous(log_scales);
-        let quats = into_contiguous(quats);
-        let sh = into_contiguous(sh);
-        let logits = into_contiguous(logits);
-        let v_projected = into_contiguous(v_projected);
+    ) -> (
+        CubeTensor,
+        CubeTensor,
+        CubeTensor,
+        CubeTensor,
+        CubeTensor,
+        CubeTensor,
+    ) {
+        let [
+            means,
+            log_scales,
+            quats,
+            sh_dc,
+            sh_rest,
+            logits,
+            v_projected,
+        ] = [
+            means,
+            log_scales,
+            quats,
+            sh_dc,
+            sh_rest,
+            logits,
+            v_projected,
+        ]
+        .map(into_contiguous);
         let n = means.shape()[0];
-        let sh_stored = sh.shape()[1];
         let alloc = Alloc { like: &means };
-        let v_means = alloc.empty(means.shape(), DType::F32);
-        let v_log_scales = alloc.empty(log_scales.shape(), DType::F32);
-        let v_quats = alloc.empty(quats.shape(), DType::F32);
-        let v_sh = alloc.empty(sh.shape(), DType::F32);
-        let v_logits = alloc.empty(logits.shape(), DType::F32);
+        let [v_means, v_log_scales, v_quats, v_sh_dc, v_sh_rest, v_logits] =
+            [&means, &log_scales, &quats, &sh_dc, &sh_rest, &logits]
+                .map(|t| alloc.empty(t.shape(), DType::F32));
         let (count, dim) = elementwise(&means.client, n);
         project_backward::launch(
             &means.client,
@@ -477,18 +493,20 @@ impl SplatBackend for CubeBackend {
             means.clone().into_buffer_arg(),
             log_scales.into_buffer_arg(),
             quats.into_buffer_arg(),
-            sh.into_buffer_arg(),
+            sh_dc.into_buffer_arg(),
+            sh_rest.into_buffer_arg(),
             logits.into_buffer_arg(),
             v_projected.into_buffer_arg(),
             v_means.clone().into_buffer_arg(),
             v_log_scales.clone().into_buffer_arg(),
             v_quats.clone().into_buffer_arg(),
-            v_sh.clone().into_buffer_arg(),
+            v_sh_dc.clone().into_buffer_arg(),
+            v_sh_rest.clone().into_buffer_arg(),
             v_logits.clone().into_buffer_arg(),
-            camera_arg(&config, sh_stored),
+            camera_arg(&config),
             n as u32,
         );
-        (v_means, v_log_scales, v_quats, v_sh, v_logits)
+        (v_means, v_log_scales, v_quats, v_sh_dc, v_sh_rest, v_logits)
     }
 
     fn splat_forward(

@@ -80,10 +80,15 @@ pub struct ProjectConfig {
     pub size: [f32; 2],
     /// SH coefficients used per channel, `(d+1)²` clamped to the stored count.
     pub sh_used: u32,
+    /// SH coefficients stored per channel, K (`sh_dc` holds 1, `sh_rest` K−1); set by
+    /// [`project_packed`].
+    pub sh_stored: u32,
 }
 
+#[allow(clippy::too_many_arguments)]
 fn project_meta(
     means: &TensorSpec,
+    _: &TensorSpec,
     _: &TensorSpec,
     _: &TensorSpec,
     _: &TensorSpec,
@@ -98,16 +103,25 @@ fn project_backward_meta(
     means: &TensorSpec,
     log_scales: &TensorSpec,
     quats: &TensorSpec,
-    sh: &TensorSpec,
+    sh_dc: &TensorSpec,
+    sh_rest: &TensorSpec,
     logits: &TensorSpec,
     _: &TensorSpec,
     _: &ProjectConfig,
-) -> (TensorSpec, TensorSpec, TensorSpec, TensorSpec, TensorSpec) {
+) -> (
+    TensorSpec,
+    TensorSpec,
+    TensorSpec,
+    TensorSpec,
+    TensorSpec,
+    TensorSpec,
+) {
     (
         means.clone(),
         log_scales.clone(),
         quats.clone(),
-        sh.clone(),
+        sh_dc.clone(),
+        sh_rest.clone(),
         logits.clone(),
     )
 }
@@ -204,14 +218,16 @@ pub trait SplatBackend: Backend {
     );
 
     /// Per-Gaussian projection kernel: packed `[N, PROJECTED_WIDTH]` (centre, conic, colour,
-    /// opacity, depth) from `means [N,3]`, `log_scales [N,3]`, `quats [N,4]`, `sh [N,K,3]`,
-    /// `logits [N]`.
+    /// opacity, depth) from `means [N,3]`, `log_scales [N,3]`, `quats [N,4]`, `sh_dc [N,1,3]`,
+    /// `sh_rest [N,K−1,3]` (any placeholder when `config.sh_stored` = 1), `logits [N]`.
     #[fusion(meta = project_meta)]
+    #[allow(clippy::too_many_arguments)]
     fn project_forward(
         means: FloatTensor<Self>,
         log_scales: FloatTensor<Self>,
         quats: FloatTensor<Self>,
-        sh: FloatTensor<Self>,
+        sh_dc: FloatTensor<Self>,
+        sh_rest: FloatTensor<Self>,
         logits: FloatTensor<Self>,
         config: ProjectConfig,
     ) -> FloatTensor<Self>;
@@ -223,11 +239,13 @@ pub trait SplatBackend: Backend {
         means: FloatTensor<Self>,
         log_scales: FloatTensor<Self>,
         quats: FloatTensor<Self>,
-        sh: FloatTensor<Self>,
+        sh_dc: FloatTensor<Self>,
+        sh_rest: FloatTensor<Self>,
         logits: FloatTensor<Self>,
         v_projected: FloatTensor<Self>,
         config: ProjectConfig,
     ) -> (
+        FloatTensor<Self>,
         FloatTensor<Self>,
         FloatTensor<Self>,
         FloatTensor<Self>,
@@ -302,14 +320,25 @@ pub fn splat(inputs: SplatInputs, stats_mask: Tensor<2>, config: RasterConfig) -
 }
 
 /// Projects Gaussians with the CubeCL kernel: `[N, PROJECTED_WIDTH]` packed as the `P_*`
-/// columns, differentiable w.r.t. every Gaussian parameter.
-pub fn project_packed(gaussians: &crate::gaussians::Gaussians, config: ProjectConfig) -> Tensor<2> {
+/// columns, differentiable w.r.t. every Gaussian parameter tensor. `config.sh_stored` is set
+/// from `gaussians`.
+pub fn project_packed(
+    gaussians: &crate::gaussians::GaussianTensors,
+    mut config: ProjectConfig,
+) -> Tensor<2> {
+    config.sh_stored = gaussians.sh_coeff_count() as u32;
+    // At degree 0 the kernel reads no rest band: a one-element constant stands in.
+    let sh_rest = match &gaussians.sh_rest {
+        Some(rest) => rest.clone(),
+        None => Tensor::zeros([1, 1, 3], &gaussians.device()),
+    };
     Tensor::from_dispatch(Dispatch::project_forward(
-        gaussians.means.val().into_dispatch(),
-        gaussians.log_scales.val().into_dispatch(),
-        gaussians.quats.val().into_dispatch(),
-        gaussians.sh_coeffs.val().into_dispatch(),
-        gaussians.opacity_logits.val().into_dispatch(),
+        gaussians.means.clone().into_dispatch(),
+        gaussians.log_scales.clone().into_dispatch(),
+        gaussians.quats.clone().into_dispatch(),
+        gaussians.sh_dc.clone().into_dispatch(),
+        sh_rest.into_dispatch(),
+        gaussians.opacity_logits.clone().into_dispatch(),
         config,
     ))
 }
