@@ -56,7 +56,7 @@ fn phase_breakdown(
         let sync = || device.sync().expect("device sync");
         let start = Instant::now();
         let leaves = params.leaves();
-        let out = prisplat::render::render_tensors(&leaves.gaussians, &view.camera, &options);
+        let out = prisplat::render::render_tensors(&leaves, &view.camera, &options);
         sync();
         let t_render = start.elapsed().as_secs_f64();
         let loss = photometric_loss(out.rgb.clone(), view.image.clone(), 0.2);

@@ -84,23 +84,8 @@ pub struct GaussianParams {
     pub opacity_logits: ParamTensor<1>,
 }
 
-/// The autodiff leaves of one step: the module to render and the leaves to read gradients from.
-pub struct Leaves {
-    /// The leaves as render input (SH DC and rest kept apart).
-    pub gaussians: GaussianTensors,
-    /// Leaf of `means`.
-    pub means: Tensor<2>,
-    /// Leaf of `log_scales`.
-    pub log_scales: Tensor<2>,
-    /// Leaf of `quats`.
-    pub quats: Tensor<2>,
-    /// Leaf of `sh_dc`.
-    pub sh_dc: Tensor<3>,
-    /// Leaf of `sh_rest`.
-    pub sh_rest: Option<Tensor<3>>,
-    /// Leaf of `opacity_logits`.
-    pub opacity_logits: Tensor<1>,
-}
+/// The autodiff leaves of one step: render them, then read each tensor's gradient.
+pub type Leaves = GaussianTensors;
 
 /// Runs the queued work of one parameter group's Adam update before the next group's is
 /// queued. Left queued, burn's fusion merges the elementwise updates of all six groups (shapes
@@ -196,27 +181,13 @@ impl GaussianParams {
 
     /// Fresh autodiff leaves for one optimisation step.
     pub fn leaves(&self) -> Leaves {
-        let means = self.means.leaf();
-        let log_scales = self.log_scales.leaf();
-        let quats = self.quats.leaf();
-        let sh_dc = self.sh_dc.leaf();
-        let sh_rest = self.sh_rest.as_ref().map(ParamTensor::leaf);
-        let opacity_logits = self.opacity_logits.leaf();
-        Leaves {
-            gaussians: GaussianTensors {
-                means: means.clone(),
-                log_scales: log_scales.clone(),
-                quats: quats.clone(),
-                sh_dc: sh_dc.clone(),
-                sh_rest: sh_rest.clone(),
-                opacity_logits: opacity_logits.clone(),
-            },
-            means,
-            log_scales,
-            quats,
-            sh_dc,
-            sh_rest,
-            opacity_logits,
+        GaussianTensors {
+            means: self.means.leaf(),
+            log_scales: self.log_scales.leaf(),
+            quats: self.quats.leaf(),
+            sh_dc: self.sh_dc.leaf(),
+            sh_rest: self.sh_rest.as_ref().map(ParamTensor::leaf),
+            opacity_logits: self.opacity_logits.leaf(),
         }
     }
 

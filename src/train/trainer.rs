@@ -269,7 +269,7 @@ impl Trainer {
             sh_degree: self.sh_degree_at(it),
             ..RenderOptions::default()
         };
-        let out = render_tensors(&leaves.gaussians, &view.camera, &options);
+        let out = render_tensors(&leaves, &view.camera, &options);
         let exposure_leaf = self
             .exposure_active(it)
             .then(|| self.exposure.views[v].leaf());

@@ -156,7 +156,7 @@ fn params_with_moments(
 ) -> GaussianParams {
     let mut params = GaussianParams::from_data(data, device);
     let leaves = params.leaves();
-    let g = &leaves.gaussians;
+    let g = &leaves;
     let loss = g.means.clone().sum()
         + g.log_scales.clone().sum()
         + g.quats.clone().powi_scalar(2).sum()
