@@ -197,8 +197,6 @@ pub fn project_config(camera: &Camera, degree: u32) -> splat::ProjectConfig {
         intrinsics: [camera.fx, camera.fy, camera.cx, camera.cy],
         size: [camera.width as f32, camera.height as f32],
         sh_used: crate::gaussians::sh_coeff_count(degree) as u32,
-        // Filled in from the tensors by `splat::project_packed`.
-        sh_stored: 1,
     }
 }
 

@@ -144,16 +144,12 @@ impl GaussianParams {
 
     /// Stored SH degree.
     pub fn sh_degree(&self) -> u32 {
-        let k = 1 + self.sh_rest.as_ref().map_or(0, |r| r.value.dims()[1]);
-        ((k as f64).sqrt().round() as u32).saturating_sub(1)
+        self.tensors().sh_degree()
     }
 
     /// `[N,K,3]` SH coefficients (DC and rest joined).
     pub fn sh_coeffs(&self) -> Tensor<3> {
-        match &self.sh_rest {
-            Some(rest) => Tensor::cat(vec![self.sh_dc.value.clone(), rest.value.clone()], 1),
-            None => self.sh_dc.value.clone(),
-        }
+        self.tensors().sh_coeffs()
     }
 
     /// A plain (non-autodiff) module of the current values, for rendering without gradients.

@@ -378,8 +378,18 @@ fn bin_gaussians(
     }
 }
 
-fn camera_arg(config: &ProjectConfig) -> ProjectionCameraLaunch {
-    let sh_stored = config.sh_stored.max(1);
+/// SH coefficients stored per channel, K: 1 + the bands of a `[N,K−1,3]` rest tensor, 1 for
+/// the rank-1 placeholder `project_packed` passes at degree 0.
+fn sh_stored(sh_rest: &CubeTensor) -> u32 {
+    let shape = sh_rest.shape();
+    if shape.num_dims() == 3 {
+        1 + shape[1] as u32
+    } else {
+        1
+    }
+}
+
+fn camera_arg(config: &ProjectConfig, sh_stored: u32) -> ProjectionCameraLaunch {
     let r = config.rotation;
     let t = config.translation;
     let c = config.center;
@@ -427,6 +437,7 @@ impl SplatBackend for CubeBackend {
         let n = means.shape()[0];
         let alloc = Alloc { like: &means };
         let projected = alloc.empty(Shape::new([n, PROJECTED_WIDTH]), DType::F32);
+        let stored = sh_stored(&sh_rest);
         let (count, dim) = elementwise(&means.client, n);
         project_forward::launch(
             &means.client,
@@ -439,7 +450,7 @@ impl SplatBackend for CubeBackend {
             sh_rest.into_buffer_arg(),
             logits.into_buffer_arg(),
             projected.clone().into_buffer_arg(),
-            camera_arg(&config),
+            camera_arg(&config, stored),
             n as u32,
         );
         projected
@@ -485,6 +496,7 @@ impl SplatBackend for CubeBackend {
         let [v_means, v_log_scales, v_quats, v_sh_dc, v_sh_rest, v_logits] =
             [&means, &log_scales, &quats, &sh_dc, &sh_rest, &logits]
                 .map(|t| alloc.empty(t.shape(), DType::F32));
+        let stored = sh_stored(&sh_rest);
         let (count, dim) = elementwise(&means.client, n);
         project_backward::launch(
             &means.client,
@@ -503,7 +515,7 @@ impl SplatBackend for CubeBackend {
             v_sh_dc.clone().into_buffer_arg(),
             v_sh_rest.clone().into_buffer_arg(),
             v_logits.clone().into_buffer_arg(),
-            camera_arg(&config),
+            camera_arg(&config, stored),
             n as u32,
         );
         (v_means, v_log_scales, v_quats, v_sh_dc, v_sh_rest, v_logits)

@@ -80,9 +80,6 @@ pub struct ProjectConfig {
     pub size: [f32; 2],
     /// SH coefficients used per channel, `(d+1)²` clamped to the stored count.
     pub sh_used: u32,
-    /// SH coefficients stored per channel, K (`sh_dc` holds 1, `sh_rest` K−1); set by
-    /// [`project_packed`].
-    pub sh_stored: u32,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -219,7 +216,7 @@ pub trait SplatBackend: Backend {
 
     /// Per-Gaussian projection kernel: packed `[N, PROJECTED_WIDTH]` (centre, conic, colour,
     /// opacity, depth) from `means [N,3]`, `log_scales [N,3]`, `quats [N,4]`, `sh_dc [N,1,3]`,
-    /// `sh_rest [N,K−1,3]` (any placeholder when `config.sh_stored` = 1), `logits [N]`.
+    /// `sh_rest [N,K−1,3]` (a rank-1 placeholder at SH degree 0), `logits [N]`.
     #[fusion(meta = project_meta)]
     #[allow(clippy::too_many_arguments)]
     fn project_forward(
@@ -320,24 +317,23 @@ pub fn splat(inputs: SplatInputs, stats_mask: Tensor<2>, config: RasterConfig) -
 }
 
 /// Projects Gaussians with the CubeCL kernel: `[N, PROJECTED_WIDTH]` packed as the `P_*`
-/// columns, differentiable w.r.t. every Gaussian parameter tensor. `config.sh_stored` is set
-/// from `gaussians`.
+/// columns, differentiable w.r.t. every Gaussian parameter tensor.
 pub fn project_packed(
     gaussians: &crate::gaussians::GaussianTensors,
-    mut config: ProjectConfig,
+    config: ProjectConfig,
 ) -> Tensor<2> {
-    config.sh_stored = gaussians.sh_coeff_count() as u32;
-    // At degree 0 the kernel reads no rest band: a one-element constant stands in.
+    // At degree 0 the kernel reads no rest band: a rank-1 constant stands in, which the
+    // launcher tells apart from any `[N,K−1,3]` band tensor.
     let sh_rest = match &gaussians.sh_rest {
-        Some(rest) => rest.clone(),
-        None => Tensor::zeros([1, 1, 3], &gaussians.device()),
+        Some(rest) => rest.clone().into_dispatch(),
+        None => Tensor::<1>::zeros([1], &gaussians.device()).into_dispatch(),
     };
     Tensor::from_dispatch(Dispatch::project_forward(
         gaussians.means.clone().into_dispatch(),
         gaussians.log_scales.clone().into_dispatch(),
         gaussians.quats.clone().into_dispatch(),
         gaussians.sh_dc.clone().into_dispatch(),
-        sh_rest.into_dispatch(),
+        sh_rest,
         gaussians.opacity_logits.clone().into_dispatch(),
         config,
     ))
