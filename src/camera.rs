@@ -140,6 +140,21 @@ impl Camera {
         Ok(())
     }
 
+    /// The pixel a world point projects to, as (row-major index `v·W + u`, camera-space depth in
+    /// world units), if the point is in front of the camera (depth > `min_depth`) and lands
+    /// inside the image. Pixel centres sit at i + 0.5, so pixel i covers [i, i + 1); no lens
+    /// distortion (images are undistorted at load).
+    pub fn pixel_of(&self, world: Vec3, min_depth: f32) -> Option<(usize, f32)> {
+        let p = self.rotation * world + self.translation;
+        if p.z <= min_depth {
+            return None;
+        }
+        let u = (self.fx * p.x / p.z + self.cx).floor();
+        let v = (self.fy * p.y / p.z + self.cy).floor();
+        let inside = u >= 0.0 && v >= 0.0 && u < self.width as f32 && v < self.height as f32;
+        inside.then(|| (v as usize * self.width as usize + u as usize, p.z))
+    }
+
     /// Number of pixels, `width × height`.
     pub fn num_pixels(&self) -> usize {
         self.width as usize * self.height as usize
@@ -149,6 +164,27 @@ impl Camera {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn points_project_to_the_pixel_that_covers_them() {
+        let cam = Camera::from_camera_to_world(
+            [10.0, 10.0, 4.0, 3.0],
+            [8, 6],
+            [1.0, 0.0, 0.0, 0.0],
+            Vec3::ZERO,
+        );
+        // (x, y, z) = (0.05, −0.05, 1) → (u, v) = (4.5, 2.5): pixel (4, 2).
+        assert_eq!(
+            cam.pixel_of(Vec3::new(0.05, -0.05, 1.0), 0.0),
+            Some((2 * 8 + 4, 1.0))
+        );
+        assert_eq!(cam.pixel_of(Vec3::new(0.0, 0.0, -1.0), 0.0), None, "behind");
+        assert_eq!(
+            cam.pixel_of(Vec3::new(10.0, 0.0, 1.0), 0.0),
+            None,
+            "outside"
+        );
+    }
 
     #[test]
     fn centre_round_trips_through_the_pose() {

@@ -96,17 +96,8 @@ fn unproject(camera: &Camera, u: usize, v: usize, z: f32) -> Option<Vec3> {
 
 /// Index of the pixel of `camera` (with `depth [H·W]`) that sees `world` unoccluded, if any.
 fn reproject(camera: &Camera, depth: &[f32], world: Vec3) -> Option<usize> {
-    let p = camera.rotation * world + camera.translation;
-    if p.z <= 1e-6 {
-        return None;
-    }
-    let u = (camera.fx * p.x / p.z + camera.cx).floor();
-    let v = (camera.fy * p.y / p.z + camera.cy).floor();
-    if u < 0.0 || v < 0.0 || u >= camera.width as f32 || v >= camera.height as f32 {
-        return None;
-    }
-    let q = v as usize * camera.width as usize + u as usize;
-    ((depth[q] - p.z).abs() <= REPROJECTION_DEPTH_TOLERANCE * p.z).then_some(q)
+    let (q, z) = camera.pixel_of(world, 1e-6)?;
+    ((depth[q] - z).abs() <= REPROJECTION_DEPTH_TOLERANCE * z).then_some(q)
 }
 
 #[cfg(test)]

@@ -28,7 +28,7 @@ pub struct TrainingConfig {
     pub lr: f64,
     /// Linear warm-up steps, then cosine decay to 0.
     pub warmup: usize,
-    /// AdamW weight decay (0.05).
+    /// Decoupled weight decay (0.05), on matrices only, as the reference fine-tuning does.
     pub weight_decay: f32,
     /// Gradient-norm clip (1.0).
     pub grad_clip: f32,
@@ -51,7 +51,7 @@ pub struct TrainingConfig {
     pub validate_every: usize,
     /// Checkpoint every this many steps.
     pub checkpoint_every: usize,
-    /// Seed.
+    /// Seed of the example sampling and of the initial weights.
     pub seed: u64,
 }
 
@@ -120,6 +120,33 @@ impl ModuleMapper for StableIds {
     }
 }
 
+/// Decoupled weight decay on matrices only (method.md §4.5 [code]: "weight decay 0.05 on ≥2-D
+/// tensors only"): multiplies every parameter of rank ≥ 2 by `keep` = 1 − lr·decay and leaves
+/// the norm gains, RMSNorm gains and biases (rank 1) alone. burn's AdamW decays every tensor, so
+/// the optimiser runs with decay 0 and this mapper applies it, before the Adam update as AdamW
+/// does.
+struct DecayMatrices {
+    keep: f32,
+}
+
+impl ModuleMapper for DecayMatrices {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        if D < 2 {
+            return param;
+        }
+        let keep = self.keep;
+        param.map(|value| {
+            let tracked = value.is_require_grad();
+            let decayed = value.mul_scalar(keep).detach();
+            if tracked {
+                decayed.require_grad()
+            } else {
+                decayed
+            }
+        })
+    }
+}
+
 /// A model with [`StableIds`].
 pub fn with_stable_ids(model: Harmonizer) -> Harmonizer {
     model.map(&mut StableIds(0))
@@ -185,11 +212,15 @@ impl HarmonizerTrainer {
             preset.training.context_views
         );
         let device = device.clone().autodiff();
+        // Seeds the backend's generator (globally on some backends) so the initial weights are a
+        // function of the preset's seed, like the examples.
+        device.seed(preset.training.seed);
         let model = with_stable_ids(Harmonizer::new(&preset.model, &device)?);
         let t = &preset.training;
         let optimizer = AdamWConfig::new()
             .with_beta_2(0.95)
-            .with_weight_decay(t.weight_decay)
+            // Decay is applied by `DecayMatrices` (matrices only), not by AdamW (every tensor).
+            .with_weight_decay(0.0)
             .with_grad_clipping(Some(burn::grad_clipping::GradientClippingConfig::Norm(
                 t.grad_clip,
             )))
@@ -253,7 +284,10 @@ impl HarmonizerTrainer {
             .map_err(|e| anyhow::anyhow!("{e:?}"))?[0];
         let grads = GradientsParams::from_grads(loss.backward(), &self.model);
         let lr = learning_rate(&self.preset.training, self.step);
-        self.model = self.optimizer.step(lr, self.model.clone(), grads);
+        let decayed = self.model.clone().map(&mut DecayMatrices {
+            keep: (1.0 - lr * self.preset.training.weight_decay as f64) as f32,
+        });
+        self.model = self.optimizer.step(lr, decayed, grads);
         self.step += 1;
         Ok(value)
     }
@@ -361,4 +395,126 @@ pub fn predictions(
         baselines::mean_fill(example),
         baselines::nearest_view_fill(example),
     ])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::harmonizer::config::HarmonizerConfig;
+
+    fn values<const D: usize>(tensor: Tensor<D>) -> Vec<f32> {
+        tensor.into_data().convert::<f32>().into_vec().expect("f32")
+    }
+
+    #[test]
+    fn weight_decay_scales_matrices_and_leaves_gains_alone() {
+        let device = Device::ndarray();
+        let config = HarmonizerConfig {
+            dim: 16,
+            layers: 1,
+            attention_head_dim: 8,
+            image_size: 16,
+            ..HarmonizerConfig::small_cpu()
+        };
+        let model = Harmonizer::new(&config, &device).expect("model");
+        let decayed = model.clone().map(&mut DecayMatrices { keep: 0.5 });
+        let halved: Vec<f32> = values(model.embed.weight.val())
+            .iter()
+            .map(|v| v * 0.5)
+            .collect();
+        assert_eq!(values(decayed.embed.weight.val()), halved);
+        assert_eq!(
+            values(decayed.embed_norm.gamma.val()),
+            values(model.embed_norm.gamma.val()),
+            "rank-1 gains are not decayed"
+        );
+        assert_eq!(
+            decayed.embed.weight.id, model.embed.weight.id,
+            "ids are kept, so the optimiser state still applies"
+        );
+    }
+
+    /// Six views of a colour-gradient "scene" on a circle, S = 16 (no rendering needed).
+    fn gradient_scene() -> ViewSet {
+        let size = 16usize;
+        let views = (0..6)
+            .map(|i| {
+                let angle = i as f32 * 0.3;
+                let position = glam::Vec3::new(angle.sin() * 3.0, 0.0, -angle.cos() * 3.0);
+                let camera = crate::synthetic::look_at(
+                    position,
+                    glam::Vec3::ZERO,
+                    size as u32,
+                    size as u32,
+                    16.0,
+                );
+                let rgb = (0..size * size)
+                    .flat_map(|p| {
+                        let (x, y) = ((p % size) as f32, (p / size) as f32);
+                        [x / size as f32, y / size as f32, (i as f32 + 1.0) / 7.0]
+                    })
+                    .collect();
+                crate::harmonizer::data::PosedImage {
+                    name: format!("view{i}"),
+                    camera,
+                    rgb,
+                    depth: None,
+                    target: true,
+                    support: true,
+                }
+            })
+            .collect();
+        ViewSet {
+            name: "gradient".into(),
+            views,
+        }
+    }
+
+    #[test]
+    fn a_resumed_run_repeats_the_uninterrupted_one() {
+        let device = Device::ndarray();
+        let preset = HarmonizerPreset {
+            model: HarmonizerConfig {
+                dim: 16,
+                layers: 1,
+                attention_head_dim: 8,
+                image_size: 16,
+                ..HarmonizerConfig::small_cpu()
+            },
+            training: TrainingConfig {
+                steps: 3,
+                warmup: 1,
+                context_views: 3,
+                ..TrainingConfig::default()
+            },
+        };
+        let trainer = || {
+            HarmonizerTrainer::new(preset.clone(), vec![gradient_scene()], &device)
+                .expect("trainer")
+        };
+        let dir = std::env::temp_dir().join(format!("prisplat_harm_resume_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let mut straight = trainer();
+        straight.train_step().expect("step");
+        straight.save(&dir, &Default::default()).expect("save");
+        let losses: Vec<f32> = (0..2)
+            .map(|_| straight.train_step().expect("step"))
+            .collect();
+        assert!(losses.iter().all(|l| l.is_finite()), "losses {losses:?}");
+
+        // A fresh trainer (other random init) continues from the checkpoint of step 1.
+        let mut resumed = trainer();
+        resumed.resume(&dir).expect("resume");
+        assert_eq!(resumed.step, 1);
+        let resumed_losses: Vec<f32> = (0..2)
+            .map(|_| resumed.train_step().expect("step"))
+            .collect();
+        std::fs::remove_dir_all(&dir).ok();
+        assert_eq!(resumed_losses, losses, "losses after resume");
+        assert_eq!(
+            values(resumed.model.embed.weight.val()),
+            values(straight.model.embed.weight.val()),
+            "weights after resume"
+        );
+    }
 }

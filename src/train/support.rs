@@ -108,8 +108,9 @@ pub fn view_fisher(
     let centre_on_distractor = means
         .chunks_exact(3)
         .map(|m| {
-            projected_pixel(camera, glam::Vec3::new(m[0], m[1], m[2]))
-                .is_some_and(|p| mask_host[p] < 0.5)
+            camera
+                .pixel_of(glam::Vec3::new(m[0], m[1], m[2]), 0.0)
+                .is_some_and(|(p, _)| mask_host[p] < 0.5)
         })
         .collect();
     ViewFisher {
@@ -117,20 +118,6 @@ pub fn view_fisher(
         distractor,
         centre_on_distractor,
     }
-}
-
-/// Row-major index of the pixel `world` projects to (rounded), if it is in front of the camera
-/// and inside the image.
-fn projected_pixel(camera: &Camera, world: glam::Vec3) -> Option<usize> {
-    let p = camera.rotation * world + camera.translation;
-    if p.z <= 0.0 {
-        return None;
-    }
-    // Pixel centres sit at i + 0.5, so pixel i covers [i, i + 1).
-    let u = (camera.fx * p.x / p.z + camera.cx).floor();
-    let v = (camera.fy * p.y / p.z + camera.cy).floor();
-    let inside = u >= 0.0 && v >= 0.0 && u < camera.width as f32 && v < camera.height as f32;
-    inside.then(|| v as usize * camera.width as usize + u as usize)
 }
 
 /// One kept candidate.
@@ -269,17 +256,5 @@ mod tests {
         let (mut fishers, cameras) = setup();
         fishers[0].centre_on_distractor = vec![false; 4];
         assert!(select_supports(0, &fishers, &cameras, 1.0, &SupportConfig::default()).is_empty());
-    }
-
-    #[test]
-    fn projected_centres_follow_the_pixel_convention() {
-        let camera = camera_at(Vec3::ZERO, Vec3::Z);
-        // The optical axis hits the principal point (8, 8): pixel (8, 8).
-        assert_eq!(
-            projected_pixel(&camera, Vec3::new(0.0, 0.0, 2.0)),
-            Some(8 * 16 + 8)
-        );
-        assert_eq!(projected_pixel(&camera, Vec3::new(0.0, 0.0, -2.0)), None);
-        assert_eq!(projected_pixel(&camera, Vec3::new(100.0, 0.0, 1.0)), None);
     }
 }
