@@ -32,6 +32,9 @@ pub const LOG_SCALE_LIMIT: f32 = 30.0;
 /// Squared-norm floor of quaternions and view directions.
 pub const NORM_EPS_SQ: f32 = 1e-24;
 
+/// Coefficients of the highest SH degree the kernels evaluate (degree 3: (3 + 1)² = 16).
+const SH_MAX_COEFFS: usize = 16;
+
 /// SH constants (3DGS basis and signs).
 const SH_C0: f32 = 0.282_094_8;
 const SH_C1: f32 = 0.488_602_5;
@@ -462,12 +465,19 @@ pub fn project_forward(
         projected[out + P_CONIC + 1] = st[S_CONIC + 1];
         projected[out + P_CONIC + 2] = st[S_CONIC + 2];
         let (ux, uy, uz) = (st[S_DIR], st[S_DIR + 1], st[S_DIR + 2]);
+        // One basis evaluation per band coefficient, shared by the three channels.
+        let mut rgb = Array::<f32>::new(3usize);
         for c in 0..3usize {
-            let mut v = 0.5f32;
-            for k in 0..cam.sh_used {
-                v += sh_basis(k, ux, uy, uz) * sh_coeff(sh_dc, sh_rest, g, k, c, &cam);
+            rgb[c] = 0.5f32;
+        }
+        for k in 0..cam.sh_used {
+            let basis = sh_basis(k, ux, uy, uz);
+            for c in 0..3usize {
+                rgb[c] += basis * sh_coeff(sh_dc, sh_rest, g, k, c, &cam);
             }
-            projected[out + P_COLOR + c] = f32::max(v, 0.0f32);
+        }
+        for c in 0..3usize {
+            projected[out + P_COLOR + c] = f32::max(rgb[c], 0.0f32);
         }
         projected[out + P_OPACITY] = sigmoid(logits[g]);
         projected[out + P_DEPTH] = z;
@@ -529,19 +539,28 @@ pub fn project_backward(
     v_dir[0] = 0.0f32;
     v_dir[1] = 0.0f32;
     v_dir[2] = 0.0f32;
+    // The basis values, evaluated once and kept for the coefficient gradients.
+    let mut bases = Array::<f32>::new(SH_MAX_COEFFS);
     let mut v_col = Array::<f32>::new(3usize);
     for c in 0..3usize {
-        let mut pre = 0.5f32;
-        for k in 0..cam.sh_used {
-            pre += sh_basis(k, ux, uy, uz) * sh_coeff(sh_dc, sh_rest, g, k, c, &cam);
-        }
-        v_col[c] = 0.0f32;
-        if pre > 0.0f32 {
-            v_col[c] = v_projected[vp + P_COLOR + c];
-        }
+        v_col[c] = 0.5f32; // the colour before the clamp, then its gradient
     }
     for k in 0..cam.sh_used {
         let basis = sh_basis(k, ux, uy, uz);
+        bases[k as usize] = basis;
+        for c in 0..3usize {
+            v_col[c] += basis * sh_coeff(sh_dc, sh_rest, g, k, c, &cam);
+        }
+    }
+    for c in 0..3usize {
+        let mut gate = 0.0f32;
+        if v_col[c] > 0.0f32 {
+            gate = v_projected[vp + P_COLOR + c];
+        }
+        v_col[c] = gate;
+    }
+    for k in 0..cam.sh_used {
+        let basis = bases[k as usize];
         let mut w = 0.0f32;
         for c in 0..3usize {
             if k == 0 {
