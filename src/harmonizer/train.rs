@@ -406,17 +406,21 @@ mod tests {
         tensor.into_data().convert::<f32>().into_vec().expect("f32")
     }
 
-    #[test]
-    fn weight_decay_scales_matrices_and_leaves_gains_alone() {
-        let device = Device::ndarray();
-        let config = HarmonizerConfig {
+    /// H-S topology at d 16, one block, 16² (two tokens a side): fast enough for unit tests.
+    fn tiny_config() -> HarmonizerConfig {
+        HarmonizerConfig {
             dim: 16,
             layers: 1,
             attention_head_dim: 8,
             image_size: 16,
             ..HarmonizerConfig::small_cpu()
-        };
-        let model = Harmonizer::new(&config, &device).expect("model");
+        }
+    }
+
+    #[test]
+    fn weight_decay_scales_matrices_and_leaves_gains_alone() {
+        let device = Device::ndarray();
+        let model = Harmonizer::new(&tiny_config(), &device).expect("model");
         let decayed = model.clone().map(&mut DecayMatrices { keep: 0.5 });
         let halved: Vec<f32> = values(model.embed.weight.val())
             .iter()
@@ -474,13 +478,7 @@ mod tests {
     fn a_resumed_run_repeats_the_uninterrupted_one() {
         let device = Device::ndarray();
         let preset = HarmonizerPreset {
-            model: HarmonizerConfig {
-                dim: 16,
-                layers: 1,
-                attention_head_dim: 8,
-                image_size: 16,
-                ..HarmonizerConfig::small_cpu()
-            },
+            model: tiny_config(),
             training: TrainingConfig {
                 steps: 3,
                 warmup: 1,
