@@ -67,6 +67,18 @@ impl HarmonizerConfig {
         }
     }
 
+    /// The H-S topology shrunk to d 16, one block, 16² (two tokens a side): the smallest size
+    /// that runs every component, for unit tests, where speed matters and quality does not.
+    pub fn test_size() -> Self {
+        Self {
+            dim: 16,
+            layers: 1,
+            attention_head_dim: 8,
+            image_size: 16,
+            ..Self::small_cpu()
+        }
+    }
+
     /// Attention heads (`dim / attention_head_dim`).
     pub fn attention_heads(&self) -> usize {
         self.dim / self.attention_head_dim

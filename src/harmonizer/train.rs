@@ -406,21 +406,10 @@ mod tests {
         tensor.into_data().convert::<f32>().into_vec().expect("f32")
     }
 
-    /// H-S topology at d 16, one block, 16² (two tokens a side): fast enough for unit tests.
-    fn tiny_config() -> HarmonizerConfig {
-        HarmonizerConfig {
-            dim: 16,
-            layers: 1,
-            attention_head_dim: 8,
-            image_size: 16,
-            ..HarmonizerConfig::small_cpu()
-        }
-    }
-
     #[test]
     fn weight_decay_scales_matrices_and_leaves_gains_alone() {
         let device = Device::ndarray();
-        let model = Harmonizer::new(&tiny_config(), &device).expect("model");
+        let model = Harmonizer::new(&HarmonizerConfig::test_size(), &device).expect("model");
         let decayed = model.clone().map(&mut DecayMatrices { keep: 0.5 });
         let halved: Vec<f32> = values(model.embed.weight.val())
             .iter()
@@ -478,7 +467,7 @@ mod tests {
     fn a_resumed_run_repeats_the_uninterrupted_one() {
         let device = Device::ndarray();
         let preset = HarmonizerPreset {
-            model: tiny_config(),
+            model: HarmonizerConfig::test_size(),
             training: TrainingConfig {
                 steps: 3,
                 warmup: 1,

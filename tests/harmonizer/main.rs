@@ -227,16 +227,6 @@ fn a_token_with_weight_zero_leaves_the_fast_weights_unchanged() {
     }
 }
 
-fn tiny_config() -> HarmonizerConfig {
-    HarmonizerConfig {
-        dim: 16,
-        layers: 1,
-        attention_head_dim: 8,
-        image_size: 16,
-        ..HarmonizerConfig::small_cpu()
-    }
-}
-
 fn input(size: u32, mask: f32) -> HarmonizerInput {
     let cameras: Vec<_> = (0..3)
         .map(|i| {
@@ -272,8 +262,11 @@ fn input(size: u32, mask: f32) -> HarmonizerInput {
 #[test]
 fn outputs_are_finite_for_all_masked_and_unmasked_targets() {
     let device = cpu64();
-    let model = Harmonizer::new(&tiny_config(), &device).unwrap();
-    assert_eq!(model.parameter_count(), tiny_config().parameter_count());
+    let model = Harmonizer::new(&HarmonizerConfig::test_size(), &device).unwrap();
+    assert_eq!(
+        model.parameter_count(),
+        HarmonizerConfig::test_size().parameter_count()
+    );
     for mask in [0.0, 1.0] {
         let out = model.forward(&input(16, mask), &device).unwrap();
         assert_eq!(out.dims(), [1, 16, 16, 3]);
@@ -288,7 +281,7 @@ fn outputs_are_finite_for_all_masked_and_unmasked_targets() {
 #[test]
 fn wrong_size_inputs_get_clear_errors() {
     let device = cpu64();
-    let model = Harmonizer::new(&tiny_config(), &device).unwrap();
+    let model = Harmonizer::new(&HarmonizerConfig::test_size(), &device).unwrap();
     let err = model
         .forward(&input(8, 1.0), &device)
         .unwrap_err()
@@ -321,7 +314,7 @@ fn wrong_size_inputs_get_clear_errors() {
     );
     let bad_config = HarmonizerConfig {
         image_size: 20,
-        ..tiny_config()
+        ..HarmonizerConfig::test_size()
     };
     assert!(
         Harmonizer::new(&bad_config, &device)
@@ -334,18 +327,18 @@ fn wrong_size_inputs_get_clear_errors() {
 #[test]
 fn checkpoint_save_then_load_gives_bit_identical_outputs() {
     let device = cpu64();
-    let model = Harmonizer::new(&tiny_config(), &device).unwrap();
+    let model = Harmonizer::new(&HarmonizerConfig::test_size(), &device).unwrap();
     let dir = std::env::temp_dir().join(format!("prisplat_harmonizer_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("model.safetensors");
-    prisplat::harmonizer::checkpoint::save(&model, &tiny_config(), &path).unwrap();
+    prisplat::harmonizer::checkpoint::save(&model, &HarmonizerConfig::test_size(), &path).unwrap();
     let (loaded, config) = prisplat::harmonizer::checkpoint::load(&path, &device).unwrap();
-    assert_eq!(config, tiny_config());
+    assert_eq!(config, HarmonizerConfig::test_size());
     let a = host(model.forward(&input(16, 0.0), &device).unwrap());
     let b = host(loaded.forward(&input(16, 0.0), &device).unwrap());
     assert_eq!(a, b);
     // A random model differs (the load really replaced the weights).
-    let other = Harmonizer::new(&tiny_config(), &device).unwrap();
+    let other = Harmonizer::new(&HarmonizerConfig::test_size(), &device).unwrap();
     assert_ne!(a, host(other.forward(&input(16, 0.0), &device).unwrap()));
     let _ = Tensor::<1>::random([1], Distribution::Default, &device);
     std::fs::remove_dir_all(dir).ok();
