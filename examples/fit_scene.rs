@@ -27,7 +27,7 @@ struct Args {
     #[arg(long)]
     data: Option<PathBuf>,
     /// TOML preset (configs/paper.toml, cpu.toml, fast.toml, tiny.toml, demo.toml); omitted:
-    /// configs/demo.toml for the built-in scene, the built-in defaults (= cpu.toml) with --data.
+    /// configs/demo.toml for the built-in scene, the built-in defaults (cpu.toml without its point bootstrap) with --data.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Run folder.

@@ -58,7 +58,7 @@ impl Default for ModelConfig {
     fn default() -> Self {
         Self {
             sh_degree: 3,
-            max_gaussians: 200_000,
+            max_gaussians: 100_000,
             random_init_count: 20_000,
             point_bootstrap_iterations: 0,
             background: [0.0; 3],
@@ -517,6 +517,32 @@ mod tests {
     fn ranges_are_checked() {
         let err = TrainConfig::from_toml("[densify]\ninterval = 0\n", "y.toml").unwrap_err();
         assert!(err.to_string().contains("densify.interval"), "{err}");
+    }
+
+    #[test]
+    fn the_cpu_preset_is_the_default_configuration_plus_the_point_bootstrap() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/cpu.toml");
+        let text = std::fs::read_to_string(path).unwrap();
+        let mut preset = TrainConfig::from_toml(&text, path).unwrap();
+        assert_eq!(preset.model.point_bootstrap_iterations, 900);
+        preset.model.point_bootstrap_iterations = 0;
+        assert_eq!(preset, TrainConfig::default());
+    }
+
+    #[test]
+    fn every_scene_preset_loads() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+        let mut loaded = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.file_name().unwrap().to_string_lossy().into_owned();
+            // harmonizer-*.toml are harmonizer-training presets, another type.
+            if name.ends_with(".toml") && !name.starts_with("harmonizer") {
+                TrainConfig::load(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
+                loaded += 1;
+            }
+        }
+        assert!(loaded >= 6, "only {loaded} presets in {}", dir.display());
     }
 
     #[test]
