@@ -109,6 +109,7 @@ fn time_render(
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
+    let start_load = common::load_average();
     // `--only N`: just the rows with N Gaussians (for quick comparisons; the doc is not written).
     let only: Option<usize> = args
         .iter()
@@ -190,9 +191,10 @@ fn main() -> Result<()> {
          projection fwd = the projection alone (CubeCL kernel on the kernel rows; part of forward); forward = render + sync; fwd+bwd = render + `Σ rgba·w` + backward + sync. \
          Blends = 256 × tile intersections (an upper bound of pixel×Gaussian evaluations; early \
          termination skips some). Reserved MiB = the device memory pool after the row (≈ peak). \
-         Reference = the dense tensor-op rasterizer on NdArray (CPU, f32), where `pixels × N ≤ 3e8`.\n\n{table}",
+         Reference = the dense tensor-op rasterizer on NdArray (CPU, f32), where `pixels × N ≤ 3e8`. {}\n\n{table}",
         if quick { " -- --quick" } else { "" },
         std::env::consts::ARCH,
+        common::run_conditions(start_load),
     );
     if only.is_some() {
         return Ok(());

@@ -86,6 +86,7 @@ fn phase_breakdown(
 
 fn main() -> Result<()> {
     let quick = std::env::args().any(|a| a == "--quick");
+    let start_load = common::load_average();
     let device = prisplat::device::wgpu_device();
     let adapter = prisplat::device::adapter_name(&device);
     let garden =
@@ -195,8 +196,10 @@ fn main() -> Result<()> {
         println!("SSIM {name}: {med:.3} s");
         writeln!(ssim_table, "| {name} | 480×270 | {med:.3} |")?;
     }
+    let conditions = common::run_conditions(start_load);
     let doc = format!(
-        "# Training-iteration benchmark\n\nOne step of `Trainer::step` (render, (1−λ)·L1 + λ·D-SSIM, backward, Adam on six parameter groups, densification statistics, loss read-back) at 480×270 pixels.\nCommand: `cargo bench --bench training`. Adapter: {adapter}. Gaussians from `garden_points` (opacity 0.5), full SH degree, no density control.\nTarget: ≤ 0.5 s per iteration at 100k Gaussians on this 2-core machine.\n\n{table}\nThese machines are shared and noisy: medians over the steps, min and max shown.\n\n## Where a step goes\n\nThe same Gaussians and view, phases timed cumulatively with a device sync after each (render forward; + (1−λ)·L1 + λ·D-SSIM forward; + backward through loss and rasterizer; + Adam on the six groups). Syncs cost a little, so the sum can exceed the step above.\n\n{phase_table}\n## The SSIM term alone\n\n{ssim_table}"
+        "# Training-iteration benchmark\n\nOne step of `Trainer::step` (render, (1−λ)·L1 + λ·D-SSIM, backward, Adam on six parameter groups, densification statistics, loss read-back) at 480×270 pixels.\nCommand: `cargo bench --bench training{}`. Adapter: {adapter}. {conditions} Gaussians from `garden_points` (opacity 0.5), full SH degree, no density control.\nTarget: ≤ 0.5 s per iteration at 100k Gaussians on this 2-core machine.\n\n{table}\nThese machines are shared and noisy: medians over the steps, min and max shown.\n\n## Where a step goes\n\nThe same Gaussians and view, phases timed cumulatively with a device sync after each (render forward; + (1−λ)·L1 + λ·D-SSIM forward; + backward through loss and rasterizer; + Adam on the six groups). Syncs cost a little, so the sum can exceed the step above.\n\n{phase_table}\n## The SSIM term alone\n\n{ssim_table}",
+        if quick { " -- --quick" } else { "" },
     );
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/training_benchmark.md");
     prisplat::image_io::write_atomic(&path, doc.as_bytes())?;

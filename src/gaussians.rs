@@ -75,6 +75,19 @@ pub struct GaussianData {
 }
 
 impl GaussianData {
+    /// No Gaussians yet, every buffer with room for `n` of SH degree `sh_degree`: the start of
+    /// the loaders and generators that push Gaussian by Gaussian.
+    pub fn with_capacity(n: usize, sh_degree: u32) -> Self {
+        Self {
+            means: Vec::with_capacity(n * 3),
+            log_scales: Vec::with_capacity(n * 3),
+            quats: Vec::with_capacity(n * 4),
+            sh_coeffs: Vec::with_capacity(n * sh_coeff_count(sh_degree) * 3),
+            opacity_logits: Vec::with_capacity(n),
+            sh_degree,
+        }
+    }
+
     /// Number of Gaussians.
     pub fn len(&self) -> usize {
         self.opacity_logits.len()

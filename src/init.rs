@@ -28,12 +28,8 @@ pub fn gaussians_from_points(
     }
     let logit = (INIT_OPACITY / (1.0 - INIT_OPACITY)).ln();
     let mut data = GaussianData {
-        means: Vec::with_capacity(n * 3),
-        log_scales: Vec::with_capacity(n * 3),
-        quats: Vec::with_capacity(n * 4),
-        sh_coeffs: Vec::with_capacity(n * k * 3),
         opacity_logits: vec![logit; n],
-        sh_degree,
+        ..GaussianData::with_capacity(n, sh_degree)
     };
     for (p, c) in points.iter().zip(rgb) {
         let neighbours = tree.nearest_n::<SquaredEuclidean>(p, NEIGHBOURS + 1);

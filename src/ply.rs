@@ -147,14 +147,7 @@ pub fn read_ply(path: &Path) -> Result<GaussianData> {
     let opacity = column("opacity")?;
     let scale = cols(&(0..3).map(|i| format!("scale_{i}")).collect::<Vec<_>>())?;
     let rot = cols(&(0..4).map(|i| format!("rot_{i}")).collect::<Vec<_>>())?;
-    let mut data = GaussianData {
-        means: Vec::with_capacity(n * 3),
-        log_scales: Vec::with_capacity(n * 3),
-        quats: Vec::with_capacity(n * 4),
-        sh_coeffs: Vec::with_capacity(n * k * 3),
-        opacity_logits: Vec::with_capacity(n),
-        sh_degree: degree,
-    };
+    let mut data = GaussianData::with_capacity(n, degree);
     for i in 0..n {
         data.means.extend(xyz.iter().map(|&c| value(i, c)));
         let mut sh = vec![0.0f32; k * 3];

@@ -37,14 +37,7 @@ pub fn look_at(eye: Vec3, target: Vec3, width: u32, height: u32, focal: f32) -> 
 pub fn random_gaussians(n: usize, sh_degree: u32, seed: u64) -> GaussianData {
     let mut rng = StdRng::seed_from_u64(seed);
     let k = sh_coeff_count(sh_degree);
-    let mut data = GaussianData {
-        means: Vec::with_capacity(n * 3),
-        log_scales: Vec::with_capacity(n * 3),
-        quats: Vec::with_capacity(n * 4),
-        sh_coeffs: Vec::with_capacity(n * k * 3),
-        opacity_logits: Vec::with_capacity(n),
-        sh_degree,
-    };
+    let mut data = GaussianData::with_capacity(n, sh_degree);
     for _ in 0..n {
         let z: f32 = rng.random_range(2.0..8.0);
         data.means.extend([

@@ -98,3 +98,24 @@ pub fn garden_gaussians(garden: &Garden, n: usize) -> GaussianData {
 pub fn with_size(camera: &Camera, width: u32, height: u32) -> Camera {
     prisplat::scene::images::scale_camera(camera, width, height)
 }
+
+/// The 1-minute load average from `/proc/loadavg` (`None` where it cannot be read). The
+/// benchmark machines are shared: printed before and after a run, it tells a slow row from a
+/// busy machine.
+pub fn load_average() -> Option<f32> {
+    let text = std::fs::read_to_string("/proc/loadavg").ok()?;
+    text.split_whitespace().next()?.parse().ok()
+}
+
+/// One sentence for a benchmark document: logical cores and the load average at the start
+/// (`start_load`, from [`load_average`]) and at the end of the run.
+pub fn run_conditions(start_load: Option<f32>) -> String {
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let show = |load: Option<f32>| load.map_or("unknown".to_string(), |l| format!("{l:.2}"));
+    format!(
+        "Run on {cores} logical cores; 1-minute load average {} at the start, {} at the end \
+         (above the core count, other work shared the machine and times are inflated).",
+        show(start_load),
+        show(load_average())
+    )
+}

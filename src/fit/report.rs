@@ -3,6 +3,8 @@
 
 use crate::train::eval::{MeanMetrics, ViewMetrics};
 use anyhow::{Context, Result};
+use plotters::coord::cartesian::Cartesian2d;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -99,6 +101,40 @@ pub fn peak_memory_bytes() -> u64 {
 /// Chart size in pixels.
 const CHART_SIZE: (u32, u32) = (900, 420);
 
+/// One chart panel of the training curve: `caption` and axes (iterations `0..x_max` across,
+/// `y_range` up, `y_label_width` pixels for the y tick labels) drawn into `area`; `labels` false
+/// leaves out all text (the PNG, which has no font).
+fn panel<'a, DB: DrawingBackend>(
+    area: &'a DrawingArea<DB, plotters::coord::Shift>,
+    caption: &str,
+    y_label_width: u32,
+    (x_max, y_range): (f64, std::ops::Range<f64>),
+    labels: bool,
+) -> Result<ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>, String>
+where
+    DB::ErrorType: 'static,
+{
+    let mut builder = ChartBuilder::on(area);
+    builder
+        .margin(12)
+        .x_label_area_size(if labels { 32 } else { 8 })
+        .y_label_area_size(if labels { y_label_width } else { 8 });
+    if labels {
+        builder.caption(caption, ("sans-serif", 16));
+    }
+    let mut chart = builder
+        .build_cartesian_2d(0f64..x_max, y_range)
+        .map_err(|e| e.to_string())?;
+    let mut mesh = chart.configure_mesh();
+    if labels {
+        mesh.x_desc("iteration");
+    } else {
+        mesh.disable_x_axis().disable_y_axis();
+    }
+    mesh.draw().map_err(|e| e.to_string())?;
+    Ok(chart)
+}
+
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, plotters::coord::Shift>,
     history: &History,
@@ -142,24 +178,13 @@ where
     } else {
         (0.0, 40.0)
     };
-    let mut chart = ChartBuilder::on(&left);
-    chart
-        .margin(12)
-        .x_label_area_size(if labels { 32 } else { 8 })
-        .y_label_area_size(if labels { 44 } else { 8 });
-    if labels {
-        chart.caption("PSNR (dB): train (blue), test (red)", ("sans-serif", 16));
-    }
-    let mut chart = chart
-        .build_cartesian_2d(0f64..last as f64, lo..hi)
-        .map_err(|e| e.to_string())?;
-    let mut mesh = chart.configure_mesh();
-    if !labels {
-        mesh.disable_x_axis().disable_y_axis();
-    } else {
-        mesh.x_desc("iteration");
-    }
-    mesh.draw().map_err(|e| e.to_string())?;
+    let mut chart = panel(
+        &left,
+        "PSNR (dB): train (blue), test (red)",
+        44,
+        (last as f64, lo..hi),
+        labels,
+    )?;
     chart
         .draw_series(LineSeries::new(smooth, &BLUE))
         .map_err(|e| e.to_string())?;
@@ -176,24 +201,13 @@ where
         .map(|p| (p.iteration as f64, p.num_gaussians as f64))
         .collect();
     let max_count = counts.iter().map(|p| p.1).fold(1.0, f64::max) * 1.05;
-    let mut chart = ChartBuilder::on(&right);
-    chart
-        .margin(12)
-        .x_label_area_size(if labels { 32 } else { 8 })
-        .y_label_area_size(if labels { 60 } else { 8 });
-    if labels {
-        chart.caption("Gaussians", ("sans-serif", 16));
-    }
-    let mut chart = chart
-        .build_cartesian_2d(0f64..last as f64, 0f64..max_count)
-        .map_err(|e| e.to_string())?;
-    let mut mesh = chart.configure_mesh();
-    if !labels {
-        mesh.disable_x_axis().disable_y_axis();
-    } else {
-        mesh.x_desc("iteration");
-    }
-    mesh.draw().map_err(|e| e.to_string())?;
+    let mut chart = panel(
+        &right,
+        "Gaussians",
+        60,
+        (last as f64, 0f64..max_count),
+        labels,
+    )?;
     chart
         .draw_series(LineSeries::new(counts, &BLACK))
         .map_err(|e| e.to_string())?;

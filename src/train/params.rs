@@ -232,14 +232,7 @@ impl GaussianParams {
 
     /// Keeps the Gaussians at `rows` (values and moments).
     pub fn select_rows(&mut self, rows: &[u32]) {
-        let device = self.means.value.device();
-        let idx = Tensor::<1, Int>::from_data(
-            TensorData::new(
-                rows.iter().map(|&r| r as i64).collect::<Vec<_>>(),
-                [rows.len()],
-            ),
-            &device,
-        );
+        let idx = row_index(rows, &self.means.value.device());
         self.means.select_rows(&idx);
         self.log_scales.select_rows(&idx);
         self.quats.select_rows(&idx);
@@ -273,6 +266,12 @@ impl GaussianParams {
     }
 }
 
+/// Gaussian row numbers `[len]` as an index tensor on `device`, for `select` along dim 0.
+fn row_index(rows: &[u32], device: &Device) -> Tensor<1, Int> {
+    let values: Vec<i64> = rows.iter().map(|&r| r as i64).collect();
+    Tensor::from_data(TensorData::new(values, [rows.len()]), device)
+}
+
 /// Adam with the 3DGS epsilon (β = 0.9, 0.999).
 pub fn gaussian_adam(epsilon: f32) -> Adam {
     AdamConfig::new().with_epsilon(epsilon).build()
@@ -284,14 +283,7 @@ impl GaussianParams {
         if rows.is_empty() {
             return;
         }
-        let device = self.means.value.device();
-        let idx = Tensor::<1, Int>::from_data(
-            TensorData::new(
-                rows.iter().map(|&r| r as i64).collect::<Vec<_>>(),
-                [rows.len()],
-            ),
-            &device,
-        );
+        let idx = row_index(rows, &self.means.value.device());
         fn dup<const D: usize>(p: &mut ParamTensor<D>, idx: &Tensor<1, Int>) {
             let rows = p.value.clone().select(0, idx.clone());
             p.append_rows(rows);
