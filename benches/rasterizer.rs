@@ -106,6 +106,9 @@ fn time_render(
     }
 }
 
+/// Heading of the hand-written part of docs/benchmarks.md, kept across reruns.
+const NOTES_HEADING: &str = "## Reading the table";
+
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
@@ -200,7 +203,7 @@ fn main() -> Result<()> {
         return Ok(());
     }
     let out = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("docs/benchmarks.md");
-    prisplat::image_io::write_atomic(&out, doc.as_bytes())?;
+    common::write_keeping_notes(&out, &doc, NOTES_HEADING)?;
     println!("wrote {}", out.display());
     Ok(())
 }

@@ -84,6 +84,9 @@ fn phase_breakdown(
     }
 }
 
+/// Heading of the hand-written part of docs/training_benchmark.md, kept across reruns.
+const NOTES_HEADING: &str = "## Reading the figures";
+
 fn main() -> Result<()> {
     let quick = std::env::args().any(|a| a == "--quick");
     let start_load = common::load_average();
@@ -202,7 +205,7 @@ fn main() -> Result<()> {
         if quick { " -- --quick" } else { "" },
     );
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/training_benchmark.md");
-    prisplat::image_io::write_atomic(&path, doc.as_bytes())?;
+    common::write_keeping_notes(&path, &doc, NOTES_HEADING)?;
     println!("wrote {}", path.display());
     Ok(())
 }

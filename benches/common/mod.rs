@@ -107,15 +107,50 @@ pub fn load_average() -> Option<f32> {
     text.split_whitespace().next()?.parse().ok()
 }
 
-/// One sentence for a benchmark document: logical cores and the load average at the start
-/// (`start_load`, from [`load_average`]) and at the end of the run.
+/// The host CPU's model name from `/proc/cpuinfo` (`None` where it cannot be read): sessions
+/// can land on different hosts, so a figure is tied to the CPU that produced it.
+pub fn cpu_model() -> Option<String> {
+    let text = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("model name"))?;
+    Some(line.split_once(':')?.1.trim().to_string())
+}
+
+/// One sentence for a benchmark document: CPU model, logical cores and the load average at the
+/// start (`start_load`, from [`load_average`]) and at the end of the run.
 pub fn run_conditions(start_load: Option<f32>) -> String {
     let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
     let show = |load: Option<f32>| load.map_or("unknown".to_string(), |l| format!("{l:.2}"));
     format!(
-        "Run on {cores} logical cores; 1-minute load average {} at the start, {} at the end \
-         (above the core count, other work shared the machine and times are inflated).",
+        "Host: {} with {cores} logical cores; 1-minute load average {} at the start, {} at the \
+         end (the benchmark itself keeps about the core count busy; well above it, other work \
+         shared the machine and times are inflated).",
+        cpu_model().unwrap_or_else(|| "unknown CPU".into()),
         show(start_load),
         show(load_average())
     )
+}
+
+/// Writes a benchmark document: the freshly `generated` part, then whatever the existing file
+/// at `path` holds from the line `notes_heading` on (hand-written reading of the figures), so
+/// a rerun replaces the numbers and keeps the notes. Written atomically.
+pub fn write_keeping_notes(
+    path: &std::path::Path,
+    generated: &str,
+    notes_heading: &str,
+) -> anyhow::Result<()> {
+    let notes = std::fs::read_to_string(path)
+        .ok()
+        .and_then(|old| {
+            old.lines()
+                .position(|l| l.trim_end() == notes_heading)
+                .map(|at| old.lines().skip(at).collect::<Vec<_>>().join("\n"))
+        })
+        .unwrap_or_default();
+    let mut doc = generated.trim_end().to_string();
+    if !notes.is_empty() {
+        doc.push_str("\n\n");
+        doc.push_str(&notes);
+    }
+    doc.push('\n');
+    prisplat::image_io::write_atomic(path, doc.as_bytes())
 }
