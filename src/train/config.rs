@@ -530,22 +530,6 @@ mod tests {
     }
 
     #[test]
-    fn every_scene_preset_loads() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
-        let mut loaded = 0;
-        for entry in std::fs::read_dir(&dir).unwrap() {
-            let path = entry.unwrap().path();
-            let name = path.file_name().unwrap().to_string_lossy().into_owned();
-            // harmonizer-*.toml are harmonizer-training presets, another type.
-            if name.ends_with(".toml") && !name.starts_with("harmonizer") {
-                TrainConfig::load(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
-                loaded += 1;
-            }
-        }
-        assert!(loaded >= 6, "only {loaded} presets in {}", dir.display());
-    }
-
-    #[test]
     fn defaults_round_trip_through_toml() {
         let config = TrainConfig::default();
         let back = TrainConfig::from_toml(&config.to_toml(), "default").unwrap();

@@ -445,8 +445,8 @@ fn every_preset_in_configs_parses_and_validates() {
         }
     }
     assert!(
-        count >= 8,
-        "expected the demo, tiny, fast, cpu, paper, bench and two harmonizer presets, found {count}"
+        count >= 9,
+        "expected the demo, tiny, fast, cpu, dense, paper, bench and two harmonizer presets, found {count}"
     );
 }
 
