@@ -260,7 +260,7 @@ fn main() -> Result<()> {
         if quick { " -- --quick" } else { "" }
     );
     let out = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("docs/mask_features.md");
-    std::fs::write(&out, doc)?;
+    prisplat::image_io::write_atomic(&out, doc.as_bytes())?;
     println!("wrote {}", out.display());
     Ok(())
 }

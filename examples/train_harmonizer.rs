@@ -1,6 +1,8 @@
-//! Trains the LaCT harmonizer on synthetic masked views (procedural scenes rendered here and the
-//! fox photos), validates on held-out scenes, and writes `DIR/harmonizer.safetensors` (what
-//! `fit_scene` loads), `DIR/eval.json`, `DIR/curve.svg` and example panels.
+//! Trains the harmonizer on masked views (procedural scenes rendered here and the fox photos),
+//! validates on held-out scenes, and writes `DIR/harmonizer.safetensors` (what `fit_scene`
+//! loads), `DIR/eval.json`, `DIR/curve.svg` and example panels. Geometry presets
+//! (`geometry = true`) first fit every scene once with `training.geometry_fit` and cache the
+//! fits in `DIR/geometry/` (or `--geometry DIR`).
 //!
 //! ```text
 //! cargo run --release --example train_harmonizer -- --config configs/harmonizer-tiny.toml --out runs/harmonizer
@@ -13,8 +15,11 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use clap::Parser;
 use prisplat::harmonizer::data::{
-    Example, ViewSet, group_for, make_example, photo_scene, procedural_scene,
+    Example, GeometryExample, ViewSet, group_for, make_example, make_geometry_example, photo_scene,
+    procedural_scene,
 };
+use prisplat::harmonizer::evaluate::evaluate_geometry;
+use prisplat::harmonizer::geometry::ensure_geometry;
 use prisplat::harmonizer::train::{
     HarmonizerPreset, HarmonizerTrainer, MODEL_FILE, predictions, weighted_psnr,
 };
@@ -51,6 +56,16 @@ struct Args {
     /// such as lavapipe, else wgpu).
     #[arg(long, default_value = "auto")]
     device: String,
+    /// Geometry presets: folder of cached geometry fits (`NAME.ply` + `NAME.json`); missing
+    /// fits are made and written there. Default: `OUT/geometry`.
+    #[arg(long)]
+    geometry: Option<PathBuf>,
+}
+
+/// Held-out examples of either form.
+enum Validation {
+    Lact(Vec<Example>),
+    Geometry(Vec<GeometryExample>),
 }
 
 #[derive(Serialize, Deserialize, Default, Clone)]
@@ -126,27 +141,81 @@ fn main() -> Result<()> {
             photos.display()
         );
     }
+    if preset.model.geometry {
+        let fit_config = prisplat::train::TrainConfig::load(Path::new(&t.geometry_fit))
+            .map_err(|e| anyhow::anyhow!("training.geometry_fit: {e}"))?;
+        let dir = args
+            .geometry
+            .clone()
+            .unwrap_or_else(|| args.out.join("geometry"));
+        println!(
+            "geometry: {} scenes, {} ({} steps each), cached in {}",
+            scenes.len() + validation_sets.len(),
+            t.geometry_fit,
+            fit_config.schedule.iterations,
+            dir.display()
+        );
+        for set in scenes.iter_mut().chain(validation_sets.iter_mut()) {
+            let record = ensure_geometry(set, &dir, &fit_config, t.seed, true, &render_device)?;
+            println!(
+                "  {}: {} Gaussians, PSNR fitted views {:.2} dB, views left out {:.2} dB ({:.0} s)",
+                record.scene,
+                record.gaussians,
+                record.fitted_psnr,
+                record.held_out_psnr,
+                record.seconds
+            );
+        }
+    }
     let mut val_rng = StdRng::seed_from_u64(VALIDATION_SEED);
-    let validation: Vec<Example> = validation_sets
-        .iter()
-        .flat_map(|set| {
+    let validation = if preset.model.geometry {
+        let mut examples = Vec::new();
+        for set in &validation_sets {
             let targets: Vec<usize> = (0..set.views.len())
-                .filter(|&i| set.views[i].target)
+                .filter(|&i| set.views[i].target && !set.views[i].fitted)
                 .collect();
-            (0..t.validation_examples)
-                .map(|k| {
-                    let target = targets[(k * 7919) % targets.len()];
-                    let group = group_for(set, target, t.context_views);
-                    make_example(set, &group, s, t.mask_supports, &mut val_rng)
+            for k in 0..t.validation_examples {
+                let target = targets[(k * 7919) % targets.len()];
+                let group = group_for(set, target, t.context_views);
+                examples.push(make_geometry_example(
+                    set,
+                    &group,
+                    s,
+                    t.mask_supports,
+                    t.jitter(),
+                    &mut val_rng,
+                )?);
+            }
+        }
+        Validation::Geometry(examples)
+    } else {
+        Validation::Lact(
+            validation_sets
+                .iter()
+                .flat_map(|set| {
+                    let targets: Vec<usize> = (0..set.views.len())
+                        .filter(|&i| set.views[i].target)
+                        .collect();
+                    (0..t.validation_examples)
+                        .map(|k| {
+                            let target = targets[(k * 7919) % targets.len()];
+                            let group = group_for(set, target, t.context_views);
+                            make_example(set, &group, s, t.mask_supports, &mut val_rng)
+                        })
+                        .collect::<Vec<_>>()
                 })
-                .collect::<Vec<_>>()
-        })
-        .collect();
+                .collect(),
+        )
+    };
+    let validation_count = match &validation {
+        Validation::Lact(v) => v.len(),
+        Validation::Geometry(v) => v.len(),
+    };
     println!(
         "data: {} training scenes ({} views), {} validation examples from {} held-out scenes | device: {}",
         scenes.len(),
         scenes.iter().map(|s| s.views.len()).sum::<usize>(),
-        validation.len(),
+        validation_count,
         validation_sets.len(),
         prisplat::device::adapter_name(&device)
     );
@@ -162,17 +231,30 @@ fn main() -> Result<()> {
     }
     let validate = |model: &Harmonizer| -> Result<(f64, f64)> {
         let (mut masked, mut full) = (0.0, 0.0);
-        for ex in &validation {
-            let out: Vec<f32> = model
-                .forward(&ex.input, &device)?
-                .into_data()
-                .convert::<f32>()
+        let mut score = |out: Vec<f32>, truth: &[f32], hidden: &[f32]| {
+            masked += weighted_psnr(&out, truth, Some(hidden));
+            full += weighted_psnr(&out, truth, None);
+        };
+        let host = |t: burn::tensor::TensorData| -> Result<Vec<f32>> {
+            t.convert::<f32>()
                 .into_vec()
-                .unwrap_or_default();
-            masked += weighted_psnr(&out, &ex.target_rgb, Some(&ex.hidden));
-            full += weighted_psnr(&out, &ex.target_rgb, None);
+                .map_err(|e| anyhow::anyhow!("reading a harmonizer output: {e:?}"))
+        };
+        match &validation {
+            Validation::Lact(examples) => {
+                for ex in examples {
+                    let out = host(model.forward(&ex.input, &device)?.into_data())?;
+                    score(out, &ex.target_rgb, &ex.hidden);
+                }
+            }
+            Validation::Geometry(examples) => {
+                for ex in examples {
+                    let out = host(model.forward_geometry(&ex.input, &device)?.into_data())?;
+                    score(out, &ex.target_rgb, &ex.hidden);
+                }
+            }
         }
-        let n = validation.len().max(1) as f64;
+        let n = validation_count.max(1) as f64;
         Ok((masked / n, full / n))
     };
     let bar = indicatif::ProgressBar::new(preset.training.steps as u64);
@@ -219,7 +301,7 @@ fn main() -> Result<()> {
     bar.finish_and_clear();
     let train_seconds = start.elapsed().as_secs_f64();
 
-    // Held-out evaluation: the model, the plain update and two simple baselines.
+    // Held-out evaluation: the model, the plain update and the baselines.
     let model = trainer.model.valid();
     let lpips_path = Path::new("../shared/data/lpips/alex.safetensors");
     let lpips = lpips_path
@@ -232,6 +314,43 @@ fn main() -> Result<()> {
             )
         })
         .transpose()?;
+    write_curve(&args.out, &history)?;
+    let validation = match validation {
+        Validation::Geometry(examples) => {
+            let evaluation = evaluate_geometry(
+                &model,
+                &examples,
+                &device,
+                lpips.as_ref().map(|l| (l, &render_device)),
+                Some((&args.out.join("examples"), 6)),
+            )?;
+            let eval = serde_json::json!({
+                "model": evaluation.overall.get("model"),
+                "baselines": evaluation.overall.iter().filter(|(k, _)| k.as_str() != "model").collect::<BTreeMap<_, _>>(),
+                "by_scene": evaluation.by_scene,
+                "bar": evaluation.bar,
+                "passes_bar": evaluation.passes(),
+                "seconds_per_target_view": evaluation.seconds_per_target_view,
+                "image_size": s,
+                "context_views": preset.training.context_views,
+                "params": model.parameter_count(),
+                "steps": trainer.step,
+                "train_seconds_this_run": train_seconds,
+                "validation_examples": examples.len(),
+                "device": prisplat::device::adapter_name(&device),
+                "preset": preset,
+                "nearest_view_note": "perfect-depth oracle: each hidden pixel from the first support that sees it through the true depth (rendered scenes only)",
+            });
+            prisplat::image_io::write_atomic(
+                &args.out.join("eval.json"),
+                serde_json::to_string_pretty(&eval)?.as_bytes(),
+            )?;
+            println!("{}", serde_json::to_string_pretty(&eval)?);
+            println!("wrote {}", args.out.display());
+            return Ok(());
+        }
+        Validation::Lact(examples) => examples,
+    };
     let names = [
         "model",
         "plain_update",
@@ -268,12 +387,7 @@ fn main() -> Result<()> {
                     TensorData::new(ex.target_rgb.clone(), [s, s, 3]),
                     &render_device,
                 );
-                sums[j].2 = l
-                    .distance(a, b)
-                    .into_data()
-                    .convert::<f64>()
-                    .into_vec::<f64>()
-                    .unwrap_or_default()[0];
+                sums[j].2 = prisplat::host::to_host(l.distance(a, b), "LPIPS")?[0] as f64;
             }
         }
         per_example.push((ex.scene.clone(), sums));
@@ -375,8 +489,15 @@ fn main() -> Result<()> {
         &args.out.join("eval.json"),
         serde_json::to_string_pretty(&eval)?.as_bytes(),
     )?;
+    println!("{}", serde_json::to_string_pretty(&eval)?);
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+/// Writes `OUT/curve.svg`: training loss and validation PSNR.
+fn write_curve(out: &Path, history: &History) -> Result<()> {
     write_line_charts(
-        &args.out.join("curve.svg"),
+        &out.join("curve.svg"),
         "step",
         &[
             (
@@ -416,7 +537,5 @@ fn main() -> Result<()> {
             ),
         ],
     )?;
-    println!("{}", serde_json::to_string_pretty(&eval)?);
-    println!("wrote {}", args.out.display());
     Ok(())
 }

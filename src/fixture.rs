@@ -3,70 +3,10 @@
 //! `opacities [N]` (logits), optional `out_img [H,W,4]` and `v_out_img [H,W,4]`.
 
 use crate::gaussians::{GaussianData, sh_coeff_count};
-use anyhow::{Context, Result, anyhow, bail, ensure};
-use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+pub use crate::weights::{HostTensor, read_safetensors, write_safetensors};
+use anyhow::{Result, anyhow, bail, ensure};
 use std::collections::BTreeMap;
 use std::path::Path;
-
-/// A float tensor read from a file: row-major values and shape.
-#[derive(Clone, Debug, PartialEq)]
-pub struct HostTensor {
-    /// Shape.
-    pub shape: Vec<usize>,
-    /// Row-major values.
-    pub values: Vec<f32>,
-}
-
-/// All `F32` tensors of a safetensors file, by name.
-pub fn read_safetensors(path: &Path) -> Result<BTreeMap<String, HostTensor>> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let file = SafeTensors::deserialize(&bytes)
-        .map_err(|e| anyhow!("{}: not a valid safetensors file: {e}", path.display()))?;
-    let mut out = BTreeMap::new();
-    for (name, view) in file.tensors() {
-        if view.dtype() != Dtype::F32 {
-            bail!(
-                "{}: tensor `{name}` has dtype {:?}, expected F32",
-                path.display(),
-                view.dtype()
-            );
-        }
-        let values = view
-            .data()
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect();
-        out.insert(
-            name,
-            HostTensor {
-                shape: view.shape().to_vec(),
-                values,
-            },
-        );
-    }
-    Ok(out)
-}
-
-/// Writes `F32` tensors to a safetensors file atomically.
-pub fn write_safetensors(path: &Path, tensors: &BTreeMap<String, HostTensor>) -> Result<()> {
-    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
-        .iter()
-        .map(|(k, t)| {
-            (
-                k.clone(),
-                t.values.iter().flat_map(|v| v.to_le_bytes()).collect(),
-                t.shape.clone(),
-            )
-        })
-        .collect();
-    let views = bytes
-        .iter()
-        .map(|(k, b, s)| Ok((k.clone(), TensorView::new(Dtype::F32, s.clone(), b)?)))
-        .collect::<Result<Vec<_>, safetensors::SafeTensorError>>()
-        .map_err(|e| anyhow!("building safetensors views: {e}"))?;
-    let data = safetensors::serialize(views, None).map_err(|e| anyhow!("serialising: {e}"))?;
-    crate::image_io::write_atomic(path, &data)
-}
 
 fn take(
     tensors: &BTreeMap<String, HostTensor>,

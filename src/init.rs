@@ -1,4 +1,4 @@
-//! Initialising Gaussians from a point cloud (3DGS recipe, method.md §2).
+//! Initialising Gaussians from a point cloud (3DGS recipe, docs/method.md §2).
 
 use crate::gaussians::{GaussianData, sh_coeff_count};
 use crate::render::sh::SH_C0;

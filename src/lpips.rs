@@ -102,7 +102,7 @@ impl Lpips {
     /// Loads `net`'s weights from a safetensors file onto `device`; errors name the file and
     /// the missing or misshapen tensor.
     pub fn load(path: &Path, net: LpipsNet, device: &Device) -> Result<Self> {
-        let tensors = crate::fixture::read_safetensors(path)
+        let tensors = crate::weights::read_safetensors(path)
             .with_context(|| format!("loading LPIPS weights from {}", path.display()))?;
         let layers = match net {
             LpipsNet::Alex => ALEX,

@@ -1,4 +1,6 @@
-//! Image-quality metrics: PSNR, SSIM and (in [`crate::lpips`]) LPIPS.
+//! Image-quality metrics: PSNR, SSIM in tensor ops (the fused kernels and the evaluation's
+//! `ssim_value` are in [`crate::fused_ssim`], which builds on this module) and (in
+//! [`crate::lpips`]) LPIPS.
 //!
 //! Images are `[H,W,3]` tensors in [0,1]. SSIM follows Wang et al. 2004 with an 11-tap Gaussian
 //! window (σ = 1.5), C1 = 0.01², C2 = 0.03² (data range 1): [`SsimPadding::Zero`] is the 3DGS
@@ -115,32 +117,6 @@ pub fn ssim_map(a: Tensor<3>, b: Tensor<3>, padding: SsimPadding) -> Tensor<4> {
 /// Mean SSIM of two `[H,W,3]` images as a one-element tensor (differentiable).
 pub fn ssim(a: Tensor<3>, b: Tensor<3>, padding: SsimPadding) -> Tensor<1> {
     ssim_map(a, b, padding).mean()
-}
-
-/// Mean SSIM as a number (no gradients). Images smaller than the window fall back to zero
-/// padding. On CubeCL devices the fused kernels compute the zero-padded map and the valid
-/// score is its mean over the pixels whose window lies inside the image (where both
-/// paddings agree): the tensor-op path costs seconds per 270×480 image on lavapipe.
-pub fn ssim_value(a: Tensor<3>, b: Tensor<3>, padding: SsimPadding) -> f64 {
-    let [h, w, c] = a.dims();
-    let padding = if h < SSIM_WINDOW || w < SSIM_WINDOW {
-        SsimPadding::Zero
-    } else {
-        padding
-    };
-    let device = a.device();
-    if crate::render::is_cube_device(&device) && a.dtype() == burn::tensor::DType::F32 {
-        let map = crate::fused_ssim::ssim_map_zero_padded(a.inner(), b.inner());
-        let map = match padding {
-            SsimPadding::Zero => map,
-            SsimPadding::Valid => {
-                let r = SSIM_WINDOW / 2;
-                map.slice([r..h - r, r..w - r, 0..c])
-            }
-        };
-        return map.mean().into_scalar::<f32>() as f64;
-    }
-    ssim(a, b, padding).into_scalar::<f32>() as f64
 }
 
 #[cfg(test)]

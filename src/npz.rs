@@ -21,19 +21,21 @@ pub fn parse_npy(bytes: &[u8], name: &str) -> Result<NpyArray> {
         bail!("{name}: not a .npy array");
     }
     let major = bytes[6];
-    let (header_len, start) = if major == 1 {
-        (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10)
-    } else {
-        (
+    let (header_len, start): (usize, usize) = match major {
+        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
+        2 | 3 if bytes.len() >= 12 => (
             u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
             12,
-        )
+        ),
+        2 | 3 => bail!("{name}: truncated .npy header"),
+        other => bail!("{name}: unsupported .npy version {other}"),
     };
     let header = std::str::from_utf8(
         bytes
-            .get(start..start + header_len)
-            .context("truncated header")?,
-    )?;
+            .get(start..start.saturating_add(header_len))
+            .with_context(|| format!("{name}: truncated .npy header"))?,
+    )
+    .with_context(|| format!("{name}: the .npy header is not text"))?;
     let field = |key: &str| -> Result<&str> {
         let at = header
             .find(key)
@@ -59,7 +61,10 @@ pub fn parse_npy(bytes: &[u8], name: &str) -> Result<NpyArray> {
         })
         .collect::<Result<_>>()?;
     let data = &bytes[start + header_len..];
-    let count: usize = shape.iter().product();
+    let count = shape
+        .iter()
+        .try_fold(1usize, |n, &d| n.checked_mul(d))
+        .with_context(|| format!("{name}: shape {shape:?} overflows"))?;
     let values: Vec<f64> = match descr {
         "<f4" => data
             .chunks_exact(4)
@@ -110,4 +115,66 @@ pub fn read_npz(path: &Path) -> Result<BTreeMap<String, NpyArray>> {
         out.insert(name, array);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A valid version-1 `.npy` of `[2, 3]` little-endian f32 values 0..6.
+    fn sample() -> Vec<u8> {
+        let mut header = "{'descr': '<f4', 'fortran_order': False, 'shape': (2, 3), }".to_string();
+        while (10 + header.len() + 1) % 64 != 0 {
+            header.push(' ');
+        }
+        header.push('\n');
+        let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+        bytes.extend((header.len() as u16).to_le_bytes());
+        bytes.extend(header.as_bytes());
+        for v in 0..6 {
+            bytes.extend((v as f32).to_le_bytes());
+        }
+        bytes
+    }
+
+    #[test]
+    fn a_valid_array_parses() {
+        let a = parse_npy(&sample(), "x").unwrap();
+        assert_eq!(a.shape, vec![2, 3]);
+        assert_eq!(a.values, vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
+    }
+
+    #[test]
+    fn truncated_and_random_bytes_are_errors_naming_the_array_never_panics() {
+        let good = sample();
+        for cut in 0..good.len() {
+            let err = parse_npy(&good[..cut], "arr.npy").unwrap_err().to_string();
+            assert!(err.contains("arr.npy"), "cut {cut}: {err}");
+        }
+        // Version 2 with a short header; a huge shape.
+        let mut v2 = good[..11].to_vec();
+        v2[6] = 2;
+        assert!(parse_npy(&v2, "v2").unwrap_err().to_string().contains("v2"));
+        let huge = String::from_utf8_lossy(&good)
+            .replace("(2, 3)", "(99999999999, 99999999999)")
+            .into_bytes();
+        assert!(parse_npy(&huge, "huge").is_err());
+        let mut state = 0x1234_5678_9abc_def0u64;
+        for len in [0usize, 5, 11, 64, 300] {
+            for _ in 0..50 {
+                let mut bytes: Vec<u8> = (0..len)
+                    .map(|_| {
+                        state ^= state << 13;
+                        state ^= state >> 7;
+                        state ^= state << 17;
+                        state as u8
+                    })
+                    .collect();
+                if len >= 8 {
+                    bytes[..6].copy_from_slice(b"\x93NUMPY");
+                }
+                let _ = parse_npy(&bytes, "random");
+            }
+        }
+    }
 }

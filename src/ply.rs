@@ -65,6 +65,11 @@ pub fn write_ply(path: &Path, data: &GaussianData) -> Result<()> {
 /// number of `f_rest_*` properties). Errors name the file and the property or line at fault.
 pub fn read_ply(path: &Path) -> Result<GaussianData> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    parse_ply(&bytes, path)
+}
+
+/// [`read_ply`] of bytes already read from `path` (named in errors).
+pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<GaussianData> {
     let end = bytes
         .windows(11)
         .position(|w| w == b"end_header\n")
@@ -128,12 +133,20 @@ pub fn read_ply(path: &Path) -> Result<GaussianData> {
     };
     let stride = properties.len();
     let body = &bytes[end + 11..];
+    let needed = n
+        .checked_mul(stride)
+        .and_then(|v| v.checked_mul(4))
+        .with_context(|| {
+            format!(
+                "{}: {n} vertices of {stride} properties overflow the address space",
+                path.display()
+            )
+        })?;
     ensure!(
-        body.len() >= n * stride * 4,
-        "{}: {} bytes of vertex data, {} expected for {n} vertices",
+        body.len() >= needed,
+        "{}: {} bytes of vertex data, {needed} expected for {n} vertices",
         path.display(),
         body.len(),
-        n * stride * 4
     );
     let value = |i: usize, c: usize| {
         let o = (i * stride + c) * 4;
@@ -180,6 +193,34 @@ mod tests {
         let back = read_ply(&path).unwrap();
         assert_eq!(back, data);
         std::fs::remove_dir_all(dir).ok();
+    }
+
+    #[test]
+    fn truncated_random_and_huge_inputs_are_errors_never_panics() {
+        let data = crate::synthetic::random_gaussians(3, 1, 2);
+        let good = to_ply_bytes(&data);
+        let name = Path::new("fuzz.ply");
+        for cut in 0..good.len() {
+            let err = parse_ply(&good[..cut], name).unwrap_err().to_string();
+            assert!(err.contains("fuzz.ply"), "cut {cut}: {err}");
+        }
+        let huge = String::from_utf8_lossy(&good)
+            .replace("element vertex 3", "element vertex 18446744073709551615")
+            .into_bytes();
+        let err = parse_ply(&huge, name).unwrap_err().to_string();
+        assert!(err.contains("overflow"), "{err}");
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        for _ in 0..200 {
+            let mut bytes = good.clone();
+            for _ in 0..8 {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                let at = (state as usize) % bytes.len();
+                bytes[at] = (state >> 32) as u8;
+            }
+            let _ = parse_ply(&bytes, name);
+        }
     }
 
     #[test]

@@ -62,8 +62,13 @@ pub fn tile_bounds(
     let b = conics[3 * gi + 1];
     let c = conics[3 * gi + 2];
     let det = a * c - b * b;
-    // `!(x > 0)` also rejects NaN.
-    if !(opacity >= ALPHA_THRESHOLD) || !(depth > 0.0f32) || !(det > 0.0f32) {
+    // Finiteness from the exponent bits (compilers may fold NaN comparisons away), then range.
+    let finite_inputs = crate::project::finite(opacity)
+        && crate::project::finite(depth)
+        && crate::project::finite(det)
+        && crate::project::finite(means2d[2 * gi])
+        && crate::project::finite(means2d[2 * gi + 1]);
+    if !finite_inputs || !(opacity >= ALPHA_THRESHOLD) || !(depth > 0.0f32) || !(det > 0.0f32) {
         terminate!();
     }
     // Covariance diagonal from the conic: Σ = conic⁻¹.

@@ -96,9 +96,15 @@ fn sigmoid(x: f32) -> f32 {
     o
 }
 
+/// IEEE exponent bits of f32: all ones for infinities and NaNs.
+const F32_EXPONENT_MASK: u32 = 0x7f80_0000;
+
+/// Whether `x` is finite, from its exponent bits: shader compilers may assume NaN never occurs
+/// and fold comparisons such as `|x| ≤ MAX` (which only reject NaN by IEEE rules), so the
+/// guard does not rely on NaN comparisons.
 #[cube]
-fn finite(x: f32) -> bool {
-    f32::abs(x) <= 3.402_823_5e38f32
+pub fn finite(x: f32) -> bool {
+    (u32::reinterpret(x) & F32_EXPONENT_MASK) != F32_EXPONENT_MASK
 }
 
 /// Real SH basis value `k` (0..16) at unit direction (x, y, z).
@@ -370,12 +376,26 @@ fn forward_state(
     st[S_J + 3] = j12;
     let (c00, c01, c02) = (st[S_COV], st[S_COV + 1], st[S_COV + 2]);
     let (c11, c12, c22) = (st[S_COV + 3], st[S_COV + 4], st[S_COV + 5]);
-    let a = j00 * j00 * c00 + 2.0f32 * j00 * j02 * c02 + j02 * j02 * c22 + BLUR_2D;
-    let b = j00 * j11 * c01 + j00 * j12 * c02 + j02 * j11 * c12 + j02 * j12 * c22;
-    let c = j11 * j11 * c11 + 2.0f32 * j11 * j12 * c12 + j12 * j12 * c22 + BLUR_2D;
-    let shrink = f32::min(1.0f32, MAX_VARIANCE_2D / f32::max(a, c));
-    st[S_SHRINK] = shrink;
-    let (a, b, c) = (a * shrink, b * shrink, c * shrink);
+    // J Σ Jᵀ with J divided by its largest entry s (≥ 1), so the products stay finite even at
+    // a small depth, a large focal length and log-scales near their limit (there `a` would be
+    // inf and `inf · shrink` NaN, silently dropping the Gaussian); then the shrink, which
+    // equals min(1, MAX_VARIANCE_2D / max(a, c)) of the unscaled values.
+    let s = f32::max(
+        1.0f32,
+        f32::max(
+            f32::max(f32::abs(j00), f32::abs(j02)),
+            f32::max(f32::abs(j11), f32::abs(j12)),
+        ),
+    );
+    let (u00, u02, u11, u12) = (j00 / s, j02 / s, j11 / s, j12 / s);
+    let s2 = s * s;
+    let blur = BLUR_2D / s2;
+    let a = u00 * u00 * c00 + 2.0f32 * u00 * u02 * c02 + u02 * u02 * c22 + blur;
+    let b = u00 * u11 * c01 + u00 * u12 * c02 + u02 * u11 * c12 + u02 * u12 * c22;
+    let c = u11 * u11 * c11 + 2.0f32 * u11 * u12 * c12 + u12 * u12 * c22 + blur;
+    let factor = f32::min(s2, MAX_VARIANCE_2D / f32::max(a, c));
+    st[S_SHRINK] = factor / s2;
+    let (a, b, c) = (a * factor, b * factor, c * factor);
     let det = a * c - b * b;
     ok = ok && det > 0.0f32 && finite(det);
     st[S_CONIC] = c / det;

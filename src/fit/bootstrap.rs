@@ -1,7 +1,7 @@
 //! Stand-in SfM points for masked fits of data without points: a short vanilla fit from the
 //! random cloud, whose opaque Gaussians become the initial points of the real fit.
 //!
-//! Why: the mask MLP's feature target τ_f = clip(2·cos(F_gt, F_render) − 1) (method.md §3) is
+//! Why: the mask MLP's feature target τ_f = clip(2·cos(F_gt, F_render) − 1) (docs/method.md §3) is
 //! only meaningful once renders resemble the images. COLMAP points give that from the first
 //! iteration; a random cloud does not (measured on the fox benchmark: τ_f ≈ 0.00–0.04 in every
 //! cell), and the mask then collapses to "everything is a distractor". Distractors differ in

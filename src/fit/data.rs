@@ -21,7 +21,7 @@ pub const BUILTIN_VIEWS: usize = 24;
 pub const BUILTIN_SIZE: (u32, u32) = (160, 120);
 /// Half-size of the random-initialisation cube around the cameras' focus point, as a fraction
 /// of the mean camera distance to it.
-const RANDOM_INIT_HALF_SIZE: f32 = 0.5;
+pub const RANDOM_INIT_HALF_SIZE: f32 = 0.5;
 /// Opacity of random-initialisation Gaussians (Inria's point init uses 0.1 as well).
 const RANDOM_INIT_OPACITY: f32 = 0.1;
 

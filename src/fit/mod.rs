@@ -7,7 +7,7 @@
 //! OUT/scene.ply              standard 3DGS PLY
 //! OUT/renders/NAME.png       test renders;  OUT/compare/NAME.png  render | ground truth
 //! OUT/metrics.json           {"mean": {psnr, ssim, lpips}, "views": [...], "wall_time_s", ...}
-//! OUT/curve.png, curve.svg   training curve;  OUT/report.md  everything together
+//! OUT/curve.svg              training curve;  OUT/report.md  everything together
 //! ```
 
 pub mod bootstrap;
@@ -119,8 +119,25 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         progress: options.progress,
     };
     let mut prepared = prepare(&request, device)?;
+    let identity = data_identity(&prepared);
     let bootstrap_iterations = config.model.point_bootstrap_iterations;
     if options.resume {
+        let meta = checkpoint::read_metadata(&checkpoint_path)?;
+        match meta.get(DATA_IDENTITY_KEY) {
+            Some(saved) if *saved != identity => bail!(
+                "{}: the run was fitted to other data than {} ({}): resume it with the data it \
+                 was started with, or start a new run in another --out",
+                checkpoint_path.display(),
+                prepared.source,
+                identity_difference(saved, &identity)
+            ),
+            Some(_) => {}
+            None => bail!(
+                "{}: the checkpoint does not record which data it was fitted to (written by an \
+                 older version); start a new run",
+                checkpoint_path.display()
+            ),
+        }
         // The checkpoint holds the Gaussians; only the report's description is needed.
         if let Some(kind) = checkpoint::read_metadata(&checkpoint_path)?.get("init_kind") {
             prepared.init_kind = kind.clone();
@@ -157,6 +174,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         extra.insert("history".to_string(), serde_json::to_string(history)?);
         extra.insert("elapsed_s".to_string(), elapsed_s.to_string());
         extra.insert("init_kind".to_string(), prepared.init_kind.clone());
+        extra.insert(DATA_IDENTITY_KEY.to_string(), identity.clone());
         checkpoint::save(&checkpoint_path, trainer, &extra)
     };
 
@@ -193,7 +211,19 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
                 )
             });
         }
-        let step = trainer.step();
+        // In-run evaluation inside the step, before this iteration's density control (an
+        // evaluation right after an opacity reset would plot the reset, not the model).
+        let every = config.schedule.eval_every;
+        let mut evaluation = None;
+        let step = trainer.step_then(|t| {
+            if every > 0 && t.iteration.is_multiple_of(every) && !prepared.test.is_empty() {
+                let views = evaluate(t, &prepared.test, None, |_, _| {});
+                evaluation = Some(EvalPoint {
+                    iteration: t.iteration,
+                    test_psnr: mean(&views).psnr,
+                });
+            }
+        });
         let t = elapsed(&start);
         history.steps.push(HistoryPoint {
             iteration: step.iteration,
@@ -211,14 +241,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
                 checkpoint_path.display()
             );
         }
-        let every = config.schedule.eval_every;
-        if every > 0 && step.iteration.is_multiple_of(every) && !prepared.test.is_empty() {
-            let views = evaluate(&trainer, &prepared.test, None, |_, _| {});
-            history.evals.push(EvalPoint {
-                iteration: step.iteration,
-                test_psnr: mean(&views).psnr,
-            });
-        }
+        history.evals.extend(evaluation);
         steps_this_run += 1;
         let mask_info = step.mask_loss.map_or(String::new(), |l| {
             format!(
@@ -344,8 +367,67 @@ fn finish(
     Ok(metrics)
 }
 
-/// Writes `harmonized/NAME.png` (training image with the frozen mask's distractor pixels black |
-/// Ĥ) for every harmonised view; returns `(view name, panel file)` pairs for the report.
+/// Checkpoint metadata key of [`data_identity`].
+const DATA_IDENTITY_KEY: &str = "data_identity";
+
+/// What identifies the data a run is fitted to: every training and test view's name and size,
+/// and a hash of the training cameras (intrinsics and poses, bit for bit), as JSON. A resume on
+/// other data — another scene with the same number of views, other poses — is refused.
+fn data_identity(prepared: &data::PreparedData) -> String {
+    let describe = |views: &[crate::train::TrainView]| -> Vec<String> {
+        views
+            .iter()
+            .map(|v| format!("{} {}x{}", v.name, v.camera.width, v.camera.height))
+            .collect()
+    };
+    let mut hash = 0xcbf2_9ce4_8422_2325u64;
+    for v in prepared.train.iter().chain(&prepared.test) {
+        let c = &v.camera;
+        let numbers = [c.fx, c.fy, c.cx, c.cy]
+            .into_iter()
+            .chain(c.rotation.to_cols_array())
+            .chain(c.translation.to_array());
+        for x in numbers {
+            for b in x.to_bits().to_le_bytes() {
+                hash = (hash ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+            }
+        }
+    }
+    serde_json::json!({
+        "train": describe(&prepared.train),
+        "test": describe(&prepared.test),
+        "camera_hash": format!("{hash:016x}"),
+    })
+    .to_string()
+}
+
+/// A short description of how two [`data_identity`] values differ.
+fn identity_difference(saved: &str, now: &str) -> String {
+    let parse = |s: &str| serde_json::from_str::<serde_json::Value>(s).unwrap_or_default();
+    let (a, b) = (parse(saved), parse(now));
+    for key in ["train", "test"] {
+        let (x, y) = (&a[key], &b[key]);
+        if x != y {
+            let first = x
+                .as_array()
+                .zip(y.as_array())
+                .and_then(|(x, y)| x.iter().zip(y).find(|(p, q)| p != q))
+                .map(|(p, q)| format!("; first difference: {p} vs {q}"))
+                .unwrap_or_default();
+            return format!(
+                "{key} views differ ({} then, {} now{first})",
+                x.as_array().map_or(0, Vec::len),
+                y.as_array().map_or(0, Vec::len)
+            );
+        }
+    }
+    "same views, other camera poses or intrinsics".into()
+}
+
+/// Writes `harmonized/NAME.png` for every harmonised view — the event's own panel when it made
+/// one (geometry harmonizer: input | mask | supports | warp prior | Ĥ, at the harmonizer's S),
+/// else training image with the frozen mask's distractor pixels black | Ĥ — and returns
+/// `(view name, panel file)` pairs for the report.
 fn write_harmonized_views(out: &Path, trainer: &Trainer) -> Result<Vec<(String, String)>> {
     let Some(all) = &trainer.harmonized else {
         return Ok(Vec::new());
@@ -353,12 +435,15 @@ fn write_harmonized_views(out: &Path, trainer: &Trainer) -> Result<Vec<(String, 
     let mut panels = Vec::new();
     for (view, h) in trainer.views.iter().zip(all) {
         let Some(h) = h else { continue };
-        let hidden = view.image.clone() * h.frozen_mask.clone().unsqueeze_dim::<3>(2);
         let file = format!("harmonized/{}.png", sanitize(&view.name));
-        crate::image_io::save_png(
-            burn::tensor::Tensor::cat(vec![hidden, h.image.clone()], 1),
-            &out.join(&file),
-        )?;
+        let panel = match &h.panel {
+            Some(panel) => panel.clone(),
+            None => {
+                let hidden = view.image.clone() * h.frozen_mask.clone().unsqueeze_dim::<3>(2);
+                burn::tensor::Tensor::cat(vec![hidden, h.image.clone()], 1)
+            }
+        };
+        crate::image_io::save_png(panel, &out.join(&file))?;
         panels.push((view.name.clone(), file));
     }
     Ok(panels)
@@ -386,12 +471,7 @@ fn write_train_views(
     let mut counts = crate::mask::scores::MaskCounts::default();
     let has_truth = prepared.train_masks.iter().any(Option::is_some);
     let mut panels = Vec::new();
-    let host = |t: Tensor<2>| -> Vec<f32> {
-        t.into_data()
-            .convert::<f32>()
-            .into_vec()
-            .unwrap_or_default()
-    };
+    let host = |t: Tensor<2>| crate::host::to_host(t, "a training view's mask");
     for (i, view) in trainer.views.iter().enumerate() {
         let (w, h) = (view.camera.width as usize, view.camera.height as usize);
         let device = view.image.device();
@@ -402,12 +482,12 @@ fn write_train_views(
                     .join("masks")
                     .join(format!("{}.png", sanitize(&view.name)));
                 crate::scene::benchmark::save_gray(
-                    &host(probability.clone().neg().add_scalar(1.0)),
+                    &host(probability.clone().neg().add_scalar(1.0))?,
                     w,
                     h,
                     &file,
                 )?;
-                host(loss_mask.clone())
+                host(loss_mask.clone())?
             }
             None => vec![1.0; w * h],
         };
@@ -455,4 +535,46 @@ fn sanitize(name: &str) -> String {
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::train::TrainView;
+
+    fn prepared(names: &[&str], shift: f32) -> data::PreparedData {
+        let device = burn::tensor::Device::ndarray();
+        let view = |i: usize, name: &str| {
+            let camera = crate::synthetic::look_at(
+                glam::Vec3::new(i as f32 + shift, 0.0, -3.0),
+                glam::Vec3::ZERO,
+                4,
+                3,
+                4.0,
+            );
+            TrainView::new(name, camera, &[0.5; 36], &device)
+        };
+        data::PreparedData {
+            source: "test".into(),
+            train: names.iter().enumerate().map(|(i, n)| view(i, n)).collect(),
+            test: vec![],
+            init: crate::gaussians::GaussianData::with_capacity(0, 0),
+            init_kind: String::new(),
+            random_init: false,
+            extent: 1.0,
+            train_masks: vec![],
+        }
+    }
+
+    #[test]
+    fn the_data_identity_tells_other_scenes_and_poses_apart() {
+        let a = data_identity(&prepared(&["a", "b"], 0.0));
+        assert_eq!(a, data_identity(&prepared(&["a", "b"], 0.0)));
+        let other_scene = data_identity(&prepared(&["c", "d"], 0.0));
+        assert_ne!(a, other_scene, "same count, other names");
+        assert!(identity_difference(&a, &other_scene).contains("train views differ"));
+        let moved = data_identity(&prepared(&["a", "b"], 0.01));
+        assert_ne!(a, moved, "same names, other poses");
+        assert!(identity_difference(&a, &moved).contains("poses"));
+    }
 }

@@ -1,8 +1,8 @@
-//! What a fit leaves behind for people and scripts: `metrics.json`, the training curve (PNG
-//! and labelled SVG) and `report.md` tying the pictures and numbers together.
+//! What a fit leaves behind for people and scripts: `metrics.json`, the training curve (a
+//! labelled SVG) and `report.md` tying the pictures and numbers together.
 
 use crate::train::eval::{MeanMetrics, ViewMetrics};
-use anyhow::{Context, Result};
+use anyhow::Result;
 use plotters::coord::cartesian::Cartesian2d;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
@@ -102,14 +102,12 @@ pub fn peak_memory_bytes() -> u64 {
 const CHART_SIZE: (u32, u32) = (900, 420);
 
 /// One chart panel of the training curve: `caption` and axes (iterations `0..x_max` across,
-/// `y_range` up, `y_label_width` pixels for the y tick labels) drawn into `area`; `labels` false
-/// leaves out all text (the PNG, which has no font).
+/// `y_range` up, `y_label_width` pixels for the y tick labels) drawn into `area`.
 fn panel<'a, DB: DrawingBackend>(
     area: &'a DrawingArea<DB, plotters::coord::Shift>,
     caption: &str,
     y_label_width: u32,
     (x_max, y_range): (f64, std::ops::Range<f64>),
-    labels: bool,
 ) -> Result<ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>, String>
 where
     DB::ErrorType: 'static,
@@ -117,28 +115,23 @@ where
     let mut builder = ChartBuilder::on(area);
     builder
         .margin(12)
-        .x_label_area_size(if labels { 32 } else { 8 })
-        .y_label_area_size(if labels { y_label_width } else { 8 });
-    if labels {
-        builder.caption(caption, ("sans-serif", 16));
-    }
+        .x_label_area_size(32)
+        .y_label_area_size(y_label_width)
+        .caption(caption, ("sans-serif", 16));
     let mut chart = builder
         .build_cartesian_2d(0f64..x_max, y_range)
         .map_err(|e| e.to_string())?;
-    let mut mesh = chart.configure_mesh();
-    if labels {
-        mesh.x_desc("iteration");
-    } else {
-        mesh.disable_x_axis().disable_y_axis();
-    }
-    mesh.draw().map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc("iteration")
+        .draw()
+        .map_err(|e| e.to_string())?;
     Ok(chart)
 }
 
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, plotters::coord::Shift>,
     history: &History,
-    labels: bool,
 ) -> Result<(), String>
 where
     DB::ErrorType: 'static,
@@ -183,7 +176,6 @@ where
         "PSNR (dB): train (blue), test (red)",
         44,
         (last as f64, lo..hi),
-        labels,
     )?;
     chart
         .draw_series(LineSeries::new(smooth, &BLUE))
@@ -201,13 +193,7 @@ where
         .map(|p| (p.iteration as f64, p.num_gaussians as f64))
         .collect();
     let max_count = counts.iter().map(|p| p.1).fold(1.0, f64::max) * 1.05;
-    let mut chart = panel(
-        &right,
-        "Gaussians",
-        60,
-        (last as f64, 0f64..max_count),
-        labels,
-    )?;
+    let mut chart = panel(&right, "Gaussians", 60, (last as f64, 0f64..max_count))?;
     chart
         .draw_series(LineSeries::new(counts, &BLACK))
         .map_err(|e| e.to_string())?;
@@ -215,25 +201,15 @@ where
     Ok(())
 }
 
-/// Writes `curve.svg` (labelled) and `curve.png` (same chart; axis text is left out because no
-/// font is bundled — the SVG and the report carry the labels) into `dir`.
+/// Writes `curve.svg` (PSNR and Gaussian count over iterations, labelled) into `dir`. No PNG:
+/// plotters' bitmap backend has no bundled font, and a chart without axis text misleads.
 pub fn write_curves(dir: &Path, history: &History) -> Result<()> {
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, CHART_SIZE).into_drawing_area();
-        draw(root, history, true).map_err(|e| anyhow::anyhow!("drawing curve.svg: {e}"))?;
+        draw(root, history).map_err(|e| anyhow::anyhow!("drawing curve.svg: {e}"))?;
     }
-    crate::image_io::write_atomic(&dir.join("curve.svg"), svg.as_bytes())?;
-    let mut buffer = vec![0u8; (CHART_SIZE.0 * CHART_SIZE.1 * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buffer, CHART_SIZE).into_drawing_area();
-        draw(root, history, false).map_err(|e| anyhow::anyhow!("drawing curve.png: {e}"))?;
-    }
-    let image = image::RgbImage::from_raw(CHART_SIZE.0, CHART_SIZE.1, buffer)
-        .context("chart buffer size")?;
-    let mut png = Vec::new();
-    image.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
-    crate::image_io::write_atomic(&dir.join("curve.png"), &png)
+    crate::image_io::write_atomic(&dir.join("curve.svg"), svg.as_bytes())
 }
 
 /// Writes `report.md`: summary, per-view table with render-vs-truth pictures, the curve.
@@ -323,7 +299,7 @@ pub fn write_report(
     if !harmonized_panels.is_empty() {
         let _ = writeln!(
             md,
-            "## Harmonised views\n\nTraining image with the frozen distractor mask blacked out (what the harmonizer sees of the target) | harmonizer output Ĥ (the pseudo ground truth of the harmonisation window).\n"
+            "## Harmonised views\n\nGeometry harmonizer, at its input size: target with the frozen distractor mask blacked out | the mask (white = distractor) | each chosen support with its own mask blacked out | warp prior (supports warped through the fitted depth, render where none sees the pixel) | Ĥ, the pseudo ground truth of the harmonisation window. (Pure LaCT, or after a resume: target as the harmonizer sees it | Ĥ at training resolution.)\n"
         );
         for (name, file) in harmonized_panels {
             let _ = writeln!(md, "**{name}**\n\n![{name}]({file})\n");

@@ -10,6 +10,7 @@
 mod autodiff;
 mod cube;
 
+use crate::metrics::{SSIM_WINDOW, SsimPadding};
 use burn::backend::fusion::custom::TensorSpec;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, Dispatch, backend_extension};
@@ -111,6 +112,32 @@ pub fn ssim_map_zero_padded(render: Tensor<3>, target: Tensor<3>) -> Tensor<3> {
         shape,
     ));
     packed.narrow(0, 0, n).reshape([h, w, c])
+}
+
+/// Mean SSIM as a number (no gradients). Images smaller than the window fall back to zero
+/// padding. On CubeCL devices the fused kernels compute the zero-padded map and the valid
+/// score is its mean over the pixels whose window lies inside the image (where both
+/// paddings agree): the tensor-op path costs seconds per 270×480 image on lavapipe.
+pub fn ssim_value(a: Tensor<3>, b: Tensor<3>, padding: SsimPadding) -> f64 {
+    let [h, w, c] = a.dims();
+    let padding = if h < SSIM_WINDOW || w < SSIM_WINDOW {
+        SsimPadding::Zero
+    } else {
+        padding
+    };
+    let device = a.device();
+    if crate::render::is_cube_device(&device) && a.dtype() == DType::F32 {
+        let map = ssim_map_zero_padded(a.inner(), b.inner());
+        let map = match padding {
+            SsimPadding::Zero => map,
+            SsimPadding::Valid => {
+                let r = SSIM_WINDOW / 2;
+                map.slice([r..h - r, r..w - r, 0..c])
+            }
+        };
+        return map.mean().into_scalar::<f32>() as f64;
+    }
+    crate::metrics::ssim(a, b, padding).into_scalar::<f32>() as f64
 }
 
 /// Mean zero-padded SSIM (one-element tensor), see [`ssim_map_zero_padded`].

@@ -3,23 +3,27 @@
 //! reprojection where the scene has depth (rendered scenes), else from the same image position.
 
 use super::data::Example;
+use super::warp::unproject;
 use crate::camera::Camera;
 use glam::Vec3;
 
-/// Largest relative disagreement `|z_support − z_reprojected| / z_reprojected` for a support
-/// pixel to count as seeing the same surface (expected depth of splats is soft at silhouettes;
-/// 5 % keeps occluded surfaces out on the procedural scenes, whose depth range is ≈ 1.5–4).
-pub const REPROJECTION_DEPTH_TOLERANCE: f32 = 0.05;
+/// Largest relative depth disagreement of a reprojected pixel: the warp's tolerance.
+pub const REPROJECTION_DEPTH_TOLERANCE: f32 = super::warp::WARP_DEPTH_TOLERANCE;
 
 /// Mean RGB of the target's visible pixels (`static_mask ≥ 0.5`); mid grey when none is.
 pub fn visible_mean(example: &Example) -> [f32; 3] {
     let target = &example.input.context[0];
+    visible_mean_of(&target.rgb, &target.static_mask)
+}
+
+/// Mean RGB of `rgb` `[H][W][3]` where `static_mask ≥ 0.5`; mid grey when nowhere.
+pub fn visible_mean_of(rgb: &[f32], static_mask: &[f32]) -> [f32; 3] {
     let mut sum = [0.0f64; 3];
     let mut count = 0.0f64;
-    for (i, &s) in target.static_mask.iter().enumerate() {
+    for (i, &s) in static_mask.iter().enumerate() {
         if s >= 0.5 {
             for (c, v) in sum.iter_mut().enumerate() {
-                *v += target.rgb[i * 3 + c] as f64;
+                *v += rgb[i * 3 + c] as f64;
             }
             count += 1.0;
         }
@@ -78,20 +82,6 @@ pub fn nearest_view_fill(example: &Example) -> Vec<f32> {
                 .map_or(mean, |v| [0, 1, 2].map(|c| v.rgb[p * 3 + c]))
         }),
     }
-}
-
-/// World point seen at pixel (`u`, `v`) (centre at +0.5) with camera-space depth `z`; `None`
-/// where nothing was hit (`z ≤ 0`).
-fn unproject(camera: &Camera, u: usize, v: usize, z: f32) -> Option<Vec3> {
-    if z <= 0.0 || !z.is_finite() {
-        return None;
-    }
-    let in_camera = Vec3::new(
-        (u as f32 + 0.5 - camera.cx) / camera.fx * z,
-        (v as f32 + 0.5 - camera.cy) / camera.fy * z,
-        z,
-    );
-    Some(camera.rotation.transpose() * (in_camera - camera.translation))
 }
 
 /// Index of the pixel of `camera` (with `depth [H·W]`) that sees `world` unoccluded, if any.

@@ -1,4 +1,4 @@
-//! Harmonizer sizes (method.md §4.4): the paper's LaCT model for reference and small CPU sizes.
+//! Harmonizer sizes (docs/method.md §4.4): the paper's LaCT model for reference and small CPU sizes.
 //! [`HarmonizerConfig::parameter_count`] counts parameters from the configuration alone, so the
 //! 0.31 B paper model can be sized without building it.
 
@@ -24,10 +24,47 @@ pub struct HarmonizerConfig {
     pub muon_steps: usize,
     /// Square image side S the model runs at (multiple of `patch`).
     pub image_size: usize,
-    /// Mask-aware update: per-token weight β = σ(⟨q,k⟩) (method.md D1); `false` is LaCT's
+    /// Mask-aware update: per-token weight β = σ(⟨q,k⟩) (docs/method.md D1); `false` is LaCT's
     /// plain update (β ≡ 1, ablation f).
     pub mask_aware: bool,
+    /// Geometry-conditioned harmonizer (issue 15, docs/harmonizer.md): the tokens live in the
+    /// target's pixel grid and carry the fitted scene's evidence (warped supports, render,
+    /// prior); the head predicts a residual over the geometric prior (zero-initialised, so an
+    /// untrained model returns the prior). `false` is the paper's pure LaCT (novel-view
+    /// synthesis from posed images), for pre-trained checkpoints on a GPU.
+    #[serde(default)]
+    pub geometry: bool,
+    /// With `geometry`: which views enter as context tokens.
+    #[serde(default)]
+    pub geometry_context: GeometryContext,
+    /// With `geometry`: multiply each context token's β by its evidence coverage (share of
+    /// the patch's pixels with a valid warp and a visible target pixel; for the target's own
+    /// tokens, the visible share): tokens with nothing to teach write nothing. A deviation
+    /// from docs/method.md D1 (β = σ(⟨q,k⟩) alone), measured in docs/harmonizer.md.
+    #[serde(default)]
+    pub coverage_weights: bool,
 }
+
+/// The context-token form of the geometry-conditioned harmonizer (two measured designs).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GeometryContext {
+    /// The target's tokens (with the aggregate prior) and one target-aligned token view per
+    /// warped support: the TTT writes warp → target pairs at visible pixels into the fast
+    /// weights, so appearance changes between views can be learned in context.
+    #[default]
+    Warps,
+    /// The target's tokens alone, carrying the prior aggregate (mean of valid warps, coverage,
+    /// spread): the TTT writes only the target's own visible pixels.
+    Aggregate,
+}
+
+/// Per-pixel channels of a geometry-conditioned token: rays (9), evidence colour (3: the warp,
+/// or the prior on the target's tokens), evidence validity (1), target colour where visible (3),
+/// visible flag (1), render colour (3), spread (1). Colours enter as 2c − 1.
+pub const GEOMETRY_CHANNELS: usize = 21;
+/// Per-pixel channels of a pure LaCT token: rays (9) and colour (3).
+pub const LACT_CHANNELS: usize = 12;
 
 impl HarmonizerConfig {
     /// The paper's model (`lact_l24_d768_ttt2x`, ≈ 312.3 M parameters) at 512².
@@ -42,10 +79,13 @@ impl HarmonizerConfig {
             muon_steps: 5,
             image_size: 512,
             mask_aware: true,
+            geometry: false,
+            geometry_context: GeometryContext::Warps,
+            coverage_weights: false,
         }
     }
 
-    /// H-S (method.md §4.4): d 64, 2 blocks, ≈ 0.243 M parameters, 128².
+    /// H-S (docs/method.md §4.4): d 64, 2 blocks, ≈ 0.243 M parameters, 128².
     pub fn small_cpu() -> Self {
         Self {
             dim: 64,
@@ -94,9 +134,19 @@ impl HarmonizerConfig {
         (self.image_size / self.patch).pow(2)
     }
 
-    /// Raw values per token: 12 channels (o, d, o×d, colour) × p².
+    /// Per-pixel channels of a token ([`LACT_CHANNELS`], or [`GEOMETRY_CHANNELS`] with
+    /// `geometry`).
+    pub fn token_channels(&self) -> usize {
+        if self.geometry {
+            GEOMETRY_CHANNELS
+        } else {
+            LACT_CHANNELS
+        }
+    }
+
+    /// Raw values per token: [`Self::token_channels`] × p².
     pub fn raw_token_len(&self) -> usize {
-        12 * self.patch * self.patch
+        self.token_channels() * self.patch * self.patch
     }
 
     /// Parameters of one block: LayerNorm gains, per-view attention (qkv, q/k RMS gains, output),
@@ -154,7 +204,7 @@ mod tests {
 
     #[test]
     fn parameter_counts_match_the_method() {
-        // method.md §4.4: 12.98 M per block and ≈ 312.3 M for the paper model; H-S 90 595 per
+        // docs/method.md §4.4: 12.98 M per block and ≈ 312.3 M for the paper model; H-S 90 595 per
         // block, ≈ 0.243 M; H-M 361 411 per block, ≈ 1.57 M.
         let paper = HarmonizerConfig::paper();
         assert_eq!(paper.block_parameter_count(), 12_981_635);
@@ -172,6 +222,15 @@ mod tests {
         );
         assert!(
             (HarmonizerConfig::medium_cpu().parameter_count() as f64 / 1e6 - 1.57).abs() < 0.01
+        );
+        // Geometry tokens carry 21 channels instead of 12: only the embedding grows.
+        let geometry = HarmonizerConfig {
+            geometry: true,
+            ..HarmonizerConfig::small_cpu()
+        };
+        assert_eq!(
+            geometry.parameter_count() - HarmonizerConfig::small_cpu().parameter_count(),
+            9 * 64 * 64
         );
     }
 }

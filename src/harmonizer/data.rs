@@ -1,16 +1,17 @@
 //! Training and validation data for the harmonizer: posed square views of scenes (the
 //! procedural benchmark scene rendered here, real photos stretched to S×S with per-axis
-//! intrinsics, method.md D12), view groups of nearest cameras, and masked examples.
+//! intrinsics, docs/method.md D12), view groups of nearest cameras, and masked examples.
 
 use super::masks::random_static_mask;
-use super::model::{ContextView, HarmonizerInput};
+use super::model::{ContextView, GeometryInput, HarmonizerInput};
+use super::warp::{GeometryView, composite, warp_support};
 use crate::camera::Camera;
 use crate::gaussians::Gaussians;
 use crate::render::{RenderOptions, render};
 use crate::scene::benchmark::procedural;
 use crate::scene::images::{Resolution, load_view, scale_camera};
 use crate::scene::{SplitRule, load_scene};
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use burn::tensor::Device;
 use glam::Vec3;
 use rand::Rng;
@@ -36,6 +37,13 @@ pub struct PosedImage {
     pub target: bool,
     /// Whether the view may serve as a support.
     pub support: bool,
+    /// Whether the geometry fit saw this view ([`super::geometry`]); training targets of the
+    /// geometry-conditioned harmonizer are views it did not see.
+    pub fitted: bool,
+    /// `[S][S][3]` render of the fitted geometry from this view (geometry training only).
+    pub render: Option<Vec<f32>>,
+    /// `[S][S]` depth of the fitted geometry from this view (geometry training only).
+    pub fitted_depth: Option<Vec<f32>>,
 }
 
 /// The views of one scene.
@@ -85,6 +93,9 @@ pub fn procedural_scene(
                 depth: Some(depth),
                 target: true,
                 support: true,
+                fitted: false,
+                render: None,
+                fitted_depth: None,
             }
         })
         .collect();
@@ -124,6 +135,9 @@ pub fn photo_scene(
             depth: None,
             target: if validation { is_held_out } else { true },
             support: !is_held_out,
+            fitted: false,
+            render: None,
+            fitted_depth: None,
         });
     }
     Ok(ViewSet {
@@ -192,7 +206,7 @@ pub struct Example {
 }
 
 /// Builds an example for `group` (target first) with a random mask on the target from `rng`;
-/// with `mask_supports` every support view gets its own random mask too (method.md §4.5 [code]:
+/// with `mask_supports` every support view gets its own random mask too (docs/method.md §4.5 [code]:
 /// each context view is masked, as the supports are at inference, §5 step 3).
 pub fn make_example(
     set: &ViewSet,
@@ -228,5 +242,149 @@ pub fn make_example(
         hidden,
         depths: group.iter().map(|&i| set.views[i].depth.clone()).collect(),
         scene: set.name.clone(),
+    }
+}
+
+/// Per-view appearance changes of a geometry example (issue 15): every view of the example
+/// (target and supports) gets its own exposure gain in `[1 − exposure, 1 + exposure]` (the
+/// distractor benchmark's `--exposure-jitter` kind) times a per-channel white-balance gain in
+/// `[1 − white_balance, 1 + white_balance]`, so the fill must carry the target's appearance
+/// rather than the supports' or the fit's average.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AppearanceJitter {
+    /// Half-width of the exposure gain range (0 = off).
+    pub exposure: f32,
+    /// Half-width of the per-channel white-balance gain range (0 = off).
+    pub white_balance: f32,
+}
+
+impl AppearanceJitter {
+    /// Per-channel gains of one view.
+    pub fn draw(&self, rng: &mut StdRng) -> [f32; 3] {
+        let mut uniform = |half: f32| {
+            if half > 0.0 {
+                rng.random_range(1.0 - half..=1.0 + half)
+            } else {
+                1.0
+            }
+        };
+        let exposure = uniform(self.exposure);
+        [0, 1, 2].map(|_| exposure * uniform(self.white_balance))
+    }
+}
+
+/// `rgb` `[..][3]` times per-channel `gains`, clamped to [0, 1].
+pub fn apply_gains(rgb: &[f32], gains: [f32; 3]) -> Vec<f32> {
+    rgb.iter()
+        .enumerate()
+        .map(|(i, &c)| (c * gains[i % 3]).clamp(0.0, 1.0))
+        .collect()
+}
+
+/// One example of the geometry-conditioned harmonizer: the evidence, the truth and, on
+/// rendered scenes, the perfect-depth oracle.
+#[derive(Clone, Debug)]
+pub struct GeometryExample {
+    /// Model input (warps through the fitted depth).
+    pub input: GeometryInput,
+    /// `[S][S][3]` the target photo as the example shows it (after its appearance change).
+    pub target_rgb: Vec<f32>,
+    /// `[S][S]` 1 where the target is hidden.
+    pub hidden: Vec<f32>,
+    /// `nearest_view` baseline: each hidden pixel from the first support that sees it through
+    /// the *true* depth (rendered scenes only; `None` for photos), real pixels elsewhere.
+    pub oracle: Option<Vec<f32>>,
+    /// Scene name.
+    pub scene: String,
+}
+
+/// Builds a geometry example for `group` (target first): a random mask on the target (and on
+/// every support with `mask_supports`), per-view appearance changes from `jitter`, and the
+/// supports warped through the fitted depth. Errors name the scene and view without geometry.
+pub fn make_geometry_example(
+    set: &ViewSet,
+    group: &[usize],
+    size: usize,
+    mask_supports: bool,
+    jitter: AppearanceJitter,
+    rng: &mut StdRng,
+) -> Result<GeometryExample> {
+    let n = size * size;
+    let mut photos = Vec::with_capacity(group.len());
+    let mut masks = Vec::with_capacity(group.len());
+    for (k, &i) in group.iter().enumerate() {
+        let view = &set.views[i];
+        if view.fitted_depth.is_none() || view.render.is_none() {
+            bail!(
+                "scene {}: view {} has no fitted geometry (run the geometry fit first)",
+                set.name,
+                view.name
+            );
+        }
+        photos.push(apply_gains(&view.rgb, jitter.draw(rng)));
+        masks.push(if k == 0 || mask_supports {
+            random_static_mask(size, rng)
+        } else {
+            vec![1.0; n]
+        });
+    }
+    let fitted = |k: usize| {
+        set.views[group[k]]
+            .fitted_depth
+            .as_deref()
+            .expect("checked")
+    };
+    let gview = |k: usize, depth| example_view(set, group[k], &photos[k], &masks[k], depth);
+    let supports: Vec<GeometryView> = (1..group.len()).map(|k| gview(k, fitted(k))).collect();
+    let target = gview(0, fitted(0));
+    let render = set.views[group[0]].render.as_deref().expect("checked");
+    let input = GeometryInput::build(&target, render, &supports)?;
+    let oracle = match group
+        .iter()
+        .map(|&i| set.views[i].depth.as_deref())
+        .collect::<Option<Vec<&[f32]>>>()
+    {
+        Some(true_depths) => {
+            let target = gview(0, true_depths[0]);
+            let warps = (1..group.len())
+                .map(|k| warp_support(&target, &gview(k, true_depths[k])))
+                .collect::<Result<Vec<_>>>()?;
+            let mean = super::baselines::visible_mean_of(&photos[0], &masks[0]);
+            let fill: Vec<f32> = (0..n)
+                .flat_map(|p| {
+                    warps
+                        .iter()
+                        .find(|w| w.valid[p] > 0.5)
+                        .map_or(mean, |w| [0, 1, 2].map(|c| w.rgb[p * 3 + c]))
+                })
+                .collect();
+            Some(composite(&photos[0], &masks[0], &fill))
+        }
+        None => None,
+    };
+    Ok(GeometryExample {
+        input,
+        hidden: masks[0].iter().map(|s| 1.0 - s).collect(),
+        target_rgb: photos.swap_remove(0),
+        oracle,
+        scene: set.name.clone(),
+    })
+}
+
+/// View `index` of `set` with `rgb`, `mask` and `depth` as a [`GeometryView`].
+fn example_view<'a>(
+    set: &'a ViewSet,
+    index: usize,
+    rgb: &'a [f32],
+    mask: &'a [f32],
+    depth: &'a [f32],
+) -> GeometryView<'a> {
+    let view = &set.views[index];
+    GeometryView {
+        name: &view.name,
+        camera: &view.camera,
+        rgb,
+        depth,
+        static_mask: mask,
     }
 }

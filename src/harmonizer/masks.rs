@@ -1,4 +1,4 @@
-//! Random masks for harmonizer training (method.md §4.5, the reference generator): 1–3
+//! Random masks for harmonizer training (docs/method.md §4.5, the reference generator): 1–3
 //! superellipse blobs with random area, aspect, exponent and angle, minus 1–2 holes with
 //! probability 0.9, blurred with a 3-tap Gaussian (σ 0.6) and thresholded at 0.5.
 //! Returned as a static mask `[S][S]` (1 = visible, 0 = hidden).

@@ -1,12 +1,15 @@
-//! The LaCT harmonizer network (method.md §4): tokenizer, L blocks of per-view attention +
+//! The LaCT harmonizer network (docs/method.md §4): tokenizer, L blocks of per-view attention +
 //! large-chunk TTT + MLP (pre-norm residual, weight-only LayerNorms), and the RGB head.
 //!
 //! Input: context views (camera + image + static mask; masked pixels are hidden by setting them
 //! to black) and query cameras; output: one `[S,S,3]` image per query in (0,1).
 
-use super::config::HarmonizerConfig;
-use super::rays::{normalised_poses, view_tokens};
+use super::config::{GEOMETRY_CHANNELS, GeometryContext, HarmonizerConfig};
+use super::rays::{
+    RAY_CHANNELS, normalised_poses, patch_means, patchify, ray_channels, view_tokens,
+};
 use super::ttt::{TokenWeighting, TttLayer};
+use super::warp::{GeometryView, Prior, Warp, geometric_prior, warp_support};
 use crate::camera::Camera;
 use anyhow::{Result, bail};
 use burn::module::{Module, Param};
@@ -133,6 +136,7 @@ impl Block {
         views: usize,
         context: usize,
         weighting: TokenWeighting,
+        token_prior: Option<Tensor<2>>,
     ) -> Tensor<2> {
         let [n, d] = x.dims();
         let per_view = n / views;
@@ -148,7 +152,7 @@ impl Block {
         let x = x.clone()
             + self
                 .ttt
-                .forward(self.ttt_norm.forward(x), context, weighting);
+                .forward(self.ttt_norm.forward(x), context, weighting, token_prior);
         let h = self.mlp_norm.forward(x.clone());
         x + self.mlp.down.forward(gelu(self.mlp.up.forward(h)))
     }
@@ -165,11 +169,98 @@ pub struct Harmonizer {
     pub blocks: Vec<Block>,
     /// Norm before the head.
     pub head_norm: LayerNorm,
-    /// `Linear(d, 3p²)` RGB head (then sigmoid).
+    /// `Linear(d, 3p²)` RGB head: then sigmoid (pure LaCT), or a residual over the geometric
+    /// prior (geometry; zero-initialised so that the untrained model returns the prior).
     pub head: Linear,
     image_size: usize,
     patch: usize,
     mask_aware: bool,
+    geometry: bool,
+    /// [`GeometryContext::Warps`] (one token view per warp) when true, else the aggregate.
+    warp_views: bool,
+    coverage_weights: bool,
+}
+
+/// The evidence the fitted scene gives one target, all at the model's S×S grid: what the
+/// geometry-conditioned harmonizer reads. Built by [`GeometryInput::build`] from the target's
+/// render and depth and the supports' photos, masks and rendered depths.
+#[derive(Clone, Debug)]
+pub struct GeometryInput {
+    /// Target camera.
+    pub target_camera: Camera,
+    /// Support cameras (for the joint pose normalisation).
+    pub support_cameras: Vec<Camera>,
+    /// `[S][S][3]` target photo with its hidden pixels zeroed.
+    pub target_rgb: Vec<f32>,
+    /// `[S][S]` target static mask (1 = visible, 0 = to be filled).
+    pub target_static: Vec<f32>,
+    /// `[S][S][3]` the target's render from the fitted scene.
+    pub render_rgb: Vec<f32>,
+    /// Supports warped into the target grid (descending support score).
+    pub warps: Vec<Warp>,
+    /// The geometric prior (mean of valid warps, render elsewhere).
+    pub prior: Prior,
+}
+
+impl GeometryInput {
+    /// Warps every support into `target` (its rendered depth; `target.rgb` is the photo,
+    /// `target.static_mask` says which of its pixels are visible) and builds the prior over
+    /// `render_rgb`. Errors name the view and field of a bad buffer.
+    pub fn build(
+        target: &GeometryView,
+        render_rgb: &[f32],
+        supports: &[GeometryView],
+    ) -> Result<Self> {
+        target.validate()?;
+        let n = target.camera.num_pixels();
+        if render_rgb.len() != 3 * n {
+            bail!(
+                "view {}: render has {} values, its camera needs {}",
+                target.name,
+                render_rgb.len(),
+                3 * n
+            );
+        }
+        if render_rgb.iter().any(|v| !v.is_finite()) {
+            bail!("view {}: render holds NaN or infinity", target.name);
+        }
+        let warps = supports
+            .iter()
+            .map(|s| warp_support(target, s))
+            .collect::<Result<Vec<_>>>()?;
+        let prior = geometric_prior(render_rgb, &warps);
+        let target_rgb = target
+            .rgb
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| {
+                if target.static_mask[i / 3] >= 0.5 {
+                    c
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        Ok(Self {
+            target_camera: target.camera.clone(),
+            support_cameras: supports.iter().map(|s| s.camera.clone()).collect(),
+            target_rgb,
+            target_static: target.static_mask.to_vec(),
+            render_rgb: render_rgb.to_vec(),
+            warps,
+            prior,
+        })
+    }
+
+    /// The prior with the target's real pixels outside the mask: the `warp_prior` baseline.
+    pub fn prior_composited(&self) -> Vec<f32> {
+        super::warp::composite(&self.target_rgb, &self.target_static, &self.prior.rgb)
+    }
+
+    /// The render with the target's real pixels outside the mask: the `render` baseline.
+    pub fn render_composited(&self) -> Vec<f32> {
+        super::warp::composite(&self.target_rgb, &self.target_static, &self.render_rgb)
+    }
 }
 
 impl Harmonizer {
@@ -210,11 +301,206 @@ impl Harmonizer {
             embed_norm: weight_only_norm(d, device),
             blocks,
             head_norm: weight_only_norm(d, device),
-            head: linear(d, 3 * config.patch * config.patch, INIT_STD, device),
+            head: linear(
+                d,
+                3 * config.patch * config.patch,
+                // Zero head: the residual starts at 0, the untrained model equals the prior.
+                if config.geometry { 0.0 } else { INIT_STD },
+                device,
+            ),
             image_size: config.image_size,
             patch: config.patch,
             mask_aware: config.mask_aware,
+            geometry: config.geometry,
+            warp_views: config.geometry_context == GeometryContext::Warps,
+            coverage_weights: config.coverage_weights,
         })
+    }
+
+    /// Whether this is the geometry-conditioned harmonizer (else the pure LaCT).
+    pub fn is_geometry(&self) -> bool {
+        self.geometry
+    }
+
+    /// The token weighting the config asks for.
+    fn configured_weighting(&self) -> TokenWeighting {
+        if self.mask_aware {
+            TokenWeighting::MaskAware
+        } else {
+            TokenWeighting::Plain
+        }
+    }
+
+    /// Fills the target's hidden pixels from the fitted scene's evidence: `[S, S, 3]` in [0,1],
+    /// the real pixels outside the mask, `clamp(prior + residual)` inside. Geometry models only.
+    pub fn forward_geometry(&self, input: &GeometryInput, device: &Device) -> Result<Tensor<3>> {
+        self.forward_geometry_with(input, self.configured_weighting(), device)
+    }
+
+    /// [`Self::forward_geometry`] with the plain update: β ≡ 1 and no coverage weights (the
+    /// `plain_update` baseline of ablation f).
+    pub fn forward_geometry_plain(
+        &self,
+        input: &GeometryInput,
+        device: &Device,
+    ) -> Result<Tensor<3>> {
+        self.forward_geometry_inner(input, TokenWeighting::Plain, false, device)
+    }
+
+    /// [`Self::forward_geometry`] with an explicit token weighting (coverage weights as the
+    /// config says).
+    pub fn forward_geometry_with(
+        &self,
+        input: &GeometryInput,
+        weighting: TokenWeighting,
+        device: &Device,
+    ) -> Result<Tensor<3>> {
+        self.forward_geometry_inner(input, weighting, self.coverage_weights, device)
+    }
+
+    fn forward_geometry_inner(
+        &self,
+        input: &GeometryInput,
+        weighting: TokenWeighting,
+        coverage_weights: bool,
+        device: &Device,
+    ) -> Result<Tensor<3>> {
+        if !self.geometry {
+            bail!(
+                "this harmonizer is a pure LaCT (geometry = false): it takes posed images, not geometry"
+            );
+        }
+        let (s, p) = (self.image_size, self.patch);
+        if input.target_camera.width as usize != s || input.target_camera.height as usize != s {
+            bail!(
+                "harmonizer target camera is {}x{}, the model runs at {s}x{s}",
+                input.target_camera.width,
+                input.target_camera.height
+            );
+        }
+        let n = s * s;
+        let maps = [
+            ("target_rgb", input.target_rgb.len(), 3 * n),
+            ("target_static", input.target_static.len(), n),
+            ("render_rgb", input.render_rgb.len(), 3 * n),
+            ("prior.rgb", input.prior.rgb.len(), 3 * n),
+        ];
+        for (field, got, expected) in maps {
+            if got != expected {
+                bail!("harmonizer geometry input: {field} has {got} values, expected {expected}");
+            }
+        }
+        for (i, w) in input.warps.iter().enumerate() {
+            if w.rgb.len() != 3 * n || w.valid.len() != n {
+                bail!("harmonizer geometry input: warp {i} is not {s}x{s}");
+            }
+        }
+        let (raw, coverage, views) = self.geometry_tokens(input);
+        let per_view = (s / p) * (s / p);
+        let tokens = Tensor::<2>::from_data(
+            TensorData::new(raw, [views * per_view, GEOMETRY_CHANNELS * p * p]),
+            device,
+        );
+        let prior_weights = coverage_weights.then(|| {
+            Tensor::<2>::from_data(TensorData::new(coverage, [views * per_view, 1]), device)
+        });
+        let mut x = self.embed_norm.forward(self.embed.forward(tokens));
+        for block in &self.blocks {
+            x = block.forward(x, views, views * per_view, weighting, prior_weights.clone());
+        }
+        let target_tokens = x.narrow(0, 0, per_view);
+        let residual = self.head.forward(self.head_norm.forward(target_tokens));
+        let side = s / p;
+        let residual = residual
+            .reshape([side, side, p, p, 3])
+            .swap_dims(1, 2)
+            .reshape([s, s, 3]);
+        let image =
+            |v: &[f32]| Tensor::<3>::from_data(TensorData::new(v.to_vec(), [s, s, 3]), device);
+        let filled = (image(&input.prior.rgb) + residual).clamp(0.0, 1.0);
+        let visible = Tensor::<3>::from_data(
+            TensorData::new(
+                input
+                    .target_static
+                    .iter()
+                    .map(|&m| if m >= 0.5 { 1.0f32 } else { 0.0 })
+                    .collect(),
+                [s, s, 1],
+            ),
+            device,
+        );
+        Ok(image(&input.target_rgb) * visible.clone() + filled * visible.neg().add_scalar(1.0))
+    }
+
+    /// Raw geometry tokens `[V·T][21·p²]` (target view first, then one view per warp with
+    /// [`GeometryContext::Warps`]), each token's coverage `[V·T]` and the view count V.
+    fn geometry_tokens(&self, input: &GeometryInput) -> (Vec<f32>, Vec<f32>, usize) {
+        let (s, p) = (self.image_size, self.patch);
+        let n = s * s;
+        let cameras: Vec<&Camera> = std::iter::once(&input.target_camera)
+            .chain(input.support_cameras.iter())
+            .collect();
+        let pose = normalised_poses(&cameras)[0];
+        let rays = ray_channels(&input.target_camera, pose, s);
+        let visible: Vec<f32> = input
+            .target_static
+            .iter()
+            .map(|&m| if m >= 0.5 { 1.0 } else { 0.0 })
+            .collect();
+        // One view's per-pixel channels from its evidence (colour, validity, spread).
+        let view_pixels = |evidence: &[f32], validity: &[f32], spread: &[f32]| -> Vec<f32> {
+            let mut out = vec![0.0f32; n * GEOMETRY_CHANNELS];
+            for px in 0..n {
+                let at = px * GEOMETRY_CHANNELS;
+                let c = &mut out[at..at + GEOMETRY_CHANNELS];
+                c[..RAY_CHANNELS].copy_from_slice(&rays[px]);
+                let has = validity[px] > 0.0;
+                for k in 0..3 {
+                    c[9 + k] = if has {
+                        2.0 * evidence[px * 3 + k] - 1.0
+                    } else {
+                        0.0
+                    };
+                    c[13 + k] = visible[px] * (2.0 * input.target_rgb[px * 3 + k] - 1.0);
+                    c[17 + k] = 2.0 * input.render_rgb[px * 3 + k] - 1.0;
+                }
+                c[12] = validity[px];
+                c[16] = visible[px];
+                c[20] = spread[px];
+            }
+            out
+        };
+        let mut raw = patchify(
+            &view_pixels(&input.prior.rgb, &input.prior.coverage, &input.prior.spread),
+            s,
+            p,
+            GEOMETRY_CHANNELS,
+        );
+        let mut coverage = patch_means(&visible, s, p);
+        let mut views = 1;
+        if self.warp_views {
+            for warp in &input.warps {
+                let spread: Vec<f32> = (0..n)
+                    .map(|px| {
+                        warp.valid[px]
+                            * (0..3)
+                                .map(|k| (warp.rgb[px * 3 + k] - input.prior.rgb[px * 3 + k]).abs())
+                                .sum::<f32>()
+                            / 3.0
+                    })
+                    .collect();
+                raw.extend(patchify(
+                    &view_pixels(&warp.rgb, &warp.valid, &spread),
+                    s,
+                    p,
+                    GEOMETRY_CHANNELS,
+                ));
+                let taught: Vec<f32> = (0..n).map(|px| warp.valid[px] * visible[px]).collect();
+                coverage.extend(patch_means(&taught, s, p));
+                views += 1;
+            }
+        }
+        (raw, coverage, views)
     }
 
     /// Image side S the model runs at.
@@ -281,12 +567,7 @@ impl Harmonizer {
     /// Renders the query views: `[Q, S, S, 3]` in (0,1). The update is mask-aware when the
     /// config says so; [`Self::forward_with`] chooses explicitly.
     pub fn forward(&self, input: &HarmonizerInput, device: &Device) -> Result<Tensor<4>> {
-        let weighting = if self.mask_aware {
-            TokenWeighting::MaskAware
-        } else {
-            TokenWeighting::Plain
-        };
-        self.forward_with(input, weighting, device)
+        self.forward_with(input, self.configured_weighting(), device)
     }
 
     /// [`Self::forward`] with an explicit token weighting (the `plain_update` baseline runs the
@@ -297,6 +578,11 @@ impl Harmonizer {
         weighting: TokenWeighting,
         device: &Device,
     ) -> Result<Tensor<4>> {
+        if self.geometry {
+            bail!(
+                "this harmonizer is geometry-conditioned (geometry = true): it needs the fitted scene's geometry (forward_geometry), not posed images alone"
+            );
+        }
         self.validate(input)?;
         let (s, p) = (self.image_size, self.patch);
         let cameras: Vec<&Camera> = input
@@ -334,7 +620,7 @@ impl Harmonizer {
         let mut x = self.embed_norm.forward(self.embed.forward(tokens));
         let context = nc * per_view;
         for block in &self.blocks {
-            x = block.forward(x, views, context, weighting);
+            x = block.forward(x, views, context, weighting, None);
         }
         let q = input.queries.len();
         let query_tokens = x.narrow(0, context, q * per_view);

@@ -1,4 +1,4 @@
-//! Camera tokens of the harmonizer (method.md §4.1): joint pose normalisation of a view group,
+//! Camera tokens of the harmonizer (docs/method.md §4.1): joint pose normalisation of a view group,
 //! per-pixel Plücker rays (o, d, o×d) and colour, patchified into raw tokens.
 
 use crate::camera::Camera;
@@ -35,20 +35,38 @@ pub fn normalised_poses(cameras: &[&Camera]) -> Vec<(Mat3, Vec3)> {
     moved.into_iter().map(|(r, c)| (r, c / scale)).collect()
 }
 
-/// Raw tokens of one view: `[T][12·p²]` row-major, tokens in (patch-row, patch-col) order, each
-/// token's values in (row-in-patch, col-in-patch, channel) order with the channel fastest.
-/// Channels: o (3), d (3), o×d (3), colour 2·I − 1 (3; zeros for query views, `rgb = None`).
-/// `rgb` is `[S][S][3]` in [0,1]; `camera` is at S×S.
-pub fn view_tokens(
-    camera: &Camera,
-    pose: (Mat3, Vec3),
-    rgb: Option<&[f32]>,
-    size: usize,
-    patch: usize,
-) -> Vec<f32> {
+/// Channels of the pose part of a token pixel: o (3), d (3), o×d (3).
+pub const RAY_CHANNELS: usize = 9;
+
+/// Per-pixel Plücker rays of `camera` (at S×S) under the normalised `pose`: `[S·S][9]`
+/// (o, d, o×d), pixel centres at +0.5.
+pub fn ray_channels(camera: &Camera, pose: (Mat3, Vec3), size: usize) -> Vec<[f32; RAY_CHANNELS]> {
     let (rotation, origin) = pose;
+    (0..size * size)
+        .map(|p| {
+            let (u, v) = (p % size, p / size);
+            let local = Vec3::new(
+                (u as f32 + 0.5 - camera.cx) / camera.fx,
+                (v as f32 + 0.5 - camera.cy) / camera.fy,
+                1.0,
+            );
+            let d = (rotation * local).normalize();
+            let m = origin.cross(d);
+            let mut out = [0.0f32; RAY_CHANNELS];
+            out[..3].copy_from_slice(&origin.to_array());
+            out[3..6].copy_from_slice(&d.to_array());
+            out[6..].copy_from_slice(&m.to_array());
+            out
+        })
+        .collect()
+}
+
+/// Patchifies a per-pixel map `[S][S][channels]` into raw tokens `[T][channels·p²]`: tokens in
+/// (patch-row, patch-col) order, each token's values in (row-in-patch, col-in-patch, channel)
+/// order with the channel fastest.
+pub fn patchify(pixels: &[f32], size: usize, patch: usize, channels: usize) -> Vec<f32> {
     let per_side = size / patch;
-    let token_len = 12 * patch * patch;
+    let token_len = channels * patch * patch;
     let mut out = vec![0.0f32; per_side * per_side * token_len];
     for py in 0..per_side {
         for px in 0..per_side {
@@ -56,28 +74,56 @@ pub fn view_tokens(
             for dy in 0..patch {
                 for dx in 0..patch {
                     let (u, v) = (px * patch + dx, py * patch + dy);
-                    let local = Vec3::new(
-                        (u as f32 + 0.5 - camera.cx) / camera.fx,
-                        (v as f32 + 0.5 - camera.cy) / camera.fy,
-                        1.0,
-                    );
-                    let d = (rotation * local).normalize();
-                    let m = origin.cross(d);
-                    let at = token + (dy * patch + dx) * 12;
-                    out[at..at + 3].copy_from_slice(&origin.to_array());
-                    out[at + 3..at + 6].copy_from_slice(&d.to_array());
-                    out[at + 6..at + 9].copy_from_slice(&m.to_array());
-                    if let Some(rgb) = rgb {
-                        let p = (v * size + u) * 3;
-                        for c in 0..3 {
-                            out[at + 9 + c] = 2.0 * rgb[p + c] - 1.0;
-                        }
-                    }
+                    let at = token + (dy * patch + dx) * channels;
+                    let from = (v * size + u) * channels;
+                    out[at..at + channels].copy_from_slice(&pixels[from..from + channels]);
                 }
             }
         }
     }
     out
+}
+
+/// Mean of a per-pixel scalar map `[S][S]` over each patch: `[T]` in token order.
+pub fn patch_means(values: &[f32], size: usize, patch: usize) -> Vec<f32> {
+    let per_side = size / patch;
+    (0..per_side * per_side)
+        .map(|t| {
+            let (py, px) = (t / per_side, t % per_side);
+            let mut sum = 0.0f32;
+            for dy in 0..patch {
+                for dx in 0..patch {
+                    sum += values[(py * patch + dy) * size + px * patch + dx];
+                }
+            }
+            sum / (patch * patch) as f32
+        })
+        .collect()
+}
+
+/// Raw tokens of one view of the pure LaCT: `[T][12·p²]` ([`patchify`] order). Channels: o (3),
+/// d (3), o×d (3), colour 2·I − 1 (3; zeros for query views, `rgb = None`). `rgb` is
+/// `[S][S][3]` in [0,1]; `camera` is at S×S.
+pub fn view_tokens(
+    camera: &Camera,
+    pose: (Mat3, Vec3),
+    rgb: Option<&[f32]>,
+    size: usize,
+    patch: usize,
+) -> Vec<f32> {
+    const CHANNELS: usize = RAY_CHANNELS + 3;
+    let rays = ray_channels(camera, pose, size);
+    let mut pixels = vec![0.0f32; size * size * CHANNELS];
+    for (p, ray) in rays.iter().enumerate() {
+        let at = p * CHANNELS;
+        pixels[at..at + RAY_CHANNELS].copy_from_slice(ray);
+        if let Some(rgb) = rgb {
+            for c in 0..3 {
+                pixels[at + RAY_CHANNELS + c] = 2.0 * rgb[p * 3 + c] - 1.0;
+            }
+        }
+    }
+    patchify(&pixels, size, patch, CHANNELS)
 }
 
 #[cfg(test)]
@@ -114,5 +160,19 @@ mod tests {
             tokens[at + 9..at + 12].iter().all(|&c| c == 0.0),
             "query colour is zero"
         );
+    }
+
+    #[test]
+    fn patchify_orders_tokens_and_pixels_and_patch_means_average() {
+        // 4×4 map, 2 channels (value = pixel index, −pixel index), 2×2 patches.
+        let pixels: Vec<f32> = (0..16).flat_map(|p| [p as f32, -(p as f32)]).collect();
+        let tokens = patchify(&pixels, 4, 2, 2);
+        // Token 1 = patch row 0, col 1: pixels 2, 3, 6, 7.
+        assert_eq!(
+            &tokens[8..16],
+            &[2.0, -2.0, 3.0, -3.0, 6.0, -6.0, 7.0, -7.0]
+        );
+        let scalar: Vec<f32> = (0..16).map(|p| p as f32).collect();
+        assert_eq!(patch_means(&scalar, 4, 2), vec![2.5, 4.5, 10.5, 12.5]);
     }
 }

@@ -1,4 +1,4 @@
-//! Training the harmonizer on synthetic masked views (method.md §4.5, CPU proposal): random
+//! Training the harmonizer on synthetic masked views (docs/method.md §4.5, CPU proposal): random
 //! masks on the target (context view 0), supervision with the clean target over the whole view
 //! and inside the mask, AdamW with warm-up and cosine decay, periodic validation on held-out
 //! scenes, atomic checkpoints and exact resume.
@@ -6,7 +6,10 @@
 use super::baselines;
 use super::checkpoint;
 use super::config::HarmonizerConfig;
-use super::data::{Example, ViewSet, group_for, make_example};
+use super::data::{
+    AppearanceJitter, Example, GeometryExample, ViewSet, group_for, make_example,
+    make_geometry_example,
+};
 use super::model::Harmonizer;
 use super::ttt::TokenWeighting;
 use anyhow::{Context, Result};
@@ -24,7 +27,7 @@ use std::path::Path;
 pub struct TrainingConfig {
     /// Optimiser steps (one example each).
     pub steps: usize,
-    /// Peak AdamW learning rate (method.md CPU proposal: 1e-3).
+    /// Peak AdamW learning rate (docs/method.md CPU proposal: 1e-3).
     pub lr: f64,
     /// Linear warm-up steps, then cosine decay to 0.
     pub warmup: usize,
@@ -36,7 +39,7 @@ pub struct TrainingConfig {
     pub context_views: usize,
     /// Weight of the MSE inside the mask, added to the whole-view MSE.
     pub masked_weight: f32,
-    /// Give every support view its own random mask as well (method.md §4.5 [code]; supports are
+    /// Give every support view its own random mask as well (docs/method.md §4.5 [code]; supports are
     /// masked at inference too). `false` = only the target is masked.
     pub mask_supports: bool,
     /// Procedural training scenes (geometry seeds 0..n).
@@ -53,6 +56,23 @@ pub struct TrainingConfig {
     pub checkpoint_every: usize,
     /// Seed of the example sampling and of the initial weights.
     pub seed: u64,
+    /// Geometry models: the 3DGS preset of the cheap fit that gives each training scene its
+    /// geometry (fitted once, cached under the run folder or `--geometry DIR`).
+    pub geometry_fit: String,
+    /// Geometry models: per-view exposure gain half-range (target and supports; 0 = off).
+    pub exposure_jitter: f32,
+    /// Geometry models: per-view, per-channel white-balance gain half-range (0 = off).
+    pub white_balance_jitter: f32,
+}
+
+impl TrainingConfig {
+    /// The appearance changes of the examples.
+    pub fn jitter(&self) -> AppearanceJitter {
+        AppearanceJitter {
+            exposure: self.exposure_jitter,
+            white_balance: self.white_balance_jitter,
+        }
+    }
 }
 
 impl Default for TrainingConfig {
@@ -73,6 +93,9 @@ impl Default for TrainingConfig {
             validate_every: 250,
             checkpoint_every: 250,
             seed: 0,
+            geometry_fit: "configs/geometry-fit.toml".into(),
+            exposure_jitter: 0.0,
+            white_balance_jitter: 0.0,
         }
     }
 }
@@ -104,6 +127,28 @@ impl HarmonizerPreset {
             "{}: training.context_views must be at least 2 (target + one support)",
             path.display()
         );
+        let t = &preset.training;
+        for (key, value) in [
+            ("training.exposure_jitter", t.exposure_jitter),
+            ("training.white_balance_jitter", t.white_balance_jitter),
+        ] {
+            anyhow::ensure!(
+                value.is_finite() && (0.0..0.9).contains(&value),
+                "{}: {key} = {value} must be in [0, 0.9)",
+                path.display()
+            );
+        }
+        anyhow::ensure!(
+            t.lr.is_finite() && t.lr > 0.0,
+            "{}: training.lr = {} must be positive",
+            path.display(),
+            t.lr
+        );
+        anyhow::ensure!(
+            t.steps > 0 && t.validate_every > 0 && t.checkpoint_every > 0,
+            "{}: training.steps, validate_every and checkpoint_every must be positive",
+            path.display()
+        );
         Ok(preset)
     }
 }
@@ -120,7 +165,7 @@ impl ModuleMapper for StableIds {
     }
 }
 
-/// Decoupled weight decay on matrices only (method.md §4.5 [code]: "weight decay 0.05 on ≥2-D
+/// Decoupled weight decay on matrices only (docs/method.md §4.5 [code]: "weight decay 0.05 on ≥2-D
 /// tensors only"): multiplies every parameter of rank ≥ 2 by `keep` = 1 − lr·decay and leaves
 /// the norm gains, RMSNorm gains and biases (rank 1) alone. burn's AdamW decays every tensor, so
 /// the optimiser runs with decay 0 and this mapper applies it, before the Adam update as AdamW
@@ -166,23 +211,23 @@ fn image_tensor(rgb: &[f32], size: usize, device: &Device) -> Tensor<3> {
     Tensor::from_data(TensorData::new(rgb.to_vec(), [size, size, 3]), device)
 }
 
-/// `mean((pred − target)²)` over all pixels plus `masked_weight ×` the mean inside `hidden`.
+/// `mean((pred − target)²)` over all pixels plus `masked_weight ×` the mean inside `hidden`
+/// (`target_rgb` `[S][S][3]`, `hidden` `[S][S]`).
 pub fn reconstruction_loss(
     prediction: Tensor<3>,
-    example: &Example,
+    target_rgb: &[f32],
+    hidden: &[f32],
     masked_weight: f32,
     size: usize,
     device: &Device,
 ) -> Tensor<1> {
-    let target = image_tensor(&example.target_rgb, size, device);
-    let hidden = Tensor::<3>::from_data(
-        TensorData::new(example.hidden.clone(), [size, size, 1]),
-        device,
-    );
+    let target = image_tensor(target_rgb, size, device);
+    let hidden_t =
+        Tensor::<3>::from_data(TensorData::new(hidden.to_vec(), [size, size, 1]), device);
     let squared = (prediction - target).powi_scalar(2);
     let full = squared.clone().mean();
-    let count: f32 = example.hidden.iter().sum::<f32>().max(1.0);
-    let masked = (squared * hidden).sum().div_scalar(3.0 * count);
+    let count: f32 = hidden.iter().sum::<f32>().max(1.0);
+    let masked = (squared * hidden_t).sum().div_scalar(3.0 * count);
     full + masked.mul_scalar(masked_weight)
 }
 
@@ -261,21 +306,72 @@ impl HarmonizerTrainer {
         )
     }
 
+    /// The geometry example of 0-based `step`: a target the geometry fit did not see, its
+    /// nearest supports, random masks and appearance changes (a function of seed and step).
+    pub fn geometry_example_at(&self, step: usize) -> Result<GeometryExample> {
+        use rand::Rng;
+        let t = &self.preset.training;
+        let mut rng =
+            StdRng::seed_from_u64(t.seed ^ (step as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let usable: Vec<(&ViewSet, Vec<usize>)> = self
+            .scenes
+            .iter()
+            .filter(|s| s.views.len() >= t.context_views)
+            .map(|s| {
+                let targets = (0..s.views.len())
+                    .filter(|&i| s.views[i].target && !s.views[i].fitted)
+                    .collect();
+                (s, targets)
+            })
+            .filter(|(_, targets): &(_, Vec<usize>)| !targets.is_empty())
+            .collect();
+        anyhow::ensure!(
+            !usable.is_empty(),
+            "no training scene has a target view outside its geometry fit"
+        );
+        let (set, targets) = &usable[rng.random_range(0..usable.len())];
+        let target = targets[rng.random_range(0..targets.len())];
+        let group = group_for(set, target, t.context_views);
+        make_geometry_example(
+            set,
+            &group,
+            self.preset.model.image_size,
+            t.mask_supports,
+            t.jitter(),
+            &mut rng,
+        )
+    }
+
     /// One optimisation step; returns the loss.
     pub fn train_step(&mut self) -> Result<f32> {
-        let example = self.example_at(self.step);
         let s = self.preset.model.image_size;
-        let prediction = self
-            .model
-            .forward(&example.input, &self.device)?
-            .reshape([s, s, 3]);
-        let loss = reconstruction_loss(
-            prediction,
-            &example,
-            self.preset.training.masked_weight,
-            s,
-            &self.device,
-        );
+        let masked_weight = self.preset.training.masked_weight;
+        let loss = if self.preset.model.geometry {
+            let example = self.geometry_example_at(self.step)?;
+            let prediction = self.model.forward_geometry(&example.input, &self.device)?;
+            reconstruction_loss(
+                prediction,
+                &example.target_rgb,
+                &example.hidden,
+                masked_weight,
+                s,
+                &self.device,
+            )
+        } else {
+            let example = self.example_at(self.step);
+            let prediction = self
+                .model
+                .forward(&example.input, &self.device)?
+                .reshape([s, s, 3]);
+            reconstruction_loss(
+                prediction,
+                &example.target_rgb,
+                &example.hidden,
+                masked_weight,
+                s,
+                &self.device,
+            )
+        };
         let value: f32 = loss
             .clone()
             .into_data()
@@ -307,6 +403,9 @@ impl HarmonizerTrainer {
             .to_record()
             .into_bytes()
             .map_err(|e| anyhow::anyhow!("serialising the optimiser: {e:?}"))?;
+        // The pair is written one file after the other: the model records the optimiser file's
+        // length and checksum, so a pair torn by a crash between the two writes is refused.
+        meta.insert("optimizer_stamp".into(), stamp(&record));
         crate::image_io::write_atomic(&dir.join(OPTIMIZER_FILE), &record)?;
         checkpoint::save_with(
             &self.model.valid(),
@@ -342,6 +441,16 @@ impl HarmonizerTrainer {
         self.model = model;
         let bytes = std::fs::read(dir.join(OPTIMIZER_FILE))
             .with_context(|| format!("reading {}", dir.join(OPTIMIZER_FILE).display()))?;
+        let expected = meta
+            .get("optimizer_stamp")
+            .context("checkpoint has no optimizer_stamp (written by an older version)")?;
+        anyhow::ensure!(
+            *expected == stamp(&bytes),
+            "{} does not belong to {} (step {}): the pair was torn, e.g. by a crash between the two writes; resume from a consistent copy",
+            dir.join(OPTIMIZER_FILE).display(),
+            path.display(),
+            meta.get("step").map_or("?", |s| s.as_str())
+        );
         let record =
             burn::optim::OptimizerRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
                 .map_err(|e| anyhow::anyhow!("{}: {e:?}", dir.join(OPTIMIZER_FILE).display()))?;
@@ -352,6 +461,14 @@ impl HarmonizerTrainer {
             .context("checkpoint has no step")?;
         Ok(meta)
     }
+}
+
+/// `LEN:FNV-1a-64` of `bytes`: identifies the optimiser file a model file was saved with.
+fn stamp(bytes: &[u8]) -> String {
+    let hash = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    });
+    format!("{}:{hash:016x}", bytes.len())
 }
 
 /// Model file in a training folder (what `fit_scene` loads).
@@ -381,20 +498,52 @@ pub fn predictions(
     example: &Example,
     device: &Device,
 ) -> Result<[Vec<f32>; 4]> {
-    let host = |t: Tensor<4>| -> Vec<f32> {
-        t.into_data()
-            .convert::<f32>()
-            .into_vec()
-            .unwrap_or_default()
-    };
-    let aware = host(model.forward_with(&example.input, TokenWeighting::MaskAware, device)?);
-    let plain = host(model.forward_with(&example.input, TokenWeighting::Plain, device)?);
+    let host = |t: Tensor<4>| crate::host::to_host(t, "a harmonizer output");
+    let aware = host(model.forward_with(&example.input, TokenWeighting::MaskAware, device)?)?;
+    let plain = host(model.forward_with(&example.input, TokenWeighting::Plain, device)?)?;
     Ok([
         aware,
         plain,
         baselines::mean_fill(example),
         baselines::nearest_view_fill(example),
     ])
+}
+
+/// Every prediction of one geometry validation example (`[S][S][3]` each).
+pub struct GeometryPredictions {
+    /// The model with its configured update.
+    pub model: Vec<f32>,
+    /// The same weights with the plain update (β ≡ 1, no coverage weights either).
+    pub plain_update: Vec<f32>,
+    /// The target's render of the fitted scene (real pixels outside the mask).
+    pub render: Vec<f32>,
+    /// The geometric prior alone.
+    pub warp_prior: Vec<f32>,
+    /// The mean visible colour.
+    pub mean_fill: Vec<f32>,
+    /// The perfect-depth oracle, where the scene has true depth.
+    pub nearest_view: Option<Vec<f32>>,
+}
+
+/// Runs the model and every baseline on `example`.
+pub fn geometry_predictions(
+    model: &Harmonizer,
+    example: &GeometryExample,
+    device: &Device,
+) -> Result<GeometryPredictions> {
+    let host = |t: Tensor<3>| crate::host::to_host(t, "a harmonizer output");
+    let input = &example.input;
+    let mean = baselines::visible_mean_of(&input.target_rgb, &input.target_static);
+    let n = input.target_static.len();
+    let mean_image: Vec<f32> = (0..n).flat_map(|_| mean).collect();
+    Ok(GeometryPredictions {
+        model: host(model.forward_geometry(input, device)?)?,
+        plain_update: host(model.forward_geometry_plain(input, device)?)?,
+        render: input.render_composited(),
+        warp_prior: input.prior_composited(),
+        mean_fill: super::warp::composite(&input.target_rgb, &input.target_static, &mean_image),
+        nearest_view: example.oracle.clone(),
+    })
 }
 
 #[cfg(test)]
@@ -454,6 +603,9 @@ mod tests {
                     depth: None,
                     target: true,
                     support: true,
+                    fitted: false,
+                    render: None,
+                    fitted_depth: None,
                 }
             })
             .collect();
@@ -496,12 +648,21 @@ mod tests {
         let resumed_losses: Vec<f32> = (0..2)
             .map(|_| resumed.train_step().expect("step"))
             .collect();
-        std::fs::remove_dir_all(&dir).ok();
         assert_eq!(resumed_losses, losses, "losses after resume");
         assert_eq!(
             values(resumed.model.embed.weight.val()),
             values(straight.model.embed.weight.val()),
             "weights after resume"
         );
+        // A torn pair (the optimiser file of another step) is refused.
+        straight.save(&dir, &Default::default()).expect("save");
+        let model_of_step_3 = std::fs::read(dir.join(MODEL_FILE)).unwrap();
+        let mut other = trainer();
+        other.train_step().expect("step");
+        other.save(&dir, &Default::default()).expect("save");
+        std::fs::write(dir.join(MODEL_FILE), model_of_step_3).unwrap();
+        let err = trainer().resume(&dir).unwrap_err().to_string();
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(err.contains("torn"), "{err}");
     }
 }

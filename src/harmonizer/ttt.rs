@@ -1,4 +1,4 @@
-//! The large-chunk test-time-training layer of LaCT with SwiGLU fast weights (method.md §4.3).
+//! The large-chunk test-time-training layer of LaCT with SwiGLU fast weights (docs/method.md §4.3).
 //!
 //! One update over the whole chunk of context tokens: the fast weights W0, W2 `[h, r·h]` and
 //! W1 `[r·h, h]` start at slow (learned) values, take one step
@@ -12,22 +12,31 @@ use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::tensor::activation::softplus;
 use burn::tensor::{Device, Tensor};
 
-/// Newton–Schulz quintic coefficients (a, b, c) of Muon (5-step variant, method.md §4.3).
+/// Newton–Schulz quintic coefficients (a, b, c) of Muon (5-step variant, docs/method.md §4.3).
 pub const NEWTON_SCHULZ_COEFFICIENTS: (f64, f64, f64) = (3.4445, -4.7750, 2.0315);
-/// Added to the Frobenius norm before normalising in Newton–Schulz.
+/// Regulariser of the Frobenius norm in Newton–Schulz (`√(Σg² + ε²)`).
 const NEWTON_SCHULZ_EPS: f64 = 1e-7;
-/// Added to q/k norms before normalising them.
+/// Regulariser of the q/k norms (`√(Σx² + ε²)`).
 const QK_NORM_EPS: f64 = 1e-5;
-/// Added to column norms in the weight normalisation.
+/// Regulariser of the column norms in the weight normalisation (`√(Σw² + ε²)`).
 const WEIGHT_NORM_EPS: f64 = 1e-5;
 /// Epsilon of the output RMSNorm.
 const RMS_EPS: f64 = 1e-5;
 
+/// Lower clamp of the logistic's argument: `e^{80}` is finite in f32 (≈ 5.5e34), while below
+/// ≈ −88 `e^{−x}` overflows and the gradient `e^{−x}/(1+e^{−x})²` becomes inf/inf = NaN.
+const SIGMOID_MIN_ARGUMENT: f64 = -80.0;
+
 /// Logistic function `1 / (1 + e^{−x})` in the tensor's own precision (burn 0.22's `sigmoid`
 /// evaluates f64 tensors at about f32 precision, which the f64 finite-difference test of this
-/// layer exposes). Saturates to 0 / 1 without NaN for large |x|.
+/// layer exposes). The argument is clamped at [`SIGMOID_MIN_ARGUMENT`], so values and
+/// gradients stay finite for any x (below the clamp the value is ≈ 1.8e-35, the gradient 0).
 pub fn sigmoid<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    x.neg().exp().add_scalar(1.0).recip()
+    x.clamp_min(SIGMOID_MIN_ARGUMENT)
+        .neg()
+        .exp()
+        .add_scalar(1.0)
+        .recip()
 }
 
 /// `x · σ(x)` with [`sigmoid`].
@@ -42,12 +51,13 @@ pub fn newton_schulz(g: Tensor<2>, steps: usize) -> Tensor<2> {
     let [m, n] = g.dims();
     let transposed = m > n;
     let g = if transposed { g.transpose() } else { g };
+    // ε inside the root: the gradient of √(Σg²) at g = 0 is inf·0 = NaN, of √(Σg² + ε²) zero.
     let norm = g
         .clone()
         .powi_scalar(2)
         .sum()
-        .sqrt()
-        .add_scalar(NEWTON_SCHULZ_EPS);
+        .add_scalar(NEWTON_SCHULZ_EPS * NEWTON_SCHULZ_EPS)
+        .sqrt();
     let mut x = g / norm.unsqueeze_dim::<2>(0);
     let (a, b, c) = NEWTON_SCHULZ_COEFFICIENTS;
     for _ in 0..steps {
@@ -66,8 +76,8 @@ fn weight_norm(w: Tensor<2>, reference: Tensor<2>) -> Tensor<2> {
         .clone()
         .powi_scalar(2)
         .sum_dim(0)
-        .sqrt()
-        .add_scalar(WEIGHT_NORM_EPS);
+        .add_scalar(WEIGHT_NORM_EPS * WEIGHT_NORM_EPS)
+        .sqrt();
     w * target / current
 }
 
@@ -77,8 +87,8 @@ fn unit_rows(x: Tensor<2>) -> Tensor<2> {
         .clone()
         .powi_scalar(2)
         .sum_dim(1)
-        .sqrt()
-        .add_scalar(QK_NORM_EPS);
+        .add_scalar(QK_NORM_EPS * QK_NORM_EPS)
+        .sqrt();
     x / norm
 }
 
@@ -114,7 +124,7 @@ pub struct UpdateInputs {
     pub token_weights: Tensor<2>,
 }
 
-/// One large-chunk update of `initial` from `inputs` (method.md §4.3), `steps` Newton–Schulz
+/// One large-chunk update of `initial` from `inputs` (docs/method.md §4.3), `steps` Newton–Schulz
 /// iterations, then weight normalisation to the initial column norms.
 pub fn fast_weight_update(
     initial: &FastWeights,
@@ -220,8 +230,18 @@ impl TttLayer {
         }
     }
 
-    /// `x` `[N, d]` (context tokens first, `context` of them) → `[N, d]`.
-    pub fn forward(&self, x: Tensor<2>, context: usize, weighting: TokenWeighting) -> Tensor<2> {
+    /// `x` `[N, d]` (context tokens first, `context` of them) → `[N, d]`. `token_prior`
+    /// `[context, 1]` (in [0, 1]), when given, multiplies every context token's β: the
+    /// geometry-conditioned harmonizer passes each token's evidence coverage, so that tokens
+    /// without a valid warp or a visible target pixel write less (a documented deviation,
+    /// docs/harmonizer.md).
+    pub fn forward(
+        &self,
+        x: Tensor<2>,
+        context: usize,
+        weighting: TokenWeighting,
+        token_prior: Option<Tensor<2>>,
+    ) -> Tensor<2> {
         let dim = x.dims()[1];
         let qkv = silu(self.to_qkv.forward(x.clone()));
         let q = unit_rows(qkv.clone().narrow(1, 0, dim));
@@ -235,6 +255,10 @@ impl TttLayer {
         let token_weights = match weighting {
             TokenWeighting::MaskAware => sigmoid((qc * kc.clone()).sum_dim(1)),
             TokenWeighting::Plain => Tensor::ones([context, 1], &k.device()),
+        };
+        let token_weights = match token_prior {
+            Some(prior) => token_weights * prior,
+            None => token_weights,
         };
         let inputs = UpdateInputs {
             keys: kc,

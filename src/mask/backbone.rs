@@ -1,11 +1,11 @@
-//! Frozen feature backbones for the mask MLP (method.md §3, offline fallbacks for DINOv2).
+//! Frozen feature backbones for the mask MLP (docs/method.md §3, offline fallbacks for DINOv2).
 //!
 //! - [`Backbone::MobileNetV2`]: torchvision's ImageNet MobileNetV2 (`../shared/data/mobilenet_v2`,
 //!   safetensors), BatchNorm folded into the convolutions at load, eval mode. Taps are the
 //!   outputs of `features.{i}` blocks (stage ends: 3 → 24 ch stride 4, 6 → 32 ch stride 8,
 //!   13 → 96 ch stride 16, 17 → 320 ch stride 32).
 //! - [`Backbone::RandomCnn`]: the documented fallback when the weights file is absent — a frozen,
-//!   seeded, randomly initialised 3-layer CNN (3→32→64→64, 3×3, stride 2, ReLU; method.md §3
+//!   seeded, randomly initialised 3-layer CNN (3→32→64→64, 3×3, stride 2, ReLU; docs/method.md §3
 //!   fallback 3), stride 8.
 //!
 //! Both return per-cell features `[C, G, G]`, L2-normalised over channels, for an image resized
@@ -127,7 +127,7 @@ impl Backbone {
         if taps.is_empty() || taps.iter().any(|&t| t > 17) {
             bail!("mask feature taps {taps:?}: need one or more block indices in 0..=17");
         }
-        let tensors = crate::fixture::read_safetensors(path)
+        let tensors = crate::weights::read_safetensors(path)
             .with_context(|| format!("loading MobileNetV2 weights from {}", path.display()))?;
         let get = |name: &str| -> Result<(Vec<f32>, Vec<usize>)> {
             let t = tensors

@@ -1,5 +1,5 @@
 //! The `[mask]` section of a preset: feature backbone, MLP and supervision constants
-//! (method.md §3; defaults are the reference code's values with the MobileNetV2 fallback).
+//! (docs/method.md §3; defaults are the reference code's values with the MobileNetV2 fallback).
 
 use serde::{Deserialize, Serialize};
 
@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum BackboneKind {
-    /// ImageNet MobileNetV2 (`weights`), outputs of blocks `taps` (method.md §3 fallback 1–2).
+    /// ImageNet MobileNetV2 (`weights`), outputs of blocks `taps` (docs/method.md §3 fallback 1–2).
     MobilenetV2,
     /// Frozen random 3-layer CNN (fallback 3), needs no weights.
     RandomCnn,

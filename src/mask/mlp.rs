@@ -1,12 +1,12 @@
 //! The per-pixel mask MLP of RobustSplat: `Linear(C,16) → ReLU → Linear(16,1) → sigmoid`
-//! (method.md §3; 6 177 parameters for DINOv2's C = 384, 2 081 for MobileNetV2's 128).
+//! (docs/method.md §3; 6 177 parameters for DINOv2's C = 384, 2 081 for MobileNetV2's 128).
 //! Output `m(p) ∈ (0,1)`, 1 = static.
 //!
 //! [`MaskMlp`] is the burn Module (architecture and forward). Training keeps the four tensors
 //! with their own Adam moments in [`MaskMlpParams`] (as the Gaussians do), so a checkpoint holds
 //! the exact optimiser state and a resumed run repeats the uninterrupted one.
 
-use crate::train::params::ParamTensor;
+use crate::optim::ParamTensor;
 use burn::module::{Module, Param, ParamId};
 use burn::optim::Adam;
 use burn::tensor::activation::{relu, sigmoid};

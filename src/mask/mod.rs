@@ -1,7 +1,7 @@
-//! Distractor masks (method.md §3): frozen per-pixel features, the RobustSplat mask MLP and its
+//! Distractor masks (docs/method.md §3): frozen per-pixel features, the RobustSplat mask MLP and its
 //! residual-based supervision, and the eroded binary loss mask the 3DGS loss uses.
 //!
-//! Convention (method.md D13): `S(p) = 1` static / trusted, `0` distractor. Images are `[H,W,3]`,
+//! Convention (docs/method.md D13): `S(p) = 1` static / trusted, `0` distractor. Images are `[H,W,3]`,
 //! masks `[H,W]`, feature grids `[C,G,G]`.
 //!
 //! Per training view the features of the ground-truth image are computed once (fine grid for
@@ -33,7 +33,7 @@ use std::path::Path;
 /// Adam epsilon of the MLP optimiser (PyTorch's default, as in the reference code).
 const MLP_ADAM_EPSILON: f32 = 1e-8;
 
-/// Which supervision resolution a step uses (method.md §3: coarse before `bootstrap`).
+/// Which supervision resolution a step uses (docs/method.md §3: coarse before `bootstrap`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Supervision {
     /// Residuals at 1/`coarse_factor` resolution, coarse feature grid.
@@ -212,7 +212,7 @@ impl DistractorMask {
     }
 
     /// Replaces the cached features of training view `view` (MLP input and supervision
-    /// targets) by those of `image` `[H,W,3]` — a harmonised view's Ĥ (method.md §5 step 4).
+    /// targets) by those of `image` `[H,W,3]` — a harmonised view's Ĥ (docs/method.md §5 step 4).
     pub fn replace_features(&mut self, view: usize, image: &Tensor<3>) {
         let device = image.device();
         let fd = &self.feature_device;
@@ -223,7 +223,7 @@ impl DistractorMask {
         self.target_coarse[view] = features_on(sup, fd, image.clone(), g.1, &device);
     }
 
-    /// Empties the residual histogram (right after the harmonisation event, method.md §3).
+    /// Empties the residual histogram (right after the harmonisation event, docs/method.md §3).
     pub fn reset_histogram(&mut self) {
         self.histogram =
             ResidualHistogram::new(self.config.histogram_bins, self.config.histogram_decay);

@@ -1,4 +1,4 @@
-//! Residual-based supervision masks of RobustSplat (method.md §3, step 1).
+//! Residual-based supervision masks of RobustSplat (docs/method.md §3, step 1).
 //!
 //! Per step the per-pixel residual `r(p) = mean_c |I − R|` feeds a running histogram
 //! `h_t = decay·h_{t−1} + hist(r)` (10 000 bins on [0,1], decay 0.95). Thresholds `θ_lo`, `θ_hi`

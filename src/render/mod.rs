@@ -74,7 +74,7 @@ pub struct RenderOutput {
     /// `[N]` pixels each Gaussian contributed to (zeros unless `accumulate_stats`).
     pub pixel_counts: Tensor<1>,
     /// `[N]` `Σ mask·(α·T)²` over pixels (zeros unless `accumulate_stats`); times
-    /// `n_channels·(D+1)²/(4π)` it is the Fisher density of method.md §6.
+    /// `n_channels·(D+1)²/(4π)` it is the Fisher density of docs/method.md §6.
     pub weight_sq: Tensor<1>,
     /// `[N,2]` zeros added to the projected centres: its gradient is `∂L/∂μ_2D` in pixels,
     /// the view-space positional gradient that densification thresholds.

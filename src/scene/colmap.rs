@@ -359,9 +359,21 @@ pub fn read_cameras_bin(path: &Path) -> Result<HashMap<u32, ColmapCamera>, Scene
             u32::try_from(width).unwrap_or(0),
             u32::try_from(height).unwrap_or(0),
         ];
-        out.insert(id, camera_from_params(path, id, name, size, &params)?);
+        let camera = camera_from_params(path, id, name, size, &params)?;
+        if out.insert(id, camera).is_some() {
+            return Err(duplicate(path, "camera", id as u64));
+        }
     }
     Ok(out)
+}
+
+/// The error for a second record with the same id (it would silently replace the first).
+fn duplicate(path: &Path, what: &str, id: u64) -> SceneError {
+    SceneError::invalid(
+        path,
+        format!("{what} {id}"),
+        format!("duplicate {what} id {id}: every {what} needs its own id"),
+    )
 }
 
 /// Reads `images.bin` (2D observations are skipped).
@@ -369,9 +381,13 @@ pub fn read_images_bin(path: &Path) -> Result<Vec<ColmapImage>, SceneError> {
     let mut r = BinReader::open(path)?;
     let n = r.count("header", 64)?;
     let mut out = Vec::with_capacity(n);
+    let mut seen = std::collections::HashSet::new();
     for i in 0..n {
         let what = format!("image record {i}");
-        let _image_id = r.i32(&what)?;
+        let image_id = r.i32(&what)?;
+        if !seen.insert(image_id) {
+            return Err(duplicate(path, "image", image_id as u32 as u64));
+        }
         let mut qvec = [0.0; 4];
         for q in &mut qvec {
             *q = r.f64(&what)?;
@@ -454,10 +470,10 @@ pub fn read_cameras_txt(path: &Path) -> Result<HashMap<u32, ColmapCamera>, Scene
         let params = it
             .map(|s| parse::<f64>(path, line, "PARAMS", Some(s)))
             .collect::<Result<Vec<_>, _>>()?;
-        out.insert(
-            id,
-            camera_from_params(path, id, &model, [width, height], &params)?,
-        );
+        let camera = camera_from_params(path, id, &model, [width, height], &params)?;
+        if out.insert(id, camera).is_some() {
+            return Err(duplicate(path, "camera", id as u64));
+        }
     }
     Ok(out)
 }
@@ -467,6 +483,7 @@ pub fn read_cameras_txt(path: &Path) -> Result<HashMap<u32, ColmapCamera>, Scene
 pub fn read_images_txt(path: &Path) -> Result<Vec<ColmapImage>, SceneError> {
     let text = std::fs::read_to_string(path).map_err(|e| SceneError::io(path, e))?;
     let mut out = Vec::new();
+    let mut seen = std::collections::HashSet::new();
     let mut lines = text
         .lines()
         .enumerate()
@@ -477,7 +494,10 @@ pub fn read_images_txt(path: &Path) -> Result<Vec<ColmapImage>, SceneError> {
         }
         let line = i + 1;
         let mut it = l.split_whitespace();
-        let _image_id: u32 = parse(path, line, "IMAGE_ID", it.next())?;
+        let image_id: u32 = parse(path, line, "IMAGE_ID", it.next())?;
+        if !seen.insert(image_id) {
+            return Err(duplicate(path, "image", image_id as u64));
+        }
         let mut qvec = [0.0; 4];
         for (q, field) in qvec.iter_mut().zip(["QW", "QX", "QY", "QZ"]) {
             *q = parse(path, line, field, it.next())?;
@@ -567,7 +587,11 @@ pub fn write_text_model(
             rgb[2]
         );
     }
-    std::fs::write(dir.join("cameras.txt"), cameras)?;
-    std::fs::write(dir.join("images.txt"), images)?;
-    std::fs::write(dir.join("points3D.txt"), pts)
+    let write = |name: &str, text: &str| {
+        crate::image_io::write_atomic(&dir.join(name), text.as_bytes())
+            .map_err(std::io::Error::other)
+    };
+    write("cameras.txt", &cameras)?;
+    write("images.txt", &images)?;
+    write("points3D.txt", &pts)
 }

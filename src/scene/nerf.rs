@@ -157,8 +157,6 @@ pub fn write(path: &Path, views: &[(String, Camera)]) -> std::io::Result<()> {
         })
         .collect();
     let json = serde_json::json!({ "frames": frames });
-    std::fs::write(
-        path,
-        serde_json::to_string_pretty(&json).expect("JSON of numbers and strings"),
-    )
+    let text = serde_json::to_string_pretty(&json).expect("JSON of numbers and strings");
+    crate::image_io::write_atomic(path, text.as_bytes()).map_err(std::io::Error::other)
 }

@@ -282,6 +282,7 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
                         image,
                         frozen_mask,
                         supports,
+                        panel: None,
                     })
                 }
             });

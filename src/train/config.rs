@@ -1,6 +1,6 @@
 //! Training configuration: TOML presets in `configs/` (`paper.toml`, `cpu.toml`, `tiny.toml`).
 //!
-//! Every field has a default (the CPU schedule of method.md §1.1: the paper's iteration
+//! Every field has a default (the CPU schedule of docs/method.md §1.1: the paper's iteration
 //! constants × 0.1, learning rates unchanged), unknown keys are rejected so a typo never
 //! silently falls back to a default, and [`TrainConfig::validate`] checks ranges.
 
@@ -66,7 +66,7 @@ impl Default for ModelConfig {
     }
 }
 
-/// Learning rates (method.md §2, Inria defaults). Position rates are multiplied by the scene
+/// Learning rates (docs/method.md §2, Inria defaults). Position rates are multiplied by the scene
 /// extent E and decay log-linearly from `means_start` to `means_end` over all iterations.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -104,7 +104,7 @@ impl Default for LearningRateConfig {
     }
 }
 
-/// Adaptive density control (method.md §2). Bounds are exclusive like the reference code:
+/// Adaptive density control (docs/method.md §2). Bounds are exclusive like the reference code:
 /// densify when `start < it < stop` and `it % interval == 0`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -163,7 +163,7 @@ impl Default for LossConfig {
 pub enum ExposureMode {
     /// No correction.
     Off,
-    /// One scalar gain per view (the method's exposure, method.md D7).
+    /// One scalar gain per view (the method's exposure, docs/method.md D7).
     Gain,
     /// A 3×3 colour matrix plus offset per view (appearance correction).
     Affine,
@@ -451,6 +451,73 @@ impl TrainConfig {
                 return Err(range(key, value.to_string(), "must be finite and ≥ 0"));
             }
         }
+        // Every remaining float: finite and in range (a NaN threshold would silently switch
+        // densification or pruning off; a zero Adam epsilon divides by zero on the first step).
+        let d = &self.densify;
+        let rd = &self.robust_densify;
+        let floats: [(&'static str, f64, f64, f64, &'static str); 8] = [
+            (
+                "lr.adam_epsilon",
+                self.lr.adam_epsilon as f64,
+                f64::MIN_POSITIVE,
+                1.0,
+                "must be in (0, 1]",
+            ),
+            (
+                "densify.grad_threshold",
+                d.grad_threshold as f64,
+                f64::MIN_POSITIVE,
+                f64::MAX,
+                "must be finite and > 0",
+            ),
+            (
+                "densify.min_opacity",
+                d.min_opacity as f64,
+                0.0,
+                0.999,
+                "must be in [0, 1)",
+            ),
+            (
+                "densify.percent_dense",
+                d.percent_dense as f64,
+                f64::MIN_POSITIVE,
+                f64::MAX,
+                "must be finite and > 0",
+            ),
+            (
+                "robust_densify.fine_grad_threshold",
+                rd.fine_grad_threshold as f64,
+                f64::MIN_POSITIVE,
+                f64::MAX,
+                "must be finite and > 0",
+            ),
+            (
+                "robust_densify.fine_min_opacity",
+                rd.fine_min_opacity as f64,
+                0.0,
+                0.999,
+                "must be in [0, 1)",
+            ),
+            (
+                "harmonize.relative_score",
+                self.harmonize.relative_score as f64,
+                0.0,
+                1.0,
+                "must be in [0, 1]",
+            ),
+            (
+                "harmonize.min_distractor_fisher",
+                self.harmonize.min_distractor_fisher as f64,
+                0.0,
+                f64::MAX,
+                "must be finite and ≥ 0",
+            ),
+        ];
+        for (key, value, low, high, reason) in floats {
+            if !(value.is_finite() && value >= low && value <= high) {
+                return Err(range(key, value.to_string(), reason));
+            }
+        }
         if self.lr.means_start > 0.0 && self.lr.means_end <= 0.0 {
             return Err(range(
                 "lr.means_end",
@@ -502,6 +569,39 @@ impl TrainConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn non_finite_or_out_of_range_floats_are_config_errors_naming_the_key() {
+        let base = TrainConfig::default();
+        for (assignment, key) in [
+            ("lr.adam_epsilon=0.0", "lr.adam_epsilon"),
+            ("densify.grad_threshold=nan", "densify.grad_threshold"),
+            ("densify.min_opacity=nan", "densify.min_opacity"),
+            ("densify.min_opacity=1.5", "densify.min_opacity"),
+            ("densify.percent_dense=inf", "densify.percent_dense"),
+            (
+                "robust_densify.fine_grad_threshold=nan",
+                "robust_densify.fine_grad_threshold",
+            ),
+            (
+                "robust_densify.fine_min_opacity=-0.1",
+                "robust_densify.fine_min_opacity",
+            ),
+            ("harmonize.relative_score=nan", "harmonize.relative_score"),
+            (
+                "harmonize.min_distractor_fisher=nan",
+                "harmonize.min_distractor_fisher",
+            ),
+        ] {
+            let err = base
+                .with_override(assignment)
+                .err()
+                .unwrap_or_else(|| panic!("{assignment} was accepted"))
+                .to_string();
+            assert!(err.contains(key), "{assignment}: {err}");
+        }
+        assert!(base.with_override("densify.min_opacity=0.01").is_ok());
+    }
 
     #[test]
     fn unknown_keys_are_rejected_with_their_name() {

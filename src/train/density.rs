@@ -1,4 +1,4 @@
-//! Adaptive density control of 3DGS (Kerbl et al. 2023; method.md §2): statistics of the
+//! Adaptive density control of 3DGS (Kerbl et al. 2023; docs/method.md §2): statistics of the
 //! view-space positional gradient, clone / split / prune, opacity reset, and a hard budget.
 
 use super::config::DensifyConfig;

@@ -1,9 +1,10 @@
-//! Test-view evaluation: render, quantise to 8 bits (the PNG protocol of method.md §7), then
+//! Test-view evaluation: render, quantise to 8 bits (the PNG protocol of docs/method.md §7), then
 //! PSNR, SSIM (valid windows) and LPIPS(AlexNet) against the ground truth.
 
 use super::trainer::{TrainView, Trainer};
+use crate::fused_ssim::ssim_value;
 use crate::lpips::Lpips;
-use crate::metrics::{SsimPadding, psnr, ssim_value};
+use crate::metrics::{SsimPadding, psnr};
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 

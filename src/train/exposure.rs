@@ -1,5 +1,5 @@
 //! Per-view colour correction of training renders: a scalar gain (the method's exposure,
-//! method.md D7) or an affine colour transform (3×3 matrix + offset). Test views are rendered
+//! docs/method.md D7) or an affine colour transform (3×3 matrix + offset). Test views are rendered
 //! without it, so it can only absorb per-photo lighting, not scene content.
 
 use super::config::ExposureMode;
@@ -7,7 +7,7 @@ use super::params::ParamTensor;
 use burn::optim::{Adam, AdamConfig};
 use burn::tensor::{Device, Tensor, TensorData};
 
-/// Adam epsilon of the exposure optimiser (torch default, method.md §2).
+/// Adam epsilon of the exposure optimiser (torch default, docs/method.md §2).
 pub const EXPOSURE_ADAM_EPSILON: f32 = 1e-8;
 
 /// Identity parameters of one view for `mode`: affine = row-major `[A (3×3) | b (3)]`, gain = `[g − 1]`.

@@ -1,4 +1,4 @@
-//! The harmonisation event of method.md §5 (method `prisplat`): once, at `stages.harmonize_at`,
+//! The harmonisation event of docs/method.md §5 (method `prisplat`): once, at `stages.harmonize_at`,
 //! freeze every training view's loss mask, pick geometry-aware supports ([`super::support`]),
 //! run the trained LaCT harmonizer on [target, supports…] with the distractor pixels hidden, and
 //! keep its output Ĥ as the view's pseudo ground truth for the harmonisation window.
@@ -19,7 +19,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// Mask erosion before the harmonizer at S = 512, pixels (method.md §5 step 3).
+/// Mask erosion before the harmonizer at S = 512, pixels (docs/method.md §5 step 3).
 const EROSION_AT_512: usize = 15;
 /// The resolution [`EROSION_AT_512`] refers to.
 const REFERENCE_SIZE: usize = 512;
@@ -33,7 +33,7 @@ pub struct HarmonizeConfig {
     /// Views per group including the target (K_min = 8 in the paper; the CPU harmonizers were
     /// trained with 4).
     pub views: usize,
-    /// Keep the real pixels where the frozen mask is static (method.md D5 option); `false`
+    /// Keep the real pixels where the frozen mask is static (docs/method.md D5 option); `false`
     /// replaces the whole image as the reference code does.
     pub composite: bool,
     /// Iterations over which the harmonised views' loss weight ramps 0.2 → 1 (2 000; D4).
@@ -48,6 +48,11 @@ pub struct HarmonizeConfig {
     /// Where the harmonizer runs: `auto` (the CPU backend on a CPU Vulkan driver, as the mask
     /// backbone), `train` or `cpu`.
     pub device: crate::mask::config::FeatureDevice,
+    /// The checkpoint is geometry-conditioned (issue 15: the event renders colour and depth of
+    /// the target and supports from the current Gaussians and the harmonizer fills the mask
+    /// over the warp prior; real pixels outside the mask). `false` = a pure LaCT checkpoint.
+    /// A checkpoint of the other kind is refused before training starts.
+    pub geometry: bool,
 }
 
 impl Default for HarmonizeConfig {
@@ -62,6 +67,7 @@ impl Default for HarmonizeConfig {
             relative_score: selection.relative_score,
             min_distractor_fisher: selection.min_distractor_fisher,
             device: Default::default(),
+            geometry: true,
         }
     }
 }
@@ -79,7 +85,7 @@ impl HarmonizeConfig {
     }
 }
 
-/// Loss weight of a harmonised view at 1-based iteration `it` (method.md §5):
+/// Loss weight of a harmonised view at 1-based iteration `it` (docs/method.md §5):
 /// `min(1, 0.2 + 0.8·(it − harmonize_at)/warmup)`.
 pub fn loss_weight(it: usize, harmonize_at: usize, warmup: usize) -> f32 {
     let progress = it.saturating_sub(harmonize_at) as f32 / warmup.max(1) as f32;
@@ -106,6 +112,23 @@ impl HarmonizerRunner {
         let device = config.device.resolve(train_device);
         let (model, _) = crate::harmonizer::checkpoint::load(path, &device)
             .with_context(|| format!("loading harmonize.checkpoint {}", path.display()))?;
+        let kind = |geometry: bool| {
+            if geometry {
+                "geometry-conditioned (geometry = true)"
+            } else {
+                "a pure LaCT (geometry = false)"
+            }
+        };
+        anyhow::ensure!(
+            model.is_geometry() == config.geometry,
+            "harmonize.checkpoint {} is {}, but harmonize.geometry = {} expects {}: set \
+             harmonize.geometry = {} or pass a checkpoint of the other kind",
+            path.display(),
+            kind(model.is_geometry()),
+            config.geometry,
+            kind(config.geometry),
+            model.is_geometry()
+        );
         Ok(Self { model, device })
     }
 
@@ -124,6 +147,10 @@ pub struct HarmonizedView {
     pub frozen_mask: Tensor<2>,
     /// Supports used (training-view indices, descending score).
     pub supports: Vec<usize>,
+    /// `[S, S·(K+4), 3]` what the event saw and made, at the harmonizer's S (geometry models):
+    /// target with its mask blacked out | mask (white = distractor) | each support with its
+    /// mask blacked out | warp prior | Ĥ. Report only: not checkpointed (`None` after resume).
+    pub panel: Option<Tensor<3>>,
 }
 
 /// One training view as the event sees it.
@@ -189,27 +216,107 @@ pub fn harmonize_views(
         let group: Vec<usize> = std::iter::once(t)
             .chain(supports.iter().map(|s| s.view))
             .collect();
+        let square = |i: usize| -> (Camera, Vec<f32>, Vec<f32>) {
+            let c = &cameras[i];
+            let (w, h) = (c.width, c.height);
+            let mask = resize_nearest(&host_masks[i], w as usize, h as usize, s);
+            let mask = host(crate::mask::erode(
+                Tensor::from_data(TensorData::new(mask, [s, s]), &runner.device),
+                erosion,
+            ));
+            let rgb = resize_rgb(
+                host(views[i].image.clone()),
+                w,
+                h,
+                s as u32,
+                s as u32,
+                image::imageops::FilterType::Lanczos3,
+            );
+            (scale_camera(c, s as u32, s as u32), rgb, mask)
+        };
+        if runner.model.is_geometry() {
+            let squares: Vec<_> = group.iter().map(|&i| square(i)).collect();
+            let options = crate::render::RenderOptions {
+                sh_degree,
+                ..Default::default()
+            };
+            let renders: Vec<(Vec<f32>, Vec<f32>)> = squares
+                .iter()
+                .map(|(camera, _, _)| {
+                    let out = crate::render::render(gaussians, camera, &options);
+                    (host(out.rgb), host(out.depth))
+                })
+                .collect();
+            let names: Vec<String> = group
+                .iter()
+                .map(|&i| format!("training view {i}"))
+                .collect();
+            let gview = |k: usize| crate::harmonizer::warp::GeometryView {
+                name: &names[k],
+                camera: &squares[k].0,
+                rgb: &squares[k].1,
+                depth: &renders[k].1,
+                static_mask: &squares[k].2,
+            };
+            let supports_g: Vec<_> = (1..group.len()).map(gview).collect();
+            let input =
+                crate::harmonizer::GeometryInput::build(&gview(0), &renders[0].0, &supports_g)?;
+            let predicted = host(runner.model.forward_geometry(&input, &runner.device)?);
+            let predicted_square = predicted.clone();
+            let (w, h) = (view.camera.width, view.camera.height);
+            let mut image = resize_rgb(
+                predicted,
+                s as u32,
+                s as u32,
+                w,
+                h,
+                image::imageops::FilterType::CatmullRom,
+            );
+            image.iter_mut().for_each(|v| *v = v.clamp(0.0, 1.0));
+            let device = view.image.device();
+            let filled = Tensor::<3>::from_data(
+                TensorData::new(image, [h as usize, w as usize, 3]),
+                &device,
+            );
+            // Real pixels outside the mask (the geometry model's output is a fill, not a view).
+            let keep = view.static_mask.clone().unsqueeze_dim::<3>(2);
+            let image = view.image.clone() * keep.clone() + filled * keep.neg().add_scalar(1.0);
+            let mut strips: Vec<Vec<f32>> = vec![
+                input.target_rgb.clone(),
+                squares[0].2.iter().flat_map(|&m| [1.0 - m; 3]).collect(),
+            ];
+            for (_, rgb, mask) in &squares[1..] {
+                strips.push(crate::harmonizer::warp::composite(
+                    rgb,
+                    mask,
+                    &vec![0.0; rgb.len()],
+                ));
+            }
+            strips.push(input.prior_composited());
+            strips.push(predicted_square);
+            let panel = Tensor::cat(
+                strips
+                    .into_iter()
+                    .map(|v| Tensor::<3>::from_data(TensorData::new(v, [s, s, 3]), &device))
+                    .collect(),
+                1,
+            );
+            out.push(Some(HarmonizedView {
+                image,
+                frozen_mask: view.static_mask.clone(),
+                supports: supports.iter().map(|s| s.view).collect(),
+                panel: Some(panel),
+            }));
+            continue;
+        }
         let context = group
             .iter()
             .map(|&i| {
-                let c = &cameras[i];
-                let (w, h) = (c.width, c.height);
-                let mask = resize_nearest(&host_masks[i], w as usize, h as usize, s);
-                let mask = host(crate::mask::erode(
-                    Tensor::from_data(TensorData::new(mask, [s, s]), &runner.device),
-                    erosion,
-                ));
+                let (camera, rgb, static_mask) = square(i);
                 ContextView {
-                    camera: scale_camera(c, s as u32, s as u32),
-                    rgb: resize_rgb(
-                        host(views[i].image.clone()),
-                        w,
-                        h,
-                        s as u32,
-                        s as u32,
-                        image::imageops::FilterType::Lanczos3,
-                    ),
-                    static_mask: mask,
+                    camera,
+                    rgb,
+                    static_mask,
                 }
             })
             .collect();
@@ -239,6 +346,7 @@ pub fn harmonize_views(
             image,
             frozen_mask: view.static_mask.clone(),
             supports: supports.iter().map(|s| s.view).collect(),
+            panel: None,
         }));
     }
     Ok((out, skipped))

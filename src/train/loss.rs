@@ -1,4 +1,4 @@
-//! The photometric loss of 3DGS: `(1 − λ)·L1 + λ·(1 − SSIM)` (method.md §1, λ = 0.2).
+//! The photometric loss of 3DGS: `(1 − λ)·L1 + λ·(1 − SSIM)` (docs/method.md §1, λ = 0.2).
 
 use crate::fused_ssim::ssim_zero_padded;
 use burn::tensor::Tensor;
@@ -15,7 +15,7 @@ pub fn photometric_loss(render: Tensor<3>, target: Tensor<3>, ssim_weight: f32) 
     l1.mul_scalar(1.0 - ssim_weight) + dssim.mul_scalar(ssim_weight)
 }
 
-/// The masked loss of the reference code (method.md §1): `L1 = mean(S·|R − T|)` over all pixels
+/// The masked loss of the reference code (docs/method.md §1): `L1 = mean(S·|R − T|)` over all pixels
 /// (not the mask area) and SSIM of the masked images `S⊙R`, `S⊙T` (masked-out pixels score
 /// SSIM = 1). `static_mask` is `[H,W]` in [0,1] (1 = static), treated as a constant.
 pub fn masked_photometric_loss(

@@ -22,7 +22,7 @@ pub fn linear(start: f64, end: f64, step: usize, total: usize) -> f64 {
 
 /// The training view of 1-based iteration `iteration` among `num_views`: views are visited in a
 /// fresh random permutation per pass (sampling without replacement, as the reference code's
-/// shuffled stack; refill and pop happen in the same iteration, method.md D16). A pure function
+/// shuffled stack; refill and pop happen in the same iteration, docs/method.md D16). A pure function
 /// of (seed, iteration), so a resumed run visits the same views.
 pub fn view_for_iteration(seed: u64, iteration: usize, num_views: usize) -> usize {
     let index = iteration.saturating_sub(1);
@@ -46,9 +46,24 @@ mod tests {
 
     #[test]
     fn every_view_once_per_pass() {
-        let mut seen: Vec<usize> = (1..=7).map(|it| view_for_iteration(3, it, 7)).collect();
-        seen.sort();
-        assert_eq!(seen, (0..7).collect::<Vec<_>>());
-        assert_eq!(view_for_iteration(3, 9, 7), view_for_iteration(3, 9, 7));
+        let pass = |seed: u64, first: usize| -> Vec<usize> {
+            (first..first + 7)
+                .map(|it| view_for_iteration(seed, it, 7))
+                .collect()
+        };
+        let sorted = |mut v: Vec<usize>| {
+            v.sort();
+            v
+        };
+        assert_eq!(sorted(pass(3, 1)), (0..7).collect::<Vec<_>>());
+        assert_eq!(
+            sorted(pass(3, 8)),
+            (0..7).collect::<Vec<_>>(),
+            "second pass"
+        );
+        // The order is shuffled (not 0..7), differs between passes and between seeds.
+        assert_ne!(pass(3, 1), (0..7).collect::<Vec<_>>());
+        assert_ne!(pass(3, 1), pass(3, 8));
+        assert_ne!(pass(3, 1), pass(4, 1));
     }
 }

@@ -1,4 +1,4 @@
-//! The staged schedule of PriSplat (method.md §1) as explicit, configured stages, and the
+//! The staged schedule of PriSplat (docs/method.md §1) as explicit, configured stages, and the
 //! RobustSplat density-control changes that go with a mask.
 //!
 //! | stage | iterations (CPU schedule) | supervision |
@@ -94,7 +94,7 @@ impl StagesConfig {
 }
 
 /// `[robust_densify]`: density control used instead of `[densify]`'s window and resets when a
-/// mask is used (RobustSplat delayed growth + PriSplat's code tweaks, method.md §1.1, D10).
+/// mask is used (RobustSplat delayed growth + PriSplat's code tweaks, docs/method.md §1.1, D10).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RobustDensifyConfig {

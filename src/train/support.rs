@@ -1,8 +1,8 @@
-//! Geometry-aware support-view selection for the harmonizer (method.md §6): which training
+//! Geometry-aware support-view selection for the harmonizer (docs/method.md §6): which training
 //! views see, unoccluded, the surfaces that a target view's distractors hide.
 //!
 //! Per training view v and Gaussian k two Fisher densities of the SH colour (closed form of
-//! method.md §6, accumulated by the rasterizer's forward pass as `Σ mask·(α·T)²`):
+//! docs/method.md §6, accumulated by the rasterizer's forward pass as `Σ mask·(α·T)²`):
 //! clean `C[v,k]` over v's static pixels and distractor `Q[v,k]` over its masked pixels. For a
 //! target t the relevant Gaussians are those with `Q[t,k] > τ_min` whose projected centre lands
 //! on a masked pixel; a candidate s scores
@@ -15,11 +15,11 @@ use crate::gaussians::Gaussians;
 use crate::render::{RenderOptions, render};
 use burn::tensor::Tensor;
 
-/// Colour channels counted per Gaussian (n_k of method.md §6: channels not clamped at 0 — all
+/// Colour channels counted per Gaussian (n_k of docs/method.md §6: channels not clamped at 0 — all
 /// three for all but saturated-black colours; the constant factor does not change rankings).
 const COLOUR_CHANNELS: f32 = 3.0;
 
-/// Thresholds of the selection (method.md §6 [code] values).
+/// Thresholds of the selection (docs/method.md §6 [code] values).
 #[derive(Clone, Debug, PartialEq)]
 pub struct SupportConfig {
     /// τ_min: distractor Fisher density above which a Gaussian is relevant (0.1). The density

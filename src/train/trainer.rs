@@ -189,7 +189,7 @@ impl Trainer {
                 } else {
                     d.min_opacity
                 },
-                // RobustSplat / PriSplat pass no screen-size limit (method.md §2).
+                // RobustSplat / PriSplat pass no screen-size limit (docs/method.md §2).
                 prune_large: false,
                 ..d.clone()
             }
@@ -257,6 +257,14 @@ impl Trainer {
 
     /// One optimisation step.
     pub fn step(&mut self) -> StepResult {
+        self.step_then(|_| ())
+    }
+
+    /// [`Self::step`] that calls `before_density_control` after the parameter update and before
+    /// densification and the opacity reset of this iteration (with `self.iteration` already
+    /// the new iteration): in-run evaluations go there, so one that falls on a reset iteration
+    /// measures the model, not the reset's transparent scene.
+    pub fn step_then(&mut self, before_density_control: impl FnOnce(&Trainer)) -> StepResult {
         let it = self.iteration + 1;
         let cfg = self.config.clone();
         let stage = cfg.stages.stage_at(it);
@@ -286,7 +294,7 @@ impl Trainer {
             (Some(mask), Some(f)) => Some(mask.loss_mask_from(f.clone(), height, width)),
             _ => None,
         };
-        // Harmonised views (method.md §5): Ĥ under the MLP's mask of Ĥ with a ramped weight in
+        // Harmonised views (docs/method.md §5): Ĥ under the MLP's mask of Ĥ with a ramped weight in
         // the window, then the real image under S'·S^{10k}; the MLP no longer learns from them.
         let harmonized = self
             .harmonized
@@ -395,6 +403,8 @@ impl Trainer {
         });
         let static_fraction = static_mask.as_ref().map_or(1.0, |_| scalar(&values[next]));
 
+        self.iteration = it;
+        before_density_control(self);
         let mut densified = None;
         if let Some(densify_config) = &plan.densify {
             let step = DensifyStep {
@@ -410,7 +420,6 @@ impl Trainer {
         if plan.reset_opacity {
             reset_opacity(&mut self.params);
         }
-        self.iteration = it;
         StepResult {
             iteration: it,
             view: v,
@@ -424,6 +433,11 @@ impl Trainer {
         }
     }
 
+    /// Whether density control resets opacities after 1-based iteration `it`.
+    pub fn resets_opacity_at(&self, it: usize) -> bool {
+        self.density_plan(it).reset_opacity
+    }
+
     /// Whether the harmonisation event is due: method `prisplat`, `stages.harmonize_at`
     /// iterations done, not yet run. [`Self::step`] does not run it (it can fail: the caller
     /// calls [`Self::harmonize`] and reports errors).
@@ -433,7 +447,7 @@ impl Trainer {
             && self.iteration >= self.config.stages.harmonize_at
     }
 
-    /// The harmonisation event (method.md §5, once): freezes every view's loss mask S^{10k},
+    /// The harmonisation event (docs/method.md §5, once): freezes every view's loss mask S^{10k},
     /// selects supports from the current Gaussians, runs the harmonizer and keeps Ĥ for the
     /// views that pass; their cached mask features become Ĥ's and the residual histogram is
     /// reset. Returns the number of harmonised views (0 without a harmonizer) and why the
@@ -498,7 +512,7 @@ impl Trainer {
         let c = &self.views[view].camera;
         let (w, h) = (c.width as usize, c.height as usize);
         let loss_mask = mask.loss_mask(view, h, w);
-        // A harmonised view's loss mask after the window is S'·S^{10k} (method.md §5).
+        // A harmonised view's loss mask after the window is S'·S^{10k} (docs/method.md §5).
         let loss_mask = match self.harmonized.as_ref().and_then(|all| all[view].as_ref()) {
             Some(hv) => loss_mask * hv.frozen_mask.clone(),
             None => loss_mask,

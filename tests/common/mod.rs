@@ -3,17 +3,36 @@
 
 use std::path::{Path, PathBuf};
 
-/// `../shared/data/REL` when present; otherwise prints why the caller skips and returns `None`.
+/// `../shared/data/REL` when present. When absent: under `CI=true` (as `.ci/run` runs) the
+/// test fails, since CI has the data and a silent skip would pass a test that never ran;
+/// elsewhere the caller skips, with a line written straight to the terminal's stderr (past the
+/// harness's output capture) so the skip is seen.
 pub fn shared(rel: &str) -> Option<PathBuf> {
     let p = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data")
         .join(rel);
     if p.exists() {
-        Some(p)
-    } else {
-        println!("skipped: {} is absent", p.display());
-        None
+        return Some(p);
     }
+    missing_data(&p);
+    None
+}
+
+/// Fails under `CI=true`, else reports the skip visibly (see [`shared`]).
+pub fn missing_data(path: &Path) {
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!(
+            "{} is absent: under CI=true the shared test data is required",
+            path.display()
+        );
+    }
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr().lock(),
+        "SKIPPED ({}): {} is absent",
+        std::thread::current().name().unwrap_or("a test"),
+        path.display()
+    );
 }
 
 /// An empty per-process temporary folder `prisplat_{binary}_{tag}_{pid}` (removed first).

@@ -1,6 +1,6 @@
 //! The LaCT harmonizer: Newton–Schulz orthogonality, finite-difference gradients of the
 //! fast-weight update, zero-weight tokens, checkpoint round trip, input errors, and finite
-//! outputs for all-masked and unmasked targets.
+//! outputs for all-masked and unmasked targets; the geometry-conditioned form in [`geometry`].
 
 #![allow(deprecated)] // TensorData::into_vec, as in the library
 
@@ -8,6 +8,8 @@ use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use prisplat::harmonizer::ttt::{FastWeights, UpdateInputs, fast_weight_update, newton_schulz};
 use prisplat::harmonizer::{ContextView, Harmonizer, HarmonizerConfig, HarmonizerInput};
 use prisplat::synthetic::look_at;
+
+mod geometry;
 
 /// NdArray configured for f64 once, before any test of this binary touches it.
 fn cpu64() -> Device {
@@ -342,4 +344,41 @@ fn checkpoint_save_then_load_gives_bit_identical_outputs() {
     assert_ne!(a, host(other.forward(&input(16, 0.0), &device).unwrap()));
     let _ = Tensor::<1>::random([1], Distribution::Default, &device);
     std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn sigmoid_and_norm_gradients_stay_finite_at_the_edges() {
+    use prisplat::harmonizer::ttt::sigmoid;
+    // f32 on the wgpu device with autodiff: the precision where e^{−x} overflows below −88.
+    let device = prisplat::device::wgpu_device().autodiff();
+    let x = Tensor::<1>::from_floats([-100.0f32, -89.0, 0.0, 100.0], &device).require_grad();
+    let grads = sigmoid(x.clone()).sum().backward();
+    let g: Vec<f32> = x
+        .grad(&grads)
+        .unwrap()
+        .into_data()
+        .convert::<f32>()
+        .into_vec()
+        .unwrap();
+    assert!(g.iter().all(|v| v.is_finite()), "sigmoid gradients {g:?}");
+    assert!((g[2] - 0.25).abs() < 1e-6, "σ'(0) = {}", g[2]);
+    let values: Vec<f32> = sigmoid(x).into_data().convert::<f32>().into_vec().unwrap();
+    assert!(
+        values[0] >= 0.0 && values[0] < 1e-30 && values[3] == 1.0,
+        "{values:?}"
+    );
+    // Newton–Schulz of an all-zero update (a chunk whose tokens all have weight 0).
+    let zero = Tensor::<2>::zeros([4, 8], &device).require_grad();
+    let grads = newton_schulz(zero.clone(), 5).sum().backward();
+    let g: Vec<f32> = zero
+        .grad(&grads)
+        .unwrap()
+        .into_data()
+        .convert::<f32>()
+        .into_vec()
+        .unwrap();
+    assert!(
+        g.iter().all(|v| v.is_finite()),
+        "Newton–Schulz gradient at 0: {g:?}"
+    );
 }

@@ -369,16 +369,22 @@ fn a_masked_fit_without_points_starts_from_bootstrap_points() {
     }
 }
 
-/// An untrained small harmonizer saved to `dir/harmonizer.safetensors` (enough to exercise the
-/// event end to end).
+/// An untrained small geometry-conditioned harmonizer saved to `dir/harmonizer.safetensors`
+/// (enough to exercise the event end to end; untrained, it returns the warp prior).
 fn untrained_harmonizer(dir: &Path) -> std::path::PathBuf {
+    untrained_harmonizer_of_kind(dir, true)
+}
+
+/// [`untrained_harmonizer`] of either kind (`geometry = false`: the pure LaCT).
+fn untrained_harmonizer_of_kind(dir: &Path, geometry: bool) -> std::path::PathBuf {
     use prisplat::harmonizer::{Harmonizer, HarmonizerConfig, checkpoint};
-    let weights = dir.join("harmonizer.safetensors");
+    let weights = dir.join(format!("harmonizer_{geometry}.safetensors"));
     let config = HarmonizerConfig {
         dim: 32,
         layers: 1,
         attention_head_dim: 16,
         image_size: 32,
+        geometry,
         ..HarmonizerConfig::small_cpu()
     };
     let model = Harmonizer::new(&config, &Device::ndarray()).unwrap();
@@ -450,8 +456,8 @@ fn the_harmonisation_event_fills_masked_views_from_selected_supports() {
         let values = host(hv.image.clone());
         assert!(values.iter().all(|v| (0.0..=1.0).contains(v)));
     }
-    // D5's composite keeps the real pixels where the frozen mask is static.
-    config.composite = true;
+    // The geometry model keeps the real pixels where the frozen mask is static (as D5's
+    // composite does for the pure LaCT).
     let (out, _) = harmonize_views(&runner, &gaussians, &views, 0, extent, &config).unwrap();
     let (t, hv) = out
         .iter()
@@ -464,6 +470,56 @@ fn the_harmonisation_event_fills_masked_views_from_selected_supports() {
             assert_eq!(a[p * 3], b[p * 3], "static pixel {p} changed");
         }
     }
+    // The pure LaCT with D5's composite does too.
+    config.composite = true;
+    config.geometry = false;
+    config.checkpoint = untrained_harmonizer_of_kind(&dir, false)
+        .display()
+        .to_string();
+    let runner = HarmonizerRunner::load(&config, &device).unwrap();
+    let (out, _) = harmonize_views(&runner, &gaussians, &views, 0, extent, &config).unwrap();
+    let (t, hv) = out
+        .iter()
+        .enumerate()
+        .find_map(|(t, h)| Some((t, h.as_ref()?)))
+        .unwrap();
+    let (a, b) = (host(hv.image.clone()), host(images[t].clone()));
+    for p in 0..w * h {
+        if p % w < 3 * w / 4 {
+            assert_eq!(
+                a[p * 3],
+                b[p * 3],
+                "static pixel {p} changed (LaCT composite)"
+            );
+        }
+    }
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn a_harmonizer_of_the_other_kind_is_refused_before_training() {
+    use prisplat::train::harmonize::HarmonizerRunner;
+    let dir = temp_dir("kind");
+    let device = device();
+    let mut config = prisplat_config(&untrained_harmonizer_of_kind(&dir, false)).harmonize;
+    assert!(config.geometry, "geometry is the default");
+    let err = HarmonizerRunner::load(&config, &device)
+        .err()
+        .expect("a pure LaCT checkpoint with geometry = true")
+        .to_string();
+    assert!(
+        err.contains("pure LaCT") && err.contains("harmonize.geometry"),
+        "{err}"
+    );
+    config.checkpoint = untrained_harmonizer_of_kind(&dir, true)
+        .display()
+        .to_string();
+    config.geometry = false;
+    let err = HarmonizerRunner::load(&config, &device)
+        .err()
+        .expect("a geometry checkpoint with geometry = false")
+        .to_string();
+    assert!(err.contains("geometry-conditioned"), "{err}");
     std::fs::remove_dir_all(dir).ok();
 }
 
@@ -549,13 +605,22 @@ fn a_prisplat_fit_runs_the_event_and_checkpoints_harmonised_views() {
             image: image.clone(),
             frozen_mask: frozen.clone(),
             supports: vec![0],
+            panel: None,
         }),
     ]);
     let file = out.join("roundtrip.safetensors");
     checkpoint::save(&file, &trainer, &Default::default()).unwrap();
     let mut restored = Trainer::new(config, &init, views, 1.0, &device).unwrap();
-    assert!(restored.harmonization_due() || restored.harmonized.is_none());
+    let at = restored.config.stages.harmonize_at;
+    assert!(restored.harmonized.is_none());
+    assert!(!restored.harmonization_due(), "not due before harmonize_at");
+    restored.iteration = at;
+    assert!(
+        restored.harmonization_due(),
+        "due once harmonize_at steps are done"
+    );
     checkpoint::load(&file, &mut restored).unwrap();
+    restored.iteration = restored.iteration.max(at);
     let all = restored
         .harmonized
         .as_ref()

@@ -32,16 +32,14 @@ pub fn cpu64() -> Device {
         .clone()
 }
 
-/// `../shared/data` when present (prints why a test skips otherwise).
+/// `../shared/data` when `what` is in it; otherwise fails under `CI=true` or reports the skip
+/// (`tests/common`'s rule).
 pub fn shared_data(what: &str) -> Option<PathBuf> {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
     if dir.join(what).exists() {
         Some(dir)
     } else {
-        eprintln!(
-            "SKIP: {} not found (../shared/data is absent on this machine)",
-            dir.join(what).display()
-        );
+        crate::test_data::missing_data(&dir.join(what));
         None
     }
 }

@@ -191,3 +191,101 @@ fn non_finite_inputs_are_masked_out() {
         "test Gaussians should be visible"
     );
 }
+
+/// `n` opaque Gaussians at depth 3 on the optical axis, each large enough to cover every tile.
+fn covering(n: usize) -> GaussianData {
+    let mut data = random_gaussians(n, 0, 5);
+    for i in 0..n {
+        data.means[3 * i..3 * i + 3].copy_from_slice(&[0.0, 0.0, 3.0 + i as f32 * 1e-5]);
+        data.log_scales[3 * i..3 * i + 3].copy_from_slice(&[3.0, 3.0, 3.0]);
+        data.opacity_logits[i] = 4.0;
+    }
+    data
+}
+
+/// Runs this binary's test `name` alone in a child process with `PRISPLAT_EDGE_CHILD=1`:
+/// a render that panics cannot poison the device shared by the other tests.
+fn child_output(name: &str) -> std::process::Output {
+    std::process::Command::new(std::env::current_exe().unwrap())
+        .args([name, "--exact", "--test-threads=1", "--include-ignored"])
+        .env("PRISPLAT_EDGE_CHILD", "1")
+        .output()
+        .unwrap()
+}
+
+/// In the child: renders `n` covering Gaussians at `side`² (2048² = 16 384 tiles).
+fn render_covering(n: usize, side: u32) {
+    let g = upload(&covering(n), &wgpu());
+    let out = render(&g, &front_camera(side, side), &RenderOptions::default());
+    let _ = values(out.rgb);
+}
+
+#[test]
+fn more_intersections_than_one_storage_binding_holds_is_a_clear_error() {
+    let name = "extremes::more_intersections_than_one_storage_binding_holds_is_a_clear_error";
+    if std::env::var_os("PRISPLAT_EDGE_CHILD").is_some() {
+        // 2 100 × 16 384 = 34 406 400 intersections > 33 554 432.
+        render_covering(2_100, 2048);
+        return;
+    }
+    let out = child_output(name);
+    let text =
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "the render should have failed: {text}"
+    );
+    assert!(
+        text.contains("34406400 tile intersections") && text.contains("storage binding"),
+        "{text}"
+    );
+}
+
+#[test]
+fn an_intersection_total_past_u32_is_caught_not_wrapped() {
+    let name = "extremes::an_intersection_total_past_u32_is_caught_not_wrapped";
+    if std::env::var_os("PRISPLAT_EDGE_CHILD").is_some() {
+        // 262 244 × 16 384 = 4 296 605 696 = 2³² + 1 638 400: the u32 scan wraps to a total
+        // that would fit, and buffers sized from it would be overrun.
+        render_covering(262_244, 2048);
+        return;
+    }
+    let out = child_output(name);
+    let text =
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "the render should have failed: {text}"
+    );
+    assert!(text.contains("4296605696 tile intersections"), "{text}");
+}
+
+#[test]
+fn a_huge_projected_variance_keeps_the_gaussian_instead_of_dropping_it() {
+    // Near the near plane with a large focal length and log-scales at their limit, J Σ Jᵀ
+    // overflows f32; the shrink must still leave a finite, visible Gaussian.
+    let mut data = random_gaussians(1, 0, 9);
+    data.means.copy_from_slice(&[0.0, 0.0, 0.02]);
+    data.log_scales.copy_from_slice(&[29.0, 29.0, 29.0]);
+    data.opacity_logits[0] = 4.0;
+    let cam = {
+        let mut c = front_camera(32, 32);
+        c.fx = 1e5;
+        c.fy = 1e5;
+        c
+    };
+    let g = upload(&data, &wgpu());
+    let out = render(&g, &cam, &RenderOptions::default());
+    let alpha = values(out.alpha);
+    let radii = values(out.radii);
+    assert!(alpha.iter().all(|a| a.is_finite()), "non-finite alpha");
+    assert!(
+        radii[0] > 0.0,
+        "the Gaussian was dropped (radius {})",
+        radii[0]
+    );
+    assert!(
+        alpha.iter().any(|&a| a > 0.5),
+        "the Gaussian is not visible"
+    );
+}

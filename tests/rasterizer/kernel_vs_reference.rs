@@ -99,12 +99,22 @@ fn compare_gradients(
             "seed {seed} {name}: relative L2 error {rel:.3e}"
         );
     }
+    // Straight to stderr (past the harness's capture): CI's log says which paths ran.
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr().lock(),
+        "RAN: backward gradients on the {atomics:?} atomic path, {tile_kernel:?} tile kernel, match the reference"
+    );
 }
 
 #[test]
 fn gradients_match_reference_float_atomics() {
     if !prisplat::device::float_atomic_add_supported(&wgpu()) {
-        eprintln!("SKIP: adapter has no float atomic add; the CAS test covers this adapter");
+        use std::io::Write;
+        let _ = writeln!(
+            std::io::stderr().lock(),
+            "SKIPPED: this adapter has no float atomic add; only the compare-and-swap path ran"
+        );
         return;
     }
     compare_gradients(10, 300, 123, 82, AtomicMode::FloatAdd, TileKernel::Direct);

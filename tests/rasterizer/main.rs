@@ -8,3 +8,5 @@ mod extremes;
 mod finite_difference;
 mod kernel_vs_reference;
 mod parity;
+#[path = "../common/mod.rs"]
+mod test_data;

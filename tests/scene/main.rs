@@ -350,19 +350,33 @@ fn bad_input_gets_errors_naming_file_and_entry() {
     .unwrap();
     expect_error(&dir, &["images.txt", "k0.png", "camera id 7"]);
 
-    // NaN pose in transforms.json.
+    // Finite but invalid poses in transforms.json (valid JSON, so the loader's checks are
+    // what is tested, not the parser): a non-orthonormal rotation, NaN written as a number too
+    // large for f32 (parses to infinity), a zero focal length.
     let dir = temp_dir("bad_nan");
     std::fs::create_dir_all(dir.join("images")).unwrap();
     image::RgbImage::new(8, 6)
         .save(dir.join("images/n0.png"))
         .unwrap();
-    std::fs::write(
-        dir.join("transforms.json"),
-        r#"{"fl_x": 5, "w": 8, "h": 6, "frames": [{"file_path": "images/n0.png",
-        "transform_matrix": [[1,0,0,0],[0,1,0,NaN],[0,0,1,0],[0,0,0,1]]}]}"#,
-    )
-    .unwrap();
-    expect_error(&dir, &["transforms.json"]);
+    for (focal, matrix, needle) in [
+        ("5", "[[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]", "rotation"),
+        (
+            "5",
+            "[[1,0,0,0],[0,1,0,1e39],[0,0,1,0],[0,0,0,1]]",
+            "n0.png",
+        ),
+        ("0", "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]", "fx"),
+    ] {
+        std::fs::write(
+            dir.join("transforms.json"),
+            format!(
+                r#"{{"fl_x": {focal}, "w": 8, "h": 6, "frames": [{{"file_path": "images/n0.png",
+                "transform_matrix": {matrix}}}]}}"#
+            ),
+        )
+        .unwrap();
+        expect_error(&dir, &["transforms.json", needle]);
+    }
     std::fs::write(
         dir.join("transforms.json"),
         r#"{"fl_x": 5, "w": 8, "h": 6, "frames": [{"file_path": "images/n0.png",
@@ -384,6 +398,54 @@ fn bad_input_gets_errors_naming_file_and_entry() {
         std::fs::remove_dir_all(dir).ok();
     }
 
+    // Duplicate ids would silently replace the first record: rejected, naming the id.
+    let dir = temp_dir("bad_dup");
+    build_layout(&dir, &["d0.png", "d1.png"]);
+    let cameras = std::fs::read_to_string(dir.join("sparse/0/cameras.txt")).unwrap();
+    let first = cameras
+        .lines()
+        .find(|l| l.starts_with("1 "))
+        .unwrap()
+        .to_string();
+    std::fs::write(
+        dir.join("sparse/0/cameras.txt"),
+        format!("{cameras}\n{first}\n"),
+    )
+    .unwrap();
+    expect_error(&dir, &["cameras.txt", "duplicate camera id 1"]);
+    build_layout(&dir, &["d0.png", "d1.png"]);
+    let images = std::fs::read_to_string(dir.join("sparse/0/images.txt")).unwrap();
+    let second = images
+        .lines()
+        .find(|l| l.starts_with("2 "))
+        .unwrap()
+        .to_string();
+    std::fs::write(
+        dir.join("sparse/0/images.txt"),
+        images.replace(&second, &format!("1{}", &second[1..])),
+    )
+    .unwrap();
+    expect_error(&dir, &["images.txt", "duplicate image id 1"]);
+    // Binary cameras: two PINHOLE records with id 3.
+    let mut bytes = 2u64.to_le_bytes().to_vec();
+    for _ in 0..2 {
+        bytes.extend(3i32.to_le_bytes());
+        bytes.extend(1i32.to_le_bytes());
+        bytes.extend(8u64.to_le_bytes());
+        bytes.extend(6u64.to_le_bytes());
+        for p in [5.0f64, 5.0, 4.0, 3.0] {
+            bytes.extend(p.to_le_bytes());
+        }
+    }
+    std::fs::write(dir.join("cameras.bin"), bytes).unwrap();
+    let err = prisplat::scene::colmap::read_cameras_bin(&dir.join("cameras.bin"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("cameras.bin") && err.contains("duplicate camera id 3"),
+        "{err}"
+    );
+
     // Unsupported camera model and a folder with no scene.
     let dir = temp_dir("bad_model");
     build_layout(&dir, &["f0.png"]);
@@ -401,9 +463,67 @@ fn bad_input_gets_errors_naming_file_and_entry() {
         "bad_size",
         "bad_camid",
         "bad_nan",
+        "bad_dup",
         "bad_model",
         "bad_empty",
     ] {
         std::fs::remove_dir_all(temp_dir(tag)).ok();
     }
+}
+
+#[test]
+fn a_missing_data_file_fails_under_ci_and_skips_visibly_elsewhere() {
+    const CHILD: &str = "PRISPLAT_MISSING_DATA_CHILD";
+    if std::env::var_os(CHILD).is_some() {
+        // In the child: the data file does not exist.
+        assert!(shared("no_such_folder_for_this_test").is_none());
+        return;
+    }
+    let name = "a_missing_data_file_fails_under_ci_and_skips_visibly_elsewhere";
+    let run = |ci: &str| {
+        std::process::Command::new(std::env::current_exe().unwrap())
+            .args([name, "--exact", "--test-threads=1"])
+            .env(CHILD, "1")
+            .env("CI", ci)
+            .output()
+            .unwrap()
+    };
+    let under_ci = run("true");
+    assert!(
+        !under_ci.status.success(),
+        "under CI=true a missing data file must fail the test"
+    );
+    assert!(String::from_utf8_lossy(&under_ci.stdout).contains("required"));
+    let outside = run("false");
+    assert!(outside.status.success(), "outside CI it skips");
+    assert!(
+        String::from_utf8_lossy(&outside.stderr).contains("SKIPPED"),
+        "the skip is visible: {}",
+        String::from_utf8_lossy(&outside.stderr)
+    );
+}
+
+#[test]
+fn starting_the_device_without_a_runtime_dir_prints_no_mesa_error() {
+    const CHILD: &str = "PRISPLAT_RUNTIME_DIR_CHILD";
+    if std::env::var_os(CHILD).is_some() {
+        let device = prisplat::device::wgpu_device();
+        let t = burn::tensor::Tensor::<1>::from_floats([1.0, 2.0], &device);
+        assert_eq!(t.sum().into_scalar::<f32>(), 3.0);
+        assert!(std::env::var_os("XDG_RUNTIME_DIR").is_some());
+        return;
+    }
+    let out = std::process::Command::new(std::env::current_exe().unwrap())
+        .args([
+            "starting_the_device_without_a_runtime_dir_prints_no_mesa_error",
+            "--exact",
+            "--nocapture",
+        ])
+        .env(CHILD, "1")
+        .env_remove("XDG_RUNTIME_DIR")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(!stderr.contains("XDG_RUNTIME_DIR is invalid"), "{stderr}");
 }

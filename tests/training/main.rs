@@ -9,8 +9,9 @@ mod common;
 use burn::tensor::{Device, Tensor, TensorData};
 use common::{assert_similar_gaussian_counts, fit_options, shared, temp_dir};
 use prisplat::fit::{FitOutcome, fit};
+use prisplat::fused_ssim::ssim_value;
 use prisplat::lpips::{Lpips, LpipsNet};
-use prisplat::metrics::{SsimPadding, psnr, ssim_value};
+use prisplat::metrics::{SsimPadding, psnr};
 use prisplat::train::TrainConfig;
 use prisplat::train::density::{DensifyStep, DensityStats, densify_and_prune, reset_opacity};
 use prisplat::train::params::{GaussianParams, StepRates, gaussian_adam};
@@ -317,7 +318,6 @@ fn builtin_scene_fit_reaches_the_psnr_floor_and_writes_every_output() {
         "scene.ply",
         "metrics.json",
         "report.md",
-        "curve.png",
         "curve.svg",
         "config.toml",
         "checkpoint.safetensors",
@@ -326,6 +326,12 @@ fn builtin_scene_fit_reaches_the_psnr_floor_and_writes_every_output() {
     ] {
         assert!(out.join(file).is_file(), "{file} missing");
     }
+    assert!(
+        !out.join("curve.png").exists(),
+        "no unlabelled PNG chart any more"
+    );
+    let svg = std::fs::read_to_string(out.join("curve.svg")).unwrap();
+    assert!(svg.contains("iteration"), "the curve has its axis label");
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
     for key in ["psnr", "ssim", "lpips"] {
@@ -340,26 +346,34 @@ fn builtin_scene_fit_reaches_the_psnr_floor_and_writes_every_output() {
     ] {
         assert!(json[key].is_number(), "{key}");
     }
-    // PLY round trip renders identically.
+    // The PLY holds the trained parameters: compare it with the final checkpoint's leaves.
     let data = prisplat::ply::read_ply(&out.join("scene.ply")).unwrap();
-    let (_, cameras) = prisplat::synthetic::builtin_scene(24, 160, 120, 0);
-    let a = prisplat::render::render(
-        &prisplat::gaussians::Gaussians::from_data(&data, &device),
-        &cameras[0],
-        &Default::default(),
-    )
-    .rgb;
     let ckpt =
         prisplat::train::checkpoint::read_metadata(&out.join("checkpoint.safetensors")).unwrap();
     assert_eq!(ckpt["iteration"], "300");
-    let again = prisplat::ply::read_ply(&out.join("scene.ply")).unwrap();
-    let b = prisplat::render::render(
-        &prisplat::gaussians::Gaussians::from_data(&again, &device),
-        &cameras[0],
-        &Default::default(),
-    )
-    .rgb;
-    assert_eq!(host(a), host(b));
+    let bytes = std::fs::read(out.join("checkpoint.safetensors")).unwrap();
+    let tensors = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let leaf = |name: &str| -> Vec<f32> {
+        tensors
+            .tensor(&format!("{name}.value"))
+            .unwrap_or_else(|e| panic!("{name}: {e}"))
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect()
+    };
+    assert!(data.len() > 100, "{} Gaussians in the PLY", data.len());
+    assert_eq!(data.means, leaf("means"), "means");
+    assert_eq!(data.log_scales, leaf("log_scales"), "log-scales");
+    assert_eq!(data.opacity_logits, leaf("opacity_logits"), "opacities");
+    assert_eq!(data.quats, leaf("quats"), "rotations");
+    let dc: Vec<f32> = (0..data.len())
+        .flat_map(|i| {
+            let k = data.sh_coeffs.len() / data.len();
+            data.sh_coeffs[i * k..i * k + 3].to_vec()
+        })
+        .collect();
+    assert_eq!(dc, leaf("sh_dc"), "SH DC");
     // An existing run is never overwritten without --resume.
     let err = fit(&fit_options(None, &out, tiny_config()), &device)
         .unwrap_err()
@@ -487,4 +501,164 @@ fn fisher_densities_split_by_the_mask_and_centres_land_on_the_masked_pixels() {
         }
     }
     assert!(left > 0 && right > 0, "{left} left, {right} right");
+}
+
+#[test]
+fn in_run_evaluations_see_the_model_before_an_opacity_reset() {
+    use prisplat::train::{TrainView, Trainer};
+    let device = device();
+    let mut config = tiny_config();
+    config.densify.opacity_reset_interval = 3;
+    config.densify.start = 1000; // no densification, only the reset
+    config.schedule.iterations = 50;
+    let (truth, cameras) = prisplat::synthetic::builtin_scene(4, 32, 24, 0);
+    let gaussians = prisplat::gaussians::Gaussians::from_data(&truth, &device);
+    let views: Vec<TrainView> = cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let rgb = host(prisplat::render::render(&gaussians, c, &Default::default()).rgb);
+            TrainView::new(&format!("v{i}"), c.clone(), &rgb, &device)
+        })
+        .collect();
+    let mut init = truth.clone();
+    init.opacity_logits.iter_mut().for_each(|o| *o = 3.0); // opacity 0.95
+    let mut trainer = Trainer::new(config, &init, views, 1.0, &device).unwrap();
+    let max_opacity = |t: &Trainer| {
+        t.params
+            .to_data()
+            .opacity_logits
+            .iter()
+            .map(|&o| 1.0 / (1.0 + (-o).exp()))
+            .fold(0.0f32, f32::max)
+    };
+    trainer.step();
+    trainer.step();
+    assert!(trainer.resets_opacity_at(3));
+    let mut seen = None;
+    trainer.step_then(|t| {
+        assert_eq!(t.iteration, 3);
+        seen = Some(max_opacity(t));
+    });
+    let before = seen.expect("the hook ran");
+    assert!(
+        before > 0.5,
+        "the hook saw opacities {before} (already reset?)"
+    );
+    assert!(
+        max_opacity(&trainer) <= 0.0101,
+        "the reset ran after the hook"
+    );
+}
+
+#[test]
+fn a_checkpoint_restores_the_trainer_bit_for_bit_and_the_next_loss_repeats() {
+    use prisplat::train::checkpoint;
+    use prisplat::train::params::ParamTensor;
+    use prisplat::train::{TrainView, Trainer};
+    let device = device();
+    let mut config = tiny_config();
+    config.exposure.mode = prisplat::train::config::ExposureMode::Affine;
+    config.exposure.start = 1;
+    config.densify.start = 2;
+    config.densify.interval = 3;
+    let (truth, cameras) = prisplat::synthetic::builtin_scene(4, 32, 24, 0);
+    let gaussians = prisplat::gaussians::Gaussians::from_data(&truth, &device);
+    let views: Vec<TrainView> = cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let rgb = host(prisplat::render::render(&gaussians, c, &Default::default()).rgb);
+            TrainView::new(&format!("v{i}"), c.clone(), &rgb, &device)
+        })
+        .collect();
+    let init = prisplat::synthetic::random_gaussians(300, 1, 4);
+    let mut straight = Trainer::new(config.clone(), &init, views.clone(), 1.0, &device).unwrap();
+    for _ in 0..5 {
+        straight.step(); // one densification (step 3) with statistics accumulated after it
+    }
+    let dir = temp_dir("bitwise");
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("ckpt.safetensors");
+    checkpoint::save(&file, &straight, &Default::default()).unwrap();
+    let mut restored = Trainer::new(config, &init, views, 1.0, &device).unwrap();
+    checkpoint::load(&file, &mut restored).unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+
+    let bits = |t: Tensor<1>| -> Vec<u32> { host(t).iter().map(|v| v.to_bits()).collect() };
+    let flat = |p: &ParamTensor<2>| bits(p.value.clone().flatten(0, 1));
+    fn moments<const D: usize>(p: &ParamTensor<D>) -> (usize, Vec<u32>, Vec<u32>) {
+        let s = p.state.as_ref().expect("Adam state after 5 steps");
+        let m = &s.momentum;
+        let b = |t: &Tensor<D>| -> Vec<u32> {
+            host(t.clone().reshape([t.shape().num_elements()]))
+                .iter()
+                .map(|v| v.to_bits())
+                .collect()
+        };
+        (m.time, b(&m.moment_1), b(&m.moment_2))
+    }
+    let (a, b) = (&straight.params, &restored.params);
+    assert_eq!(restored.iteration, 5, "schedule position");
+    assert_eq!(flat(&a.means), flat(&b.means), "means");
+    assert_eq!(flat(&a.log_scales), flat(&b.log_scales), "log-scales");
+    assert_eq!(flat(&a.quats), flat(&b.quats), "quaternions");
+    assert_eq!(
+        bits(a.opacity_logits.value.clone()),
+        bits(b.opacity_logits.value.clone()),
+        "opacities"
+    );
+    assert_eq!(
+        moments(&a.means),
+        moments(&b.means),
+        "Adam moments of the means"
+    );
+    assert_eq!(
+        moments(&a.sh_dc),
+        moments(&b.sh_dc),
+        "Adam moments of SH DC"
+    );
+    assert_eq!(
+        moments(&a.opacity_logits),
+        moments(&b.opacity_logits),
+        "Adam opacity"
+    );
+    for (name, x, y) in [
+        (
+            "grad_sum",
+            &straight.stats.grad_sum,
+            &restored.stats.grad_sum,
+        ),
+        (
+            "visible_count",
+            &straight.stats.visible_count,
+            &restored.stats.visible_count,
+        ),
+        (
+            "max_radius",
+            &straight.stats.max_radius,
+            &restored.stats.max_radius,
+        ),
+    ] {
+        assert_eq!(
+            bits(x.clone()),
+            bits(y.clone()),
+            "density statistics {name}"
+        );
+    }
+    for (i, (x, y)) in straight
+        .exposure
+        .views
+        .iter()
+        .zip(&restored.exposure.views)
+        .enumerate()
+    {
+        assert_eq!(bits(x.value.clone()), bits(y.value.clone()), "exposure {i}");
+        assert_eq!(moments(x), moments(y), "exposure {i} moments");
+    }
+    // The next step's loss is computed in the forward pass from identical state: the blend
+    // is sequential per pixel, so it repeats bit for bit (later steps may differ in the last
+    // bits: the backward's float atomics add in no fixed order).
+    let (l1, l2) = (straight.step().loss, restored.step().loss);
+    assert_eq!(l1.to_bits(), l2.to_bits(), "next loss {l1} vs {l2}");
 }

@@ -37,6 +37,12 @@ use std::sync::atomic::{AtomicU64, Ordering};
 /// Largest number of 1024-element blocks one scan / radix launch covers (one cube per block
 /// along x, the dispatch limit of WebGPU/Vulkan).
 const MAX_BLOCKS: usize = 65_535;
+/// Largest storage-buffer binding, bytes: wgpu's default `max_storage_buffer_binding_size`
+/// (128 MiB; lavapipe's and WebGPU's limit). The tile-key and id buffers of the intersections
+/// (4 bytes each) must fit one binding.
+pub const MAX_STORAGE_BINDING_BYTES: u64 = 128 << 20;
+/// Most tile intersections one render can hold: one binding of u32 keys (33 554 432).
+pub const MAX_INTERSECTIONS: u64 = MAX_STORAGE_BINDING_BYTES / 4;
 
 fn stage(client: &Client, label: &str, start: &mut std::time::Instant) {
     if std::env::var_os("PRISPLAT_PROFILE").is_some() {
@@ -331,7 +337,32 @@ fn bin_gaussians(
     let (offsets, total) = scan_exclusive(alloc, &sorted_counts, n);
     // The one readback per call: the intersection count sizes the next buffers.
     let total_bytes = client.read_one_unchecked(total.handle.clone());
-    let num_intersections = u32::from_bytes(&total_bytes)[0] as usize;
+    let scanned = u32::from_bytes(&total_bytes)[0] as u64;
+    // The scan sums in u32: when n × tiles could pass u32::MAX the total may have wrapped (and
+    // would then size the buffers too small), so the counts are summed again in u64. Each count
+    // is at most the tile count, so below that bound the u32 total is exact.
+    let bound = n as u64 * grid.num_tiles() as u64;
+    let exact = if bound > u32::MAX as u64 {
+        let bytes = client.read_one_unchecked(sorted_counts.handle.clone());
+        u32::from_bytes(&bytes)[..n]
+            .iter()
+            .map(|&c| c as u64)
+            .sum::<u64>()
+    } else {
+        scanned
+    };
+    assert!(
+        exact <= MAX_INTERSECTIONS,
+        "splat: {exact} tile intersections ({n} Gaussians over {}x{} tiles of a {}x{} image) \
+         exceed the {MAX_INTERSECTIONS} that fit one {} MiB storage binding: lower the \
+         resolution or the Gaussian budget, or shrink oversized Gaussians",
+        grid.tiles_x,
+        grid.tiles_y,
+        grid.width,
+        grid.height,
+        MAX_STORAGE_BINDING_BYTES >> 20
+    );
+    let num_intersections = exact as usize;
     LAST_INTERSECTIONS.store(num_intersections as u64, Ordering::Relaxed);
     stage(client, "offsets+readback", &mut t0);
 

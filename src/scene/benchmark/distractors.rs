@@ -57,7 +57,7 @@ pub enum TextureSource {
     Procedural,
 }
 
-/// The kinds of shapes (method.md §4.5 lists the same families for the harmonizer's masks).
+/// The kinds of shapes (docs/method.md §4.5 lists the same families for the harmonizer's masks).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ShapeKind {
     /// A round blob with a wavy boundary.
