@@ -158,12 +158,14 @@ fn main() -> Result<()> {
         for set in scenes.iter_mut().chain(validation_sets.iter_mut()) {
             let record = ensure_geometry(set, &dir, &fit_config, t.seed, true, &render_device)?;
             println!(
-                "  {}: {} Gaussians, PSNR fitted views {:.2} dB, views left out {:.2} dB ({:.0} s)",
+                "  {}: {} Gaussians from {} init, PSNR fitted views {:.2} dB, views left out {:.2} dB ({:.0} s{})",
                 record.scene,
                 record.gaussians,
+                record.init,
                 record.fitted_psnr,
                 record.held_out_psnr,
-                record.seconds
+                record.seconds,
+                if record.cached { ", cached" } else { "" }
             );
         }
     }
@@ -324,6 +326,7 @@ fn main() -> Result<()> {
                 lpips.as_ref().map(|l| (l, &render_device)),
                 Some((&args.out.join("examples"), 6)),
             )?;
+            let seconds_256 = geometry_seconds_at(&preset, 256, &device)?;
             let eval = serde_json::json!({
                 "model": evaluation.overall.get("model"),
                 "baselines": evaluation.overall.iter().filter(|(k, _)| k.as_str() != "model").collect::<BTreeMap<_, _>>(),
@@ -331,6 +334,7 @@ fn main() -> Result<()> {
                 "bar": evaluation.bar,
                 "passes_bar": evaluation.passes(),
                 "seconds_per_target_view": evaluation.seconds_per_target_view,
+                "seconds_per_target_view_256": seconds_256,
                 "image_size": s,
                 "context_views": preset.training.context_views,
                 "params": model.parameter_count(),
@@ -492,6 +496,47 @@ fn main() -> Result<()> {
     println!("{}", serde_json::to_string_pretty(&eval)?);
     println!("wrote {}", args.out.display());
     Ok(())
+}
+
+/// Seconds of one geometry forward pass at `size`² with the preset's architecture and
+/// `context_views − 1` warps (the cost does not depend on the weights or the pixel values).
+fn geometry_seconds_at(preset: &HarmonizerPreset, size: usize, device: &Device) -> Result<f64> {
+    use prisplat::harmonizer::warp::{Prior, Warp};
+    let config = HarmonizerConfig {
+        image_size: size,
+        ..preset.model.clone()
+    };
+    let model = Harmonizer::new(&config, device)?;
+    let n = size * size;
+    let camera = prisplat::synthetic::look_at(
+        glam::Vec3::new(0.0, 0.0, -3.0),
+        glam::Vec3::ZERO,
+        size as u32,
+        size as u32,
+        size as f32,
+    );
+    let input = prisplat::harmonizer::GeometryInput {
+        target_camera: camera.clone(),
+        support_cameras: vec![camera; preset.training.context_views - 1],
+        target_rgb: vec![0.5; 3 * n],
+        target_static: (0..n).map(|p| (p % 3 != 0) as u8 as f32).collect(),
+        render_rgb: vec![0.4; 3 * n],
+        warps: (1..preset.training.context_views)
+            .map(|_| Warp {
+                rgb: vec![0.45; 3 * n],
+                valid: vec![1.0; n],
+            })
+            .collect(),
+        prior: Prior {
+            rgb: vec![0.45; 3 * n],
+            coverage: vec![1.0; n],
+            spread: vec![0.0; n],
+        },
+    };
+    let _ = model.forward_geometry(&input, device)?.into_data(); // warm-up
+    let timer = Instant::now();
+    let _ = model.forward_geometry(&input, device)?.into_data();
+    Ok(timer.elapsed().as_secs_f64())
 }
 
 /// Writes `OUT/curve.svg`: training loss and validation PSNR.

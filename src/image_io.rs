@@ -35,33 +35,6 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     written
 }
 
-#[cfg(test)]
-mod atomic_tests {
-    use super::*;
-
-    #[test]
-    fn a_failed_write_leaves_the_old_file_and_no_temporary() {
-        let dir = std::env::temp_dir().join(format!("prisplat_atomic_{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        // The rename fails: the target is a non-empty directory.
-        let target = dir.join("out");
-        std::fs::create_dir_all(target.join("inside")).unwrap();
-        assert!(write_atomic(&target, b"new").is_err());
-        let left: Vec<_> = std::fs::read_dir(&dir)
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
-            .collect();
-        assert_eq!(left, vec!["out".to_string()], "temporary file left behind");
-        // A normal write replaces the file whole.
-        let file = dir.join("f.txt");
-        write_atomic(&file, b"one").unwrap();
-        write_atomic(&file, b"two").unwrap();
-        assert_eq!(std::fs::read(&file).unwrap(), b"two");
-        std::fs::remove_dir_all(&dir).ok();
-    }
-}
-
 /// Converts an `[H,W,3]` or `[H,W,4]` tensor in [0,1] to an 8-bit image (values clamped).
 pub fn tensor_to_rgba8(image: Tensor<3>) -> Result<image::RgbaImage> {
     let [h, w, c] = image.dims();
@@ -89,4 +62,31 @@ pub fn save_png(image: Tensor<3>, path: &Path) -> Result<()> {
     )
     .context("encoding PNG")?;
     write_atomic(path, &bytes)
+}
+
+#[cfg(test)]
+mod atomic_tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_write_leaves_the_old_file_and_no_temporary() {
+        let dir = std::env::temp_dir().join(format!("prisplat_atomic_{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        // The rename fails: the target is a non-empty directory.
+        let target = dir.join("out");
+        std::fs::create_dir_all(target.join("inside")).unwrap();
+        assert!(write_atomic(&target, b"new").is_err());
+        let left: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+            .collect();
+        assert_eq!(left, vec!["out".to_string()], "temporary file left behind");
+        // A normal write replaces the file whole.
+        let file = dir.join("f.txt");
+        write_atomic(&file, b"one").unwrap();
+        write_atomic(&file, b"two").unwrap();
+        assert_eq!(std::fs::read(&file).unwrap(), b"two");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

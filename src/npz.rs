@@ -124,7 +124,7 @@ mod tests {
     /// A valid version-1 `.npy` of `[2, 3]` little-endian f32 values 0..6.
     fn sample() -> Vec<u8> {
         let mut header = "{'descr': '<f4', 'fortran_order': False, 'shape': (2, 3), }".to_string();
-        while (10 + header.len() + 1) % 64 != 0 {
+        while !(10 + header.len() + 1).is_multiple_of(64) {
             header.push(' ');
         }
         header.push('\n');

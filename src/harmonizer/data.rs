@@ -53,6 +53,9 @@ pub struct ViewSet {
     pub name: String,
     /// Views.
     pub views: Vec<PosedImage>,
+    /// Sparse structure-from-motion-like points, when the scene has them: the geometry fit
+    /// starts from them, as a fit of that scene's benchmark would.
+    pub points: Option<crate::scene::PointCloud>,
 }
 
 /// The procedural benchmark scene with geometry seed `seed`, seen by `count` cameras on a
@@ -102,6 +105,7 @@ pub fn procedural_scene(
     ViewSet {
         name: format!("procedural seed {seed}"),
         views,
+        points: Some(procedural::sparse_points(seed)),
     }
 }
 
@@ -143,6 +147,7 @@ pub fn photo_scene(
     Ok(ViewSet {
         name: folder.display().to_string(),
         views,
+        points: scene.points.clone(),
     })
 }
 

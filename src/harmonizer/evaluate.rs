@@ -73,8 +73,13 @@ impl GeometryEvaluation {
     }
 }
 
-fn mean(rows: &[[Option<(f64, f64, Option<f64>)>; 6]], j: usize) -> Scores {
-    let chosen: Vec<(f64, f64, Option<f64>)> = rows.iter().filter_map(|r| r[j]).collect();
+/// (PSNR inside the mask, whole-view PSNR, whole-view LPIPS) of one prediction of one example.
+type ExampleScore = (f64, f64, Option<f64>);
+/// Every prediction's score of one example, in [`PREDICTIONS`] order (`None`: not available).
+type ExampleRow = [Option<ExampleScore>; 6];
+
+fn mean(rows: &[ExampleRow], j: usize) -> Scores {
+    let chosen: Vec<ExampleScore> = rows.iter().filter_map(|r| r[j]).collect();
     let n = chosen.len().max(1) as f64;
     let lpips: Option<Vec<f64>> = chosen.iter().map(|c| c.2).collect();
     Scores {
@@ -167,7 +172,7 @@ pub fn evaluate_geometry(
             crate::image_io::save_png(Tensor::cat(row, 1), &dir.join(format!("{k}.png")))?;
         }
     }
-    let table = |chosen: Vec<[Option<(f64, f64, Option<f64>)>; 6]>| -> BTreeMap<String, Scores> {
+    let table = |chosen: Vec<ExampleRow>| -> BTreeMap<String, Scores> {
         PREDICTIONS
             .iter()
             .enumerate()

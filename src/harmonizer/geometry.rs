@@ -26,6 +26,8 @@ pub struct FitRecord {
     pub fitted_views: Vec<String>,
     /// Camera centres of the fitted views (a cache made with other cameras is refused).
     pub camera_centres: Vec<[f32; 3]>,
+    /// How the fit was initialised (`points` or `random`).
+    pub init: String,
     /// Iterations run.
     pub iterations: usize,
     /// Gaussians at the end.
@@ -36,6 +38,9 @@ pub struct FitRecord {
     pub fitted_psnr: f64,
     /// Mean PSNR of the renders of the views left out of the fit, dB.
     pub held_out_psnr: f64,
+    /// Loaded from the cache (not fitted by this call); not stored.
+    #[serde(skip)]
+    pub cached: bool,
 }
 
 /// A file-system-safe name for `scene`.
@@ -59,18 +64,18 @@ pub fn choose_fitted(set: &mut ViewSet) {
     }
 }
 
-fn psnr(a: &[f32], b: &[f32]) -> f64 {
-    let mse = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| ((x - y) as f64).powi(2))
-        .sum::<f64>()
-        / a.len().max(1) as f64;
-    -10.0 * mse.max(1e-12).log10()
+/// How [`fit_views`] initialises `set`: from its points when it has them, else randomly.
+pub fn init_kind(set: &ViewSet) -> &'static str {
+    if set.points.as_ref().is_some_and(|p| !p.positions.is_empty()) {
+        "points"
+    } else {
+        "random"
+    }
 }
 
-/// Fits `set`'s fitted views with `config` from a random initialisation in the cameras' focus
-/// cube (seed `seed`), on `device`; shows a progress bar when `progress`.
+/// Fits `set`'s fitted views with `config` from its points (the 3DGS point initialisation) or,
+/// without points, from a random initialisation in the cameras' focus cube (seed `seed`), on
+/// `device`; shows a progress bar when `progress`.
 pub fn fit_views(
     set: &ViewSet,
     config: &TrainConfig,
@@ -93,13 +98,20 @@ pub fn fit_views(
     let cameras: Vec<&crate::camera::Camera> = views.iter().map(|v| &v.camera).collect();
     let extent = crate::scene::extent_of(&cameras);
     let (centre, distance) = crate::scene::focus_or_centroid(&cameras);
-    let init = crate::fit::data::random_init(
-        config.model.random_init_count,
-        centre,
-        crate::fit::data::RANDOM_INIT_HALF_SIZE * distance,
-        config.model.sh_degree,
-        seed,
-    );
+    let init = match &set.points {
+        Some(points) if !points.positions.is_empty() => crate::init::gaussians_from_points(
+            &points.positions,
+            &points.colors,
+            config.model.sh_degree,
+        ),
+        _ => crate::fit::data::random_init(
+            config.model.random_init_count,
+            centre,
+            crate::fit::data::RANDOM_INIT_HALF_SIZE * distance,
+            config.model.sh_degree,
+            seed,
+        ),
+    };
     let mut trainer = Trainer::new(config.clone(), &init, views, extent, device)?;
     let bar = if progress {
         indicatif::ProgressBar::new(config.schedule.iterations as u64)
@@ -141,7 +153,7 @@ pub fn attach_renders(
         };
         let rgb = host(out.rgb.into_data())?;
         let depth = host(out.depth.into_data())?;
-        let score = psnr(&rgb, &view.rgb);
+        let score = crate::metrics::psnr_host(&rgb, &view.rgb);
         if view.fitted {
             fitted.push(score)
         } else {
@@ -193,15 +205,18 @@ pub fn ensure_geometry(
                 .zip(&camera_centres)
                 .all(|(a, b)| (0..3).all(|k| (a[k] - b[k]).abs() <= 1e-4 * (1.0 + b[k].abs())));
         anyhow::ensure!(
-            record.fitted_views == fitted_views && same_cameras,
-            "{}: the cached fit used other views or cameras than this scene's fitted views ({} vs {} views); delete it or pass another --geometry",
+            record.fitted_views == fitted_views && same_cameras && record.init == init_kind(set),
+            "{}: the cached fit used other views, cameras or initialisation than this scene's fit ({} vs {} views); delete it or pass another --geometry",
             json.display(),
             record.fitted_views.len(),
             fitted_views.len()
         );
         let data = crate::ply::read_ply(&ply)?;
         attach_renders(set, &data, device)?;
-        return Ok(record);
+        return Ok(FitRecord {
+            cached: true,
+            ..record
+        });
     }
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let timer = Instant::now();
@@ -212,11 +227,13 @@ pub fn ensure_geometry(
         scene: set.name.clone(),
         fitted_views,
         camera_centres,
+        init: init_kind(set).to_string(),
         iterations: config.schedule.iterations,
         gaussians: data.len(),
         seconds,
         fitted_psnr,
         held_out_psnr,
+        cached: false,
     };
     crate::ply::write_ply(&ply, &data)?;
     crate::image_io::write_atomic(&json, serde_json::to_string_pretty(&record)?.as_bytes())?;

@@ -359,12 +359,9 @@ impl HarmonizerTrainer {
             )
         } else {
             let example = self.example_at(self.step);
-            let prediction = self
-                .model
-                .forward(&example.input, &self.device)?
-                .reshape([s, s, 3]);
+            let prediction = self.model.forward(&example.input, &self.device)?;
             reconstruction_loss(
-                prediction,
+                prediction.reshape([s, s, 3]),
                 &example.target_rgb,
                 &example.hidden,
                 masked_weight,
@@ -612,6 +609,7 @@ mod tests {
         ViewSet {
             name: "gradient".into(),
             views,
+            points: None,
         }
     }
 

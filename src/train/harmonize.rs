@@ -262,45 +262,9 @@ pub fn harmonize_views(
             let input =
                 crate::harmonizer::GeometryInput::build(&gview(0), &renders[0].0, &supports_g)?;
             let predicted = host(runner.model.forward_geometry(&input, &runner.device)?);
-            let predicted_square = predicted.clone();
-            let (w, h) = (view.camera.width, view.camera.height);
-            let mut image = resize_rgb(
-                predicted,
-                s as u32,
-                s as u32,
-                w,
-                h,
-                image::imageops::FilterType::CatmullRom,
-            );
-            image.iter_mut().for_each(|v| *v = v.clamp(0.0, 1.0));
-            let device = view.image.device();
-            let filled = Tensor::<3>::from_data(
-                TensorData::new(image, [h as usize, w as usize, 3]),
-                &device,
-            );
             // Real pixels outside the mask (the geometry model's output is a fill, not a view).
-            let keep = view.static_mask.clone().unsqueeze_dim::<3>(2);
-            let image = view.image.clone() * keep.clone() + filled * keep.neg().add_scalar(1.0);
-            let mut strips: Vec<Vec<f32>> = vec![
-                input.target_rgb.clone(),
-                squares[0].2.iter().flat_map(|&m| [1.0 - m; 3]).collect(),
-            ];
-            for (_, rgb, mask) in &squares[1..] {
-                strips.push(crate::harmonizer::warp::composite(
-                    rgb,
-                    mask,
-                    &vec![0.0; rgb.len()],
-                ));
-            }
-            strips.push(input.prior_composited());
-            strips.push(predicted_square);
-            let panel = Tensor::cat(
-                strips
-                    .into_iter()
-                    .map(|v| Tensor::<3>::from_data(TensorData::new(v, [s, s, 3]), &device))
-                    .collect(),
-                1,
-            );
+            let image = back_to_training_resolution(predicted.clone(), s, view, true);
+            let panel = event_panel(&input, &squares, predicted, s, &view.image.device());
             out.push(Some(HarmonizedView {
                 image,
                 frozen_mask: view.static_mask.clone(),
@@ -325,23 +289,7 @@ pub fn harmonize_views(
             queries: vec![scale_camera(view.camera, s as u32, s as u32)],
         };
         let predicted = host(runner.model.forward(&input, &runner.device)?);
-        let (w, h) = (view.camera.width, view.camera.height);
-        let mut image = resize_rgb(
-            predicted,
-            s as u32,
-            s as u32,
-            w,
-            h,
-            image::imageops::FilterType::CatmullRom,
-        );
-        image.iter_mut().for_each(|v| *v = v.clamp(0.0, 1.0));
-        let device = view.image.device();
-        let mut image =
-            Tensor::<3>::from_data(TensorData::new(image, [h as usize, w as usize, 3]), &device);
-        if config.composite {
-            let keep = view.static_mask.clone().unsqueeze_dim::<3>(2);
-            image = view.image.clone() * keep.clone() + image * keep.neg().add_scalar(1.0);
-        }
+        let image = back_to_training_resolution(predicted, s, view, config.composite);
         out.push(Some(HarmonizedView {
             image,
             frozen_mask: view.static_mask.clone(),
@@ -350,6 +298,65 @@ pub fn harmonize_views(
         }));
     }
     Ok((out, skipped))
+}
+
+/// A harmonizer output `[S][S][3]` resized (Catmull–Rom) to `view`'s training resolution and
+/// clamped; with `composite`, the real pixels where the view's frozen mask is static.
+fn back_to_training_resolution(
+    predicted: Vec<f32>,
+    s: usize,
+    view: &EventView,
+    composite: bool,
+) -> Tensor<3> {
+    let (w, h) = (view.camera.width, view.camera.height);
+    let mut image = resize_rgb(
+        predicted,
+        s as u32,
+        s as u32,
+        w,
+        h,
+        image::imageops::FilterType::CatmullRom,
+    );
+    image.iter_mut().for_each(|v| *v = v.clamp(0.0, 1.0));
+    let device = view.image.device();
+    let image =
+        Tensor::<3>::from_data(TensorData::new(image, [h as usize, w as usize, 3]), &device);
+    if !composite {
+        return image;
+    }
+    let keep = view.static_mask.clone().unsqueeze_dim::<3>(2);
+    view.image.clone() * keep.clone() + image * keep.neg().add_scalar(1.0)
+}
+
+/// The report panel of one geometry harmonisation at S: target with its mask blacked out |
+/// mask (white = distractor) | each support with its mask blacked out | warp prior | Ĥ.
+fn event_panel(
+    input: &crate::harmonizer::GeometryInput,
+    squares: &[(Camera, Vec<f32>, Vec<f32>)],
+    predicted: Vec<f32>,
+    s: usize,
+    device: &Device,
+) -> Tensor<3> {
+    let mut strips: Vec<Vec<f32>> = vec![
+        input.target_rgb.clone(),
+        squares[0].2.iter().flat_map(|&m| [1.0 - m; 3]).collect(),
+    ];
+    for (_, rgb, mask) in &squares[1..] {
+        strips.push(crate::harmonizer::warp::composite(
+            rgb,
+            mask,
+            &vec![0.0; rgb.len()],
+        ));
+    }
+    strips.push(input.prior_composited());
+    strips.push(predicted);
+    Tensor::cat(
+        strips
+            .into_iter()
+            .map(|v| Tensor::<3>::from_data(TensorData::new(v, [s, s, 3]), device))
+            .collect(),
+        1,
+    )
 }
 
 fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {

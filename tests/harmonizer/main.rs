@@ -352,17 +352,12 @@ fn sigmoid_and_norm_gradients_stay_finite_at_the_edges() {
     // f32 on the wgpu device with autodiff: the precision where e^{−x} overflows below −88.
     let device = prisplat::device::wgpu_device().autodiff();
     let x = Tensor::<1>::from_floats([-100.0f32, -89.0, 0.0, 100.0], &device).require_grad();
+    let f32s = |t: Tensor<1>| -> Vec<f32> { t.into_data().convert::<f32>().into_vec().unwrap() };
     let grads = sigmoid(x.clone()).sum().backward();
-    let g: Vec<f32> = x
-        .grad(&grads)
-        .unwrap()
-        .into_data()
-        .convert::<f32>()
-        .into_vec()
-        .unwrap();
+    let g = f32s(x.grad(&grads).unwrap());
     assert!(g.iter().all(|v| v.is_finite()), "sigmoid gradients {g:?}");
     assert!((g[2] - 0.25).abs() < 1e-6, "σ'(0) = {}", g[2]);
-    let values: Vec<f32> = sigmoid(x).into_data().convert::<f32>().into_vec().unwrap();
+    let values = f32s(sigmoid(x));
     assert!(
         values[0] >= 0.0 && values[0] < 1e-30 && values[3] == 1.0,
         "{values:?}"
@@ -370,13 +365,7 @@ fn sigmoid_and_norm_gradients_stay_finite_at_the_edges() {
     // Newton–Schulz of an all-zero update (a chunk whose tokens all have weight 0).
     let zero = Tensor::<2>::zeros([4, 8], &device).require_grad();
     let grads = newton_schulz(zero.clone(), 5).sum().backward();
-    let g: Vec<f32> = zero
-        .grad(&grads)
-        .unwrap()
-        .into_data()
-        .convert::<f32>()
-        .into_vec()
-        .unwrap();
+    let g = f32s(zero.grad(&grads).unwrap().flatten(0, 1));
     assert!(
         g.iter().all(|v| v.is_finite()),
         "Newton–Schulz gradient at 0: {g:?}"

@@ -458,18 +458,23 @@ fn the_harmonisation_event_fills_masked_views_from_selected_supports() {
     }
     // The geometry model keeps the real pixels where the frozen mask is static (as D5's
     // composite does for the pure LaCT).
-    let (out, _) = harmonize_views(&runner, &gaussians, &views, 0, extent, &config).unwrap();
-    let (t, hv) = out
-        .iter()
-        .enumerate()
-        .find_map(|(t, h)| Some((t, h.as_ref()?)))
-        .unwrap();
-    let (a, b) = (host(hv.image.clone()), host(images[t].clone()));
-    for p in 0..w * h {
-        if p % w < 3 * w / 4 {
-            assert_eq!(a[p * 3], b[p * 3], "static pixel {p} changed");
+    let static_pixels_kept = |runner: &HarmonizerRunner,
+                              config: &prisplat::train::harmonize::HarmonizeConfig,
+                              label: &str| {
+        let (out, _) = harmonize_views(runner, &gaussians, &views, 0, extent, config).unwrap();
+        let (t, hv) = out
+            .iter()
+            .enumerate()
+            .find_map(|(t, h)| Some((t, h.as_ref()?)))
+            .unwrap();
+        let (a, b) = (host(hv.image.clone()), host(images[t].clone()));
+        for p in 0..w * h {
+            if p % w < 3 * w / 4 {
+                assert_eq!(a[p * 3], b[p * 3], "{label}: static pixel {p} changed");
+            }
         }
-    }
+    };
+    static_pixels_kept(&runner, &config, "geometry");
     // The pure LaCT with D5's composite does too.
     config.composite = true;
     config.geometry = false;
@@ -477,22 +482,7 @@ fn the_harmonisation_event_fills_masked_views_from_selected_supports() {
         .display()
         .to_string();
     let runner = HarmonizerRunner::load(&config, &device).unwrap();
-    let (out, _) = harmonize_views(&runner, &gaussians, &views, 0, extent, &config).unwrap();
-    let (t, hv) = out
-        .iter()
-        .enumerate()
-        .find_map(|(t, h)| Some((t, h.as_ref()?)))
-        .unwrap();
-    let (a, b) = (host(hv.image.clone()), host(images[t].clone()));
-    for p in 0..w * h {
-        if p % w < 3 * w / 4 {
-            assert_eq!(
-                a[p * 3],
-                b[p * 3],
-                "static pixel {p} changed (LaCT composite)"
-            );
-        }
-    }
+    static_pixels_kept(&runner, &config, "LaCT composite");
     std::fs::remove_dir_all(dir).ok();
 }
 

@@ -203,14 +203,22 @@ fn covering(n: usize) -> GaussianData {
     data
 }
 
-/// Runs this binary's test `name` alone in a child process with `PRISPLAT_EDGE_CHILD=1`:
-/// a render that panics cannot poison the device shared by the other tests.
-fn child_output(name: &str) -> std::process::Output {
-    std::process::Command::new(std::env::current_exe().unwrap())
+/// Runs this binary's test `name` alone in a child process with `PRISPLAT_EDGE_CHILD=1` (a
+/// render that panics cannot poison the device shared by the other tests), asserts that it
+/// failed, and returns its output.
+fn failed_child_output(name: &str) -> String {
+    let out = std::process::Command::new(std::env::current_exe().unwrap())
         .args([name, "--exact", "--test-threads=1", "--include-ignored"])
         .env("PRISPLAT_EDGE_CHILD", "1")
         .output()
-        .unwrap()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "the render should have failed: {text}"
+    );
+    text
 }
 
 /// In the child: renders `n` covering Gaussians at `side`² (2048² = 16 384 tiles).
@@ -228,13 +236,7 @@ fn more_intersections_than_one_storage_binding_holds_is_a_clear_error() {
         render_covering(2_100, 2048);
         return;
     }
-    let out = child_output(name);
-    let text =
-        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success(),
-        "the render should have failed: {text}"
-    );
+    let text = failed_child_output(name);
     assert!(
         text.contains("34406400 tile intersections") && text.contains("storage binding"),
         "{text}"
@@ -250,13 +252,7 @@ fn an_intersection_total_past_u32_is_caught_not_wrapped() {
         render_covering(262_244, 2048);
         return;
     }
-    let out = child_output(name);
-    let text =
-        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success(),
-        "the render should have failed: {text}"
-    );
+    let text = failed_child_output(name);
     assert!(text.contains("4296605696 tile intersections"), "{text}");
 }
 

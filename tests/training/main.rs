@@ -503,24 +503,35 @@ fn fisher_densities_split_by_the_mask_and_centres_land_on_the_masked_pixels() {
     assert!(left > 0 && right > 0, "{left} left, {right} right");
 }
 
+/// The built-in scene's Gaussians and four 32×24 views rendered from them.
+fn small_builtin_views(
+    device: &Device,
+) -> (
+    prisplat::gaussians::GaussianData,
+    Vec<prisplat::train::TrainView>,
+) {
+    let (truth, cameras) = prisplat::synthetic::builtin_scene(4, 32, 24, 0);
+    let gaussians = prisplat::gaussians::Gaussians::from_data(&truth, device);
+    let views = cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let rgb = host(prisplat::render::render(&gaussians, c, &Default::default()).rgb);
+            prisplat::train::TrainView::new(&format!("v{i}"), c.clone(), &rgb, device)
+        })
+        .collect();
+    (truth, views)
+}
+
 #[test]
 fn in_run_evaluations_see_the_model_before_an_opacity_reset() {
-    use prisplat::train::{TrainView, Trainer};
+    use prisplat::train::Trainer;
     let device = device();
     let mut config = tiny_config();
     config.densify.opacity_reset_interval = 3;
     config.densify.start = 1000; // no densification, only the reset
     config.schedule.iterations = 50;
-    let (truth, cameras) = prisplat::synthetic::builtin_scene(4, 32, 24, 0);
-    let gaussians = prisplat::gaussians::Gaussians::from_data(&truth, &device);
-    let views: Vec<TrainView> = cameras
-        .iter()
-        .enumerate()
-        .map(|(i, c)| {
-            let rgb = host(prisplat::render::render(&gaussians, c, &Default::default()).rgb);
-            TrainView::new(&format!("v{i}"), c.clone(), &rgb, &device)
-        })
-        .collect();
+    let (truth, views) = small_builtin_views(&device);
     let mut init = truth.clone();
     init.opacity_logits.iter_mut().for_each(|o| *o = 3.0); // opacity 0.95
     let mut trainer = Trainer::new(config, &init, views, 1.0, &device).unwrap();
@@ -553,25 +564,16 @@ fn in_run_evaluations_see_the_model_before_an_opacity_reset() {
 
 #[test]
 fn a_checkpoint_restores_the_trainer_bit_for_bit_and_the_next_loss_repeats() {
+    use prisplat::train::Trainer;
     use prisplat::train::checkpoint;
     use prisplat::train::params::ParamTensor;
-    use prisplat::train::{TrainView, Trainer};
     let device = device();
     let mut config = tiny_config();
     config.exposure.mode = prisplat::train::config::ExposureMode::Affine;
     config.exposure.start = 1;
     config.densify.start = 2;
     config.densify.interval = 3;
-    let (truth, cameras) = prisplat::synthetic::builtin_scene(4, 32, 24, 0);
-    let gaussians = prisplat::gaussians::Gaussians::from_data(&truth, &device);
-    let views: Vec<TrainView> = cameras
-        .iter()
-        .enumerate()
-        .map(|(i, c)| {
-            let rgb = host(prisplat::render::render(&gaussians, c, &Default::default()).rgb);
-            TrainView::new(&format!("v{i}"), c.clone(), &rgb, &device)
-        })
-        .collect();
+    let (_, views) = small_builtin_views(&device);
     let init = prisplat::synthetic::random_gaussians(300, 1, 4);
     let mut straight = Trainer::new(config.clone(), &init, views.clone(), 1.0, &device).unwrap();
     for _ in 0..5 {
