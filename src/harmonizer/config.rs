@@ -61,8 +61,10 @@ pub enum GeometryContext {
 
 /// Per-pixel channels of a geometry-conditioned token: rays (9), evidence colour (3: the warp,
 /// or the prior on the target's tokens), evidence validity (1), target colour where visible (3),
-/// visible flag (1), render colour (3), spread (1). Colours enter as 2c − 1.
-pub const GEOMETRY_CHANNELS: usize = 21;
+/// visible flag (1), render colour (3), spread (1), and the appearance-corrected evidence (3:
+/// the warp, or on the target's tokens the render, times the gain that maps it onto the
+/// target's visible pixels). Colours enter as 2c − 1.
+pub const GEOMETRY_CHANNELS: usize = 24;
 /// Per-pixel channels of a pure LaCT token: rays (9) and colour (3).
 pub const LACT_CHANNELS: usize = 12;
 
@@ -223,14 +225,14 @@ mod tests {
         assert!(
             (HarmonizerConfig::medium_cpu().parameter_count() as f64 / 1e6 - 1.57).abs() < 0.01
         );
-        // Geometry tokens carry 21 channels instead of 12: only the embedding grows.
+        // Geometry tokens carry 24 channels instead of 12: only the embedding grows.
         let geometry = HarmonizerConfig {
             geometry: true,
             ..HarmonizerConfig::small_cpu()
         };
         assert_eq!(
             geometry.parameter_count() - HarmonizerConfig::small_cpu().parameter_count(),
-            9 * 64 * 64
+            12 * 64 * 64
         );
     }
 }

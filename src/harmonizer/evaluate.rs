@@ -1,7 +1,8 @@
 //! Held-out evaluation of the geometry-conditioned harmonizer (issue 15): the model beside its
 //! baselines — `mean_fill`, `render` (the target's render alone), `warp_prior` (the prior
 //! alone), `nearest_view` (the perfect-depth oracle, rendered scenes only) and `plain_update`
-//! (same weights, β ≡ 1) — per held-out scene, with PSNR inside the mask, whole-view PSNR and
+//! (same weights, β ≡ 1), and for information `uncorrected_prior` (the prior without its
+//! per-view exposure correction) — per held-out scene, with PSNR inside the mask, whole-view PSNR and
 //! whole-view LPIPS (every prediction keeps the real pixels outside the mask), and the bar the
 //! issue sets: inside the mask the model beats both `render` and `warp_prior` by ≥ 1 dB PSNR and
 //! has lower LPIPS, on every scene.
@@ -19,14 +20,15 @@ use std::path::Path;
 /// PSNR margin over `render` and `warp_prior` inside the mask the model must reach (issue 15).
 pub const REQUIRED_MARGIN_DB: f64 = 1.0;
 
-/// Names of the predictions, in [`PREDICTIONS`] order.
-pub const PREDICTIONS: [&str; 6] = [
+/// Names of the predictions, in the order of [`ExampleRow`].
+pub const PREDICTIONS: [&str; 7] = [
     "model",
     "plain_update",
     "render",
     "warp_prior",
     "mean_fill",
     "nearest_view",
+    "uncorrected_prior",
 ];
 
 /// Mean scores of one prediction over some examples.
@@ -76,7 +78,7 @@ impl GeometryEvaluation {
 /// (PSNR inside the mask, whole-view PSNR, whole-view LPIPS) of one prediction of one example.
 type ExampleScore = (f64, f64, Option<f64>);
 /// Every prediction's score of one example, in [`PREDICTIONS`] order (`None`: not available).
-type ExampleRow = [Option<ExampleScore>; 6];
+type ExampleRow = [Option<ExampleScore>; 7];
 
 fn mean(rows: &[ExampleRow], j: usize) -> Scores {
     let chosen: Vec<ExampleScore> = rows.iter().filter_map(|r| r[j]).collect();
@@ -125,15 +127,16 @@ pub fn evaluate_geometry(
         let p = geometry_predictions(model, ex, device)?;
         // Two network passes (configured + plain update); the baselines cost nothing.
         seconds += timer.elapsed().as_secs_f64() / 2.0;
-        let all: [Option<&Vec<f32>>; 6] = [
+        let all: [Option<&Vec<f32>>; 7] = [
             Some(&p.model),
             Some(&p.plain_update),
             Some(&p.render),
             Some(&p.warp_prior),
             Some(&p.mean_fill),
             p.nearest_view.as_ref(),
+            Some(&p.uncorrected_prior),
         ];
-        let mut row = [None; 6];
+        let mut row = [None; 7];
         for (j, prediction) in all.iter().enumerate() {
             let Some(prediction) = prediction else {
                 continue;

@@ -198,7 +198,8 @@ pub struct GeometryInput {
     pub render_rgb: Vec<f32>,
     /// Supports warped into the target grid (descending support score).
     pub warps: Vec<Warp>,
-    /// The geometric prior (mean of valid warps, render elsewhere).
+    /// The geometric prior: mean of the valid warps, render elsewhere, each after its
+    /// appearance gain onto the target's visible pixels.
     pub prior: Prior,
 }
 
@@ -255,6 +256,34 @@ impl GeometryInput {
     /// The prior with the target's real pixels outside the mask: the `warp_prior` baseline.
     pub fn prior_composited(&self) -> Vec<f32> {
         super::warp::composite(&self.target_rgb, &self.target_static, &self.prior.rgb)
+    }
+
+    /// The prior without appearance correction (mean of the raw valid warps, raw render
+    /// elsewhere) with the real pixels outside the mask: the `uncorrected_prior` baseline,
+    /// for information (what the prior would be without the per-view exposure correction).
+    pub fn uncorrected_prior_composited(&self) -> Vec<f32> {
+        let prior = geometric_prior(&self.render_rgb, &self.warps);
+        super::warp::composite(&self.target_rgb, &self.target_static, &prior.rgb)
+    }
+
+    /// The render after its appearance gain onto the target's visible pixels. `[S][S][3]`.
+    pub fn corrected_render(&self) -> Vec<f32> {
+        use super::warp::{appearance_gain, apply_gain};
+        let gain = appearance_gain(
+            &self.target_rgb,
+            &self.target_static,
+            &self.render_rgb,
+            None,
+        );
+        apply_gain(&self.render_rgb, gain)
+    }
+
+    /// Warp `k` after its appearance gain onto the target's visible pixels. `[S][S][3]`.
+    pub fn corrected_warp(&self, k: usize) -> Vec<f32> {
+        use super::warp::{appearance_gain, apply_gain};
+        let w = &self.warps[k];
+        let gain = appearance_gain(&self.target_rgb, &self.target_static, &w.rgb, Some(&w.valid));
+        apply_gain(&w.rgb, gain)
     }
 
     /// The render with the target's real pixels outside the mask: the `render` baseline.
@@ -447,14 +476,22 @@ impl Harmonizer {
             .iter()
             .map(|&m| if m >= 0.5 { 1.0 } else { 0.0 })
             .collect();
-        // One view's per-pixel channels from its evidence (colour, validity, spread).
-        let view_pixels = |evidence: &[f32], validity: &[f32], spread: &[f32]| -> Vec<f32> {
+        // One view's per-pixel channels from its evidence (colour, validity, spread) and the
+        // same evidence after its appearance gain.
+        // The target's evidence (the prior) is defined everywhere (render fallback); a warp's
+        // only where it is valid.
+        let view_pixels = |evidence: &[f32],
+                           validity: &[f32],
+                           spread: &[f32],
+                           corrected: &[f32],
+                           defined_everywhere: bool|
+         -> Vec<f32> {
             let mut out = vec![0.0f32; n * GEOMETRY_CHANNELS];
             for px in 0..n {
                 let at = px * GEOMETRY_CHANNELS;
                 let c = &mut out[at..at + GEOMETRY_CHANNELS];
                 c[..RAY_CHANNELS].copy_from_slice(&rays[px]);
-                let has = validity[px] > 0.0;
+                let has = defined_everywhere || validity[px] > 0.0;
                 for k in 0..3 {
                     c[9 + k] = if has {
                         2.0 * evidence[px * 3 + k] - 1.0
@@ -463,6 +500,11 @@ impl Harmonizer {
                     };
                     c[13 + k] = visible[px] * (2.0 * input.target_rgb[px * 3 + k] - 1.0);
                     c[17 + k] = 2.0 * input.render_rgb[px * 3 + k] - 1.0;
+                    c[21 + k] = if has {
+                        2.0 * corrected[px * 3 + k] - 1.0
+                    } else {
+                        0.0
+                    };
                 }
                 c[12] = validity[px];
                 c[16] = visible[px];
@@ -471,7 +513,13 @@ impl Harmonizer {
             out
         };
         let mut raw = patchify(
-            &view_pixels(&input.prior.rgb, &input.prior.coverage, &input.prior.spread),
+            &view_pixels(
+                &input.prior.rgb,
+                &input.prior.coverage,
+                &input.prior.spread,
+                &input.corrected_render(),
+                true,
+            ),
             s,
             p,
             GEOMETRY_CHANNELS,
@@ -479,7 +527,7 @@ impl Harmonizer {
         let mut coverage = patch_means(&visible, s, p);
         let mut views = 1;
         if self.warp_views {
-            for warp in &input.warps {
+            for (k, warp) in input.warps.iter().enumerate() {
                 let spread: Vec<f32> = (0..n)
                     .map(|px| {
                         warp.valid[px]
@@ -489,8 +537,9 @@ impl Harmonizer {
                             / 3.0
                     })
                     .collect();
+                let corrected = input.corrected_warp(k);
                 raw.extend(patchify(
-                    &view_pixels(&warp.rgb, &warp.valid, &spread),
+                    &view_pixels(&warp.rgb, &warp.valid, &spread, &corrected, false),
                     s,
                     p,
                     GEOMETRY_CHANNELS,

@@ -520,6 +520,9 @@ pub struct GeometryPredictions {
     pub mean_fill: Vec<f32>,
     /// The perfect-depth oracle, where the scene has true depth.
     pub nearest_view: Option<Vec<f32>>,
+    /// The prior without its appearance correction (information: what the exposure
+    /// correction is worth).
+    pub uncorrected_prior: Vec<f32>,
 }
 
 /// Runs the model and every baseline on `example`.
@@ -540,6 +543,7 @@ pub fn geometry_predictions(
         warp_prior: input.prior_composited(),
         mean_fill: super::warp::composite(&input.target_rgb, &input.target_static, &mean_image),
         nearest_view: example.oracle.clone(),
+        uncorrected_prior: input.uncorrected_prior_composited(),
     })
 }
 

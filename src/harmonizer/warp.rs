@@ -214,6 +214,55 @@ pub fn geometric_prior(render: &[f32], warps: &[Warp]) -> Prior {
     }
 }
 
+/// Fewest shared pixels for an [`appearance_gain`] estimate; with fewer the gain is 1.
+pub const MIN_GAIN_PIXELS: f32 = 64.0;
+/// Range an [`appearance_gain`] is clamped to (exposure changes of the data are within it).
+pub const GAIN_RANGE: (f32, f32) = (0.5, 2.0);
+
+/// Per-channel gain `g` that maps `source` onto `target` in the least-squares sense over the
+/// pixels where the target is visible (`static_mask ≥ 0.5`) and `valid` (when given) is set:
+/// `g_c = Σ t·s / Σ s²`. It estimates how the target's exposure and white balance differ from a
+/// support's (or from the render's average appearance), from the pixels both see.
+pub fn appearance_gain(
+    target: &[f32],
+    static_mask: &[f32],
+    source: &[f32],
+    valid: Option<&[f32]>,
+) -> [f32; 3] {
+    let mut ts = [0.0f64; 3];
+    let mut ss = [0.0f64; 3];
+    let mut count = 0.0f32;
+    for (p, &m) in static_mask.iter().enumerate() {
+        if m < 0.5 || valid.is_some_and(|v| v[p] < 0.5) {
+            continue;
+        }
+        count += 1.0;
+        for c in 0..3 {
+            let (t, s) = (target[p * 3 + c] as f64, source[p * 3 + c] as f64);
+            ts[c] += t * s;
+            ss[c] += s * s;
+        }
+    }
+    if count < MIN_GAIN_PIXELS {
+        return [1.0; 3];
+    }
+    [0, 1, 2].map(|c| {
+        if ss[c] > 0.0 {
+            ((ts[c] / ss[c]) as f32).clamp(GAIN_RANGE.0, GAIN_RANGE.1)
+        } else {
+            1.0
+        }
+    })
+}
+
+/// `rgb` `[..][3]` times per-channel `gain`, clamped to [0, 1].
+pub fn apply_gain(rgb: &[f32], gain: [f32; 3]) -> Vec<f32> {
+    rgb.iter()
+        .enumerate()
+        .map(|(i, &c)| (c * gain[i % 3]).clamp(0.0, 1.0))
+        .collect()
+}
+
 /// `image` `[H][W][3]` with the pixels where `static_mask < 0.5` taken from `fill`: real
 /// pixels outside the mask, `fill` inside it.
 pub fn composite(image: &[f32], static_mask: &[f32], fill: &[f32]) -> Vec<f32> {
@@ -391,5 +440,20 @@ mod tests {
         let out = composite(&[0.9; 6], &[1.0, 0.0], &prior.rgb);
         assert_eq!(&out[..3], &[0.9; 3], "static pixels stay real");
         assert_eq!(out[3], 0.1);
+    }
+
+    #[test]
+    fn the_appearance_gain_recovers_an_exposure_change_from_shared_pixels() {
+        let n = 100;
+        let source: Vec<f32> = (0..n * 3).map(|i| 0.2 + 0.5 * ((i * 7) % 13) as f32 / 13.0).collect();
+        let target = apply_gain(&source, [1.2, 0.9, 1.05]);
+        let visible = vec![1.0; n];
+        let g = appearance_gain(&target, &visible, &source, None);
+        for (c, want) in [1.2, 0.9, 1.05].iter().enumerate() {
+            assert!((g[c] - want).abs() < 1e-3, "channel {c}: {} vs {want}", g[c]);
+        }
+        // Too few shared pixels: no correction.
+        let few: Vec<f32> = (0..n).map(|p| (p < 10) as u8 as f32).collect();
+        assert_eq!(appearance_gain(&target, &few, &source, None), [1.0; 3]);
     }
 }
