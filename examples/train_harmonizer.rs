@@ -268,6 +268,12 @@ fn main() -> Result<()> {
     );
     bar.set_position(trainer.step as u64);
     let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    if trainer.step == 0 {
+        // The curve starts at the untrained model (for geometry models: the prior itself).
+        let (m, f) = validate(&trainer.model.valid())?;
+        history.validation.push((0, m, f));
+        eprintln!("[0/{}] val PSNR masked {m:.2} / full {f:.2} dB", preset.training.steps);
+    }
     let start = Instant::now();
     let first = trainer.step;
     while trainer.step < preset.training.steps {

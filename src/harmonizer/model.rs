@@ -229,7 +229,6 @@ impl GeometryInput {
             .iter()
             .map(|s| warp_support(target, s))
             .collect::<Result<Vec<_>>>()?;
-        let prior = geometric_prior(render_rgb, &warps);
         let target_rgb = target
             .rgb
             .iter()
@@ -242,15 +241,26 @@ impl GeometryInput {
                 }
             })
             .collect();
-        Ok(Self {
+        let mut input = Self {
             target_camera: target.camera.clone(),
             support_cameras: supports.iter().map(|s| s.camera.clone()).collect(),
             target_rgb,
             target_static: target.static_mask.to_vec(),
             render_rgb: render_rgb.to_vec(),
             warps,
-            prior,
-        })
+            prior: geometric_prior(render_rgb, &[]),
+        };
+        // The prior from appearance-corrected evidence: each warp and the render times the
+        // gain that maps it onto the target's visible pixels (the supports' and the fit's
+        // exposure and white balance differ from the target's).
+        let corrected: Vec<Warp> = (0..input.warps.len())
+            .map(|k| Warp {
+                rgb: input.corrected_warp(k),
+                valid: input.warps[k].valid.clone(),
+            })
+            .collect();
+        input.prior = geometric_prior(&input.corrected_render(), &corrected);
+        Ok(input)
     }
 
     /// The prior with the target's real pixels outside the mask: the `warp_prior` baseline.
