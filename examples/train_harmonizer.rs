@@ -272,7 +272,10 @@ fn main() -> Result<()> {
         // The curve starts at the untrained model (for geometry models: the prior itself).
         let (m, f) = validate(&trainer.model.valid())?;
         history.validation.push((0, m, f));
-        eprintln!("[0/{}] val PSNR masked {m:.2} / full {f:.2} dB", preset.training.steps);
+        eprintln!(
+            "[0/{}] val PSNR masked {m:.2} / full {f:.2} dB",
+            preset.training.steps
+        );
     }
     let start = Instant::now();
     let first = trainer.step;

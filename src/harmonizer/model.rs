@@ -292,7 +292,12 @@ impl GeometryInput {
     pub fn corrected_warp(&self, k: usize) -> Vec<f32> {
         use super::warp::{appearance_gain, apply_gain};
         let w = &self.warps[k];
-        let gain = appearance_gain(&self.target_rgb, &self.target_static, &w.rgb, Some(&w.valid));
+        let gain = appearance_gain(
+            &self.target_rgb,
+            &self.target_static,
+            &w.rgb,
+            Some(&w.valid),
+        );
         apply_gain(&w.rgb, gain)
     }
 

@@ -445,12 +445,18 @@ mod tests {
     #[test]
     fn the_appearance_gain_recovers_an_exposure_change_from_shared_pixels() {
         let n = 100;
-        let source: Vec<f32> = (0..n * 3).map(|i| 0.2 + 0.5 * ((i * 7) % 13) as f32 / 13.0).collect();
+        let source: Vec<f32> = (0..n * 3)
+            .map(|i| 0.2 + 0.5 * ((i * 7) % 13) as f32 / 13.0)
+            .collect();
         let target = apply_gain(&source, [1.2, 0.9, 1.05]);
         let visible = vec![1.0; n];
         let g = appearance_gain(&target, &visible, &source, None);
         for (c, want) in [1.2, 0.9, 1.05].iter().enumerate() {
-            assert!((g[c] - want).abs() < 1e-3, "channel {c}: {} vs {want}", g[c]);
+            assert!(
+                (g[c] - want).abs() < 1e-3,
+                "channel {c}: {} vs {want}",
+                g[c]
+            );
         }
         // Too few shared pixels: no correction.
         let few: Vec<f32> = (0..n).map(|p| (p < 10) as u8 as f32).collect();
