@@ -311,6 +311,18 @@ fn main() -> Result<()> {
     }
     bar.finish_and_clear();
     let train_seconds = start.elapsed().as_secs_f64();
+    // Facts of the run that both forms' eval.json carry.
+    let run_facts = |validation_examples: usize| {
+        serde_json::json!({
+            "image_size": s,
+            "context_views": preset.training.context_views,
+            "params": preset.model.parameter_count(),
+            "steps": trainer.step,
+            "train_seconds_this_run": train_seconds,
+            "validation_examples": validation_examples,
+            "device": prisplat::device::adapter_name(&device),
+        })
+    };
 
     // Held-out evaluation: the model, the plain update and the baselines.
     let model = trainer.model.valid();
@@ -344,22 +356,10 @@ fn main() -> Result<()> {
                 "passes_bar": evaluation.passes(),
                 "seconds_per_target_view": evaluation.seconds_per_target_view,
                 "seconds_per_target_view_256": seconds_256,
-                "image_size": s,
-                "context_views": preset.training.context_views,
-                "params": model.parameter_count(),
-                "steps": trainer.step,
-                "train_seconds_this_run": train_seconds,
-                "validation_examples": examples.len(),
-                "device": prisplat::device::adapter_name(&device),
                 "preset": preset,
                 "nearest_view_note": "perfect-depth oracle: each hidden pixel from the first support that sees it through the true depth (rendered scenes only)",
             });
-            prisplat::image_io::write_atomic(
-                &args.out.join("eval.json"),
-                serde_json::to_string_pretty(&eval)?.as_bytes(),
-            )?;
-            println!("{}", serde_json::to_string_pretty(&eval)?);
-            println!("wrote {}", args.out.display());
+            write_eval(&args.out, eval, &run_facts(examples.len()))?;
             return Ok(());
         }
         Validation::Lact(examples) => examples,
@@ -488,22 +488,21 @@ fn main() -> Result<()> {
         "baselines": baselines,
         "seconds_per_target_view": seconds / validation.len().max(1) as f64,
         "seconds_per_target_view_256": seconds_256,
-        "image_size": s,
-        "context_views": preset.training.context_views,
-        "params": model.parameter_count(),
-        "steps": trainer.step,
-        "train_seconds_this_run": train_seconds,
-        "validation_examples": validation.len(),
-        "device": prisplat::device::adapter_name(&device),
         "by_scene": by_scene,
         "nearest_view_note": format!("copies each hidden pixel from the nearest support that sees it: by depth reprojection in the {with_depth} examples with depth (rendered scenes), from the same image position in the other {} (photos)", validation.len() - with_depth),
     });
-    prisplat::image_io::write_atomic(
-        &args.out.join("eval.json"),
-        serde_json::to_string_pretty(&eval)?.as_bytes(),
-    )?;
-    println!("{}", serde_json::to_string_pretty(&eval)?);
-    println!("wrote {}", args.out.display());
+    write_eval(&args.out, eval, &run_facts(validation.len()))
+}
+
+/// Writes `OUT/eval.json`: `eval` with the `facts` object's fields added, and prints it.
+fn write_eval(out: &Path, mut eval: serde_json::Value, facts: &serde_json::Value) -> Result<()> {
+    if let (Some(e), Some(f)) = (eval.as_object_mut(), facts.as_object()) {
+        e.extend(f.clone());
+    }
+    let text = serde_json::to_string_pretty(&eval)?;
+    prisplat::image_io::write_atomic(&out.join("eval.json"), text.as_bytes())?;
+    println!("{text}");
+    println!("wrote {}", out.display());
     Ok(())
 }
 

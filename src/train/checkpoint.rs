@@ -147,6 +147,9 @@ pub fn save(path: &Path, trainer: &Trainer, extra: &BTreeMap<String, String>) ->
             if let Some(h) = h {
                 map.insert(format!("harmonized.{i}.image"), host(&h.image));
                 map.insert(format!("harmonized.{i}.mask"), host(&h.frozen_mask));
+                if let Some(fill) = &h.fill {
+                    map.insert(format!("harmonized.{i}.fill"), host(fill));
+                }
             }
         }
     }
@@ -278,10 +281,16 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
                         tensor_at::<3>(&map, &format!("harmonized.{i}.image"), &device, path)?;
                     let frozen_mask =
                         tensor_at::<2>(&map, &format!("harmonized.{i}.mask"), &device, path)?;
+                    let fill_key = format!("harmonized.{i}.fill");
+                    let fill = map
+                        .contains_key(&fill_key)
+                        .then(|| tensor_at::<2>(&map, &fill_key, &device, path))
+                        .transpose()?;
                     Some(super::harmonize::HarmonizedView {
                         image,
                         frozen_mask,
                         supports,
+                        fill,
                         panel: None,
                     })
                 }

@@ -23,6 +23,11 @@ use std::path::Path;
 const EROSION_AT_512: usize = 15;
 /// The resolution [`EROSION_AT_512`] refers to.
 const REFERENCE_SIZE: usize = 512;
+/// Rendered opacity above which the geometry counts as present at a pixel: where a masked
+/// pixel has neither a valid warp nor this much opacity, the fitted scene has a hole there and
+/// Ĥ (the black background of the render) is not trusted (measured: docs/results.md, the first
+/// prisplat run with the geometry harmonizer fitted such holes to black).
+const FILL_MIN_ALPHA: f32 = 0.5;
 
 /// `[harmonize]`: the harmonisation event of method `prisplat`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -147,6 +152,10 @@ pub struct HarmonizedView {
     pub frozen_mask: Tensor<2>,
     /// Supports used (training-view indices, descending score).
     pub supports: Vec<usize>,
+    /// `[H,W]` 1 where Ĥ is trusted: every static pixel, and the masked pixels the geometry
+    /// could fill (a valid warp or a rendered opacity ≥ [`FILL_MIN_ALPHA`]); the harmonisation
+    /// window's loss skips the others. `None` (pure LaCT): every pixel.
+    pub fill: Option<Tensor<2>>,
     /// `[S, S·(K+4), 3]` what the event saw and made, at the harmonizer's S (geometry models):
     /// target with its mask blacked out | mask (white = distractor) | each support with its
     /// mask blacked out | warp prior | Ĥ. Report only: not checkpointed (`None` after resume).
@@ -247,6 +256,8 @@ pub fn harmonize_views(
                     (host(out.rgb), host(out.depth))
                 })
                 .collect();
+            let target_alpha =
+                host(crate::render::render(gaussians, &squares[0].0, &options).alpha);
             let names: Vec<String> = group
                 .iter()
                 .map(|&i| format!("training view {i}"))
@@ -265,10 +276,24 @@ pub fn harmonize_views(
             // Real pixels outside the mask (the geometry model's output is a fill, not a view).
             let image = back_to_training_resolution(predicted.clone(), s, view, true);
             let panel = event_panel(&input, &squares, predicted, s, &view.image.device());
+            let fillable: Vec<f32> = (0..s * s)
+                .map(|p| {
+                    let ok = input.target_static[p] >= 0.5
+                        || input.prior.coverage[p] > 0.0
+                        || target_alpha[p] >= FILL_MIN_ALPHA;
+                    ok as u8 as f32
+                })
+                .collect();
+            let (w, h) = (view.camera.width as usize, view.camera.height as usize);
+            let fill = resize_nearest_rect(&fillable, s, s, w, h);
+            // Static pixels of the frozen mask are always trusted (real pixels there).
+            let fill = Tensor::<2>::from_data(TensorData::new(fill, [h, w]), &view.image.device())
+                .max_pair(view.static_mask.clone());
             out.push(Some(HarmonizedView {
                 image,
                 frozen_mask: view.static_mask.clone(),
                 supports: supports.iter().map(|s| s.view).collect(),
+                fill: Some(fill),
                 panel: Some(panel),
             }));
             continue;
@@ -294,6 +319,7 @@ pub fn harmonize_views(
             image,
             frozen_mask: view.static_mask.clone(),
             supports: supports.iter().map(|s| s.view).collect(),
+            fill: None,
             panel: None,
         }));
     }
@@ -373,11 +399,16 @@ fn odd_at_least_1(n: usize) -> usize {
 
 /// `[h][w]` values resized to `[s][s]` by nearest neighbour (pixel centres).
 fn resize_nearest(values: &[f32], w: usize, h: usize, s: usize) -> Vec<f32> {
-    (0..s * s)
+    resize_nearest_rect(values, w, h, s, s)
+}
+
+/// `[h][w]` values resized to `[nh][nw]` by nearest neighbour (pixel centres).
+fn resize_nearest_rect(values: &[f32], w: usize, h: usize, nw: usize, nh: usize) -> Vec<f32> {
+    (0..nw * nh)
         .map(|p| {
-            let (x, y) = (p % s, p / s);
-            let sx = ((x as f32 + 0.5) * w as f32 / s as f32) as usize;
-            let sy = ((y as f32 + 0.5) * h as f32 / s as f32) as usize;
+            let (x, y) = (p % nw, p / nw);
+            let sx = ((x as f32 + 0.5) * w as f32 / nw as f32) as usize;
+            let sy = ((y as f32 + 0.5) * h as f32 / nh as f32) as usize;
             values[sy.min(h - 1) * w + sx.min(w - 1)]
         })
         .collect()

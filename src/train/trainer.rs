@@ -304,7 +304,11 @@ impl Trainer {
         let (target, static_mask, weight) = match (&harmonized, stage, static_mask) {
             (Some(h), Stage::Harmonized, Some(s)) => (
                 h.image.clone(),
-                Some(s),
+                // Pixels the geometry could not fill are left out (`HarmonizedView::fill`).
+                Some(match &h.fill {
+                    Some(fill) => s * fill.clone(),
+                    None => s,
+                }),
                 harmonize::loss_weight(it, cfg.stages.harmonize_at, cfg.harmonize.warmup),
             ),
             (Some(h), Stage::Refinement, Some(s)) => {

@@ -455,6 +455,14 @@ fn the_harmonisation_event_fills_masked_views_from_selected_supports() {
         assert!(!hv.supports.contains(&t), "a view supports itself");
         let values = host(hv.image.clone());
         assert!(values.iter().all(|v| (0.0..=1.0).contains(v)));
+        // The geometry event says which masked pixels it could fill; static ones always.
+        let fill = host(hv.fill.clone().expect("geometry events give a fill mask"));
+        let frozen = host(hv.frozen_mask.clone());
+        assert!(
+            fill.iter()
+                .zip(&frozen)
+                .all(|(f, m)| *f >= *m && (*f == 0.0 || *f == 1.0))
+        );
     }
     // The geometry model keeps the real pixels where the frozen mask is static (as D5's
     // composite does for the pure LaCT).
@@ -595,6 +603,7 @@ fn a_prisplat_fit_runs_the_event_and_checkpoints_harmonised_views() {
             image: image.clone(),
             frozen_mask: frozen.clone(),
             supports: vec![0],
+            fill: Some(frozen.clone().neg().add_scalar(1.0)),
             panel: None,
         }),
     ]);
@@ -619,7 +628,11 @@ fn a_prisplat_fit_runs_the_event_and_checkpoints_harmonised_views() {
     let hv = all[1].as_ref().unwrap();
     assert_eq!(hv.supports, vec![0]);
     assert_eq!(host(hv.image.clone()), host(image));
-    assert_eq!(host(hv.frozen_mask.clone()), host(frozen));
+    assert_eq!(host(hv.frozen_mask.clone()), host(frozen.clone()));
+    assert_eq!(
+        host(hv.fill.clone().expect("fill mask restored")),
+        host(frozen.neg().add_scalar(1.0))
+    );
     assert!(
         !restored.harmonization_due(),
         "the event must not run twice"
