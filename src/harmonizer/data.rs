@@ -278,14 +278,6 @@ impl AppearanceJitter {
     }
 }
 
-/// `rgb` `[..][3]` times per-channel `gains`, clamped to [0, 1].
-pub fn apply_gains(rgb: &[f32], gains: [f32; 3]) -> Vec<f32> {
-    rgb.iter()
-        .enumerate()
-        .map(|(i, &c)| (c * gains[i % 3]).clamp(0.0, 1.0))
-        .collect()
-}
-
 /// One example of the geometry-conditioned harmonizer: the evidence, the truth and, on
 /// rendered scenes, the perfect-depth oracle.
 #[derive(Clone, Debug)]
@@ -326,7 +318,7 @@ pub fn make_geometry_example(
                 view.name
             );
         }
-        photos.push(apply_gains(&view.rgb, jitter.draw(rng)));
+        photos.push(super::warp::apply_gain(&view.rgb, jitter.draw(rng)));
         masks.push(if k == 0 || mask_supports {
             random_static_mask(size, rng)
         } else {
