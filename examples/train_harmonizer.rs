@@ -509,7 +509,7 @@ fn write_eval(out: &Path, mut eval: serde_json::Value, facts: &serde_json::Value
 /// Seconds of one geometry forward pass at `size`² with the preset's architecture and
 /// `context_views − 1` warps (the cost does not depend on the weights or the pixel values).
 fn geometry_seconds_at(preset: &HarmonizerPreset, size: usize, device: &Device) -> Result<f64> {
-    use prisplat::harmonizer::warp::{Prior, Warp};
+    use prisplat::harmonizer::warp::Warp;
     let config = HarmonizerConfig {
         image_size: size,
         ..preset.model.clone()
@@ -523,24 +523,19 @@ fn geometry_seconds_at(preset: &HarmonizerPreset, size: usize, device: &Device) 
         size as u32,
         size as f32,
     );
-    let input = prisplat::harmonizer::GeometryInput {
-        target_camera: camera.clone(),
-        support_cameras: vec![camera; preset.training.context_views - 1],
-        target_rgb: vec![0.5; 3 * n],
-        target_static: (0..n).map(|p| (p % 3 != 0) as u8 as f32).collect(),
-        render_rgb: vec![0.4; 3 * n],
-        warps: (1..preset.training.context_views)
+    let input = prisplat::harmonizer::GeometryInput::from_warps(
+        camera.clone(),
+        vec![camera; preset.training.context_views - 1],
+        vec![0.5; 3 * n],
+        (0..n).map(|p| (p % 3 != 0) as u8 as f32).collect(),
+        vec![0.4; 3 * n],
+        (1..preset.training.context_views)
             .map(|_| Warp {
                 rgb: vec![0.45; 3 * n],
                 valid: vec![1.0; n],
             })
             .collect(),
-        prior: Prior {
-            rgb: vec![0.45; 3 * n],
-            coverage: vec![1.0; n],
-            spread: vec![0.0; n],
-        },
-    };
+    );
     let _ = model.forward_geometry(&input, device)?.into_data(); // warm-up
     let timer = Instant::now();
     let _ = model.forward_geometry(&input, device)?.into_data();

@@ -43,6 +43,16 @@ pub struct HarmonizerConfig {
     /// from docs/method.md D1 (β = σ(⟨q,k⟩) alone), measured in docs/harmonizer.md.
     #[serde(default)]
     pub coverage_weights: bool,
+    /// With `geometry`: the mixing head (docs/harmonizer.md "Mixing head") over this many
+    /// support warps. Besides the RGB residual the head predicts, per pixel, one coefficient
+    /// per candidate fill — the corrected render, the locally corrected render
+    /// ([`super::fill::local_correction`]) and each of the first `mixing_supports` corrected
+    /// warps (the prior where a warp is invalid) — and the output is
+    /// `prior + residual + Σ a_c (candidate_c − prior)`; the target's tokens carry the
+    /// candidates ([`MIXING_CHANNELS_BASE`] + [`MIXING_CHANNELS_PER_SUPPORT`] per support).
+    /// 0 is the residual head alone.
+    #[serde(default)]
+    pub mixing_supports: usize,
 }
 
 /// The context-token form of the geometry-conditioned harmonizer (two measured designs).
@@ -65,6 +75,13 @@ pub enum GeometryContext {
 /// the warp, or on the target's tokens the render, times the gain that maps it onto the
 /// target's visible pixels). Colours enter as 2c − 1.
 pub const GEOMETRY_CHANNELS: usize = 24;
+/// Extra per-pixel channels of a mixing-head token: the locally corrected render (3).
+pub const MIXING_CHANNELS_BASE: usize = 3;
+/// Extra per-pixel channels per mixed support: its corrected warp colour (3) and validity (1).
+pub const MIXING_CHANNELS_PER_SUPPORT: usize = 4;
+/// Candidate fills of the mixing head besides the warps: the corrected render and the locally
+/// corrected render.
+pub const MIXING_BASE_CANDIDATES: usize = 2;
 /// Per-pixel channels of a pure LaCT token: rays (9) and colour (3).
 pub const LACT_CHANNELS: usize = 12;
 
@@ -84,6 +101,7 @@ impl HarmonizerConfig {
             geometry: false,
             geometry_context: GeometryContext::Warps,
             coverage_weights: false,
+            mixing_supports: 0,
         }
     }
 
@@ -141,9 +159,28 @@ impl HarmonizerConfig {
     pub fn token_channels(&self) -> usize {
         if self.geometry {
             GEOMETRY_CHANNELS
+                + if self.mixing_supports > 0 {
+                    MIXING_CHANNELS_BASE + MIXING_CHANNELS_PER_SUPPORT * self.mixing_supports
+                } else {
+                    0
+                }
         } else {
             LACT_CHANNELS
         }
+    }
+
+    /// Candidate fills the mixing head weighs (0 without it).
+    pub fn mixing_candidates(&self) -> usize {
+        if self.geometry && self.mixing_supports > 0 {
+            MIXING_BASE_CANDIDATES + self.mixing_supports
+        } else {
+            0
+        }
+    }
+
+    /// Head outputs per pixel: RGB (3) and one coefficient per mixing candidate.
+    pub fn head_outputs_per_pixel(&self) -> usize {
+        3 + self.mixing_candidates()
     }
 
     /// Raw values per token: [`Self::token_channels`] × p².
@@ -166,7 +203,7 @@ impl HarmonizerConfig {
     pub fn parameter_count(&self) -> usize {
         let d = self.dim;
         let tokenizer = self.raw_token_len() * d + d;
-        let head = d + d * 3 * self.patch * self.patch;
+        let head = d + d * self.head_outputs_per_pixel() * self.patch * self.patch;
         tokenizer + self.layers * self.block_parameter_count() + head
     }
 
@@ -189,6 +226,9 @@ impl HarmonizerConfig {
         }
         if self.ttt_inter_multi == 0 || self.muon_steps == 0 {
             return Err("harmonizer ttt_inter_multi and muon_steps must be positive".into());
+        }
+        if self.mixing_supports > 0 && !self.geometry {
+            return Err("harmonizer mixing_supports needs geometry = true".into());
         }
         if !(self.ttt_base_lr > 0.0 && self.ttt_base_lr.is_finite()) {
             return Err(format!(
@@ -233,6 +273,15 @@ mod tests {
         assert_eq!(
             geometry.parameter_count() - HarmonizerConfig::small_cpu().parameter_count(),
             12 * 64 * 64
+        );
+        // The mixing head over 3 supports: 15 more channels in, 5 more outputs per pixel.
+        let mixing = HarmonizerConfig {
+            mixing_supports: 3,
+            ..geometry.clone()
+        };
+        assert_eq!(
+            mixing.parameter_count() - geometry.parameter_count(),
+            15 * 64 * 64 + 5 * 64 * 64
         );
     }
 }

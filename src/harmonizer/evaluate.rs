@@ -2,7 +2,9 @@
 //! baselines — `mean_fill`, `render` (the target's render alone), `warp_prior` (the prior
 //! alone), `nearest_view` (the perfect-depth oracle, rendered scenes only) and `plain_update`
 //! (same weights, β ≡ 1), and for information `uncorrected_prior` (the prior without its
-//! per-view exposure correction) — per held-out scene, with PSNR inside the mask, whole-view PSNR and
+//! per-view exposure correction) and the hand-made candidates of the mixing head,
+//! `local_render` (the corrected render shifted by the target's error around the hole) and
+//! `candidate_mean` (mean of the corrected render and valid corrected warps) — per held-out scene, with PSNR inside the mask, whole-view PSNR and
 //! whole-view LPIPS (every prediction keeps the real pixels outside the mask), and the bar the
 //! issue sets: inside the mask the model beats both `render` and `warp_prior` by ≥ 1 dB PSNR and
 //! has lower LPIPS, on every scene.
@@ -21,7 +23,7 @@ use std::path::Path;
 pub const REQUIRED_MARGIN_DB: f64 = 1.0;
 
 /// Names of the predictions, in the order of [`ExampleRow`].
-pub const PREDICTIONS: [&str; 7] = [
+pub const PREDICTIONS: [&str; 9] = [
     "model",
     "plain_update",
     "render",
@@ -29,6 +31,8 @@ pub const PREDICTIONS: [&str; 7] = [
     "mean_fill",
     "nearest_view",
     "uncorrected_prior",
+    "local_render",
+    "candidate_mean",
 ];
 
 /// Mean scores of one prediction over some examples.
@@ -78,7 +82,7 @@ impl GeometryEvaluation {
 /// (PSNR inside the mask, whole-view PSNR, whole-view LPIPS) of one prediction of one example.
 type ExampleScore = (f64, f64, Option<f64>);
 /// Every prediction's score of one example, in [`PREDICTIONS`] order (`None`: not available).
-type ExampleRow = [Option<ExampleScore>; 7];
+type ExampleRow = [Option<ExampleScore>; PREDICTIONS.len()];
 
 fn mean(rows: &[ExampleRow], j: usize) -> Scores {
     let chosen: Vec<ExampleScore> = rows.iter().filter_map(|r| r[j]).collect();
@@ -127,7 +131,7 @@ pub fn evaluate_geometry(
         let p = geometry_predictions(model, ex, device)?;
         // Two network passes (configured + plain update); the baselines cost nothing.
         seconds += timer.elapsed().as_secs_f64() / 2.0;
-        let all: [Option<&Vec<f32>>; 7] = [
+        let all: [Option<&Vec<f32>>; PREDICTIONS.len()] = [
             Some(&p.model),
             Some(&p.plain_update),
             Some(&p.render),
@@ -135,8 +139,10 @@ pub fn evaluate_geometry(
             Some(&p.mean_fill),
             p.nearest_view.as_ref(),
             Some(&p.uncorrected_prior),
+            Some(&p.local_render),
+            Some(&p.candidate_mean),
         ];
-        let mut row = [None; 7];
+        let mut row = [None; PREDICTIONS.len()];
         for (j, prediction) in all.iter().enumerate() {
             let Some(prediction) = prediction else {
                 continue;

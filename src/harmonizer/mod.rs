@@ -22,6 +22,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod evaluate;
+pub mod fill;
 pub mod geometry;
 pub mod masks;
 pub mod model;

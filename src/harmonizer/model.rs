@@ -4,7 +4,10 @@
 //! Input: context views (camera + image + static mask; masked pixels are hidden by setting them
 //! to black) and query cameras; output: one `[S,S,3]` image per query in (0,1).
 
-use super::config::{GEOMETRY_CHANNELS, GeometryContext, HarmonizerConfig};
+use super::config::{
+    GEOMETRY_CHANNELS, GeometryContext, HarmonizerConfig, MIXING_BASE_CANDIDATES,
+    MIXING_CHANNELS_BASE, MIXING_CHANNELS_PER_SUPPORT,
+};
 use super::rays::{
     RAY_CHANNELS, normalised_poses, patch_means, patchify, ray_channels, view_tokens,
 };
@@ -169,8 +172,9 @@ pub struct Harmonizer {
     pub blocks: Vec<Block>,
     /// Norm before the head.
     pub head_norm: LayerNorm,
-    /// `Linear(d, 3p²)` RGB head: then sigmoid (pure LaCT), or a residual over the geometric
-    /// prior (geometry; zero-initialised so that the untrained model returns the prior).
+    /// `Linear(d, (3 + C)p²)` head: RGB then sigmoid (pure LaCT), or, with geometry, an RGB
+    /// residual over the geometric prior and C mixing coefficients per pixel (C = 0 without
+    /// the mixing head); zero-initialised so that the untrained model returns the prior.
     pub head: Linear,
     image_size: usize,
     patch: usize,
@@ -179,6 +183,8 @@ pub struct Harmonizer {
     /// [`GeometryContext::Warps`] (one token view per warp) when true, else the aggregate.
     warp_views: bool,
     coverage_weights: bool,
+    /// Supports the mixing head weighs (0: residual head alone).
+    mixing_supports: usize,
 }
 
 /// The evidence the fitted scene gives one target, all at the model's S×S grid: what the
@@ -198,8 +204,14 @@ pub struct GeometryInput {
     pub render_rgb: Vec<f32>,
     /// Supports warped into the target grid (descending support score).
     pub warps: Vec<Warp>,
-    /// The geometric prior: mean of the valid warps, render elsewhere, each after its
-    /// appearance gain onto the target's visible pixels.
+    /// `[S][S][3]` the render times its appearance gain onto the target's visible pixels.
+    pub corrected_render: Vec<f32>,
+    /// `[S][S][3]` per warp: the warp times its appearance gain (same order as `warps`).
+    pub corrected_warps: Vec<Vec<f32>>,
+    /// `[S][S][3]` the corrected render plus the target's error around the hole spread into it
+    /// ([`super::fill::local_correction`]): a candidate of the mixing head.
+    pub locally_corrected_render: Vec<f32>,
+    /// The geometric prior: mean of the valid corrected warps, corrected render elsewhere.
     pub prior: Prior,
 }
 
@@ -229,7 +241,7 @@ impl GeometryInput {
             .iter()
             .map(|s| warp_support(target, s))
             .collect::<Result<Vec<_>>>()?;
-        let target_rgb = target
+        let target_rgb: Vec<f32> = target
             .rgb
             .iter()
             .enumerate()
@@ -241,26 +253,74 @@ impl GeometryInput {
                 }
             })
             .collect();
-        let mut input = Self {
-            target_camera: target.camera.clone(),
-            support_cameras: supports.iter().map(|s| s.camera.clone()).collect(),
+        Ok(Self::from_warps(
+            target.camera.clone(),
+            supports.iter().map(|s| s.camera.clone()).collect(),
             target_rgb,
-            target_static: target.static_mask.to_vec(),
-            render_rgb: render_rgb.to_vec(),
+            target.static_mask.to_vec(),
+            render_rgb.to_vec(),
             warps,
-            prior: geometric_prior(render_rgb, &[]),
-        };
-        // The prior from appearance-corrected evidence: each warp and the render times the
-        // gain that maps it onto the target's visible pixels (the supports' and the fit's
-        // exposure and white balance differ from the target's).
-        let corrected: Vec<Warp> = (0..input.warps.len())
-            .map(|k| Warp {
-                rgb: input.corrected_warp(k),
-                valid: input.warps[k].valid.clone(),
+        ))
+    }
+
+    /// The input from its raw evidence (sizes checked by the caller): the appearance-corrected
+    /// evidence — each warp and the render times the gain that maps it onto the target's
+    /// visible pixels (the supports' and the fit's exposure and white balance differ from the
+    /// target's) — the locally corrected render, and the prior over the corrected evidence.
+    pub fn from_warps(
+        target_camera: Camera,
+        support_cameras: Vec<Camera>,
+        target_rgb: Vec<f32>,
+        target_static: Vec<f32>,
+        render_rgb: Vec<f32>,
+        warps: Vec<Warp>,
+    ) -> Self {
+        use super::warp::{appearance_gain, apply_gain};
+        let corrected_render = apply_gain(
+            &render_rgb,
+            appearance_gain(&target_rgb, &target_static, &render_rgb, None),
+        );
+        let corrected_warps: Vec<Vec<f32>> = warps
+            .iter()
+            .map(|w| {
+                apply_gain(
+                    &w.rgb,
+                    appearance_gain(&target_rgb, &target_static, &w.rgb, Some(&w.valid)),
+                )
             })
             .collect();
-        input.prior = geometric_prior(&input.corrected_render(), &corrected);
-        Ok(input)
+        let corrected: Vec<Warp> = corrected_warps
+            .iter()
+            .zip(&warps)
+            .map(|(rgb, w)| Warp {
+                rgb: rgb.clone(),
+                valid: w.valid.clone(),
+            })
+            .collect();
+        let prior = geometric_prior(&corrected_render, &corrected);
+        let (width, height) = (
+            target_camera.width as usize,
+            target_camera.height as usize,
+        );
+        let locally_corrected_render = super::fill::local_correction(
+            &target_rgb,
+            &target_static,
+            &corrected_render,
+            width,
+            height,
+        );
+        Self {
+            target_camera,
+            support_cameras,
+            target_rgb,
+            target_static,
+            render_rgb,
+            warps,
+            corrected_render,
+            corrected_warps,
+            locally_corrected_render,
+            prior,
+        }
     }
 
     /// The prior with the target's real pixels outside the mask: the `warp_prior` baseline.
@@ -276,34 +336,66 @@ impl GeometryInput {
         super::warp::composite(&self.target_rgb, &self.target_static, &prior.rgb)
     }
 
-    /// The render after its appearance gain onto the target's visible pixels. `[S][S][3]`.
-    pub fn corrected_render(&self) -> Vec<f32> {
-        use super::warp::{appearance_gain, apply_gain};
-        let gain = appearance_gain(
-            &self.target_rgb,
-            &self.target_static,
-            &self.render_rgb,
-            None,
-        );
-        apply_gain(&self.render_rgb, gain)
-    }
-
-    /// Warp `k` after its appearance gain onto the target's visible pixels. `[S][S][3]`.
-    pub fn corrected_warp(&self, k: usize) -> Vec<f32> {
-        use super::warp::{appearance_gain, apply_gain};
-        let w = &self.warps[k];
-        let gain = appearance_gain(
-            &self.target_rgb,
-            &self.target_static,
-            &w.rgb,
-            Some(&w.valid),
-        );
-        apply_gain(&w.rgb, gain)
-    }
-
     /// The render with the target's real pixels outside the mask: the `render` baseline.
     pub fn render_composited(&self) -> Vec<f32> {
         super::warp::composite(&self.target_rgb, &self.target_static, &self.render_rgb)
+    }
+
+    /// The locally corrected render with the real pixels outside the mask: the `local_render`
+    /// baseline (the best hand-made candidate on the fox fits, docs/harmonizer.md).
+    pub fn local_render_composited(&self) -> Vec<f32> {
+        super::warp::composite(
+            &self.target_rgb,
+            &self.target_static,
+            &self.locally_corrected_render,
+        )
+    }
+
+    /// Mean of every candidate (corrected render and valid corrected warps) per pixel, with the
+    /// real pixels outside the mask: the `candidate_mean` baseline.
+    pub fn candidate_mean_composited(&self) -> Vec<f32> {
+        let n = self.target_static.len();
+        let mut mean = self.corrected_render.clone();
+        for p in 0..n {
+            let valid: Vec<&Vec<f32>> = self
+                .corrected_warps
+                .iter()
+                .zip(&self.warps)
+                .filter(|(_, w)| w.valid[p] > 0.5)
+                .map(|(c, _)| c)
+                .collect();
+            let k = 1.0 + valid.len() as f32;
+            for c in 0..3 {
+                mean[p * 3 + c] = (self.corrected_render[p * 3 + c]
+                    + valid.iter().map(|w| w[p * 3 + c]).sum::<f32>())
+                    / k;
+            }
+        }
+        super::warp::composite(&self.target_rgb, &self.target_static, &mean)
+    }
+
+    /// The mixing head's candidates `[S][S][C][3]`, each minus the prior: the corrected render,
+    /// the locally corrected render, then the first `supports` corrected warps where valid
+    /// (0 — the prior itself — where invalid or missing).
+    pub fn mixing_offsets(&self, supports: usize) -> Vec<f32> {
+        let n = self.target_static.len();
+        let c = MIXING_BASE_CANDIDATES + supports;
+        let mut out = vec![0.0f32; n * c * 3];
+        for p in 0..n {
+            for k in 0..3 {
+                let prior = self.prior.rgb[p * 3 + k];
+                let at = |j: usize| (p * c + j) * 3 + k;
+                out[at(0)] = self.corrected_render[p * 3 + k] - prior;
+                out[at(1)] = self.locally_corrected_render[p * 3 + k] - prior;
+                for j in 0..supports.min(self.warps.len()) {
+                    if self.warps[j].valid[p] > 0.5 {
+                        out[at(MIXING_BASE_CANDIDATES + j)] =
+                            self.corrected_warps[j][p * 3 + k] - prior;
+                    }
+                }
+            }
+        }
+        out
     }
 }
 
@@ -347,7 +439,7 @@ impl Harmonizer {
             head_norm: weight_only_norm(d, device),
             head: linear(
                 d,
-                3 * config.patch * config.patch,
+                config.head_outputs_per_pixel() * config.patch * config.patch,
                 // Zero head: the residual starts at 0, the untrained model equals the prior.
                 if config.geometry { 0.0 } else { INIT_STD },
                 device,
@@ -358,6 +450,11 @@ impl Harmonizer {
             geometry: config.geometry,
             warp_views: config.geometry_context == GeometryContext::Warps,
             coverage_weights: config.coverage_weights,
+            mixing_supports: if config.geometry {
+                config.mixing_supports
+            } else {
+                0
+            },
         })
     }
 
@@ -428,6 +525,17 @@ impl Harmonizer {
             ("target_static", input.target_static.len(), n),
             ("render_rgb", input.render_rgb.len(), 3 * n),
             ("prior.rgb", input.prior.rgb.len(), 3 * n),
+            ("corrected_render", input.corrected_render.len(), 3 * n),
+            (
+                "locally_corrected_render",
+                input.locally_corrected_render.len(),
+                3 * n,
+            ),
+            (
+                "corrected_warps (count)",
+                input.corrected_warps.len(),
+                input.warps.len(),
+            ),
         ];
         for (field, got, expected) in maps {
             if got != expected {
@@ -435,14 +543,16 @@ impl Harmonizer {
             }
         }
         for (i, w) in input.warps.iter().enumerate() {
-            if w.rgb.len() != 3 * n || w.valid.len() != n {
+            if w.rgb.len() != 3 * n || w.valid.len() != n || input.corrected_warps[i].len() != 3 * n
+            {
                 bail!("harmonizer geometry input: warp {i} is not {s}x{s}");
             }
         }
         let (raw, coverage, views) = self.geometry_tokens(input);
         let per_view = (s / p) * (s / p);
+        let channels = self.geometry_token_channels();
         let tokens = Tensor::<2>::from_data(
-            TensorData::new(raw, [views * per_view, GEOMETRY_CHANNELS * p * p]),
+            TensorData::new(raw, [views * per_view, channels * p * p]),
             device,
         );
         let prior_weights = coverage_weights.then(|| {
@@ -453,15 +563,30 @@ impl Harmonizer {
             x = block.forward(x, views, views * per_view, weighting, prior_weights.clone());
         }
         let target_tokens = x.narrow(0, 0, per_view);
-        let residual = self.head.forward(self.head_norm.forward(target_tokens));
+        let outputs = 3 + self.mixing_candidates();
+        let head = self.head.forward(self.head_norm.forward(target_tokens));
         let side = s / p;
-        let residual = residual
-            .reshape([side, side, p, p, 3])
+        let head = head
+            .reshape([side, side, p, p, outputs])
             .swap_dims(1, 2)
-            .reshape([s, s, 3]);
+            .reshape([s, s, outputs]);
         let image =
             |v: &[f32]| Tensor::<3>::from_data(TensorData::new(v.to_vec(), [s, s, 3]), device);
-        let filled = (image(&input.prior.rgb) + residual).clamp(0.0, 1.0);
+        let mut filled = image(&input.prior.rgb) + head.clone().narrow(2, 0, 3);
+        let candidates = self.mixing_candidates();
+        if candidates > 0 {
+            // prior + Σ_c a_c (candidate_c − prior): per-pixel coefficients over the offsets.
+            let offsets = Tensor::<4>::from_data(
+                TensorData::new(
+                    input.mixing_offsets(self.mixing_supports),
+                    [s, s, candidates, 3],
+                ),
+                device,
+            );
+            let coefficients = head.narrow(2, 3, candidates).unsqueeze_dim::<4>(3);
+            filled = filled + (offsets * coefficients).sum_dim(2).squeeze_dim::<3>(2);
+        }
+        let filled = filled.clamp(0.0, 1.0);
         let visible = Tensor::<3>::from_data(
             TensorData::new(
                 input
@@ -481,6 +606,7 @@ impl Harmonizer {
     fn geometry_tokens(&self, input: &GeometryInput) -> (Vec<f32>, Vec<f32>, usize) {
         let (s, p) = (self.image_size, self.patch);
         let n = s * s;
+        let channels = self.geometry_token_channels();
         let cameras: Vec<&Camera> = std::iter::once(&input.target_camera)
             .chain(input.support_cameras.iter())
             .collect();
@@ -501,10 +627,10 @@ impl Harmonizer {
                            corrected: &[f32],
                            defined_everywhere: bool|
          -> Vec<f32> {
-            let mut out = vec![0.0f32; n * GEOMETRY_CHANNELS];
+            let mut out = vec![0.0f32; n * channels];
             for px in 0..n {
-                let at = px * GEOMETRY_CHANNELS;
-                let c = &mut out[at..at + GEOMETRY_CHANNELS];
+                let at = px * channels;
+                let c = &mut out[at..at + channels];
                 c[..RAY_CHANNELS].copy_from_slice(&rays[px]);
                 let has = defined_everywhere || validity[px] > 0.0;
                 for k in 0..3 {
@@ -527,18 +653,32 @@ impl Harmonizer {
             }
             out
         };
-        let mut raw = patchify(
-            &view_pixels(
-                &input.prior.rgb,
-                &input.prior.coverage,
-                &input.prior.spread,
-                &input.corrected_render(),
-                true,
-            ),
-            s,
-            p,
-            GEOMETRY_CHANNELS,
+        let mut target_pixels = view_pixels(
+            &input.prior.rgb,
+            &input.prior.coverage,
+            &input.prior.spread,
+            &input.corrected_render,
+            true,
         );
+        if self.mixing_supports > 0 {
+            // The mixing head's candidates, on the target's tokens only.
+            for px in 0..n {
+                let c = &mut target_pixels[px * channels + GEOMETRY_CHANNELS..(px + 1) * channels];
+                for k in 0..3 {
+                    c[k] = 2.0 * input.locally_corrected_render[px * 3 + k] - 1.0;
+                }
+                for j in 0..self.mixing_supports.min(input.warps.len()) {
+                    let at = MIXING_CHANNELS_BASE + j * MIXING_CHANNELS_PER_SUPPORT;
+                    let valid = input.warps[j].valid[px];
+                    for k in 0..3 {
+                        c[at + k] =
+                            valid * (2.0 * input.corrected_warps[j][px * 3 + k] - 1.0);
+                    }
+                    c[at + 3] = valid;
+                }
+            }
+        }
+        let mut raw = patchify(&target_pixels, s, p, channels);
         let mut coverage = patch_means(&visible, s, p);
         let mut views = 1;
         if self.warp_views {
@@ -552,12 +692,17 @@ impl Harmonizer {
                             / 3.0
                     })
                     .collect();
-                let corrected = input.corrected_warp(k);
                 raw.extend(patchify(
-                    &view_pixels(&warp.rgb, &warp.valid, &spread, &corrected, false),
+                    &view_pixels(
+                        &warp.rgb,
+                        &warp.valid,
+                        &spread,
+                        &input.corrected_warps[k],
+                        false,
+                    ),
                     s,
                     p,
-                    GEOMETRY_CHANNELS,
+                    channels,
                 ));
                 let taught: Vec<f32> = (0..n).map(|px| warp.valid[px] * visible[px]).collect();
                 coverage.extend(patch_means(&taught, s, p));
@@ -565,6 +710,25 @@ impl Harmonizer {
             }
         }
         (raw, coverage, views)
+    }
+
+    /// Per-pixel channels of a geometry token (the mixing head's candidates included).
+    fn geometry_token_channels(&self) -> usize {
+        GEOMETRY_CHANNELS
+            + if self.mixing_supports > 0 {
+                MIXING_CHANNELS_BASE + MIXING_CHANNELS_PER_SUPPORT * self.mixing_supports
+            } else {
+                0
+            }
+    }
+
+    /// Candidate fills the mixing head weighs (0 without it).
+    fn mixing_candidates(&self) -> usize {
+        if self.mixing_supports > 0 {
+            MIXING_BASE_CANDIDATES + self.mixing_supports
+        } else {
+            0
+        }
     }
 
     /// Image side S the model runs at.

@@ -523,6 +523,10 @@ pub struct GeometryPredictions {
     /// The prior without its appearance correction (information: what the exposure
     /// correction is worth).
     pub uncorrected_prior: Vec<f32>,
+    /// The locally corrected render ([`super::fill::local_correction`]), a hand-made candidate.
+    pub local_render: Vec<f32>,
+    /// Mean of the corrected render and the valid corrected warps, a hand-made candidate.
+    pub candidate_mean: Vec<f32>,
 }
 
 /// Runs the model and every baseline on `example`.
@@ -544,6 +548,8 @@ pub fn geometry_predictions(
         mean_fill: super::warp::composite(&input.target_rgb, &input.target_static, &mean_image),
         nearest_view: example.oracle.clone(),
         uncorrected_prior: input.uncorrected_prior_composited(),
+        local_render: input.local_render_composited(),
+        candidate_mean: input.candidate_mean_composited(),
     })
 }
 

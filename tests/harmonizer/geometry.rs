@@ -9,7 +9,7 @@ use glam::Vec3;
 use prisplat::camera::Camera;
 use prisplat::gaussians::Gaussians;
 use prisplat::harmonizer::config::GeometryContext;
-use prisplat::harmonizer::warp::{GeometryView, Prior, Warp, warp_support};
+use prisplat::harmonizer::warp::{GeometryView, Warp, warp_support};
 use prisplat::harmonizer::{GeometryInput, Harmonizer, HarmonizerConfig, checkpoint};
 use prisplat::render::{RenderOptions, render};
 use prisplat::synthetic::look_at;
@@ -55,19 +55,14 @@ fn hand_made_input() -> GeometryInput {
         rgb: colour(seed),
         valid: vec![1.0; n],
     };
-    GeometryInput {
-        target_camera: camera(0.0),
-        support_cameras: vec![camera(0.2), camera(-0.2)],
+    GeometryInput::from_warps(
+        camera(0.0),
+        vec![camera(0.2), camera(-0.2)],
         target_rgb,
         target_static,
-        render_rgb: colour(2),
-        warps: vec![warp(3), warp(4)],
-        prior: Prior {
-            rgb: colour(5),
-            coverage: vec![1.0; n],
-            spread: vec![0.1; n],
-        },
-    }
+        colour(2),
+        vec![warp(3), warp(4)],
+    )
 }
 
 fn values(t: Tensor<3>) -> Vec<f64> {
