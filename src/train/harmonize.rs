@@ -58,6 +58,12 @@ pub struct HarmonizeConfig {
     /// over the warp prior; real pixels outside the mask). `false` = a pure LaCT checkpoint.
     /// A checkpoint of the other kind is refused before training starts.
     pub geometry: bool,
+    /// Diagnostic (docs/results.md, "what limits prisplat"): a folder of clean training images
+    /// `NAME.png` at training resolution (a benchmark's `clean/`). When set, the event skips the
+    /// harmonizer and fills every selected view's mask with its clean image — a perfect
+    /// harmonizer — so the schedule's share of a result can be told from the harmonizer's.
+    /// Empty (the default) runs the harmonizer.
+    pub oracle_dir: String,
 }
 
 impl Default for HarmonizeConfig {
@@ -73,6 +79,7 @@ impl Default for HarmonizeConfig {
             min_distractor_fisher: selection.min_distractor_fisher,
             device: Default::default(),
             geometry: true,
+            oracle_dir: String::new(),
         }
     }
 }
@@ -164,6 +171,8 @@ pub struct HarmonizedView {
 
 /// One training view as the event sees it.
 pub struct EventView<'a> {
+    /// View name (the file stem of its image).
+    pub name: &'a str,
     /// Camera at training resolution.
     pub camera: &'a Camera,
     /// `[H,W,3]` training image.
@@ -220,6 +229,18 @@ pub fn harmonize_views(
         if supports.is_empty() {
             skipped.too_few_supports += 1;
             out.push(None);
+            continue;
+        }
+        if !config.oracle_dir.is_empty() {
+            let clean = oracle_image(Path::new(&config.oracle_dir), view)?;
+            let keep = view.static_mask.clone().unsqueeze_dim::<3>(2);
+            out.push(Some(HarmonizedView {
+                image: view.image.clone() * keep.clone() + clean * keep.neg().add_scalar(1.0),
+                frozen_mask: view.static_mask.clone(),
+                supports: supports.iter().map(|s| s.view).collect(),
+                fill: None,
+                panel: None,
+            }));
             continue;
         }
         let group: Vec<usize> = std::iter::once(t)
@@ -324,6 +345,28 @@ pub fn harmonize_views(
         }));
     }
     Ok((out, skipped))
+}
+
+/// The clean image `dir/NAME.png` of `view` (`harmonize.oracle_dir`), `[H,W,3]` in [0,1];
+/// errors name the file when it is missing, unreadable or not the view's size.
+fn oracle_image(dir: &Path, view: &EventView) -> Result<Tensor<3>> {
+    let path = dir.join(format!("{}.png", view.name));
+    let image = image::open(&path)
+        .with_context(|| format!("harmonize.oracle_dir: reading {}", path.display()))?
+        .to_rgb32f();
+    let (w, h) = (view.camera.width, view.camera.height);
+    anyhow::ensure!(
+        image.dimensions() == (w, h),
+        "harmonize.oracle_dir: {} is {}x{}, view {} trains at {w}x{h}",
+        path.display(),
+        image.width(),
+        image.height(),
+        view.name
+    );
+    Ok(Tensor::<3>::from_data(
+        TensorData::new(image.into_raw(), [h as usize, w as usize, 3]),
+        &view.image.device(),
+    ))
 }
 
 /// A harmonizer output `[S][S][3]` resized (Catmull–Rom) to `view`'s training resolution and

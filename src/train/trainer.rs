@@ -468,6 +468,7 @@ impl Trainer {
             .map(|(i, v)| {
                 let (w, h) = (v.camera.width as usize, v.camera.height as usize);
                 EventView {
+                    name: &v.name,
                     camera: &v.camera,
                     image: &v.image,
                     static_mask: mask.loss_mask(i, h, w),

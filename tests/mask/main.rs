@@ -434,6 +434,7 @@ fn the_harmonisation_event_fills_masked_views_from_selected_supports() {
         .iter()
         .zip(&images)
         .map(|(v, image)| EventView {
+            name: &v.name,
             camera: &v.camera,
             image,
             static_mask: mask.clone(),
