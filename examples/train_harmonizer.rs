@@ -12,17 +12,15 @@
 
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::Device;
 use clap::Parser;
 use prisplat::harmonizer::data::{
     Example, GeometryExample, ViewSet, group_for, make_example, make_geometry_example, photo_scene,
     procedural_scene,
 };
-use prisplat::harmonizer::evaluate::evaluate_geometry;
+use prisplat::harmonizer::evaluate::{evaluate_geometry, evaluate_lact};
 use prisplat::harmonizer::geometry::ensure_geometry;
-use prisplat::harmonizer::train::{
-    HarmonizerPreset, HarmonizerTrainer, MODEL_FILE, predictions, weighted_psnr,
-};
+use prisplat::harmonizer::train::{HarmonizerPreset, HarmonizerTrainer, MODEL_FILE, weighted_psnr};
 use prisplat::harmonizer::{Harmonizer, HarmonizerConfig};
 use prisplat::plot::{Series, write_line_charts};
 use rand::SeedableRng;
@@ -72,16 +70,6 @@ enum Validation {
 struct History {
     loss: Vec<(usize, f32)>,
     validation: Vec<(usize, f64, f64)>,
-}
-
-/// (masked PSNR, full PSNR, LPIPS) of one prediction of one validation example.
-type PredictionScores = (f64, f64, f64);
-
-#[derive(Serialize)]
-struct Scores {
-    psnr_masked: f64,
-    psnr_full: f64,
-    lpips_full: Option<f64>,
 }
 
 fn main() -> Result<()> {
@@ -364,99 +352,14 @@ fn main() -> Result<()> {
         }
         Validation::Lact(examples) => examples,
     };
-    let names = [
-        "model",
-        "plain_update",
-        "mean_fill",
-        "nearest_view",
-        "model_composited",
-    ];
-    // Per example: its scene and (masked PSNR, full PSNR, LPIPS) of each prediction.
-    let mut per_example: Vec<(String, [PredictionScores; 5])> = Vec::new();
-    let mut seconds = 0.0;
-    for (k, ex) in validation.iter().enumerate() {
-        let timer = Instant::now();
-        let [aware, plain, mean_fill, nearest] = predictions(&model, ex, &device)?;
-        seconds += timer.elapsed().as_secs_f64() / 2.0; // two network passes (aware + plain)
-        // Method D5's option: real pixels where visible, the harmonizer inside the mask.
-        let composited: Vec<f32> = (0..s * s * 3)
-            .map(|i| {
-                if ex.hidden[i / 3] > 0.5 {
-                    aware[i]
-                } else {
-                    ex.target_rgb[i]
-                }
-            })
-            .collect();
-        let preds = [aware, plain, mean_fill, nearest, composited];
-        let mut sums = [(0.0f64, 0.0f64, 0.0f64); 5];
-        for (j, p) in preds.iter().enumerate() {
-            sums[j].0 = weighted_psnr(p, &ex.target_rgb, Some(&ex.hidden));
-            sums[j].1 = weighted_psnr(p, &ex.target_rgb, None);
-            if let Some(l) = &lpips {
-                let a =
-                    Tensor::<3>::from_data(TensorData::new(p.clone(), [s, s, 3]), &render_device);
-                let b = Tensor::<3>::from_data(
-                    TensorData::new(ex.target_rgb.clone(), [s, s, 3]),
-                    &render_device,
-                );
-                sums[j].2 = prisplat::host::to_host(l.distance(a, b), "LPIPS")?[0] as f64;
-            }
-        }
-        per_example.push((ex.scene.clone(), sums));
-        if k < 4 {
-            let masked: Vec<f32> = (0..s * s * 3)
-                .map(|i| {
-                    if ex.hidden[i / 3] > 0.5 {
-                        0.0
-                    } else {
-                        ex.target_rgb[i]
-                    }
-                })
-                .collect();
-            let row: Vec<Tensor<3>> = [&masked, &preds[0], &preds[1], &preds[2], &ex.target_rgb]
-                .iter()
-                .map(|v| {
-                    Tensor::<3>::from_data(TensorData::new((*v).clone(), [s, s, 3]), &render_device)
-                })
-                .collect();
-            prisplat::image_io::save_png(
-                Tensor::cat(row, 1),
-                &args.out.join(format!("examples/{k}.png")),
-            )?;
-        }
-    }
-    // Mean scores of prediction `j` over the examples of `scene` (all scenes: `None`).
-    let score_in = |j: usize, scene: Option<&str>| {
-        let chosen: Vec<&PredictionScores> = per_example
-            .iter()
-            .filter(|(name, _)| scene.is_none_or(|s| s == name))
-            .map(|(_, sums)| &sums[j])
-            .collect();
-        let n = chosen.len().max(1) as f64;
-        Scores {
-            psnr_masked: chosen.iter().map(|s| s.0).sum::<f64>() / n,
-            psnr_full: chosen.iter().map(|s| s.1).sum::<f64>() / n,
-            lpips_full: lpips
-                .as_ref()
-                .map(|_| chosen.iter().map(|s| s.2).sum::<f64>() / n),
-        }
-    };
-    let score = |j: usize| score_in(j, None);
-    let mut scenes: Vec<&str> = per_example.iter().map(|(s, _)| s.as_str()).collect();
-    scenes.dedup();
-    let mut by_scene = serde_json::Map::new();
-    for scene in scenes {
-        let mut entry = serde_json::Map::new();
-        for (j, name) in names.iter().enumerate() {
-            entry.insert(
-                name.to_string(),
-                serde_json::to_value(score_in(j, Some(scene)))?,
-            );
-        }
-        by_scene.insert(scene.to_string(), entry.into());
-    }
-    let with_depth = validation.iter().filter(|e| e.depths.is_some()).count();
+    let evaluation = evaluate_lact(
+        &model,
+        &validation,
+        &device,
+        lpips.as_ref().map(|l| (l, &render_device)),
+        Some((&args.out.join("examples"), 4)),
+    )?;
+    let with_depth = evaluation.nearest_view_with_depth;
     // Timing at 256² with the same architecture (weights do not change the cost).
     let config256 = HarmonizerConfig {
         image_size: 256,
@@ -478,17 +381,13 @@ fn main() -> Result<()> {
     let timer = Instant::now();
     let _ = model256.forward(&example256.input, &device)?.into_data();
     let seconds_256 = timer.elapsed().as_secs_f64();
-    let mut baselines = serde_json::Map::new();
-    for (j, name) in names.iter().enumerate().take(4).skip(1) {
-        baselines.insert(name.to_string(), serde_json::to_value(score(j))?);
-    }
     let eval = serde_json::json!({
-        "model": score(0),
-        "model_composited": score(4),
-        "baselines": baselines,
-        "seconds_per_target_view": seconds / validation.len().max(1) as f64,
+        "model": evaluation.overall.get("model"),
+        "model_composited": evaluation.overall.get("model_composited"),
+        "baselines": evaluation.overall.iter().filter(|(k, _)| !k.starts_with("model")).collect::<BTreeMap<_, _>>(),
+        "seconds_per_target_view": evaluation.seconds_per_target_view,
         "seconds_per_target_view_256": seconds_256,
-        "by_scene": by_scene,
+        "by_scene": evaluation.by_scene,
         "nearest_view_note": format!("copies each hidden pixel from the nearest support that sees it: by depth reprojection in the {with_depth} examples with depth (rendered scenes), from the same image position in the other {} (photos)", validation.len() - with_depth),
     });
     write_eval(&args.out, eval, &run_facts(validation.len()))

@@ -1,4 +1,6 @@
-//! Held-out evaluation of the geometry-conditioned harmonizer (issue 15): the model beside its
+//! Held-out evaluation of the harmonizer: [`evaluate_lact`] for the pure LaCT (the model, its
+//! plain update, mean fill, nearest-support copy, composited model) and [`evaluate_geometry`]
+//! for the geometry-conditioned harmonizer (issue 15): the model beside its
 //! baselines — `mean_fill`, `render` (the target's render alone), `warp_prior` (the prior
 //! alone), `nearest_view` (the perfect-depth oracle, rendered scenes only) and `plain_update`
 //! (same weights, β ≡ 1), and for information `uncorrected_prior` (the prior without its
@@ -9,9 +11,9 @@
 //! issue sets: inside the mask the model beats both `render` and `warp_prior` by ≥ 1 dB PSNR and
 //! has lower LPIPS, on every scene.
 
-use super::data::GeometryExample;
+use super::data::{Example, GeometryExample};
 use super::model::Harmonizer;
-use super::train::{geometry_predictions, weighted_psnr};
+use super::train::{geometry_predictions, predictions, weighted_psnr};
 use crate::lpips::Lpips;
 use anyhow::Result;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -79,12 +81,86 @@ impl GeometryEvaluation {
     }
 }
 
+/// Names of the pure-LaCT predictions, in the order [`evaluate_lact`] scores them.
+pub const LACT_PREDICTIONS: [&str; 5] = [
+    "model",
+    "plain_update",
+    "mean_fill",
+    "nearest_view",
+    "model_composited",
+];
+
 /// (PSNR inside the mask, whole-view PSNR, whole-view LPIPS) of one prediction of one example.
 type ExampleScore = (f64, f64, Option<f64>);
-/// Every prediction's score of one example, in [`PREDICTIONS`] order (`None`: not available).
-type ExampleRow = [Option<ExampleScore>; PREDICTIONS.len()];
+/// Every prediction's score of one example, in the order of its names (`None`: not available).
+type ExampleRow = Vec<Option<ExampleScore>>;
 
-fn mean(rows: &[ExampleRow], j: usize) -> Scores {
+/// Per-prediction mean scores of `rows` (scene, row), over all rows and per scene.
+type ScoreTables = (
+    BTreeMap<String, Scores>,
+    BTreeMap<String, BTreeMap<String, Scores>>,
+);
+
+fn score_tables(names: &[&str], rows: &[(String, ExampleRow)]) -> ScoreTables {
+    let table = |chosen: Vec<&ExampleRow>| -> BTreeMap<String, Scores> {
+        names
+            .iter()
+            .enumerate()
+            .map(|(j, name)| (name.to_string(), mean(&chosen, j)))
+            .filter(|(_, s)| s.examples > 0)
+            .collect()
+    };
+    let overall = table(rows.iter().map(|r| &r.1).collect());
+    let mut scenes: Vec<&String> = rows.iter().map(|r| &r.0).collect();
+    scenes.sort();
+    scenes.dedup();
+    let by_scene = scenes
+        .into_iter()
+        .map(|scene| {
+            let chosen = rows
+                .iter()
+                .filter(|r| &r.0 == scene)
+                .map(|r| &r.1)
+                .collect();
+            (scene.clone(), table(chosen))
+        })
+        .collect();
+    (overall, by_scene)
+}
+
+/// The score of `prediction` `[S][S][3]` against `truth` (`hidden` `[S][S]`: 1 inside the
+/// mask), with LPIPS when `lpips` is given.
+fn score_prediction(
+    prediction: &[f32],
+    truth: &[f32],
+    hidden: &[f32],
+    s: usize,
+    lpips: Option<(&Lpips, &Device)>,
+) -> Result<ExampleScore> {
+    let lp = match lpips {
+        Some((net, dev)) => {
+            let t = |v: &[f32]| Tensor::<3>::from_data(TensorData::new(v.to_vec(), [s, s, 3]), dev);
+            Some(crate::host::to_host(net.distance(t(prediction), t(truth)), "LPIPS")?[0] as f64)
+        }
+        None => None,
+    };
+    Ok((
+        weighted_psnr(prediction, truth, Some(hidden)),
+        weighted_psnr(prediction, truth, None),
+        lp,
+    ))
+}
+
+/// Writes `path`: the `[S][S][3]` images side by side.
+fn save_panel(images: &[&[f32]], s: usize, device: &Device, path: &Path) -> Result<()> {
+    let row: Vec<Tensor<3>> = images
+        .iter()
+        .map(|v| Tensor::<3>::from_data(TensorData::new(v.to_vec(), [s, s, 3]), device))
+        .collect();
+    crate::image_io::save_png(Tensor::cat(row, 1), path)
+}
+
+fn mean(rows: &[&ExampleRow], j: usize) -> Scores {
     let chosen: Vec<ExampleScore> = rows.iter().filter_map(|r| r[j]).collect();
     let n = chosen.len().max(1) as f64;
     let lpips: Option<Vec<f64>> = chosen.iter().map(|c| c.2).collect();
@@ -142,69 +218,96 @@ pub fn evaluate_geometry(
             Some(&p.local_render),
             Some(&p.candidate_mean),
         ];
-        let mut row = [None; PREDICTIONS.len()];
-        for (j, prediction) in all.iter().enumerate() {
-            let Some(prediction) = prediction else {
-                continue;
-            };
-            let lp = match lpips {
-                Some((net, dev)) => {
-                    let t = |v: &[f32]| {
-                        Tensor::<3>::from_data(TensorData::new(v.to_vec(), [s, s, 3]), dev)
-                    };
-                    let d = net
-                        .distance(t(prediction), t(&ex.target_rgb))
-                        .into_data()
-                        .convert::<f64>()
-                        .into_vec::<f64>()
-                        .map_err(|e| anyhow::anyhow!("reading LPIPS: {e:?}"))?;
-                    Some(d[0])
-                }
-                None => None,
-            };
-            row[j] = Some((
-                weighted_psnr(prediction, &ex.target_rgb, Some(&ex.hidden)),
-                weighted_psnr(prediction, &ex.target_rgb, None),
-                lp,
-            ));
-        }
+        let row = all
+            .iter()
+            .map(|prediction| {
+                prediction
+                    .map(|v| score_prediction(v, &ex.target_rgb, &ex.hidden, s, lpips))
+                    .transpose()
+            })
+            .collect::<Result<ExampleRow>>()?;
         rows.push((ex.scene.clone(), row));
         if let Some((dir, count)) = panels
             && k < count
         {
-            let masked: Vec<f32> = ex.input.target_rgb.clone();
-            let images = [&masked, &p.render, &p.warp_prior, &p.model, &ex.target_rgb];
-            let row: Vec<Tensor<3>> = images
-                .iter()
-                .map(|v| Tensor::<3>::from_data(TensorData::new((*v).clone(), [s, s, 3]), device))
-                .collect();
-            crate::image_io::save_png(Tensor::cat(row, 1), &dir.join(format!("{k}.png")))?;
+            let images: [&[f32]; 5] = [
+                &ex.input.target_rgb,
+                &p.render,
+                &p.warp_prior,
+                &p.model,
+                &ex.target_rgb,
+            ];
+            save_panel(&images, s, device, &dir.join(format!("{k}.png")))?;
         }
     }
-    let table = |chosen: Vec<ExampleRow>| -> BTreeMap<String, Scores> {
-        PREDICTIONS
-            .iter()
-            .enumerate()
-            .map(|(j, name)| (name.to_string(), mean(&chosen, j)))
-            .filter(|(_, s)| s.examples > 0)
-            .collect()
-    };
-    let overall = table(rows.iter().map(|r| r.1).collect());
-    let mut by_scene = BTreeMap::new();
-    let mut bar = BTreeMap::new();
-    let mut scenes: Vec<&String> = rows.iter().map(|r| &r.0).collect();
-    scenes.sort();
-    scenes.dedup();
-    for scene in scenes {
-        let scores = table(rows.iter().filter(|r| &r.0 == scene).map(|r| r.1).collect());
-        bar.insert(scene.clone(), bar_of(&scores));
-        by_scene.insert(scene.clone(), scores);
-    }
+    let (overall, by_scene) = score_tables(&PREDICTIONS, &rows);
+    let bar = by_scene
+        .iter()
+        .map(|(scene, scores)| (scene.clone(), bar_of(scores)))
+        .collect();
     Ok(GeometryEvaluation {
         overall,
         by_scene,
         bar,
         seconds_per_target_view: seconds / examples.len().max(1) as f64,
+    })
+}
+
+/// The evaluation of a pure-LaCT model on held-out examples.
+#[derive(Clone, Debug, Serialize)]
+pub struct LactEvaluation {
+    /// All examples: prediction name ([`LACT_PREDICTIONS`]) → scores.
+    pub overall: BTreeMap<String, Scores>,
+    /// Per scene: prediction name → scores.
+    pub by_scene: BTreeMap<String, BTreeMap<String, Scores>>,
+    /// Forward seconds per target view (mean over the examples).
+    pub seconds_per_target_view: f64,
+    /// Examples whose `nearest_view` used depth reprojection (rendered scenes); the others
+    /// copied the same image position (photos).
+    pub nearest_view_with_depth: usize,
+}
+
+/// Scores a pure-LaCT `model` on `examples`: the model (mask-aware), the same weights with the
+/// plain update, the mean-colour fill, the nearest-support copy, and the model with the real
+/// pixels outside the mask (`model_composited`, docs/method.md D5); with `lpips` the whole-view
+/// LPIPS; with `panels`, `panels/K.png` for the first `panel_count` examples (masked target |
+/// model | plain update | mean fill | truth).
+pub fn evaluate_lact(
+    model: &Harmonizer,
+    examples: &[Example],
+    device: &Device,
+    lpips: Option<(&Lpips, &Device)>,
+    panels: Option<(&Path, usize)>,
+) -> Result<LactEvaluation> {
+    let s = model.image_size();
+    let mut rows = Vec::with_capacity(examples.len());
+    let mut seconds = 0.0;
+    for (k, ex) in examples.iter().enumerate() {
+        let timer = std::time::Instant::now();
+        let [aware, plain, mean_fill, nearest] = predictions(model, ex, device)?;
+        seconds += timer.elapsed().as_secs_f64() / 2.0; // two network passes (aware + plain)
+        let visible: Vec<f32> = ex.hidden.iter().map(|h| 1.0 - h).collect();
+        let composited = super::warp::composite(&ex.target_rgb, &visible, &aware);
+        let all = [&aware, &plain, &mean_fill, &nearest, &composited];
+        let row = all
+            .iter()
+            .map(|v| score_prediction(v, &ex.target_rgb, &ex.hidden, s, lpips).map(Some))
+            .collect::<Result<ExampleRow>>()?;
+        rows.push((ex.scene.clone(), row));
+        if let Some((dir, count)) = panels
+            && k < count
+        {
+            let masked = super::warp::composite(&ex.target_rgb, &visible, &vec![0.0; 3 * s * s]);
+            let images: [&[f32]; 5] = [&masked, &aware, &plain, &mean_fill, &ex.target_rgb];
+            save_panel(&images, s, device, &dir.join(format!("{k}.png")))?;
+        }
+    }
+    let (overall, by_scene) = score_tables(&LACT_PREDICTIONS, &rows);
+    Ok(LactEvaluation {
+        overall,
+        by_scene,
+        seconds_per_target_view: seconds / examples.len().max(1) as f64,
+        nearest_view_with_depth: examples.iter().filter(|e| e.depths.is_some()).count(),
     })
 }
 

@@ -298,10 +298,7 @@ impl GeometryInput {
             })
             .collect();
         let prior = geometric_prior(&corrected_render, &corrected);
-        let (width, height) = (
-            target_camera.width as usize,
-            target_camera.height as usize,
-        );
+        let (width, height) = (target_camera.width as usize, target_camera.height as usize);
         let locally_corrected_render = super::fill::local_correction(
             &target_rgb,
             &target_static,
@@ -664,15 +661,15 @@ impl Harmonizer {
             // The mixing head's candidates, on the target's tokens only.
             for px in 0..n {
                 let c = &mut target_pixels[px * channels + GEOMETRY_CHANNELS..(px + 1) * channels];
-                for k in 0..3 {
-                    c[k] = 2.0 * input.locally_corrected_render[px * 3 + k] - 1.0;
+                let local = &input.locally_corrected_render[px * 3..px * 3 + 3];
+                for (channel, value) in c.iter_mut().zip(local) {
+                    *channel = 2.0 * value - 1.0;
                 }
                 for j in 0..self.mixing_supports.min(input.warps.len()) {
                     let at = MIXING_CHANNELS_BASE + j * MIXING_CHANNELS_PER_SUPPORT;
                     let valid = input.warps[j].valid[px];
                     for k in 0..3 {
-                        c[at + k] =
-                            valid * (2.0 * input.corrected_warps[j][px * 3 + k] - 1.0);
+                        c[at + k] = valid * (2.0 * input.corrected_warps[j][px * 3 + k] - 1.0);
                     }
                     c[at + 3] = valid;
                 }

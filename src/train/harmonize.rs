@@ -59,7 +59,7 @@ pub struct HarmonizeConfig {
     /// A checkpoint of the other kind is refused before training starts.
     pub geometry: bool,
     /// Diagnostic (docs/results.md, "what limits prisplat"): a folder of clean training images
-    /// `NAME.png` at training resolution (a benchmark's `clean/`). When set, the event skips the
+    /// under the views' file names at training resolution (a benchmark's `clean/`). When set, the event skips the
     /// harmonizer and fills every selected view's mask with its clean image — a perfect
     /// harmonizer — so the schedule's share of a result can be told from the harmonizer's.
     /// Empty (the default) runs the harmonizer.
@@ -171,7 +171,7 @@ pub struct HarmonizedView {
 
 /// One training view as the event sees it.
 pub struct EventView<'a> {
-    /// View name (the file stem of its image).
+    /// View name (its image's file name).
     pub name: &'a str,
     /// Camera at training resolution.
     pub camera: &'a Camera,
@@ -350,7 +350,12 @@ pub fn harmonize_views(
 /// The clean image `dir/NAME.png` of `view` (`harmonize.oracle_dir`), `[H,W,3]` in [0,1];
 /// errors name the file when it is missing, unreadable or not the view's size.
 fn oracle_image(dir: &Path, view: &EventView) -> Result<Tensor<3>> {
-    let path = dir.join(format!("{}.png", view.name));
+    // View names are image file names (`train_000.png`); a bare stem gets `.png`.
+    let path = if Path::new(view.name).extension().is_some() {
+        dir.join(view.name)
+    } else {
+        dir.join(format!("{}.png", view.name))
+    };
     let image = image::open(&path)
         .with_context(|| format!("harmonize.oracle_dir: reading {}", path.display()))?
         .to_rgb32f();

@@ -1,0 +1,167 @@
+//! The two pure-Rust CPU tensor backends of burn 0.22 on the work this crate runs there (issue
+//! 16): NdArray (deprecated in 0.22) against Flex (its announced replacement), for
+//!
+//! - one harmonizer training step (forward, backward, AdamW) of `configs/harmonizer-tiny.toml`
+//!   (geometry-conditioned H-S with the mixing head, 128², target + 3 supports), and
+//! - one MobileNetV2 feature pass (block 13, the mask's default tap) on a 160×120 image at the
+//!   fine (24²) grid, as the mask does on every step's render.
+//!
+//! The backends alternate inside one run (A, B, A, B, …) and medians are reported, so both see
+//! the same machine load. `cargo bench --bench cpu_backends` (`-- --quick` for fewer
+//! repetitions). Writes `docs/cpu_backends.md`.
+
+#![allow(deprecated)] // Device::ndarray: the deprecated backend is one side of the comparison
+
+use anyhow::Result;
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use prisplat::harmonizer::train::HarmonizerPreset;
+use prisplat::harmonizer::warp::Warp;
+use prisplat::harmonizer::{GeometryInput, Harmonizer};
+use prisplat::mask::backbone::Backbone;
+use std::path::Path;
+use std::time::Instant;
+
+/// Calls before timing (allocator warm-up, lazy initialisation).
+const WARMUP: usize = 2;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Deterministic pseudo-random values in [0, 1).
+fn noise(n: usize, seed: u64) -> Vec<f32> {
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..n)
+        .map(|_| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        })
+        .collect()
+}
+
+/// A geometry input at S² with textured evidence, a third of the target hidden.
+fn geometry_input(size: usize, supports: usize) -> GeometryInput {
+    let n = size * size;
+    let camera = prisplat::synthetic::look_at(
+        glam::Vec3::new(0.0, 0.0, -3.0),
+        glam::Vec3::ZERO,
+        size as u32,
+        size as u32,
+        size as f32,
+    );
+    let visible: Vec<f32> = (0..n)
+        .map(|p| ((p % size) * 3 >= size) as u8 as f32)
+        .collect();
+    let target: Vec<f32> = noise(3 * n, 1)
+        .iter()
+        .enumerate()
+        .map(|(i, v)| v * visible[i / 3])
+        .collect();
+    let warps = (0..supports)
+        .map(|k| Warp {
+            rgb: noise(3 * n, 10 + k as u64),
+            valid: noise(n, 20 + k as u64)
+                .iter()
+                .map(|v| (*v > 0.2) as u8 as f32)
+                .collect(),
+        })
+        .collect();
+    GeometryInput::from_warps(
+        camera.clone(),
+        vec![camera; supports],
+        target,
+        visible,
+        noise(3 * n, 2),
+        warps,
+    )
+}
+
+fn main() -> Result<()> {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let reps = if quick { 3 } else { 9 };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let preset = HarmonizerPreset::load(&root.join("configs/harmonizer-tiny.toml"))?;
+    let s = preset.model.image_size;
+    let supports = preset.training.context_views - 1;
+    let backends = [("NdArray", Device::ndarray()), ("Flex", Device::flex())];
+    let mut harmonizer_times: Vec<Vec<f64>> = vec![Vec::new(); backends.len()];
+    let mut backbone_times: Vec<Vec<f64>> = vec![Vec::new(); backends.len()];
+    let weights = root.join("../shared/data/mobilenet_v2/mobilenet_v2.safetensors");
+    let (w, h) = (160usize, 120usize);
+    let image_values = noise(3 * w * h, 3);
+
+    let mut steps: Vec<(Harmonizer, ModuleOptimizer, Tensor<3>, Device)> = backends
+        .iter()
+        .map(|(_, d)| {
+            let device = d.clone().autodiff();
+            device.seed(0);
+            let model = Harmonizer::new(&preset.model, &device).expect("model");
+            let optimizer = AdamWConfig::new().with_beta_2(0.95).init();
+            let truth =
+                Tensor::<3>::from_data(TensorData::new(noise(3 * s * s, 4), [s, s, 3]), &device);
+            (model, optimizer, truth, device)
+        })
+        .collect();
+    let input = geometry_input(s, supports);
+    let backbones: Vec<Option<Backbone>> = backends
+        .iter()
+        .map(|(_, d)| Backbone::mobilenet_v2(&weights, &[13], d).ok())
+        .collect();
+    for round in 0..WARMUP + reps {
+        for (b, (_, device)) in backends.iter().enumerate() {
+            let (model, optimizer, truth, ad) = &mut steps[b];
+            let timer = Instant::now();
+            let prediction = model.forward_geometry(&input, ad)?;
+            let loss = (prediction - truth.clone()).powi_scalar(2).mean();
+            let grads = GradientsParams::from_grads(loss.backward(), model);
+            *model = optimizer.step(1e-3, model.clone(), grads);
+            let _ = model.head.weight.val().sum().into_data();
+            if round >= WARMUP {
+                harmonizer_times[b].push(timer.elapsed().as_secs_f64());
+            }
+            if let Some(backbone) = &backbones[b] {
+                let image = Tensor::<3>::from_data(
+                    TensorData::new(image_values.clone(), [h, w, 3]),
+                    device,
+                );
+                let timer = Instant::now();
+                let _ = backbone.features(image, 24).sum().into_data();
+                if round >= WARMUP {
+                    backbone_times[b].push(timer.elapsed().as_secs_f64());
+                }
+            }
+        }
+    }
+    let mut table = String::from(
+        "| backend | harmonizer training step (s) | MobileNetV2 block 13, 160×120 → 24² (s) |\n|---|---|---|\n",
+    );
+    for (b, (name, _)) in backends.iter().enumerate() {
+        let backbone = if backbone_times[b].is_empty() {
+            "– (weights missing)".to_string()
+        } else {
+            format!("{:.4}", median(backbone_times[b].clone()))
+        };
+        table.push_str(&format!(
+            "| {name} | {:.4} | {backbone} |\n",
+            median(harmonizer_times[b].clone())
+        ));
+    }
+    println!("{table}");
+    let doc = format!(
+        "# CPU tensor backends: NdArray vs Flex\n\n\
+         Command: `cargo bench --bench cpu_backends{}`. {} rounds, backends alternating within each \
+         round (A/B in one run, medians), after {WARMUP} warm-up rounds. Harmonizer: \
+         `configs/harmonizer-tiny.toml` ({} parameters), one step = forward, backward and AdamW \
+         on a synthetic 128² geometry input with {supports} supports. Backbone: one feature \
+         pass as the mask runs it on a render.\n\n{table}",
+        if quick { " -- --quick" } else { "" },
+        reps,
+        preset.model.parameter_count(),
+    );
+    prisplat::image_io::write_atomic(&root.join("docs/cpu_backends.md"), doc.as_bytes())?;
+    Ok(())
+}
