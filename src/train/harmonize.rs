@@ -480,6 +480,44 @@ mod tests {
     use super::*;
 
     #[test]
+    #[allow(deprecated)] // Device::ndarray: the crate's CPU backend
+    fn the_oracle_image_is_read_by_view_name_and_checked() {
+        let device = Device::ndarray();
+        let dir = std::env::temp_dir().join(format!("prisplat_oracle_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let camera =
+            crate::synthetic::look_at(glam::Vec3::new(0.0, 0.0, -3.0), glam::Vec3::ZERO, 4, 2, 4.0);
+        let image = Tensor::<3>::zeros([2, 4, 3], &device);
+        let view = |name| EventView {
+            name,
+            camera: &camera,
+            image: &image,
+            static_mask: Tensor::ones([2, 4], &device),
+        };
+        let mut png = image::RgbImage::new(4, 2);
+        png.put_pixel(1, 0, image::Rgb([255, 0, 0]));
+        png.save(dir.join("a.png")).unwrap();
+        image::RgbImage::new(3, 2)
+            .save(dir.join("small.png"))
+            .unwrap();
+        let read = host(oracle_image(&dir, &view("a.png")).unwrap());
+        assert_eq!(&read[3..6], &[1.0, 0.0, 0.0]);
+        assert_eq!(
+            host(oracle_image(&dir, &view("a")).unwrap()),
+            read,
+            "bare stem"
+        );
+        let missing = format!("{:#}", oracle_image(&dir, &view("b.png")).unwrap_err());
+        assert!(missing.contains("b.png"), "{missing}");
+        let wrong = format!("{:#}", oracle_image(&dir, &view("small.png")).unwrap_err());
+        assert!(
+            wrong.contains("small.png") && wrong.contains("3x2"),
+            "{wrong}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
     fn the_loss_weight_ramps_from_0_2_to_1_over_the_warm_up() {
         assert_eq!(loss_weight(100, 100, 50), 0.2);
         assert!((loss_weight(125, 100, 50) - 0.6).abs() < 1e-6);

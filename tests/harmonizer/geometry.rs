@@ -1,6 +1,7 @@
 //! The geometry-conditioned harmonizer (issue 15): the warp on a rendered scene, the
-//! zero-initialised model equals the prior, zero-coverage tokens write nothing, checkpoint round
-//! trip with the new fields, and bad geometry inputs get errors naming the view.
+//! zero-initialised model equals the prior (with and without the mixing head), zero-coverage
+//! tokens write nothing, the mixing candidates and what an invalid warp may not reach,
+//! checkpoint round trip with the new fields, and bad geometry inputs get errors naming the view.
 
 use super::{cpu64, host};
 use burn::module::Param;
@@ -131,19 +132,106 @@ fn an_untrained_geometry_model_returns_the_prior_inside_the_mask_and_real_pixels
     let device = cpu64();
     let input = hand_made_input();
     for context in [GeometryContext::Warps, GeometryContext::Aggregate] {
+        for mixing_supports in [0, 2] {
+            let config = HarmonizerConfig {
+                geometry_context: context,
+                mixing_supports,
+                ..geometry_config()
+            };
+            let model = Harmonizer::new(&config, &device).unwrap();
+            let out = values(model.forward_geometry(&input, &device).unwrap());
+            let expected = input.prior_composited();
+            for (i, (&o, &e)) in out.iter().zip(&expected).enumerate() {
+                assert!(
+                    (o - e as f64).abs() < 1e-6,
+                    "{context:?}, mixing over {mixing_supports}: value {i}: {o} vs {e}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn the_mixing_candidates_are_offsets_from_the_prior_and_zero_where_a_warp_is_invalid() {
+    let mut input = hand_made_input();
+    let n = SIZE * SIZE;
+    // Warp 1 is invalid on the left half (where the target is visible anyway) and pixel 200.
+    input.warps[1].valid = (0..n)
+        .map(|p| {
+            if p % SIZE < SIZE / 2 || p == 200 {
+                0.0
+            } else {
+                1.0
+            }
+        })
+        .collect();
+    let input = GeometryInput::from_warps(
+        input.target_camera.clone(),
+        input.support_cameras.clone(),
+        input.target_rgb.clone(),
+        input.target_static.clone(),
+        input.render_rgb.clone(),
+        input.warps.clone(),
+    );
+    // Three supports asked for, two given: the third candidate is the prior (offset 0).
+    let offsets = input.mixing_offsets(3);
+    let candidates = 5;
+    assert_eq!(offsets.len(), n * candidates * 3);
+    for p in 0..n {
+        for k in 0..3 {
+            let at = |j: usize| offsets[(p * candidates + j) * 3 + k];
+            let prior = input.prior.rgb[p * 3 + k];
+            assert!((at(0) - (input.corrected_render[p * 3 + k] - prior)).abs() < 1e-7);
+            assert!((at(1) - (input.locally_corrected_render[p * 3 + k] - prior)).abs() < 1e-7);
+            assert!((at(2) - (input.corrected_warps[0][p * 3 + k] - prior)).abs() < 1e-7);
+            if input.warps[1].valid[p] > 0.5 {
+                assert!((at(3) - (input.corrected_warps[1][p * 3 + k] - prior)).abs() < 1e-7);
+            } else {
+                assert_eq!(at(3), 0.0, "invalid warp pixel {p}");
+            }
+            assert_eq!(at(4), 0.0, "missing support");
+        }
+    }
+}
+
+#[test]
+fn an_invalid_warp_cannot_reach_the_output_of_the_mixing_head() {
+    let device = cpu64();
+    let mut a = hand_made_input();
+    a.warps[1].valid = vec![0.0; SIZE * SIZE];
+    let rebuild = |i: &GeometryInput| {
+        GeometryInput::from_warps(
+            i.target_camera.clone(),
+            i.support_cameras.clone(),
+            i.target_rgb.clone(),
+            i.target_static.clone(),
+            i.render_rgb.clone(),
+            i.warps.clone(),
+        )
+    };
+    let mut b = a.clone();
+    b.warps[1].rgb.iter_mut().for_each(|c| *c = 1.0 - *c);
+    let (a, b) = (rebuild(&a), rebuild(&b));
+    for context in [GeometryContext::Warps, GeometryContext::Aggregate] {
         let config = HarmonizerConfig {
             geometry_context: context,
+            mixing_supports: 2,
             ..geometry_config()
         };
-        let model = Harmonizer::new(&config, &device).unwrap();
-        let out = values(model.forward_geometry(&input, &device).unwrap());
-        let expected = input.prior_composited();
-        for (i, (&o, &e)) in out.iter().zip(&expected).enumerate() {
-            assert!(
-                (o - e as f64).abs() < 1e-6,
-                "{context:?}: value {i}: {o} vs {e}"
-            );
-        }
+        let model = with_random_head(Harmonizer::new(&config, &device).unwrap(), &device);
+        let (oa, ob) = (
+            values(model.forward_geometry(&a, &device).unwrap()),
+            values(model.forward_geometry(&b, &device).unwrap()),
+        );
+        assert_eq!(
+            oa, ob,
+            "{context:?}: an invalid warp's colours changed the fill"
+        );
+        // The head is live: a valid warp's colours do change it.
+        let mut c = a.clone();
+        c.warps[0].rgb.iter_mut().for_each(|v| *v = 1.0 - *v);
+        let oc = values(model.forward_geometry(&rebuild(&c), &device).unwrap());
+        assert_ne!(oa, oc, "{context:?}: the valid warp was ignored");
     }
 }
 
@@ -198,6 +286,7 @@ fn a_geometry_checkpoint_round_trips_with_its_fields() {
     let config = HarmonizerConfig {
         geometry_context: GeometryContext::Aggregate,
         coverage_weights: true,
+        mixing_supports: 2,
         ..geometry_config()
     };
     let model = with_random_head(Harmonizer::new(&config, &device).unwrap(), &device);
