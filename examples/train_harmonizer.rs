@@ -50,7 +50,7 @@ struct Args {
     /// Override `training.steps`.
     #[arg(long)]
     steps: Option<usize>,
-    /// Where the network runs: `cpu` (NdArray), `wgpu`, or `auto` (cpu on a CPU Vulkan driver
+    /// Where the network runs: `cpu` (burn's Flex CPU backend), `wgpu`, or `auto` (cpu on a CPU Vulkan driver
     /// such as lavapipe, else wgpu).
     #[arg(long, default_value = "auto")]
     device: String,
@@ -80,9 +80,11 @@ fn main() -> Result<()> {
     }
     let render_device = prisplat::device::wgpu_device();
     let device = match args.device.as_str() {
-        "cpu" => Device::ndarray(),
+        "cpu" => prisplat::device::cpu_device(),
         "wgpu" => render_device.clone(),
-        "auto" if prisplat::device::is_cpu_adapter(&render_device) => Device::ndarray(),
+        "auto" if prisplat::device::is_cpu_adapter(&render_device) => {
+            prisplat::device::cpu_device()
+        }
         "auto" => render_device.clone(),
         other => bail!("--device {other}: expected auto, cpu or wgpu"),
     };

@@ -71,6 +71,15 @@ pub fn float_atomic_add_supported(device: &Device) -> bool {
     }
 }
 
+/// The CPU tensor backend for the work that runs beside a CPU Vulkan driver (the mask
+/// backbone, the harmonizer): burn's Flex (pure Rust, gemm + SIMD). Measured against the
+/// deprecated NdArray in one alternating run (docs/cpu_backends.md, 2026-12-16): 3.1× faster
+/// on a harmonizer training step and 1.5× on a MobileNetV2 feature pass. f64 reference tests
+/// keep NdArray.
+pub fn cpu_device() -> Device {
+    Device::flex()
+}
+
 /// Whether `device` is a CPU implementation of Vulkan (Mesa lavapipe "llvmpipe", SwiftShader):
 /// there, some work is faster on the CPU tensor backend.
 pub fn is_cpu_adapter(device: &Device) -> bool {

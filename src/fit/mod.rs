@@ -349,6 +349,10 @@ fn finish(
             .harmonized
             .as_ref()
             .map(|_| trainer.harmonized_count()),
+        harmonized_fill: match &options.data {
+            Some(folder) => harmonized_fill_scores(trainer, &folder.join("clean"))?,
+            None => None,
+        },
     };
     crate::image_io::write_atomic(
         &out.join("metrics.json"),
@@ -447,6 +451,57 @@ fn write_harmonized_views(out: &Path, trainer: &Trainer) -> Result<Vec<(String, 
         panels.push((view.name.clone(), file));
     }
     Ok(panels)
+}
+
+/// Ĥ against `clean/NAME` for every harmonised view whose clean image exists at its training
+/// size (the distractor benchmark writes them); `None` without harmonised views or clean images.
+fn harmonized_fill_scores(trainer: &Trainer, clean: &Path) -> Result<Option<report::FillScores>> {
+    let Some(all) = &trainer.harmonized else {
+        return Ok(None);
+    };
+    let (mut masked, mut supervised, mut se_masked, mut se_supervised) = (0usize, 0usize, 0.0, 0.0);
+    for (view, h) in trainer.views.iter().zip(all) {
+        let Some(h) = h else { continue };
+        let path = clean.join(&view.name);
+        let Ok(image) = image::open(&path) else {
+            continue;
+        };
+        let image = image.to_rgb32f();
+        if image.dimensions() != (view.camera.width, view.camera.height) {
+            continue;
+        }
+        let fill = crate::host::to_host(h.image.clone(), "a harmonised view")?;
+        let frozen = crate::host::to_host(h.frozen_mask.clone(), "a frozen mask")?;
+        let trusted = match &h.fill {
+            Some(f) => crate::host::to_host(f.clone(), "a fill mask")?,
+            None => vec![1.0; frozen.len()],
+        };
+        for (p, &m) in frozen.iter().enumerate() {
+            if m >= 0.5 {
+                continue;
+            }
+            let se = (0..3)
+                .map(|c| ((fill[p * 3 + c] - image.as_raw()[p * 3 + c]) as f64).powi(2))
+                .sum::<f64>()
+                / 3.0;
+            masked += 1;
+            se_masked += se;
+            if trusted[p] >= 0.5 {
+                supervised += 1;
+                se_supervised += se;
+            }
+        }
+    }
+    if masked == 0 {
+        return Ok(None);
+    }
+    let psnr = |se: f64, n: usize| -10.0 * (se / n.max(1) as f64).max(1e-12).log10();
+    Ok(Some(report::FillScores {
+        psnr_in_mask: psnr(se_masked, masked),
+        psnr_supervised: psnr(se_supervised, supervised),
+        supervised_share: supervised as f64 / masked as f64,
+        masked_pixels: masked,
+    }))
 }
 
 /// Mask scores (when the data has ground-truth masks) and `(view name, panel file)` pairs.

@@ -82,6 +82,24 @@ pub struct RunMetrics {
     /// Training views given a harmonised pseudo ground truth (method `prisplat`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub harmonized_views: Option<usize>,
+    /// Ĥ against the clean training images, when the data folder has them (`clean/`, the
+    /// distractor benchmark's): how good the harmonizer's fill was.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub harmonized_fill: Option<FillScores>,
+}
+
+/// Quality of the harmonised pseudo ground truth Ĥ inside the frozen masks, against the clean
+/// images (pixels of all harmonised views pooled).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct FillScores {
+    /// PSNR of Ĥ inside the frozen masks, dB.
+    pub psnr_in_mask: f64,
+    /// PSNR of Ĥ on the masked pixels the window supervises (`HarmonizedView::fill`), dB.
+    pub psnr_supervised: f64,
+    /// Share of the masked pixels the window supervises.
+    pub supervised_share: f64,
+    /// Masked pixels, all harmonised views.
+    pub masked_pixels: usize,
 }
 
 /// Peak resident set size of this process (`VmHWM`), bytes; 0 where /proc is unavailable.

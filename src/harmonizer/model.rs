@@ -371,6 +371,51 @@ impl GeometryInput {
         super::warp::composite(&self.target_rgb, &self.target_static, &mean)
     }
 
+    /// `[S][S]` 1 where a fill of this input can be trusted: every visible pixel, and each hidden
+    /// pixel with at least `min_agreeing` pieces of evidence — the corrected render where the
+    /// render's opacity `render_alpha` `[S][S]` is ≥ `min_alpha`, and every valid corrected
+    /// warp — whose spread (RMS over channels of their standard deviation) is ≤ `max_spread`.
+    /// Where the fitted scene is immature (floaters and holes behind the masks, warps through
+    /// wrong depths), its pieces of evidence disagree, and a fill there is worse than leaving
+    /// the pixel out of the loss (docs/results.md, "What limits prisplat").
+    pub fn confident_pixels(
+        &self,
+        render_alpha: &[f32],
+        min_alpha: f32,
+        min_agreeing: usize,
+        max_spread: f32,
+    ) -> Vec<f32> {
+        (0..self.target_static.len())
+            .map(|p| {
+                if self.target_static[p] >= 0.5 {
+                    return 1.0;
+                }
+                let mut evidence: Vec<&[f32]> = self
+                    .warps
+                    .iter()
+                    .zip(&self.corrected_warps)
+                    .filter(|(w, _)| w.valid[p] > 0.5)
+                    .map(|(_, c)| &c[p * 3..p * 3 + 3])
+                    .collect();
+                if render_alpha[p] >= min_alpha {
+                    evidence.push(&self.corrected_render[p * 3..p * 3 + 3]);
+                }
+                if evidence.len() < min_agreeing.max(1) {
+                    return 0.0;
+                }
+                let k = evidence.len() as f32;
+                let variance: f32 = (0..3)
+                    .map(|c| {
+                        let mean = evidence.iter().map(|e| e[c]).sum::<f32>() / k;
+                        evidence.iter().map(|e| (e[c] - mean).powi(2)).sum::<f32>() / k
+                    })
+                    .sum::<f32>()
+                    / 3.0;
+                (variance.sqrt() <= max_spread) as u8 as f32
+            })
+            .collect()
+    }
+
     /// The mixing head's candidates `[S][S][C][3]`, each minus the prior: the corrected render,
     /// the locally corrected render, then the first `supports` corrected warps where valid
     /// (0 — the prior itself — where invalid or missing).

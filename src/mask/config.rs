@@ -18,13 +18,13 @@ pub enum BackboneKind {
 #[serde(rename_all = "snake_case")]
 pub enum FeatureDevice {
     /// The CPU tensor backend when training runs on a CPU Vulkan driver (lavapipe, where
-    /// convolutions are ~10× slower than NdArray's: docs/mask_features.md), else the training
+    /// convolutions are ~10× slower than on a CPU tensor backend: docs/mask_features.md; Flex, docs/cpu_backends.md), else the training
     /// device.
     #[default]
     Auto,
     /// The training device.
     Train,
-    /// The CPU tensor backend (NdArray).
+    /// The CPU tensor backend ([`crate::device::cpu_device`], Flex).
     Cpu,
 }
 
@@ -32,9 +32,9 @@ impl FeatureDevice {
     /// The device this choice means for a run on `train_device`.
     pub fn resolve(self, train_device: &burn::tensor::Device) -> burn::tensor::Device {
         match self {
-            Self::Cpu => burn::tensor::Device::ndarray(),
+            Self::Cpu => crate::device::cpu_device(),
             Self::Auto if crate::device::is_cpu_adapter(train_device) => {
-                burn::tensor::Device::ndarray()
+                crate::device::cpu_device()
             }
             _ => train_device.clone(),
         }

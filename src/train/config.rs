@@ -402,6 +402,13 @@ impl TrainConfig {
         if h.warmup == 0 {
             return Err(range("harmonize.warmup", "0".into(), "must be ≥ 1"));
         }
+        if !(h.fill_max_spread.is_finite() && h.fill_max_spread >= 0.0) {
+            return Err(range(
+                "harmonize.fill_max_spread",
+                h.fill_max_spread.to_string(),
+                "must be a number ≥ 0 (colour units, [0, 1])",
+            ));
+        }
         if !(h.min_score.is_finite() && h.min_score >= 0.0) {
             return Err(range(
                 "harmonize.min_score",
@@ -588,6 +595,7 @@ mod tests {
                 "robust_densify.fine_min_opacity",
             ),
             ("harmonize.relative_score=nan", "harmonize.relative_score"),
+            ("harmonize.fill_max_spread=nan", "harmonize.fill_max_spread"),
             (
                 "harmonize.min_distractor_fisher=nan",
                 "harmonize.min_distractor_fisher",

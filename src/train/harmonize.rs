@@ -64,6 +64,13 @@ pub struct HarmonizeConfig {
     /// harmonizer — so the schedule's share of a result can be told from the harmonizer's.
     /// Empty (the default) runs the harmonizer.
     pub oracle_dir: String,
+    /// Geometry models: pieces of evidence (valid warps, the render where opaque) a masked
+    /// pixel needs for Ĥ to supervise it in the window (1 = any evidence; pixels without
+    /// enough are left out, as in mask-only).
+    pub fill_min_agreeing: usize,
+    /// Geometry models: the largest spread (RMS std over channels, in [0,1] colour units) of
+    /// that evidence for Ĥ to supervise the pixel (`GeometryInput::confident_pixels`).
+    pub fill_max_spread: f32,
 }
 
 impl Default for HarmonizeConfig {
@@ -80,6 +87,8 @@ impl Default for HarmonizeConfig {
             device: Default::default(),
             geometry: true,
             oracle_dir: String::new(),
+            fill_min_agreeing: 2,
+            fill_max_spread: 0.05,
         }
     }
 }
@@ -159,9 +168,10 @@ pub struct HarmonizedView {
     pub frozen_mask: Tensor<2>,
     /// Supports used (training-view indices, descending score).
     pub supports: Vec<usize>,
-    /// `[H,W]` 1 where Ĥ is trusted: every static pixel, and the masked pixels the geometry
-    /// could fill (a valid warp or a rendered opacity ≥ [`FILL_MIN_ALPHA`]); the harmonisation
-    /// window's loss skips the others. `None` (pure LaCT): every pixel.
+    /// `[H,W]` 1 where Ĥ is trusted: every static pixel, and the masked pixels whose evidence
+    /// agrees (`harmonize.fill_min_agreeing` pieces — valid warps, the render where its opacity
+    /// is ≥ [`FILL_MIN_ALPHA`] — within `harmonize.fill_max_spread`); the harmonisation
+    /// window's loss skips the others. `None` (pure LaCT, the oracle): every pixel.
     pub fill: Option<Tensor<2>>,
     /// `[S, S·(K+4), 3]` what the event saw and made, at the harmonizer's S (geometry models):
     /// target with its mask blacked out | mask (white = distractor) | each support with its
@@ -297,14 +307,12 @@ pub fn harmonize_views(
             // Real pixels outside the mask (the geometry model's output is a fill, not a view).
             let image = back_to_training_resolution(predicted.clone(), s, view, true);
             let panel = event_panel(&input, &squares, predicted, s, &view.image.device());
-            let fillable: Vec<f32> = (0..s * s)
-                .map(|p| {
-                    let ok = input.target_static[p] >= 0.5
-                        || input.prior.coverage[p] > 0.0
-                        || target_alpha[p] >= FILL_MIN_ALPHA;
-                    ok as u8 as f32
-                })
-                .collect();
+            let fillable = input.confident_pixels(
+                &target_alpha,
+                FILL_MIN_ALPHA,
+                config.fill_min_agreeing,
+                config.fill_max_spread,
+            );
             let (w, h) = (view.camera.width as usize, view.camera.height as usize);
             let fill = resize_nearest_rect(&fillable, s, s, w, h);
             // Static pixels of the frozen mask are always trusted (real pixels there).

@@ -357,3 +357,31 @@ fn bad_geometry_inputs_get_errors_naming_the_view_and_field() {
         .to_string();
     assert!(err.contains("pure LaCT"), "{err}");
 }
+
+#[test]
+#[allow(deprecated)] // Device::ndarray: the reference side of the comparison
+fn the_flex_cpu_backend_runs_the_harmonizer_as_ndarray_does() {
+    // The harmonizer runs on `device::cpu_device()` (Flex) beside a CPU Vulkan driver.
+    let reference = Device::ndarray();
+    let flex = prisplat::device::cpu_device();
+    let config = HarmonizerConfig {
+        mixing_supports: 2,
+        ..geometry_config()
+    };
+    let model = with_random_head(Harmonizer::new(&config, &reference).unwrap(), &reference);
+    let dir = std::env::temp_dir().join(format!("prisplat_flex_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("h.safetensors");
+    checkpoint::save(&model, &config, &path).unwrap();
+    let (on_flex, _) = checkpoint::load(&path, &flex).unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+    let input = hand_made_input();
+    let a = values(model.forward_geometry(&input, &reference).unwrap());
+    let b = values(on_flex.forward_geometry(&input, &flex).unwrap());
+    let largest = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f64, f64::max);
+    assert!(largest < 1e-4, "Flex differs from NdArray by {largest}");
+}

@@ -161,6 +161,41 @@ fn views_of(spec: &BenchmarkSpec, device: &Device) -> (Vec<Tensor<3>>, Vec<Tenso
 }
 
 #[test]
+#[allow(deprecated)] // Device::ndarray: the reference side of the comparison
+fn the_flex_cpu_backend_extracts_the_same_mobilenet_features_as_ndarray() {
+    // The backbone runs on `device::cpu_device()` (Flex) beside a CPU Vulkan driver.
+    let Some(weights) = shared("mobilenet_v2/mobilenet_v2.safetensors") else {
+        return;
+    };
+    use prisplat::mask::backbone::Backbone;
+    let (reference, flex) = (Device::ndarray(), prisplat::device::cpu_device());
+    let (images, _) = views_of(&small_spec(0.2, 7), &device());
+    let (h, w) = (images[0].dims()[0], images[0].dims()[1]);
+    let pixels = host(images[0].clone());
+    let features = |d: &Device| {
+        host(
+            Backbone::mobilenet_v2(&weights, &[6, 13], d)
+                .unwrap()
+                .features(
+                    Tensor::from_data(TensorData::new(pixels.clone(), [h, w, 3]), d),
+                    12,
+                ),
+        )
+    };
+    let (a, b) = (features(&reference), features(&flex));
+    assert_eq!(a.len(), b.len());
+    let scale = a.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let largest = a
+        .iter()
+        .zip(&b)
+        .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+    assert!(
+        largest <= 1e-3 * scale.max(1.0),
+        "Flex differs from NdArray by {largest} (features up to {scale})"
+    );
+}
+
+#[test]
 fn the_mlp_learns_only_from_its_own_loss_and_features_stay_frozen() {
     let device = device();
     let (images, cleans) = views_of(&small_spec(0.2, 1), &device);
