@@ -87,8 +87,10 @@ impl Default for HarmonizeConfig {
             device: Default::default(),
             geometry: true,
             oracle_dir: String::new(),
-            fill_min_agreeing: 2,
-            fill_max_spread: 0.05,
+            // Measured on procedural high (docs/results.md, "What limits prisplat"): 3 / 0.02
+            // gave 32.09 dB, 2 / 0.05 31.71, any evidence 31.14.
+            fill_min_agreeing: 3,
+            fill_max_spread: 0.02,
         }
     }
 }
