@@ -288,11 +288,13 @@ fn bench_config() -> TrainConfig {
     config.stages.mlp_pause_after_reset = 3;
     config.robust_densify.start = 20;
     config.robust_densify.stop = 45;
-    config.robust_densify.reset_start = 30;
-    config.robust_densify.extra_resets = vec![22];
+    // No opacity reset inside the 60 steps: a reset leaves the scene transparent for the steps
+    // after it, and the measured quality floors below would measure the reset, not the fit.
+    config.robust_densify.reset_start = 1000;
+    config.robust_densify.extra_resets = vec![];
     config.robust_densify.fine_window = [20, 30];
     config.densify.interval = 5;
-    config.densify.opacity_reset_interval = 10;
+    config.densify.opacity_reset_interval = 1000;
     config.mask.fine_grid = 8;
     config.mask.coarse_grid = 4;
     // 60 steps instead of thousands: a faster MLP so the mask moves within the test.
@@ -329,6 +331,11 @@ fn a_masked_fit_scores_its_masks_and_resumes_to_the_same_result() {
     };
     let scores = a.mask.expect("benchmark data has ground-truth masks");
     println!("masked fit: {:.2} dB, mask {scores:?}", a.mean.psnr);
+    // Measured 19.24 dB (2026-12-16); 2 dB of margin for the atomic path's float order and
+    // adapters. 60 steps are too few for the mask to form (it flags nothing yet, as the
+    // 1 000-step benchmark fits before step ~350): the mask's own quality floors are in
+    // `the_mlp_learns_the_distractors_from_residuals_of_a_good_render`.
+    assert!(a.mean.psnr > 17.0, "masked fit PSNR {:.2} dB", a.mean.psnr);
     for v in [scores.iou, scores.precision, scores.recall] {
         assert!((0.0..=1.0).contains(&v));
     }
@@ -595,7 +602,14 @@ fn a_prisplat_fit_runs_the_event_and_checkpoints_harmonised_views() {
         metrics.mean.psnr, metrics.harmonized_views
     );
     assert!(metrics.harmonized_views.is_some(), "the event did not run");
-    assert!(metrics.mean.psnr.is_finite());
+    // Measured 19.43 dB (2026-12-16), 2 dB margin. At 60 steps the mask has not formed, so the
+    // event finds every view unmasked (`Some(0)`); filling is tested on a hand-made mask in
+    // `the_harmonisation_event_fills_masked_views_from_selected_supports`.
+    assert!(
+        metrics.mean.psnr > 17.0,
+        "prisplat fit PSNR {:.2} dB",
+        metrics.mean.psnr
+    );
 
     // Harmonised views survive a checkpoint round trip.
     let camera = prisplat::synthetic::look_at(
