@@ -359,11 +359,14 @@ fn bad_geometry_inputs_get_errors_naming_the_view_and_field() {
 }
 
 #[test]
-#[allow(deprecated)] // Device::ndarray: the reference side of the comparison
 fn the_flex_cpu_backend_runs_the_harmonizer_as_ndarray_does() {
-    // The harmonizer runs on `device::cpu_device()` (Flex) beside a CPU Vulkan driver.
-    let reference = Device::ndarray();
-    let flex = prisplat::device::cpu_device();
+    // The harmonizer runs on `device::cpu_device()` (Flex) beside a CPU Vulkan driver. Both
+    // sides in f64 (this test binary's NdArray device is configured to f64 by `cpu64`, and
+    // burn's dtype is per device), so the comparison sees the backends' ops, not rounding.
+    let reference = cpu64();
+    let mut flex = prisplat::device::cpu_device();
+    flex.configure(burn::tensor::FloatDType::F64)
+        .expect("Flex in f64");
     let config = HarmonizerConfig {
         mixing_supports: 2,
         ..geometry_config()
@@ -383,5 +386,5 @@ fn the_flex_cpu_backend_runs_the_harmonizer_as_ndarray_does() {
         .zip(&b)
         .map(|(x, y)| (x - y).abs())
         .fold(0.0f64, f64::max);
-    assert!(largest < 1e-4, "Flex differs from NdArray by {largest}");
+    assert!(largest < 1e-6, "Flex differs from NdArray by {largest}");
 }
