@@ -455,21 +455,25 @@ fn write_harmonized_views(out: &Path, trainer: &Trainer) -> Result<Vec<(String, 
 
 /// Ĥ against `clean/NAME` for every harmonised view whose clean image exists at its training
 /// size (the distractor benchmark writes them); `None` without harmonised views or clean images.
-fn harmonized_fill_scores(trainer: &Trainer, clean: &Path) -> Result<Option<report::FillScores>> {
+fn harmonized_fill_scores(
+    trainer: &Trainer,
+    clean_dir: &Path,
+) -> Result<Option<report::FillScores>> {
     let Some(all) = &trainer.harmonized else {
         return Ok(None);
     };
     let (mut masked, mut supervised, mut se_masked, mut se_supervised) = (0usize, 0usize, 0.0, 0.0);
     for (view, h) in trainer.views.iter().zip(all) {
         let Some(h) = h else { continue };
-        let path = clean.join(&view.name);
-        let Ok(image) = image::open(&path) else {
+        // Not every data folder is a benchmark: views without a clean image are not scored.
+        let Ok(clean) = crate::train::harmonize::clean_image(
+            clean_dir,
+            &view.name,
+            view.camera.width,
+            view.camera.height,
+        ) else {
             continue;
         };
-        let image = image.to_rgb32f();
-        if image.dimensions() != (view.camera.width, view.camera.height) {
-            continue;
-        }
         let fill = crate::host::to_host(h.image.clone(), "a harmonised view")?;
         let frozen = crate::host::to_host(h.frozen_mask.clone(), "a frozen mask")?;
         let trusted = match &h.fill {
@@ -481,7 +485,7 @@ fn harmonized_fill_scores(trainer: &Trainer, clean: &Path) -> Result<Option<repo
                 continue;
             }
             let se = (0..3)
-                .map(|c| ((fill[p * 3 + c] - image.as_raw()[p * 3 + c]) as f64).powi(2))
+                .map(|c| ((fill[p * 3 + c] - clean[p * 3 + c]) as f64).powi(2))
                 .sum::<f64>()
                 / 3.0;
             masked += 1;

@@ -82,6 +82,26 @@ pub const MIXING_CHANNELS_PER_SUPPORT: usize = 4;
 /// Candidate fills of the mixing head besides the warps: the corrected render and the locally
 /// corrected render.
 pub const MIXING_BASE_CANDIDATES: usize = 2;
+/// Per-pixel channels of a geometry token with the mixing head over `supports` supports
+/// ([`GEOMETRY_CHANNELS`] when `supports` is 0).
+pub fn geometry_token_channels(supports: usize) -> usize {
+    GEOMETRY_CHANNELS
+        + if supports > 0 {
+            MIXING_CHANNELS_BASE + MIXING_CHANNELS_PER_SUPPORT * supports
+        } else {
+            0
+        }
+}
+
+/// Candidate fills the mixing head weighs over `supports` supports (0: no mixing head).
+pub fn mixing_candidate_count(supports: usize) -> usize {
+    if supports > 0 {
+        MIXING_BASE_CANDIDATES + supports
+    } else {
+        0
+    }
+}
+
 /// Per-pixel channels of a pure LaCT token: rays (9) and colour (3).
 pub const LACT_CHANNELS: usize = 12;
 
@@ -158,12 +178,7 @@ impl HarmonizerConfig {
     /// `geometry`).
     pub fn token_channels(&self) -> usize {
         if self.geometry {
-            GEOMETRY_CHANNELS
-                + if self.mixing_supports > 0 {
-                    MIXING_CHANNELS_BASE + MIXING_CHANNELS_PER_SUPPORT * self.mixing_supports
-                } else {
-                    0
-                }
+            geometry_token_channels(self.mixing_supports)
         } else {
             LACT_CHANNELS
         }
@@ -171,8 +186,8 @@ impl HarmonizerConfig {
 
     /// Candidate fills the mixing head weighs (0 without it).
     pub fn mixing_candidates(&self) -> usize {
-        if self.geometry && self.mixing_supports > 0 {
-            MIXING_BASE_CANDIDATES + self.mixing_supports
+        if self.geometry {
+            mixing_candidate_count(self.mixing_supports)
         } else {
             0
         }

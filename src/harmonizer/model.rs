@@ -6,7 +6,8 @@
 
 use super::config::{
     GEOMETRY_CHANNELS, GeometryContext, HarmonizerConfig, MIXING_BASE_CANDIDATES,
-    MIXING_CHANNELS_BASE, MIXING_CHANNELS_PER_SUPPORT,
+    MIXING_CHANNELS_BASE, MIXING_CHANNELS_PER_SUPPORT, geometry_token_channels,
+    mixing_candidate_count,
 };
 use super::rays::{
     RAY_CHANNELS, normalised_poses, patch_means, patchify, ray_channels, view_tokens,
@@ -605,7 +606,8 @@ impl Harmonizer {
             x = block.forward(x, views, views * per_view, weighting, prior_weights.clone());
         }
         let target_tokens = x.narrow(0, 0, per_view);
-        let outputs = 3 + self.mixing_candidates();
+        let candidates = self.mixing_candidates();
+        let outputs = 3 + candidates;
         let head = self.head.forward(self.head_norm.forward(target_tokens));
         let side = s / p;
         let head = head
@@ -615,7 +617,6 @@ impl Harmonizer {
         let image =
             |v: &[f32]| Tensor::<3>::from_data(TensorData::new(v.to_vec(), [s, s, 3]), device);
         let mut filled = image(&input.prior.rgb) + head.clone().narrow(2, 0, 3);
-        let candidates = self.mixing_candidates();
         if candidates > 0 {
             // prior + Σ_c a_c (candidate_c − prior): per-pixel coefficients over the offsets.
             let offsets = Tensor::<4>::from_data(
@@ -756,21 +757,12 @@ impl Harmonizer {
 
     /// Per-pixel channels of a geometry token (the mixing head's candidates included).
     fn geometry_token_channels(&self) -> usize {
-        GEOMETRY_CHANNELS
-            + if self.mixing_supports > 0 {
-                MIXING_CHANNELS_BASE + MIXING_CHANNELS_PER_SUPPORT * self.mixing_supports
-            } else {
-                0
-            }
+        geometry_token_channels(self.mixing_supports)
     }
 
     /// Candidate fills the mixing head weighs (0 without it).
     fn mixing_candidates(&self) -> usize {
-        if self.mixing_supports > 0 {
-            MIXING_BASE_CANDIDATES + self.mixing_supports
-        } else {
-            0
-        }
+        mixing_candidate_count(self.mixing_supports)
     }
 
     /// Image side S the model runs at.

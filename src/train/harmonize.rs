@@ -360,28 +360,31 @@ pub fn harmonize_views(
 /// The clean image `dir/NAME.png` of `view` (`harmonize.oracle_dir`), `[H,W,3]` in [0,1];
 /// errors name the file when it is missing, unreadable or not the view's size.
 fn oracle_image(dir: &Path, view: &EventView) -> Result<Tensor<3>> {
-    // View names are image file names (`train_000.png`); a bare stem gets `.png`.
-    let path = if Path::new(view.name).extension().is_some() {
-        dir.join(view.name)
-    } else {
-        dir.join(format!("{}.png", view.name))
-    };
-    let image = image::open(&path)
-        .with_context(|| format!("harmonize.oracle_dir: reading {}", path.display()))?
-        .to_rgb32f();
     let (w, h) = (view.camera.width, view.camera.height);
-    anyhow::ensure!(
-        image.dimensions() == (w, h),
-        "harmonize.oracle_dir: {} is {}x{}, view {} trains at {w}x{h}",
-        path.display(),
-        image.width(),
-        image.height(),
-        view.name
-    );
+    let rgb = clean_image(dir, view.name, w, h).context("harmonize.oracle_dir")?;
     Ok(Tensor::<3>::from_data(
-        TensorData::new(image.into_raw(), [h as usize, w as usize, 3]),
+        TensorData::new(rgb, [h as usize, w as usize, 3]),
         &view.image.device(),
     ))
+}
+
+/// The clean image of training view `name` in `dir` (a benchmark's `clean/`), `[H][W][3]` in
+/// [0,1]: the file is `name` itself (view names are image file names, `train_000.png`), or
+/// `name.png` for a bare stem. Errors name the file when it is missing, unreadable or not
+/// `width × height`.
+pub fn clean_image(dir: &Path, name: &str, width: u32, height: u32) -> Result<Vec<f32>> {
+    let path = if Path::new(name).extension().is_some() {
+        dir.join(name)
+    } else {
+        dir.join(format!("{name}.png"))
+    };
+    let (rgb, w, h) = crate::scene::images::read_rgb(&path)?;
+    anyhow::ensure!(
+        (w, h) == (width, height),
+        "{} is {w}x{h}, view {name} trains at {width}x{height}",
+        path.display()
+    );
+    Ok(rgb)
 }
 
 /// A harmonizer output `[S][S][3]` resized (Catmull–Rom) to `view`'s training resolution and

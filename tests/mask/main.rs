@@ -288,13 +288,11 @@ fn bench_config() -> TrainConfig {
     config.stages.mlp_pause_after_reset = 3;
     config.robust_densify.start = 20;
     config.robust_densify.stop = 45;
-    // No opacity reset inside the 60 steps: a reset leaves the scene transparent for the steps
-    // after it, and the measured quality floors below would measure the reset, not the fit.
-    config.robust_densify.reset_start = 1000;
-    config.robust_densify.extra_resets = vec![];
+    config.robust_densify.reset_start = 30;
+    config.robust_densify.extra_resets = vec![22];
     config.robust_densify.fine_window = [20, 30];
     config.densify.interval = 5;
-    config.densify.opacity_reset_interval = 1000;
+    config.densify.opacity_reset_interval = 10;
     config.mask.fine_grid = 8;
     config.mask.coarse_grid = 4;
     // 60 steps instead of thousands: a faster MLP so the mask moves within the test.
@@ -304,6 +302,16 @@ fn bench_config() -> TrainConfig {
         .display()
         .to_string();
     config.eval.lpips_weights = String::new();
+    config
+}
+
+/// `config` without an opacity reset inside its 60 steps: a reset leaves the scene transparent
+/// for the steps after it (the fits with [`bench_config`]'s resets end near 9.7 dB), so a
+/// quality floor would measure the reset, not the fit.
+fn without_resets(mut config: TrainConfig) -> TrainConfig {
+    config.robust_densify.reset_start = 1000;
+    config.robust_densify.extra_resets = vec![];
+    config.densify.opacity_reset_interval = 1000;
     config
 }
 
@@ -331,11 +339,6 @@ fn a_masked_fit_scores_its_masks_and_resumes_to_the_same_result() {
     };
     let scores = a.mask.expect("benchmark data has ground-truth masks");
     println!("masked fit: {:.2} dB, mask {scores:?}", a.mean.psnr);
-    // Measured 19.24 dB (2026-12-16); 2 dB of margin for the atomic path's float order and
-    // adapters. 60 steps are too few for the mask to form (it flags nothing yet, as the
-    // 1 000-step benchmark fits before step ~350): the mask's own quality floors are in
-    // `the_mlp_learns_the_distractors_from_residuals_of_a_good_render`.
-    assert!(a.mean.psnr > 17.0, "masked fit PSNR {:.2} dB", a.mean.psnr);
     for v in [scores.iou, scores.precision, scores.recall] {
         assert!((0.0..=1.0).contains(&v));
     }
@@ -348,6 +351,26 @@ fn a_masked_fit_scores_its_masks_and_resumes_to_the_same_result() {
     assert_eq!(json["method"], "mask");
     assert!(straight.join("masks/train_000.png").is_file());
     assert!(straight.join("train_views/train_000.png").is_file());
+
+    // The quality floor, on the same fit without its opacity resets. Measured 19.24 dB
+    // (2026-12-16); 2 dB of margin for the atomic path's float order and adapters. 60 steps
+    // are too few for the mask to form (it flags nothing yet, as the 1 000-step benchmark fits
+    // before step ~350): the mask's quality floors are in
+    // `the_mlp_learns_the_distractors_from_residuals_of_a_good_render`.
+    let unreset = temp_dir("fit_unreset");
+    let FitOutcome::Finished(floor) = fit(
+        &fit_options(Some(&data), &unreset, without_resets(config.clone())),
+        &device,
+    )
+    .unwrap() else {
+        panic!("the fit without resets did not finish")
+    };
+    assert!(
+        floor.mean.psnr > 17.0,
+        "masked fit PSNR {:.2} dB",
+        floor.mean.psnr
+    );
+    std::fs::remove_dir_all(&unreset).ok();
 
     let split = temp_dir("fit_split");
     let mut first = fit_options(Some(&data), &split, config.clone());
@@ -435,7 +458,7 @@ fn untrained_harmonizer_of_kind(dir: &Path, geometry: bool) -> std::path::PathBu
 }
 
 fn prisplat_config(weights: &Path) -> TrainConfig {
-    let mut config = bench_config();
+    let mut config = without_resets(bench_config());
     config.stages.method = Method::Prisplat;
     config.harmonize.checkpoint = weights.display().to_string();
     config.harmonize.views = 3;
