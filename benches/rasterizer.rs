@@ -14,11 +14,9 @@ use common::{garden_gaussians, load_garden, with_size};
 use prisplat::camera::Camera;
 use prisplat::gaussians::GaussianData;
 use prisplat::gaussians::Gaussians;
-use prisplat::render::splat::LAST_INTERSECTIONS;
 use prisplat::render::{Rasterizer, RenderOptions, render};
 use std::fmt::Write as _;
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 /// Dense reference rows are run while `pixels × N` stays below this.
@@ -60,6 +58,7 @@ fn time_render(
     let mut forward = Vec::new();
     let mut backward = Vec::new();
     let mut projection = Vec::new();
+    let mut intersections = 0;
     for rep in 0..reps + 1 {
         let start = Instant::now();
         let projected = if rasterizer == Rasterizer::Kernel {
@@ -79,6 +78,7 @@ fn time_render(
         let out = render(&plain, camera, &options);
         device.sync().expect("device sync");
         let t_fwd = start.elapsed().as_secs_f64();
+        intersections = out.intersections;
         drop(out);
         let start = Instant::now();
         let out = render(&tracked, camera, &options);
@@ -102,7 +102,7 @@ fn time_render(
             .memory_pool_usage()
             .map(|u| u.bytes_reserved)
             .unwrap_or(0),
-        intersections: LAST_INTERSECTIONS.load(Ordering::Relaxed),
+        intersections,
     }
 }
 

@@ -101,7 +101,7 @@ fn main() -> Result<()> {
         config.harmonize.checkpoint = h.display().to_string();
     }
     if let Some(n) = args.iterations {
-        config.schedule.iterations = n;
+        config.schedule.iterations = n.into();
     }
     for assignment in &args.overrides {
         config = config.with_override(assignment)?;

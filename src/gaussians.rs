@@ -285,4 +285,16 @@ impl GaussianTensors {
     pub fn device(&self) -> Device {
         self.means.device()
     }
+
+    /// The Gaussians at `rows` (`[M]` indices into the N rows), in that order.
+    pub fn select_rows(&self, rows: &Tensor<1, burn::tensor::Int>) -> Self {
+        Self {
+            means: self.means.clone().select(0, rows.clone()),
+            log_scales: self.log_scales.clone().select(0, rows.clone()),
+            quats: self.quats.clone().select(0, rows.clone()),
+            sh_dc: self.sh_dc.clone().select(0, rows.clone()),
+            sh_rest: self.sh_rest.clone().map(|r| r.select(0, rows.clone())),
+            opacity_logits: self.opacity_logits.clone().select(0, rows.clone()),
+        }
+    }
 }

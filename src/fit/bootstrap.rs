@@ -36,7 +36,7 @@ pub struct Bootstrap {
 pub fn bootstrap_config(config: &TrainConfig, iterations: usize) -> TrainConfig {
     let mut c = config.clone();
     c.stages.method = Method::Vanilla;
-    c.schedule.iterations = iterations;
+    c.schedule.iterations = iterations.into();
     c.densify.opacity_reset_interval = iterations + 1;
     c
 }
@@ -158,7 +158,7 @@ mod tests {
         config.stages.method = Method::Mask;
         let c = bootstrap_config(&config, 300);
         assert_eq!(c.stages.method, Method::Vanilla);
-        assert_eq!(c.schedule.iterations, 300);
+        assert_eq!(c.schedule.iterations, 300.into());
         assert!(c.densify.opacity_reset_interval > 300);
     }
 }

@@ -178,9 +178,8 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         checkpoint::save(&checkpoint_path, trainer, &extra)
     };
 
-    let total = config.schedule.iterations;
     let bar = if options.progress {
-        indicatif::ProgressBar::new(total as u64)
+        indicatif::ProgressBar::new(trainer.end() as u64)
     } else {
         indicatif::ProgressBar::hidden()
     };
@@ -193,7 +192,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     bar.set_position(trainer.iteration as u64);
     let mut steps_this_run = 0usize;
     let log_is_terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    while trainer.iteration < total {
+    while !trainer.finished() {
         if trainer.harmonization_due() {
             let started = Instant::now();
             let (count, skipped) = trainer.harmonize().with_context(|| {
@@ -250,10 +249,11 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
             )
         });
         let message = format!(
-            "loss {:.4} | psnr {:.2} dB | {} Gaussians | {:.2} s/it{mask_info}{}",
+            "loss {:.4} | psnr {:.2} dB | {} Gaussians | {:.0} blends/px | {:.2} s/it{mask_info}{}",
             step.loss,
             step.psnr,
             step.num_gaussians,
+            step.blends_per_pixel,
             start.elapsed().as_secs_f64() / steps_this_run as f64,
             history
                 .evals
@@ -262,8 +262,12 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         );
         // Without a terminal (logs, CI) the bar is hidden: print a line now and then instead.
         if options.progress && !log_is_terminal && step.iteration.is_multiple_of(LOG_EVERY) {
-            eprintln!("[{}/{total}] {message}", step.iteration);
+            eprintln!("[{}/{}] {message}", step.iteration, trainer.end());
         }
+        for line in sizing_log(&trainer, &step) {
+            bar.suspend(|| eprintln!("{line}"));
+        }
+        bar.set_length(trainer.end() as u64);
         bar.set_message(message);
         bar.set_position(step.iteration as u64);
         let stop_requested = options.stop.load(Ordering::SeqCst);
@@ -288,8 +292,72 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     bar.finish_and_clear();
     let wall_time_s = elapsed(&start);
     save(&trainer, &history, wall_time_s)?;
-    finish(options, &trainer, &prepared, &history, wall_time_s, device)
-        .map(|m| FitOutcome::Finished(Box::new(m)))
+    let sized = Instant::now();
+    let sizing = crate::train::sizing_final::finalize(&mut trainer)?;
+    if sizing.gaussians.pruned > 0 || !sizing.sh.drops.is_empty() {
+        eprintln!(
+            "sizing: pruned {} of {} Gaussians (worst training render {} dB vs unpruned, bound {}); SH degree {} → {} ({:.1} s)",
+            sizing.gaussians.pruned,
+            sizing.gaussians.trained,
+            sizing
+                .gaussians
+                .prune_worst_psnr
+                .map_or("-".into(), |p| format!("{p:.1}")),
+            sizing.gaussians.prune_min_psnr,
+            sizing.sh.trained,
+            sizing.sh.written,
+            sized.elapsed().as_secs_f64()
+        );
+    }
+    finish(
+        options,
+        &trainer,
+        &prepared,
+        &history,
+        wall_time_s,
+        sizing,
+        device,
+    )
+    .map(|m| FitOutcome::Finished(Box::new(m)))
+}
+
+/// Log lines of the sizing decisions `step` took (growth frozen, schedule end decided, SH
+/// band checked).
+fn sizing_log(trainer: &Trainer, step: &crate::train::StepResult) -> Vec<String> {
+    let mut lines = Vec::new();
+    let s = &trainer.sizing;
+    if let Some(m) = &step.measurement {
+        if let Some(g) = s
+            .growth_stop
+            .as_ref()
+            .filter(|g| g.iteration == m.iteration)
+        {
+            lines.push(format!(
+                "sizing: growth stops at {} Gaussians (iteration {}: {:.4} dB per 1 000 added, threshold {})",
+                g.gaussians, g.iteration, g.gain_db_per_1k, trainer.config.sizing.min_gain_db_per_1k
+            ));
+        }
+        if let Some(stop) = s.stop.as_ref().filter(|d| d.iteration == m.iteration) {
+            lines.push(format!(
+                "sizing: training ends at iteration {}: {}",
+                stop.end, stop.reason
+            ));
+        }
+    }
+    if let Some(c) = &step.band_check {
+        lines.push(format!(
+            "sizing: SH band {} {} ({:+.3} dB on the check views, threshold {})",
+            c.band,
+            if c.raised {
+                "pays: the next band may rise"
+            } else {
+                "does not pay yet: the degree waits"
+            },
+            c.gain_db,
+            trainer.config.sizing.sh_min_gain_db
+        ));
+    }
+    lines
 }
 
 /// Final evaluation and every output file.
@@ -299,6 +367,7 @@ fn finish(
     prepared: &data::PreparedData,
     history: &History,
     wall_time_s: f64,
+    sizing: crate::train::sizing_final::SizingReport,
     device: &burn::tensor::Device,
 ) -> Result<RunMetrics> {
     let out = &options.out;
@@ -328,7 +397,11 @@ fn finish(
         return Err(e);
     }
     let (mask_scores, train_panels) = write_train_views(out, trainer, prepared)?;
-    let data = trainer.params.to_data();
+    let mut data = trainer.params.to_data();
+    if options.config.sizing.auto_sh {
+        // The PLY records the degree the sizing kept (its f_rest count).
+        data = crate::train::trainer::with_sh_degree(&data, sizing.sh.written);
+    }
     crate::ply::write_ply(&out.join("scene.ply"), &data)?;
     let metrics = RunMetrics {
         mean: mean(&views),
@@ -353,6 +426,7 @@ fn finish(
             Some(folder) => harmonized_fill_scores(trainer, &folder.join("clean"))?,
             None => None,
         },
+        sizing: Some(sizing),
     };
     crate::image_io::write_atomic(
         &out.join("metrics.json"),

@@ -86,6 +86,10 @@ pub struct RunMetrics {
     /// distractor benchmark's): how good the harmonizer's fill was.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub harmonized_fill: Option<FillScores>,
+    /// Every sizing choice (Gaussians, SH degree, steps), automatic or fixed, with its
+    /// evidence and thresholds ([`crate::train::sizing`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sizing: Option<crate::train::sizing_final::SizingReport>,
 }
 
 /// Quality of the harmonised pseudo ground truth Ĥ inside the frozen masks, against the clean
@@ -100,6 +104,68 @@ pub struct FillScores {
     pub supervised_share: f64,
     /// Masked pixels, all harmonised views.
     pub masked_pixels: usize,
+}
+
+/// The report's "Sizing" section: what was chosen and why.
+fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
+    let _ = writeln!(
+        md,
+        "## Sizing\n\n| choice | mode | result | why |\n|---|---|---|---|"
+    );
+    let g = &s.gaussians;
+    let growth = match &g.growth_stop {
+        Some(stop) => format!(
+            "growth stopped at {} Gaussians (iteration {}: {:.4} dB per 1 000 added < {})",
+            stop.gaussians, stop.iteration, stop.gain_db_per_1k, g.min_gain_db_per_1k
+        ),
+        None if g.mode == "auto" => format!(
+            "growth paid until densification ended (≥ {} dB per 1 000)",
+            g.min_gain_db_per_1k
+        ),
+        None => format!("fixed budget {}", g.cap),
+    };
+    let prune = match g.prune_worst_psnr {
+        Some(p) => format!(
+            "; pruned {} (worst training render {p:.1} dB from the unpruned, bound {})",
+            g.pruned, g.prune_min_psnr
+        ),
+        None => String::new(),
+    };
+    let _ = writeln!(
+        md,
+        "| Gaussians | {} | {} written ({} trained) | {growth}{prune} |",
+        g.mode, g.written, g.trained
+    );
+    let sh = &s.sh;
+    let checks: Vec<String> = sh
+        .band_checks
+        .iter()
+        .map(|c| format!("band {} at {}: {:+.3} dB", c.band, c.iteration, c.gain_db))
+        .chain(sh.drops.iter().map(|(band, psnr, dropped)| {
+            format!(
+                "band {band} after the fit: {psnr:.1} dB without it ({})",
+                if *dropped { "dropped" } else { "kept" }
+            )
+        }))
+        .collect();
+    let _ = writeln!(
+        md,
+        "| SH degree | {} | {} (configured {}) | {} |",
+        sh.mode,
+        sh.written,
+        sh.configured,
+        if checks.is_empty() {
+            "-".to_string()
+        } else {
+            checks.join("; ")
+        }
+    );
+    let it = &s.iterations;
+    let _ = writeln!(
+        md,
+        "| steps | {} | {} (cap {}) | {} |\n",
+        it.mode, it.done, it.cap, it.reason
+    );
 }
 
 /// Peak resident set size of this process (`VmHWM`), bytes; 0 where /proc is unavailable.
@@ -283,6 +349,9 @@ pub fn write_report(
         metrics.mean.ssim,
         lpips(metrics.mean.lpips)
     );
+    if let Some(sizing) = &metrics.sizing {
+        write_sizing(&mut md, sizing);
+    }
     let _ = writeln!(
         md,
         "## Training curve\n\nLeft: PSNR in dB over iterations (blue: training view, smoothed; red: mean over test views). Right: number of Gaussians.\n\n![training curve](curve.svg)\n"

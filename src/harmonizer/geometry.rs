@@ -114,7 +114,7 @@ pub fn fit_views(
     };
     let mut trainer = Trainer::new(config.clone(), &init, views, extent, device)?;
     let bar = if progress {
-        indicatif::ProgressBar::new(config.schedule.iterations as u64)
+        indicatif::ProgressBar::new(trainer.end() as u64)
     } else {
         indicatif::ProgressBar::hidden()
     };
@@ -123,8 +123,9 @@ pub fn fit_views(
             .expect("template"),
     );
     bar.set_message(set.name.clone());
-    for _ in 0..config.schedule.iterations {
+    while !trainer.finished() {
         trainer.step();
+        bar.set_length(trainer.end() as u64);
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -228,7 +229,7 @@ pub fn ensure_geometry(
         fitted_views,
         camera_centres,
         init: init_kind(set).to_string(),
-        iterations: config.schedule.iterations,
+        iterations: config.iteration_cap(),
         gaussians: data.len(),
         seconds,
         fitted_psnr,

@@ -27,6 +27,7 @@ pub mod geometry;
 pub mod masks;
 pub mod model;
 pub mod rays;
+pub mod session;
 pub mod train;
 pub mod ttt;
 pub mod warp;

@@ -79,6 +79,9 @@ pub struct RenderOutput {
     /// `[N,2]` zeros added to the projected centres: its gradient is `∂L/∂μ_2D` in pixels,
     /// the view-space positional gradient that densification thresholds.
     pub means2d_grad_holder: Tensor<2>,
+    /// Tile intersections the kernels blended (each covers ≤ 256 pixels); 0 on the reference
+    /// path. Divided by the pixel count it is the intersections per pixel of the log.
+    pub intersections: u64,
 }
 
 impl RenderOutput {
@@ -135,7 +138,7 @@ pub fn render_tensors(
         Rasterizer::Reference => false,
     };
     let degree = options.sh_degree.min(gaussians.sh_degree());
-    let (image, radii, pixel_counts, weight_sq) = if use_kernel {
+    let (image, radii, pixel_counts, weight_sq, intersections) = if use_kernel {
         let config = RasterConfig {
             width: camera.width,
             height: camera.height,
@@ -156,8 +159,21 @@ pub fn render_tensors(
         let packed = splat::project_packed(gaussians, project_config(camera, degree));
         let mut inputs = splat::SplatInputs::from_packed(packed);
         inputs.means2d = inputs.means2d + means2d_grad_holder.clone();
-        let out = splat::splat(inputs, mask, config);
-        (out.image, out.radii, out.pixel_counts, out.weight_sq)
+        let binning = splat::bin(
+            &inputs,
+            splat::TileGrid {
+                width: camera.width,
+                height: camera.height,
+            },
+        );
+        let out = splat::splat(inputs, &binning, mask, config);
+        (
+            out.image,
+            binning.radii,
+            out.pixel_counts,
+            out.weight_sq,
+            binning.num_intersections,
+        )
     } else {
         let mut projected = project::project(&gaussians.to_module(), camera, degree);
         projected.means2d = projected.means2d + means2d_grad_holder.clone();
@@ -174,7 +190,7 @@ pub fn render_tensors(
         } else {
             (Tensor::zeros([n], &device), Tensor::zeros([n], &device))
         };
-        (out.image, radii, counts, wsq)
+        (out.image, radii, counts, wsq, 0)
     };
     let channel = |c: usize| image.clone().slice([0..h, 0..w, c..c + 1]).reshape([h, w]);
     RenderOutput {
@@ -185,6 +201,7 @@ pub fn render_tensors(
         pixel_counts,
         weight_sq,
         means2d_grad_holder,
+        intersections,
     }
 }
 
@@ -232,5 +249,6 @@ fn empty_render(camera: &Camera, options: &RenderOptions, device: &Device) -> Re
         pixel_counts: Tensor::zeros([0], device),
         weight_sq: Tensor::zeros([0], device),
         means2d_grad_holder: Tensor::zeros([0, 2], device),
+        intersections: 0,
     }
 }

@@ -154,6 +154,10 @@ pub fn save(path: &Path, trainer: &Trainer, extra: &BTreeMap<String, String>) ->
         }
     }
     meta.insert("iteration".into(), trainer.iteration.to_string());
+    meta.insert(
+        "sizing".into(),
+        serde_json::to_string(&trainer.sizing).expect("sizing state serialises"),
+    );
     meta.insert("config".into(), trainer.config.to_toml());
     meta.insert("num_views".into(), trainer.views.len().to_string());
     let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = map
@@ -299,6 +303,11 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
         trainer.set_harmonized(views);
     }
     trainer.params = params;
+    // Checkpoints from before automatic sizing hold no decisions: a fixed run has none.
+    if let Some(text) = meta.get("sizing") {
+        trainer.sizing = serde_json::from_str(text)
+            .with_context(|| format!("{}: `sizing` is not valid JSON", path.display()))?;
+    }
     trainer.iteration = meta
         .get("iteration")
         .and_then(|v| v.parse().ok())

@@ -4,6 +4,7 @@
 //! constants × 0.1, learning rates unchanged), unknown keys are rejected so a typo never
 //! silently falls back to a default, and [`TrainConfig::validate`] checks ranges.
 
+use super::sizing::{Count, SizingConfig};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -11,8 +12,9 @@ use std::path::Path;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ScheduleConfig {
-    /// Total optimisation steps (one view each). Paper 30 000, CPU 3 000.
-    pub iterations: usize,
+    /// Total optimisation steps (one view each). Paper 30 000, CPU 3 000; `"auto"` stops when
+    /// the training-view proxy flattens, at most `sizing.iteration_cap` ([`super::sizing`]).
+    pub iterations: Count,
     /// Raise the active SH degree by one every this many steps (Inria 1 000; CPU 100).
     pub sh_degree_interval: usize,
     /// Evaluate PSNR on the test views every this many steps for the training curve (0 = never).
@@ -26,7 +28,7 @@ pub struct ScheduleConfig {
 impl Default for ScheduleConfig {
     fn default() -> Self {
         Self {
-            iterations: 3000,
+            iterations: Count::Fixed(3000),
             sh_degree_interval: 100,
             eval_every: 250,
             checkpoint_every: 500,
@@ -41,8 +43,9 @@ impl Default for ScheduleConfig {
 pub struct ModelConfig {
     /// Largest SH degree (0–3; 3DGS uses 3).
     pub sh_degree: u32,
-    /// Hard cap on the number of Gaussians; densification stops growing at it.
-    pub max_gaussians: usize,
+    /// Hard cap on the number of Gaussians; densification stops growing at it. `"auto"`: growth
+    /// stops when it stops paying, at most `sizing.gaussian_cap` ([`super::sizing`]).
+    pub max_gaussians: Count,
     /// Gaussians of the random initialisation used when the scene has no points.
     pub random_init_count: usize,
     /// Masked methods on data without SfM points: iterations of a vanilla fit from the random
@@ -58,7 +61,7 @@ impl Default for ModelConfig {
     fn default() -> Self {
         Self {
             sh_degree: 3,
-            max_gaussians: 100_000,
+            max_gaussians: Count::Fixed(100_000),
             random_init_count: 20_000,
             point_bootstrap_iterations: 0,
             background: [0.0; 3],
@@ -257,6 +260,8 @@ pub struct TrainConfig {
     pub mask: crate::mask::config::MaskConfig,
     /// The harmonisation event (method `prisplat`).
     pub harmonize: super::harmonize::HarmonizeConfig,
+    /// Thresholds and caps of the automatic sizing (`"auto"` counts, `sizing.auto_sh`).
+    pub sizing: SizingConfig,
 }
 
 /// Why a configuration was rejected.
@@ -368,8 +373,12 @@ impl TrainConfig {
             reason,
         };
         let s = &self.schedule;
-        if s.iterations == 0 {
-            return Err(range("schedule.iterations", "0".into(), "must be ≥ 1"));
+        if s.iterations == Count::Fixed(0) {
+            return Err(range(
+                "schedule.iterations",
+                "0".into(),
+                "must be ≥ 1 or \"auto\"",
+            ));
         }
         if s.sh_degree_interval == 0 {
             return Err(range(
@@ -385,8 +394,12 @@ impl TrainConfig {
                 "must be 0–3",
             ));
         }
-        if self.model.max_gaussians == 0 {
-            return Err(range("model.max_gaussians", "0".into(), "must be ≥ 1"));
+        if self.model.max_gaussians == Count::Fixed(0) {
+            return Err(range(
+                "model.max_gaussians",
+                "0".into(),
+                "must be ≥ 1 or \"auto\"",
+            ));
         }
         if self.densify.interval == 0 {
             return Err(range("densify.interval", "0".into(), "must be ≥ 1"));
@@ -537,6 +550,7 @@ impl TrainConfig {
             message,
         };
         self.mask.validate().map_err(invalid)?;
+        self.sizing.validate().map_err(invalid)?;
         let st = &self.stages;
         if st.harmonize_end < st.harmonize_at {
             return Err(invalid(format!(
@@ -558,6 +572,18 @@ impl TrainConfig {
             )));
         }
         Ok(())
+    }
+
+    /// Most steps this run may take: `schedule.iterations`, or `sizing.iteration_cap` when
+    /// automatic.
+    pub fn iteration_cap(&self) -> usize {
+        self.schedule.iterations.or_cap(self.sizing.iteration_cap)
+    }
+
+    /// Most Gaussians this run may hold: `model.max_gaussians`, or `sizing.gaussian_cap` when
+    /// automatic.
+    pub fn gaussian_cap(&self) -> usize {
+        self.model.max_gaussians.or_cap(self.sizing.gaussian_cap)
     }
 
     /// Image resolution the data section asks for.
@@ -655,10 +681,21 @@ mod tests {
             .unwrap();
         assert!(config.harmonize.composite);
         assert_eq!(config.harmonize.checkpoint, "runs/h/harmonizer.safetensors");
-        assert_eq!(config.schedule.iterations, 500);
+        assert_eq!(config.schedule.iterations, Count::Fixed(500));
+        let auto = TrainConfig::default()
+            .with_override("schedule.iterations=auto")
+            .unwrap()
+            .with_override("model.max_gaussians=\"auto\"")
+            .unwrap();
+        assert_eq!(auto.iteration_cap(), auto.sizing.iteration_cap);
+        assert_eq!(auto.gaussian_cap(), auto.sizing.gaussian_cap);
+        let back = TrainConfig::from_toml(&auto.to_toml(), "auto").unwrap();
+        assert_eq!(back, auto);
         for bad in [
             "harmonize.compsite=true",
             "schedule.iterations=0",
+            "schedule.iterations=automatic",
+            "sizing.prune_min_psnr=nan",
             "noequals",
             "nodot=1",
         ] {

@@ -10,6 +10,8 @@ pub mod harmonize;
 pub mod loss;
 pub mod params;
 pub mod schedule;
+pub mod sizing;
+pub mod sizing_final;
 pub mod stages;
 pub mod support;
 pub mod trainer;

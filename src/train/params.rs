@@ -210,7 +210,7 @@ impl GaussianParams {
 }
 
 /// Gaussian row numbers `[len]` as an index tensor on `device`, for `select` along dim 0.
-fn row_index(rows: &[u32], device: &Device) -> Tensor<1, Int> {
+pub(crate) fn row_index(rows: &[u32], device: &Device) -> Tensor<1, Int> {
     let values: Vec<i64> = rows.iter().map(|&r| r as i64).collect();
     Tensor::from_data(TensorData::new(values, [rows.len()]), device)
 }

@@ -8,6 +8,7 @@ use super::harmonize::{self, EventView, HarmonizedView, HarmonizerRunner, harmon
 use super::loss::{masked_photometric_loss, photometric_loss};
 use super::params::{GaussianParams, StepRates, gaussian_adam};
 use super::schedule::{linear, log_linear, view_for_iteration};
+use super::sizing::{BandCheck, Measurement, RunFacts, SizingState, check_views};
 use super::stages::{Method, Stage};
 use crate::camera::Camera;
 use crate::gaussians::GaussianData;
@@ -15,6 +16,7 @@ use crate::mask::{DistractorMask, Supervision};
 use crate::render::{RenderOptions, render_tensors};
 use burn::optim::Adam;
 use burn::tensor::{Device, Tensor, TensorData, Transaction};
+use prisplat_kernels::constants::TILE_SIZE;
 
 /// A training view on the device.
 #[derive(Clone)]
@@ -45,7 +47,7 @@ impl TrainView {
 }
 
 /// What one step measured (read back once per step).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct StepResult {
     /// 1-based iteration just completed.
     pub iteration: usize,
@@ -65,6 +67,14 @@ pub struct StepResult {
     pub mask_loss: Option<f32>,
     /// Fraction of the view's pixels the loss mask kept (1 without a mask).
     pub static_fraction: f32,
+    /// Gaussians on a pixel's tile list, averaged over the view's pixels (tile intersections
+    /// × 256 / pixels): the blends a pixel evaluates before early termination, the rasterizer's
+    /// load per pixel, which oversized splats inflate.
+    pub blends_per_pixel: f32,
+    /// The sizing proxy measurement taken at this step, if any.
+    pub measurement: Option<Measurement>,
+    /// The SH-band check run after this step, if any (`sizing.auto_sh`).
+    pub band_check: Option<BandCheck>,
 }
 
 /// What density control does at one iteration.
@@ -100,6 +110,8 @@ pub struct Trainer {
     /// Harmonised views, one entry per training view, once the harmonisation event ran
     /// (`None` before it, and always for methods other than `prisplat`).
     pub harmonized: Option<Vec<Option<HarmonizedView>>>,
+    /// Automatic sizing decisions so far ([`super::sizing`]).
+    pub sizing: SizingState,
     /// The harmonizer (method `prisplat`).
     harmonizer: Option<HarmonizerRunner>,
     adam: Adam,
@@ -138,7 +150,17 @@ impl Trainer {
         let params = GaussianParams::from_data(&init, device);
         let stats = DensityStats::zeros(params.len(), device);
         let exposure = Exposure::new(config.exposure.mode, views.len(), device);
+        let sizing = SizingState::new(
+            &config.sizing,
+            config.model.sh_degree,
+            config
+                .model
+                .max_gaussians
+                .is_auto()
+                .then_some((init.len(), config.gaussian_cap())),
+        );
         Ok(Self {
+            sizing,
             adam: gaussian_adam(config.lr.adam_epsilon),
             config,
             params,
@@ -159,7 +181,8 @@ impl Trainer {
     fn density_plan(&self, it: usize) -> DensityPlan {
         let cfg = &self.config;
         let d = &cfg.densify;
-        let last_window_ok = |it: usize| it + d.opacity_reset_interval <= cfg.schedule.iterations;
+        let end = self.end();
+        let last_window_ok = |it: usize| it + d.opacity_reset_interval <= end;
         let on_interval = |it: usize| d.interval > 0 && it.is_multiple_of(d.interval);
         if cfg.stages.method == Method::Vanilla {
             let densifying = it < d.stop;
@@ -224,24 +247,71 @@ impl Trainer {
         &self.device
     }
 
-    /// Active SH degree at 1-based iteration `iteration` (one band more every interval).
+    /// Active SH degree at 1-based iteration `iteration` (one band more every interval, held
+    /// where `sizing.auto_sh` found the last band does not pay).
     pub fn sh_degree_at(&self, iteration: usize) -> u32 {
-        ((iteration / self.config.schedule.sh_degree_interval) as u32)
-            .min(self.config.model.sh_degree)
+        let ramp = ((iteration / self.config.schedule.sh_degree_interval) as u32)
+            .min(self.config.model.sh_degree);
+        self.sizing.sh_limit.map_or(ramp, |limit| ramp.min(limit))
     }
 
-    /// Learning rates of 1-based iteration `iteration`.
+    /// Last iteration of the run: `schedule.iterations`, or under `"auto"` the decided end
+    /// (the cap until the proxy flattens).
+    pub fn end(&self) -> usize {
+        let cap = self.config.iteration_cap();
+        if self.config.schedule.iterations.is_auto() {
+            self.sizing.end(cap)
+        } else {
+            cap
+        }
+    }
+
+    /// Whether the run has taken all its steps.
+    pub fn finished(&self) -> bool {
+        self.iteration >= self.end()
+    }
+
+    /// The Gaussian budget of densification now (the cap, or the automatic budget).
+    pub fn gaussian_budget(&self) -> usize {
+        self.sizing.gaussian_budget(self.config.gaussian_cap())
+    }
+
+    /// What the sizing decides within: window length, automatic choices, earliest stop.
+    pub fn run_facts(&self) -> RunFacts {
+        let cfg = &self.config;
+        let stages_end = match cfg.stages.method {
+            Method::Vanilla => cfg.densify.stop,
+            Method::Mask => cfg.robust_densify.stop,
+            Method::Prisplat => cfg.robust_densify.stop.max(cfg.stages.harmonize_end),
+        };
+        RunFacts {
+            auto_gaussians: cfg.model.max_gaussians.is_auto(),
+            auto_iterations: cfg.schedule.iterations.is_auto(),
+            earliest_stop: stages_end.max(cfg.sizing.min_iterations),
+            iteration_cap: cfg.iteration_cap(),
+            gaussian_cap: cfg.gaussian_cap(),
+        }
+    }
+
+    /// Learning rates of 1-based iteration `iteration`. The position rate decays log-linearly
+    /// over the run; after an automatic stop decision at `s` it decays from its value at `s` to
+    /// the final rate over the cool-down.
     pub fn rates_at(&self, iteration: usize) -> StepRates {
         let lr = &self.config.lr;
-        let total = self.config.schedule.iterations;
+        let total = self.config.iteration_cap();
         let extent = self.extent as f64;
-        StepRates {
-            means: log_linear(
-                lr.means_start * extent,
-                lr.means_end * extent,
-                iteration,
-                total,
+        let (start, end) = (lr.means_start * extent, lr.means_end * extent);
+        let means = match &self.sizing.stop {
+            Some(stop) if iteration > stop.iteration && stop.end > stop.iteration => log_linear(
+                log_linear(start, end, stop.iteration, total),
+                end,
+                iteration - stop.iteration,
+                stop.end - stop.iteration,
             ),
+            _ => log_linear(start, end, iteration.min(total), total),
+        };
+        StepRates {
+            means,
             scaling: lr.scaling,
             rotation: lr.rotation,
             sh_dc: lr.sh_dc,
@@ -378,8 +448,8 @@ impl Trainer {
             let lr = linear(
                 cfg.exposure.lr_start,
                 cfg.exposure.lr_end,
-                it,
-                cfg.schedule.iterations,
+                it.min(self.end()),
+                self.end(),
             );
             self.exposure.step(v, lr, g);
         }
@@ -409,13 +479,14 @@ impl Trainer {
 
         self.iteration = it;
         before_density_control(self);
+        let measurement = self.measure(plan.accumulate);
         let mut densified = None;
         if let Some(densify_config) = &plan.densify {
             let step = DensifyStep {
                 config: densify_config,
                 extent: self.extent,
                 iteration: it,
-                max_gaussians: cfg.model.max_gaussians,
+                max_gaussians: self.gaussian_budget(),
                 seed: cfg.schedule.seed ^ (it as u64).wrapping_mul(0xD1B5_4A32_D192_ED03),
             };
             densified = Some(densify_and_prune(&mut self.params, &self.stats, &step));
@@ -424,17 +495,90 @@ impl Trainer {
         if plan.reset_opacity {
             reset_opacity(&mut self.params);
         }
+        let psnr = -10.0 * (mse_value as f64).log10();
+        let band_check = self.check_band();
         StepResult {
+            blends_per_pixel: (out.intersections * (TILE_SIZE * TILE_SIZE) as u64) as f32
+                / (width * height).max(1) as f32,
+            measurement,
+            band_check,
             iteration: it,
             view: v,
             loss: loss_value,
-            psnr: (-10.0 * (mse_value as f64).log10()) as f32,
+            psnr: psnr as f32,
             num_gaussians: self.params.len(),
             densified,
             stage,
             mask_loss: mask_loss_value,
             static_fraction,
         }
+    }
+
+    /// Mean PSNR of the sizing's check views against their images at the current SH degree.
+    fn check_view_psnr(&self, degree: u32) -> f64 {
+        let views = check_views(self.views.len(), self.config.sizing.check_views);
+        let scores: Vec<f64> = views
+            .iter()
+            .map(|&v| {
+                let view = &self.views[v];
+                crate::metrics::psnr(self.render_at(&view.camera, degree), view.image.clone())
+            })
+            .collect();
+        scores.iter().sum::<f64>() / scores.len().max(1) as f64
+    }
+
+    /// The sizing proxy measurement of this iteration, when one is due (after the update,
+    /// before density control); recorded in [`Self::sizing`], which takes its decisions.
+    fn measure(&mut self, densifying: bool) -> Option<Measurement> {
+        let run = self.run_facts();
+        let cfg = &self.config.sizing;
+        let it = self.iteration;
+        if !SizingState::measurement_due(cfg, &run, it) {
+            return None;
+        }
+        let recovering =
+            (it.saturating_sub(cfg.reset_recovery).max(1)..it).any(|r| self.resets_opacity_at(r));
+        let m = Measurement {
+            iteration: it,
+            psnr: self.check_view_psnr(self.sh_degree_at(it)),
+            gaussians: self.params.len(),
+            recovering,
+            densifying,
+        };
+        let config = self.config.sizing.clone();
+        self.sizing.record(&config, &run, m.clone());
+        Some(m)
+    }
+
+    /// `sizing.auto_sh`: at the step before a ramp boundary, whether the current band pays
+    /// (the check views' PSNR with it minus without it ≥ `sizing.sh_min_gain_db`); if so the
+    /// next band may be raised, else the degree waits for the next boundary.
+    fn check_band(&mut self) -> Option<BandCheck> {
+        let limit = self.sizing.sh_limit?;
+        let next = self.iteration + 1;
+        let interval = self.config.schedule.sh_degree_interval;
+        let band = self.sh_degree_at(self.iteration.max(1));
+        if !next.is_multiple_of(interval)
+            || band == 0
+            || band != limit
+            || band >= self.config.model.sh_degree
+            || (next / interval) as u32 <= band
+        {
+            return None;
+        }
+        let gain_db = self.check_view_psnr(band) - self.check_view_psnr(band - 1);
+        let raised = gain_db >= self.config.sizing.sh_min_gain_db;
+        if raised {
+            self.sizing.sh_limit = Some(band + 1);
+        }
+        let check = BandCheck {
+            iteration: self.iteration,
+            band,
+            gain_db,
+            raised,
+        };
+        self.sizing.band_checks.push(check.clone());
+        Some(check)
     }
 
     /// Whether density control resets opacities after 1-based iteration `it`.
@@ -527,13 +671,14 @@ impl Trainer {
 
     /// Renders `camera` with the current Gaussians (no exposure, no gradients): `[H,W,3]`.
     pub fn render(&self, camera: &Camera) -> Tensor<3> {
+        self.render_at(camera, self.sh_degree_at(self.iteration.max(1)))
+    }
+
+    /// [`Self::render`] at SH degree `degree` (at most the model's).
+    pub fn render_at(&self, camera: &Camera, degree: u32) -> Tensor<3> {
         let options = RenderOptions {
             background: self.config.model.background,
-            sh_degree: self
-                .config
-                .model
-                .sh_degree
-                .min(self.sh_degree_at(self.iteration.max(1))),
+            sh_degree: self.config.model.sh_degree.min(degree),
             ..RenderOptions::default()
         };
         render_tensors(&self.params.tensors(), camera, &options).rgb

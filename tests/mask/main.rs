@@ -274,7 +274,7 @@ fn the_mlp_learns_only_from_its_own_loss_and_features_stay_frozen() {
 fn bench_config() -> TrainConfig {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/tiny.toml");
     let mut config = TrainConfig::load(&path).unwrap();
-    config.schedule.iterations = 60;
+    config.schedule.iterations = 60.into();
     config.schedule.eval_every = 0;
     config.schedule.checkpoint_every = 0;
     config.model.sh_degree = 0;
@@ -414,7 +414,7 @@ fn a_masked_fit_without_points_starts_from_bootstrap_points() {
     // Without the COLMAP model the folder is a transforms.json scene with no points.
     std::fs::remove_dir_all(data.join("sparse")).unwrap();
     let mut config = bench_config();
-    config.schedule.iterations = 30;
+    config.schedule.iterations = 30.into();
     config.model.point_bootstrap_iterations = 20;
     let out = temp_dir("bootstrap_fit");
     let FitOutcome::Finished(metrics) =

@@ -2,7 +2,9 @@
 //! scenes, odd image sizes, both atomic paths.
 
 use crate::common::*;
+use burn::tensor::Tensor;
 use prisplat::camera::Camera;
+use prisplat::gaussians::GaussianData;
 use prisplat::render::{AtomicMode, Rasterizer, RenderOptions, TileKernel};
 use prisplat::synthetic::random_gaussians;
 
@@ -190,14 +192,13 @@ fn stats_match_reference() {
     );
 }
 
-/// The backward normally reuses its forward's binning; when other renders have pushed that
-/// binning out it recomputes it. Both must give the same gradients (up to the order of atomic
-/// additions).
+/// Each backward blends over its own forward's tile lists (kept in the autodiff node), so two
+/// renders in flight whose backwards run in the reverse order give the same gradients as each
+/// render differentiated alone (up to the order of atomic additions).
 #[test]
-fn gradients_are_the_same_with_a_reused_or_a_recomputed_binning() {
+fn two_renders_in_flight_keep_their_own_binnings() {
     use prisplat::render::render;
-    use prisplat::render::splat::{KEPT_BINNINGS, binnings_reused};
-    let data = random_gaussians(400, 3, 21);
+    let scenes = [random_gaussians(400, 3, 21), random_gaussians(250, 3, 22)];
     let cam = camera(70, 45);
     let device = wgpu().autodiff();
     let options = RenderOptions {
@@ -205,40 +206,76 @@ fn gradients_are_the_same_with_a_reused_or_a_recomputed_binning() {
         ..RenderOptions::default()
     };
     let weights = loss_weights(45, 70, &device);
-    let grads_of = |evict: bool| {
-        let g = upload(&data, &device);
+    let grads_alone = |data: &GaussianData| {
+        let g = upload(data, &device);
         let out = render(&g, &cam, &options);
-        if evict {
-            // Untracked renders of other scenes in between: each leaves its own binning and
-            // together they push this render's out.
-            for seed in 0..KEPT_BINNINGS as u64 {
-                let other = upload(&random_gaussians(50, 3, 100 + seed), &wgpu());
-                let _ = values(render(&other, &cam, &options).rgb);
-            }
-        }
-        let before = binnings_reused();
+        assert!(out.intersections > 0, "the scene should touch tiles");
         let grads = (out.rgba() * weights.clone()).sum().backward();
-        let means = values(g.means.grad(&grads).expect("means grad"));
-        let opacity = values(g.opacity_logits.grad(&grads).expect("opacity grad"));
-        let reused = binnings_reused() > before;
-        (means, opacity, reused)
+        values(g.means.grad(&grads).expect("means grad"))
     };
-    let (means_kept, opacity_kept, reused_kept) = grads_of(false);
-    // Other tests render concurrently, so only the reuse is asserted: the recompute is
-    // certain (this thread's renders alone fill the store).
-    let (means_new, opacity_new, _) = grads_of(true);
-    assert!(
-        reused_kept,
-        "the backward right after its forward should reuse the binning"
-    );
-    assert!(max_abs(&means_kept) > 0.0);
-    let (dm, dop) = (
-        relative_l2(&means_new, &means_kept),
-        relative_l2(&opacity_new, &opacity_kept),
-    );
-    eprintln!("reused vs recomputed binning: means {dm:.2e}, opacity {dop:.2e}");
-    assert!(
-        dm <= 1e-6 && dop <= 1e-6,
-        "means {dm:.3e} opacity {dop:.3e}"
-    );
+    let alone: Vec<Vec<f64>> = scenes.iter().map(grads_alone).collect();
+    let tracked: Vec<_> = scenes.iter().map(|d| upload(d, &device)).collect();
+    let outs: Vec<_> = tracked.iter().map(|g| render(g, &cam, &options)).collect();
+    let mut in_flight = vec![Vec::new(); 2];
+    for i in [1, 0] {
+        let grads = (outs[i].rgba() * weights.clone()).sum().backward();
+        in_flight[i] = values(tracked[i].means.grad(&grads).expect("means grad"));
+    }
+    for i in 0..2 {
+        assert!(max_abs(&alone[i]) > 0.0);
+        let d = relative_l2(&in_flight[i], &alone[i]);
+        eprintln!("scene {i}: in flight vs alone, means grad rel L2 {d:.2e}");
+        assert!(d <= 1e-6, "scene {i}: {d:.3e}");
+    }
+}
+
+/// A binning can only serve the render it was made for: another image size or another number
+/// of Gaussians is refused before any kernel runs.
+#[test]
+fn a_binning_for_other_inputs_is_refused() {
+    use prisplat::render::splat::{self, RasterConfig, SplatInputs, TileGrid};
+    let cam = camera(70, 45);
+    let device = wgpu();
+    let inputs_of = |n: usize, seed: u64| {
+        let g = upload(&random_gaussians(n, 0, seed), &device);
+        let tensors = prisplat::gaussians::GaussianTensors::from_module(&g);
+        SplatInputs::from_packed(splat::project_packed(
+            &tensors,
+            prisplat::render::project_config(&cam, 0),
+        ))
+    };
+    let config = RasterConfig {
+        width: cam.width,
+        height: cam.height,
+        background: [0.0; 3],
+        accumulate_stats: false,
+        atomics: Default::default(),
+        tile_kernel: splat::TileKernel::Direct,
+    };
+    let grid = TileGrid {
+        width: cam.width,
+        height: cam.height,
+    };
+    let binning = splat::bin(&inputs_of(100, 1), grid);
+    let mask = Tensor::<2>::zeros([1, 1], &device);
+    let other_count = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        splat::splat(inputs_of(120, 2), &binning, mask.clone(), config.clone())
+    }));
+    let message = panic_text(other_count.err().expect("other N must be refused"));
+    assert!(message.contains("another number of Gaussians"), "{message}");
+    let other_size = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let mut wide = config.clone();
+        wide.width += 16;
+        splat::splat(inputs_of(100, 1), &binning, mask.clone(), wide)
+    }));
+    let message = panic_text(other_size.err().expect("other size must be refused"));
+    assert!(message.contains("another image size"), "{message}");
+}
+
+fn panic_text(payload: Box<dyn std::any::Any + Send>) -> String {
+    payload
+        .downcast_ref::<String>()
+        .cloned()
+        .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
+        .unwrap_or_default()
 }

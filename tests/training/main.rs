@@ -6,6 +6,7 @@
 
 #[path = "../common/mod.rs"]
 mod common;
+mod sizing;
 use burn::tensor::{Device, Tensor, TensorData};
 use common::{assert_similar_gaussian_counts, fit_options, shared, temp_dir};
 use prisplat::fit::{FitOutcome, fit};
@@ -386,7 +387,7 @@ fn builtin_scene_fit_reaches_the_psnr_floor_and_writes_every_output() {
 fn a_resumed_run_matches_the_uninterrupted_one() {
     let device = device();
     let mut config = tiny_config();
-    config.schedule.iterations = 80;
+    config.schedule.iterations = 80.into();
     config.schedule.eval_every = 0;
     config.densify.stop = 70;
     let straight = temp_dir("straight");
@@ -530,7 +531,7 @@ fn in_run_evaluations_see_the_model_before_an_opacity_reset() {
     let mut config = tiny_config();
     config.densify.opacity_reset_interval = 3;
     config.densify.start = 1000; // no densification, only the reset
-    config.schedule.iterations = 50;
+    config.schedule.iterations = 50.into();
     let (truth, views) = small_builtin_views(&device);
     let mut init = truth.clone();
     init.opacity_logits.iter_mut().for_each(|o| *o = 3.0); // opacity 0.95

@@ -1,6 +1,9 @@
 //! `SplatBackend` for `Autodiff<B>`: records the forward and registers the custom backward.
 
-use super::{BackwardPrimitives, ForwardPrimitives, ProjectConfig, RasterConfig, SplatBackend};
+use super::{
+    BackwardPrimitives, ForwardPrimitives, ProjectConfig, RasterConfig, SplatBackend, TileCounts,
+    TileGrid, TileLists,
+};
 use burn::backend::AutodiffBackend;
 use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -9,14 +12,15 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::tensor::FloatTensor;
 
-/// What the backward pass needs from the forward: the inputs and the per-pixel state.
+/// What the backward pass needs from the forward: the inputs, the forward's own tile lists and
+/// the per-pixel state.
 #[derive(Debug, Clone)]
 struct SplatState<B: SplatBackend> {
     means2d: FloatTensor<B>,
     conics: FloatTensor<B>,
     colors: FloatTensor<B>,
     opacities: FloatTensor<B>,
-    depths: FloatTensor<B>,
+    lists: TileLists<B>,
     aux: FloatTensor<B>,
     config: RasterConfig,
 }
@@ -37,7 +41,7 @@ impl<B: SplatBackend> Backward<B, 4> for SplatBackward {
             s.conics,
             s.colors,
             s.opacities,
-            s.depths,
+            s.lists,
             s.aux,
             v_image,
             s.config,
@@ -179,12 +183,58 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
         )
     }
 
+    fn splat_count(
+        means2d: FloatTensor<Self>,
+        conics: FloatTensor<Self>,
+        opacities: FloatTensor<Self>,
+        depths: FloatTensor<Self>,
+        grid: TileGrid,
+    ) -> TileCounts<Self> {
+        // Binning is not differentiated: the inputs are read as constants.
+        let c = B::splat_count(
+            Self::inner(means2d),
+            Self::inner(conics),
+            Self::inner(opacities),
+            Self::inner(depths),
+            grid,
+        );
+        TileCounts {
+            bounds: c.bounds,
+            sorted_ids: c.sorted_ids,
+            sorted_counts: c.sorted_counts,
+            offsets: c.offsets,
+            total: c.total,
+            radii: Self::from_inner(c.radii),
+        }
+    }
+
+    fn splat_emit(
+        counts: TileCounts<Self>,
+        num_intersections: usize,
+        grid: TileGrid,
+    ) -> TileLists<Self> {
+        let inner = TileCounts::<B> {
+            bounds: counts.bounds,
+            sorted_ids: counts.sorted_ids,
+            sorted_counts: counts.sorted_counts,
+            offsets: counts.offsets,
+            total: counts.total,
+            radii: Self::inner(counts.radii),
+        };
+        let lists = B::splat_emit(inner, num_intersections, grid);
+        TileLists {
+            gaussian_ids: lists.gaussian_ids,
+            ranges: lists.ranges,
+        }
+    }
+
     fn splat_forward(
         means2d: FloatTensor<Self>,
         conics: FloatTensor<Self>,
         colors: FloatTensor<Self>,
         opacities: FloatTensor<Self>,
         depths: FloatTensor<Self>,
+        lists: TileLists<Self>,
         stats_mask: FloatTensor<Self>,
         config: RasterConfig,
     ) -> ForwardPrimitives<Self> {
@@ -200,12 +250,17 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
         let opacities = opacities.into_primitive();
         let depths = depths.into_primitive();
         let stats_mask = stats_mask.into_primitive();
-        let (image, aux, radii, pixel_counts, weight_sq) = B::splat_forward(
+        let lists = TileLists::<B> {
+            gaussian_ids: lists.gaussian_ids,
+            ranges: lists.ranges,
+        };
+        let (image, aux, pixel_counts, weight_sq) = B::splat_forward(
             means2d.clone(),
             conics.clone(),
             colors.clone(),
             opacities.clone(),
-            depths.clone(),
+            depths,
+            lists.clone(),
             stats_mask,
             config.clone(),
         );
@@ -216,7 +271,7 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
                     conics,
                     colors,
                     opacities,
-                    depths,
+                    lists,
                     aux: aux.clone(),
                     config,
                 };
@@ -227,7 +282,6 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
         (
             image,
             Self::from_inner(aux),
-            Self::from_inner(radii),
             Self::from_inner(pixel_counts),
             Self::from_inner(weight_sq),
         )
@@ -238,7 +292,7 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
         conics: FloatTensor<Self>,
         colors: FloatTensor<Self>,
         opacities: FloatTensor<Self>,
-        depths: FloatTensor<Self>,
+        lists: TileLists<Self>,
         aux: FloatTensor<Self>,
         v_image: FloatTensor<Self>,
         config: RasterConfig,
@@ -249,7 +303,10 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
             Self::inner(conics),
             Self::inner(colors),
             Self::inner(opacities),
-            Self::inner(depths),
+            TileLists {
+                gaussian_ids: lists.gaussian_ids,
+                ranges: lists.ranges,
+            },
             Self::inner(aux),
             Self::inner(v_image),
             config,

@@ -1,15 +1,12 @@
 //! `SplatBackend` for burn's CubeCL backend: buffer allocation and kernel launches.
 //!
-//! Per call: [`bin_gaussians`] (tile bounds → depth radix sort → scan of tile counts → one
-//! scalar readback of the intersection count → emission → tile-id radix sort → tile ranges),
-//! then the forward or backward tile kernel. The backward takes the forward's binning from
-//! [`super::reuse`] when its inputs are the forward's buffers and recomputes it otherwise (the
-//! sorts are stable, so that reproduces the forward's lists exactly).
+//! Binning: [`count_tiles`] (tile bounds → depth radix sort → scan of tile counts), then, once
+//! the host has read the total, [`emit_tiles`] (emission → tile-id radix sort → tile ranges).
+//! The forward and backward tile kernels read the lists they are given.
 
-use super::reuse::{BinningKey, BinningStore};
 use super::{
     AtomicMode, BackwardPrimitives, ForwardPrimitives, ProjectConfig, RasterConfig, SplatBackend,
-    TileKernel,
+    TileCounts, TileGrid, TileKernel, TileLists,
 };
 use burn::backend::TensorMetadata;
 use burn::tensor::{DType, Shape};
@@ -32,18 +29,10 @@ use prisplat_kernels::project::{
 use prisplat_kernels::radix::{radix_count, radix_scatter};
 use prisplat_kernels::rasterize::{cas, native};
 use prisplat_kernels::scan::{add_block_offsets, scan_blocks};
-use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Largest number of 1024-element blocks one scan / radix launch covers (one cube per block
 /// along x, the dispatch limit of WebGPU/Vulkan).
 const MAX_BLOCKS: usize = 65_535;
-/// Largest storage-buffer binding, bytes: wgpu's default `max_storage_buffer_binding_size`
-/// (128 MiB; lavapipe's and WebGPU's limit). The tile-key and id buffers of the intersections
-/// (4 bytes each) must fit one binding.
-pub const MAX_STORAGE_BINDING_BYTES: u64 = 128 << 20;
-/// Most tile intersections one render can hold: one binding of u32 keys (33 554 432).
-pub const MAX_INTERSECTIONS: u64 = MAX_STORAGE_BINDING_BYTES / 4;
-
 fn stage(client: &Client, label: &str, start: &mut std::time::Instant) {
     if std::env::var_os("PRISPLAT_PROFILE").is_some() {
         cubecl::future::block_on(client.sync()).expect("sync");
@@ -61,19 +50,6 @@ fn rows_per_thread() -> u32 {
         .filter(|r| [1, 2, 4, 8, 16].contains(r))
         .unwrap_or(ROWS_PER_THREAD)
 }
-
-/// Binnings the forward leaves for the backward of the same render (see [`super::reuse`]).
-static BINNINGS: BinningStore<Binning> = BinningStore::new();
-
-/// How many backward passes (process-wide) reused their forward's binning instead of
-/// recomputing it (diagnostics for benchmarks and tests).
-pub fn binnings_reused() -> u64 {
-    BINNINGS.reused()
-}
-
-/// Intersections binned by the most recent splat call (diagnostics for benchmarks: blends
-/// evaluated ≤ 256 × intersections).
-pub static LAST_INTERSECTIONS: AtomicU64 = AtomicU64::new(0);
 
 /// Whether the adapter behind `tensor` supports float atomic add on storage buffers.
 pub fn supports_float_atomic_add(tensor: &CubeTensor) -> bool {
@@ -227,13 +203,19 @@ struct Grid {
 }
 
 impl Grid {
-    fn new(config: &RasterConfig) -> Self {
+    fn new(grid: TileGrid) -> Self {
         Self {
+            width: grid.width,
+            height: grid.height,
+            tiles_x: grid.width.div_ceil(TILE_SIZE),
+            tiles_y: grid.height.div_ceil(TILE_SIZE),
+        }
+    }
+    fn of(config: &RasterConfig) -> Self {
+        Self::new(TileGrid {
             width: config.width,
             height: config.height,
-            tiles_x: config.width.div_ceil(TILE_SIZE),
-            tiles_y: config.height.div_ceil(TILE_SIZE),
-        }
+        })
     }
     fn num_tiles(&self) -> usize {
         (self.tiles_x * self.tiles_y) as usize
@@ -275,26 +257,15 @@ impl ScreenGaussians {
     }
 }
 
-/// Result of binning: which Gaussians each tile blends, in depth order.
-#[derive(Clone)]
-struct Binning {
-    /// `[M]` Gaussian id of each intersection, sorted by (tile, depth).
-    gaussian_ids: CubeTensor,
-    /// `[T,2]` per-tile `[start, end)` into `gaussian_ids`.
-    ranges: CubeTensor,
-    /// `[N]` screen radius in pixels, 0 when culled.
-    radii: CubeTensor,
-}
-
-/// Bins `n` projected Gaussians into tiles (see the module docs).
-fn bin_gaussians(
+/// Binning stage 1 of `n` projected Gaussians (see [`TileCounts`]).
+fn count_tiles(
     alloc: &Alloc,
     means2d: &CubeTensor,
     conics: &CubeTensor,
     opacities: &CubeTensor,
     depths: &CubeTensor,
     grid: Grid,
-) -> Binning {
+) -> TileCounts<CubeBackend> {
     let client = &alloc.like.client;
     let n = means2d.shape()[0];
     let bounds = alloc.u32s(4 * n);
@@ -327,7 +298,7 @@ fn bin_gaussians(
     let sorted_counts = alloc.u32s(n);
     gather_u32::launch(
         client,
-        count.clone(),
+        count,
         dim,
         tile_counts.into_buffer_arg(),
         sorted_ids.clone().into_buffer_arg(),
@@ -335,54 +306,44 @@ fn bin_gaussians(
         n as u32,
     );
     let (offsets, total) = scan_exclusive(alloc, &sorted_counts, n);
-    // The one readback per call: the intersection count sizes the next buffers.
-    let total_bytes = client.read_one_unchecked(total.handle.clone());
-    let scanned = u32::from_bytes(&total_bytes)[0] as u64;
-    // The scan sums in u32: when n × tiles could pass u32::MAX the total may have wrapped (and
-    // would then size the buffers too small), so the counts are summed again in u64. Each count
-    // is at most the tile count, so below that bound the u32 total is exact.
-    let bound = n as u64 * grid.num_tiles() as u64;
-    let exact = if bound > u32::MAX as u64 {
-        let bytes = client.read_one_unchecked(sorted_counts.handle.clone());
-        u32::from_bytes(&bytes)[..n]
-            .iter()
-            .map(|&c| c as u64)
-            .sum::<u64>()
-    } else {
-        scanned
-    };
-    assert!(
-        exact <= MAX_INTERSECTIONS,
-        "splat: {exact} tile intersections ({n} Gaussians over {}x{} tiles of a {}x{} image) \
-         exceed the {MAX_INTERSECTIONS} that fit one {} MiB storage binding: lower the \
-         resolution or the Gaussian budget, or shrink oversized Gaussians",
-        grid.tiles_x,
-        grid.tiles_y,
-        grid.width,
-        grid.height,
-        MAX_STORAGE_BINDING_BYTES >> 20
-    );
-    let num_intersections = exact as usize;
-    LAST_INTERSECTIONS.store(num_intersections as u64, Ordering::Relaxed);
-    stage(client, "offsets+readback", &mut t0);
+    stage(client, "offsets", &mut t0);
+    TileCounts {
+        bounds,
+        sorted_ids,
+        sorted_counts,
+        offsets,
+        total,
+        radii,
+    }
+}
 
+/// Binning stage 2: the `num_intersections` tile lists from stage 1's `counts`.
+fn emit_tiles(
+    alloc: &Alloc,
+    counts: TileCounts<CubeBackend>,
+    num_intersections: usize,
+    grid: Grid,
+) -> TileLists<CubeBackend> {
+    let client = &alloc.like.client;
+    let n = counts.radii.shape()[0];
     let ranges = alloc.zeros(Shape::new([grid.num_tiles() * 2]), DType::U32);
     if num_intersections == 0 {
-        return Binning {
+        return TileLists {
             gaussian_ids: alloc.u32s(1),
             ranges,
-            radii,
         };
     }
+    let mut t0 = std::time::Instant::now();
     let tile_keys = alloc.u32s(num_intersections);
     let gaussian_ids = alloc.u32s(num_intersections);
+    let (count, dim) = elementwise(client, n);
     emit_intersections::launch(
         client,
         count,
         dim,
-        sorted_ids.into_buffer_arg(),
-        offsets.into_buffer_arg(),
-        bounds.into_buffer_arg(),
+        counts.sorted_ids.into_buffer_arg(),
+        counts.offsets.into_buffer_arg(),
+        counts.bounds.into_buffer_arg(),
         tile_keys.clone().into_buffer_arg(),
         gaussian_ids.clone().into_buffer_arg(),
         grid.launch_arg(),
@@ -402,10 +363,9 @@ fn bin_gaussians(
         ranges.clone().into_buffer_arg(),
         num_intersections as u32,
     );
-    Binning {
+    TileLists {
         gaussian_ids,
         ranges,
-        radii,
     }
 }
 
@@ -552,20 +512,46 @@ impl SplatBackend for CubeBackend {
         (v_means, v_log_scales, v_quats, v_sh_dc, v_sh_rest, v_logits)
     }
 
+    fn splat_count(
+        means2d: CubeTensor,
+        conics: CubeTensor,
+        opacities: CubeTensor,
+        depths: CubeTensor,
+        grid: TileGrid,
+    ) -> TileCounts<Self> {
+        let [means2d, conics, opacities, depths] =
+            [means2d, conics, opacities, depths].map(into_contiguous);
+        let alloc = Alloc { like: &means2d };
+        count_tiles(
+            &alloc,
+            &means2d,
+            &conics,
+            &opacities,
+            &depths,
+            Grid::new(grid),
+        )
+    }
+
+    fn splat_emit(
+        counts: TileCounts<Self>,
+        num_intersections: usize,
+        grid: TileGrid,
+    ) -> TileLists<Self> {
+        let like = counts.radii.clone();
+        let alloc = Alloc { like: &like };
+        emit_tiles(&alloc, counts, num_intersections, Grid::new(grid))
+    }
+
     fn splat_forward(
         means2d: CubeTensor,
         conics: CubeTensor,
         colors: CubeTensor,
         opacities: CubeTensor,
         depths: CubeTensor,
+        lists: TileLists<Self>,
         stats_mask: CubeTensor,
         config: RasterConfig,
     ) -> ForwardPrimitives<Self> {
-        let key = BinningKey::new(
-            [&means2d, &conics, &opacities, &depths],
-            config.width,
-            config.height,
-        );
         let ScreenGaussians {
             means2d,
             conics,
@@ -577,9 +563,7 @@ impl SplatBackend for CubeBackend {
         let alloc = Alloc { like: &means2d };
         let client = &means2d.client;
         let n = means2d.shape()[0];
-        let grid = Grid::new(&config);
-        let binning = bin_gaussians(&alloc, &means2d, &conics, &opacities, &depths, grid);
-        BINNINGS.put(key, binning.clone());
+        let grid = Grid::of(&config);
         let (h, w) = (config.height as usize, config.width as usize);
         let image = alloc.empty(Shape::new([h, w, 5]), DType::F32);
         let aux = alloc.empty(Shape::new([h, w, 2]), DType::F32);
@@ -599,8 +583,8 @@ impl SplatBackend for CubeBackend {
                     colors.into_buffer_arg(),
                     opacities.into_buffer_arg(),
                     depths.into_buffer_arg(),
-                    binning.gaussian_ids.into_buffer_arg(),
-                    binning.ranges.into_buffer_arg(),
+                    lists.gaussian_ids.into_buffer_arg(),
+                    lists.ranges.into_buffer_arg(),
                     image.clone().into_buffer_arg(),
                     aux.clone().into_buffer_arg(),
                     stats_mask.into_buffer_arg(),
@@ -625,7 +609,7 @@ impl SplatBackend for CubeBackend {
             (false, true) => launch_forward!(cas, rasterize_forward_direct, rows_per_thread()),
         }
         stage(client, "rasterize forward", &mut t0);
-        (image, aux, binning.radii, pixel_counts, weight_sq)
+        (image, aux, pixel_counts, weight_sq)
     }
 
     fn splat_backward(
@@ -633,32 +617,17 @@ impl SplatBackend for CubeBackend {
         conics: CubeTensor,
         colors: CubeTensor,
         opacities: CubeTensor,
-        depths: CubeTensor,
+        lists: TileLists<Self>,
         aux: CubeTensor,
         v_image: CubeTensor,
         config: RasterConfig,
     ) -> BackwardPrimitives<Self> {
-        let key = BinningKey::new(
-            [&means2d, &conics, &opacities, &depths],
-            config.width,
-            config.height,
-        );
-        let ScreenGaussians {
-            means2d,
-            conics,
-            colors,
-            opacities,
-            depths,
-        } = ScreenGaussians::contiguous([means2d, conics, colors, opacities, depths]);
-        let aux = into_contiguous(aux);
-        let v_image = into_contiguous(v_image);
+        let [means2d, conics, colors, opacities, aux, v_image] =
+            [means2d, conics, colors, opacities, aux, v_image].map(into_contiguous);
         let alloc = Alloc { like: &means2d };
         let client = &means2d.client;
         let n = means2d.shape()[0];
-        let grid = Grid::new(&config);
-        let binning = BINNINGS
-            .take(&key)
-            .unwrap_or_else(|| bin_gaussians(&alloc, &means2d, &conics, &opacities, &depths, grid));
+        let grid = Grid::of(&config);
         let v_means2d = alloc.zeros(Shape::new([n, 2]), DType::F32);
         let v_conics = alloc.zeros(Shape::new([n, 3]), DType::F32);
         let v_colors = alloc.zeros(Shape::new([n, 3]), DType::F32);
@@ -677,8 +646,8 @@ impl SplatBackend for CubeBackend {
                     conics.into_buffer_arg(),
                     colors.into_buffer_arg(),
                     opacities.into_buffer_arg(),
-                    binning.gaussian_ids.into_buffer_arg(),
-                    binning.ranges.into_buffer_arg(),
+                    lists.gaussian_ids.into_buffer_arg(),
+                    lists.ranges.into_buffer_arg(),
                     aux.into_buffer_arg(),
                     v_image.into_buffer_arg(),
                     v_means2d.clone().into_buffer_arg(),

@@ -1,22 +1,29 @@
 //! The custom splat op: a burn backend extension whose forward and backward run the CubeCL
 //! tile kernels of `prisplat-kernels`.
 //!
-//! The op takes projected Gaussians (see [`super::project`]) and returns the blended image; the
-//! projection itself stays in burn tensor ops, so autodiff differentiates it and the custom
-//! backward only has to cover the blending. Backends: `Cube` (wgpu and any other CubeCL
-//! runtime), `Fusion` (lazy, generated), `Autodiff` (hand-written backward in [`autodiff`]).
+//! Three stages, each its own op, with every intermediate passed explicitly (gsplat's shape):
+//!
+//! 1. [`SplatBackend::splat_count`]: per-Gaussian tile rectangles, depth sort, scan of the tile
+//!    counts ([`TileCounts`]).
+//! 2. The host reads the intersection total (one scalar readback; its value sizes the next
+//!    buffers, so it cannot stay on the device) and [`SplatBackend::splat_emit`] writes the
+//!    per-tile, depth-ordered Gaussian lists ([`TileLists`]).
+//! 3. [`SplatBackend::splat_forward`] blends the tiles from those lists; the autodiff node keeps
+//!    the same lists for [`SplatBackend::splat_backward`], so a backward can only ever use its
+//!    own forward's binning, however many renders are in flight.
+//!
+//! The projection ([`SplatBackend::project_forward`]) is a kernel with its own backward.
+//! Backends: `Cube` (wgpu and any other CubeCL runtime), `Fusion` (lazy, generated),
+//! `Autodiff` (hand-written backward in [`autodiff`]).
 
 mod autodiff;
 mod cube;
-mod reuse;
-
-pub use cube::{LAST_INTERSECTIONS, binnings_reused};
-pub use reuse::KEPT_BINNINGS;
 
 use burn::backend::fusion::custom::TensorSpec;
-use burn::backend::tensor::FloatTensor;
-use burn::backend::{Backend, Dispatch, backend_extension};
-use burn::tensor::{DType, Shape, Tensor};
+use burn::backend::tensor::{FloatTensor, IntTensor};
+use burn::backend::{Backend, Dispatch, ExtensionType, TensorMetadata, backend_extension};
+use burn::tensor::{DType, Int, Shape, Tensor};
+use prisplat_kernels::constants::TILE_SIZE;
 pub use prisplat_kernels::project::{
     P_COLOR, P_CONIC, P_DEPTH, P_MEAN2D, P_OPACITY, PROJECTED_WIDTH,
 };
@@ -123,9 +130,94 @@ fn project_backward_meta(
     )
 }
 
-/// Outputs of [`SplatBackend::splat_forward`], as primitives.
+/// Largest storage-buffer binding, bytes: wgpu's default `max_storage_buffer_binding_size`
+/// (128 MiB; lavapipe's and WebGPU's limit). The tile-key and id buffers of the intersections
+/// (4 bytes each) must fit one binding.
+pub const MAX_STORAGE_BINDING_BYTES: u64 = 128 << 20;
+/// Most tile intersections one render can hold: one binding of u32 keys (33 554 432).
+pub const MAX_INTERSECTIONS: u64 = MAX_STORAGE_BINDING_BYTES / 4;
+
+/// The image a binning is for, pixels (tiles of `TILE_SIZE`² pixels).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TileGrid {
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+}
+
+impl TileGrid {
+    /// Number of tiles covering the image.
+    pub fn num_tiles(&self) -> usize {
+        (self.width.div_ceil(TILE_SIZE) * self.height.div_ceil(TILE_SIZE)) as usize
+    }
+}
+
+/// Stage 1 of the binning, per Gaussian (all `u32` but `radii`): what the emission needs.
+#[derive(ExtensionType)]
+#[extension_type(fusion)]
+pub struct TileCounts<B: Backend> {
+    /// `[4N]` tile rectangle `[x0, y0, x1, y1)` of each Gaussian (empty when culled).
+    pub bounds: IntTensor<B>,
+    /// `[N]` Gaussian ids in front-to-back depth order.
+    pub sorted_ids: IntTensor<B>,
+    /// `[N]` tiles touched by each Gaussian, in depth order.
+    pub sorted_counts: IntTensor<B>,
+    /// `[N]` exclusive scan of `sorted_counts`: where each Gaussian's intersections start.
+    pub offsets: IntTensor<B>,
+    /// `[1]` sum of the tile counts in `u32` (wraps past `u32::MAX`: see [`bin`]).
+    pub total: IntTensor<B>,
+    /// `[N]` screen radius in pixels, 0 when culled.
+    pub radii: FloatTensor<B>,
+}
+
+/// Stage 2 of the binning: which Gaussians each tile blends, front to back. The forward blends
+/// from these lists and its autodiff node keeps them for the backward.
+#[derive(ExtensionType, Clone, Debug)]
+#[extension_type(fusion)]
+pub struct TileLists<B: Backend> {
+    /// `[max(M,1)]` `u32` Gaussian id of each of the M intersections, sorted by (tile, depth).
+    pub gaussian_ids: IntTensor<B>,
+    /// `[T·2]` `u32` per-tile `[start, end)` into `gaussian_ids` (T tiles, row-major).
+    pub ranges: IntTensor<B>,
+}
+
+fn u32_spec(len: usize) -> TensorSpec {
+    TensorSpec::new(Shape::new([len.max(1)]), DType::U32)
+}
+
+fn count_meta(
+    means2d: &TensorSpec,
+    _: &TensorSpec,
+    _: &TensorSpec,
+    _: &TensorSpec,
+    _: &TileGrid,
+) -> TileCountsMetadata {
+    let n = means2d.shape[0];
+    TileCountsMetadata {
+        bounds: u32_spec(4 * n),
+        sorted_ids: u32_spec(n),
+        sorted_counts: u32_spec(n),
+        offsets: u32_spec(n),
+        total: u32_spec(1),
+        radii: TensorSpec::new(Shape::new([n]), DType::F32),
+    }
+}
+
+fn emit_meta(
+    _: &TileCountsMetadata,
+    num_intersections: &usize,
+    grid: &TileGrid,
+) -> TileListsMetadata {
+    TileListsMetadata {
+        gaussian_ids: u32_spec(*num_intersections),
+        ranges: u32_spec(grid.num_tiles() * 2),
+    }
+}
+
+/// Outputs of [`SplatBackend::splat_forward`], as primitives: image, aux, pixel counts,
+/// weight².
 pub type ForwardPrimitives<B> = (
-    FloatTensor<B>,
     FloatTensor<B>,
     FloatTensor<B>,
     FloatTensor<B>,
@@ -141,12 +233,11 @@ pub type BackwardPrimitives<B> = (
 );
 
 /// Output shapes of the forward op, shared by the fusion metadata and the kernels.
-fn forward_specs(num_gaussians: usize, config: &RasterConfig) -> [TensorSpec; 5] {
+fn forward_specs(num_gaussians: usize, config: &RasterConfig) -> [TensorSpec; 4] {
     let (h, w) = (config.height as usize, config.width as usize);
     [
         TensorSpec::new(Shape::new([h, w, 5]), DType::F32),
         TensorSpec::new(Shape::new([h, w, 2]), DType::F32),
-        TensorSpec::new(Shape::new([num_gaussians]), DType::F32),
         TensorSpec::new(Shape::new([num_gaussians]), DType::F32),
         TensorSpec::new(Shape::new([num_gaussians]), DType::F32),
     ]
@@ -159,11 +250,12 @@ fn forward_meta(
     _colors: &TensorSpec,
     _opacities: &TensorSpec,
     _depths: &TensorSpec,
+    _lists: &TileListsMetadata,
     _stats_mask: &TensorSpec,
     config: &RasterConfig,
-) -> (TensorSpec, TensorSpec, TensorSpec, TensorSpec, TensorSpec) {
-    let [a, b, c, d, e] = forward_specs(means2d.shape[0], config);
-    (a, b, c, d, e)
+) -> (TensorSpec, TensorSpec, TensorSpec, TensorSpec) {
+    let [a, b, c, d] = forward_specs(means2d.shape[0], config);
+    (a, b, c, d)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -172,7 +264,7 @@ fn backward_meta(
     conics: &TensorSpec,
     colors: &TensorSpec,
     opacities: &TensorSpec,
-    _depths: &TensorSpec,
+    _lists: &TileListsMetadata,
     _aux: &TensorSpec,
     _v_image: &TensorSpec,
     _config: &RasterConfig,
@@ -194,8 +286,29 @@ fn backward_meta(
 #[allow(clippy::type_complexity)]
 #[backend_extension(Cube, Fusion, Autodiff)]
 pub trait SplatBackend: Backend {
-    /// Forward blending. Returns `image [H,W,5]` (rgb with background, alpha, expected depth),
-    /// `aux [H,W,2]` (backward state), `radii [N]`, `pixel_counts [N]`, `weight_sq [N]`.
+    /// Binning stage 1: tile rectangles, radii and depth order of `N` projected Gaussians, and
+    /// the scan of their tile counts. Not differentiated.
+    #[fusion(meta = count_meta)]
+    fn splat_count(
+        means2d: FloatTensor<Self>,
+        conics: FloatTensor<Self>,
+        opacities: FloatTensor<Self>,
+        depths: FloatTensor<Self>,
+        grid: TileGrid,
+    ) -> TileCounts<Self>;
+
+    /// Binning stage 2: the `num_intersections` (the exact sum of the tile counts, read by the
+    /// host) tile intersections, sorted by (tile, depth), and the per-tile ranges.
+    #[fusion(meta = emit_meta)]
+    fn splat_emit(
+        #[extension_type] counts: TileCounts<Self>,
+        num_intersections: usize,
+        grid: TileGrid,
+    ) -> TileLists<Self>;
+
+    /// Forward blending over the tiles of `lists`. Returns `image [H,W,5]` (rgb with
+    /// background, alpha, expected depth), `aux [H,W,2]` (backward state), `pixel_counts [N]`,
+    /// `weight_sq [N]`.
     #[fusion(meta = forward_meta)]
     #[allow(clippy::too_many_arguments)]
     fn splat_forward(
@@ -204,10 +317,10 @@ pub trait SplatBackend: Backend {
         colors: FloatTensor<Self>,
         opacities: FloatTensor<Self>,
         depths: FloatTensor<Self>,
+        #[extension_type] lists: TileLists<Self>,
         stats_mask: FloatTensor<Self>,
         config: RasterConfig,
     ) -> (
-        FloatTensor<Self>,
         FloatTensor<Self>,
         FloatTensor<Self>,
         FloatTensor<Self>,
@@ -250,8 +363,8 @@ pub trait SplatBackend: Backend {
         FloatTensor<Self>,
     );
 
-    /// Backward blending: gradients of the loss w.r.t. `means2d`, `conics`, `colors`,
-    /// `opacities`, given `v_image [H,W,5]` (depth channel ignored).
+    /// Backward blending over the forward's `lists`: gradients of the loss w.r.t. `means2d`,
+    /// `conics`, `colors`, `opacities`, given `v_image [H,W,5]` (depth channel ignored).
     #[fusion(meta = backward_meta)]
     #[allow(clippy::too_many_arguments)]
     fn splat_backward(
@@ -259,7 +372,7 @@ pub trait SplatBackend: Backend {
         conics: FloatTensor<Self>,
         colors: FloatTensor<Self>,
         opacities: FloatTensor<Self>,
-        depths: FloatTensor<Self>,
+        #[extension_type] lists: TileLists<Self>,
         aux: FloatTensor<Self>,
         v_image: FloatTensor<Self>,
         config: RasterConfig,
@@ -285,32 +398,117 @@ pub struct SplatInputs {
     pub depths: Tensor<1>,
 }
 
+/// One render's binning at the tensor level (see the module docs).
+pub struct Binning {
+    /// The tile lists the forward blends and its backward reuses.
+    pub lists: TileLists<Dispatch>,
+    /// `[N]` screen radius in pixels (0 = culled).
+    pub radii: Tensor<1>,
+    /// Tile intersections M (each blends ≤ `TILE_SIZE`² pixels).
+    pub num_intersections: u64,
+    /// The grid the lists are for.
+    pub grid: TileGrid,
+}
+
+/// Bins projected Gaussians into the tiles of `grid`: stage 1 on the device, the readback of
+/// the intersection total, stage 2 on the device.
+///
+/// Panics, naming the counts, when the intersections exceed [`MAX_INTERSECTIONS`] (one storage
+/// binding of keys).
+pub fn bin(inputs: &SplatInputs, grid: TileGrid) -> Binning {
+    let n = inputs.means2d.dims()[0];
+    let counts = Dispatch::splat_count(
+        inputs.means2d.clone().detach().into_dispatch(),
+        inputs.conics.clone().detach().into_dispatch(),
+        inputs.opacities.clone().detach().into_dispatch(),
+        inputs.depths.clone().detach().into_dispatch(),
+        grid,
+    );
+    let read_u64 = |t: &IntTensor<Dispatch>| -> Vec<u64> {
+        Tensor::<1, Int>::from_dispatch(t.clone())
+            .into_data()
+            .iter::<u64>()
+            .collect()
+    };
+    // The one readback per render: the intersection count sizes the next buffers.
+    let scanned = read_u64(&counts.total)[0];
+    // The scan sums in u32: when N × tiles could pass u32::MAX the total may have wrapped (and
+    // would then size the buffers too small), so the counts are summed again in u64. Each count
+    // is at most the tile count, so below that bound the u32 total is exact.
+    let bound = n as u64 * grid.num_tiles() as u64;
+    let exact = if bound > u32::MAX as u64 {
+        read_u64(&counts.sorted_counts)[..n].iter().sum::<u64>()
+    } else {
+        scanned
+    };
+    assert!(
+        exact <= MAX_INTERSECTIONS,
+        "splat: {exact} tile intersections ({n} Gaussians over {}x{} tiles of a {}x{} image) \
+         exceed the {MAX_INTERSECTIONS} that fit one {} MiB storage binding: lower the \
+         resolution or the Gaussian budget, or shrink oversized Gaussians",
+        grid.width.div_ceil(TILE_SIZE),
+        grid.height.div_ceil(TILE_SIZE),
+        grid.width,
+        grid.height,
+        MAX_STORAGE_BINDING_BYTES >> 20
+    );
+    let radii = Tensor::from_dispatch(counts.radii.clone());
+    let lists = Dispatch::splat_emit(counts, exact as usize, grid);
+    Binning {
+        lists,
+        radii,
+        num_intersections: exact,
+        grid,
+    }
+}
+
 /// Tensor-level outputs of [`splat`].
 pub struct SplatOutput {
     /// `[H,W,5]`: r, g, b, alpha, expected depth.
     pub image: Tensor<3>,
-    /// `[N]` screen radius in pixels (0 = culled).
-    pub radii: Tensor<1>,
     /// `[N]` number of pixels the Gaussian contributed to (only with stats).
     pub pixel_counts: Tensor<1>,
     /// `[N]` `Σ mask·(α·T)²` over pixels (only with stats).
     pub weight_sq: Tensor<1>,
 }
 
-/// Runs the custom op. `stats_mask` is `[H,W]` when `config.accumulate_stats`.
-pub fn splat(inputs: SplatInputs, stats_mask: Tensor<2>, config: RasterConfig) -> SplatOutput {
-    let (image, _aux, radii, pixel_counts, weight_sq) = Dispatch::splat_forward(
+/// Blends `inputs` over the tiles of `binning` (which must be binned from the same inputs for
+/// `config`'s image size). `stats_mask` is `[H,W]` when `config.accumulate_stats`.
+pub fn splat(
+    inputs: SplatInputs,
+    binning: &Binning,
+    stats_mask: Tensor<2>,
+    config: RasterConfig,
+) -> SplatOutput {
+    assert_eq!(
+        binning.grid,
+        TileGrid {
+            width: config.width,
+            height: config.height
+        },
+        "splat: the binning is for another image size"
+    );
+    assert_eq!(
+        binning.radii.dims()[0],
+        inputs.means2d.dims()[0],
+        "splat: the binning is for another number of Gaussians"
+    );
+    debug_assert_eq!(
+        binning.lists.ranges.shape()[0],
+        binning.grid.num_tiles() * 2
+    );
+    let (image, _aux, pixel_counts, weight_sq) = Dispatch::splat_forward(
         inputs.means2d.into_dispatch(),
         inputs.conics.into_dispatch(),
         inputs.colors.into_dispatch(),
         inputs.opacities.into_dispatch(),
         inputs.depths.into_dispatch(),
+        binning.lists.clone(),
         stats_mask.into_dispatch(),
         config,
     );
     SplatOutput {
         image: Tensor::from_dispatch(image),
-        radii: Tensor::from_dispatch(radii),
         pixel_counts: Tensor::from_dispatch(pixel_counts),
         weight_sq: Tensor::from_dispatch(weight_sq),
     }

@@ -1,0 +1,706 @@
+//! Sizing a model by the scene: how many Gaussians, how many SH bands and how many steps a fit
+//! spends, chosen from what each one buys on a training-view proxy (never the test views).
+//!
+//! The proxy is the mean PSNR of a fixed set of *check views* (training views spread evenly,
+//! `sizing.check_views`), rendered every `sizing.window` steps after the parameter update and
+//! before that step's density control. The same views every time, so two measurements differ
+//! by the model's change alone. A measurement within `sizing.reset_recovery` steps after an
+//! opacity reset is not used for decisions: the reset's transparent renders are not the
+//! model's quality.
+//!
+//! - Gaussians (`model.max_gaussians = "auto"`): the budget grows by `growth_step` × the count
+//!   at each measurement (geometric growth, so each window's added Gaussians can be scored),
+//!   and each measurement while densifying is scored by its marginal gain over the previous one,
+//!   `ΔPSNR / (ΔN / 1000)`; after `growth_patience` scores in a row below
+//!   `min_gain_db_per_1k` the budget freezes at the current count (`gaussian_cap` is the hard
+//!   cap). At the end, Gaussians whose accumulated blend weight over the training views is
+//!   smallest are pruned, as many as keep every training render within `prune_min_psnr` dB of
+//!   the unpruned one ([`super::sizing_final`]).
+//! - SH (`sizing.auto_sh`): at each ramp boundary the next band is raised only if the current
+//!   band pays — rendering the check views with it raises their PSNR against the images by at
+//!   least `sh_min_gain_db`; otherwise the degree waits for the next boundary. After the fit,
+//!   bands whose removal changes every training render by less than `sh_drop_psnr` (PSNR
+//!   between the two renders) are dropped and the PLY is written at the lower degree.
+//! - Steps (`schedule.iterations = "auto"`): once densification and the staged loop are over,
+//!   the fit stops after `stop_patience` measurements in a row gain less than
+//!   `stop_min_gain_db`; the position learning rate then decays to its final value over a
+//!   cool-down of `cooldown_fraction` of the steps done (at least one window).
+//!   `iteration_cap` is the hard cap.
+//!
+//! Every decision is kept in [`SizingState`] (checkpointed, so a resumed run decides the same)
+//! and written to `metrics.json` as `"sizing"`.
+
+use serde::{Deserialize, Serialize};
+
+/// A count the configuration fixes (`1000`) or leaves to the fit (`"auto"`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Count {
+    /// This many.
+    Fixed(usize),
+    /// Chosen during the fit (see the module docs), up to a cap in `[sizing]`.
+    Auto,
+}
+
+impl Count {
+    /// The fixed value, or `cap` when automatic.
+    pub fn or_cap(self, cap: usize) -> usize {
+        match self {
+            Count::Fixed(n) => n,
+            Count::Auto => cap,
+        }
+    }
+
+    /// Whether the fit chooses the value.
+    pub fn is_auto(self) -> bool {
+        self == Count::Auto
+    }
+}
+
+impl From<usize> for Count {
+    fn from(n: usize) -> Self {
+        Count::Fixed(n)
+    }
+}
+
+impl std::fmt::Display for Count {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Count::Fixed(n) => write!(f, "{n}"),
+            Count::Auto => write!(f, "\"auto\""),
+        }
+    }
+}
+
+/// The word that selects [`Count::Auto`] in TOML.
+const AUTO: &str = "auto";
+
+impl Serialize for Count {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Count::Fixed(n) => s.serialize_u64(*n as u64),
+            Count::Auto => s.serialize_str(AUTO),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Count {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = Count;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                write!(f, "a whole number ≥ 0 or \"{AUTO}\"")
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Count, E> {
+                Ok(Count::Fixed(v as usize))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Count, E> {
+                usize::try_from(v)
+                    .map(Count::Fixed)
+                    .map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(v), &self))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Count, E> {
+                if v == AUTO {
+                    Ok(Count::Auto)
+                } else {
+                    Err(E::invalid_value(serde::de::Unexpected::Str(v), &self))
+                }
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
+}
+
+/// `[sizing]`: thresholds and caps of the automatic choices (see the module docs). The
+/// defaults were set from the procedural benchmark fits (docs/sizing.md).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SizingConfig {
+    /// Steps between proxy measurements.
+    pub window: usize,
+    /// Training views rendered for each measurement and SH check (spread evenly).
+    pub check_views: usize,
+    /// A measurement this many steps or fewer after an opacity reset is not scored.
+    pub reset_recovery: usize,
+    /// Hard cap on the Gaussians under `model.max_gaussians = "auto"`.
+    pub gaussian_cap: usize,
+    /// The automatic budget grows by this fraction of the current count at each measurement
+    /// (1.0: it may double every window) until growth stops paying. Larger steps grow faster
+    /// and overshoot more: growth stops at most `(1 + growth_step)^(growth_patience + 1)` past
+    /// the count where it stopped paying.
+    pub growth_step: f64,
+    /// Growth stops when a window gains less than this many dB of proxy PSNR per 1 000
+    /// Gaussians it added …
+    pub min_gain_db_per_1k: f64,
+    /// … this many scored windows in a row.
+    pub growth_patience: usize,
+    /// A window that grows the model by less than this fraction of its size is not scored for
+    /// growth (its gain cannot be told from optimisation alone).
+    pub min_growth_fraction: f64,
+    /// Prune at the end of an `"auto"` budget fit (see `prune_min_psnr`).
+    pub final_prune: bool,
+    /// The pruned model's render of every training view stays at least this PSNR (dB) from
+    /// the unpruned render.
+    pub prune_min_psnr: f64,
+    /// At most this fraction of the Gaussians is pruned at the end.
+    pub prune_max_fraction: f64,
+    /// Raise SH bands only when they pay, drop the ones that do not after the fit.
+    pub auto_sh: bool,
+    /// A band pays when the check views' PSNR against their images rises by at least this (dB).
+    pub sh_min_gain_db: f64,
+    /// After the fit a band is dropped when the renders without it stay at least this PSNR
+    /// (dB) from the renders with it, on every training view.
+    pub sh_drop_psnr: f64,
+    /// Hard cap on the steps under `schedule.iterations = "auto"`.
+    pub iteration_cap: usize,
+    /// No automatic stop before this iteration (nor before densification and the staged loop
+    /// end).
+    pub min_iterations: usize,
+    /// The fit stops when a window gains less than this (dB of proxy PSNR) …
+    pub stop_min_gain_db: f64,
+    /// … this many scored windows in a row.
+    pub stop_patience: usize,
+    /// Cool-down after the stop decision, as a fraction of the steps done.
+    pub cooldown_fraction: f64,
+}
+
+impl Default for SizingConfig {
+    fn default() -> Self {
+        Self {
+            window: 100,
+            check_views: 8,
+            reset_recovery: 50,
+            gaussian_cap: 300_000,
+            growth_step: 0.5,
+            min_gain_db_per_1k: 0.01,
+            growth_patience: 2,
+            min_growth_fraction: 0.05,
+            final_prune: true,
+            prune_min_psnr: 45.0,
+            prune_max_fraction: 0.5,
+            auto_sh: false,
+            sh_min_gain_db: 0.02,
+            sh_drop_psnr: 45.0,
+            iteration_cap: 10_000,
+            min_iterations: 0,
+            stop_min_gain_db: 0.05,
+            stop_patience: 2,
+            cooldown_fraction: 0.1,
+        }
+    }
+}
+
+impl SizingConfig {
+    /// Range checks; the message names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("sizing.window", self.window),
+            ("sizing.check_views", self.check_views),
+            ("sizing.gaussian_cap", self.gaussian_cap),
+            ("sizing.growth_patience", self.growth_patience),
+            ("sizing.iteration_cap", self.iteration_cap),
+            ("sizing.stop_patience", self.stop_patience),
+        ];
+        for (key, value) in positive {
+            if value == 0 {
+                return Err(format!("`{key}` = 0: must be ≥ 1"));
+            }
+        }
+        let floats = [
+            ("sizing.growth_step", self.growth_step, 1e-3, 100.0),
+            (
+                "sizing.min_gain_db_per_1k",
+                self.min_gain_db_per_1k,
+                0.0,
+                1e3,
+            ),
+            (
+                "sizing.min_growth_fraction",
+                self.min_growth_fraction,
+                0.0,
+                1.0,
+            ),
+            ("sizing.prune_min_psnr", self.prune_min_psnr, 10.0, 200.0),
+            (
+                "sizing.prune_max_fraction",
+                self.prune_max_fraction,
+                0.0,
+                1.0,
+            ),
+            ("sizing.sh_min_gain_db", self.sh_min_gain_db, 0.0, 100.0),
+            ("sizing.sh_drop_psnr", self.sh_drop_psnr, 10.0, 200.0),
+            ("sizing.stop_min_gain_db", self.stop_min_gain_db, 0.0, 100.0),
+            ("sizing.cooldown_fraction", self.cooldown_fraction, 0.0, 1.0),
+        ];
+        for (key, value, low, high) in floats {
+            if !(value.is_finite() && (low..=high).contains(&value)) {
+                return Err(format!("`{key}` = {value}: must be in [{low}, {high}]"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One proxy measurement.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Measurement {
+    /// Iteration it was taken at (after the update, before density control).
+    pub iteration: usize,
+    /// Mean PSNR of the check views against their images, dB.
+    pub psnr: f64,
+    /// Gaussians at the measurement.
+    pub gaussians: usize,
+    /// Within `reset_recovery` steps after an opacity reset (not scored).
+    pub recovering: bool,
+    /// Whether densification was running.
+    pub densifying: bool,
+}
+
+/// The decision that froze the Gaussian budget.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GrowthStop {
+    /// Iteration of the decision.
+    pub iteration: usize,
+    /// The budget from then on.
+    pub gaussians: usize,
+    /// The last window's marginal gain, dB per 1 000 Gaussians.
+    pub gain_db_per_1k: f64,
+}
+
+/// The decision that ended an `"auto"` schedule.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StopDecision {
+    /// Iteration of the decision.
+    pub iteration: usize,
+    /// Last iteration of the run (the decision plus the cool-down, or the cap).
+    pub end: usize,
+    /// Why, in words, for the log and the report.
+    pub reason: String,
+}
+
+/// One SH-band check at a ramp boundary.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BandCheck {
+    /// Iteration of the check.
+    pub iteration: usize,
+    /// The band checked (its degree).
+    pub band: u32,
+    /// PSNR of the check views with the band minus without it, dB.
+    pub gain_db: f64,
+    /// Whether the next band was raised.
+    pub raised: bool,
+}
+
+/// Running state of the sizing decisions (checkpointed as JSON: floats round-trip exactly).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SizingState {
+    /// Proxy measurements, in order.
+    pub measurements: Vec<Measurement>,
+    /// The automatic Gaussian budget now (`None` for a fixed budget).
+    pub budget: Option<usize>,
+    /// Marginal growth gains (dB per 1 000 Gaussians) of the scored windows: `(iteration,
+    /// gain)`.
+    pub growth_gains: Vec<(usize, f64)>,
+    /// Set when the budget froze.
+    pub growth_stop: Option<GrowthStop>,
+    /// Set when the schedule's end was decided.
+    pub stop: Option<StopDecision>,
+    /// Highest SH degree the ramp may reach now (under `auto_sh`).
+    pub sh_limit: Option<u32>,
+    /// SH-band checks so far.
+    pub band_checks: Vec<BandCheck>,
+}
+
+/// Fixed facts of the run the sizing decides within.
+#[derive(Clone, Copy, Debug)]
+pub struct RunFacts {
+    /// Whether the Gaussian budget is automatic.
+    pub auto_gaussians: bool,
+    /// Whether the step count is automatic.
+    pub auto_iterations: bool,
+    /// No automatic stop before this iteration (densification and the stages are over).
+    pub earliest_stop: usize,
+    /// The hard cap on steps.
+    pub iteration_cap: usize,
+    /// The hard cap on Gaussians.
+    pub gaussian_cap: usize,
+}
+
+impl SizingState {
+    /// A fresh state. Under `auto_sh` the ramp may reach band 1 (whether a band pays is
+    /// measured once it exists), capped by `max_degree`; with an automatic budget
+    /// (`initial_budget = Some(n)`: the initial count) the budget starts one growth step above
+    /// the initial count.
+    pub fn new(
+        config: &SizingConfig,
+        max_degree: u32,
+        initial_budget: Option<(usize, usize)>,
+    ) -> Self {
+        Self {
+            sh_limit: config.auto_sh.then_some(max_degree.min(1)),
+            budget: initial_budget.map(|(n, cap)| grown(n, config.growth_step, cap)),
+            ..Self::default()
+        }
+    }
+
+    /// Whether a proxy measurement is due at `iteration` (automatic budget or steps only).
+    pub fn measurement_due(config: &SizingConfig, run: &RunFacts, iteration: usize) -> bool {
+        (run.auto_gaussians || run.auto_iterations) && iteration.is_multiple_of(config.window)
+    }
+
+    /// Records a measurement and takes the decisions it allows.
+    pub fn record(&mut self, config: &SizingConfig, run: &RunFacts, m: Measurement) {
+        // Scores compare with the last measurement that was not recovering from a reset.
+        let previous = self
+            .measurements
+            .iter()
+            .rev()
+            .find(|p| !p.recovering)
+            .cloned();
+        self.measurements.push(m.clone());
+        if run.auto_gaussians && self.growth_stop.is_none() {
+            if let Some(p) = previous.as_ref().filter(|_| !m.recovering) {
+                self.score_growth(config, p, &m);
+            }
+            if self.growth_stop.is_none() {
+                let now = self.budget.unwrap_or(m.gaussians).max(m.gaussians);
+                self.budget = Some(grown(now, config.growth_step, run.gaussian_cap));
+            }
+        }
+        if run.auto_iterations && self.stop.is_none() && m.iteration >= run.earliest_stop {
+            self.decide_stop(config, run);
+        }
+    }
+
+    fn score_growth(&mut self, config: &SizingConfig, previous: &Measurement, m: &Measurement) {
+        if !m.densifying {
+            return;
+        }
+        let added = m.gaussians as f64 - previous.gaussians as f64;
+        if added <= 0.0 || added < config.min_growth_fraction * previous.gaussians as f64 {
+            return;
+        }
+        let gain = (m.psnr - previous.psnr) / (added / 1000.0);
+        self.growth_gains.push((m.iteration, gain));
+        let recent = &self.growth_gains[self
+            .growth_gains
+            .len()
+            .saturating_sub(config.growth_patience)..];
+        if recent.len() == config.growth_patience
+            && recent.iter().all(|(_, g)| *g < config.min_gain_db_per_1k)
+        {
+            self.growth_stop = Some(GrowthStop {
+                iteration: m.iteration,
+                gaussians: m.gaussians,
+                gain_db_per_1k: gain,
+            });
+            self.budget = Some(m.gaussians);
+        }
+    }
+
+    fn decide_stop(&mut self, config: &SizingConfig, run: &RunFacts) {
+        // Consecutive pairs of the measurements not recovering from a reset, both at or after
+        // the earliest stop.
+        let clean: Vec<&Measurement> = self
+            .measurements
+            .iter()
+            .filter(|m| !m.recovering && m.iteration >= run.earliest_stop)
+            .collect();
+        let pairs: Vec<(&Measurement, &Measurement)> =
+            clean.windows(2).map(|w| (w[0], w[1])).collect();
+        if pairs.len() < config.stop_patience {
+            return;
+        }
+        let recent = &pairs[pairs.len() - config.stop_patience..];
+        let gains: Vec<f64> = recent.iter().map(|(a, b)| b.psnr - a.psnr).collect();
+        if gains.iter().all(|g| *g < config.stop_min_gain_db) {
+            let at = recent[recent.len() - 1].1.iteration;
+            let cooldown =
+                ((at as f64 * config.cooldown_fraction).round() as usize).max(config.window);
+            let end = (at + cooldown).min(run.iteration_cap);
+            self.stop = Some(StopDecision {
+                iteration: at,
+                end,
+                reason: format!(
+                    "the check views' PSNR changed {} dB over the last {} windows of {} steps \
+                     (threshold {} dB each); cool-down to {end}",
+                    gains
+                        .iter()
+                        .map(|g| format!("{g:+.3}"))
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                    config.stop_patience,
+                    config.window,
+                    config.stop_min_gain_db
+                ),
+            });
+        }
+    }
+
+    /// Gaussian budget now: the automatic budget, else `cap`.
+    pub fn gaussian_budget(&self, cap: usize) -> usize {
+        self.budget.map_or(cap, |b| b.min(cap))
+    }
+
+    /// Last iteration of the run: the decided end, else the cap.
+    pub fn end(&self, cap: usize) -> usize {
+        self.stop.as_ref().map_or(cap, |s| s.end.min(cap))
+    }
+}
+
+/// `n` grown by one step (`n · (1 + step)`, at least `n + 1000`), at most `cap`.
+fn grown(n: usize, step: f64, cap: usize) -> usize {
+    ((n as f64 * (1.0 + step)).ceil() as usize)
+        .max(n + MIN_GROWTH)
+        .min(cap)
+}
+
+/// Smallest budget increase per window: a tiny initial cloud still grows.
+const MIN_GROWTH: usize = 1000;
+
+/// Indices of `count` training views spread evenly over `num_views` (all when fewer).
+pub fn check_views(num_views: usize, count: usize) -> Vec<usize> {
+    if num_views <= count {
+        return (0..num_views).collect();
+    }
+    (0..count).map(|i| i * num_views / count).collect()
+}
+
+/// Which of `scores` (per-Gaussian importance, e.g. accumulated blend weight) to try to
+/// remove, lowest first, at most `max_fraction` of them: the candidate order of the final prune.
+pub fn prune_order(scores: &[f32], max_fraction: f64) -> Vec<u32> {
+    let mut order: Vec<u32> = (0..scores.len() as u32).collect();
+    order.sort_by(|&a, &b| {
+        scores[a as usize]
+            .total_cmp(&scores[b as usize])
+            .then(a.cmp(&b))
+    });
+    order.truncate((scores.len() as f64 * max_fraction).floor() as usize);
+    order
+}
+
+/// The largest `k ≤ candidates` for which `acceptable(k)` holds, given that it holds for 0 and
+/// is monotone (true up to some k, false after): binary search, `O(log candidates)` calls.
+pub fn largest_acceptable(candidates: usize, mut acceptable: impl FnMut(usize) -> bool) -> usize {
+    if candidates == 0 || acceptable(candidates) {
+        return candidates;
+    }
+    let (mut good, mut bad) = (0usize, candidates);
+    while bad - good > 1 {
+        let mid = good + (bad - good) / 2;
+        if acceptable(mid) {
+            good = mid;
+        } else {
+            bad = mid;
+        }
+    }
+    good
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(auto_gaussians: bool, auto_iterations: bool, earliest_stop: usize) -> RunFacts {
+        RunFacts {
+            auto_gaussians,
+            auto_iterations,
+            earliest_stop,
+            iteration_cap: 10_000,
+            gaussian_cap: 300_000,
+        }
+    }
+
+    /// Records `count` measurements 100 steps apart; `model(w, budget)` gives (PSNR,
+    /// Gaussians, recovering) of measurement `w` given the budget before it; stops when
+    /// `until(state)` holds.
+    fn feed(
+        run: &RunFacts,
+        count: usize,
+        model: impl Fn(usize, Option<usize>) -> (f64, usize, bool),
+        until: impl Fn(&SizingState) -> bool,
+    ) -> SizingState {
+        let config = SizingConfig::default();
+        let mut state = SizingState::new(
+            &config,
+            0,
+            run.auto_gaussians.then_some((1000, run.gaussian_cap)),
+        );
+        for w in 0..count {
+            let (psnr, gaussians, recovering) = model(w, state.budget);
+            let iteration = (w + 1) * config.window;
+            assert_eq!(
+                SizingState::measurement_due(&config, run, iteration),
+                run.auto_gaussians || run.auto_iterations
+            );
+            state.record(
+                &config,
+                run,
+                Measurement {
+                    iteration,
+                    psnr,
+                    gaussians,
+                    recovering,
+                    densifying: true,
+                },
+            );
+            if until(&state) {
+                break;
+            }
+        }
+        state
+    }
+
+    #[test]
+    fn growth_stops_near_the_count_the_scene_needs() {
+        // A scene that needs N = 20 000 Gaussians: each pays 0.2 dB per 1 000 up to N,
+        // nothing after. Densification fills whatever budget it is given.
+        let needed = 20_000usize;
+        for growth_step in [0.25, 0.5, 1.0] {
+            let config = SizingConfig {
+                growth_step,
+                ..SizingConfig::default()
+            };
+            let facts = run(true, false, 0);
+            let mut state = SizingState::new(&config, 0, Some((1000, facts.gaussian_cap)));
+            for w in 0..80 {
+                let n = state.budget.unwrap();
+                let psnr = 20.0 + 0.2 * (n.min(needed) as f64 / 1000.0);
+                state.record(
+                    &config,
+                    &facts,
+                    Measurement {
+                        iteration: (w + 1) * 100,
+                        psnr,
+                        gaussians: n,
+                        recovering: false,
+                        densifying: true,
+                    },
+                );
+            }
+            let stop = state.growth_stop.clone().expect("growth should stop");
+            // The first window past N still shows part of the gain; then `growth_patience`
+            // windows without gain: at most (1 + step)^(patience + 1) past N.
+            let bound = needed as f64 * (1.0 + growth_step).powi(config.growth_patience as i32 + 1);
+            assert!(
+                stop.gaussians >= needed && stop.gaussians as f64 <= bound,
+                "step {growth_step}: stopped at {} (bound {bound:.0})",
+                stop.gaussians
+            );
+            assert_eq!(state.gaussian_budget(300_000), stop.gaussians);
+        }
+    }
+
+    #[test]
+    fn a_measurement_after_a_reset_does_not_stop_growth() {
+        // Steady gain, but every 3rd measurement falls right after a reset and collapses.
+        let model = |w: usize, budget: Option<usize>| {
+            let recovering = w % 3 == 2;
+            let n = budget.unwrap().min(40_000);
+            let psnr = 20.0 + 0.2 * (n as f64 / 1000.0) - if recovering { 8.0 } else { 0.0 };
+            (psnr, n, recovering)
+        };
+        let state = feed(&run(true, false, 0), 6, model, |_| false);
+        assert!(state.growth_stop.is_none(), "{:?}", state.growth_stop);
+        assert!(state.growth_gains.iter().all(|(_, g)| *g > 0.1));
+    }
+
+    #[test]
+    fn fixed_budgets_and_schedules_take_no_decision() {
+        let state = feed(
+            &run(false, false, 0),
+            30,
+            |_, _| (25.0, 1000, false),
+            |_| false,
+        );
+        assert!(state.growth_stop.is_none() && state.stop.is_none() && state.budget.is_none());
+        assert_eq!(state.end(3000), 3000);
+        assert_eq!(state.gaussian_budget(3000), 3000);
+        assert!(!SizingState::measurement_due(
+            &SizingConfig::default(),
+            &run(false, false, 0),
+            100
+        ));
+    }
+
+    #[test]
+    fn the_schedule_stops_when_the_proxy_flattens_after_the_earliest_stop() {
+        // Gains 0.5 dB per window, flat from measurement 20 on.
+        let model = |w: usize, _| (20.0 + 0.5 * w.min(20) as f64, 1000, false);
+        let state = feed(&run(false, true, 100), 60, model, |s| s.stop.is_some());
+        let stop = state.stop.expect("should stop");
+        // Flat pairs (20,21) and (21,22): the decision at measurement 22 (iteration 2 300).
+        assert_eq!(stop.iteration, 2300);
+        assert_eq!(stop.end, 2300 + 230, "10 % cool-down");
+        assert!(stop.reason.contains("threshold"), "{}", stop.reason);
+        // Flat from the start, but not before the earliest stop.
+        let flat = feed(
+            &run(false, true, 500),
+            60,
+            |_, _| (20.0, 1000, false),
+            |s| s.stop.is_some(),
+        );
+        assert_eq!(flat.stop.expect("should stop").iteration, 700);
+    }
+
+    #[test]
+    fn the_state_round_trips_through_json_exactly() {
+        let model = |w: usize, _| (20.0 + 0.37 * w as f64 / 3.0, 1000 + 77 * w, w == 4);
+        let state = feed(&run(true, true, 50), 17, model, |_| false);
+        let text = serde_json::to_string(&state).unwrap();
+        let back: SizingState = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, state);
+    }
+
+    #[test]
+    fn counts_parse_from_numbers_and_auto_only() {
+        #[derive(Deserialize, Serialize)]
+        struct T {
+            n: Count,
+        }
+        assert_eq!(toml::from_str::<T>("n = 5").unwrap().n, Count::Fixed(5));
+        assert_eq!(toml::from_str::<T>("n = \"auto\"").unwrap().n, Count::Auto);
+        for bad in ["n = -1", "n = \"automatic\"", "n = 1.5"] {
+            assert!(toml::from_str::<T>(bad).is_err(), "{bad}");
+        }
+        let text = toml::to_string(&T { n: Count::Auto }).unwrap();
+        assert_eq!(toml::from_str::<T>(&text).unwrap().n, Count::Auto);
+    }
+
+    #[test]
+    fn bad_thresholds_are_errors_naming_the_key() {
+        for (change, key) in [
+            (
+                (|c: &mut SizingConfig| c.min_gain_db_per_1k = f64::NAN) as fn(&mut SizingConfig),
+                "sizing.min_gain_db_per_1k",
+            ),
+            (|c| c.prune_min_psnr = 5.0, "sizing.prune_min_psnr"),
+            (|c| c.window = 0, "sizing.window"),
+            (|c| c.cooldown_fraction = 2.0, "sizing.cooldown_fraction"),
+            (|c| c.sh_drop_psnr = f64::INFINITY, "sizing.sh_drop_psnr"),
+            (|c| c.growth_step = 0.0, "sizing.growth_step"),
+        ] {
+            let mut config = SizingConfig::default();
+            change(&mut config);
+            let err = config.validate().unwrap_err();
+            assert!(err.contains(key), "{err}");
+        }
+        assert!(SizingConfig::default().validate().is_ok());
+    }
+
+    #[test]
+    fn the_binary_search_finds_the_largest_acceptable_prune() {
+        for limit in [0usize, 1, 7, 63, 64, 100] {
+            let mut calls = 0;
+            let k = largest_acceptable(100, |k| {
+                calls += 1;
+                k <= limit
+            });
+            assert_eq!(k, limit);
+            assert!(calls <= 9, "{calls} calls");
+        }
+        assert_eq!(prune_order(&[0.5, 0.1, 0.3, 0.0], 0.5), vec![3, 1]);
+        assert_eq!(check_views(20, 8), vec![0, 2, 5, 7, 10, 12, 15, 17]);
+        assert_eq!(check_views(3, 8), vec![0, 1, 2]);
+    }
+}

@@ -1,0 +1,256 @@
+//! What the automatic sizing does after the last step ([`super::sizing`]): prune the Gaussians
+//! that contribute least, as many as keep every training render within `sizing.prune_min_psnr`
+//! of the unpruned one, and drop the SH bands whose removal changes no training render by more
+//! than `sizing.sh_drop_psnr`. Both bounds are checked by rendering every training view, so they
+//! hold by construction, not by a model of the error.
+
+use super::sizing::{
+    BandCheck, GrowthStop, Measurement, StopDecision, largest_acceptable, prune_order,
+};
+use super::trainer::Trainer;
+use crate::gaussians::GaussianTensors;
+use crate::render::{RenderOptions, render_tensors};
+use burn::tensor::Tensor;
+use serde::{Deserialize, Serialize};
+
+/// How the Gaussian budget was chosen.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GaussianSizing {
+    /// `"auto"` or `"fixed"`.
+    pub mode: String,
+    /// The hard cap.
+    pub cap: usize,
+    /// Growth threshold, dB per 1 000 Gaussians (auto).
+    pub min_gain_db_per_1k: f64,
+    /// The decision that froze the budget (auto; `None`: growth never stopped paying).
+    pub growth_stop: Option<GrowthStop>,
+    /// Marginal gains of the scored windows, `(window end, dB per 1 000)`.
+    pub growth_gains: Vec<(usize, f64)>,
+    /// Gaussians when training ended.
+    pub trained: usize,
+    /// Gaussians removed by the final prune.
+    pub pruned: usize,
+    /// Gaussians written.
+    pub written: usize,
+    /// Bound of the final prune: training-render PSNR vs the unpruned render, dB.
+    pub prune_min_psnr: f64,
+    /// Worst training-view PSNR of the pruned vs the unpruned render, dB (`None`: no prune).
+    pub prune_worst_psnr: Option<f64>,
+}
+
+/// How the SH degree was chosen.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShSizing {
+    /// `"auto"` or `"fixed"`.
+    pub mode: String,
+    /// `model.sh_degree`.
+    pub configured: u32,
+    /// Degree the ramp had reached at the end of training.
+    pub trained: u32,
+    /// Degree written and evaluated.
+    pub written: u32,
+    /// Checks at the ramp boundaries.
+    pub band_checks: Vec<BandCheck>,
+    /// After-fit checks of the top bands: `(band, worst training-view PSNR without vs with it,
+    /// dropped)`.
+    pub drops: Vec<(u32, f64, bool)>,
+    /// Bound of the drop, dB.
+    pub sh_drop_psnr: f64,
+}
+
+/// How the step count was chosen.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct IterationSizing {
+    /// `"auto"` or `"fixed"`.
+    pub mode: String,
+    /// The hard cap.
+    pub cap: usize,
+    /// Steps done.
+    pub done: usize,
+    /// The stop decision (auto; `None`: the proxy never flattened before the cap).
+    pub stop: Option<StopDecision>,
+    /// Why training ended, in words.
+    pub reason: String,
+}
+
+/// `metrics.json`'s `"sizing"`: every automatic choice, its evidence and its thresholds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SizingReport {
+    /// Gaussian budget.
+    pub gaussians: GaussianSizing,
+    /// SH degree.
+    pub sh: ShSizing,
+    /// Steps.
+    pub iterations: IterationSizing,
+    /// Steps between proxy measurements.
+    pub window: usize,
+    /// The proxy measurements (check-view PSNR over the run).
+    pub measurements: Vec<Measurement>,
+}
+
+fn mode(auto: bool) -> String {
+    if auto { "auto" } else { "fixed" }.into()
+}
+
+/// Renders every training view of `trainer` from `gaussians` at SH degree `degree`: `[H,W,3]`
+/// each, plus each Gaussian's `Σ (α·T)²` summed over the views when `stats` (else `None`).
+fn render_views(
+    trainer: &Trainer,
+    gaussians: &GaussianTensors,
+    degree: u32,
+    stats: bool,
+) -> (Vec<Tensor<3>>, Option<Tensor<1>>) {
+    let options = RenderOptions {
+        background: trainer.config.model.background,
+        sh_degree: degree,
+        accumulate_stats: stats,
+        ..RenderOptions::default()
+    };
+    let mut weight: Option<Tensor<1>> = None;
+    let renders = trainer
+        .views
+        .iter()
+        .map(|v| {
+            let out = render_tensors(gaussians, &v.camera, &options);
+            if stats {
+                weight = Some(match weight.take() {
+                    Some(w) => w + out.weight_sq.clone(),
+                    None => out.weight_sq.clone(),
+                });
+            }
+            out.rgb
+        })
+        .collect();
+    (renders, weight)
+}
+
+/// Worst (lowest) PSNR over views between two sets of renders, dB.
+fn worst_psnr(a: &[Tensor<3>], b: &[Tensor<3>]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| crate::metrics::psnr(x.clone(), y.clone()))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Prunes `trainer`'s Gaussians (see the module docs). Returns (pruned, worst PSNR).
+pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<(usize, Option<f64>)> {
+    let n = trainer.params.len();
+    if n == 0 {
+        return Ok((0, None));
+    }
+    let degree = trainer.sh_degree_at(trainer.iteration.max(1));
+    let full = trainer.params.tensors();
+    let (reference, weight) = render_views(trainer, &full, degree, true);
+    let weight = crate::host::to_host(
+        weight.expect("stats were accumulated"),
+        "the Gaussians' accumulated blend weights",
+    )?;
+    let order = prune_order(&weight, trainer.config.sizing.prune_max_fraction);
+    let bound = trainer.config.sizing.prune_min_psnr;
+    let device = trainer.device().clone();
+    let keep_without = |k: usize| -> Vec<u32> {
+        let mut removed = vec![false; n];
+        for &i in &order[..k] {
+            removed[i as usize] = true;
+        }
+        (0..n as u32).filter(|&i| !removed[i as usize]).collect()
+    };
+    let mut worst = None;
+    let k = largest_acceptable(order.len(), |k| {
+        let rows = super::params::row_index(&keep_without(k), &device);
+        let (renders, _) = render_views(trainer, &full.select_rows(&rows), degree, false);
+        let w = worst_psnr(&renders, &reference);
+        let ok = w >= bound;
+        if ok {
+            worst = Some(w);
+        }
+        ok
+    });
+    if k > 0 {
+        trainer.params.select_rows(&keep_without(k));
+        trainer.stats = super::density::DensityStats::zeros(trainer.params.len(), &device);
+    }
+    Ok((k, worst.filter(|_| k > 0)))
+}
+
+/// Drops the top SH bands that carry nothing (see the module docs): lowers the trainer's SH
+/// limit. Returns `(band, worst PSNR, dropped)` per checked band, top first.
+pub fn drop_bands(trainer: &mut Trainer) -> Vec<(u32, f64, bool)> {
+    let mut degree = trainer.sh_degree_at(trainer.iteration.max(1));
+    let tensors = trainer.params.tensors();
+    let mut checks = Vec::new();
+    let mut with_band = render_views(trainer, &tensors, degree, false).0;
+    while degree > 0 {
+        let without = render_views(trainer, &tensors, degree - 1, false).0;
+        let worst = worst_psnr(&without, &with_band);
+        let dropped = worst >= trainer.config.sizing.sh_drop_psnr;
+        checks.push((degree, worst, dropped));
+        if !dropped {
+            break;
+        }
+        degree -= 1;
+        with_band = without;
+    }
+    trainer.sizing.sh_limit = Some(degree);
+    checks
+}
+
+/// Runs the after-fit sizing the configuration asks for and reports every choice.
+pub fn finalize(trainer: &mut Trainer) -> anyhow::Result<SizingReport> {
+    let cfg = trainer.config.clone();
+    let trained_gaussians = trainer.params.len();
+    let trained_degree = trainer.sh_degree_at(trainer.iteration.max(1));
+    let auto_gaussians = cfg.model.max_gaussians.is_auto();
+    let (pruned, prune_worst_psnr) = if auto_gaussians && cfg.sizing.final_prune {
+        final_prune(trainer)?
+    } else {
+        (0, None)
+    };
+    let drops = if cfg.sizing.auto_sh {
+        drop_bands(trainer)
+    } else {
+        Vec::new()
+    };
+    let run = trainer.run_facts();
+    let stop = trainer.sizing.stop.clone();
+    let reason = match (&stop, cfg.schedule.iterations.is_auto()) {
+        (Some(s), true) => format!("stopped at {}: {}", s.iteration, s.reason),
+        (None, true) => format!(
+            "reached the cap of {} steps before the proxy flattened",
+            run.iteration_cap
+        ),
+        (_, false) => format!("the fixed schedule of {} steps", run.iteration_cap),
+    };
+    Ok(SizingReport {
+        gaussians: GaussianSizing {
+            mode: mode(auto_gaussians),
+            cap: cfg.gaussian_cap(),
+            min_gain_db_per_1k: cfg.sizing.min_gain_db_per_1k,
+            growth_stop: trainer.sizing.growth_stop.clone(),
+            growth_gains: trainer.sizing.growth_gains.clone(),
+            trained: trained_gaussians,
+            pruned,
+            written: trainer.params.len(),
+            prune_min_psnr: cfg.sizing.prune_min_psnr,
+            prune_worst_psnr,
+        },
+        sh: ShSizing {
+            mode: mode(cfg.sizing.auto_sh),
+            configured: cfg.model.sh_degree,
+            trained: trained_degree,
+            written: trainer.sh_degree_at(trainer.iteration.max(1)),
+            band_checks: trainer.sizing.band_checks.clone(),
+            drops,
+            sh_drop_psnr: cfg.sizing.sh_drop_psnr,
+        },
+        iterations: IterationSizing {
+            mode: mode(cfg.schedule.iterations.is_auto()),
+            cap: run.iteration_cap,
+            done: trainer.iteration,
+            stop,
+            reason,
+        },
+        window: cfg.sizing.window,
+        measurements: trainer.sizing.measurements.clone(),
+    })
+}

@@ -1,0 +1,198 @@
+//! Automatic sizing after the fit: the final prune keeps its bound, SH bands that carry nothing
+//! are dropped and bands that carry signal are kept, and an all-`"auto"` fit reports every
+//! choice and writes what it chose.
+
+use super::{device, host, small_builtin_views, tiny_config};
+use crate::common::{fit_options, temp_dir};
+use prisplat::fit::{FitOutcome, fit};
+use prisplat::gaussians::GaussianData;
+use prisplat::metrics::psnr;
+use prisplat::train::Trainer;
+use prisplat::train::sizing::Count;
+use prisplat::train::sizing_final::{drop_bands, final_prune};
+
+/// Renders every training view of `trainer` at its current degree.
+fn renders(trainer: &Trainer) -> Vec<burn::tensor::Tensor<3>> {
+    trainer
+        .views
+        .iter()
+        .map(|v| trainer.render(&v.camera))
+        .collect()
+}
+
+fn worst(a: &[burn::tensor::Tensor<3>], b: &[burn::tensor::Tensor<3>]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| psnr(x.clone(), y.clone()))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// `truth` plus `extra` faint random Gaussians (opacity ≈ 0.01) spread through the scene.
+fn with_faint_extras(truth: &GaussianData, extra: usize) -> GaussianData {
+    let mut faint = prisplat::synthetic::random_gaussians(extra, truth.sh_degree, 9);
+    faint.opacity_logits.iter_mut().for_each(|o| *o = -4.6);
+    let mut all = truth.clone();
+    all.means.extend(&faint.means);
+    all.log_scales.extend(&faint.log_scales);
+    all.quats.extend(&faint.quats);
+    all.sh_coeffs.extend(&faint.sh_coeffs);
+    all.opacity_logits.extend(&faint.opacity_logits);
+    all
+}
+
+#[test]
+fn the_final_prune_keeps_every_training_render_within_its_bound() {
+    let device = device();
+    let (truth, views) = small_builtin_views(&device);
+    let init = with_faint_extras(&truth, 400);
+    let mut config = tiny_config();
+    config.model.max_gaussians = Count::Auto;
+    let bound = config.sizing.prune_min_psnr;
+    let mut trainer = Trainer::new(config, &init, views, 1.0, &device).unwrap();
+    let before = renders(&trainer);
+    let n = trainer.params.len();
+    let (pruned, reported) = final_prune(&mut trainer).unwrap();
+    let after = renders(&trainer);
+    let measured = worst(&after, &before);
+    eprintln!(
+        "pruned {pruned} of {n}: worst training render {measured:.2} dB (reported {reported:?}, bound {bound})"
+    );
+    assert_eq!(trainer.params.len(), n - pruned);
+    assert!(pruned >= 100, "the faint extras should go: {pruned} pruned");
+    assert!(measured >= bound, "{measured} dB < {bound} dB");
+    assert!((reported.unwrap() - measured).abs() < 1e-3);
+    // A tighter bound prunes less (here: nothing it cannot prove harmless).
+    let mut strict = Trainer::new(
+        {
+            let mut c = tiny_config();
+            c.model.max_gaussians = Count::Auto;
+            c.sizing.prune_min_psnr = 200.0;
+            c
+        },
+        &init,
+        trainer.views.clone(),
+        1.0,
+        &device,
+    )
+    .unwrap();
+    let before = renders(&strict);
+    let (strict_pruned, _) = final_prune(&mut strict).unwrap();
+    assert!(strict_pruned <= pruned);
+    assert!(worst(&renders(&strict), &before) >= 200.0 || strict_pruned == 0);
+}
+
+/// The built-in scene at SH degree 2 with its rest bands set to `rest` (0: view-independent).
+fn scene_with_rest(rest: f32) -> (GaussianData, Vec<prisplat::train::TrainView>) {
+    let device = device();
+    let (truth, _) = small_builtin_views(&device);
+    let mut data = prisplat::train::trainer::with_sh_degree(&truth, 2);
+    let k = 9;
+    for i in 0..data.len() {
+        for c in 3..k * 3 {
+            data.sh_coeffs[i * k * 3 + c] = if c / 3 == 1 { rest } else { 0.0 };
+        }
+    }
+    let (_, cameras) = prisplat::synthetic::builtin_scene(4, 32, 24, 0);
+    let g = prisplat::gaussians::Gaussians::from_data(&data, &device);
+    let views = cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let rgb = host(prisplat::render::render(&g, c, &Default::default()).rgb);
+            prisplat::train::TrainView::new(&format!("v{i}"), c.clone(), &rgb, &device)
+        })
+        .collect();
+    (data, views)
+}
+
+fn sh_trainer(init: &GaussianData, views: Vec<prisplat::train::TrainView>) -> Trainer {
+    let mut config = tiny_config();
+    config.model.sh_degree = 2;
+    config.sizing.auto_sh = true;
+    let mut trainer = Trainer::new(config, init, views, 1.0, &device()).unwrap();
+    // Past the ramp, with every band allowed: what the fit would hold at the end.
+    trainer.iteration = 300;
+    trainer.sizing.sh_limit = Some(2);
+    trainer
+}
+
+#[test]
+fn dropping_sh_bands_of_a_view_independent_scene_loses_nothing() {
+    let (truth, views) = scene_with_rest(0.0);
+    let mut trainer = sh_trainer(&truth, views);
+    let full = renders(&trainer);
+    let checks = drop_bands(&mut trainer);
+    eprintln!("view-independent: {checks:?}");
+    assert_eq!(trainer.sh_degree_at(300), 0, "{checks:?}");
+    let images: Vec<_> = trainer.views.iter().map(|v| v.image.clone()).collect();
+    let dropped = renders(&trainer);
+    assert!(worst(&dropped, &full) >= trainer.config.sizing.sh_drop_psnr);
+    let (before, after) = (worst(&full, &images), worst(&dropped, &images));
+    assert!(after >= before - 0.01, "{after} vs {before} dB");
+}
+
+#[test]
+fn an_sh_band_that_carries_view_dependence_is_kept() {
+    let (truth, views) = scene_with_rest(0.3);
+    let mut trainer = sh_trainer(&truth, views);
+    let checks = drop_bands(&mut trainer);
+    eprintln!("view-dependent: {checks:?}");
+    // Band 2 is empty and goes; band 1 carries the scene's view dependence and stays.
+    assert_eq!(trainer.sh_degree_at(300), 1, "{checks:?}");
+    assert!(
+        checks
+            .iter()
+            .any(|&(band, _, dropped)| band == 1 && !dropped)
+    );
+}
+
+#[test]
+fn an_auto_fit_reports_its_choices_and_writes_what_it_chose() {
+    let device = device();
+    let out = temp_dir("auto_sizing");
+    let mut config = tiny_config();
+    config.model.max_gaussians = Count::Auto;
+    config.schedule.iterations = Count::Auto;
+    config.sizing.auto_sh = true;
+    config.sizing.window = 50;
+    config.sizing.iteration_cap = 300;
+    config.schedule.eval_every = 0;
+    let FitOutcome::Finished(metrics) = fit(&fit_options(None, &out, config), &device).unwrap()
+    else {
+        panic!("the fit should finish")
+    };
+    let sizing = metrics.sizing.clone().expect("metrics.json has `sizing`");
+    eprintln!(
+        "auto fit: {} steps ({}), {} Gaussians written of {} trained, SH {} → {}, {:.2} dB",
+        sizing.iterations.done,
+        sizing.iterations.reason,
+        sizing.gaussians.written,
+        sizing.gaussians.trained,
+        sizing.sh.trained,
+        sizing.sh.written,
+        metrics.mean.psnr
+    );
+    assert_eq!(sizing.iterations.mode, "auto");
+    assert!(sizing.iterations.done <= 300);
+    assert_eq!(metrics.iterations, sizing.iterations.done);
+    assert!(!sizing.measurements.is_empty());
+    let ply = prisplat::ply::read_ply(&out.join("scene.ply")).unwrap();
+    assert_eq!(ply.len(), sizing.gaussians.written);
+    assert_eq!(metrics.num_gaussians, sizing.gaussians.written);
+    assert_eq!(
+        ply.sh_degree, sizing.sh.written,
+        "the PLY records the degree"
+    );
+    // The built-in scene has no view dependence: its bands do not survive.
+    assert_eq!(sizing.sh.written, 0, "{:?}", sizing.sh);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert!(json["sizing"]["iterations"]["reason"].is_string());
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        report.contains("## Sizing"),
+        "report.md has a sizing section"
+    );
+    assert!(metrics.mean.psnr > 17.0, "{} dB", metrics.mean.psnr);
+    std::fs::remove_dir_all(out).ok();
+}
