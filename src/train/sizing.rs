@@ -8,10 +8,13 @@
 //! opacity reset is not used for decisions: the reset's transparent renders are not the
 //! model's quality.
 //!
-//! - Gaussians (`model.max_gaussians = "auto"`): the budget grows by `growth_step` × the count
-//!   at each measurement (geometric growth, so each window's added Gaussians can be scored),
-//!   and each measurement while densifying is scored by its marginal gain over the previous one,
-//!   `ΔPSNR / (ΔN / 1000)`; after `growth_patience` scores in a row below
+//! - Gaussians (`model.max_gaussians = "auto"`): windows alternate between *grow* (the budget
+//!   may rise by `growth_step` × the count) and *hold* (the budget stays at the count). The hold
+//!   window measures what optimisation alone gains at that point, so the marginal gain of the
+//!   growth is `(ΔPSNR_grow − ΔPSNR_hold) / (ΔN / 1000)` dB per 1 000 added Gaussians — a
+//!   controlled comparison, not the raw gain, which credits optimisation to growth (measured:
+//!   without the hold windows the budget of a procedural scene grew to its cap, every raw gain
+//!   0.04–1.7 dB per 1 000; docs/sizing.md). After `growth_patience` scores in a row below
 //!   `min_gain_db_per_1k` the budget freezes at the current count (`gaussian_cap` is the hard
 //!   cap). At the end, Gaussians whose accumulated blend weight over the training views is
 //!   smallest are pruned, as many as keep every training render within `prune_min_psnr` dB of
@@ -124,10 +127,10 @@ pub struct SizingConfig {
     pub reset_recovery: usize,
     /// Hard cap on the Gaussians under `model.max_gaussians = "auto"`.
     pub gaussian_cap: usize,
-    /// The automatic budget grows by this fraction of the current count at each measurement
-    /// (1.0: it may double every window) until growth stops paying. Larger steps grow faster
-    /// and overshoot more: growth stops at most `(1 + growth_step)^(growth_patience + 1)` past
-    /// the count where it stopped paying.
+    /// In each grow window the automatic budget may rise by this fraction of the count (1.0:
+    /// double) until growth stops paying. Larger steps grow faster and overshoot more: growth
+    /// stops at most `(1 + growth_step)^(growth_patience + 1)` past the count where it stopped
+    /// paying.
     pub growth_step: f64,
     /// Growth stops when a window gains less than this many dB of proxy PSNR per 1 000
     /// Gaussians it added …
@@ -298,6 +301,12 @@ pub struct SizingState {
     pub measurements: Vec<Measurement>,
     /// The automatic Gaussian budget now (`None` for a fixed budget).
     pub budget: Option<usize>,
+    /// Whether the window now running holds the budget (automatic budget: windows alternate
+    /// grow, hold, grow, …).
+    pub holding: bool,
+    /// Measurements at the start and end of the last grow window (`None` before the first
+    /// grow window has both).
+    pub grow_window: (Option<Measurement>, Option<Measurement>),
     /// Marginal growth gains (dB per 1 000 Gaussians) of the scored windows: `(iteration,
     /// gain)`.
     pub growth_gains: Vec<(usize, f64)>,
@@ -350,21 +359,23 @@ impl SizingState {
 
     /// Records a measurement and takes the decisions it allows.
     pub fn record(&mut self, config: &SizingConfig, run: &RunFacts, m: Measurement) {
-        // Scores compare with the last measurement that was not recovering from a reset.
-        let previous = self
-            .measurements
-            .iter()
-            .rev()
-            .find(|p| !p.recovering)
-            .cloned();
         self.measurements.push(m.clone());
         if run.auto_gaussians && self.growth_stop.is_none() {
-            if let Some(p) = previous.as_ref().filter(|_| !m.recovering) {
-                self.score_growth(config, p, &m);
-            }
-            if self.growth_stop.is_none() {
-                let now = self.budget.unwrap_or(m.gaussians).max(m.gaussians);
-                self.budget = Some(grown(now, config.growth_step, run.gaussian_cap));
+            if self.holding {
+                // A hold window ended: score the grow window before it against it.
+                if let (Some(a), Some(b)) = self.grow_window.clone() {
+                    self.score_growth(config, &a, &b, &m);
+                }
+                if self.growth_stop.is_none() {
+                    self.grow_window = (Some(m.clone()), None);
+                    self.budget = Some(grown(m.gaussians, config.growth_step, run.gaussian_cap));
+                    self.holding = false;
+                }
+            } else {
+                // A grow window ended: hold the count for the next one.
+                self.grow_window.1 = Some(m.clone());
+                self.budget = Some(m.gaussians.min(run.gaussian_cap));
+                self.holding = true;
             }
         }
         if run.auto_iterations && self.stop.is_none() && m.iteration >= run.earliest_stop {
@@ -372,16 +383,28 @@ impl SizingState {
         }
     }
 
-    fn score_growth(&mut self, config: &SizingConfig, previous: &Measurement, m: &Measurement) {
-        if !m.densifying {
+    /// Scores the grow window `a → b` against the hold window `b → c` after it (all three
+    /// measurements clean, densification running, the growth large enough to measure).
+    fn score_growth(
+        &mut self,
+        config: &SizingConfig,
+        a: &Measurement,
+        b: &Measurement,
+        c: &Measurement,
+    ) {
+        if a.recovering || b.recovering || c.recovering || !b.densifying {
             return;
         }
-        let added = m.gaussians as f64 - previous.gaussians as f64;
-        if added <= 0.0 || added < config.min_growth_fraction * previous.gaussians as f64 {
+        let added = b.gaussians as f64 - a.gaussians as f64;
+        if added <= 0.0 || added < config.min_growth_fraction * a.gaussians as f64 {
             return;
         }
-        let gain = (m.psnr - previous.psnr) / (added / 1000.0);
-        self.growth_gains.push((m.iteration, gain));
+        let grow = (b.psnr - a.psnr) / (b.iteration - a.iteration).max(1) as f64;
+        let hold = (c.psnr - b.psnr) / (c.iteration - b.iteration).max(1) as f64;
+        // Per-step rates times the grow window's length: optimisation's share removed.
+        let span = (b.iteration - a.iteration) as f64;
+        let gain = (grow - hold) * span / (added / 1000.0);
+        self.growth_gains.push((c.iteration, gain));
         let recent = &self.growth_gains[self
             .growth_gains
             .len()
@@ -390,11 +413,11 @@ impl SizingState {
             && recent.iter().all(|(_, g)| *g < config.min_gain_db_per_1k)
         {
             self.growth_stop = Some(GrowthStop {
-                iteration: m.iteration,
-                gaussians: m.gaussians,
+                iteration: c.iteration,
+                gaussians: c.gaussians,
                 gain_db_per_1k: gain,
             });
-            self.budget = Some(m.gaussians);
+            self.budget = Some(c.gaussians);
         }
     }
 
@@ -551,37 +574,58 @@ mod tests {
         state
     }
 
+    /// Runs the growth decision on a scene whose check-view PSNR after `w` windows with `n`
+    /// Gaussians is `psnr(w, n)`, with densification filling whatever budget it is given;
+    /// `recovering(w)` marks measurements after a reset. Returns the state after `count`.
+    fn grow(
+        growth_step: f64,
+        count: usize,
+        psnr: impl Fn(usize, usize) -> f64,
+        recovering: impl Fn(usize) -> bool,
+    ) -> SizingState {
+        let config = SizingConfig {
+            growth_step,
+            ..SizingConfig::default()
+        };
+        let facts = run(true, false, 0);
+        let mut state = SizingState::new(&config, 0, Some((1000, facts.gaussian_cap)));
+        for w in 0..count {
+            let n = state.budget.unwrap();
+            state.record(
+                &config,
+                &facts,
+                Measurement {
+                    iteration: (w + 1) * 100,
+                    psnr: psnr(w, n),
+                    gaussians: n,
+                    recovering: recovering(w),
+                    densifying: true,
+                },
+            );
+        }
+        state
+    }
+
     #[test]
     fn growth_stops_near_the_count_the_scene_needs() {
-        // A scene that needs N = 20 000 Gaussians: each pays 0.2 dB per 1 000 up to N,
-        // nothing after. Densification fills whatever budget it is given.
+        // A scene that needs N = 20 000 Gaussians: each pays 0.2 dB per 1 000 up to N, nothing
+        // after; optimisation alone adds 0.5 dB per window on top (what the raw gain would
+        // credit to growth), fading slowly.
         let needed = 20_000usize;
+        let model = |w: usize, n: usize| {
+            20.0 + 0.2 * (n.min(needed) as f64 / 1000.0) + 0.5 * w as f64 * 0.98f64.powi(w as i32)
+        };
         for growth_step in [0.25, 0.5, 1.0] {
-            let config = SizingConfig {
-                growth_step,
-                ..SizingConfig::default()
-            };
-            let facts = run(true, false, 0);
-            let mut state = SizingState::new(&config, 0, Some((1000, facts.gaussian_cap)));
-            for w in 0..80 {
-                let n = state.budget.unwrap();
-                let psnr = 20.0 + 0.2 * (n.min(needed) as f64 / 1000.0);
-                state.record(
-                    &config,
-                    &facts,
-                    Measurement {
-                        iteration: (w + 1) * 100,
-                        psnr,
-                        gaussians: n,
-                        recovering: false,
-                        densifying: true,
-                    },
-                );
-            }
-            let stop = state.growth_stop.clone().expect("growth should stop");
-            // The first window past N still shows part of the gain; then `growth_patience`
-            // windows without gain: at most (1 + step)^(patience + 1) past N.
-            let bound = needed as f64 * (1.0 + growth_step).powi(config.growth_patience as i32 + 1);
+            let state = grow(growth_step, 120, model, |_| false);
+            let stop = state.growth_stop.clone().unwrap_or_else(|| {
+                panic!(
+                    "step {growth_step}: growth should stop: {:?}",
+                    state.growth_gains
+                )
+            });
+            // The first grow window past N still shows part of the gain; then
+            // `growth_patience` scores without gain: at most (1 + step)^(patience + 1) past N.
+            let bound = needed as f64 * (1.0 + growth_step).powi(3);
             assert!(
                 stop.gaussians >= needed && stop.gaussians as f64 <= bound,
                 "step {growth_step}: stopped at {} (bound {bound:.0})",
@@ -592,17 +636,34 @@ mod tests {
     }
 
     #[test]
+    fn the_raw_gain_would_credit_optimisation_to_growth() {
+        // Growth that pays nothing at all while optimisation gains 1 dB per window: the
+        // controlled score is ≈ 0 and growth stops at once.
+        let state = grow(0.5, 20, |w, _| 20.0 + w as f64, |_| false);
+        assert!(state.growth_gains.iter().all(|(_, g)| g.abs() < 1e-9));
+        let stop = state.growth_stop.expect("stops");
+        assert!(stop.gaussians < 10_000, "{stop:?}");
+    }
+
+    #[test]
     fn a_measurement_after_a_reset_does_not_stop_growth() {
-        // Steady gain, but every 3rd measurement falls right after a reset and collapses.
-        let model = |w: usize, budget: Option<usize>| {
-            let recovering = w % 3 == 2;
-            let n = budget.unwrap().min(40_000);
-            let psnr = 20.0 + 0.2 * (n as f64 / 1000.0) - if recovering { 8.0 } else { 0.0 };
-            (psnr, n, recovering)
-        };
-        let state = feed(&run(true, false, 0), 6, model, |_| false);
+        // Growth pays 0.2 dB per 1 000, but every 6th measurement falls right after a reset and
+        // collapses: the windows around it are not scored.
+        let state = grow(
+            0.5,
+            12,
+            |w, n| {
+                20.0 + 0.2 * (n.min(60_000) as f64 / 1000.0) - if w % 6 == 2 { 8.0 } else { 0.0 }
+            },
+            |w| w % 6 == 2,
+        );
         assert!(state.growth_stop.is_none(), "{:?}", state.growth_stop);
-        assert!(state.growth_gains.iter().all(|(_, g)| *g > 0.1));
+        assert!(!state.growth_gains.is_empty());
+        assert!(
+            state.growth_gains.iter().all(|(_, g)| *g > 0.1),
+            "{:?}",
+            state.growth_gains
+        );
     }
 
     #[test]
