@@ -495,7 +495,6 @@ impl Trainer {
         if plan.reset_opacity {
             reset_opacity(&mut self.params);
         }
-        let psnr = -10.0 * (mse_value as f64).log10();
         let band_check = self.check_band();
         StepResult {
             blends_per_pixel: (out.intersections * (TILE_SIZE * TILE_SIZE) as u64) as f32
@@ -505,7 +504,7 @@ impl Trainer {
             iteration: it,
             view: v,
             loss: loss_value,
-            psnr: psnr as f32,
+            psnr: (-10.0 * (mse_value as f64).log10()) as f32,
             num_gaussians: self.params.len(),
             densified,
             stage,

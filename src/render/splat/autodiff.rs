@@ -99,6 +99,27 @@ impl<B: SplatBackend> Backward<B, 6> for ProjectBackward {
     }
 }
 
+/// Tile lists are integer tensors, the same primitives with or without autodiff: only the
+/// struct's backend parameter changes.
+fn inner_lists<B: SplatBackend, C: CheckpointStrategy>(
+    lists: TileLists<Autodiff<B, C>>,
+) -> TileLists<B> {
+    TileLists {
+        gaussian_ids: lists.gaussian_ids,
+        ranges: lists.ranges,
+    }
+}
+
+/// The inverse of [`inner_lists`].
+fn outer_lists<B: SplatBackend, C: CheckpointStrategy>(
+    lists: TileLists<B>,
+) -> TileLists<Autodiff<B, C>> {
+    TileLists {
+        gaussian_ids: lists.gaussian_ids,
+        ranges: lists.ranges,
+    }
+}
+
 impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
     fn project_forward(
         means: FloatTensor<Self>,
@@ -221,11 +242,7 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
             total: counts.total,
             radii: Self::inner(counts.radii),
         };
-        let lists = B::splat_emit(inner, num_intersections, grid);
-        TileLists {
-            gaussian_ids: lists.gaussian_ids,
-            ranges: lists.ranges,
-        }
+        outer_lists(B::splat_emit(inner, num_intersections, grid))
     }
 
     fn splat_forward(
@@ -250,10 +267,7 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
         let opacities = opacities.into_primitive();
         let depths = depths.into_primitive();
         let stats_mask = stats_mask.into_primitive();
-        let lists = TileLists::<B> {
-            gaussian_ids: lists.gaussian_ids,
-            ranges: lists.ranges,
-        };
+        let lists = inner_lists::<B, C>(lists);
         let (image, aux, pixel_counts, weight_sq) = B::splat_forward(
             means2d.clone(),
             conics.clone(),
@@ -303,10 +317,7 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
             Self::inner(conics),
             Self::inner(colors),
             Self::inner(opacities),
-            TileLists {
-                gaussian_ids: lists.gaussian_ids,
-                ranges: lists.ranges,
-            },
+            inner_lists::<B, C>(lists),
             Self::inner(aux),
             Self::inner(v_image),
             config,
