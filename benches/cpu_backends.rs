@@ -16,7 +16,6 @@ use anyhow::Result;
 use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use prisplat::harmonizer::train::HarmonizerPreset;
-use prisplat::harmonizer::warp::Warp;
 use prisplat::harmonizer::{GeometryInput, Harmonizer};
 use prisplat::mask::backbone::Backbone;
 use std::path::Path;
@@ -41,43 +40,6 @@ fn noise(n: usize, seed: u64) -> Vec<f32> {
             (state >> 40) as f32 / (1u64 << 24) as f32
         })
         .collect()
-}
-
-/// A geometry input at S² with textured evidence, a third of the target hidden.
-fn geometry_input(size: usize, supports: usize) -> GeometryInput {
-    let n = size * size;
-    let camera = prisplat::synthetic::look_at(
-        glam::Vec3::new(0.0, 0.0, -3.0),
-        glam::Vec3::ZERO,
-        size as u32,
-        size as u32,
-        size as f32,
-    );
-    let visible: Vec<f32> = (0..n)
-        .map(|p| ((p % size) * 3 >= size) as u8 as f32)
-        .collect();
-    let target: Vec<f32> = noise(3 * n, 1)
-        .iter()
-        .enumerate()
-        .map(|(i, v)| v * visible[i / 3])
-        .collect();
-    let warps = (0..supports)
-        .map(|k| Warp {
-            rgb: noise(3 * n, 10 + k as u64),
-            valid: noise(n, 20 + k as u64)
-                .iter()
-                .map(|v| (*v > 0.2) as u8 as f32)
-                .collect(),
-        })
-        .collect();
-    GeometryInput::from_warps(
-        camera.clone(),
-        vec![camera; supports],
-        target,
-        visible,
-        noise(3 * n, 2),
-        warps,
-    )
 }
 
 fn main() -> Result<()> {
@@ -106,7 +68,7 @@ fn main() -> Result<()> {
             (model, optimizer, truth, device)
         })
         .collect();
-    let input = geometry_input(s, supports);
+    let input = GeometryInput::timing_probe(s, supports);
     let backbones: Vec<Option<Backbone>> = backends
         .iter()
         .map(|(_, d)| Backbone::mobilenet_v2(&weights, &[13], d).ok())

@@ -327,14 +327,32 @@ fn sizing_log(trainer: &Trainer, step: &crate::train::StepResult) -> Vec<String>
     let mut lines = Vec::new();
     let s = &trainer.sizing;
     if let Some(m) = &step.measurement {
+        let score = s
+            .growth_gains
+            .last()
+            .filter(|(at, _)| *at == m.iteration)
+            .map_or(String::new(), |(_, g)| {
+                format!(", growth scored {g:+.4} dB per 1 000 added")
+            });
+        lines.push(format!(
+            "sizing: check views {:.2} dB at iteration {} with {} Gaussians{}{score}",
+            m.psnr,
+            m.iteration,
+            m.gaussians,
+            if m.recovering { " (recovering from a reset: not scored)" } else { "" }
+        ));
         if let Some(g) = s
             .growth_stop
             .as_ref()
             .filter(|g| g.iteration == m.iteration)
         {
             lines.push(format!(
-                "sizing: growth stops at {} Gaussians (iteration {}: {:.4} dB per 1 000 added, threshold {})",
-                g.gaussians, g.iteration, g.gain_db_per_1k, trainer.config.sizing.min_gain_db_per_1k
+                "sizing: growth stops at {} Gaussians (iteration {}: {:.4} dB per 1 000 added, threshold {}); {} removed",
+                g.gaussians,
+                g.iteration,
+                g.gain_db_per_1k,
+                trainer.config.sizing.min_gain_db_per_1k,
+                g.gaussians_at_decision.saturating_sub(g.gaussians)
             ));
         }
         if let Some(stop) = s.stop.as_ref().filter(|d| d.iteration == m.iteration) {

@@ -115,14 +115,29 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
     let g = &s.gaussians;
     let growth = match &g.growth_stop {
         Some(stop) => format!(
-            "growth stopped at {} Gaussians (iteration {}: {:.4} dB per 1 000 added < {})",
-            stop.gaussians, stop.iteration, stop.gain_db_per_1k, g.min_gain_db_per_1k
+            "growth stopped at {} Gaussians (iteration {}: {:.4} dB per 1 000 added < {}; the \
+             {} its unpaid windows added were removed)",
+            stop.gaussians,
+            stop.iteration,
+            stop.gain_db_per_1k,
+            g.min_gain_db_per_1k,
+            stop.gaussians_at_decision.saturating_sub(stop.gaussians)
         ),
         None if g.mode == "auto" => format!(
             "growth paid until densification ended (≥ {} dB per 1 000)",
             g.min_gain_db_per_1k
         ),
         None => format!("fixed budget {}", g.cap),
+    };
+    let scores: Vec<String> = g
+        .growth_gains
+        .iter()
+        .map(|(at, gain)| format!("{gain:+.3} at {at}"))
+        .collect();
+    let growth = if scores.is_empty() {
+        growth
+    } else {
+        format!("{growth}; growth scores (dB per 1 000) {}", scores.join(", "))
     };
     let prune = match g.prune_worst_psnr {
         Some(p) => format!(

@@ -264,6 +264,57 @@ impl GeometryInput {
         ))
     }
 
+    /// A geometry input at `size`² with `supports` warps, for timing the forward pass (its cost
+    /// does not depend on the values): a camera 3 units from the origin, textured pseudo-random
+    /// evidence, the target's left third hidden, each warp about 80 % valid.
+    pub fn timing_probe(size: usize, supports: usize) -> Self {
+        let n = size * size;
+        let noise = |count: usize, seed: u64| -> Vec<f32> {
+            // xorshift64: deterministic values in [0, 1).
+            let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+            (0..count)
+                .map(|_| {
+                    state ^= state << 13;
+                    state ^= state >> 7;
+                    state ^= state << 17;
+                    (state >> 40) as f32 / (1u64 << 24) as f32
+                })
+                .collect()
+        };
+        let camera = crate::synthetic::look_at(
+            glam::Vec3::new(0.0, 0.0, -3.0),
+            glam::Vec3::ZERO,
+            size as u32,
+            size as u32,
+            size as f32,
+        );
+        let visible: Vec<f32> = (0..n)
+            .map(|p| ((p % size) * 3 >= size) as u8 as f32)
+            .collect();
+        let target: Vec<f32> = noise(3 * n, 1)
+            .iter()
+            .enumerate()
+            .map(|(i, v)| v * visible[i / 3])
+            .collect();
+        let warps = (0..supports)
+            .map(|k| Warp {
+                rgb: noise(3 * n, 10 + k as u64),
+                valid: noise(n, 20 + k as u64)
+                    .iter()
+                    .map(|v| (*v > 0.2) as u8 as f32)
+                    .collect(),
+            })
+            .collect();
+        Self::from_warps(
+            camera.clone(),
+            vec![camera; supports],
+            target,
+            visible,
+            noise(3 * n, 2),
+            warps,
+        )
+    }
+
     /// The input from its raw evidence (sizes checked by the caller): the appearance-corrected
     /// evidence — each warp and the render times the gain that maps it onto the target's
     /// visible pixels (the supports' and the fit's exposure and white balance differ from the

@@ -466,32 +466,14 @@ fn write_eval(out: &Path, mut eval: serde_json::Value, facts: &serde_json::Value
 /// Seconds of one geometry forward pass at `size`² with the preset's architecture and
 /// `context_views − 1` warps (the cost does not depend on the weights or the pixel values).
 fn geometry_seconds_at(preset: &HarmonizerPreset, size: usize, device: &Device) -> Result<f64> {
-    use crate::harmonizer::warp::Warp;
     let config = HarmonizerConfig {
         image_size: size,
         ..preset.model.clone()
     };
     let model = Harmonizer::new(&config, device)?;
-    let n = size * size;
-    let camera = crate::synthetic::look_at(
-        glam::Vec3::new(0.0, 0.0, -3.0),
-        glam::Vec3::ZERO,
-        size as u32,
-        size as u32,
-        size as f32,
-    );
-    let input = crate::harmonizer::GeometryInput::from_warps(
-        camera.clone(),
-        vec![camera; preset.training.context_views - 1],
-        vec![0.5; 3 * n],
-        (0..n).map(|p| (p % 3 != 0) as u8 as f32).collect(),
-        vec![0.4; 3 * n],
-        (1..preset.training.context_views)
-            .map(|_| Warp {
-                rgb: vec![0.45; 3 * n],
-                valid: vec![1.0; n],
-            })
-            .collect(),
+    let input = crate::harmonizer::GeometryInput::timing_probe(
+        size,
+        preset.training.context_views - 1,
     );
     let _ = model.forward_geometry(&input, device)?.into_data(); // warm-up
     let timer = Instant::now();

@@ -10,18 +10,23 @@
 //!
 //! - Gaussians (`model.max_gaussians = "auto"`): windows alternate between *grow* (the budget
 //!   may rise by `growth_step` × the count) and *hold* (the budget stays at the count). The hold
-//!   window measures what optimisation alone gains at that point, so the marginal gain of the
-//!   growth is `(ΔPSNR_grow − ΔPSNR_hold) / (ΔN / 1000)` dB per 1 000 added Gaussians — a
-//!   controlled comparison, not the raw gain, which credits optimisation to growth (measured:
-//!   without the hold windows the budget of a procedural scene grew to its cap, every raw gain
-//!   0.04–1.7 dB per 1 000; docs/sizing.md). After `growth_patience` scores in a row below
-//!   `min_gain_db_per_1k` the budget freezes at the current count (`gaussian_cap` is the hard
-//!   cap). At the end, Gaussians whose accumulated blend weight over the training views is
-//!   smallest are pruned, as many as keep every training render within `prune_min_psnr` dB of
-//!   the unpruned one ([`super::sizing_final`]).
+//!   windows measure what optimisation alone gains at that point, so the marginal gain of the
+//!   growth is `(ΔPSNR_grow − ΔPSNR_hold) / (ΔN / 1000)` dB per 1 000 added Gaussians, with
+//!   `ΔPSNR_hold` the mean per-step gain of the hold windows on both sides of the grow window
+//!   (× its length) — a controlled comparison, not the raw gain, which credits optimisation to
+//!   growth (measured: without the hold windows the budget of a procedural scene grew to its
+//!   cap, every raw gain 0.04–1.7 dB per 1 000; docs/sizing.md). After `growth_patience` scores
+//!   in a row below `min_gain_db_per_1k` the budget goes back to the count before the first of
+//!   those windows and freezes there: the Gaussians the unpaid growth added are removed at once,
+//!   lowest accumulated blend weight first, and the rest of the schedule refits without them
+//!   (`gaussian_cap` is the hard cap). At the end, Gaussians whose accumulated blend weight over
+//!   the training views is smallest are pruned, as many as keep every training render within
+//!   `prune_min_psnr` dB of the unpruned one ([`super::sizing_final`]).
 //! - SH (`sizing.auto_sh`): at each ramp boundary the next band is raised only if the current
-//!   band pays — rendering the check views with it raises their PSNR against the images by at
-//!   least `sh_min_gain_db`; otherwise the degree waits for the next boundary. After the fit,
+//!   band pays — rendering the SH check views with it raises their PSNR against the images by
+//!   at least `sh_min_gain_db`; otherwise the degree waits for the next boundary. Under
+//!   `sh_holdout` those views give the bands no gradient until the degree is decided, so only
+//!   view dependence that carries over to unseen views pays. After the fit,
 //!   bands whose removal changes every training render by less than `sh_drop_psnr` (PSNR
 //!   between the two renders) are dropped and the PLY is written at the lower degree.
 //! - Steps (`schedule.iterations = "auto"`): once densification and the staged loop are over,
@@ -128,9 +133,9 @@ pub struct SizingConfig {
     /// Hard cap on the Gaussians under `model.max_gaussians = "auto"`.
     pub gaussian_cap: usize,
     /// In each grow window the automatic budget may rise by this fraction of the count (1.0:
-    /// double) until growth stops paying. Larger steps grow faster and overshoot more: growth
-    /// stops at most `(1 + growth_step)^(growth_patience + 1)` past the count where it stopped
-    /// paying.
+    /// double) until growth stops paying. Larger steps grow faster and resolve the count more
+    /// coarsely: the budget kept is within a factor `1 + growth_step` of the count where growth
+    /// stopped paying.
     pub growth_step: f64,
     /// Growth stops when a window gains less than this many dB of proxy PSNR per 1 000
     /// Gaussians it added …
@@ -149,8 +154,14 @@ pub struct SizingConfig {
     pub prune_max_fraction: f64,
     /// Raise SH bands only when they pay, drop the ones that do not after the fit.
     pub auto_sh: bool,
-    /// A band pays when the check views' PSNR against their images rises by at least this (dB).
+    /// A band pays when the SH check views' PSNR against their images rises by at least this
+    /// (dB).
     pub sh_min_gain_db: f64,
+    /// Leave the SH check views (at most a quarter of the training views) out of the training
+    /// of the bands 1.. until the degree is decided, so a band checked on them pays only with
+    /// view dependence that carries over to views it did not fit (on training views it also
+    /// "pays" by fitting per-view residuals).
+    pub sh_holdout: bool,
     /// After the fit a band is dropped when the renders without it stay at least this PSNR
     /// (dB) from the renders with it, on every training view.
     pub sh_drop_psnr: f64,
@@ -183,6 +194,7 @@ impl Default for SizingConfig {
             prune_max_fraction: 0.5,
             auto_sh: false,
             sh_min_gain_db: 0.02,
+            sh_holdout: true,
             sh_drop_psnr: 45.0,
             iteration_cap: 10_000,
             min_iterations: 0,
@@ -257,6 +269,12 @@ pub struct Measurement {
     pub recovering: bool,
     /// Whether densification was running.
     pub densifying: bool,
+    /// Opacity resets in the window that ends here, as offsets from its start (a reset at the
+    /// start's iteration counts: the measurement there was taken before it). Two windows are
+    /// compared only when they and the windows before them reset alike: a reset changes the
+    /// level a window ends at and what the next window recovers.
+    #[serde(default)]
+    pub window_resets: Vec<usize>,
 }
 
 /// The decision that froze the Gaussian budget.
@@ -268,6 +286,10 @@ pub struct GrowthStop {
     pub gaussians: usize,
     /// The last window's marginal gain, dB per 1 000 Gaussians.
     pub gain_db_per_1k: f64,
+    /// Gaussians when the decision was taken: the growth of the windows that did not pay
+    /// (`gaussians_at_decision − gaussians`) is removed, lowest blend weight first, at once.
+    #[serde(default)]
+    pub gaussians_at_decision: usize,
 }
 
 /// The decision that ended an `"auto"` schedule.
@@ -310,6 +332,18 @@ pub struct SizingState {
     /// Marginal growth gains (dB per 1 000 Gaussians) of the scored windows: `(iteration,
     /// gain)`.
     pub growth_gains: Vec<(usize, f64)>,
+    /// Gaussians at the start of each scored grow window (parallel to `growth_gains`): where
+    /// the budget goes back to when that window's growth did not pay.
+    #[serde(default)]
+    pub growth_from: Vec<usize>,
+    /// Measurements at the start and end of the hold window before the current grow window
+    /// (with the one after it, the baseline that removes optimisation's linear trend).
+    #[serde(default)]
+    pub hold_before: Option<(Measurement, Measurement)>,
+    /// Set when the budget went back below the count: the trainer removes the excess at the
+    /// next measurement and clears it.
+    #[serde(default)]
+    pub trim_pending: bool,
     /// Set when the budget froze.
     pub growth_stop: Option<GrowthStop>,
     /// Set when the schedule's end was decided.
@@ -362,10 +396,14 @@ impl SizingState {
         self.measurements.push(m.clone());
         if run.auto_gaussians && self.growth_stop.is_none() {
             if self.holding {
-                // A hold window ended: score the grow window before it against it.
-                if let (Some(a), Some(b)) = self.grow_window.clone() {
-                    self.score_growth(config, &a, &b, &m);
+                // A hold window ended: score the grow window before it against the hold
+                // windows on both sides of it.
+                let (start, end) = self.grow_window.clone();
+                if let (Some(a), Some(b)) = (start, end.clone()) {
+                    let before = self.hold_before.clone();
+                    self.score_growth(config, before.as_ref(), (&a, &b), &m);
                 }
+                self.hold_before = end.map(|b| (b, m.clone()));
                 if self.growth_stop.is_none() {
                     self.grow_window = (Some(m.clone()), None);
                     self.budget = Some(grown(m.gaussians, config.growth_step, run.gaussian_cap));
@@ -383,41 +421,76 @@ impl SizingState {
         }
     }
 
-    /// Scores the grow window `a → b` against the hold window `b → c` after it (all three
-    /// measurements clean, densification running, the growth large enough to measure).
+    /// Scores the grow window `a → b` against the optimisation-only baseline: the mean per-step
+    /// gain of the hold windows on both sides of it, `before` (`p → a`) and `b → c`, each used
+    /// only when it is clean and resets alike (see [`Measurement::window_resets`]); the mean of
+    /// the two removes a linear trend in what optimisation gains per step, where the hold after
+    /// alone credits the trend's fall to growth. No comparable hold window: no score. The grow
+    /// window's measurements must be clean and the growth large enough to measure;
+    /// densification must have been running at `a` (the last grow window of densification is
+    /// scored too).
+    /// When `growth_patience` scores in a row are below the threshold, the budget freezes at
+    /// the count before the first of them and the growth they scored is trimmed.
     fn score_growth(
         &mut self,
         config: &SizingConfig,
-        a: &Measurement,
-        b: &Measurement,
+        before: Option<&(Measurement, Measurement)>,
+        (a, b): (&Measurement, &Measurement),
         c: &Measurement,
     ) {
-        if a.recovering || b.recovering || c.recovering || !b.densifying {
+        if a.recovering || b.recovering || c.recovering || !a.densifying {
             return;
         }
         let added = b.gaussians as f64 - a.gaussians as f64;
         if added <= 0.0 || added < config.min_growth_fraction * a.gaussians as f64 {
             return;
         }
-        let grow = (b.psnr - a.psnr) / (b.iteration - a.iteration).max(1) as f64;
-        let hold = (c.psnr - b.psnr) / (c.iteration - b.iteration).max(1) as f64;
+        let rate = |x: &Measurement, y: &Measurement| {
+            (y.psnr - x.psnr) / (y.iteration - x.iteration).max(1) as f64
+        };
+        // A hold window is a baseline only if it and the window before it reset as the grow
+        // window and the window before it did (the hold after a grow window that started with a
+        // reset, past the last reset, gains the recovery: measured +4 dB where the grow window
+        // gained +0.7).
+        let alike = |x: &Measurement, y: &Measurement| {
+            x.window_resets == a.window_resets && y.window_resets == b.window_resets
+        };
+        let mut holds = Vec::new();
+        if let Some((p, q)) = before
+            && !p.recovering
+            && !q.recovering
+            && q.iteration == a.iteration
+            && alike(p, q)
+        {
+            holds.push(rate(p, q));
+        }
+        if alike(b, c) {
+            holds.push(rate(b, c));
+        }
+        if holds.is_empty() {
+            return;
+        }
+        let grow = rate(a, b);
+        let hold = holds.iter().sum::<f64>() / holds.len() as f64;
         // Per-step rates times the grow window's length: optimisation's share removed.
         let span = (b.iteration - a.iteration) as f64;
         let gain = (grow - hold) * span / (added / 1000.0);
         self.growth_gains.push((c.iteration, gain));
-        let recent = &self.growth_gains[self
-            .growth_gains
-            .len()
-            .saturating_sub(config.growth_patience)..];
+        self.growth_from.push(a.gaussians);
+        let first = self.growth_gains.len().saturating_sub(config.growth_patience);
+        let recent = &self.growth_gains[first..];
         if recent.len() == config.growth_patience
             && recent.iter().all(|(_, g)| *g < config.min_gain_db_per_1k)
         {
+            let keep = self.growth_from[first].min(c.gaussians);
             self.growth_stop = Some(GrowthStop {
                 iteration: c.iteration,
-                gaussians: c.gaussians,
+                gaussians: keep,
                 gain_db_per_1k: gain,
+                gaussians_at_decision: c.gaussians,
             });
-            self.budget = Some(c.gaussians);
+            self.budget = Some(keep);
+            self.trim_pending = keep < c.gaussians;
         }
     }
 
@@ -565,6 +638,7 @@ mod tests {
                     gaussians,
                     recovering,
                     densifying: true,
+                    window_resets: Vec::new(),
                 },
             );
             if until(&state) {
@@ -600,6 +674,7 @@ mod tests {
                     gaussians: n,
                     recovering: recovering(w),
                     densifying: true,
+                    window_resets: Vec::new(),
                 },
             );
         }
@@ -623,14 +698,18 @@ mod tests {
                     state.growth_gains
                 )
             });
-            // The first grow window past N still shows part of the gain; then
-            // `growth_patience` scores without gain: at most (1 + step)^(patience + 1) past N.
-            let bound = needed as f64 * (1.0 + growth_step).powi(3);
+            // The budget goes back to the start of the first unpaid grow window: the one
+            // that straddles N (if its partial gain fails) or the first past N.
+            let (low, high) = (
+                needed as f64 / (1.0 + growth_step),
+                needed as f64 * (1.0 + growth_step),
+            );
             assert!(
-                stop.gaussians >= needed && stop.gaussians as f64 <= bound,
-                "step {growth_step}: stopped at {} (bound {bound:.0})",
+                (low..=high).contains(&(stop.gaussians as f64)),
+                "step {growth_step}: kept {} (bounds {low:.0}–{high:.0})",
                 stop.gaussians
             );
+            assert!(stop.gaussians_at_decision > stop.gaussians && state.trim_pending);
             assert_eq!(state.gaussian_budget(300_000), stop.gaussians);
         }
     }
@@ -643,6 +722,74 @@ mod tests {
         assert!(state.growth_gains.iter().all(|(_, g)| g.abs() < 1e-9));
         let stop = state.growth_stop.expect("stops");
         assert!(stop.gaussians < 10_000, "{stop:?}");
+    }
+
+    #[test]
+    fn a_fading_optimisation_gain_is_not_credited_to_growth() {
+        // Growth pays nothing; optimisation gains less every window (10 · 0.7^w dB). Against
+        // the hold window after it alone, every grow window looks like it paid (its own
+        // window gained more than the next); against both neighbours it does not.
+        let psnr = |w: usize, _| 30.0 - 10.0 / 0.3 * 0.7f64.powi(w as i32);
+        let state = grow(1.0, 12, psnr, |_| false);
+        let stop = state.growth_stop.expect("growth that pays nothing stops");
+        assert!(
+            state.growth_gains.iter().skip(1).all(|(_, g)| *g <= 0.0),
+            "{:?}",
+            state.growth_gains
+        );
+        // Back to where the first scored-and-failed window started; the excess is trimmed.
+        let patience = SizingConfig::default().growth_patience;
+        let from = &state.growth_from;
+        assert_eq!(stop.gaussians, from[from.len() - patience]);
+        assert!(state.trim_pending);
+        // What the hold-after-only score would have credited to growth.
+        let after_only = {
+            let (a, b, c) = (psnr(2, 0), psnr(3, 0), psnr(4, 0));
+            (b - a) - (c - b)
+        };
+        assert!(after_only > 0.5, "{after_only}");
+    }
+
+    #[test]
+    fn a_hold_window_that_resets_otherwise_is_not_the_baseline() {
+        // Resets at the start of every window while densifying (from window 2 on), none after
+        // iteration 500. The last grow window (400–500, starts with a reset) gains 1.5 dB, the
+        // hold before it (same resets) 1 dB, the hold after it (no reset: pure recovery) 4 dB.
+        let config = SizingConfig {
+            growth_patience: 1,
+            ..SizingConfig::default()
+        };
+        let facts = run(true, false, 0);
+        let mut state = SizingState::new(&config, 0, Some((1000, facts.gaussian_cap)));
+        let reset = vec![0];
+        for (iteration, psnr, gaussians, window_resets) in [
+            (100, 20.0, 1500, vec![]),
+            (200, 21.0, 1500, reset.clone()),
+            (300, 23.0, 3000, reset.clone()),
+            (400, 24.0, 3000, reset.clone()),
+            (500, 25.5, 6000, reset.clone()),
+            (600, 29.5, 6000, vec![]),
+        ] {
+            state.record(
+                &config,
+                &facts,
+                Measurement {
+                    iteration,
+                    psnr,
+                    gaussians,
+                    recovering: false,
+                    densifying: iteration <= 500,
+                    window_resets,
+                },
+            );
+        }
+        // 200–300 against 300–400 only (100–200 follows a window without a reset): (2 − 1) dB
+        // per 1 500 added; 400–500 against 300–400 only: (1.5 − 1) dB per 3 000 added.
+        let gains: Vec<f64> = state.growth_gains.iter().map(|(_, g)| *g).collect();
+        assert_eq!(gains.len(), 2, "{gains:?}");
+        assert!((gains[0] - 1.0 / 1.5).abs() < 1e-9, "{gains:?}");
+        assert!((gains[1] - 0.5 / 3.0).abs() < 1e-9, "{gains:?}");
+        assert!(state.growth_stop.is_none(), "the recovery is not optimisation's gain");
     }
 
     #[test]

@@ -132,6 +132,43 @@ fn worst_psnr(a: &[Tensor<3>], b: &[Tensor<3>]) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
+/// Renders of every training view at the trainer's current SH degree and each Gaussian's
+/// accumulated `Σ (α·T)²` over them (host, one per Gaussian).
+fn renders_and_weights(
+    trainer: &Trainer,
+    gaussians: &GaussianTensors,
+    degree: u32,
+) -> anyhow::Result<(Vec<Tensor<3>>, Vec<f32>)> {
+    let (renders, weight) = render_views(trainer, gaussians, degree, true);
+    let weight = crate::host::to_host(
+        weight.expect("stats were accumulated"),
+        "the Gaussians' accumulated blend weights",
+    )?;
+    Ok((renders, weight))
+}
+
+/// Removes Gaussians of `trainer`, lowest accumulated blend weight over the training views
+/// first, until `keep` remain (the automatic budget going back after growth that did not pay,
+/// [`super::sizing`]); moments and density statistics follow. Returns how many were removed.
+pub fn trim_to(trainer: &mut Trainer, keep: usize) -> anyhow::Result<usize> {
+    let n = trainer.params.len();
+    if n <= keep {
+        return Ok(0);
+    }
+    let degree = trainer.sh_degree_at(trainer.iteration.max(1));
+    let (_, weight) = renders_and_weights(trainer, &trainer.params.tensors(), degree)?;
+    let order = prune_order(&weight, 1.0);
+    let mut removed = vec![false; n];
+    for &i in &order[..n - keep] {
+        removed[i as usize] = true;
+    }
+    let rows: Vec<u32> = (0..n as u32).filter(|&i| !removed[i as usize]).collect();
+    trainer.params.select_rows(&rows);
+    let device = trainer.device().clone();
+    trainer.stats = super::density::DensityStats::zeros(trainer.params.len(), &device);
+    Ok(n - keep)
+}
+
 /// Prunes `trainer`'s Gaussians (see the module docs). Returns (pruned, worst PSNR).
 pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<(usize, Option<f64>)> {
     let n = trainer.params.len();
@@ -140,11 +177,7 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<(usize, Option<f64>)
     }
     let degree = trainer.sh_degree_at(trainer.iteration.max(1));
     let full = trainer.params.tensors();
-    let (reference, weight) = render_views(trainer, &full, degree, true);
-    let weight = crate::host::to_host(
-        weight.expect("stats were accumulated"),
-        "the Gaussians' accumulated blend weights",
-    )?;
+    let (reference, weight) = renders_and_weights(trainer, &full, degree)?;
     let order = prune_order(&weight, trainer.config.sizing.prune_max_fraction);
     let bound = trainer.config.sizing.prune_min_psnr;
     let device = trainer.device().clone();

@@ -18,6 +18,10 @@ use burn::optim::Adam;
 use burn::tensor::{Device, Tensor, TensorData, Transaction};
 use prisplat_kernels::constants::TILE_SIZE;
 
+/// Under `sizing.sh_holdout` at most one training view in this many is held out of the SH
+/// bands' training for the band checks (the bands still learn from the other three quarters).
+const SH_HOLDOUT_SHARE: usize = 4;
+
 /// A training view on the device.
 #[derive(Clone)]
 pub struct TrainView {
@@ -347,7 +351,16 @@ impl Trainer {
             sh_degree: self.sh_degree_at(it),
             ..RenderOptions::default()
         };
-        let out = render_tensors(&leaves, &view.camera, &options);
+        let out = if self.sh_held_out(v) {
+            // The SH bands 1.. get no gradient from this view (`sizing.sh_holdout`).
+            let input = super::params::Leaves {
+                sh_rest: leaves.sh_rest.as_ref().map(|rest| rest.clone().detach()),
+                ..leaves.clone()
+            };
+            render_tensors(&input, &view.camera, &options)
+        } else {
+            render_tensors(&leaves, &view.camera, &options)
+        };
         let exposure_leaf = self
             .exposure_active(it)
             .then(|| self.exposure.views[v].leaf());
@@ -480,6 +493,14 @@ impl Trainer {
         self.iteration = it;
         before_density_control(self);
         let measurement = self.measure(plan.accumulate);
+        if self.sizing.trim_pending {
+            // Growth that did not pay goes (sizing: the budget went back below the count).
+            let keep = self.gaussian_budget();
+            if let Err(e) = super::sizing_final::trim_to(self, keep) {
+                panic!("sizing: removing the growth that did not pay: {e:#}");
+            }
+            self.sizing.trim_pending = false;
+        }
         let mut densified = None;
         if let Some(densify_config) = &plan.densify {
             let step = DensifyStep {
@@ -513,9 +534,42 @@ impl Trainer {
         }
     }
 
-    /// Mean PSNR of the sizing's check views against their images at the current SH degree.
+    /// Mean PSNR of the sizing's check views against their images at SH degree `degree`.
     fn check_view_psnr(&self, degree: u32) -> f64 {
-        let views = check_views(self.views.len(), self.config.sizing.check_views);
+        self.views_psnr(
+            &check_views(self.views.len(), self.config.sizing.check_views),
+            degree,
+        )
+    }
+
+    /// The training views the SH-band checks render. Under `sizing.sh_holdout` they are left
+    /// out of the bands' training until the degree is decided, so at most a quarter of the
+    /// views (at least one) are used.
+    pub fn sh_check_views(&self) -> Vec<usize> {
+        let (n, cfg) = (self.views.len(), &self.config.sizing);
+        let count = if cfg.sh_holdout {
+            cfg.check_views.min(n / SH_HOLDOUT_SHARE).max(1)
+        } else {
+            cfg.check_views
+        };
+        check_views(n, count)
+    }
+
+    /// Whether training view `v` gives the SH bands 1.. no gradient now: `sizing.auto_sh` and
+    /// `sizing.sh_holdout`, `v` is an SH check view, and a band is still to be decided.
+    pub fn sh_held_out(&self, v: usize) -> bool {
+        let cfg = &self.config.sizing;
+        cfg.auto_sh
+            && cfg.sh_holdout
+            && self
+                .sizing
+                .sh_limit
+                .is_some_and(|limit| limit < self.config.model.sh_degree)
+            && self.sh_check_views().contains(&v)
+    }
+
+    /// Mean PSNR of training views `views` against their images at SH degree `degree`.
+    fn views_psnr(&self, views: &[usize], degree: u32) -> f64 {
         let scores: Vec<f64> = views
             .iter()
             .map(|&v| {
@@ -537,12 +591,18 @@ impl Trainer {
         }
         let recovering =
             (it.saturating_sub(cfg.reset_recovery).max(1)..it).any(|r| self.resets_opacity_at(r));
+        let start = it.saturating_sub(cfg.window);
+        let window_resets = (start.max(1)..it)
+            .filter(|&r| self.resets_opacity_at(r))
+            .map(|r| r - start)
+            .collect();
         let m = Measurement {
             iteration: it,
             psnr: self.check_view_psnr(self.sh_degree_at(it)),
             gaussians: self.params.len(),
             recovering,
             densifying,
+            window_resets,
         };
         let config = self.config.sizing.clone();
         self.sizing.record(&config, &run, m.clone());
@@ -550,8 +610,9 @@ impl Trainer {
     }
 
     /// `sizing.auto_sh`: at the step before a ramp boundary, whether the current band pays
-    /// (the check views' PSNR with it minus without it ≥ `sizing.sh_min_gain_db`); if so the
-    /// next band may be raised, else the degree waits for the next boundary.
+    /// (the SH check views' PSNR with it minus without it ≥ `sizing.sh_min_gain_db`; views the
+    /// band did not train on under `sizing.sh_holdout`); if so the next band may be raised,
+    /// else the degree waits for the next boundary.
     fn check_band(&mut self) -> Option<BandCheck> {
         let limit = self.sizing.sh_limit?;
         let next = self.iteration + 1;
@@ -565,7 +626,8 @@ impl Trainer {
         {
             return None;
         }
-        let gain_db = self.check_view_psnr(band) - self.check_view_psnr(band - 1);
+        let views = self.sh_check_views();
+        let gain_db = self.views_psnr(&views, band) - self.views_psnr(&views, band - 1);
         let raised = gain_db >= self.config.sizing.sh_min_gain_db;
         if raised {
             self.sizing.sh_limit = Some(band + 1);

@@ -1,6 +1,6 @@
-//! Automatic sizing after the fit: the final prune keeps its bound, SH bands that carry nothing
-//! are dropped and bands that carry signal are kept, and an all-`"auto"` fit reports every
-//! choice and writes what it chose.
+//! Automatic sizing: growth that did not pay is trimmed weakest first, the final prune keeps its
+//! bound, SH bands that carry nothing are dropped and bands that carry signal are kept, and an
+//! all-`"auto"` fit reports every choice and writes what it chose.
 
 use super::{device, host, small_builtin_views, tiny_config};
 use crate::common::{fit_options, temp_dir};
@@ -9,7 +9,7 @@ use prisplat::gaussians::GaussianData;
 use prisplat::metrics::psnr;
 use prisplat::train::Trainer;
 use prisplat::train::sizing::Count;
-use prisplat::train::sizing_final::{drop_bands, final_prune};
+use prisplat::train::sizing_final::{drop_bands, final_prune, trim_to};
 
 /// Renders every training view of `trainer` at its current degree.
 fn renders(trainer: &Trainer) -> Vec<burn::tensor::Tensor<3>> {
@@ -79,6 +79,30 @@ fn the_final_prune_keeps_every_training_render_within_its_bound() {
     let (strict_pruned, _) = final_prune(&mut strict).unwrap();
     assert!(strict_pruned <= pruned);
     assert!(worst(&renders(&strict), &before) >= 200.0 || strict_pruned == 0);
+}
+
+#[test]
+fn trimming_unpaid_growth_removes_the_weakest_gaussians_first() {
+    // The scene's own Gaussians plus 400 faint ones (what growth that did not pay leaves):
+    // trimming back to the scene's count removes the faint ones, so the renders come back to
+    // the scene's own.
+    let device = device();
+    let (truth, views) = small_builtin_views(&device);
+    let init = with_faint_extras(&truth, 400);
+    let mut config = tiny_config();
+    config.model.max_gaussians = Count::Auto;
+    let clean = Trainer::new(config.clone(), &truth, views.clone(), 1.0, &device).unwrap();
+    let mut trainer = Trainer::new(config, &init, views, 1.0, &device).unwrap();
+    let target = renders(&clean);
+    let untrimmed = worst(&renders(&trainer), &target);
+    let removed = trim_to(&mut trainer, truth.len()).unwrap();
+    assert_eq!(removed, 400);
+    assert_eq!(trainer.params.len(), truth.len());
+    assert_eq!(trainer.stats.grad_sum.dims(), [truth.len()], "density statistics follow");
+    let trimmed = worst(&renders(&trainer), &target);
+    eprintln!("worst training render vs the scene's own: {untrimmed:.2} dB → {trimmed:.2} dB");
+    assert!(trimmed >= 60.0 && trimmed > untrimmed, "{untrimmed} → {trimmed} dB");
+    assert_eq!(trim_to(&mut trainer, truth.len() + 5).unwrap(), 0, "nothing to trim");
 }
 
 /// The built-in scene at SH degree 2 with its rest bands set to `rest` (0: view-independent).
@@ -195,4 +219,73 @@ fn an_auto_fit_reports_its_choices_and_writes_what_it_chose() {
     );
     assert!(metrics.mean.psnr > 17.0, "{} dB", metrics.mean.psnr);
     std::fs::remove_dir_all(out).ok();
+}
+
+/// The built-in scene, view-independent (SH degree 2, rest bands zero), seen by 16 cameras whose
+/// images each carry their own brightness offset (±0.06, random signs): a per-view residual the
+/// rest bands can fit on the views they train on, with nothing to carry over to other views.
+fn scene_with_per_view_offsets() -> (GaussianData, Vec<prisplat::train::TrainView>) {
+    use rand::{Rng, SeedableRng};
+    let device = device();
+    let (truth, cameras) = prisplat::synthetic::builtin_scene(16, 32, 24, 0);
+    let data = prisplat::train::trainer::with_sh_degree(&truth, 2);
+    let g = prisplat::gaussians::Gaussians::from_data(&data, &device);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    let views = cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let offset = if rng.random_bool(0.5) { 0.06 } else { -0.06 };
+            let rgb: Vec<f32> = host(prisplat::render::render(&g, c, &Default::default()).rgb)
+                .into_iter()
+                .map(|x| (x + offset).clamp(0.0, 1.0))
+                .collect();
+            prisplat::train::TrainView::new(&format!("v{i}"), c.clone(), &rgb, &device)
+        })
+        .collect();
+    (data, views)
+}
+
+/// Trains `init` on `views` with automatic SH (`holdout`: `sizing.sh_holdout`) until the first
+/// band check, and returns it with the trainer.
+fn first_band_check(
+    init: &GaussianData,
+    views: Vec<prisplat::train::TrainView>,
+    holdout: bool,
+) -> (prisplat::train::sizing::BandCheck, Trainer) {
+    let mut config = tiny_config();
+    config.model.sh_degree = 2;
+    config.sizing.auto_sh = true;
+    config.sizing.sh_holdout = holdout;
+    config.densify.stop = 0;
+    // The rest bands learn at the DC rate so 100 steps can fit the offsets. (With the check at
+    // step 99 instead of 199, band 1 still "paid" +0.48 dB on the held-out views: an unconverged
+    // model has errors a low band corrects on nearby views too.)
+    config.lr.sh_rest = config.lr.sh_dc;
+    let mut trainer = Trainer::new(config, init, views, 1.0, &device()).unwrap();
+    loop {
+        if let Some(check) = trainer.step().band_check {
+            return (check, trainer);
+        }
+        assert!(trainer.iteration < 300, "no band check");
+    }
+}
+
+#[test]
+fn an_sh_band_that_fits_per_view_residuals_does_not_pay_on_views_it_did_not_train_on() {
+    let (init, views) = scene_with_per_view_offsets();
+    let (seen, _) = first_band_check(&init, views.clone(), false);
+    let (held, trainer) = first_band_check(&init, views, true);
+    eprintln!(
+        "band 1 on training check views: {:+.3} dB; on held-out views: {:+.3} dB",
+        seen.gain_db, held.gain_db
+    );
+    // The band "pays" on views it fitted, and not on the others.
+    assert!(seen.raised && seen.gain_db > 0.1, "{seen:?}");
+    assert!(!held.raised, "{held:?}");
+    // Which views were held out: a quarter, spread evenly, still held out while band 2 waits;
+    // the others train the bands.
+    let held_views = trainer.sh_check_views();
+    assert_eq!(held_views, vec![0, 4, 8, 12]);
+    assert!((0..16).all(|v| trainer.sh_held_out(v) == held_views.contains(&v)));
 }
