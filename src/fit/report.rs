@@ -156,10 +156,15 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
         .band_checks
         .iter()
         .map(|c| format!("band {} at {}: {:+.3} dB", c.band, c.iteration, c.gain_db))
-        .chain(sh.drops.iter().map(|(band, psnr, dropped)| {
+        .chain(sh.drops.iter().map(|d| {
+            let held_out = d
+                .held_out_gain_db
+                .map_or(String::new(), |g| format!(", {g:+.3} dB on held-out views"));
             format!(
-                "band {band} after the fit: {psnr:.1} dB without it ({})",
-                if *dropped { "dropped" } else { "kept" }
+                "band {} after the fit: renders {:.1} dB from those without it{held_out} ({})",
+                d.band,
+                d.worst_render_psnr,
+                if d.dropped { "dropped" } else { "kept" }
             )
         }))
         .collect();

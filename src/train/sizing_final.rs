@@ -51,11 +51,24 @@ pub struct ShSizing {
     pub written: u32,
     /// Checks at the ramp boundaries.
     pub band_checks: Vec<BandCheck>,
-    /// After-fit checks of the top bands: `(band, worst training-view PSNR without vs with it,
-    /// dropped)`.
-    pub drops: Vec<(u32, f64, bool)>,
+    /// After-fit checks of the top bands, top first.
+    pub drops: Vec<BandDrop>,
     /// Bound of the drop, dB.
     pub sh_drop_psnr: f64,
+}
+
+/// The after-fit check of one SH band.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BandDrop {
+    /// The band (its degree).
+    pub band: u32,
+    /// Worst training-view PSNR of the render without the band against the render with it, dB.
+    pub worst_render_psnr: f64,
+    /// Under `sizing.sh_holdout`: the SH check views' PSNR against their images with the band
+    /// minus without it, dB (views the bands never trained on).
+    pub held_out_gain_db: Option<f64>,
+    /// Whether the band was dropped.
+    pub dropped: bool,
 }
 
 /// How the step count was chosen.
@@ -207,17 +220,31 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<(usize, Option<f64>)
 }
 
 /// Drops the top SH bands that carry nothing (see the module docs): lowers the trainer's SH
-/// limit. Returns `(band, worst PSNR, dropped)` per checked band, top first.
-pub fn drop_bands(trainer: &mut Trainer) -> Vec<(u32, f64, bool)> {
+/// limit. A band goes when the renders without it stay `sh_drop_psnr` from the renders with it
+/// on every training view, or, under `sizing.sh_holdout`, when it lifts the held-out SH check
+/// views by less than `sh_min_gain_db` (view dependence that does not carry over to views the
+/// bands did not fit is per-view residual). Returns the checks, top band first.
+pub fn drop_bands(trainer: &mut Trainer) -> Vec<BandDrop> {
     let mut degree = trainer.sh_degree_at(trainer.iteration.max(1));
     let tensors = trainer.params.tensors();
+    let cfg = trainer.config.sizing.clone();
+    let held_out = cfg.sh_holdout.then(|| trainer.sh_check_views());
     let mut checks = Vec::new();
     let mut with_band = render_views(trainer, &tensors, degree, false).0;
     while degree > 0 {
         let without = render_views(trainer, &tensors, degree - 1, false).0;
-        let worst = worst_psnr(&without, &with_band);
-        let dropped = worst >= trainer.config.sizing.sh_drop_psnr;
-        checks.push((degree, worst, dropped));
+        let worst_render_psnr = worst_psnr(&without, &with_band);
+        let held_out_gain_db = held_out.as_ref().map(|views| {
+            trainer.views_psnr(views, degree) - trainer.views_psnr(views, degree - 1)
+        });
+        let dropped = worst_render_psnr >= cfg.sh_drop_psnr
+            || held_out_gain_db.is_some_and(|g| g < cfg.sh_min_gain_db);
+        checks.push(BandDrop {
+            band: degree,
+            worst_render_psnr,
+            held_out_gain_db,
+            dropped,
+        });
         if !dropped {
             break;
         }

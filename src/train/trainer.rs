@@ -543,8 +543,7 @@ impl Trainer {
     }
 
     /// The training views the SH-band checks render. Under `sizing.sh_holdout` they are left
-    /// out of the bands' training until the degree is decided, so at most a quarter of the
-    /// views (at least one) are used.
+    /// out of the bands' training, so at most a quarter of the views (at least one) are used.
     pub fn sh_check_views(&self) -> Vec<usize> {
         let (n, cfg) = (self.views.len(), &self.config.sizing);
         let count = if cfg.sh_holdout {
@@ -555,21 +554,16 @@ impl Trainer {
         check_views(n, count)
     }
 
-    /// Whether training view `v` gives the SH bands 1.. no gradient now: `sizing.auto_sh` and
-    /// `sizing.sh_holdout`, `v` is an SH check view, and a band is still to be decided.
+    /// Whether training view `v` gives the SH bands 1.. no gradient: `sizing.auto_sh` and
+    /// `sizing.sh_holdout`, and `v` is an SH check view (for the whole fit: the after-fit band
+    /// drop checks the bands on these views too).
     pub fn sh_held_out(&self, v: usize) -> bool {
         let cfg = &self.config.sizing;
-        cfg.auto_sh
-            && cfg.sh_holdout
-            && self
-                .sizing
-                .sh_limit
-                .is_some_and(|limit| limit < self.config.model.sh_degree)
-            && self.sh_check_views().contains(&v)
+        cfg.auto_sh && cfg.sh_holdout && self.sh_check_views().contains(&v)
     }
 
     /// Mean PSNR of training views `views` against their images at SH degree `degree`.
-    fn views_psnr(&self, views: &[usize], degree: u32) -> f64 {
+    pub(crate) fn views_psnr(&self, views: &[usize], degree: u32) -> f64 {
         let scores: Vec<f64> = views
             .iter()
             .map(|&v| {

@@ -81,27 +81,58 @@ fn the_final_prune_keeps_every_training_render_within_its_bound() {
     assert!(worst(&renders(&strict), &before) >= 200.0 || strict_pruned == 0);
 }
 
+/// Each Gaussian's `Σ (α·T)²` over the training views of `trainer`, with its centre (host).
+fn weights_by_mean(trainer: &Trainer) -> Vec<([u32; 3], f32)> {
+    let tensors = trainer.params.tensors();
+    let options = prisplat::render::RenderOptions {
+        accumulate_stats: true,
+        sh_degree: trainer.sh_degree_at(trainer.iteration.max(1)),
+        ..Default::default()
+    };
+    let mut total = vec![0.0f32; trainer.params.len()];
+    for v in &trainer.views {
+        let out = prisplat::render::render_tensors(&tensors, &v.camera, &options);
+        for (t, w) in total.iter_mut().zip(host(out.weight_sq)) {
+            *t += w;
+        }
+    }
+    host(tensors.means)
+        .chunks(3)
+        .map(|m| [m[0].to_bits(), m[1].to_bits(), m[2].to_bits()])
+        .zip(total)
+        .collect()
+}
+
 #[test]
 fn trimming_unpaid_growth_removes_the_weakest_gaussians_first() {
-    // The scene's own Gaussians plus 400 faint ones (what growth that did not pay leaves):
-    // trimming back to the scene's count removes the faint ones, so the renders come back to
-    // the scene's own.
+    // The scene's Gaussians plus 400 faint ones (what growth that did not pay leaves), trimmed
+    // back to the scene's count: exactly the 400 with the least accumulated blend weight go,
+    // and the renders lose next to nothing.
     let device = device();
     let (truth, views) = small_builtin_views(&device);
     let init = with_faint_extras(&truth, 400);
     let mut config = tiny_config();
     config.model.max_gaussians = Count::Auto;
-    let clean = Trainer::new(config.clone(), &truth, views.clone(), 1.0, &device).unwrap();
     let mut trainer = Trainer::new(config, &init, views, 1.0, &device).unwrap();
-    let target = renders(&clean);
-    let untrimmed = worst(&renders(&trainer), &target);
+    let before = weights_by_mean(&trainer);
+    let full = renders(&trainer);
     let removed = trim_to(&mut trainer, truth.len()).unwrap();
     assert_eq!(removed, 400);
     assert_eq!(trainer.params.len(), truth.len());
     assert_eq!(trainer.stats.grad_sum.dims(), [truth.len()], "density statistics follow");
-    let trimmed = worst(&renders(&trainer), &target);
-    eprintln!("worst training render vs the scene's own: {untrimmed:.2} dB → {trimmed:.2} dB");
-    assert!(trimmed >= 60.0 && trimmed > untrimmed, "{untrimmed} → {trimmed} dB");
+    let kept: std::collections::HashSet<[u32; 3]> =
+        weights_by_mean(&trainer).into_iter().map(|(m, _)| m).collect();
+    let (kept_w, gone_w): (Vec<_>, Vec<_>) = before.iter().partition(|(m, _)| kept.contains(m));
+    let weakest_kept = kept_w.iter().map(|(_, w)| *w).fold(f32::INFINITY, f32::min);
+    let strongest_gone = gone_w.iter().map(|(_, w)| *w).fold(0.0f32, f32::max);
+    assert_eq!(gone_w.len(), 400);
+    assert!(
+        strongest_gone <= weakest_kept,
+        "removed weight {strongest_gone} > kept weight {weakest_kept}"
+    );
+    let trimmed = worst(&renders(&trainer), &full);
+    eprintln!("trimmed 400: worst training render {trimmed:.2} dB from the untrimmed");
+    assert!(trimmed >= 40.0, "{trimmed} dB");
     assert_eq!(trim_to(&mut trainer, truth.len() + 5).unwrap(), 0, "nothing to trim");
 }
 
@@ -163,11 +194,7 @@ fn an_sh_band_that_carries_view_dependence_is_kept() {
     eprintln!("view-dependent: {checks:?}");
     // Band 2 is empty and goes; band 1 carries the scene's view dependence and stays.
     assert_eq!(trainer.sh_degree_at(300), 1, "{checks:?}");
-    assert!(
-        checks
-            .iter()
-            .any(|&(band, _, dropped)| band == 1 && !dropped)
-    );
+    assert!(checks.iter().any(|d| d.band == 1 && !d.dropped));
 }
 
 #[test]
@@ -283,9 +310,17 @@ fn an_sh_band_that_fits_per_view_residuals_does_not_pay_on_views_it_did_not_trai
     // The band "pays" on views it fitted, and not on the others.
     assert!(seen.raised && seen.gain_db > 0.1, "{seen:?}");
     assert!(!held.raised, "{held:?}");
-    // Which views were held out: a quarter, spread evenly, still held out while band 2 waits;
-    // the others train the bands.
+    // Which views were held out: a quarter, spread evenly; the others train the bands.
     let held_views = trainer.sh_check_views();
     assert_eq!(held_views, vec![0, 4, 8, 12]);
     assert!((0..16).all(|v| trainer.sh_held_out(v) == held_views.contains(&v)));
+    // After the fit the band goes, although the renders with and without it differ (it fitted
+    // the other views' offsets): it does not lift the views it did not train on.
+    let mut trainer = trainer;
+    let drops = drop_bands(&mut trainer);
+    eprintln!("after-fit checks: {drops:?}");
+    let band1 = drops.iter().find(|d| d.band == 1).expect("band 1 checked");
+    assert!(band1.dropped && band1.worst_render_psnr < trainer.config.sizing.sh_drop_psnr);
+    assert!(band1.held_out_gain_db.unwrap() < trainer.config.sizing.sh_min_gain_db);
+    assert_eq!(trainer.sh_degree_at(trainer.iteration), 0);
 }
