@@ -296,7 +296,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     let sizing = crate::train::sizing_final::finalize(&mut trainer)?;
     if sizing.gaussians.pruned > 0 || !sizing.sh.drops.is_empty() {
         eprintln!(
-            "sizing: pruned {} of {} Gaussians (worst training render {} dB vs unpruned, bound {}); SH degree {} → {} ({:.1} s)",
+            "sizing: pruned {} of {} Gaussians (worst training render {} dB vs unpruned, bound {}; training PSNR {} dB lost, bound {}); SH degree {} → {} ({:.1} s)",
             sizing.gaussians.pruned,
             sizing.gaussians.trained,
             sizing
@@ -304,6 +304,11 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
                 .prune_worst_psnr
                 .map_or("-".into(), |p| format!("{p:.1}")),
             sizing.gaussians.prune_min_psnr,
+            sizing
+                .gaussians
+                .prune_loss_db
+                .map_or("-".into(), |l| format!("{l:.3}")),
+            sizing.gaussians.max_loss_db,
             sizing.sh.trained,
             sizing.sh.written,
             sized.elapsed().as_secs_f64()

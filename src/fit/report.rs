@@ -141,8 +141,12 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
     };
     let prune = match g.prune_worst_psnr {
         Some(p) => format!(
-            "; pruned {} (worst training render {p:.1} dB from the unpruned, bound {})",
-            g.pruned, g.prune_min_psnr
+            "; pruned {} (worst training render {p:.1} dB from the unpruned, bound {}; \
+             training PSNR {:.3} dB lost, bound {})",
+            g.pruned,
+            g.prune_min_psnr,
+            g.prune_loss_db.unwrap_or(f64::NAN),
+            g.max_loss_db
         ),
         None => String::new(),
     };

@@ -152,6 +152,12 @@ pub struct SizingConfig {
     pub prune_min_psnr: f64,
     /// At most this fraction of the Gaussians is pruned at the end.
     pub prune_max_fraction: f64,
+    /// The final prune, and an SH band dropped because the renders without it stay
+    /// `sh_drop_psnr` from those with it, may lower the mean PSNR of the training views against
+    /// their photos by at most this (dB). A bound on the render change alone is loose when the
+    /// fit is good: at 41 dB a prune within 45 dB of the unpruned renders cost 0.95 dB of test
+    /// PSNR on the procedural scene (docs/sizing.md).
+    pub max_loss_db: f64,
     /// Raise SH bands only when they pay, drop the ones that do not after the fit.
     pub auto_sh: bool,
     /// A band pays when the SH check views' PSNR against their images rises by at least this
@@ -192,6 +198,7 @@ impl Default for SizingConfig {
             final_prune: true,
             prune_min_psnr: 45.0,
             prune_max_fraction: 0.5,
+            max_loss_db: 0.02,
             auto_sh: false,
             sh_min_gain_db: 0.02,
             sh_holdout: true,
@@ -243,6 +250,7 @@ impl SizingConfig {
                 1.0,
             ),
             ("sizing.sh_min_gain_db", self.sh_min_gain_db, 0.0, 100.0),
+            ("sizing.max_loss_db", self.max_loss_db, 0.0, 10.0),
             ("sizing.sh_drop_psnr", self.sh_drop_psnr, 10.0, 200.0),
             ("sizing.stop_min_gain_db", self.stop_min_gain_db, 0.0, 100.0),
             ("sizing.cooldown_fraction", self.cooldown_fraction, 0.0, 1.0),
@@ -887,6 +895,7 @@ mod tests {
             (|c| c.cooldown_fraction = 2.0, "sizing.cooldown_fraction"),
             (|c| c.sh_drop_psnr = f64::INFINITY, "sizing.sh_drop_psnr"),
             (|c| c.growth_step = 0.0, "sizing.growth_step"),
+            (|c| c.max_loss_db = -1.0, "sizing.max_loss_db"),
         ] {
             let mut config = SizingConfig::default();
             change(&mut config);

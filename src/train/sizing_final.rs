@@ -1,8 +1,10 @@
 //! What the automatic sizing does after the last step ([`super::sizing`]): prune the Gaussians
 //! that contribute least, as many as keep every training render within `sizing.prune_min_psnr`
-//! of the unpruned one, and drop the SH bands whose removal changes no training render by more
-//! than `sizing.sh_drop_psnr`. Both bounds are checked by rendering every training view, so they
-//! hold by construction, not by a model of the error.
+//! of the unpruned one and the training views' PSNR against their photos within
+//! `sizing.max_loss_db`, and drop the SH bands whose removal changes no training render by more
+//! than `sizing.sh_drop_psnr` (and costs at most `max_loss_db`) or that do not lift the held-out
+//! SH check views. The bounds are checked by rendering every training view, so they hold by
+//! construction, not by a model of the error.
 
 use super::sizing::{
     BandCheck, GrowthStop, Measurement, StopDecision, largest_acceptable, prune_order,
@@ -36,6 +38,12 @@ pub struct GaussianSizing {
     pub prune_min_psnr: f64,
     /// Worst training-view PSNR of the pruned vs the unpruned render, dB (`None`: no prune).
     pub prune_worst_psnr: Option<f64>,
+    /// Mean training-view PSNR against the photos lost by the prune, dB (`None`: no prune).
+    #[serde(default)]
+    pub prune_loss_db: Option<f64>,
+    /// Bound on that loss (`sizing.max_loss_db`), dB.
+    #[serde(default)]
+    pub max_loss_db: f64,
 }
 
 /// How the SH degree was chosen.
@@ -64,6 +72,9 @@ pub struct BandDrop {
     pub band: u32,
     /// Worst training-view PSNR of the render without the band against the render with it, dB.
     pub worst_render_psnr: f64,
+    /// Mean training-view PSNR against the photos with the band minus without it, dB.
+    #[serde(default)]
+    pub loss_db: f64,
     /// Under `sizing.sh_holdout`: the SH check views' PSNR against their images with the band
     /// minus without it, dB (views the bands never trained on).
     pub held_out_gain_db: Option<f64>,
@@ -145,6 +156,16 @@ fn worst_psnr(a: &[Tensor<3>], b: &[Tensor<3>]) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
+/// Mean PSNR of `renders` (one per training view of `trainer`) against the views' photos, dB.
+fn photo_psnr(trainer: &Trainer, renders: &[Tensor<3>]) -> f64 {
+    let total: f64 = renders
+        .iter()
+        .zip(&trainer.views)
+        .map(|(r, v)| crate::metrics::psnr(r.clone(), v.image.clone()))
+        .sum();
+    total / renders.len().max(1) as f64
+}
+
 /// Renders of every training view at the trainer's current SH degree and each Gaussian's
 /// accumulated `Σ (α·T)²` over them (host, one per Gaussian).
 fn renders_and_weights(
@@ -182,17 +203,35 @@ pub fn trim_to(trainer: &mut Trainer, keep: usize) -> anyhow::Result<usize> {
     Ok(n - keep)
 }
 
-/// Prunes `trainer`'s Gaussians (see the module docs). Returns (pruned, worst PSNR).
-pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<(usize, Option<f64>)> {
+/// What the final prune did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pruned {
+    /// Gaussians removed.
+    pub count: usize,
+    /// Worst training-view PSNR of the pruned vs the unpruned render, dB (`None`: none removed).
+    pub worst_psnr: Option<f64>,
+    /// Mean training-view PSNR against the photos lost, dB (`None`: none removed).
+    pub loss_db: Option<f64>,
+}
+
+/// Prunes `trainer`'s Gaussians (see the module docs).
+pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
     let n = trainer.params.len();
+    let none = Pruned {
+        count: 0,
+        worst_psnr: None,
+        loss_db: None,
+    };
     if n == 0 {
-        return Ok((0, None));
+        return Ok(none);
     }
     let degree = trainer.sh_degree_at(trainer.iteration.max(1));
     let full = trainer.params.tensors();
     let (reference, weight) = renders_and_weights(trainer, &full, degree)?;
     let order = prune_order(&weight, trainer.config.sizing.prune_max_fraction);
     let bound = trainer.config.sizing.prune_min_psnr;
+    let max_loss = trainer.config.sizing.max_loss_db;
+    let reference_photo_psnr = photo_psnr(trainer, &reference);
     let device = trainer.device().clone();
     let keep_without = |k: usize| -> Vec<u32> {
         let mut removed = vec![false; n];
@@ -201,22 +240,28 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<(usize, Option<f64>)
         }
         (0..n as u32).filter(|&i| !removed[i as usize]).collect()
     };
-    let mut worst = None;
+    let mut found = none;
     let k = largest_acceptable(order.len(), |k| {
         let rows = super::params::row_index(&keep_without(k), &device);
         let (renders, _) = render_views(trainer, &full.select_rows(&rows), degree, false);
         let w = worst_psnr(&renders, &reference);
-        let ok = w >= bound;
+        let loss = reference_photo_psnr - photo_psnr(trainer, &renders);
+        let ok = w >= bound && loss <= max_loss;
         if ok {
-            worst = Some(w);
+            found = Pruned {
+                count: k,
+                worst_psnr: Some(w),
+                loss_db: Some(loss),
+            };
         }
         ok
     });
-    if k > 0 {
-        trainer.params.select_rows(&keep_without(k));
-        trainer.stats = super::density::DensityStats::zeros(trainer.params.len(), &device);
+    if k == 0 {
+        return Ok(none);
     }
-    Ok((k, worst.filter(|_| k > 0)))
+    trainer.params.select_rows(&keep_without(k));
+    trainer.stats = super::density::DensityStats::zeros(trainer.params.len(), &device);
+    Ok(Pruned { count: k, ..found })
 }
 
 /// Drops the top SH bands that carry nothing (see the module docs): lowers the trainer's SH
@@ -234,14 +279,16 @@ pub fn drop_bands(trainer: &mut Trainer) -> Vec<BandDrop> {
     while degree > 0 {
         let without = render_views(trainer, &tensors, degree - 1, false).0;
         let worst_render_psnr = worst_psnr(&without, &with_band);
+        let loss_db = photo_psnr(trainer, &with_band) - photo_psnr(trainer, &without);
         let held_out_gain_db = held_out.as_ref().map(|views| {
             trainer.views_psnr(views, degree) - trainer.views_psnr(views, degree - 1)
         });
-        let dropped = worst_render_psnr >= cfg.sh_drop_psnr
+        let dropped = (worst_render_psnr >= cfg.sh_drop_psnr && loss_db <= cfg.max_loss_db)
             || held_out_gain_db.is_some_and(|g| g < cfg.sh_min_gain_db);
         checks.push(BandDrop {
             band: degree,
             worst_render_psnr,
+            loss_db,
             held_out_gain_db,
             dropped,
         });
@@ -261,10 +308,14 @@ pub fn finalize(trainer: &mut Trainer) -> anyhow::Result<SizingReport> {
     let trained_gaussians = trainer.params.len();
     let trained_degree = trainer.sh_degree_at(trainer.iteration.max(1));
     let auto_gaussians = cfg.model.max_gaussians.is_auto();
-    let (pruned, prune_worst_psnr) = if auto_gaussians && cfg.sizing.final_prune {
+    let pruned = if auto_gaussians && cfg.sizing.final_prune {
         final_prune(trainer)?
     } else {
-        (0, None)
+        Pruned {
+            count: 0,
+            worst_psnr: None,
+            loss_db: None,
+        }
     };
     let drops = if cfg.sizing.auto_sh {
         drop_bands(trainer)
@@ -289,10 +340,12 @@ pub fn finalize(trainer: &mut Trainer) -> anyhow::Result<SizingReport> {
             growth_stop: trainer.sizing.growth_stop.clone(),
             growth_gains: trainer.sizing.growth_gains.clone(),
             trained: trained_gaussians,
-            pruned,
+            pruned: pruned.count,
             written: trainer.params.len(),
             prune_min_psnr: cfg.sizing.prune_min_psnr,
-            prune_worst_psnr,
+            prune_worst_psnr: pruned.worst_psnr,
+            prune_loss_db: pruned.loss_db,
+            max_loss_db: cfg.sizing.max_loss_db,
         },
         sh: ShSizing {
             mode: mode(cfg.sizing.auto_sh),

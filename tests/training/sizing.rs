@@ -51,16 +51,29 @@ fn the_final_prune_keeps_every_training_render_within_its_bound() {
     let mut trainer = Trainer::new(config, &init, views, 1.0, &device).unwrap();
     let before = renders(&trainer);
     let n = trainer.params.len();
-    let (pruned, reported) = final_prune(&mut trainer).unwrap();
+    let images: Vec<_> = trainer.views.iter().map(|v| v.image.clone()).collect();
+    let photo = |r: &[burn::tensor::Tensor<3>]| {
+        r.iter()
+            .zip(&images)
+            .map(|(x, y)| psnr(x.clone(), y.clone()))
+            .sum::<f64>()
+            / r.len() as f64
+    };
+    let result = final_prune(&mut trainer).unwrap();
+    let pruned = result.count;
     let after = renders(&trainer);
     let measured = worst(&after, &before);
+    let loss = photo(&before) - photo(&after);
     eprintln!(
-        "pruned {pruned} of {n}: worst training render {measured:.2} dB (reported {reported:?}, bound {bound})"
+        "pruned {pruned} of {n}: worst training render {measured:.2} dB, photo PSNR {loss:+.4} dB lost (reported {result:?}, bounds {bound} dB, {} dB)",
+        trainer.config.sizing.max_loss_db
     );
     assert_eq!(trainer.params.len(), n - pruned);
     assert!(pruned >= 100, "the faint extras should go: {pruned} pruned");
     assert!(measured >= bound, "{measured} dB < {bound} dB");
-    assert!((reported.unwrap() - measured).abs() < 1e-3);
+    assert!(loss <= trainer.config.sizing.max_loss_db + 1e-9, "{loss} dB lost");
+    assert!((result.worst_psnr.unwrap() - measured).abs() < 1e-3);
+    assert!((result.loss_db.unwrap() - loss).abs() < 1e-6);
     // A tighter bound prunes less (here: nothing it cannot prove harmless).
     let mut strict = Trainer::new(
         {
@@ -76,7 +89,7 @@ fn the_final_prune_keeps_every_training_render_within_its_bound() {
     )
     .unwrap();
     let before = renders(&strict);
-    let (strict_pruned, _) = final_prune(&mut strict).unwrap();
+    let strict_pruned = final_prune(&mut strict).unwrap().count;
     assert!(strict_pruned <= pruned);
     assert!(worst(&renders(&strict), &before) >= 200.0 || strict_pruned == 0);
 }
