@@ -18,6 +18,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use prisplat::harmonizer::train::HarmonizerPreset;
 use prisplat::harmonizer::{GeometryInput, Harmonizer};
 use prisplat::mask::backbone::Backbone;
+use prisplat::synthetic::noise;
 use std::path::Path;
 use std::time::Instant;
 
@@ -27,19 +28,6 @@ const WARMUP: usize = 2;
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
-}
-
-/// Deterministic pseudo-random values in [0, 1).
-fn noise(n: usize, seed: u64) -> Vec<f32> {
-    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    (0..n)
-        .map(|_| {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 40) as f32 / (1u64 << 24) as f32
-        })
-        .collect()
 }
 
 fn main() -> Result<()> {

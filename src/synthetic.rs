@@ -150,3 +150,17 @@ pub fn builtin_scene(
         .collect();
     (data, cameras)
 }
+
+/// `n` deterministic pseudo-random values in [0, 1) from `seed` (xorshift64): cheap textured
+/// inputs for timings and tests, the same on every machine.
+pub fn noise(n: usize, seed: u64) -> Vec<f32> {
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..n)
+        .map(|_| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        })
+        .collect()
+}

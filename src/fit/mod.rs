@@ -86,6 +86,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     }
     let mut history = History::default();
     let mut elapsed_before = 0.0;
+    let mut peak_before: u64 = 0;
     if options.resume {
         let meta = checkpoint::read_metadata(&checkpoint_path)?;
         let saved = meta.get("config").context("checkpoint has no config")?;
@@ -104,6 +105,10 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
             .get("elapsed_s")
             .and_then(|v| v.parse().ok())
             .unwrap_or(0.0);
+        peak_before = meta
+            .get(PEAK_MEMORY_KEY)
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0);
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     crate::image_io::write_atomic(&out.join("config.toml"), config.to_toml().as_bytes())?;
@@ -173,6 +178,10 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         let mut extra = BTreeMap::new();
         extra.insert("history".to_string(), serde_json::to_string(history)?);
         extra.insert("elapsed_s".to_string(), elapsed_s.to_string());
+        extra.insert(
+            PEAK_MEMORY_KEY.to_string(),
+            peak_before.max(report::peak_memory_bytes()).to_string(),
+        );
         extra.insert("init_kind".to_string(), prepared.init_kind.clone());
         extra.insert(DATA_IDENTITY_KEY.to_string(), identity.clone());
         checkpoint::save(&checkpoint_path, trainer, &extra)
@@ -319,7 +328,10 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         &trainer,
         &prepared,
         &history,
-        wall_time_s,
+        RunTotals {
+            wall_time_s,
+            peak_before_bytes: peak_before,
+        },
         sizing,
         device,
     )
@@ -344,7 +356,11 @@ fn sizing_log(trainer: &Trainer, step: &crate::train::StepResult) -> Vec<String>
             m.psnr,
             m.iteration,
             m.gaussians,
-            if m.recovering { " (recovering from a reset: not scored)" } else { "" }
+            if m.recovering {
+                " (recovering from a reset: not scored)"
+            } else {
+                ""
+            }
         ));
         if let Some(g) = s
             .growth_stop
@@ -384,12 +400,23 @@ fn sizing_log(trainer: &Trainer, step: &crate::train::StepResult) -> Vec<String>
 }
 
 /// Final evaluation and every output file.
+/// What a run cost before its outputs: training seconds (resumed runs: all their sessions) and
+/// the peak memory of the sessions before this one (read from the checkpoint).
+struct RunTotals {
+    wall_time_s: f64,
+    peak_before_bytes: u64,
+}
+
+/// Checkpoint metadata key: the highest peak resident memory of the run's sessions so far, bytes
+/// (a resumed run reports the peak of all its sessions, not of the last alone).
+const PEAK_MEMORY_KEY: &str = "peak_memory_bytes";
+
 fn finish(
     options: &FitOptions,
     trainer: &Trainer,
     prepared: &data::PreparedData,
     history: &History,
-    wall_time_s: f64,
+    totals: RunTotals,
     sizing: crate::train::sizing_final::SizingReport,
     device: &burn::tensor::Device,
 ) -> Result<RunMetrics> {
@@ -426,11 +453,12 @@ fn finish(
         data = crate::train::trainer::with_sh_degree(&data, sizing.sh.written);
     }
     crate::ply::write_ply(&out.join("scene.ply"), &data)?;
+    let wall_time_s = totals.wall_time_s;
     let metrics = RunMetrics {
         mean: mean(&views),
         views,
         wall_time_s,
-        peak_memory_bytes: report::peak_memory_bytes(),
+        peak_memory_bytes: totals.peak_before_bytes.max(report::peak_memory_bytes()),
         num_gaussians: data.len(),
         iterations: trainer.iteration,
         source: prepared.source.clone(),

@@ -137,7 +137,10 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
     let growth = if scores.is_empty() {
         growth
     } else {
-        format!("{growth}; growth scores (dB per 1 000) {}", scores.join(", "))
+        format!(
+            "{growth}; growth scores (dB per 1 000) {}",
+            scores.join(", ")
+        )
     };
     let prune = match g.prune_worst_psnr {
         Some(p) => format!(

@@ -269,18 +269,7 @@ impl GeometryInput {
     /// evidence, the target's left third hidden, each warp about 80 % valid.
     pub fn timing_probe(size: usize, supports: usize) -> Self {
         let n = size * size;
-        let noise = |count: usize, seed: u64| -> Vec<f32> {
-            // xorshift64: deterministic values in [0, 1).
-            let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-            (0..count)
-                .map(|_| {
-                    state ^= state << 13;
-                    state ^= state >> 7;
-                    state ^= state << 17;
-                    (state >> 40) as f32 / (1u64 << 24) as f32
-                })
-                .collect()
-        };
+        let noise = crate::synthetic::noise;
         let camera = crate::synthetic::look_at(
             glam::Vec3::new(0.0, 0.0, -3.0),
             glam::Vec3::ZERO,

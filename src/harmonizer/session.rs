@@ -471,10 +471,8 @@ fn geometry_seconds_at(preset: &HarmonizerPreset, size: usize, device: &Device) 
         ..preset.model.clone()
     };
     let model = Harmonizer::new(&config, device)?;
-    let input = crate::harmonizer::GeometryInput::timing_probe(
-        size,
-        preset.training.context_views - 1,
-    );
+    let input =
+        crate::harmonizer::GeometryInput::timing_probe(size, preset.training.context_views - 1);
     let _ = model.forward_geometry(&input, device)?.into_data(); // warm-up
     let timer = Instant::now();
     let _ = model.forward_geometry(&input, device)?.into_data();

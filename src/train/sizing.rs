@@ -485,7 +485,10 @@ impl SizingState {
         let gain = (grow - hold) * span / (added / 1000.0);
         self.growth_gains.push((c.iteration, gain));
         self.growth_from.push(a.gaussians);
-        let first = self.growth_gains.len().saturating_sub(config.growth_patience);
+        let first = self
+            .growth_gains
+            .len()
+            .saturating_sub(config.growth_patience);
         let recent = &self.growth_gains[first..];
         if recent.len() == config.growth_patience
             && recent.iter().all(|(_, g)| *g < config.min_gain_db_per_1k)
@@ -797,7 +800,10 @@ mod tests {
         assert_eq!(gains.len(), 2, "{gains:?}");
         assert!((gains[0] - 1.0 / 1.5).abs() < 1e-9, "{gains:?}");
         assert!((gains[1] - 0.5 / 3.0).abs() < 1e-9, "{gains:?}");
-        assert!(state.growth_stop.is_none(), "the recovery is not optimisation's gain");
+        assert!(
+            state.growth_stop.is_none(),
+            "the recovery is not optimisation's gain"
+        );
     }
 
     #[test]

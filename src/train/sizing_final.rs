@@ -280,9 +280,9 @@ pub fn drop_bands(trainer: &mut Trainer) -> Vec<BandDrop> {
         let without = render_views(trainer, &tensors, degree - 1, false).0;
         let worst_render_psnr = worst_psnr(&without, &with_band);
         let loss_db = photo_psnr(trainer, &with_band) - photo_psnr(trainer, &without);
-        let held_out_gain_db = held_out.as_ref().map(|views| {
-            trainer.views_psnr(views, degree) - trainer.views_psnr(views, degree - 1)
-        });
+        let held_out_gain_db = held_out
+            .as_ref()
+            .map(|views| trainer.views_psnr(views, degree) - trainer.views_psnr(views, degree - 1));
         let dropped = (worst_render_psnr >= cfg.sh_drop_psnr && loss_db <= cfg.max_loss_db)
             || held_out_gain_db.is_some_and(|g| g < cfg.sh_min_gain_db);
         checks.push(BandDrop {

@@ -403,11 +403,17 @@ fn a_resumed_run_matches_the_uninterrupted_one() {
         fit(&first, &device).unwrap(),
         FitOutcome::Interrupted { iteration: 40 }
     ));
+    // The checkpoint carries the first session's peak memory, so the resumed run reports the
+    // peak of both sessions.
+    let meta =
+        prisplat::train::checkpoint::read_metadata(&split.join("checkpoint.safetensors")).unwrap();
+    let first_peak: u64 = meta["peak_memory_bytes"].parse().unwrap();
     let mut second = fit_options(None, &split, config.clone());
     second.resume = true;
     let FitOutcome::Finished(b) = fit(&second, &device).unwrap() else {
         panic!()
     };
+    assert!(first_peak > 0 && b.peak_memory_bytes >= first_peak);
     println!(
         "straight {:.4} dB / {} G, resumed {:.4} dB / {} G",
         a.mean.psnr, a.num_gaussians, b.mean.psnr, b.num_gaussians

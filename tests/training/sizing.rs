@@ -71,7 +71,10 @@ fn the_final_prune_keeps_every_training_render_within_its_bound() {
     assert_eq!(trainer.params.len(), n - pruned);
     assert!(pruned >= 100, "the faint extras should go: {pruned} pruned");
     assert!(measured >= bound, "{measured} dB < {bound} dB");
-    assert!(loss <= trainer.config.sizing.max_loss_db + 1e-9, "{loss} dB lost");
+    assert!(
+        loss <= trainer.config.sizing.max_loss_db + 1e-9,
+        "{loss} dB lost"
+    );
     assert!((result.worst_psnr.unwrap() - measured).abs() < 1e-3);
     assert!((result.loss_db.unwrap() - loss).abs() < 1e-6);
     // A tighter bound prunes less (here: nothing it cannot prove harmless).
@@ -132,9 +135,15 @@ fn trimming_unpaid_growth_removes_the_weakest_gaussians_first() {
     let removed = trim_to(&mut trainer, truth.len()).unwrap();
     assert_eq!(removed, 400);
     assert_eq!(trainer.params.len(), truth.len());
-    assert_eq!(trainer.stats.grad_sum.dims(), [truth.len()], "density statistics follow");
-    let kept: std::collections::HashSet<[u32; 3]> =
-        weights_by_mean(&trainer).into_iter().map(|(m, _)| m).collect();
+    assert_eq!(
+        trainer.stats.grad_sum.dims(),
+        [truth.len()],
+        "density statistics follow"
+    );
+    let kept: std::collections::HashSet<[u32; 3]> = weights_by_mean(&trainer)
+        .into_iter()
+        .map(|(m, _)| m)
+        .collect();
     let (kept_w, gone_w): (Vec<_>, Vec<_>) = before.iter().partition(|(m, _)| kept.contains(m));
     let weakest_kept = kept_w.iter().map(|(_, w)| *w).fold(f32::INFINITY, f32::min);
     let strongest_gone = gone_w.iter().map(|(_, w)| *w).fold(0.0f32, f32::max);
@@ -146,7 +155,11 @@ fn trimming_unpaid_growth_removes_the_weakest_gaussians_first() {
     let trimmed = worst(&renders(&trainer), &full);
     eprintln!("trimmed 400: worst training render {trimmed:.2} dB from the untrimmed");
     assert!(trimmed >= 40.0, "{trimmed} dB");
-    assert_eq!(trim_to(&mut trainer, truth.len() + 5).unwrap(), 0, "nothing to trim");
+    assert_eq!(
+        trim_to(&mut trainer, truth.len() + 5).unwrap(),
+        0,
+        "nothing to trim"
+    );
 }
 
 /// The built-in scene at SH degree 2 with its rest bands set to `rest` (0: view-independent).
