@@ -562,6 +562,12 @@ fn grown(n: usize, step: f64, cap: usize) -> usize {
         .min(cap)
 }
 
+/// `a − b` for two PSNRs (dB), 0 when they are equal: two exact renders (both +∞) differ by
+/// nothing, where `∞ − ∞` would be NaN and fail every threshold.
+pub fn psnr_difference(a: f64, b: f64) -> f64 {
+    if a == b { 0.0 } else { a - b }
+}
+
 /// Smallest budget increase per window: a tiny initial cloud still grows.
 const MIN_GROWTH: usize = 1000;
 

@@ -8,6 +8,7 @@
 
 use super::sizing::{
     BandCheck, GrowthStop, Measurement, StopDecision, largest_acceptable, prune_order,
+    psnr_difference,
 };
 use super::trainer::Trainer;
 use crate::gaussians::GaussianTensors;
@@ -245,7 +246,7 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
         let rows = super::params::row_index(&keep_without(k), &device);
         let (renders, _) = render_views(trainer, &full.select_rows(&rows), degree, false);
         let w = worst_psnr(&renders, &reference);
-        let loss = reference_photo_psnr - photo_psnr(trainer, &renders);
+        let loss = psnr_difference(reference_photo_psnr, photo_psnr(trainer, &renders));
         let ok = w >= bound && loss <= max_loss;
         if ok {
             found = Pruned {
@@ -279,10 +280,16 @@ pub fn drop_bands(trainer: &mut Trainer) -> Vec<BandDrop> {
     while degree > 0 {
         let without = render_views(trainer, &tensors, degree - 1, false).0;
         let worst_render_psnr = worst_psnr(&without, &with_band);
-        let loss_db = photo_psnr(trainer, &with_band) - photo_psnr(trainer, &without);
-        let held_out_gain_db = held_out
-            .as_ref()
-            .map(|views| trainer.views_psnr(views, degree) - trainer.views_psnr(views, degree - 1));
+        let loss_db = psnr_difference(
+            photo_psnr(trainer, &with_band),
+            photo_psnr(trainer, &without),
+        );
+        let held_out_gain_db = held_out.as_ref().map(|views| {
+            psnr_difference(
+                trainer.views_psnr(views, degree),
+                trainer.views_psnr(views, degree - 1),
+            )
+        });
         let dropped = (worst_render_psnr >= cfg.sh_drop_psnr && loss_db <= cfg.max_loss_db)
             || held_out_gain_db.is_some_and(|g| g < cfg.sh_min_gain_db);
         checks.push(BandDrop {

@@ -621,7 +621,10 @@ impl Trainer {
             return None;
         }
         let views = self.sh_check_views();
-        let gain_db = self.views_psnr(&views, band) - self.views_psnr(&views, band - 1);
+        let gain_db = super::sizing::psnr_difference(
+            self.views_psnr(&views, band),
+            self.views_psnr(&views, band - 1),
+        );
         let raised = gain_db >= self.config.sizing.sh_min_gain_db;
         if raised {
             self.sizing.sh_limit = Some(band + 1);

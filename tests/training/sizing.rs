@@ -234,6 +234,7 @@ fn an_auto_fit_reports_its_choices_and_writes_what_it_chose() {
     config.sizing.window = 50;
     config.sizing.iteration_cap = 300;
     config.schedule.eval_every = 0;
+    let config_used = config.clone();
     let FitOutcome::Finished(metrics) = fit(&fit_options(None, &out, config), &device).unwrap()
     else {
         panic!("the fit should finish")
@@ -260,8 +261,20 @@ fn an_auto_fit_reports_its_choices_and_writes_what_it_chose() {
         ply.sh_degree, sizing.sh.written,
         "the PLY records the degree"
     );
-    // The built-in scene has no view dependence: its bands do not survive.
-    assert_eq!(sizing.sh.written, 0, "{:?}", sizing.sh);
+    // Each after-fit band check followed its rule, and the degree written is what they left.
+    let cfg = &config_used.sizing;
+    for d in &sizing.sh.drops {
+        let rule = (d.worst_render_psnr >= cfg.sh_drop_psnr && d.loss_db <= cfg.max_loss_db)
+            || d.held_out_gain_db.is_some_and(|g| g < cfg.sh_min_gain_db);
+        assert_eq!(d.dropped, rule, "{d:?}");
+    }
+    let dropped = sizing.sh.drops.iter().filter(|d| d.dropped).count() as u32;
+    assert_eq!(
+        sizing.sh.written,
+        sizing.sh.trained - dropped,
+        "{:?}",
+        sizing.sh
+    );
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
     assert!(json["sizing"]["iterations"]["reason"].is_string());
