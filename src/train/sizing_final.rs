@@ -159,12 +159,17 @@ fn worst_psnr(a: &[Tensor<3>], b: &[Tensor<3>]) -> f64 {
 
 /// Mean PSNR of `renders` (one per training view of `trainer`) against the views' photos, dB.
 fn photo_psnr(trainer: &Trainer, renders: &[Tensor<3>]) -> f64 {
-    let total: f64 = renders
+    let all: Vec<usize> = (0..renders.len()).collect();
+    photo_psnr_of(trainer, renders, &all)
+}
+
+/// [`photo_psnr`] over the training views `views` only.
+fn photo_psnr_of(trainer: &Trainer, renders: &[Tensor<3>], views: &[usize]) -> f64 {
+    let total: f64 = views
         .iter()
-        .zip(&trainer.views)
-        .map(|(r, v)| crate::metrics::psnr(r.clone(), v.image.clone()))
+        .map(|&v| crate::metrics::psnr(renders[v].clone(), trainer.views[v].image.clone()))
         .sum();
-    total / renders.len().max(1) as f64
+    total / views.len().max(1) as f64
 }
 
 /// Renders of every training view at the trainer's current SH degree and each Gaussian's
@@ -284,10 +289,11 @@ pub fn drop_bands(trainer: &mut Trainer) -> Vec<BandDrop> {
             photo_psnr(trainer, &with_band),
             photo_psnr(trainer, &without),
         );
+        // The held-out views are among the renders already made.
         let held_out_gain_db = held_out.as_ref().map(|views| {
             psnr_difference(
-                trainer.views_psnr(views, degree),
-                trainer.views_psnr(views, degree - 1),
+                photo_psnr_of(trainer, &with_band, views),
+                photo_psnr_of(trainer, &without, views),
             )
         });
         let dropped = (worst_render_psnr >= cfg.sh_drop_psnr && loss_db <= cfg.max_loss_db)

@@ -563,7 +563,7 @@ impl Trainer {
     }
 
     /// Mean PSNR of training views `views` against their images at SH degree `degree`.
-    pub(crate) fn views_psnr(&self, views: &[usize], degree: u32) -> f64 {
+    fn views_psnr(&self, views: &[usize], degree: u32) -> f64 {
         let scores: Vec<f64> = views
             .iter()
             .map(|&v| {
