@@ -209,13 +209,15 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
             })?;
             bar.suspend(|| {
                 eprintln!(
-                    "harmonised {count} of {} training views at iteration {} ({:.1} s; not harmonised: {} without masked pixels, {} without relevant Gaussians, {} with too few supports)",
+                    "harmonised {count} of {} training views at iteration {} ({:.1} s; not harmonised: {} without masked pixels, {} without relevant Gaussians, {} with too few supports, {} with a supervised share of masked pixels below harmonize.min_fill_share; {} floater Gaussians left out of the event's renders)",
                     trainer.views.len(),
                     trainer.iteration,
                     started.elapsed().as_secs_f64(),
                     skipped.unmasked,
                     skipped.no_relevant_gaussians,
-                    skipped.too_few_supports
+                    skipped.too_few_supports,
+                    skipped.low_fill,
+                    skipped.floaters
                 )
             });
         }

@@ -422,6 +422,20 @@ impl TrainConfig {
                 "must be a number ≥ 0 (colour units, [0, 1])",
             ));
         }
+        if !(h.floater_share > 0.0 && h.floater_share <= 1.0) {
+            return Err(range(
+                "harmonize.floater_share",
+                h.floater_share.to_string(),
+                "must be in (0, 1] (1 keeps every Gaussian in the event's renders)",
+            ));
+        }
+        if !(h.min_fill_share >= 0.0 && h.min_fill_share <= 1.0) {
+            return Err(range(
+                "harmonize.min_fill_share",
+                h.min_fill_share.to_string(),
+                "must be in [0, 1] (a share of each view's masked pixels)",
+            ));
+        }
         if !(h.min_score.is_finite() && h.min_score >= 0.0) {
             return Err(range(
                 "harmonize.min_score",
@@ -622,6 +636,8 @@ mod tests {
             ),
             ("harmonize.relative_score=nan", "harmonize.relative_score"),
             ("harmonize.fill_max_spread=nan", "harmonize.fill_max_spread"),
+            ("harmonize.floater_share=0", "harmonize.floater_share"),
+            ("harmonize.min_fill_share=1.5", "harmonize.min_fill_share"),
             (
                 "harmonize.min_distractor_fisher=nan",
                 "harmonize.min_distractor_fisher",

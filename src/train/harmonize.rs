@@ -9,7 +9,9 @@
 //! output is resized back (bicubic) and clamped; by default it replaces the whole image (code),
 //! `composite` keeps the real pixels where the frozen mask is static (D5's option).
 
-use super::support::{SupportConfig, relevant_gaussians, select_supports, view_fisher};
+use super::support::{
+    SupportConfig, distractor_gaussians, relevant_gaussians, select_supports, view_fisher,
+};
 use crate::camera::Camera;
 use crate::gaussians::Gaussians;
 use crate::harmonizer::{ContextView, Harmonizer, HarmonizerInput};
@@ -71,6 +73,15 @@ pub struct HarmonizeConfig {
     /// Geometry models: the largest spread (RMS std over channels, in [0,1] colour units) of
     /// that evidence for Ĥ to supervise the pixel (`GeometryInput::confident_pixels`).
     pub fill_max_spread: f32,
+    /// Geometry models: Gaussians whose Fisher weight over all training views falls on masked
+    /// pixels for more than this share are left out of the event's renders and warps
+    /// ([`distractor_gaussians`]: the floaters fitted to distractors before the mask formed).
+    /// `1` keeps every Gaussian. The fit itself keeps them.
+    pub floater_share: f32,
+    /// Geometry models: a view whose supervised share of masked pixels (`fill`) is below this
+    /// is not harmonised and keeps mask-only supervision (the MLP goes on learning from it, no
+    /// frozen mask); 0 harmonises every view that has supports.
+    pub min_fill_share: f32,
 }
 
 impl Default for HarmonizeConfig {
@@ -91,6 +102,8 @@ impl Default for HarmonizeConfig {
             // gave 32.09 dB, 2 / 0.05 31.71, any evidence 31.14.
             fill_min_agreeing: 3,
             fill_max_spread: 0.02,
+            floater_share: 0.5,
+            min_fill_share: 0.0,
         }
     }
 }
@@ -193,19 +206,24 @@ pub struct EventView<'a> {
     pub static_mask: Tensor<2>,
 }
 
-/// Why views were not harmonised.
+/// What the event did besides Ĥ: why views were not harmonised, and what it left out.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct Skipped {
+pub struct EventSummary {
     /// Views whose frozen mask has no masked pixel.
     pub unmasked: usize,
     /// Views with masked pixels but no relevant Gaussian (none with `Q > τ_min` centred on them).
     pub no_relevant_gaussians: usize,
     /// Views with fewer passing supports than `views − 1`.
     pub too_few_supports: usize,
+    /// Views whose supervised share of masked pixels was below `harmonize.min_fill_share`.
+    pub low_fill: usize,
+    /// Gaussians left out of the event's renders as distractor floaters
+    /// (`harmonize.floater_share`).
+    pub floaters: usize,
 }
 
 /// Runs the event over `views`: one entry per view, `None` for views without masked pixels or
-/// with too few supports (they keep masked supervision; counted in [`Skipped`]). `sh_degree` is
+/// with too few supports (they keep masked supervision; counted in [`EventSummary`]). `sh_degree` is
 /// the active degree, `extent` the scene extent E.
 pub fn harmonize_views(
     runner: &HarmonizerRunner,
@@ -214,12 +232,30 @@ pub fn harmonize_views(
     sh_degree: u32,
     extent: f32,
     config: &HarmonizeConfig,
-) -> Result<(Vec<Option<HarmonizedView>>, Skipped)> {
-    let mut skipped = Skipped::default();
+) -> Result<(Vec<Option<HarmonizedView>>, EventSummary)> {
+    let mut skipped = EventSummary::default();
     let fishers: Vec<_> = views
         .iter()
         .map(|v| view_fisher(gaussians, v.camera, v.static_mask.clone(), sh_degree))
         .collect();
+    let floaters = distractor_gaussians(&fishers, config.floater_share);
+    skipped.floaters = floaters.iter().filter(|&&f| f).count();
+    // The scene the event renders: without the floaters (the fit keeps them).
+    let event_scene = if skipped.floaters == 0 || !runner.model.is_geometry() {
+        gaussians.clone()
+    } else {
+        let keep: Vec<i64> = (0..floaters.len() as i64)
+            .filter(|&k| !floaters[k as usize])
+            .collect();
+        let n = keep.len();
+        let rows = Tensor::<1, burn::tensor::Int>::from_data(
+            TensorData::new(keep, [n]),
+            &gaussians.means.val().device(),
+        );
+        crate::gaussians::GaussianTensors::from_module(gaussians)
+            .select_rows(&rows)
+            .to_module()
+    };
     let cameras: Vec<Camera> = views.iter().map(|v| v.camera.clone()).collect();
     let host_masks: Vec<Vec<f32>> = views.iter().map(|v| host(v.static_mask.clone())).collect();
     let selection = config.selection();
@@ -285,12 +321,12 @@ pub fn harmonize_views(
             let renders: Vec<(Vec<f32>, Vec<f32>)> = squares
                 .iter()
                 .map(|(camera, _, _)| {
-                    let out = crate::render::render(gaussians, camera, &options);
+                    let out = crate::render::render(&event_scene, camera, &options);
                     (host(out.rgb), host(out.depth))
                 })
                 .collect();
             let target_alpha =
-                host(crate::render::render(gaussians, &squares[0].0, &options).alpha);
+                host(crate::render::render(&event_scene, &squares[0].0, &options).alpha);
             let names: Vec<String> = group
                 .iter()
                 .map(|&i| format!("training view {i}"))
@@ -317,6 +353,11 @@ pub fn harmonize_views(
             );
             let (w, h) = (view.camera.width as usize, view.camera.height as usize);
             let fill = resize_nearest_rect(&fillable, s, s, w, h);
+            if fill_share(&fill, &host_masks[t]) < config.min_fill_share {
+                skipped.low_fill += 1;
+                out.push(None);
+                continue;
+            }
             // Static pixels of the frozen mask are always trusted (real pixels there).
             let fill = Tensor::<2>::from_data(TensorData::new(fill, [h, w]), &view.image.device())
                 .max_pair(view.static_mask.clone());
@@ -355,6 +396,23 @@ pub fn harmonize_views(
         }));
     }
     Ok((out, skipped))
+}
+
+/// Share of the masked pixels of `static_mask` (`< 0.5`) that `fill` (`≥ 0.5`) supervises;
+/// 0 without masked pixels. Both at training resolution, `[H·W]`.
+fn fill_share(fill: &[f32], static_mask: &[f32]) -> f32 {
+    let (mut masked, mut filled) = (0usize, 0usize);
+    for (&f, &m) in fill.iter().zip(static_mask) {
+        if m < 0.5 {
+            masked += 1;
+            filled += usize::from(f >= 0.5);
+        }
+    }
+    if masked == 0 {
+        0.0
+    } else {
+        filled as f32 / masked as f32
+    }
 }
 
 /// The clean image `dir/NAME.png` of `view` (`harmonize.oracle_dir`), `[H,W,3]` in [0,1];

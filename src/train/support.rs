@@ -182,6 +182,32 @@ pub fn select_supports(
     kept
 }
 
+/// Gaussians fitted to one view's distractors: those for which a single view's masked pixels
+/// hold more than `share` of the Fisher weight summed over all training views
+/// (`max_v Q[v,k] > share · Σ_v (C[v,k] + Q[v,k])`; Gaussians no view sees are kept). Before
+/// the mask forms every pixel is static, so the Gaussians fit each view's distractors as
+/// floaters, seen large in their own view and small or not at all elsewhere; at the
+/// harmonisation event they still stand in front of the surfaces the masks hide, and the
+/// event's renders and warps go through them (docs/results.md, "What limits prisplat"). A
+/// surface hidden by distractors in many views spreads its weight over them and is kept.
+/// `share ≥ 1` flags none.
+pub fn distractor_gaussians(fishers: &[ViewFisher], share: f32) -> Vec<bool> {
+    let n = fishers.first().map_or(0, |f| f.clean.len());
+    let mut total = vec![0.0f64; n];
+    let mut largest_masked = vec![0.0f64; n];
+    for f in fishers {
+        for k in 0..n {
+            total[k] += (f.clean[k] + f.distractor[k]) as f64;
+            largest_masked[k] = largest_masked[k].max(f.distractor[k] as f64);
+        }
+    }
+    total
+        .iter()
+        .zip(&largest_masked)
+        .map(|(&t, &q)| t > 0.0 && q > share as f64 * t)
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -232,6 +258,27 @@ mod tests {
             Vec3::new(0.0, 0.01, 1.0),
         ));
         (fishers, cameras)
+    }
+
+    #[test]
+    fn gaussians_seen_mostly_through_one_views_mask_are_floaters() {
+        let view = |clean: Vec<f32>, distractor: Vec<f32>| ViewFisher {
+            centre_on_distractor: vec![false; clean.len()],
+            clean,
+            distractor,
+        };
+        // Gaussian 0: static everywhere; 1: masked in one view, static in the other (a surface
+        // behind a distractor); 2: mostly in one view's masked pixels (a floater); 3: unseen;
+        // 4: hidden in both views alike (a surface behind distractors of many views).
+        let fishers = vec![
+            view(vec![1.0, 0.0, 0.0, 0.0, 0.0], vec![0.0, 1.0, 2.0, 0.0, 1.0]),
+            view(vec![1.0, 1.5, 0.1, 0.0, 0.0], vec![0.0, 0.0, 1.0, 0.0, 1.0]),
+        ];
+        assert_eq!(
+            distractor_gaussians(&fishers, 0.5),
+            vec![false, false, true, false, false]
+        );
+        assert_eq!(distractor_gaussians(&fishers, 1.0), vec![false; 5]);
     }
 
     #[test]

@@ -658,7 +658,7 @@ impl Trainer {
     /// views that pass; their cached mask features become Ĥ's and the residual histogram is
     /// reset. Returns the number of harmonised views (0 without a harmonizer) and why the
     /// others were not.
-    pub fn harmonize(&mut self) -> anyhow::Result<(usize, harmonize::Skipped)> {
+    pub fn harmonize(&mut self) -> anyhow::Result<(usize, harmonize::EventSummary)> {
         let (Some(runner), Some(mask)) = (&self.harmonizer, &self.mask) else {
             self.harmonized = Some(vec![None; self.views.len()]);
             return Ok((0, Default::default()));

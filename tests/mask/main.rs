@@ -468,6 +468,139 @@ fn prisplat_config(weights: &Path) -> TrainConfig {
     config
 }
 
+/// The floater test's scene: the procedural scene 0 plus one opaque red Gaussian close to
+/// `camera` in front of its pixel (`u`, `v`) with a footprint of about `radius_px` pixels —
+/// what the fit makes of a distractor before the mask forms.
+fn scene_with_floater(
+    camera: &prisplat::camera::Camera,
+    (u, v): (f32, f32),
+    radius_px: f32,
+) -> prisplat::gaussians::GaussianData {
+    use prisplat::scene::benchmark::procedural::scene_gaussians;
+    let mut data = scene_gaussians(0);
+    let k = prisplat::gaussians::sh_coeff_count(data.sh_degree);
+    // A quarter of the way from the camera to the scene's centre (the origin).
+    let z = 0.25 * (camera.rotation * glam::Vec3::ZERO + camera.translation).z;
+    let in_camera = glam::Vec3::new(
+        (u - camera.cx) / camera.fx * z,
+        (v - camera.cy) / camera.fy * z,
+        z,
+    );
+    let world = camera.rotation.transpose() * (in_camera - camera.translation);
+    let sigma = radius_px * z / camera.fx;
+    data.means.extend(world.to_array());
+    data.log_scales.extend([sigma.ln(); 3]);
+    data.quats.extend([1.0, 0.0, 0.0, 0.0]);
+    data.sh_coeffs.extend([4.0, -4.0, -4.0]);
+    data.sh_coeffs.extend(std::iter::repeat_n(0.0, (k - 1) * 3));
+    data.opacity_logits.push(6.0);
+    data
+}
+
+#[test]
+fn the_event_renders_the_scene_without_the_floaters_fitted_to_distractors() {
+    use prisplat::gaussians::Gaussians;
+    use prisplat::train::harmonize::{EventView, HarmonizerRunner, harmonize_views};
+    let device = device();
+    let dir = temp_dir("event_floater");
+    let mut config = prisplat_config(&untrained_harmonizer(&dir)).harmonize;
+    // Only the floater test: every masked pixel may be supervised.
+    config.fill_min_agreeing = 1;
+    config.fill_max_spread = 1.0;
+    let runner = HarmonizerRunner::load(&config, &device).unwrap();
+    let spec = small_spec(0.2, 6);
+    let bench = generate(&spec, &device).unwrap();
+    let (w, h) = (64usize, 48usize);
+    let train: Vec<_> = bench
+        .views
+        .iter()
+        .filter(|v| v.split == Split::Train)
+        .collect();
+    let centre = (7.0 * w as f32 / 8.0, h as f32 / 2.0);
+    let data = scene_with_floater(&train[0].camera, centre, 5.0);
+    let gaussians = Gaussians::from_data(&data, &device);
+    // View 0's mask: a disc around the floater; the others: the same disc at their centre
+    // pixel (distractors of their own), so every view has masked pixels.
+    let disc = |(cu, cv): (f32, f32)| -> Tensor<2> {
+        let m: Vec<f32> = (0..w * h)
+            .map(|p| {
+                let (x, y) = ((p % w) as f32 + 0.5, (p / w) as f32 + 0.5);
+                if (x - cu).powi(2) + (y - cv).powi(2) < 100.0 {
+                    0.0
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        Tensor::from_data(TensorData::new(m, [h, w]), &device)
+    };
+    let images: Vec<Tensor<3>> = train
+        .iter()
+        .map(|v| Tensor::from_data(TensorData::new(v.image.rgb.clone(), [h, w, 3]), &device))
+        .collect();
+    let views: Vec<EventView> = train
+        .iter()
+        .zip(&images)
+        .enumerate()
+        .map(|(i, (v, image))| EventView {
+            name: &v.name,
+            camera: &v.camera,
+            image,
+            static_mask: disc(if i == 0 {
+                centre
+            } else {
+                (w as f32 / 2.0, h as f32 / 2.0)
+            }),
+        })
+        .collect();
+    let extent = prisplat::scene::extent_of(&train.iter().map(|v| &v.camera).collect::<Vec<_>>());
+    let centre_pixel = (centre.1 as usize * w + centre.0 as usize) * 3;
+    let mut at_centre = |share: f32| {
+        config.floater_share = share;
+        let (out, summary) =
+            harmonize_views(&runner, &gaussians, &views, 0, extent, &config).unwrap();
+        let hv = out[0]
+            .as_ref()
+            .unwrap_or_else(|| panic!("view 0 not harmonised: {summary:?}"));
+        let image = host(hv.image.clone());
+        (image[centre_pixel..centre_pixel + 3].to_vec(), summary)
+    };
+    // The surface behind the floater: the scene without it, rendered in view 0.
+    let scene = Gaussians::from_data(
+        &prisplat::scene::benchmark::procedural::scene_gaussians(0),
+        &device,
+    );
+    let behind = host(prisplat::render::render(&scene, &train[0].camera, &Default::default()).rgb);
+    let clean = &behind[centre_pixel..centre_pixel + 3];
+    let (kept, summary_kept) = at_centre(1.0);
+    let (dropped, summary) = at_centre(0.5);
+    println!(
+        "clean {clean:?}; floater kept {kept:?} ({summary_kept:?}); left out {dropped:?} ({summary:?})"
+    );
+    assert_eq!(summary_kept.floaters, 0);
+    assert!(summary.floaters >= 1, "{summary:?}");
+    // The floater (the last Gaussian) is among them.
+    let fishers: Vec<_> = views
+        .iter()
+        .map(|v| {
+            prisplat::train::support::view_fisher(&gaussians, v.camera, v.static_mask.clone(), 0)
+        })
+        .collect();
+    let flagged = prisplat::train::support::distractor_gaussians(&fishers, 0.5);
+    assert!(flagged[data.len() - 1], "the floater was kept");
+    assert_eq!(flagged.iter().filter(|&&f| f).count(), summary.floaters);
+    // With the floater the fill is red (the render through it); without, the surface behind.
+    assert!(kept[0] > 0.8 && kept[1] < 0.2, "{kept:?}");
+    let error = |c: &[f32]| {
+        c.iter()
+            .zip(clean)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max)
+    };
+    assert!(error(&dropped) < 0.1, "{dropped:?} vs clean {clean:?}");
+    std::fs::remove_dir_all(dir).ok();
+}
+
 #[test]
 fn the_harmonisation_event_fills_masked_views_from_selected_supports() {
     use prisplat::gaussians::Gaussians;
@@ -511,7 +644,11 @@ fn the_harmonisation_event_fills_masked_views_from_selected_supports() {
     println!("{} harmonised, skipped {skipped:?}", done.len());
     assert!(!done.is_empty(), "no view harmonised: {skipped:?}");
     assert_eq!(
-        done.len() + skipped.unmasked + skipped.too_few_supports,
+        done.len()
+            + skipped.unmasked
+            + skipped.no_relevant_gaussians
+            + skipped.too_few_supports
+            + skipped.low_fill,
         train.len()
     );
     for (t, hv) in out.iter().enumerate() {
