@@ -10,7 +10,8 @@
 //! `composite` keeps the real pixels where the frozen mask is static (D5's option).
 
 use super::support::{
-    SupportConfig, distractor_gaussians, relevant_gaussians, select_supports, view_fisher,
+    SupportConfig, SupportStrategy, distractor_gaussians, relevant_gaussians, select_supports,
+    supports_by_strategy, view_fisher,
 };
 use crate::camera::Camera;
 use crate::gaussians::Gaussians;
@@ -82,6 +83,9 @@ pub struct HarmonizeConfig {
     /// is not harmonised and keeps mask-only supervision (the MLP goes on learning from it, no
     /// frozen mask); 0 harmonises every view that has supports.
     pub min_fill_share: f32,
+    /// How supports are chosen for the targets the Fisher selection harmonises: `fisher` (the
+    /// method), `distance` (nearest cameras) or `random` — the support-selection ablation.
+    pub selection: SupportStrategy,
 }
 
 impl Default for HarmonizeConfig {
@@ -104,6 +108,7 @@ impl Default for HarmonizeConfig {
             fill_max_spread: 0.02,
             floater_share: 0.5,
             min_fill_share: 0.0,
+            selection: SupportStrategy::Fisher,
         }
     }
 }
@@ -274,6 +279,8 @@ pub fn harmonize_views(
             continue;
         }
         let supports = select_supports(t, &fishers, &cameras, extent, &selection);
+        let supports =
+            supports_by_strategy(config.selection, t, supports, &cameras, extent, &selection);
         if supports.is_empty() {
             skipped.too_few_supports += 1;
             out.push(None);

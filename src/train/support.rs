@@ -182,6 +182,60 @@ pub fn select_supports(
     kept
 }
 
+/// How the supports of a harmonised target are chosen (ablation of docs/method.md §6). The
+/// targets are the same in every strategy — those the Fisher selection harmonises — so a
+/// comparison measures the choice of supports alone.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SupportStrategy {
+    /// The method's score ρ: the share of the target's hidden Gaussians a view sees cleanly,
+    /// × distance × angle weights.
+    #[default]
+    Fisher,
+    /// The nearest camera centres (no Fisher term, no angle term).
+    Distance,
+    /// Views drawn at random (seeded by the target's index), never the target itself.
+    Random,
+}
+
+/// The supports of `target` under `strategy`: `fisher_supports` (the Fisher selection's
+/// choice) unchanged for [`SupportStrategy::Fisher`], otherwise as many other views, the
+/// nearest or random ones. Scores: ρ for Fisher, `exp(−distance / (0.2·E))` for the others.
+pub fn supports_by_strategy(
+    strategy: SupportStrategy,
+    target: usize,
+    fisher_supports: Vec<Support>,
+    cameras: &[Camera],
+    extent: f32,
+    config: &SupportConfig,
+) -> Vec<Support> {
+    let count = fisher_supports.len();
+    let centre = cameras[target].center();
+    let score = |s: usize| {
+        let distance = (cameras[s].center() - centre).length();
+        (-distance / (config.distance_scale * extent)).exp()
+    };
+    let mut others: Vec<usize> = (0..cameras.len()).filter(|&s| s != target).collect();
+    match strategy {
+        SupportStrategy::Fisher => return fisher_supports,
+        SupportStrategy::Distance => others.sort_by(|&a, &b| score(b).total_cmp(&score(a))),
+        SupportStrategy::Random => {
+            use rand::SeedableRng;
+            use rand::seq::SliceRandom;
+            let mut rng = rand::rngs::StdRng::seed_from_u64(target as u64);
+            others.shuffle(&mut rng);
+        }
+    }
+    others
+        .into_iter()
+        .take(count)
+        .map(|view| Support {
+            view,
+            score: score(view),
+        })
+        .collect()
+}
+
 /// Gaussians fitted to one view's distractors: those for which a single view's masked pixels
 /// hold more than `share` of the Fisher weight summed over all training views
 /// (`max_v Q[v,k] > share · Σ_v (C[v,k] + Q[v,k])`; Gaussians no view sees are kept). Before
@@ -279,6 +333,43 @@ mod tests {
             vec![false, false, true, false, false]
         );
         assert_eq!(distractor_gaussians(&fishers, 1.0), vec![false; 5]);
+    }
+
+    #[test]
+    fn the_ablation_strategies_replace_the_supports_but_not_their_number() {
+        let (fishers, cameras) = setup();
+        let config = SupportConfig {
+            supports: 2,
+            min_score: 0.0,
+            relative_score: 0.0,
+            ..SupportConfig::default()
+        };
+        let fisher = select_supports(0, &fishers, &cameras, 1.0, &config);
+        assert_eq!(fisher.len(), 2);
+        let views = |strategy| -> Vec<usize> {
+            supports_by_strategy(strategy, 0, fisher.clone(), &cameras, 1.0, &config)
+                .iter()
+                .map(|s| s.view)
+                .collect()
+        };
+        let fisher_views: Vec<usize> = fisher.iter().map(|s| s.view).collect();
+        assert_eq!(views(SupportStrategy::Fisher), fisher_views);
+        // Distance: the nearest camera centres, nearest first.
+        let mut by_distance: Vec<usize> = (1..cameras.len()).collect();
+        let d = |s: usize| (cameras[s].center() - cameras[0].center()).length();
+        by_distance.sort_by(|&a, &b| d(a).total_cmp(&d(b)));
+        assert_eq!(views(SupportStrategy::Distance), by_distance[..2].to_vec());
+        // Random: two distinct views other than the target, the same on every call.
+        let random = views(SupportStrategy::Random);
+        assert_eq!(random.len(), 2);
+        assert!(!random.contains(&0) && random[0] != random[1]);
+        assert_eq!(views(SupportStrategy::Random), random);
+        // No Fisher supports (the target is not harmonised): none under any strategy.
+        for strategy in [SupportStrategy::Distance, SupportStrategy::Random] {
+            assert!(
+                supports_by_strategy(strategy, 0, Vec::new(), &cameras, 1.0, &config).is_empty()
+            );
+        }
     }
 
     #[test]
