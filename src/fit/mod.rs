@@ -202,25 +202,6 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     let mut steps_this_run = 0usize;
     let log_is_terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
     while !trainer.finished() {
-        if trainer.harmonization_due() {
-            let started = Instant::now();
-            let (count, skipped) = trainer.harmonize().with_context(|| {
-                format!("harmonisation event at iteration {}", trainer.iteration)
-            })?;
-            bar.suspend(|| {
-                eprintln!(
-                    "harmonised {count} of {} training views at iteration {} ({:.1} s; not harmonised: {} without masked pixels, {} without relevant Gaussians, {} with too few supports, {} with a supervised share of masked pixels below harmonize.min_fill_share; {} floater Gaussians left out of the event's renders)",
-                    trainer.views.len(),
-                    trainer.iteration,
-                    started.elapsed().as_secs_f64(),
-                    skipped.unmasked,
-                    skipped.no_relevant_gaussians,
-                    skipped.too_few_supports,
-                    skipped.low_fill,
-                    skipped.floaters
-                )
-            });
-        }
         // In-run evaluation inside the step, before this iteration's density control (an
         // evaluation right after an opacity reset would plot the reset, not the model).
         let every = config.schedule.eval_every;
@@ -234,6 +215,27 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
                 });
             }
         });
+        match &step.event {
+            Some(Err(e)) => bail!("{e}"),
+            Some(Ok(event)) => {
+                let s = &event.summary;
+                bar.suspend(|| {
+                    eprintln!(
+                        "harmonised {} of {} training views at iteration {} ({:.1} s; not harmonised: {} without masked pixels, {} without relevant Gaussians, {} with too few supports, {} with a supervised share of masked pixels below harmonize.min_fill_share; {} floater Gaussians left out of the event's renders)",
+                        event.harmonized,
+                        trainer.views.len(),
+                        step.iteration,
+                        event.seconds,
+                        s.unmasked,
+                        s.no_relevant_gaussians,
+                        s.too_few_supports,
+                        s.low_fill,
+                        s.floaters
+                    )
+                });
+            }
+            None => {}
+        }
         let t = elapsed(&start);
         history.steps.push(HistoryPoint {
             iteration: step.iteration,

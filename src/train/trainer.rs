@@ -79,6 +79,20 @@ pub struct StepResult {
     pub measurement: Option<Measurement>,
     /// The SH-band check run after this step, if any (`sizing.auto_sh`).
     pub band_check: Option<BandCheck>,
+    /// The harmonisation event, when it ran in this step: harmonised views and the event's
+    /// summary, or why it failed (the caller stops the fit).
+    pub event: Option<Result<EventOutcome, String>>,
+}
+
+/// What the harmonisation event did ([`Trainer::harmonize`], run inside a step).
+#[derive(Clone, Debug, PartialEq)]
+pub struct EventOutcome {
+    /// Training views harmonised.
+    pub harmonized: usize,
+    /// Why the others were not, and what the event left out.
+    pub summary: harmonize::EventSummary,
+    /// Wall time of the event, seconds.
+    pub seconds: f64,
 }
 
 /// What density control does at one iteration.
@@ -492,6 +506,20 @@ impl Trainer {
 
         self.iteration = it;
         before_density_control(self);
+        // The event sees the model after this step's update and before its density control:
+        // when an opacity reset falls on `harmonize_at` (bench.toml: `reset_start` 500), an
+        // event after it rendered a transparent scene — blurred depths, dark renders, Ĥ at
+        // 15 dB inside the masks (docs/results.md, "The event after an opacity reset").
+        let event = self.harmonization_due().then(|| {
+            let started = std::time::Instant::now();
+            self.harmonize()
+                .map(|(harmonized, summary)| EventOutcome {
+                    harmonized,
+                    summary,
+                    seconds: started.elapsed().as_secs_f64(),
+                })
+                .map_err(|e| format!("harmonisation event at iteration {it}: {e:#}"))
+        });
         let measurement = self.measure(plan.accumulate);
         if self.sizing.trim_pending {
             // Growth that did not pay goes (sizing: the budget went back below the count).
@@ -531,6 +559,7 @@ impl Trainer {
             stage,
             mask_loss: mask_loss_value,
             static_fraction,
+            event,
         }
     }
 
@@ -645,8 +674,8 @@ impl Trainer {
     }
 
     /// Whether the harmonisation event is due: method `prisplat`, `stages.harmonize_at`
-    /// iterations done, not yet run. [`Self::step`] does not run it (it can fail: the caller
-    /// calls [`Self::harmonize`] and reports errors).
+    /// iterations done, not yet run. [`Self::step`] runs it when due, before that step's
+    /// density control, and reports it in [`StepResult::event`].
     pub fn harmonization_due(&self) -> bool {
         self.harmonizer.is_some()
             && self.harmonized.is_none()

@@ -725,6 +725,59 @@ fn a_harmonizer_of_the_other_kind_is_refused_before_training() {
 }
 
 #[test]
+fn the_event_runs_inside_its_step_before_an_opacity_reset_of_that_step() {
+    use prisplat::train::{TrainView, Trainer};
+    if shared("mobilenet_v2").is_none() {
+        return;
+    }
+    let device = device();
+    let dir = temp_dir("event_before_reset");
+    let mut config = prisplat_config(&untrained_harmonizer(&dir));
+    let at = config.stages.harmonize_at;
+    // An opacity reset on the event's own step (bench.toml: reset_start = harmonize_at = 500).
+    config.robust_densify.reset_start = at;
+    config.densify.opacity_reset_interval = 5;
+    let camera = prisplat::synthetic::look_at(
+        glam::Vec3::new(0.0, 0.0, -3.0),
+        glam::Vec3::ZERO,
+        16,
+        8,
+        16.0,
+    );
+    let views: Vec<TrainView> = (0..3)
+        .map(|i| {
+            TrainView::new(
+                &format!("v{i}"),
+                camera.clone(),
+                &vec![0.5; 16 * 8 * 3],
+                &device,
+            )
+        })
+        .collect();
+    let init = prisplat::synthetic::random_gaussians(50, 0, 1);
+    let mut trainer = Trainer::new(config, &init, views, 1.0, &device).unwrap();
+    assert!(
+        trainer.resets_opacity_at(at),
+        "the test needs a reset at the event"
+    );
+    for it in 1..=at {
+        let step = trainer.step();
+        assert_eq!(step.iteration, it);
+        match (it == at, &step.event) {
+            (true, Some(Ok(_))) | (false, None) => {}
+            (_, other) => panic!("step {it}: event {other:?}"),
+        }
+        if it == at {
+            // Ĥ is installed within the step, so the next step trains on it.
+            assert!(trainer.harmonized.is_some());
+            assert!(!trainer.harmonization_due());
+        }
+    }
+    assert!(trainer.step().event.is_none(), "the event ran twice");
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
 fn a_prisplat_fit_runs_the_event_and_checkpoints_harmonised_views() {
     use prisplat::train::harmonize::HarmonizedView;
     use prisplat::train::{TrainView, Trainer, checkpoint};
