@@ -724,9 +724,31 @@ fn a_harmonizer_of_the_other_kind_is_refused_before_training() {
     std::fs::remove_dir_all(dir).ok();
 }
 
+/// `count` uniform grey 16×8 training views from one camera 3 units before the origin: a
+/// trainer's smallest valid input, for tests of the schedule rather than of the fit.
+fn grey_views(count: usize, device: &Device) -> Vec<prisplat::train::TrainView> {
+    let camera = prisplat::synthetic::look_at(
+        glam::Vec3::new(0.0, 0.0, -3.0),
+        glam::Vec3::ZERO,
+        16,
+        8,
+        16.0,
+    );
+    (0..count)
+        .map(|i| {
+            prisplat::train::TrainView::new(
+                &format!("v{i}"),
+                camera.clone(),
+                &vec![0.5; 16 * 8 * 3],
+                device,
+            )
+        })
+        .collect()
+}
+
 #[test]
 fn the_event_runs_inside_its_step_before_an_opacity_reset_of_that_step() {
-    use prisplat::train::{TrainView, Trainer};
+    use prisplat::train::Trainer;
     if shared("mobilenet_v2").is_none() {
         return;
     }
@@ -737,23 +759,7 @@ fn the_event_runs_inside_its_step_before_an_opacity_reset_of_that_step() {
     // An opacity reset on the event's own step (bench.toml: reset_start = harmonize_at = 500).
     config.robust_densify.reset_start = at;
     config.densify.opacity_reset_interval = 5;
-    let camera = prisplat::synthetic::look_at(
-        glam::Vec3::new(0.0, 0.0, -3.0),
-        glam::Vec3::ZERO,
-        16,
-        8,
-        16.0,
-    );
-    let views: Vec<TrainView> = (0..3)
-        .map(|i| {
-            TrainView::new(
-                &format!("v{i}"),
-                camera.clone(),
-                &vec![0.5; 16 * 8 * 3],
-                &device,
-            )
-        })
-        .collect();
+    let views = grey_views(3, &device);
     let init = prisplat::synthetic::random_gaussians(50, 0, 1);
     let mut trainer = Trainer::new(config, &init, views, 1.0, &device).unwrap();
     assert!(
@@ -780,7 +786,7 @@ fn the_event_runs_inside_its_step_before_an_opacity_reset_of_that_step() {
 #[test]
 fn a_prisplat_fit_runs_the_event_and_checkpoints_harmonised_views() {
     use prisplat::train::harmonize::HarmonizedView;
-    use prisplat::train::{TrainView, Trainer, checkpoint};
+    use prisplat::train::{Trainer, checkpoint};
     if shared("mobilenet_v2").is_none() {
         return;
     }
@@ -825,23 +831,7 @@ fn a_prisplat_fit_runs_the_event_and_checkpoints_harmonised_views() {
     );
 
     // Harmonised views survive a checkpoint round trip.
-    let camera = prisplat::synthetic::look_at(
-        glam::Vec3::new(0.0, 0.0, -3.0),
-        glam::Vec3::ZERO,
-        16,
-        8,
-        16.0,
-    );
-    let views: Vec<TrainView> = (0..2)
-        .map(|i| {
-            TrainView::new(
-                &format!("v{i}"),
-                camera.clone(),
-                &vec![0.5; 16 * 8 * 3],
-                &device,
-            )
-        })
-        .collect();
+    let views = grey_views(2, &device);
     let init = prisplat::synthetic::random_gaussians(50, 0, 1);
     let mut trainer = Trainer::new(config.clone(), &init, views.clone(), 1.0, &device).unwrap();
     let image = Tensor::<3>::from_data(
