@@ -74,10 +74,10 @@ pub struct HarmonizeConfig {
     /// Geometry models: the largest spread (RMS std over channels, in [0,1] colour units) of
     /// that evidence for Ĥ to supervise the pixel (`GeometryInput::confident_pixels`).
     pub fill_max_spread: f32,
-    /// Geometry models: Gaussians whose Fisher weight over all training views falls on masked
-    /// pixels for more than this share are left out of the event's renders and warps
-    /// ([`distractor_gaussians`]: the floaters fitted to distractors before the mask formed).
-    /// `1` keeps every Gaussian. The fit itself keeps them.
+    /// Geometry models: Gaussians for which a single view's masked pixels hold more than this
+    /// share of their Fisher weight over all training views are left out of the event's
+    /// renders and warps ([`distractor_gaussians`]: the floaters fitted to one view's
+    /// distractors before the mask formed). `1` keeps every Gaussian. The fit keeps them.
     pub floater_share: f32,
     /// Geometry models: a view whose supervised share of masked pixels (`fill`) is below this
     /// is not harmonised and keeps mask-only supervision (the MLP goes on learning from it, no
@@ -238,15 +238,17 @@ pub fn harmonize_views(
     extent: f32,
     config: &HarmonizeConfig,
 ) -> Result<(Vec<Option<HarmonizedView>>, EventSummary)> {
-    let mut skipped = EventSummary::default();
+    let mut summary = EventSummary::default();
     let fishers: Vec<_> = views
         .iter()
         .map(|v| view_fisher(gaussians, v.camera, v.static_mask.clone(), sh_degree))
         .collect();
+    // The scene a geometry event renders: without the floaters (the fit keeps them).
     let floaters = distractor_gaussians(&fishers, config.floater_share);
-    skipped.floaters = floaters.iter().filter(|&&f| f).count();
-    // The scene the event renders: without the floaters (the fit keeps them).
-    let event_scene = if skipped.floaters == 0 || !runner.model.is_geometry() {
+    if runner.model.is_geometry() {
+        summary.floaters = floaters.iter().filter(|&&f| f).count();
+    }
+    let event_scene = if summary.floaters == 0 {
         gaussians.clone()
     } else {
         let keep: Vec<i64> = (0..floaters.len() as i64)
@@ -269,12 +271,12 @@ pub fn harmonize_views(
     let mut out = Vec::with_capacity(views.len());
     for (t, view) in views.iter().enumerate() {
         if host_masks[t].iter().all(|&m| m >= 0.5) {
-            skipped.unmasked += 1;
+            summary.unmasked += 1;
             out.push(None);
             continue;
         }
         if relevant_gaussians(&fishers[t], &selection).is_empty() {
-            skipped.no_relevant_gaussians += 1;
+            summary.no_relevant_gaussians += 1;
             out.push(None);
             continue;
         }
@@ -282,7 +284,7 @@ pub fn harmonize_views(
         let supports =
             supports_by_strategy(config.selection, t, supports, &cameras, extent, &selection);
         if supports.is_empty() {
-            skipped.too_few_supports += 1;
+            summary.too_few_supports += 1;
             out.push(None);
             continue;
         }
@@ -361,7 +363,7 @@ pub fn harmonize_views(
             let (w, h) = (view.camera.width as usize, view.camera.height as usize);
             let fill = resize_nearest_rect(&fillable, s, s, w, h);
             if fill_share(&fill, &host_masks[t]) < config.min_fill_share {
-                skipped.low_fill += 1;
+                summary.low_fill += 1;
                 out.push(None);
                 continue;
             }
@@ -402,7 +404,7 @@ pub fn harmonize_views(
             panel: None,
         }));
     }
-    Ok((out, skipped))
+    Ok((out, summary))
 }
 
 /// Share of the masked pixels of `static_mask` (`< 0.5`) that `fill` (`≥ 0.5`) supervises;
