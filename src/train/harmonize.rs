@@ -327,15 +327,15 @@ pub fn harmonize_views(
                 sh_degree,
                 ..Default::default()
             };
-            let renders: Vec<(Vec<f32>, Vec<f32>)> = squares
+            // Colour, depth and opacity of each view of the group (opacity: the target's).
+            let renders: Vec<(Vec<f32>, Vec<f32>, Tensor<2>)> = squares
                 .iter()
                 .map(|(camera, _, _)| {
                     let out = crate::render::render(&event_scene, camera, &options);
-                    (host(out.rgb), host(out.depth))
+                    (host(out.rgb), host(out.depth), out.alpha)
                 })
                 .collect();
-            let target_alpha =
-                host(crate::render::render(&event_scene, &squares[0].0, &options).alpha);
+            let target_alpha = host(renders[0].2.clone());
             let names: Vec<String> = group
                 .iter()
                 .map(|&i| format!("training view {i}"))
