@@ -102,10 +102,12 @@ impl Default for HarmonizeConfig {
             device: Default::default(),
             geometry: true,
             oracle_dir: String::new(),
-            // Measured on procedural high (docs/results.md, "What limits prisplat"): 3 / 0.02
-            // gave 32.09 dB, 2 / 0.05 31.71, any evidence 31.14.
-            fill_min_agreeing: 3,
-            fill_max_spread: 0.02,
+            // Measured over the procedural table with the event before the opacity reset
+            // (docs/results.md, "The agreement gate"): 2 / 0.05 against 3 / 0.02 gave +0.29 dB
+            // at high, +0.40 dB with exposure jitter, −0.09 dB at medium. (Before that fix,
+            // with the event rendering a reset scene, 3 / 0.02 had measured best.)
+            fill_min_agreeing: 2,
+            fill_max_spread: 0.05,
             floater_share: 0.5,
             min_fill_share: 0.0,
             selection: SupportStrategy::Fisher,
@@ -437,8 +439,11 @@ fn oracle_image(dir: &Path, view: &EventView) -> Result<Tensor<3>> {
 
 /// The clean image of training view `name` in `dir` (a benchmark's `clean/`), `[H][W][3]` in
 /// [0,1]: the file is `name` itself (view names are image file names, `train_000.png`), or
-/// `name.png` for a bare stem. Errors name the file when it is missing, unreadable or not
-/// `width × height`.
+/// `name.png` for a bare stem. A clean image at the photo's size of a view fitted at a lower
+/// resolution (`--downscale`) is shrunk as the photos are ([`crate::scene::images::load_view`]:
+/// triangle filter; the clean images are taken as pinhole, as the benchmark writes them).
+/// Errors name the file when it is missing, unreadable, smaller than `width × height` or of
+/// another aspect ratio.
 pub fn clean_image(dir: &Path, name: &str, width: u32, height: u32) -> Result<Vec<f32>> {
     let path = if Path::new(name).extension().is_some() {
         dir.join(name)
@@ -446,12 +451,25 @@ pub fn clean_image(dir: &Path, name: &str, width: u32, height: u32) -> Result<Ve
         dir.join(format!("{name}.png"))
     };
     let (rgb, w, h) = crate::scene::images::read_rgb(&path)?;
+    if (w, h) == (width, height) {
+        return Ok(rgb);
+    }
+    // The same rounding as `Resolution::target_size`: a downscale by w / width must give height.
+    let factor = w as f32 / width as f32;
+    let same_shape = (h as f32 / factor).round() as u32 == height;
     anyhow::ensure!(
-        (w, h) == (width, height),
-        "{} is {w}x{h}, view {name} trains at {width}x{height}",
+        w > width && same_shape,
+        "{} is {w}x{h}, view {name} trains at {width}x{height} (not a downscale of it)",
         path.display()
     );
-    Ok(rgb)
+    let buffer = image::Rgb32FImage::from_raw(w, h, rgb).expect("buffer matches its size");
+    Ok(image::imageops::resize(
+        &buffer,
+        width,
+        height,
+        image::imageops::FilterType::Triangle,
+    )
+    .into_raw())
 }
 
 /// A harmonizer output `[S][S][3]` resized (Catmull–Rom) to `view`'s training resolution and
@@ -594,6 +612,28 @@ mod tests {
             wrong.contains("small.png") && wrong.contains("3x2"),
             "{wrong}"
         );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_clean_photo_of_a_downscaled_view_is_shrunk_like_the_photos() {
+        let dir = std::env::temp_dir().join(format!("prisplat_clean_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // 8×4 photo: left half white, right half black; the view trains at 4×2.
+        let mut png = image::RgbImage::new(8, 4);
+        for y in 0..4 {
+            for x in 0..4 {
+                png.put_pixel(x, y, image::Rgb([255, 255, 255]));
+            }
+        }
+        png.save(dir.join("p.png")).unwrap();
+        let rgb = clean_image(&dir, "p.png", 4, 2).unwrap();
+        assert_eq!(rgb.len(), 4 * 2 * 3);
+        assert!(rgb[0] > 0.99 && rgb[3 * 3] < 0.01, "{rgb:?}");
+        let other = format!("{:#}", clean_image(&dir, "p.png", 4, 4).unwrap_err());
+        assert!(other.contains("p.png") && other.contains("8x4"), "{other}");
+        let larger = format!("{:#}", clean_image(&dir, "p.png", 16, 8).unwrap_err());
+        assert!(larger.contains("not a downscale"), "{larger}");
         std::fs::remove_dir_all(&dir).ok();
     }
 
