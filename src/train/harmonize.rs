@@ -438,17 +438,20 @@ fn oracle_image(dir: &Path, view: &EventView) -> Result<Tensor<3>> {
 }
 
 /// The clean image of training view `name` in `dir` (a benchmark's `clean/`), `[H][W][3]` in
-/// [0,1]: the file is `name` itself (view names are image file names, `train_000.png`), or
-/// `name.png` for a bare stem. A clean image at the photo's size of a view fitted at a lower
+/// [0,1]: the file is `name`'s file name (view names are image file names, `train_000.png`,
+/// possibly under a folder, `images/0001.png`), or `name.png` for a bare stem. A clean image at the photo's size of a view fitted at a lower
 /// resolution (`--downscale`) is shrunk as the photos are ([`crate::scene::images::load_view`]:
 /// triangle filter; the clean images are taken as pinhole, as the benchmark writes them).
 /// Errors name the file when it is missing, unreadable, smaller than `width × height` or of
 /// another aspect ratio.
 pub fn clean_image(dir: &Path, name: &str, width: u32, height: u32) -> Result<Vec<f32>> {
-    let path = if Path::new(name).extension().is_some() {
-        dir.join(name)
+    // View names may carry the folder of their photo (`images/0001.png` in a transforms.json);
+    // the benchmark writes `clean/` flat, under the file names.
+    let file = Path::new(name).file_name().map_or(name.into(), |f| f.to_string_lossy());
+    let path = if Path::new(file.as_ref()).extension().is_some() {
+        dir.join(file.as_ref())
     } else {
-        dir.join(format!("{name}.png"))
+        dir.join(format!("{file}.png"))
     };
     let (rgb, w, h) = crate::scene::images::read_rgb(&path)?;
     if (w, h) == (width, height) {
@@ -629,6 +632,8 @@ mod tests {
         png.save(dir.join("p.png")).unwrap();
         let rgb = clean_image(&dir, "p.png", 4, 2).unwrap();
         assert_eq!(rgb.len(), 4 * 2 * 3);
+        let under_folder = clean_image(&dir, "images/p.png", 4, 2).unwrap();
+        assert_eq!(under_folder, rgb, "a view name with its photo's folder");
         assert!(rgb[0] > 0.99 && rgb[3 * 3] < 0.01, "{rgb:?}");
         let other = format!("{:#}", clean_image(&dir, "p.png", 4, 4).unwrap_err());
         assert!(other.contains("p.png") && other.contains("8x4"), "{other}");
