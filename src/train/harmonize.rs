@@ -447,7 +447,9 @@ fn oracle_image(dir: &Path, view: &EventView) -> Result<Tensor<3>> {
 pub fn clean_image(dir: &Path, name: &str, width: u32, height: u32) -> Result<Vec<f32>> {
     // View names may carry the folder of their photo (`images/0001.png` in a transforms.json);
     // the benchmark writes `clean/` flat, under the file names.
-    let file = Path::new(name).file_name().map_or(name.into(), |f| f.to_string_lossy());
+    let file = Path::new(name)
+        .file_name()
+        .map_or(name.into(), |f| f.to_string_lossy());
     let path = if Path::new(file.as_ref()).extension().is_some() {
         dir.join(file.as_ref())
     } else {
