@@ -50,12 +50,18 @@ pub fn prepare_runtime_dir() -> Option<std::path::PathBuf> {
     .clone()
 }
 
-/// Adapter name as reported by the driver ("llvmpipe (LLVM …)" under lavapipe).
+/// Adapter name as reported by the driver ("llvmpipe (LLVM …)" under lavapipe); for a CPU
+/// tensor backend, which one (Flex for [`cpu_device`], NdArray in f64 reference tests).
 pub fn adapter_name(device: &Device) -> String {
-    device
-        .identity()
-        .map(|id| id.name.to_string())
-        .unwrap_or_else(|| "CPU tensor backend (NdArray)".to_string())
+    if let Some(id) = device.identity() {
+        return id.name.to_string();
+    }
+    let backend = match device.clone().inner().as_dispatch() {
+        DispatchDevice::Flex(_) => "Flex",
+        DispatchDevice::NdArray(_) => "NdArray",
+        _ => "unknown",
+    };
+    format!("CPU tensor backend ({backend})")
 }
 
 /// Whether a CubeCL device supports `atomicAdd` on `f32` storage (checked at run time; the
@@ -87,4 +93,19 @@ pub fn is_cpu_adapter(device: &Device) -> bool {
     ["llvmpipe", "lavapipe", "swiftshader"]
         .iter()
         .any(|cpu| name.contains(cpu))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    #[allow(deprecated)] // Device::ndarray: the f64 reference tests' backend
+    fn a_cpu_tensor_backend_is_named_by_its_backend() {
+        assert_eq!(adapter_name(&cpu_device()), "CPU tensor backend (Flex)");
+        assert_eq!(
+            adapter_name(&Device::ndarray()),
+            "CPU tensor backend (NdArray)"
+        );
+    }
 }
