@@ -439,9 +439,10 @@ fn oracle_image(dir: &Path, view: &EventView) -> Result<Tensor<3>> {
 
 /// The clean image of training view `name` in `dir` (a benchmark's `clean/`), `[H][W][3]` in
 /// [0,1]: the file is `name`'s file name (view names are image file names, `train_000.png`,
-/// possibly under a folder, `images/0001.png`), or `name.png` for a bare stem. A clean image at the photo's size of a view fitted at a lower
-/// resolution (`--downscale`) is shrunk as the photos are ([`crate::scene::images::load_view`]:
-/// triangle filter; the clean images are taken as pinhole, as the benchmark writes them).
+/// possibly under a folder, `images/0001.png`), or `name.png` for a bare stem. A clean image
+/// at the photo's size of a view fitted at a lower resolution (`--downscale`) is shrunk as the
+/// photos are ([`crate::scene::images::load_view`]: triangle filter; the clean images are
+/// taken as pinhole, as the benchmark writes them).
 /// Errors name the file when it is missing, unreadable, smaller than `width × height` or of
 /// another aspect ratio.
 pub fn clean_image(dir: &Path, name: &str, width: u32, height: u32) -> Result<Vec<f32>> {
@@ -467,14 +468,14 @@ pub fn clean_image(dir: &Path, name: &str, width: u32, height: u32) -> Result<Ve
         "{} is {w}x{h}, view {name} trains at {width}x{height} (not a downscale of it)",
         path.display()
     );
-    let buffer = image::Rgb32FImage::from_raw(w, h, rgb).expect("buffer matches its size");
-    Ok(image::imageops::resize(
-        &buffer,
+    Ok(resize_rgb(
+        rgb,
+        w,
+        h,
         width,
         height,
         image::imageops::FilterType::Triangle,
-    )
-    .into_raw())
+    ))
 }
 
 /// A harmonizer output `[S][S][3]` resized (Catmull–Rom) to `view`'s training resolution and
