@@ -150,7 +150,6 @@ fn main() -> Result<()> {
                 it += 1;
                 let loss = mask.supervision_loss(
                     0,
-                    mask.pixel_features(0, h, w),
                     cleans[0].clone(),
                     images[0].clone(),
                     it,

@@ -95,6 +95,19 @@ pub fn is_cpu_adapter(device: &Device) -> bool {
         .any(|cpu| name.contains(cpu))
 }
 
+/// Where the frozen networks beside a fit run — the mask backbone, LPIPS, the harmonizer:
+/// the CPU tensor backend ([`cpu_device`]) when `train` is a CPU Vulkan driver (there,
+/// convolutions are several times faster on Flex: docs/cpu_backends.md; LPIPS(AlexNet) of one
+/// 480×270 view took about 30 s on lavapipe, docs/results.md "Speed of a fit's end"), else
+/// `train` itself.
+pub fn auxiliary_device(train: &Device) -> Device {
+    if is_cpu_adapter(train) {
+        cpu_device()
+    } else {
+        train.clone()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

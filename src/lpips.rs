@@ -241,8 +241,22 @@ impl Lpips {
         Tensor::cat(terms, 0).sum()
     }
 
-    /// LPIPS distance as a number.
+    /// The device the network's weights are on.
+    pub fn device(&self) -> Device {
+        self.heads[0].device()
+    }
+
+    /// LPIPS distance as a number; `a` and `b` are moved to the network's device
+    /// ([`Self::device`]) when they live elsewhere.
     pub fn distance_value(&self, a: Tensor<3>, b: Tensor<3>) -> f64 {
-        self.distance(a, b).into_scalar::<f32>() as f64
+        let device = self.device();
+        let here = |t: Tensor<3>| {
+            if t.device() == device {
+                t
+            } else {
+                Tensor::from_data(t.into_data(), &device)
+            }
+        };
+        self.distance(here(a), here(b)).into_scalar::<f32>() as f64
     }
 }

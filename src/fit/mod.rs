@@ -15,7 +15,7 @@ pub mod data;
 pub mod report;
 
 use crate::lpips::{Lpips, LpipsNet};
-use crate::train::eval::{evaluate, mean};
+use crate::train::eval::{evaluate, evaluate_timed, mean};
 use crate::train::{TrainConfig, Trainer, checkpoint};
 use anyhow::{Context, Result, bail};
 use data::{DataRequest, prepare};
@@ -303,6 +303,9 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         }
     }
     bar.finish_and_clear();
+    if let Some(profile) = trainer.profile.summary() {
+        eprint!("{profile}");
+    }
     let wall_time_s = elapsed(&start);
     save(&trainer, &history, wall_time_s)?;
     let sized = Instant::now();
@@ -427,7 +430,10 @@ fn finish(
     let out = &options.out;
     let weights = Path::new(&options.config.eval.lpips_weights);
     let lpips = if weights.is_file() {
-        Some(Lpips::load(weights, LpipsNet::Alex, device)?)
+        // On a CPU Vulkan driver AlexNet runs on the CPU tensor backend (30 s → about 1 s
+        // per 480×270 view, docs/results.md "Speed of a fit's end").
+        let lpips_device = crate::device::auxiliary_device(device);
+        Some(Lpips::load(weights, LpipsNet::Alex, &lpips_device)?)
     } else {
         eprintln!(
             "warning: LPIPS weights {} not found; LPIPS is left out of the metrics",
@@ -437,20 +443,25 @@ fn finish(
     };
     let mut compare = Vec::new();
     let mut save_error = None;
-    let views = evaluate(trainer, &prepared.test, lpips.as_ref(), |view, render| {
-        let file = format!("{}.png", sanitize(&view.name));
-        let side_by_side = burn::tensor::Tensor::cat(vec![render.clone(), view.image.clone()], 1);
-        let r1 = crate::image_io::save_png(render, &out.join("renders").join(&file));
-        let r2 = crate::image_io::save_png(side_by_side, &out.join("compare").join(&file));
-        if let Err(e) = r1.and(r2) {
-            save_error.get_or_insert(e);
-        }
-        compare.push((view.name.clone(), format!("compare/{file}")));
-    });
+    let (views, timing) =
+        evaluate_timed(trainer, &prepared.test, lpips.as_ref(), |view, render| {
+            let file = format!("{}.png", sanitize(&view.name));
+            let side_by_side =
+                burn::tensor::Tensor::cat(vec![render.clone(), view.image.clone()], 1);
+            let r1 = crate::image_io::save_png(render, &out.join("renders").join(&file));
+            let r2 = crate::image_io::save_png(side_by_side, &out.join("compare").join(&file));
+            if let Err(e) = r1.and(r2) {
+                save_error.get_or_insert(e);
+            }
+            compare.push((view.name.clone(), format!("compare/{file}")));
+        });
     if let Some(e) = save_error {
         return Err(e);
     }
+    let panels_started = Instant::now();
     let (mask_scores, train_panels) = write_train_views(out, trainer, prepared)?;
+    let panels_s = panels_started.elapsed().as_secs_f64();
+    let rest_started = Instant::now();
     let mut data = trainer.params.to_data();
     if options.config.sizing.auto_sh {
         // The PLY records the degree the sizing kept (its f_rest count).
@@ -497,6 +508,11 @@ fn finish(
         &train_panels,
         &harmonized_panels,
     )?;
+    eprintln!(
+        "outputs: test views {}; training-view panels {panels_s:.1} s; PLY, scores and report {:.1} s",
+        timing.summary(),
+        rest_started.elapsed().as_secs_f64()
+    );
     Ok(metrics)
 }
 

@@ -81,8 +81,7 @@ fn network_device(choice: &str, render_device: &Device) -> Result<Device> {
     Ok(match choice {
         "cpu" => crate::device::cpu_device(),
         "wgpu" => render_device.clone(),
-        "auto" if crate::device::is_cpu_adapter(render_device) => crate::device::cpu_device(),
-        "auto" => render_device.clone(),
+        "auto" => crate::device::auxiliary_device(render_device),
         other => bail!("--device {other}: expected auto, cpu or wgpu"),
     })
 }
@@ -370,13 +369,13 @@ pub fn run(options: &SessionOptions) -> Result<()> {
     });
     let model = trainer.model.valid();
     let lpips_path = Path::new("../shared/data/lpips/alex.safetensors");
+    // AlexNet beside lavapipe runs on the CPU tensor backend (`device::auxiliary_device`).
+    let lpips_device = crate::device::auxiliary_device(&render_device);
     let lpips = lpips_path
         .is_file()
-        .then(|| {
-            crate::lpips::Lpips::load(lpips_path, crate::lpips::LpipsNet::Alex, &render_device)
-        })
+        .then(|| crate::lpips::Lpips::load(lpips_path, crate::lpips::LpipsNet::Alex, &lpips_device))
         .transpose()?;
-    let lpips = lpips.as_ref().map(|l| (l, &render_device));
+    let lpips = lpips.as_ref().map(|l| (l, &lpips_device));
     let eval = match validation {
         Validation::Geometry(examples) => {
             let evaluation = evaluate_geometry(

@@ -33,10 +33,8 @@ impl FeatureDevice {
     pub fn resolve(self, train_device: &burn::tensor::Device) -> burn::tensor::Device {
         match self {
             Self::Cpu => crate::device::cpu_device(),
-            Self::Auto if crate::device::is_cpu_adapter(train_device) => {
-                crate::device::cpu_device()
-            }
-            _ => train_device.clone(),
+            Self::Auto => crate::device::auxiliary_device(train_device),
+            Self::Train => train_device.clone(),
         }
     }
 }

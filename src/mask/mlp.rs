@@ -39,6 +39,42 @@ impl MaskMlp {
         sigmoid(logit).squeeze_dim::<1>(1)
     }
 
+    /// Static probability `[H,W]` of every pixel from features on a coarse grid `[C,g,g']`
+    /// that are bilinearly upsampled to `[H,W]` (half-pixel centres) — the same as
+    /// [`Self::forward`] on the upsampled `[H·W, C]` features, computed in the other order:
+    /// upsampling is linear and its weights sum to 1, so it commutes with the first layer
+    /// (`up(F)·W₁ = up(F·W₁)`), and only the `hidden` pre-activations (16 channels, not
+    /// `C` = 128) are upsampled. This took the mask method's per-step loss mask from 0.33 s to
+    /// a few ms at 160×120 (docs/results.md, "Speed of the mask method").
+    pub fn forward_grid(&self, features: Tensor<3>, height: usize, width: usize) -> Tensor<2> {
+        let [c, gh, gw] = features.dims();
+        let hidden = self.hidden_weight.dims()[1];
+        let pre = features
+            .reshape([c, gh * gw])
+            .transpose()
+            .matmul(self.hidden_weight.val()); // [g², hidden]
+        let pre = pre.transpose().reshape([hidden, gh, gw]);
+        // Separable bilinear upsampling as two matmuls (differentiable on wgpu, whose
+        // interpolate has no backward): rows `Ry [H,gh]`, columns `Rxᵀ [gw,W]`.
+        let device = pre.device();
+        let weights = |input: usize, output: usize| {
+            Tensor::<2>::from_data(
+                TensorData::new(super::bilinear_weights(input, output), [output, input]),
+                &device,
+            )
+        };
+        let columns = weights(gw, width).transpose().unsqueeze_dim::<3>(0);
+        let rows = weights(gh, height).unsqueeze_dim::<3>(0);
+        let up = rows
+            .expand([hidden, height, gh])
+            .matmul(pre.matmul(columns.expand([hidden, gw, width])))
+            .reshape([hidden, height * width]);
+        let hidden_act = relu(up + self.hidden_bias.val().unsqueeze_dim::<2>(1));
+        let logit = (hidden_act * self.output_weight.val()).sum_dim(0)
+            + self.output_bias.val().unsqueeze_dim::<2>(1);
+        sigmoid(logit).reshape([height, width])
+    }
+
     /// Number of parameters.
     pub fn parameter_count(&self) -> usize {
         self.num_params()
@@ -138,5 +174,41 @@ impl MaskMlpParams {
         if let Some(g) = b2.grad(grads) {
             self.output_bias.step(adam, lr, g);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().convert::<f32>().into_vec().unwrap()
+    }
+
+    /// Upsampling after the first layer gives what the MLP gives on upsampled features, at
+    /// an upsampling factor that is not an integer and a grid that is not square.
+    #[test]
+    fn the_grid_forward_equals_the_forward_on_upsampled_features() {
+        let device = crate::device::cpu_device();
+        let (c, gh, gw, h, w) = (24, 5, 7, 19, 31);
+        let mlp = MaskMlpParams::init(c, 16, 3, &device).module();
+        let features = Tensor::<3>::random([c, gh, gw], Distribution::Normal(0.0, 1.0), &device);
+        let upsampled = crate::mask::resize(features.clone().unsqueeze_dim(0), h, w)
+            .reshape([c, h * w])
+            .transpose();
+        let direct = host(mlp.forward(upsampled));
+        let grid = host(mlp.forward_grid(features, h, w));
+        assert_eq!(direct.len(), grid.len());
+        let worst = direct
+            .iter()
+            .zip(&grid)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(worst < 1e-5, "largest difference {worst}");
+        // Not a constant map: the test would pass trivially on one.
+        let spread =
+            direct.iter().fold(0f32, |m, v| m.max(*v)) - direct.iter().fold(1f32, |m, v| m.min(*v));
+        assert!(spread > 0.05, "spread {spread}");
     }
 }

@@ -48,6 +48,10 @@ pub struct MaskLoss {
     pub total: Tensor<1>,
     /// The leaves whose gradients [`DistractorMask::step`] applies.
     pub leaves: MaskMlpLeaves,
+    /// `[H,W]` static probability `m` the loss was computed from (differentiable); its
+    /// detached value gives this step's loss mask ([`DistractorMask::loss_mask_of`]) without a
+    /// second MLP pass.
+    pub probability: Tensor<2>,
 }
 
 /// Mask state of one scene: backbone, cached ground-truth features, MLP and histogram.
@@ -76,13 +80,31 @@ pub struct DistractorMask {
 }
 
 /// Bilinear resize of `[N,C,h,w]` to `[N,C,H,W]` (half-pixel centres).
-fn resize(x: Tensor<4>, height: usize, width: usize) -> Tensor<4> {
+pub(crate) fn resize(x: Tensor<4>, height: usize, width: usize) -> Tensor<4> {
     interpolate(
         x,
         InterpolateOptions::new(InterpolateMode::Bilinear)
             .with_align_corners(false)
             .with_output_size([height, width]),
     )
+}
+
+/// `[output, input]` weights of 1-D bilinear resampling with half-pixel centres
+/// (`align_corners = false`, source clamped to the input): the weights of [`resize`] along one
+/// axis, as a matrix, so that a resize can be a matmul — differentiable on every backend
+/// (burn's wgpu backend has no bilinear-interpolation backward).
+pub(crate) fn bilinear_weights(input: usize, output: usize) -> Vec<f32> {
+    let mut m = vec![0f32; output * input];
+    let scale = input as f32 / output as f32;
+    for o in 0..output {
+        let f = ((o as f32 + 0.5) * scale - 0.5).clamp(0.0, (input - 1) as f32);
+        let i0 = f.floor() as usize;
+        let i1 = (i0 + 1).min(input - 1);
+        let t = f - i0 as f32;
+        m[o * input + i0] += 1.0 - t;
+        m[o * input + i1] += t;
+    }
+    m
 }
 
 /// A `[h,w]` host map as a `[H,W]` tensor, bilinearly upsampled.
@@ -229,9 +251,9 @@ impl DistractorMask {
             ResidualHistogram::new(self.config.histogram_bins, self.config.histogram_decay);
     }
 
-    /// Fine features of training view `view` bilinearly upsampled to `[H·W, C]` (the MLP's
-    /// input; compute once per step and pass to [`Self::loss_mask_from`] and
-    /// [`Self::supervision_loss`]).
+    /// Fine features of training view `view` bilinearly upsampled to `[H·W, C]`: what the
+    /// MLP sees at each pixel. The masks do not build this (they upsample after the first
+    /// layer, [`mlp::MaskMlp::forward_grid`]); it is for probes and tests.
     pub fn pixel_features(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
         let f = self.fine[view].clone();
         let c = f.dims()[0];
@@ -244,36 +266,28 @@ impl DistractorMask {
     pub fn probability(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
         self.mlp
             .module()
-            .forward(self.pixel_features(view, height, width))
-            .reshape([height, width])
+            .forward_grid(self.fine[view].clone(), height, width)
     }
 
     /// The loss mask `S' = erode(m > threshold)` of view `view`, `[H,W]` in {0,1}.
     pub fn loss_mask(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
-        self.loss_mask_from(self.pixel_features(view, height, width), height, width)
+        self.loss_mask_of(self.probability(view, height, width))
     }
 
-    /// [`Self::loss_mask`] from precomputed [`Self::pixel_features`].
-    pub fn loss_mask_from(&self, features: Tensor<2>, height: usize, width: usize) -> Tensor<2> {
-        let binary = self
-            .mlp
-            .module()
-            .forward(features)
-            .reshape([height, width])
-            .greater_elem(self.config.threshold)
-            .float();
+    /// The loss mask `S' = erode(m > threshold)` of a static probability `[H,W]` (e.g. the
+    /// detached [`MaskLoss::probability`] of this step).
+    pub fn loss_mask_of(&self, probability: Tensor<2>) -> Tensor<2> {
+        let binary = probability.greater_elem(self.config.threshold).float();
         erode(binary, self.config.erosion)
     }
 
     /// The MLP loss of one step for view `view` with ground truth `image` and the detached
     /// `render` (both `[H,W,3]`), at 1-based iteration `iteration` (drives the prior's decay
-    /// `exp(−t / prior_decay)`). `features` are the view's [`Self::pixel_features`]. Updates the
+    /// `exp(−t / prior_decay)`). The MLP runs on the view's cached fine features. Updates the
     /// residual histogram.
-    #[allow(clippy::too_many_arguments)]
     pub fn supervision_loss(
         &mut self,
         view: usize,
-        features: Tensor<2>,
         render: Tensor<3>,
         image: Tensor<3>,
         iteration: usize,
@@ -334,16 +348,22 @@ impl DistractorMask {
         let target = resize(target.unsqueeze_dim(0), height, width).reshape([height, width]);
         // 3. The MLP on the fine ground-truth features.
         let leaves = self.mlp.leaves();
-        let m = leaves.module.forward(features).reshape([height, width]);
+        let m = leaves
+            .module
+            .forward_grid(self.fine[view].clone(), height, width);
         let feature_term = (m.clone() - target).abs().mean();
         let hinge =
             ((m.clone() - upper).clamp_min(0.0) + (lower - m.clone()).clamp_min(0.0)).mean();
         let prior = (-(iteration as f32) / prior_decay).exp();
-        let prior_term = m.neg().add_scalar(1.0).mean();
+        let prior_term = m.clone().neg().add_scalar(1.0).mean();
         let total = feature_term.mul_scalar(cfg.feature_weight)
             + hinge.mul_scalar(cfg.residual_weight)
             + prior_term.mul_scalar(cfg.prior_weight * prior);
-        MaskLoss { total, leaves }
+        MaskLoss {
+            total,
+            leaves,
+            probability: m,
+        }
     }
 
     /// Applies the MLP's Adam step from `grads`.

@@ -52,26 +52,90 @@ pub fn quantise(image: Tensor<3>) -> Tensor<3> {
         .div_scalar(255.0)
 }
 
+/// Where an evaluation's time went, seconds summed over its views. Each metric reads its
+/// value back, so the parts need no extra device syncs.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EvalTiming {
+    /// Views evaluated.
+    pub views: usize,
+    /// Rendering and quantising.
+    pub render_s: f64,
+    /// PSNR and SSIM.
+    pub psnr_ssim_s: f64,
+    /// LPIPS (zero without weights).
+    pub lpips_s: f64,
+    /// The caller's `each` (saving images).
+    pub each_s: f64,
+}
+
+impl EvalTiming {
+    /// Total seconds.
+    pub fn total_s(&self) -> f64 {
+        self.render_s + self.psnr_ssim_s + self.lpips_s + self.each_s
+    }
+
+    /// One line for logs: `9 views in 12.3 s (render …, PSNR+SSIM …, LPIPS …, images …)`.
+    pub fn summary(&self) -> String {
+        format!(
+            "{} views in {:.1} s (render {:.1} s, PSNR+SSIM {:.1} s, LPIPS {:.1} s, images {:.1} s)",
+            self.views,
+            self.total_s(),
+            self.render_s,
+            self.psnr_ssim_s,
+            self.lpips_s,
+            self.each_s
+        )
+    }
+}
+
 /// Renders every view in `views` and scores it; calls `each(view, render)` with the quantised
 /// `[H,W,3]` render so callers can save images without rendering twice.
 pub fn evaluate(
     trainer: &Trainer,
     views: &[TrainView],
     lpips: Option<&Lpips>,
-    mut each: impl FnMut(&TrainView, Tensor<3>),
+    each: impl FnMut(&TrainView, Tensor<3>),
 ) -> Vec<ViewMetrics> {
-    views
+    evaluate_timed(trainer, views, lpips, each).0
+}
+
+/// [`evaluate`], also returning where its time went.
+pub fn evaluate_timed(
+    trainer: &Trainer,
+    views: &[TrainView],
+    lpips: Option<&Lpips>,
+    mut each: impl FnMut(&TrainView, Tensor<3>),
+) -> (Vec<ViewMetrics>, EvalTiming) {
+    let mut timing = EvalTiming {
+        views: views.len(),
+        ..EvalTiming::default()
+    };
+    let lap = |t: &mut std::time::Instant| {
+        let s = t.elapsed().as_secs_f64();
+        *t = std::time::Instant::now();
+        s
+    };
+    let metrics = views
         .iter()
         .map(|view| {
+            let mut t = std::time::Instant::now();
             let render = quantise(trainer.render(&view.camera));
-            let metrics = ViewMetrics {
-                name: view.name.clone(),
-                psnr: psnr(render.clone(), view.image.clone()),
-                ssim: ssim_value(render.clone(), view.image.clone(), SsimPadding::Valid),
-                lpips: lpips.map(|net| net.distance_value(render.clone(), view.image.clone())),
-            };
+            let psnr = psnr(render.clone(), view.image.clone());
+            // PSNR's read-back waited for the render: charge it there.
+            timing.render_s += lap(&mut t);
+            let ssim = ssim_value(render.clone(), view.image.clone(), SsimPadding::Valid);
+            timing.psnr_ssim_s += lap(&mut t);
+            let lpips = lpips.map(|net| net.distance_value(render.clone(), view.image.clone()));
+            timing.lpips_s += lap(&mut t);
             each(view, render);
-            metrics
+            timing.each_s += lap(&mut t);
+            ViewMetrics {
+                name: view.name.clone(),
+                psnr,
+                ssim,
+                lpips,
+            }
         })
-        .collect()
+        .collect();
+    (metrics, timing)
 }

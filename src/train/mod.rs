@@ -9,6 +9,7 @@ pub mod exposure;
 pub mod harmonize;
 pub mod loss;
 pub mod params;
+pub mod profile;
 pub mod schedule;
 pub mod sizing;
 pub mod sizing_final;

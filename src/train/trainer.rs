@@ -7,6 +7,7 @@ use super::exposure::Exposure;
 use super::harmonize::{self, EventView, HarmonizedView, HarmonizerRunner, harmonize_views};
 use super::loss::{masked_photometric_loss, photometric_loss};
 use super::params::{GaussianParams, StepRates, gaussian_adam};
+use super::profile::StepProfile;
 use super::schedule::{linear, log_linear, view_for_iteration};
 use super::sizing::{BandCheck, Measurement, RunFacts, SizingState, check_views};
 use super::stages::{Method, Stage};
@@ -132,6 +133,8 @@ pub struct Trainer {
     pub sizing: SizingState,
     /// The harmonizer (method `prisplat`).
     harmonizer: Option<HarmonizerRunner>,
+    /// Per-stage time of the steps ([`StepProfile`]; records only under `PRISPLAT_PROFILE_STEP`).
+    pub profile: StepProfile,
     adam: Adam,
     device: Device,
 }
@@ -190,6 +193,7 @@ impl Trainer {
             mask,
             harmonized: None,
             harmonizer,
+            profile: StepProfile::from_env(),
             device: device.clone(),
         })
     }
@@ -359,6 +363,8 @@ impl Trainer {
         let v = view_for_iteration(cfg.schedule.seed, it, self.views.len());
         let view = self.views[v].clone();
         let (width, height) = (view.camera.width as usize, view.camera.height as usize);
+        let device = self.device.clone();
+        self.profile.begin_step(&device);
         let leaves = self.params.leaves();
         let options = RenderOptions {
             background: cfg.model.background,
@@ -375,6 +381,7 @@ impl Trainer {
         } else {
             render_tensors(&leaves, &view.camera, &options)
         };
+        self.profile.mark("render forward", &device);
         let exposure_leaf = self
             .exposure_active(it)
             .then(|| self.exposure.views[v].leaf());
@@ -383,14 +390,6 @@ impl Trainer {
             None => out.rgb.clone(),
         };
         let masked = stage != Stage::Warmup;
-        let pixel_features = match (&self.mask, masked) {
-            (Some(mask), true) => Some(mask.pixel_features(v, height, width)),
-            _ => None,
-        };
-        let static_mask = match (&self.mask, &pixel_features) {
-            (Some(mask), Some(f)) => Some(mask.loss_mask_from(f.clone(), height, width)),
-            _ => None,
-        };
         // Harmonised views (docs/method.md §5): Ĥ under the MLP's mask of Ĥ with a ramped weight in
         // the window, then the real image under S'·S^{10k}; the MLP no longer learns from them.
         let harmonized = self
@@ -398,6 +397,34 @@ impl Trainer {
             .as_ref()
             .and_then(|all| all[v].as_ref())
             .cloned();
+        let train_mlp = masked && self.mlp_trains_at(it) && harmonized.is_none();
+        let supervision = if it > cfg.stages.bootstrap {
+            Supervision::Fine
+        } else {
+            Supervision::Coarse
+        };
+        let mask_loss = match (&mut self.mask, train_mlp) {
+            (Some(mask), true) => Some(mask.supervision_loss(
+                v,
+                rgb.clone().detach().inner(),
+                view.image.clone(),
+                it,
+                cfg.stages.prior_decay,
+                supervision,
+            )),
+            _ => None,
+        };
+        self.profile.mark("mask: supervision loss", &device);
+        // The loss mask of this step: from the MLP pass the supervision already made, else one
+        // pass without gradients.
+        let static_mask = match (&self.mask, masked, &mask_loss) {
+            (Some(mask), true, Some(m)) => {
+                Some(mask.loss_mask_of(m.probability.clone().detach().inner()))
+            }
+            (Some(mask), true, None) => Some(mask.loss_mask(v, height, width)),
+            _ => None,
+        };
+        self.profile.mark("mask: loss mask", &device);
         let (target, static_mask, weight) = match (&harmonized, stage, static_mask) {
             (Some(h), Stage::Harmonized, Some(s)) => (
                 h.image.clone(),
@@ -424,24 +451,7 @@ impl Trainer {
         } else {
             loss.mul_scalar(weight)
         };
-        let train_mlp = masked && self.mlp_trains_at(it) && harmonized.is_none();
-        let supervision = if it > cfg.stages.bootstrap {
-            Supervision::Fine
-        } else {
-            Supervision::Coarse
-        };
-        let mask_loss = match (&mut self.mask, &pixel_features, train_mlp) {
-            (Some(mask), Some(features), true) => Some(mask.supervision_loss(
-                v,
-                features.clone(),
-                rgb.clone().detach().inner(),
-                view.image.clone(),
-                it,
-                cfg.stages.prior_decay,
-                supervision,
-            )),
-            _ => None,
-        };
+        self.profile.mark("loss forward", &device);
         let mse = (rgb.clone().detach().inner() - view.image.clone())
             .powi_scalar(2)
             .mean();
@@ -452,6 +462,7 @@ impl Trainer {
             None => loss.clone(),
         };
         let grads = total.backward();
+        self.profile.mark("backward", &device);
 
         let plan = self.density_plan(it);
         if plan.accumulate
@@ -464,11 +475,14 @@ impl Trainer {
                 view.camera.height,
             );
         }
+        self.profile.mark("density statistics", &device);
         self.params
             .step(&self.adam, self.rates_at(it), &leaves, &grads);
+        self.profile.mark("Adam (Gaussians)", &device);
         if let (Some(mask), Some(m)) = (&mut self.mask, &mask_loss) {
             mask.step(&m.leaves, &grads);
         }
+        self.profile.mark("mask: MLP Adam", &device);
         if let Some(leaf) = &exposure_leaf
             && let Some(g) = leaf.grad(&grads)
         {
@@ -503,6 +517,7 @@ impl Trainer {
             scalar(&values[next - 1])
         });
         let static_fraction = static_mask.as_ref().map_or(1.0, |_| scalar(&values[next]));
+        self.profile.mark("exposure + read-back", &device);
 
         self.iteration = it;
         before_density_control(self);
@@ -520,6 +535,7 @@ impl Trainer {
                 })
                 .map_err(|e| format!("harmonisation event at iteration {it}: {e:#}"))
         });
+        self.profile.mark("in-run evaluation + event", &device);
         let measurement = self.measure(plan.accumulate);
         if self.sizing.trim_pending {
             // Growth that did not pay goes (sizing: the budget went back below the count).
@@ -545,6 +561,7 @@ impl Trainer {
             reset_opacity(&mut self.params);
         }
         let band_check = self.check_band();
+        self.profile.mark("sizing + density control", &device);
         StepResult {
             blends_per_pixel: (out.intersections * (TILE_SIZE * TILE_SIZE) as u64) as f32
                 / (width * height).max(1) as f32,

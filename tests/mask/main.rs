@@ -218,7 +218,6 @@ fn the_mlp_learns_only_from_its_own_loss_and_features_stay_frozen() {
     let render_grad_alone = host(render.grad(&alone).unwrap());
     let mlp_loss = mask.supervision_loss(
         0,
-        mask.pixel_features(0, h, w),
         render.clone().detach().inner(),
         images[0].clone(),
         100,
@@ -251,7 +250,6 @@ fn the_mlp_learns_only_from_its_own_loss_and_features_stay_frozen() {
     let mut fresh = DistractorMask::new(&config, &images, 0, &device).unwrap();
     let fresh_loss = fresh.supervision_loss(
         0,
-        fresh.pixel_features(0, h, w),
         render.clone().detach().inner(),
         images[0].clone(),
         100,
@@ -934,10 +932,8 @@ fn the_mlp_learns_the_distractors_from_residuals_of_a_good_render() {
     // The clean view stands in for a converged render: residuals are exactly the distractors.
     for it in 1..=240 {
         let v = it % train.len();
-        let features = mask.pixel_features(v, h, w);
         let loss = mask.supervision_loss(
             v,
-            features,
             tensor(&train[v].clean),
             images[v].clone(),
             it,
