@@ -52,10 +52,12 @@ impl MaskMlp {
         let pre = features
             .reshape([c, gh * gw])
             .transpose()
-            .matmul(self.hidden_weight.val()); // [g², hidden]
-        let pre = pre.transpose().reshape([hidden, gh, gw]);
-        // Separable bilinear upsampling as two matmuls (differentiable on wgpu, whose
-        // interpolate has no backward): rows `Ry [H,gh]`, columns `Rxᵀ [gw,W]`.
+            .matmul(self.hidden_weight.val()); // [gh·gw, hidden], i.e. [i, j, k]
+        // Separable bilinear upsampling as two plain 2-D matmuls (differentiable on wgpu, whose
+        // interpolate has no backward): rows `Ry [H,gh]` contract i, then columns `Rx [W,gw]`
+        // contract j, leaving `[x, y, k]`. (Batched matmuls over broadcast weights cost the
+        // same in a CubeCL kernel profile: 55 vs 41 ms of matmul, 43 vs 62 ms of elementwise
+        // work per step at 160×120.)
         let device = pre.device();
         let weights = |input: usize, output: usize| {
             Tensor::<2>::from_data(
@@ -63,16 +65,21 @@ impl MaskMlp {
                 &device,
             )
         };
-        let columns = weights(gw, width).transpose().unsqueeze_dim::<3>(0);
-        let rows = weights(gh, height).unsqueeze_dim::<3>(0);
-        let up = rows
-            .expand([hidden, height, gh])
-            .matmul(pre.matmul(columns.expand([hidden, gw, width])))
-            .reshape([hidden, height * width]);
-        let hidden_act = relu(up + self.hidden_bias.val().unsqueeze_dim::<2>(1));
-        let logit = (hidden_act * self.output_weight.val()).sum_dim(0)
+        let rows_done = weights(gh, height).matmul(pre.reshape([gh, gw * hidden])); // [y, j, k]
+        let by_column = rows_done
+            .reshape([height, gw, hidden])
+            .swap_dims(0, 1)
+            .reshape([gw, height * hidden]); // [j, y, k]
+        let up = weights(gw, width)
+            .matmul(by_column)
+            .reshape([width, height, hidden]); // [x, y, k]
+        let bias = self.hidden_bias.val().reshape([1, 1, hidden]);
+        let output_weight = self.output_weight.val().reshape([1, 1, hidden]);
+        let logit = (relu(up + bias) * output_weight)
+            .sum_dim(2)
+            .reshape([width, height])
             + self.output_bias.val().unsqueeze_dim::<2>(1);
-        sigmoid(logit).reshape([height, width])
+        sigmoid(logit).transpose()
     }
 
     /// Number of parameters.
