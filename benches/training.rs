@@ -87,6 +87,82 @@ fn phase_breakdown(
 /// Heading of the hand-written part of docs/training_benchmark.md, kept across reruns.
 const NOTES_HEADING: &str = "## Reading the figures";
 
+/// The fit path on real data: `fit_scene --data ../shared/data/fox --config configs/cpu.toml
+/// --set model.random_init_count=10000 --set densify.stop=0` without its outputs — the same
+/// `Trainer` on fox's 480×270 training views from a random init. Returns the table rows: step
+/// time (median, min, max), blends per pixel, and the per-stage split of profiled steps.
+fn fox_rows(device: &burn::tensor::Device, quick: bool) -> Result<(String, String)> {
+    use prisplat::fit::data::{DataRequest, prepare};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let folder = root.join("../shared/data/fox");
+    anyhow::ensure!(folder.is_dir(), "{} is required", folder.display());
+    let config = TrainConfig::load(&root.join("configs/cpu.toml"))?
+        .with_override("model.random_init_count=10000")?
+        .with_override("densify.stop=0")?
+        .with_override("schedule.eval_every=0")?;
+    let request = DataRequest {
+        folder: Some(&folder),
+        split: Default::default(),
+        resolution: config.resolution(),
+        cache_dir: None,
+        sh_degree: config.model.sh_degree,
+        random_count: config.model.random_init_count,
+        seed: config.schedule.seed,
+        progress: false,
+    };
+    let prepared = prepare(&request, device)?;
+    let [w, h] = [
+        prepared.train[0].camera.width,
+        prepared.train[0].camera.height,
+    ];
+    let mut trainer = Trainer::new(
+        config,
+        &prepared.init,
+        prepared.train,
+        prepared.extent,
+        device,
+    )?;
+    let (warmup, steps, profiled) = if quick { (2, 5, 3) } else { (3, 15, 8) };
+    for _ in 0..warmup {
+        trainer.step();
+    }
+    let mut times = Vec::new();
+    let mut blends = Vec::new();
+    for _ in 0..steps {
+        let t = Instant::now();
+        let result = trainer.step();
+        times.push(t.elapsed().as_secs_f64());
+        blends.push(result.blends_per_pixel as f64);
+        assert!(result.loss.is_finite());
+    }
+    trainer.profile = prisplat::train::profile::StepProfile::new(true);
+    for _ in 0..profiled {
+        trainer.step();
+    }
+    let med = median(times.clone());
+    let (lo, hi) = times
+        .iter()
+        .fold((f64::MAX, 0.0f64), |(a, b), &t| (a.min(t), b.max(t)));
+    println!("fox 10k random: median {med:.3} s/it (min {lo:.3}, max {hi:.3})");
+    let row = format!(
+        "| 10000 (random init) | fox, {} views | {w}×{h} | {med:.3} | {lo:.3} | {hi:.3} | {:.0} | {steps} |\n",
+        trainer.views.len(),
+        median(blends)
+    );
+    let mut split = String::from("| stage | median s | share |\n|---|---|---|\n");
+    let rows = trainer.profile.per_step();
+    let total: f64 = rows.iter().map(|r| r.1).sum();
+    for (stage, seconds) in rows {
+        if seconds >= 5e-4 {
+            split.push_str(&format!(
+                "| {stage} | {seconds:.3} | {:.0} % |\n",
+                100.0 * seconds / total
+            ));
+        }
+    }
+    Ok((row, split))
+}
+
 fn main() -> Result<()> {
     let quick = std::env::args().any(|a| a == "--quick");
     let start_load = common::load_average();
@@ -99,7 +175,7 @@ fn main() -> Result<()> {
         "| Gaussians | render fwd s | loss fwd s | backward s | Adam s | sum s |\n|---|---|---|---|---|---|\n",
     );
     let mut table = String::from(
-        "| Gaussians | SH degree | resolution | median s/iteration | min s | max s | steps |\n|---|---|---|---|---|---|---|\n",
+        "| Gaussians | SH degree | resolution | median s/iteration | min s | max s | blends/px | steps |\n|---|---|---|---|---|---|---|---|\n",
     );
     for (n, degree) in [(10_000usize, 3u32), (100_000, 3)] {
         let mut data = garden_gaussians(&garden, n);
@@ -145,10 +221,12 @@ fn main() -> Result<()> {
             trainer.step();
         }
         let mut times = Vec::new();
+        let mut blends = 0.0;
         for _ in 0..steps {
             let t = Instant::now();
             let result = trainer.step(); // reads the loss back: the step has finished
             times.push(t.elapsed().as_secs_f64());
+            blends = result.blends_per_pixel;
             assert!(result.loss.is_finite());
         }
         let med = median(times.clone());
@@ -158,7 +236,7 @@ fn main() -> Result<()> {
         println!("{n} Gaussians: median {med:.3} s/it (min {lo:.3}, max {hi:.3})");
         writeln!(
             table,
-            "| {n} | {degree} | 480×270 | {med:.3} | {lo:.3} | {hi:.3} | {steps} |"
+            "| {n} | {degree} | 480×270 | {med:.3} | {lo:.3} | {hi:.3} | {blends:.0} | {steps} |"
         )?;
     }
     // The SSIM term alone, fused kernels vs tensor ops (zero padding, forward + backward).
@@ -199,10 +277,12 @@ fn main() -> Result<()> {
         println!("SSIM {name}: {med:.3} s");
         writeln!(ssim_table, "| {name} | 480×270 | {med:.3} |")?;
     }
+    let (fox_row, fox_split) = fox_rows(&device, quick)?;
     let conditions = common::run_conditions(start_load);
     let doc = format!(
-        "# Training-iteration benchmark\n\nOne step of `Trainer::step` (render, (1−λ)·L1 + λ·D-SSIM, backward, Adam on six parameter groups, densification statistics, loss read-back) at 480×270 pixels.\nCommand: `cargo bench --bench training{}`. Adapter: {adapter}. {conditions} Gaussians from `garden_points` (opacity 0.5), full SH degree, no density control.\nTarget: ≤ 0.5 s per iteration at 100k Gaussians on this 2-core machine.\n\n{table}\nThese machines are shared and noisy: medians over the steps, min and max shown.\n\n## Where a step goes\n\nThe same Gaussians and view, phases timed cumulatively with a device sync after each (render forward; + (1−λ)·L1 + λ·D-SSIM forward; + backward through loss and rasterizer; + Adam on the six groups). Syncs cost a little, so the sum can exceed the step above.\n\n{phase_table}\n## The SSIM term alone\n\n{ssim_table}",
+        "# Training-iteration benchmark\n\nOne step of `Trainer::step` (render, (1−λ)·L1 + λ·D-SSIM, backward, Adam on six parameter groups, densification statistics, loss read-back) at 480×270 pixels.\nCommand: `cargo bench --bench training{}`. Adapter: {adapter}. {conditions} Gaussians from `garden_points` (opacity 0.5), full SH degree, no density control.\nTarget: ≤ 0.5 s per iteration at 100k Gaussians on this 2-core machine.\n\n{table}\nThese machines are shared and noisy: medians over the steps, min and max shown.\n\n## Where a step goes\n\nThe same Gaussians and view, phases timed cumulatively with a device sync after each (render forward; + (1−λ)·L1 + λ·D-SSIM forward; + backward through loss and rasterizer; + Adam on the six groups). Syncs cost a little, so the sum can exceed the step above.\n\n{phase_table}\n## The fit's step on real data\n\nThe same `Trainer` on fox's training views (`configs/cpu.toml`, 10 000 random-init Gaussians, no density control: the step of `fit_scene --data ../shared/data/fox --config configs/cpu.toml --set model.random_init_count=10000 --set densify.stop=0`). Blends per pixel = 256 × tile intersections / pixels (an upper bound of the per-pixel work).\n\n| Gaussians | data | resolution | median s/iteration | min s | max s | blends/px | steps |\n|---|---|---|---|---|---|---|---|\n{fox_row}\nWhere it goes (`PRISPLAT_PROFILE_STEP` stages, a device sync after each, medians of {} profiled steps):\n\n{fox_split}\n## The SSIM term alone\n\n{ssim_table}",
         if quick { " -- --quick" } else { "" },
+        if quick { 3 } else { 8 },
     );
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/training_benchmark.md");
     common::write_keeping_notes(&path, &doc, NOTES_HEADING)?;

@@ -37,6 +37,30 @@ fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().convert::<f32>().into_vec().unwrap()
 }
 
+/// The fit scores LPIPS on the CPU tensor backend beside lavapipe (`device::auxiliary_device`)
+/// with renders that live on the wgpu device: the network moves them and matches the reference.
+#[test]
+fn lpips_on_the_cpu_backend_scores_images_from_the_wgpu_device() {
+    let Some(dir) = shared("lpips") else { return };
+    let device = device();
+    let expected: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("expected.json")).unwrap()).unwrap();
+    let lpips = Lpips::load(
+        &dir.join("alex.safetensors"),
+        LpipsNet::Alex,
+        &prisplat::device::cpu_device(),
+    )
+    .unwrap();
+    assert_eq!(lpips.device(), prisplat::device::cpu_device());
+    let reference = png(&dir.join("ex_ref.png"), &device);
+    for p in ["p0", "p1"] {
+        let other = png(&dir.join(format!("ex_{p}.png")), &device);
+        let want = expected["alex"][format!("d_ref_{p}")].as_f64().unwrap();
+        let d = lpips.distance_value(reference.clone(), other);
+        assert!((d - want).abs() < 1e-3, "alex {p}: {d} vs {want}");
+    }
+}
+
 #[test]
 fn lpips_reproduces_the_reference_distances() {
     let Some(dir) = shared("lpips") else { return };
