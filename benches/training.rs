@@ -107,6 +107,7 @@ fn fox_rows(device: &burn::tensor::Device, quick: bool) -> Result<(String, Strin
         cache_dir: None,
         sh_degree: config.model.sh_degree,
         random_count: config.model.random_init_count,
+        random_scale: config.model.random_init_scale,
         seed: config.schedule.seed,
         progress: false,
     };

@@ -61,6 +61,8 @@ pub struct DataRequest<'a> {
     pub sh_degree: u32,
     /// Gaussians of a random initialisation.
     pub random_count: usize,
+    /// Factor on a random initialisation's scales (`model.random_init_scale`).
+    pub random_scale: f32,
     /// Seed of the random initialisation.
     pub seed: u64,
     /// Show a progress bar while loading images.
@@ -75,11 +77,13 @@ pub fn prepare(request: &DataRequest, device: &Device) -> Result<PreparedData> {
     }
 }
 
-/// Random Gaussians uniformly inside the cube `centre ± half_size`, random colours.
+/// Random Gaussians uniformly inside the cube `centre ± half_size`, random colours, scales
+/// from the 3 nearest neighbours times `scale` (`model.random_init_scale`).
 pub fn random_init(
     count: usize,
     centre: Vec3,
     half_size: f32,
+    scale: f32,
     sh_degree: u32,
     seed: u64,
 ) -> GaussianData {
@@ -101,6 +105,8 @@ pub fn random_init(
     let mut data = gaussians_from_points(&points, &colors, sh_degree);
     let logit = (RANDOM_INIT_OPACITY / (1.0 - RANDOM_INIT_OPACITY)).ln();
     data.opacity_logits.iter_mut().for_each(|o| *o = logit);
+    let log_factor = scale.ln();
+    data.log_scales.iter_mut().for_each(|s| *s += log_factor);
     data
 }
 
@@ -135,6 +141,7 @@ fn builtin(request: &DataRequest, device: &Device) -> PreparedData {
             request.random_count,
             centre,
             half,
+            request.random_scale,
             request.sh_degree,
             request.seed,
         ),
@@ -206,6 +213,7 @@ fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<
                     request.random_count,
                     centre,
                     RANDOM_INIT_HALF_SIZE * distance,
+                    request.random_scale,
                     request.sh_degree,
                     request.seed,
                 )
@@ -227,4 +235,20 @@ fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<
         random_init,
         extent,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_random_init_scale_shrinks_every_splat_and_moves_none() {
+        let full = random_init(500, Vec3::ZERO, 2.0, 1.0, 1, 7);
+        let half = random_init(500, Vec3::ZERO, 2.0, 0.5, 1, 7);
+        assert_eq!(full.means, half.means);
+        assert_eq!(full.opacity_logits, half.opacity_logits);
+        for (a, b) in full.log_scales.iter().zip(&half.log_scales) {
+            assert!((b - (a + 0.5f32.ln())).abs() < 1e-6, "{a} {b}");
+        }
+    }
 }

@@ -120,6 +120,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         cache_dir: options.cache_dir.as_deref(),
         sh_degree: config.model.sh_degree,
         random_count: config.model.random_init_count,
+        random_scale: config.model.random_init_scale,
         seed: config.schedule.seed,
         progress: options.progress,
     };

@@ -108,6 +108,7 @@ pub fn fit_views(
             config.model.random_init_count,
             centre,
             crate::fit::data::RANDOM_INIT_HALF_SIZE * distance,
+            config.model.random_init_scale,
             config.model.sh_degree,
             seed,
         ),

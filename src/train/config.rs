@@ -48,6 +48,13 @@ pub struct ModelConfig {
     pub max_gaussians: Count,
     /// Gaussians of the random initialisation used when the scene has no points.
     pub random_init_count: usize,
+    /// Factor on the random initialisation's scales (Inria: 1, the RMS distance to the 3
+    /// nearest neighbours). In a uniform cloud those scales make every pixel's ray cross
+    /// hundreds of splats — 405 blends per pixel on fox at 10 000 Gaussians, against 148 for
+    /// SfM-initialised garden Gaussians (docs/training_benchmark.md) — and the overlap grows as
+    /// `count^(1/3)`; a factor below 1 cuts the early steps' cost by about its square. Points
+    /// from SfM or the bootstrap are not affected. In (0, 1].
+    pub random_init_scale: f32,
     /// Masked methods on data without SfM points: iterations of a vanilla fit from the random
     /// cloud whose opaque Gaussians then stand in for SfM points (0 = start the masked fit from
     /// the random cloud). The mask's feature target needs renders that already resemble the
@@ -63,6 +70,7 @@ impl Default for ModelConfig {
             sh_degree: 3,
             max_gaussians: Count::Fixed(100_000),
             random_init_count: 20_000,
+            random_init_scale: 1.0,
             point_bootstrap_iterations: 0,
             background: [0.0; 3],
         }
@@ -401,6 +409,14 @@ impl TrainConfig {
                 "must be ≥ 1 or \"auto\"",
             ));
         }
+        let scale = self.model.random_init_scale;
+        if !(scale.is_finite() && scale > 0.0 && scale <= 1.0) {
+            return Err(range(
+                "model.random_init_scale",
+                scale.to_string(),
+                "must be in (0, 1]",
+            ));
+        }
         if self.densify.interval == 0 {
             return Err(range("densify.interval", "0".into(), "must be ≥ 1"));
         }
@@ -634,6 +650,9 @@ mod tests {
                 "robust_densify.fine_min_opacity=-0.1",
                 "robust_densify.fine_min_opacity",
             ),
+            ("model.random_init_scale=0", "model.random_init_scale"),
+            ("model.random_init_scale=1.5", "model.random_init_scale"),
+            ("model.random_init_scale=nan", "model.random_init_scale"),
             ("harmonize.relative_score=nan", "harmonize.relative_score"),
             ("harmonize.fill_max_spread=nan", "harmonize.fill_max_spread"),
             ("harmonize.floater_share=0", "harmonize.floater_share"),
@@ -651,6 +670,7 @@ mod tests {
             assert!(err.contains(key), "{assignment}: {err}");
         }
         assert!(base.with_override("densify.min_opacity=0.01").is_ok());
+        assert!(base.with_override("model.random_init_scale=0.5").is_ok());
     }
 
     #[test]
