@@ -84,6 +84,40 @@ fn phase_breakdown(
     }
 }
 
+/// Step times of `trainer` after `warmup` untimed steps: median, min and max seconds over
+/// `steps` timed steps, and the median blends per pixel. Each step reads its loss back, so it
+/// has finished when timed.
+struct StepTimes {
+    median: f64,
+    min: f64,
+    max: f64,
+    blends_per_pixel: f64,
+}
+
+fn time_steps(trainer: &mut Trainer, warmup: usize, steps: usize) -> StepTimes {
+    for _ in 0..warmup {
+        trainer.step();
+    }
+    let mut times = Vec::new();
+    let mut blends = Vec::new();
+    for _ in 0..steps {
+        let t = Instant::now();
+        let result = trainer.step();
+        times.push(t.elapsed().as_secs_f64());
+        blends.push(result.blends_per_pixel as f64);
+        assert!(result.loss.is_finite());
+    }
+    let (min, max) = times
+        .iter()
+        .fold((f64::MAX, 0.0f64), |(a, b), &t| (a.min(t), b.max(t)));
+    StepTimes {
+        median: median(times),
+        min,
+        max,
+        blends_per_pixel: median(blends),
+    }
+}
+
 /// Heading of the hand-written part of docs/training_benchmark.md, kept across reruns.
 const NOTES_HEADING: &str = "## Reading the figures";
 
@@ -124,31 +158,20 @@ fn fox_rows(device: &burn::tensor::Device, quick: bool) -> Result<(String, Strin
         device,
     )?;
     let (warmup, steps, profiled) = if quick { (2, 5, 3) } else { (3, 15, 8) };
-    for _ in 0..warmup {
-        trainer.step();
-    }
-    let mut times = Vec::new();
-    let mut blends = Vec::new();
-    for _ in 0..steps {
-        let t = Instant::now();
-        let result = trainer.step();
-        times.push(t.elapsed().as_secs_f64());
-        blends.push(result.blends_per_pixel as f64);
-        assert!(result.loss.is_finite());
-    }
+    let StepTimes {
+        median: med,
+        min: lo,
+        max: hi,
+        blends_per_pixel: blends,
+    } = time_steps(&mut trainer, warmup, steps);
     trainer.profile = prisplat::train::profile::StepProfile::new(true);
     for _ in 0..profiled {
         trainer.step();
     }
-    let med = median(times.clone());
-    let (lo, hi) = times
-        .iter()
-        .fold((f64::MAX, 0.0f64), |(a, b), &t| (a.min(t), b.max(t)));
     println!("fox 10k random: median {med:.3} s/it (min {lo:.3}, max {hi:.3})");
     let row = format!(
-        "| 10000 (random init) | fox, {} views | {w}×{h} | {med:.3} | {lo:.3} | {hi:.3} | {:.0} | {steps} |\n",
+        "| 10000 (random init) | fox, {} views | {w}×{h} | {med:.3} | {lo:.3} | {hi:.3} | {blends:.0} | {steps} |\n",
         trainer.views.len(),
-        median(blends)
     );
     let mut split = String::from("| stage | median s | share |\n|---|---|---|\n");
     let rows = trainer.profile.per_step();
@@ -218,22 +241,12 @@ fn main() -> Result<()> {
         let mut trainer =
             Trainer::new(config, &data, vec![view], 1.0, &device).expect("vanilla trainer");
         let (warmup, steps) = if quick { (2, 5) } else { (3, 15) };
-        for _ in 0..warmup {
-            trainer.step();
-        }
-        let mut times = Vec::new();
-        let mut blends = 0.0;
-        for _ in 0..steps {
-            let t = Instant::now();
-            let result = trainer.step(); // reads the loss back: the step has finished
-            times.push(t.elapsed().as_secs_f64());
-            blends = result.blends_per_pixel;
-            assert!(result.loss.is_finite());
-        }
-        let med = median(times.clone());
-        let (lo, hi) = times
-            .iter()
-            .fold((f64::MAX, 0.0f64), |(a, b), &t| (a.min(t), b.max(t)));
+        let StepTimes {
+            median: med,
+            min: lo,
+            max: hi,
+            blends_per_pixel: blends,
+        } = time_steps(&mut trainer, warmup, steps);
         println!("{n} Gaussians: median {med:.3} s/it (min {lo:.3}, max {hi:.3})");
         writeln!(
             table,

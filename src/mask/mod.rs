@@ -251,17 +251,6 @@ impl DistractorMask {
             ResidualHistogram::new(self.config.histogram_bins, self.config.histogram_decay);
     }
 
-    /// Fine features of training view `view` bilinearly upsampled to `[H·W, C]`: what the
-    /// MLP sees at each pixel. The masks do not build this (they upsample after the first
-    /// layer, [`mlp::MaskMlp::forward_grid`]); it is for probes and tests.
-    pub fn pixel_features(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
-        let f = self.fine[view].clone();
-        let c = f.dims()[0];
-        resize(f.unsqueeze_dim(0), height, width)
-            .reshape([c, height * width])
-            .transpose()
-    }
-
     /// Static probability `m` of training view `view` at `[H,W]` (no gradients).
     pub fn probability(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
         self.mlp

@@ -52,8 +52,10 @@ pub struct ModelConfig {
     /// nearest neighbours). In a uniform cloud those scales make every pixel's ray cross
     /// hundreds of splats — 405 blends per pixel on fox at 10 000 Gaussians, against 148 for
     /// SfM-initialised garden Gaussians (docs/training_benchmark.md) — and the overlap grows as
-    /// `count^(1/3)`; a factor below 1 cuts the early steps' cost by about its square. Points
-    /// from SfM or the bootstrap are not affected. In (0, 1].
+    /// `count^(1/3)`; a factor below 1 cuts the early steps' cost by about its square. Measured
+    /// on a whole fit (fox medium, `bench.toml`): 0.5 lost 0.38 dB and was not faster, because
+    /// growth fills the budget early (docs/results.md, "Why a fit's step costs more than the
+    /// bench's"). Points from SfM or the bootstrap are not affected. In (0, 1].
     pub random_init_scale: f32,
     /// Masked methods on data without SfM points: iterations of a vanilla fit from the random
     /// cloud whose opaque Gaussians then stand in for SfM points (0 = start the masked fit from
