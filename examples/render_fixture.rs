@@ -127,8 +127,7 @@ fn main() -> Result<()> {
             "v_coeffs".into(),
             host(
                 gaussians
-                    .sh_coeffs
-                    .grad(&grads)
+                    .sh_coeffs_grad(&grads)
                     .context("no gradient for coeffs")?,
             )?,
         );

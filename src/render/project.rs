@@ -108,7 +108,7 @@ pub fn project(gaussians: &Gaussians, camera: &Camera, sh_degree: u32) -> Projec
     let means = gaussians.means.val();
     let log_scales = gaussians.log_scales.val();
     let quats = gaussians.quats.val();
-    let sh = gaussians.sh_coeffs.val();
+    let sh = gaussians.sh_coeffs();
     let logits = gaussians.opacity_logits.val();
     let [n, k, _] = sh.dims();
 

@@ -63,14 +63,15 @@ impl GaussianParams {
     /// Uploads host Gaussians to `device` (no optimiser history).
     pub fn from_data(data: &GaussianData, device: &Device) -> Self {
         let module = Gaussians::from_data(data, device);
-        let sh = module.sh_coeffs.val();
-        let [n, k, _] = sh.dims();
         Self {
             means: ParamTensor::new(module.means.val()),
             log_scales: ParamTensor::new(module.log_scales.val()),
             quats: ParamTensor::new(module.quats.val()),
-            sh_dc: ParamTensor::new(sh.clone().slice([0..n, 0..1, 0..3])),
-            sh_rest: (k > 1).then(|| ParamTensor::new(sh.slice([0..n, 1..k, 0..3]))),
+            sh_dc: ParamTensor::new(module.sh_dc.val()),
+            sh_rest: module
+                .sh_rest
+                .as_ref()
+                .map(|rest| ParamTensor::new(rest.val())),
             opacity_logits: ParamTensor::new(module.opacity_logits.val()),
         }
     }
@@ -101,7 +102,11 @@ impl GaussianParams {
             means: Param::from_tensor(self.means.value.clone()),
             log_scales: Param::from_tensor(self.log_scales.value.clone()),
             quats: Param::from_tensor(self.quats.value.clone()),
-            sh_coeffs: Param::from_tensor(self.sh_coeffs()),
+            sh_dc: Param::from_tensor(self.sh_dc.value.clone()),
+            sh_rest: self
+                .sh_rest
+                .as_ref()
+                .map(|rest| Param::from_tensor(rest.value.clone())),
             opacity_logits: Param::from_tensor(self.opacity_logits.value.clone()),
         }
     }

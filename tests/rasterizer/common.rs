@@ -132,7 +132,7 @@ pub fn gradients(
         values(g.means.grad(&grads).expect("means grad")),
         values(g.log_scales.grad(&grads).expect("log_scales grad")),
         values(g.quats.grad(&grads).expect("quats grad")),
-        values(g.sh_coeffs.grad(&grads).expect("sh grad")),
+        values(g.sh_coeffs_grad(&grads).expect("sh grad")),
         values(g.opacity_logits.grad(&grads).expect("opacity grad")),
     ]
 }

@@ -19,6 +19,29 @@ fn bump<const D: usize>(t: Tensor<D>, index: usize, h: f64) -> Param<Tensor<D>> 
     Param::from_tensor(t + delta)
 }
 
+/// Where a flat index into the packed `[N,K,3]` SH layout of the gradients lies.
+enum ShIndex {
+    /// Flat index into `sh_dc [N,1,3]`.
+    Dc(usize),
+    /// Flat index into `sh_rest [N,K−1,3]`.
+    Rest(usize),
+}
+
+/// The SH parameter and flat index that a packed SH index `index` names (`None` unless `kind`
+/// is the SH group, 3).
+fn sh_index(g: &Gaussians, kind: usize, index: usize) -> Option<ShIndex> {
+    if kind != 3 {
+        return None;
+    }
+    let row = g.sh_coeff_count() * 3;
+    let (gaussian, within) = (index / row, index % row);
+    Some(if within < 3 {
+        ShIndex::Dc(gaussian * 3 + within)
+    } else {
+        ShIndex::Rest(gaussian * (row - 3) + within - 3)
+    })
+}
+
 fn perturbed(g: &Gaussians, kind: usize, index: usize, h: f64) -> Gaussians {
     Gaussians {
         means: if kind == 0 {
@@ -36,11 +59,17 @@ fn perturbed(g: &Gaussians, kind: usize, index: usize, h: f64) -> Gaussians {
         } else {
             Param::from_tensor(g.quats.val())
         },
-        sh_coeffs: if kind == 3 {
-            bump(g.sh_coeffs.val(), index, h)
-        } else {
-            Param::from_tensor(g.sh_coeffs.val())
+        sh_dc: match sh_index(g, kind, index) {
+            Some(ShIndex::Dc(i)) => bump(g.sh_dc.val(), i, h),
+            _ => Param::from_tensor(g.sh_dc.val()),
         },
+        sh_rest: g
+            .sh_rest
+            .as_ref()
+            .map(|rest| match sh_index(g, kind, index) {
+                Some(ShIndex::Rest(i)) => bump(rest.val(), i, h),
+                _ => Param::from_tensor(rest.val()),
+            }),
         opacity_logits: if kind == 4 {
             bump(g.opacity_logits.val(), index, h)
         } else {
