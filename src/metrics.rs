@@ -35,6 +35,20 @@ pub fn psnr(a: Tensor<3>, b: Tensor<3>) -> f64 {
     -10.0 * mse.log10()
 }
 
+/// PSNR in dB of `a` against `b` (`[H,W,C]`, data range 1) over the pixels where `mask`
+/// (`[H,W]`, weights in [0,1]) is set: `−10·log10(Σ m·(a−b)² / (C·Σ m))`. With an empty mask
+/// (Σ m < 1 pixel) it is the PSNR of the whole image.
+pub fn masked_psnr(a: Tensor<3>, b: Tensor<3>, mask: Tensor<2>) -> f64 {
+    let [h, w, c] = a.dims();
+    let m = mask.reshape([h, w, 1]);
+    let weight = m.clone().sum().into_scalar::<f32>() as f64;
+    if weight < 1.0 {
+        return psnr(a, b);
+    }
+    let se = ((a - b).powi_scalar(2) * m).sum().into_scalar::<f32>() as f64;
+    -10.0 * (se / (weight * c as f64)).log10()
+}
+
 /// PSNR from host slices of equal length (values in [0,1]).
 pub fn psnr_host(a: &[f32], b: &[f32]) -> f64 {
     let mse = a
@@ -128,6 +142,26 @@ mod tests {
         let w = gaussian_window();
         assert!((w.iter().sum::<f32>() - 1.0).abs() < 1e-6);
         assert!((w[0] - w[10]).abs() < 1e-9 && w[5] > w[4]);
+    }
+
+    #[test]
+    fn masked_psnr_scores_only_the_kept_pixels() {
+        let device = crate::device::cpu_device();
+        // 2×2 image: an error of 0.1 on the three kept pixels, 0.9 on the masked one.
+        let a = Tensor::<3>::from_data(TensorData::new(vec![0.5f32; 12], [2, 2, 3]), &device);
+        let mut b = vec![0.6f32; 12];
+        b[9..12].copy_from_slice(&[-0.4; 3]);
+        let b = Tensor::<3>::from_data(TensorData::new(b, [2, 2, 3]), &device);
+        let mask = Tensor::<2>::from_data(
+            TensorData::new(vec![1.0f32, 1.0, 1.0, 0.0], [2, 2]),
+            &device,
+        );
+        assert!((masked_psnr(a.clone(), b.clone(), mask) - 20.0).abs() < 1e-3);
+        // An empty mask scores the whole image.
+        let empty = Tensor::<2>::zeros([2, 2], &device);
+        let whole = psnr(a.clone(), b.clone());
+        assert!((masked_psnr(a, b, empty) - whole).abs() < 1e-9);
+        assert!(whole < 15.0);
     }
 
     #[test]

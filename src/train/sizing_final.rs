@@ -157,17 +157,31 @@ fn worst_psnr(a: &[Tensor<3>], b: &[Tensor<3>]) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
-/// Mean PSNR of `renders` (one per training view of `trainer`) against the views' photos, dB.
-fn photo_psnr(trainer: &Trainer, renders: &[Tensor<3>]) -> f64 {
+/// The pixels each training view's fit learns from ([`Trainer::fitted_pixels`]), computed once
+/// for the many scorings of one after-fit check.
+fn fitted_pixels(trainer: &Trainer) -> Vec<Option<Tensor<2>>> {
+    (0..trainer.views.len())
+        .map(|v| trainer.fitted_pixels(v))
+        .collect()
+}
+
+/// Mean PSNR of `renders` (one per training view of `trainer`) against the views' photos over
+/// the pixels the fit learns from (`pixels`, from [`fitted_pixels`]), dB.
+fn photo_psnr(trainer: &Trainer, renders: &[Tensor<3>], pixels: &[Option<Tensor<2>>]) -> f64 {
     let all: Vec<usize> = (0..renders.len()).collect();
-    photo_psnr_of(trainer, renders, &all)
+    photo_psnr_of(trainer, renders, pixels, &all)
 }
 
 /// [`photo_psnr`] over the training views `views` only.
-fn photo_psnr_of(trainer: &Trainer, renders: &[Tensor<3>], views: &[usize]) -> f64 {
+fn photo_psnr_of(
+    trainer: &Trainer,
+    renders: &[Tensor<3>],
+    pixels: &[Option<Tensor<2>>],
+    views: &[usize],
+) -> f64 {
     let total: f64 = views
         .iter()
-        .map(|&v| crate::metrics::psnr(renders[v].clone(), trainer.views[v].image.clone()))
+        .map(|&v| trainer.photo_psnr(v, renders[v].clone(), pixels[v].as_ref()))
         .sum();
     total / views.len().max(1) as f64
 }
@@ -237,7 +251,8 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
     let order = prune_order(&weight, trainer.config.sizing.prune_max_fraction);
     let bound = trainer.config.sizing.prune_min_psnr;
     let max_loss = trainer.config.sizing.max_loss_db;
-    let reference_photo_psnr = photo_psnr(trainer, &reference);
+    let pixels = fitted_pixels(trainer);
+    let reference_photo_psnr = photo_psnr(trainer, &reference, &pixels);
     let device = trainer.device().clone();
     let keep_without = |k: usize| -> Vec<u32> {
         let mut removed = vec![false; n];
@@ -251,7 +266,7 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
         let rows = super::params::row_index(&keep_without(k), &device);
         let (renders, _) = render_views(trainer, &full.select_rows(&rows), degree, false);
         let w = worst_psnr(&renders, &reference);
-        let loss = psnr_difference(reference_photo_psnr, photo_psnr(trainer, &renders));
+        let loss = psnr_difference(reference_photo_psnr, photo_psnr(trainer, &renders, &pixels));
         let ok = w >= bound && loss <= max_loss;
         if ok {
             found = Pruned {
@@ -280,20 +295,21 @@ pub fn drop_bands(trainer: &mut Trainer) -> Vec<BandDrop> {
     let tensors = trainer.params.tensors();
     let cfg = trainer.config.sizing.clone();
     let held_out = cfg.sh_holdout.then(|| trainer.sh_check_views());
+    let pixels = fitted_pixels(trainer);
     let mut checks = Vec::new();
     let mut with_band = render_views(trainer, &tensors, degree, false).0;
     while degree > 0 {
         let without = render_views(trainer, &tensors, degree - 1, false).0;
         let worst_render_psnr = worst_psnr(&without, &with_band);
         let loss_db = psnr_difference(
-            photo_psnr(trainer, &with_band),
-            photo_psnr(trainer, &without),
+            photo_psnr(trainer, &with_band, &pixels),
+            photo_psnr(trainer, &without, &pixels),
         );
         // The held-out views are among the renders already made.
         let held_out_gain_db = held_out.as_ref().map(|views| {
             psnr_difference(
-                photo_psnr_of(trainer, &with_band, views),
-                photo_psnr_of(trainer, &without, views),
+                photo_psnr_of(trainer, &with_band, &pixels, views),
+                photo_psnr_of(trainer, &without, &pixels, views),
             )
         });
         let dropped = (worst_render_psnr >= cfg.sh_drop_psnr && loss_db <= cfg.max_loss_db)

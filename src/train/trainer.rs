@@ -608,16 +608,38 @@ impl Trainer {
         cfg.auto_sh && cfg.sh_holdout && self.sh_check_views().contains(&v)
     }
 
-    /// Mean PSNR of training views `views` against their images at SH degree `degree`.
+    /// Mean PSNR of training views `views` against their images at SH degree `degree`, over
+    /// the pixels the fit learns from ([`Self::fitted_pixels`]).
     fn views_psnr(&self, views: &[usize], degree: u32) -> f64 {
         let scores: Vec<f64> = views
             .iter()
             .map(|&v| {
-                let view = &self.views[v];
-                crate::metrics::psnr(self.render_at(&view.camera, degree), view.image.clone())
+                let render = self.render_at(&self.views[v].camera, degree);
+                self.photo_psnr(v, render, self.fitted_pixels(v).as_ref())
             })
             .collect();
         scores.iter().sum::<f64>() / scores.len().max(1) as f64
+    }
+
+    /// The pixels of training view `view` the fit learns from, `[H,W]` in {0,1}: its loss mask
+    /// `S'` (a harmonised view's times its frozen mask), or `None` for a fit without a mask
+    /// (every pixel). The sizing proxy and the after-fit checks score renders on these pixels
+    /// only: a masked fit does not fit the distractors, and their error swamped the proxy
+    /// (procedural medium, mask method: check views flat at 18.2–18.4 dB over steps 200–600
+    /// while the test views rose from 27.8 to 31.9 dB, so growth scored −0.009 dB per 1 000
+    /// and stopped at the initial 3 462 points; docs/sizing.md).
+    pub fn fitted_pixels(&self, view: usize) -> Option<Tensor<2>> {
+        self.predicted_mask(view).map(|(_, loss_mask)| loss_mask)
+    }
+
+    /// PSNR of `render` (`[H,W,3]`) against training view `view`'s photo over `pixels`
+    /// (`[H,W]`, from [`Self::fitted_pixels`]; every pixel when `None`), dB.
+    pub fn photo_psnr(&self, view: usize, render: Tensor<3>, pixels: Option<&Tensor<2>>) -> f64 {
+        let image = self.views[view].image.clone();
+        match pixels {
+            Some(mask) => crate::metrics::masked_psnr(render, image, mask.clone()),
+            None => crate::metrics::psnr(render, image),
+        }
     }
 
     /// The sizing proxy measurement of this iteration, when one is due (after the update,
