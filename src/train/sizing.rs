@@ -283,6 +283,28 @@ pub struct Measurement {
     /// level a window ends at and what the next window recovers.
     #[serde(default)]
     pub window_resets: Vec<usize>,
+    /// The gain of the window that ends here scored on one set of pixels, dB: the check views'
+    /// PSNR now minus that of the renders kept from the previous measurement (at iteration
+    /// `gain_from`), both over the pixels the fit learns from now. A masked fit's masks change
+    /// between two measurements, and the difference of two `psnr` levels then counts the
+    /// masks' change as the model's (docs/sizing.md). `None`: no previous renders (the first
+    /// measurement, or the first after a resume); the levels' difference is used.
+    #[serde(default)]
+    pub gain_db: Option<f64>,
+    /// Iteration of the measurement `gain_db` is relative to.
+    #[serde(default)]
+    pub gain_from: Option<usize>,
+}
+
+impl Measurement {
+    /// The gain from measurement `earlier` to this one, dB: [`Self::gain_db`] when it was
+    /// scored against `earlier`, else the difference of the two levels.
+    pub fn gain_since(&self, earlier: &Measurement) -> f64 {
+        match (self.gain_db, self.gain_from) {
+            (Some(gain), Some(from)) if from == earlier.iteration => gain,
+            _ => self.psnr - earlier.psnr,
+        }
+    }
 }
 
 /// The decision that froze the Gaussian budget.
@@ -454,7 +476,7 @@ impl SizingState {
             return;
         }
         let rate = |x: &Measurement, y: &Measurement| {
-            (y.psnr - x.psnr) / (y.iteration - x.iteration).max(1) as f64
+            y.gain_since(x) / (y.iteration - x.iteration).max(1) as f64
         };
         // A hold window is a baseline only if it and the window before it reset as the grow
         // window and the window before it did (the hold after a grow window that started with a
@@ -519,7 +541,7 @@ impl SizingState {
             return;
         }
         let recent = &pairs[pairs.len() - config.stop_patience..];
-        let gains: Vec<f64> = recent.iter().map(|(a, b)| b.psnr - a.psnr).collect();
+        let gains: Vec<f64> = recent.iter().map(|(a, b)| b.gain_since(a)).collect();
         if gains.iter().all(|g| *g < config.stop_min_gain_db) {
             let at = recent[recent.len() - 1].1.iteration;
             let cooldown =
@@ -656,6 +678,8 @@ mod tests {
                     recovering,
                     densifying: true,
                     window_resets: Vec::new(),
+                    gain_db: None,
+                    gain_from: None,
                 },
             );
             if until(&state) {
@@ -692,6 +716,8 @@ mod tests {
                     recovering: recovering(w),
                     densifying: true,
                     window_resets: Vec::new(),
+                    gain_db: None,
+                    gain_from: None,
                 },
             );
         }
@@ -767,6 +793,63 @@ mod tests {
         assert!(after_only > 0.5, "{after_only}");
     }
 
+    /// Records (iteration, level, Gaussians, one-mask gain) measurements with growth patience
+    /// 1 and returns the growth scores.
+    fn growth_scores(rows: &[(usize, f64, usize, Option<f64>)]) -> Vec<f64> {
+        let config = SizingConfig {
+            growth_patience: 1,
+            ..SizingConfig::default()
+        };
+        let facts = run(true, false, 0);
+        let mut state = SizingState::new(&config, 0, Some((1000, facts.gaussian_cap)));
+        for &(iteration, psnr, gaussians, gain_db) in rows {
+            state.record(
+                &config,
+                &facts,
+                Measurement {
+                    iteration,
+                    psnr,
+                    gaussians,
+                    recovering: false,
+                    densifying: true,
+                    window_resets: Vec::new(),
+                    gain_db,
+                    gain_from: gain_db.map(|_| iteration - 100),
+                },
+            );
+        }
+        state.growth_gains.iter().map(|(_, g)| *g).collect()
+    }
+
+    #[test]
+    fn a_mask_that_forms_in_a_hold_window_is_not_credited_against_growth() {
+        // Grow windows 0–100, 200–300, 400–500; the model gains 1.2 dB in each and 0.2 dB in
+        // each hold window, on one set of pixels. In the hold window 300–400 the masks form,
+        // and the level of the check views jumps by 4 dB more (procedural medium, mask method:
+        // 18.3 → 22.1 dB between steps 300 and 400).
+        let rows = |one_mask: bool| {
+            let gain = |g: f64| one_mask.then_some(g);
+            growth_scores(&[
+                (100, 20.0, 1000, gain(1.2)),
+                (200, 20.2, 1000, gain(0.2)),
+                (300, 21.4, 2000, gain(1.2)),
+                (400, 25.6, 2000, gain(0.2)),
+                (500, 26.8, 4000, gain(1.2)),
+                (600, 27.0, 4000, gain(0.2)),
+            ])
+        };
+        // On one mask: (1.2 − 0.2) dB per 1 000 added, then per 2 000 added.
+        let scored = rows(true);
+        assert_eq!(scored.len(), 2, "{scored:?}");
+        assert!((scored[0] - 1.0).abs() < 1e-9, "{scored:?}");
+        assert!((scored[1] - 0.5).abs() < 1e-9, "{scored:?}");
+        // From the levels alone the 4 dB of the masks is optimisation's, and growth does not
+        // pay: (1.2 − (0.2 + 4.2) / 2) dB per 1 000; the budget freezes at the first score.
+        let levels = rows(false);
+        assert_eq!(levels.len(), 1, "{levels:?}");
+        assert!((levels[0] + 1.0).abs() < 1e-9, "{levels:?}");
+    }
+
     #[test]
     fn a_hold_window_that_resets_otherwise_is_not_the_baseline() {
         // Resets at the start of every window while densifying (from window 2 on), none after
@@ -797,6 +880,8 @@ mod tests {
                     recovering: false,
                     densifying: iteration <= 500,
                     window_resets,
+                    gain_db: None,
+                    gain_from: None,
                 },
             );
         }

@@ -135,6 +135,10 @@ pub struct Trainer {
     harmonizer: Option<HarmonizerRunner>,
     /// Per-stage time of the steps ([`StepProfile`]; records only under `PRISPLAT_PROFILE_STEP`).
     pub profile: StepProfile,
+    /// The sizing's check-view renders `[H,W,3]` of its last measurement and that
+    /// measurement's iteration: the next measurement scores them and its own renders on the
+    /// same pixels ([`Measurement::gain_db`]). Not checkpointed.
+    check_renders: Option<(usize, Vec<Tensor<3>>)>,
     adam: Adam,
     device: Device,
 }
@@ -194,6 +198,7 @@ impl Trainer {
             harmonized: None,
             harmonizer,
             profile: StepProfile::from_env(),
+            check_renders: None,
             device: device.clone(),
         })
     }
@@ -580,12 +585,36 @@ impl Trainer {
         }
     }
 
-    /// Mean PSNR of the sizing's check views against their images at SH degree `degree`.
-    fn check_view_psnr(&self, degree: u32) -> f64 {
-        self.views_psnr(
-            &check_views(self.views.len(), self.config.sizing.check_views),
-            degree,
-        )
+    /// The sizing measurement's scores at iteration `it`: the check views' mean PSNR over the
+    /// pixels the fit learns from now, and the gain over the renders kept from the previous
+    /// measurement on those same pixels with that measurement's iteration (`None` without
+    /// one). Keeps this measurement's renders for the next.
+    fn check_view_scores(&mut self, it: usize) -> (f64, Option<f64>, Option<usize>) {
+        let views = check_views(self.views.len(), self.config.sizing.check_views);
+        let degree = self.sh_degree_at(it);
+        let renders: Vec<Tensor<3>> = views
+            .iter()
+            .map(|&v| self.render_at(&self.views[v].camera, degree))
+            .collect();
+        let pixels: Vec<Option<Tensor<2>>> = views.iter().map(|&v| self.fitted_pixels(v)).collect();
+        let mean = |renders: &[Tensor<3>]| {
+            let total: f64 = views
+                .iter()
+                .zip(renders)
+                .zip(&pixels)
+                .map(|((&v, r), p)| self.photo_psnr(v, r.clone(), p.as_ref()))
+                .sum();
+            total / views.len().max(1) as f64
+        };
+        let psnr = mean(&renders);
+        let (gain_db, gain_from) = match &self.check_renders {
+            Some((from, previous)) if previous.len() == renders.len() => {
+                (Some(psnr - mean(previous)), Some(*from))
+            }
+            _ => (None, None),
+        };
+        self.check_renders = Some((it, renders));
+        (psnr, gain_db, gain_from)
     }
 
     /// The training views the SH-band checks render. Under `sizing.sh_holdout` they are left
@@ -658,13 +687,16 @@ impl Trainer {
             .filter(|&r| self.resets_opacity_at(r))
             .map(|r| r - start)
             .collect();
+        let (psnr, gain_db, gain_from) = self.check_view_scores(it);
         let m = Measurement {
             iteration: it,
-            psnr: self.check_view_psnr(self.sh_degree_at(it)),
+            psnr,
             gaussians: self.params.len(),
             recovering,
             densifying,
             window_resets,
+            gain_db,
+            gain_from,
         };
         let config = self.config.sizing.clone();
         self.sizing.record(&config, &run, m.clone());
