@@ -793,31 +793,47 @@ mod tests {
         assert!(after_only > 0.5, "{after_only}");
     }
 
-    /// Records (iteration, level, Gaussians, one-mask gain) measurements with growth patience
-    /// 1 and returns the growth scores.
-    fn growth_scores(rows: &[(usize, f64, usize, Option<f64>)]) -> Vec<f64> {
+    /// Records `measurements` with growth patience 1 from a budget of 1 000 and returns the
+    /// state.
+    fn record_all(measurements: Vec<Measurement>) -> SizingState {
         let config = SizingConfig {
             growth_patience: 1,
             ..SizingConfig::default()
         };
         let facts = run(true, false, 0);
         let mut state = SizingState::new(&config, 0, Some((1000, facts.gaussian_cap)));
-        for &(iteration, psnr, gaussians, gain_db) in rows {
-            state.record(
-                &config,
-                &facts,
-                Measurement {
-                    iteration,
-                    psnr,
-                    gaussians,
-                    recovering: false,
-                    densifying: true,
-                    window_resets: Vec::new(),
-                    gain_db,
-                    gain_from: gain_db.map(|_| iteration - 100),
-                },
-            );
+        for m in measurements {
+            state.record(&config, &facts, m);
         }
+        state
+    }
+
+    /// A clean measurement while densifying, without resets or a one-mask gain.
+    fn measured(iteration: usize, psnr: f64, gaussians: usize) -> Measurement {
+        Measurement {
+            iteration,
+            psnr,
+            gaussians,
+            recovering: false,
+            densifying: true,
+            window_resets: Vec::new(),
+            gain_db: None,
+            gain_from: None,
+        }
+    }
+
+    /// The growth scores of (iteration, level, Gaussians, one-mask gain over the previous
+    /// window) measurements.
+    fn growth_scores(rows: &[(usize, f64, usize, Option<f64>)]) -> Vec<f64> {
+        let measurements = rows
+            .iter()
+            .map(|&(iteration, psnr, gaussians, gain_db)| Measurement {
+                gain_db,
+                gain_from: gain_db.map(|_| iteration - 100),
+                ..measured(iteration, psnr, gaussians)
+            })
+            .collect();
+        let state = record_all(measurements);
         state.growth_gains.iter().map(|(_, g)| *g).collect()
     }
 
@@ -855,36 +871,24 @@ mod tests {
         // Resets at the start of every window while densifying (from window 2 on), none after
         // iteration 500. The last grow window (400–500, starts with a reset) gains 1.5 dB, the
         // hold before it (same resets) 1 dB, the hold after it (no reset: pure recovery) 4 dB.
-        let config = SizingConfig {
-            growth_patience: 1,
-            ..SizingConfig::default()
-        };
-        let facts = run(true, false, 0);
-        let mut state = SizingState::new(&config, 0, Some((1000, facts.gaussian_cap)));
         let reset = vec![0];
-        for (iteration, psnr, gaussians, window_resets) in [
-            (100, 20.0, 1500, vec![]),
-            (200, 21.0, 1500, reset.clone()),
-            (300, 23.0, 3000, reset.clone()),
-            (400, 24.0, 3000, reset.clone()),
-            (500, 25.5, 6000, reset.clone()),
-            (600, 29.5, 6000, vec![]),
-        ] {
-            state.record(
-                &config,
-                &facts,
-                Measurement {
-                    iteration,
-                    psnr,
-                    gaussians,
-                    recovering: false,
-                    densifying: iteration <= 500,
-                    window_resets,
-                    gain_db: None,
-                    gain_from: None,
-                },
-            );
-        }
+        let state = record_all(
+            [
+                (100, 20.0, 1500, vec![]),
+                (200, 21.0, 1500, reset.clone()),
+                (300, 23.0, 3000, reset.clone()),
+                (400, 24.0, 3000, reset.clone()),
+                (500, 25.5, 6000, reset.clone()),
+                (600, 29.5, 6000, vec![]),
+            ]
+            .into_iter()
+            .map(|(iteration, psnr, gaussians, window_resets)| Measurement {
+                densifying: iteration <= 500,
+                window_resets,
+                ..measured(iteration, psnr, gaussians)
+            })
+            .collect(),
+        );
         // 200–300 against 300–400 only (100–200 follows a window without a reset): (2 − 1) dB
         // per 1 500 added; 400–500 against 300–400 only: (1.5 − 1) dB per 3 000 added.
         let gains: Vec<f64> = state.growth_gains.iter().map(|(_, g)| *g).collect();
