@@ -94,6 +94,24 @@ struct StepTimes {
     blends_per_pixel: f64,
 }
 
+impl StepTimes {
+    /// "median M s/it (min A, max B)" for the console.
+    fn summary(&self) -> String {
+        format!(
+            "median {:.3} s/it (min {:.3}, max {:.3})",
+            self.median, self.min, self.max
+        )
+    }
+
+    /// The table cells "median | min | max | blends per pixel".
+    fn cells(&self) -> String {
+        format!(
+            "{:.3} | {:.3} | {:.3} | {:.0}",
+            self.median, self.min, self.max, self.blends_per_pixel
+        )
+    }
+}
+
 fn time_steps(trainer: &mut Trainer, warmup: usize, steps: usize) -> StepTimes {
     for _ in 0..warmup {
         trainer.step();
@@ -158,20 +176,16 @@ fn fox_rows(device: &burn::tensor::Device, quick: bool) -> Result<(String, Strin
         device,
     )?;
     let (warmup, steps, profiled) = if quick { (2, 5, 3) } else { (3, 15, 8) };
-    let StepTimes {
-        median: med,
-        min: lo,
-        max: hi,
-        blends_per_pixel: blends,
-    } = time_steps(&mut trainer, warmup, steps);
+    let times = time_steps(&mut trainer, warmup, steps);
     trainer.profile = prisplat::train::profile::StepProfile::new(true);
     for _ in 0..profiled {
         trainer.step();
     }
-    println!("fox 10k random: median {med:.3} s/it (min {lo:.3}, max {hi:.3})");
+    println!("fox 10k random: {}", times.summary());
     let row = format!(
-        "| 10000 (random init) | fox, {} views | {w}×{h} | {med:.3} | {lo:.3} | {hi:.3} | {blends:.0} | {steps} |\n",
+        "| 10000 (random init) | fox, {} views | {w}×{h} | {} | {steps} |\n",
         trainer.views.len(),
+        times.cells(),
     );
     let mut split = String::from("| stage | median s | share |\n|---|---|---|\n");
     let rows = trainer.profile.per_step();
@@ -241,16 +255,12 @@ fn main() -> Result<()> {
         let mut trainer =
             Trainer::new(config, &data, vec![view], 1.0, &device).expect("vanilla trainer");
         let (warmup, steps) = if quick { (2, 5) } else { (3, 15) };
-        let StepTimes {
-            median: med,
-            min: lo,
-            max: hi,
-            blends_per_pixel: blends,
-        } = time_steps(&mut trainer, warmup, steps);
-        println!("{n} Gaussians: median {med:.3} s/it (min {lo:.3}, max {hi:.3})");
+        let times = time_steps(&mut trainer, warmup, steps);
+        println!("{n} Gaussians: {}", times.summary());
         writeln!(
             table,
-            "| {n} | {degree} | 480×270 | {med:.3} | {lo:.3} | {hi:.3} | {blends:.0} | {steps} |"
+            "| {n} | {degree} | 480×270 | {} | {steps} |",
+            times.cells()
         )?;
     }
     // The SSIM term alone, fused kernels vs tensor ops (zero padding, forward + backward).

@@ -376,12 +376,12 @@ fn sizing_log(trainer: &Trainer, step: &crate::train::StepResult) -> Vec<String>
             .filter(|g| g.iteration == m.iteration)
         {
             lines.push(format!(
-                "sizing: growth stops at {} Gaussians (iteration {}: {:.4} dB per 1 000 added, threshold {}); {} removed",
+                "sizing: growth stops at {} Gaussians (iteration {}: {:.4} dB per 1 000 added, threshold {}); {}",
                 g.gaussians,
                 g.iteration,
                 g.gain_db_per_1k,
                 trainer.config.sizing.min_gain_db_per_1k,
-                g.gaussians_at_decision.saturating_sub(g.gaussians)
+                g.removal.clone().unwrap_or_else(|| "nothing to remove".into())
             ));
         }
         if let Some(stop) = s.stop.as_ref().filter(|d| d.iteration == m.iteration) {

@@ -116,12 +116,13 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
     let growth = match &g.growth_stop {
         Some(stop) => format!(
             "growth stopped at {} Gaussians (iteration {}: {:.4} dB per 1 000 added < {}; the \
-             {} its unpaid windows added were removed)",
+             {} its unpaid windows added were removed: {})",
             stop.gaussians,
             stop.iteration,
             stop.gain_db_per_1k,
             g.min_gain_db_per_1k,
-            stop.gaussians_at_decision.saturating_sub(stop.gaussians)
+            stop.gaussians_at_decision.saturating_sub(stop.gaussians),
+            stop.removal.as_deref().unwrap_or("nothing to remove")
         ),
         None if g.mode == "auto" => format!(
             "growth paid until densification ended (≥ {} dB per 1 000)",

@@ -17,16 +17,18 @@
 //!   growth (measured: without the hold windows the budget of a procedural scene grew to its
 //!   cap, every raw gain 0.04–1.7 dB per 1 000; docs/sizing.md). After `growth_patience` scores
 //!   in a row below `min_gain_db_per_1k` the budget goes back to the count before the first of
-//!   those windows and freezes there: the Gaussians the unpaid growth added are removed at once,
-//!   lowest accumulated blend weight first, and the rest of the schedule refits without them
+//!   those windows and freezes there, and the unpaid growth is undone at once
+//!   (`sizing.unpaid_growth`, [`UnpaidGrowth`]): the model kept at that window's start is
+//!   restored, or the excess is removed lowest accumulated blend weight first
 //!   (`gaussian_cap` is the hard cap). At the end, Gaussians whose accumulated blend weight over
 //!   the training views is smallest are pruned, as many as keep every training render within
 //!   `prune_min_psnr` dB of the unpruned one ([`super::sizing_final`]).
 //! - SH (`sizing.auto_sh`): at each ramp boundary the next band is raised only if the current
 //!   band pays — rendering the SH check views with it raises their PSNR against the images by
 //!   at least `sh_min_gain_db`; otherwise the degree waits for the next boundary. Under
-//!   `sh_holdout` those views give the bands no gradient until the degree is decided, so only
-//!   view dependence that carries over to unseen views pays. After the fit,
+//!   `sh_holdout` those views give the bands no gradient and train at the confirmed degree
+//!   ([`SizingState::confirmed_sh_degree`]), so only view dependence that carries over to
+//!   unseen views pays. After the fit,
 //!   bands whose removal changes every training render by less than `sh_drop_psnr` (PSNR
 //!   between the two renders) are dropped and the PLY is written at the lower degree.
 //! - Steps (`schedule.iterations = "auto"`): once densification and the staged loop are over,
@@ -119,6 +121,22 @@ impl<'de> Deserialize<'de> for Count {
     }
 }
 
+/// How the Gaussians of growth that did not pay are removed (`sizing.unpaid_growth`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum UnpaidGrowth {
+    /// Restore the model (values and Adam moments) kept at the start of the first unpaid grow
+    /// window, so the Gaussians it added and everything they did to the others are undone
+    /// exactly; the steps since are spent again at the frozen budget. Falls back to `trim`
+    /// when the kept model is missing (a run resumed after the window started).
+    Rollback,
+    /// Remove the excess, lowest accumulated blend weight first, and keep the rest as trained.
+    /// On 8 sparse views the 30 752 left of 92 235 stayed 1.4 dB behind a fit that never grew
+    /// past 30 000 (docs/sizing.md), the survivors having fitted the training views together
+    /// with the removed ones.
+    Trim,
+}
+
 /// `[sizing]`: thresholds and caps of the automatic choices (see the module docs). The
 /// defaults were set from the procedural benchmark fits (docs/sizing.md).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -145,6 +163,8 @@ pub struct SizingConfig {
     /// A window that grows the model by less than this fraction of its size is not scored for
     /// growth (its gain cannot be told from optimisation alone).
     pub min_growth_fraction: f64,
+    /// How the growth that did not pay is removed when the budget freezes.
+    pub unpaid_growth: UnpaidGrowth,
     /// Prune at the end of an `"auto"` budget fit (see `prune_min_psnr`).
     pub final_prune: bool,
     /// The pruned model's render of every training view stays at least this PSNR (dB) from
@@ -195,6 +215,7 @@ impl Default for SizingConfig {
             min_gain_db_per_1k: 0.01,
             growth_patience: 2,
             min_growth_fraction: 0.05,
+            unpaid_growth: UnpaidGrowth::Rollback,
             final_prune: true,
             prune_min_psnr: 45.0,
             prune_max_fraction: 0.5,
@@ -320,6 +341,13 @@ pub struct GrowthStop {
     /// (`gaussians_at_decision − gaussians`) is removed, lowest blend weight first, at once.
     #[serde(default)]
     pub gaussians_at_decision: usize,
+    /// Iteration of the measurement that started the first unpaid grow window: the model kept
+    /// there holds `gaussians` Gaussians ([`UnpaidGrowth::Rollback`] restores it).
+    #[serde(default)]
+    pub from_iteration: Option<usize>,
+    /// How the unpaid growth was removed, in words (set by the trainer when it acts).
+    #[serde(default)]
+    pub removal: Option<String>,
 }
 
 /// The decision that ended an `"auto"` schedule.
@@ -366,6 +394,10 @@ pub struct SizingState {
     /// the budget goes back to when that window's growth did not pay.
     #[serde(default)]
     pub growth_from: Vec<usize>,
+    /// Iteration of the measurement that started each scored grow window (parallel to
+    /// `growth_gains`).
+    #[serde(default)]
+    pub growth_from_iteration: Vec<usize>,
     /// Measurements at the start and end of the hold window before the current grow window
     /// (with the one after it, the baseline that removes optimisation's linear trend).
     #[serde(default)]
@@ -507,6 +539,7 @@ impl SizingState {
         let gain = (grow - hold) * span / (added / 1000.0);
         self.growth_gains.push((c.iteration, gain));
         self.growth_from.push(a.gaussians);
+        self.growth_from_iteration.push(a.iteration);
         let first = self
             .growth_gains
             .len()
@@ -521,6 +554,8 @@ impl SizingState {
                 gaussians: keep,
                 gain_db_per_1k: gain,
                 gaussians_at_decision: c.gaussians,
+                from_iteration: self.growth_from_iteration.get(first).copied(),
+                removal: None,
             });
             self.budget = Some(keep);
             self.trim_pending = keep < c.gaussians;
@@ -564,6 +599,30 @@ impl SizingState {
                 ),
             });
         }
+    }
+
+    /// The highest SH band whose check at a ramp boundary found it pays (0 before any):
+    /// under `sizing.sh_holdout` the SH check views train at this degree, so the band under
+    /// test, and the top band (checked only after the fit), never fit them.
+    pub fn confirmed_sh_degree(&self) -> u32 {
+        self.band_checks
+            .iter()
+            .filter(|c| c.raised)
+            .map(|c| c.band)
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// Whether the measurement at `iteration` started a grow window that may be scored (the
+    /// trainer keeps the model there for [`UnpaidGrowth::Rollback`]).
+    pub fn grow_window_starts_at(&self, iteration: usize) -> bool {
+        self.growth_stop.is_none()
+            && !self.holding
+            && self
+                .grow_window
+                .0
+                .as_ref()
+                .is_some_and(|m| m.iteration == iteration)
     }
 
     /// Gaussian budget now: the automatic budget, else `cap`.
@@ -755,6 +814,55 @@ mod tests {
             assert!(stop.gaussians_at_decision > stop.gaussians && state.trim_pending);
             assert_eq!(state.gaussian_budget(300_000), stop.gaussians);
         }
+    }
+
+    #[test]
+    fn the_rollback_point_is_a_kept_grow_window_start_with_the_budget_kept() {
+        // The trainer keeps the model at every measurement where `grow_window_starts_at` holds;
+        // the growth stop must name one of those, holding exactly the budget it goes back to.
+        let needed = 20_000usize;
+        let config = SizingConfig::default();
+        let facts = run(true, false, 0);
+        let mut state = SizingState::new(&config, 0, Some((1000, facts.gaussian_cap)));
+        let mut kept = Vec::new();
+        for w in 0..120 {
+            let n = state.budget.unwrap();
+            let iteration = (w + 1) * 100;
+            state.record(
+                &config,
+                &facts,
+                Measurement {
+                    iteration,
+                    psnr: 20.0 + 0.2 * (n.min(needed) as f64 / 1000.0) + 0.1 * w as f64,
+                    gaussians: n,
+                    recovering: false,
+                    densifying: true,
+                    window_resets: Vec::new(),
+                    gain_db: None,
+                    gain_from: None,
+                },
+            );
+            if state.grow_window_starts_at(iteration) {
+                kept.push((iteration, n));
+            }
+            if state.growth_stop.is_some() {
+                break;
+            }
+        }
+        let stop = state
+            .growth_stop
+            .clone()
+            .expect("growth stops past the needed count");
+        let from = stop
+            .from_iteration
+            .expect("a scored window names its start");
+        assert!(
+            kept.contains(&(from, stop.gaussians)),
+            "rollback to {from} with {} Gaussians; kept {kept:?}",
+            stop.gaussians
+        );
+        // Once frozen, no later measurement starts a grow window.
+        assert!(!state.grow_window_starts_at(stop.iteration));
     }
 
     #[test]

@@ -179,11 +179,9 @@ fn photo_psnr_of(
     pixels: &[Option<Tensor<2>>],
     views: &[usize],
 ) -> f64 {
-    let total: f64 = views
-        .iter()
-        .map(|&v| trainer.photo_psnr(v, renders[v].clone(), pixels[v].as_ref()))
-        .sum();
-    total / views.len().max(1) as f64
+    let renders: Vec<Tensor<3>> = views.iter().map(|&v| renders[v].clone()).collect();
+    let pixels: Vec<Option<Tensor<2>>> = views.iter().map(|&v| pixels[v].clone()).collect();
+    trainer.mean_photo_psnr(views, &renders, &pixels)
 }
 
 /// Renders of every training view at the trainer's current SH degree and each Gaussian's

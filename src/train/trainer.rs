@@ -9,7 +9,7 @@ use super::loss::{masked_photometric_loss, photometric_loss};
 use super::params::{GaussianParams, StepRates, gaussian_adam};
 use super::profile::StepProfile;
 use super::schedule::{linear, log_linear, view_for_iteration};
-use super::sizing::{BandCheck, Measurement, RunFacts, SizingState, check_views};
+use super::sizing::{BandCheck, Measurement, RunFacts, SizingState, UnpaidGrowth, check_views};
 use super::stages::{Method, Stage};
 use crate::camera::Camera;
 use crate::gaussians::GaussianData;
@@ -139,6 +139,10 @@ pub struct Trainer {
     /// measurement's iteration: the next measurement scores them and its own renders on the
     /// same pixels ([`Measurement::gain_db`]). Not checkpointed.
     check_renders: Option<(usize, Vec<Tensor<3>>)>,
+    /// The model (values and Adam moments) at the start of the last `sizing.growth_patience`
+    /// grow windows, with the measurement's iteration: what [`UnpaidGrowth::Rollback`]
+    /// restores when their growth did not pay. Not checkpointed (a resumed run trims instead).
+    growth_starts: Vec<(usize, GaussianParams)>,
     adam: Adam,
     device: Device,
 }
@@ -199,6 +203,7 @@ impl Trainer {
             harmonizer,
             profile: StepProfile::from_env(),
             check_renders: None,
+            growth_starts: Vec::new(),
             device: device.clone(),
         })
     }
@@ -373,11 +378,14 @@ impl Trainer {
         let leaves = self.params.leaves();
         let options = RenderOptions {
             background: cfg.model.background,
-            sh_degree: self.sh_degree_at(it),
+            sh_degree: self.training_sh_degree(v, it),
             ..RenderOptions::default()
         };
         let out = if self.sh_held_out(v) {
-            // The SH bands 1.. get no gradient from this view (`sizing.sh_holdout`).
+            // The SH bands 1.. get no gradient from this view, and a band not yet found to pay
+            // is left out of its render (`sizing.sh_holdout`), so nothing else fits this view
+            // around that band: the band's check then compares its prediction for a view it
+            // never saw with the render the view trained on.
             let input = super::params::Leaves {
                 sh_rest: leaves.sh_rest.as_ref().map(|rest| rest.clone().detach()),
                 ..leaves.clone()
@@ -543,12 +551,7 @@ impl Trainer {
         self.profile.mark("in-run evaluation + event", &device);
         let measurement = self.measure(plan.accumulate);
         if self.sizing.trim_pending {
-            // Growth that did not pay goes (sizing: the budget went back below the count).
-            let keep = self.gaussian_budget();
-            if let Err(e) = super::sizing_final::trim_to(self, keep) {
-                panic!("sizing: removing the growth that did not pay: {e:#}");
-            }
-            self.sizing.trim_pending = false;
+            self.remove_unpaid_growth();
         }
         let mut densified = None;
         if let Some(densify_config) = &plan.densify {
@@ -597,20 +600,12 @@ impl Trainer {
             .map(|&v| self.render_at(&self.views[v].camera, degree))
             .collect();
         let pixels: Vec<Option<Tensor<2>>> = views.iter().map(|&v| self.fitted_pixels(v)).collect();
-        let mean = |renders: &[Tensor<3>]| {
-            let total: f64 = views
-                .iter()
-                .zip(renders)
-                .zip(&pixels)
-                .map(|((&v, r), p)| self.photo_psnr(v, r.clone(), p.as_ref()))
-                .sum();
-            total / views.len().max(1) as f64
-        };
-        let psnr = mean(&renders);
+        let psnr = self.mean_photo_psnr(&views, &renders, &pixels);
         let (gain_db, gain_from) = match &self.check_renders {
-            Some((from, previous)) if previous.len() == renders.len() => {
-                (Some(psnr - mean(previous)), Some(*from))
-            }
+            Some((from, previous)) if previous.len() == renders.len() => (
+                Some(psnr - self.mean_photo_psnr(&views, previous, &pixels)),
+                Some(*from),
+            ),
             _ => (None, None),
         };
         self.check_renders = Some((it, renders));
@@ -629,7 +624,24 @@ impl Trainer {
         check_views(n, count)
     }
 
-    /// Whether training view `v` gives the SH bands 1.. no gradient: `sizing.auto_sh` and
+    /// SH degree training view `v` is rendered at in the step of 1-based iteration `it`: the
+    /// ramp's ([`Self::sh_degree_at`]), or for an SH check view held out of the bands
+    /// ([`Self::sh_held_out`]) at most the confirmed degree. Rendered at the ramp's degree
+    /// with the bands merely detached, a held-out view still fitted its DC colour and geometry
+    /// around the untested band, which then "paid" on it: on 8 sparse views band 3 kept
+    /// 7.2 dB of held-out PSNR after the fit and stayed, and a fixed SH 3 fit tests 0.6 dB
+    /// below SH 1 there (docs/sizing.md).
+    pub fn training_sh_degree(&self, v: usize, it: usize) -> u32 {
+        let ramp = self.sh_degree_at(it);
+        if self.sh_held_out(v) {
+            ramp.min(self.sizing.confirmed_sh_degree())
+        } else {
+            ramp
+        }
+    }
+
+    /// Whether training view `v` gives the SH bands 1.. no gradient and trains at the
+    /// confirmed degree only ([`SizingState::confirmed_sh_degree`]): `sizing.auto_sh` and
     /// `sizing.sh_holdout`, and `v` is an SH check view (for the whole fit: the after-fit band
     /// drop checks the bands on these views too).
     pub fn sh_held_out(&self, v: usize) -> bool {
@@ -640,14 +652,30 @@ impl Trainer {
     /// Mean PSNR of training views `views` against their images at SH degree `degree`, over
     /// the pixels the fit learns from ([`Self::fitted_pixels`]).
     fn views_psnr(&self, views: &[usize], degree: u32) -> f64 {
-        let scores: Vec<f64> = views
+        let renders: Vec<Tensor<3>> = views
             .iter()
-            .map(|&v| {
-                let render = self.render_at(&self.views[v].camera, degree);
-                self.photo_psnr(v, render, self.fitted_pixels(v).as_ref())
-            })
+            .map(|&v| self.render_at(&self.views[v].camera, degree))
             .collect();
-        scores.iter().sum::<f64>() / scores.len().max(1) as f64
+        let pixels: Vec<Option<Tensor<2>>> = views.iter().map(|&v| self.fitted_pixels(v)).collect();
+        self.mean_photo_psnr(views, &renders, &pixels)
+    }
+
+    /// Mean of [`Self::photo_psnr`] over training views `views`, with `renders[i]` (`[H,W,3]`)
+    /// and `pixels[i]` (`[H,W]`, `None`: every pixel) those of `views[i]`, dB. The one average
+    /// behind the sizing proxy, its one-mask gains and the SH-band checks.
+    pub fn mean_photo_psnr(
+        &self,
+        views: &[usize],
+        renders: &[Tensor<3>],
+        pixels: &[Option<Tensor<2>>],
+    ) -> f64 {
+        let total: f64 = views
+            .iter()
+            .zip(renders)
+            .zip(pixels)
+            .map(|((&v, r), p)| self.photo_psnr(v, r.clone(), p.as_ref()))
+            .sum();
+        total / views.len().max(1) as f64
     }
 
     /// The pixels of training view `view` the fit learns from, `[H,W]` in {0,1}: its loss mask
@@ -658,7 +686,19 @@ impl Trainer {
     /// while the test views rose from 27.8 to 31.9 dB, so growth scored −0.009 dB per 1 000
     /// and stopped at the initial 3 462 points; docs/sizing.md).
     pub fn fitted_pixels(&self, view: usize) -> Option<Tensor<2>> {
-        self.predicted_mask(view).map(|(_, loss_mask)| loss_mask)
+        let mask = self.mask.as_ref()?;
+        let c = &self.views[view].camera;
+        let loss_mask = mask.loss_mask(view, c.height as usize, c.width as usize);
+        Some(self.with_frozen_mask(view, loss_mask))
+    }
+
+    /// `loss_mask` (`[H,W]`) of training view `view` times its frozen mask when the view was
+    /// harmonised: after the window the loss mask is `S'·S^{10k}` (docs/method.md §5).
+    fn with_frozen_mask(&self, view: usize, loss_mask: Tensor<2>) -> Tensor<2> {
+        match self.harmonized.as_ref().and_then(|all| all[view].as_ref()) {
+            Some(hv) => loss_mask * hv.frozen_mask.clone(),
+            None => loss_mask,
+        }
     }
 
     /// PSNR of `render` (`[H,W,3]`) against training view `view`'s photo over `pixels`
@@ -700,7 +740,72 @@ impl Trainer {
         };
         let config = self.config.sizing.clone();
         self.sizing.record(&config, &run, m.clone());
+        if self.sizing.grow_window_starts_at(it) && config.unpaid_growth == UnpaidGrowth::Rollback {
+            self.growth_starts.push((it, self.params.clone()));
+            let excess = self
+                .growth_starts
+                .len()
+                .saturating_sub(config.growth_patience);
+            self.growth_starts.drain(..excess);
+        }
         Some(m)
+    }
+
+    /// Removes the growth that did not pay (the budget went back below the count,
+    /// [`SizingState::trim_pending`]): restores the model kept at the start of the first unpaid
+    /// grow window under [`UnpaidGrowth::Rollback`] when it is there, else removes the excess
+    /// Gaussians lowest blend weight first; records which in the growth stop.
+    pub fn remove_unpaid_growth(&mut self) {
+        let keep = self.gaussian_budget();
+        let before = self.params.len();
+        let from = self
+            .sizing
+            .growth_stop
+            .as_ref()
+            .and_then(|s| s.from_iteration);
+        let kept = from.and_then(|at| {
+            self.growth_starts
+                .iter()
+                .find(|(i, _)| *i == at)
+                .map(|(i, params)| (*i, params.clone()))
+        });
+        let removal = match (self.config.sizing.unpaid_growth, &kept) {
+            (UnpaidGrowth::Rollback, Some((at, params))) if params.len() == keep => {
+                let at = *at;
+                self.params = params.clone();
+                self.stats = DensityStats::zeros(self.params.len(), &self.device);
+                format!(
+                    "rolled back to the model of iteration {at} ({keep} Gaussians, {before} before)"
+                )
+            }
+            (mode, _) => {
+                if let Err(e) = super::sizing_final::trim_to(self, keep) {
+                    panic!("sizing: removing the growth that did not pay: {e:#}");
+                }
+                let why = match (mode, kept) {
+                    (UnpaidGrowth::Trim, _) => String::new(),
+                    (UnpaidGrowth::Rollback, None) => {
+                        " (no model kept at the window's start: the run resumed after it)".into()
+                    }
+                    (UnpaidGrowth::Rollback, Some((at, params))) => format!(
+                        " (the model kept at iteration {at} has {} Gaussians, not {keep})",
+                        params.len()
+                    ),
+                };
+                format!(
+                    "trimmed {} of {before} Gaussians, lowest blend weight first{why}",
+                    before - self.params.len()
+                )
+            }
+        };
+        self.growth_starts.clear();
+        // The next measurement's gain is the restored model's, not the removal's.
+        let it = self.iteration;
+        self.check_view_scores(it);
+        if let Some(stop) = self.sizing.growth_stop.as_mut() {
+            stop.removal = Some(removal);
+        }
+        self.sizing.trim_pending = false;
     }
 
     /// `sizing.auto_sh`: at the step before a ramp boundary, whether the current band pays
@@ -817,14 +922,9 @@ impl Trainer {
     pub fn predicted_mask(&self, view: usize) -> Option<(Tensor<2>, Tensor<2>)> {
         let mask = self.mask.as_ref()?;
         let c = &self.views[view].camera;
-        let (w, h) = (c.width as usize, c.height as usize);
-        let loss_mask = mask.loss_mask(view, h, w);
-        // A harmonised view's loss mask after the window is S'·S^{10k} (docs/method.md §5).
-        let loss_mask = match self.harmonized.as_ref().and_then(|all| all[view].as_ref()) {
-            Some(hv) => loss_mask * hv.frozen_mask.clone(),
-            None => loss_mask,
-        };
-        Some((mask.probability(view, h, w), loss_mask))
+        let probability = mask.probability(view, c.height as usize, c.width as usize);
+        let loss_mask = self.with_frozen_mask(view, mask.loss_mask_of(probability.clone()));
+        Some((probability, loss_mask))
     }
 
     /// Renders `camera` with the current Gaussians (no exposure, no gradients): `[H,W,3]`.

@@ -1,4 +1,5 @@
-//! Automatic sizing: growth that did not pay is trimmed weakest first, the final prune keeps its
+//! Automatic sizing: growth that did not pay is rolled back to the model kept at its window's
+//! start (or trimmed weakest first), the final prune keeps its
 //! bound, SH bands that carry nothing are dropped and bands that carry signal are kept, and an
 //! all-`"auto"` fit reports every choice and writes what it chose.
 
@@ -160,6 +161,81 @@ fn trimming_unpaid_growth_removes_the_weakest_gaussians_first() {
         0,
         "nothing to trim"
     );
+}
+
+#[test]
+fn unpaid_growth_is_rolled_back_to_the_model_kept_at_its_window_start() {
+    // An automatic budget with 50-step windows: the model at the measurement that starts a
+    // grow window is kept; when that window's growth does not pay, exactly that model (values
+    // and count) comes back. Under `trim` the excess goes by blend weight instead.
+    use prisplat::train::sizing::{GrowthStop, UnpaidGrowth};
+    let device = device();
+    let (truth, views) = small_builtin_views(&device);
+    let mut config = tiny_config();
+    config.model.max_gaussians = Count::Auto;
+    config.sizing.window = 50;
+    config.sizing.growth_patience = 1;
+    config.densify.stop = 1000;
+    // The model is kept after the update of the step that measures, before its density
+    // control: with density control every 7 steps (tiny.toml: no opacity reset), none runs at
+    // the measurements (multiples of 50), so the model after such a step is the kept one.
+    config.densify.interval = 7;
+    assert_eq!(config.sizing.unpaid_growth, UnpaidGrowth::Rollback);
+    let mut trainer = Trainer::new(config, &truth, views, 1.0, &device).unwrap();
+    let mut kept = None;
+    while kept.is_none() {
+        trainer.step();
+        let it = trainer.iteration;
+        if trainer.sizing.grow_window_starts_at(it) {
+            kept = Some((it, trainer.params.to_data()));
+        }
+        assert!(it < 400, "no grow window started");
+    }
+    let (start, kept) = kept.unwrap();
+    for _ in 0..50 {
+        trainer.step();
+    }
+    let grown = trainer.params.len();
+    assert_ne!(trainer.params.to_data(), kept, "the model moved on");
+    trainer.sizing.growth_stop = Some(GrowthStop {
+        iteration: trainer.iteration,
+        gaussians: kept.len(),
+        gain_db_per_1k: -1.0,
+        gaussians_at_decision: grown,
+        from_iteration: Some(start),
+        removal: None,
+    });
+    trainer.sizing.budget = Some(kept.len());
+    trainer.sizing.trim_pending = true;
+    trainer.remove_unpaid_growth();
+    let removal = trainer.sizing.growth_stop.as_ref().unwrap().removal.clone();
+    eprintln!(
+        "kept at {start}: {} Gaussians, grown to {grown}: {removal:?}",
+        kept.len()
+    );
+    assert!(
+        removal.as_deref().unwrap().starts_with("rolled back"),
+        "{removal:?}"
+    );
+    assert_eq!(
+        trainer.params.to_data(),
+        kept,
+        "the kept model, bit for bit"
+    );
+    assert_eq!(trainer.stats.grad_sum.dims(), [kept.len()]);
+    assert!(!trainer.sizing.trim_pending);
+    // The same request under `trim`: the excess goes, the rest stays as trained.
+    trainer.config.sizing.unpaid_growth = UnpaidGrowth::Trim;
+    let keep = kept.len() - 10;
+    trainer.sizing.budget = Some(keep);
+    trainer.sizing.trim_pending = true;
+    trainer.remove_unpaid_growth();
+    let removal = trainer.sizing.growth_stop.as_ref().unwrap().removal.clone();
+    assert!(
+        removal.as_deref().unwrap().starts_with("trimmed 10 of"),
+        "{removal:?}"
+    );
+    assert_eq!(trainer.params.len(), keep);
 }
 
 /// The built-in scene at SH degree 2 with its rest bands set to `rest` (0: view-independent).
@@ -353,6 +429,17 @@ fn an_sh_band_that_fits_per_view_residuals_does_not_pay_on_views_it_did_not_trai
     let held_views = trainer.sh_check_views();
     assert_eq!(held_views, vec![0, 4, 8, 12]);
     assert!((0..16).all(|v| trainer.sh_held_out(v) == held_views.contains(&v)));
+    // Band 1 did not pay, so the held-out views train without it (nothing else fits them
+    // around it) while the others train at the ramp's degree.
+    let it = trainer.iteration + 1;
+    assert_eq!(trainer.sizing.confirmed_sh_degree(), 0);
+    assert!(trainer.sh_degree_at(it) >= 1);
+    assert!((0..16).all(|v| trainer.training_sh_degree(v, it)
+        == if held_views.contains(&v) {
+            0
+        } else {
+            trainer.sh_degree_at(it)
+        }));
     // After the fit the band goes, although the renders with and without it differ (it fitted
     // the other views' offsets): it does not lift the views it did not train on.
     let mut trainer = trainer;
