@@ -5,7 +5,9 @@ python3 docs/tools/sizing_table.py runs/sizing            # table
 python3 docs/tools/sizing_table.py runs/sizing --plot docs/images   # + sizing_SCENE.svg
 
 Run folders are named SCENE__PRESET (e.g. proc_clean__bench, proc_clean__auto); the preset
-named "auto" is the automatic one.
+named "auto" is the automatic one, compared with the best fixed preset; other presets whose name
+starts with "auto" (ablations of it, e.g. auto_sh1, auto_trim) are listed and drawn in orange but
+not compared.
 """
 import json
 import sys
@@ -45,7 +47,7 @@ for scene, runs in rows.items():
         )
 for scene, runs in rows.items():
     auto = [r for r in runs if r["preset"] == "auto"]
-    fixed = [r for r in runs if r["preset"] != "auto"]
+    fixed = [r for r in runs if not r["preset"].startswith("auto")]
     if auto and fixed:
         best = max(fixed, key=lambda r: r["psnr"])
         a = auto[0]
@@ -82,9 +84,13 @@ if plot_dir:
             for r in runs:
                 x = x0 + pw * (r[key] - xl) / (xh - xl)
                 y = pad + ph - ph * (r["psnr"] - lo) / (hi - lo)
-                colour = "#d62728" if r["preset"] == "auto" else "#1f77b4"
+                colour = (
+                    "#d62728"
+                    if r["preset"] == "auto"
+                    else "#ff7f0e" if r["preset"].startswith("auto") else "#1f77b4"
+                )
                 svg.append(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="5" fill="{colour}"/>')
                 svg.append(f'<text x="{x + 7:.1f}" y="{y - 6:.1f}" fill="{colour}">{r["preset"]}</text>')
-        svg.append(f'<text x="{w / 2}" y="18" text-anchor="middle" font-size="13">{scene}: test PSNR vs size and time (red: auto)</text>')
+        svg.append(f'<text x="{w / 2}" y="18" text-anchor="middle" font-size="13">{scene}: test PSNR vs size and time (red: auto, orange: its ablations, blue: fixed)</text>')
         svg.append("</svg>")
         (plot_dir / f"sizing_{scene}.svg").write_text("\n".join(svg))

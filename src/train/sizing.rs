@@ -125,16 +125,16 @@ impl<'de> Deserialize<'de> for Count {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum UnpaidGrowth {
+    /// Remove the excess, lowest accumulated blend weight first, and keep the rest as trained
+    /// (the default: on the procedural scene the trimmed 30 537 tested 38.27 dB at step 1 000,
+    /// the rolled-back 30 565 37.24 dB; docs/sizing.md).
+    Trim,
     /// Restore the model (values and Adam moments) kept at the start of the first unpaid grow
     /// window, so the Gaussians it added and everything they did to the others are undone
     /// exactly; the steps since are spent again at the frozen budget. Falls back to `trim`
-    /// when the kept model is missing (a run resumed after the window started).
+    /// when the kept model is missing (a run resumed after the window started). On 8 sparse
+    /// views it tested as the trim did (30.55 against 30.53 dB at step 1 000).
     Rollback,
-    /// Remove the excess, lowest accumulated blend weight first, and keep the rest as trained.
-    /// On 8 sparse views the 30 752 left of 92 235 stayed 1.4 dB behind a fit that never grew
-    /// past 30 000 (docs/sizing.md), the survivors having fitted the training views together
-    /// with the removed ones.
-    Trim,
 }
 
 /// `[sizing]`: thresholds and caps of the automatic choices (see the module docs). The
@@ -215,7 +215,7 @@ impl Default for SizingConfig {
             min_gain_db_per_1k: 0.01,
             growth_patience: 2,
             min_growth_fraction: 0.05,
-            unpaid_growth: UnpaidGrowth::Rollback,
+            unpaid_growth: UnpaidGrowth::Trim,
             final_prune: true,
             prune_min_psnr: 45.0,
             prune_max_fraction: 0.5,

@@ -180,7 +180,12 @@ fn unpaid_growth_is_rolled_back_to_the_model_kept_at_its_window_start() {
     // control: with density control every 7 steps (tiny.toml: no opacity reset), none runs at
     // the measurements (multiples of 50), so the model after such a step is the kept one.
     config.densify.interval = 7;
-    assert_eq!(config.sizing.unpaid_growth, UnpaidGrowth::Rollback);
+    assert_eq!(
+        config.sizing.unpaid_growth,
+        UnpaidGrowth::Trim,
+        "the default"
+    );
+    config.sizing.unpaid_growth = UnpaidGrowth::Rollback;
     let mut trainer = Trainer::new(config, &truth, views, 1.0, &device).unwrap();
     let mut kept = None;
     while kept.is_none() {
