@@ -310,7 +310,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     let wall_time_s = elapsed(&start);
     save(&trainer, &history, wall_time_s)?;
     let sized = Instant::now();
-    let sizing = crate::train::sizing_final::finalize(&mut trainer)?;
+    let sizing = crate::train::sizing_final::finalize(&mut trainer, &prepared.test)?;
     if sizing.gaussians.pruned > 0 || !sizing.sh.drops.is_empty() {
         eprintln!(
             "sizing: pruned {} of {} Gaussians (worst training render {} dB vs unpruned, bound {}; training PSNR {} dB lost, bound {}); SH degree {} → {} ({:.1} s)",
@@ -329,6 +329,19 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
             sizing.sh.trained,
             sizing.sh.written,
             sized.elapsed().as_secs_f64()
+        );
+    }
+    if let Some(a) = &sizing.test_audit {
+        let degrees: Vec<String> = a
+            .by_degree
+            .iter()
+            .map(|(d, p)| format!("SH {d} {p:.2}"))
+            .collect();
+        eprintln!(
+            "sizing audit (test views, reported only): {:.2} dB as trained, {:.2} after the prune; by degree {}",
+            a.trained_psnr,
+            a.pruned_psnr,
+            degrees.join(", ")
         );
     }
     finish(

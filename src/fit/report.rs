@@ -169,9 +169,11 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
                 .held_out_gain_db
                 .map_or(String::new(), |g| format!(", {g:+.3} dB on held-out views"));
             format!(
-                "band {} after the fit: renders {:.1} dB from those without it{held_out} ({})",
+                "band {} after the fit: renders {:.1} dB from those without it, {:+.3} dB on \
+                 the training views{held_out} ({})",
                 d.band,
                 d.worst_render_psnr,
+                d.loss_db,
                 if d.dropped { "dropped" } else { "kept" }
             )
         }))
@@ -194,6 +196,22 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
         "| steps | {} | {} (cap {}) | {} |\n",
         it.mode, it.done, it.cap, it.reason
     );
+    if let Some(a) = &s.test_audit {
+        let degrees: Vec<String> = a
+            .by_degree
+            .iter()
+            .map(|(d, p)| format!("SH {d}: {p:.2} dB"))
+            .collect();
+        let _ = writeln!(
+            md,
+            "What the after-fit sizing did to the test views (reported only, never used by a \
+             choice): {:.2} dB as trained, {:.2} dB after the prune; after the prune by SH degree \
+             {}.\n",
+            a.trained_psnr,
+            a.pruned_psnr,
+            degrees.join(", ")
+        );
+    }
 }
 
 /// Peak resident set size of this process (`VmHWM`), bytes; 0 where /proc is unavailable.

@@ -111,6 +111,34 @@ pub struct SizingReport {
     pub window: usize,
     /// The proxy measurements (check-view PSNR over the run).
     pub measurements: Vec<Measurement>,
+    /// What each after-fit choice did to the test views, when the run has them (`None`
+    /// otherwise, and in metrics written before it existed).
+    #[serde(default)]
+    pub test_audit: Option<TestAudit>,
+}
+
+/// The test views' mean PSNR at each stage of the after-fit sizing, dB (renders not quantised
+/// to 8 bits, so within ~0.01 dB of the final evaluation's). Reporting only: no sizing decision
+/// reads the test views; this is how a user (and docs/sizing.md) sees what the prune and the
+/// band drop cost views the fit never saw, which the training-view bounds cannot show.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TestAudit {
+    /// The model as trained: every Gaussian, the trained SH degree.
+    pub trained_psnr: f64,
+    /// After the final prune, at the trained degree.
+    pub pruned_psnr: f64,
+    /// After the final prune, at each degree from the trained one down to 0, `(degree, dB)`:
+    /// the written degree's entry is the final model's.
+    pub by_degree: Vec<(u32, f64)>,
+}
+
+/// Mean PSNR of `trainer`'s renders at SH degree `degree` against `views`' images, dB.
+fn views_psnr_at(trainer: &Trainer, views: &[super::TrainView], degree: u32) -> f64 {
+    let total: f64 = views
+        .iter()
+        .map(|v| crate::metrics::psnr(trainer.render_at(&v.camera, degree), v.image.clone()))
+        .sum();
+    total / views.len().max(1) as f64
 }
 
 fn mode(auto: bool) -> String {
@@ -329,12 +357,18 @@ pub fn drop_bands(trainer: &mut Trainer) -> Vec<BandDrop> {
     checks
 }
 
-/// Runs the after-fit sizing the configuration asks for and reports every choice.
-pub fn finalize(trainer: &mut Trainer) -> anyhow::Result<SizingReport> {
+/// Runs the after-fit sizing the configuration asks for and reports every choice, with what
+/// each did to `test_views` ([`TestAudit`]; skipped when empty or when nothing is automatic).
+pub fn finalize(
+    trainer: &mut Trainer,
+    test_views: &[super::TrainView],
+) -> anyhow::Result<SizingReport> {
     let cfg = trainer.config.clone();
     let trained_gaussians = trainer.params.len();
     let trained_degree = trainer.sh_degree_at(trainer.iteration.max(1));
     let auto_gaussians = cfg.model.max_gaussians.is_auto();
+    let audit = !test_views.is_empty() && (auto_gaussians || cfg.sizing.auto_sh);
+    let trained_psnr = audit.then(|| views_psnr_at(trainer, test_views, trained_degree));
     let pruned = if auto_gaussians && cfg.sizing.final_prune {
         final_prune(trainer)?
     } else {
@@ -344,6 +378,17 @@ pub fn finalize(trainer: &mut Trainer) -> anyhow::Result<SizingReport> {
             loss_db: None,
         }
     };
+    let test_audit = trained_psnr.map(|trained_psnr| {
+        let by_degree: Vec<(u32, f64)> = (0..=trained_degree)
+            .rev()
+            .map(|d| (d, views_psnr_at(trainer, test_views, d)))
+            .collect();
+        TestAudit {
+            trained_psnr,
+            pruned_psnr: by_degree[0].1,
+            by_degree,
+        }
+    });
     let drops = if cfg.sizing.auto_sh {
         drop_bands(trainer)
     } else {
@@ -392,5 +437,6 @@ pub fn finalize(trainer: &mut Trainer) -> anyhow::Result<SizingReport> {
         },
         window: cfg.sizing.window,
         measurements: trainer.sizing.measurements.clone(),
+        test_audit,
     })
 }

@@ -365,6 +365,22 @@ fn an_auto_fit_reports_its_choices_and_writes_what_it_chose() {
         "report.md has a sizing section"
     );
     assert!(metrics.mean.psnr > 17.0, "{} dB", metrics.mean.psnr);
+    // The test-view audit covers every degree from the trained one down, and its entry at the
+    // written degree is the final model's (unquantised renders: within 0.1 dB of the metrics).
+    let audit = sizing.test_audit.as_ref().expect("the run has test views");
+    let degrees: Vec<u32> = audit.by_degree.iter().map(|(d, _)| *d).collect();
+    assert_eq!(degrees, (0..=sizing.sh.trained).rev().collect::<Vec<_>>());
+    assert_eq!(audit.pruned_psnr, audit.by_degree[0].1);
+    let (_, at_written) = audit.by_degree[(sizing.sh.trained - sizing.sh.written) as usize];
+    assert!(
+        (at_written - metrics.mean.psnr).abs() < 0.1,
+        "audit {at_written} dB vs metrics {} dB",
+        metrics.mean.psnr
+    );
+    assert!(
+        report.contains("to the test views"),
+        "report.md shows the audit"
+    );
     std::fs::remove_dir_all(out).ok();
 }
 
@@ -391,6 +407,24 @@ fn scene_with_per_view_offsets() -> (GaussianData, Vec<prisplat::train::TrainVie
         })
         .collect();
     (data, views)
+}
+
+/// Mean PSNR of `trainer`'s renders at SH degree `band` and `band − 1` against the
+/// offset-free truth of [`scene_with_per_view_offsets`], on the 16 cameras halfway between its
+/// training cameras (views no reading of the fit saw), dB.
+fn novel_view_psnr(trainer: &Trainer, band: u32) -> (f64, f64) {
+    let (truth, cameras) = prisplat::synthetic::builtin_scene(32, 32, 24, 0);
+    let data = prisplat::train::trainer::with_sh_degree(&truth, 2);
+    let g = prisplat::gaussians::Gaussians::from_data(&data, &device());
+    let novel: Vec<_> = cameras.iter().skip(1).step_by(2).collect();
+    let (mut with_band, mut without) = (0.0, 0.0);
+    for c in &novel {
+        let target = prisplat::render::render(&g, c, &Default::default()).rgb;
+        with_band += psnr(trainer.render_at(c, band), target.clone());
+        without += psnr(trainer.render_at(c, band - 1), target);
+    }
+    let n = novel.len() as f64;
+    (with_band / n, without / n)
 }
 
 /// Trains `init` on `views` with automatic SH (`holdout`: `sizing.sh_holdout`) until the first
@@ -445,6 +479,13 @@ fn an_sh_band_that_fits_per_view_residuals_does_not_pay_on_views_it_did_not_trai
         } else {
             trainer.sh_degree_at(it)
         }));
+    // Novel views (the 16 cameras halfway between the training ones, offset-free truth) agree
+    // with the held-out views: the band costs them too. (The mean of the held-out and training
+    // readings, proposed as a novel-view estimate, read +0.48 dB here and would have kept a
+    // band that costs novel views 1.7 dB: docs/sizing.md.)
+    let (with_band, without) = novel_view_psnr(&trainer, 1);
+    eprintln!("novel views: {with_band:.3} dB with band 1, {without:.3} dB without");
+    assert!(without > with_band + 0.5, "{with_band} vs {without}");
     // After the fit the band goes, although the renders with and without it differ (it fitted
     // the other views' offsets): it does not lift the views it did not train on.
     let mut trainer = trainer;
