@@ -4,7 +4,8 @@
 //! `sizing.max_loss_db`, and drop the SH bands whose removal changes no training render by more
 //! than `sizing.sh_drop_psnr` (and costs at most `max_loss_db`) or that do not lift the held-out
 //! SH check views. The bounds are checked by rendering every training view, so they hold by
-//! construction, not by a model of the error.
+//! construction, not by a model of the error. When the run has test views, what each step did
+//! to them is measured and reported ([`TestAudit`]), never used.
 
 use super::sizing::{
     BandCheck, GrowthStop, Measurement, StopDecision, largest_acceptable, prune_order,
