@@ -332,16 +332,11 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         );
     }
     if let Some(a) = &sizing.test_audit {
-        let degrees: Vec<String> = a
-            .by_degree
-            .iter()
-            .map(|(d, p)| format!("SH {d} {p:.2}"))
-            .collect();
         eprintln!(
             "sizing audit (test views, reported only): {:.2} dB as trained, {:.2} after the prune; by degree {}",
             a.trained_psnr,
             a.pruned_psnr,
-            degrees.join(", ")
+            a.by_degree_text()
         );
     }
     finish(

@@ -197,11 +197,6 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
         it.mode, it.done, it.cap, it.reason
     );
     if let Some(a) = &s.test_audit {
-        let degrees: Vec<String> = a
-            .by_degree
-            .iter()
-            .map(|(d, p)| format!("SH {d}: {p:.2} dB"))
-            .collect();
         let _ = writeln!(
             md,
             "What the after-fit sizing did to the test views (reported only, never used by a \
@@ -209,7 +204,7 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
              {}.\n",
             a.trained_psnr,
             a.pruned_psnr,
-            degrees.join(", ")
+            a.by_degree_text()
         );
     }
 }

@@ -119,7 +119,7 @@ pub struct SizingReport {
 }
 
 /// The test views' mean PSNR at each stage of the after-fit sizing, dB (renders not quantised
-/// to 8 bits, so within ~0.01 dB of the final evaluation's). Reporting only: no sizing decision
+/// to 8 bits, so within 0.1 dB of the final evaluation's). Reporting only: no sizing decision
 /// reads the test views; this is how a user (and docs/sizing.md) sees what the prune and the
 /// band drop cost views the fit never saw, which the training-view bounds cannot show.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -131,6 +131,18 @@ pub struct TestAudit {
     /// After the final prune, at each degree from the trained one down to 0, `(degree, dB)`:
     /// the written degree's entry is the final model's.
     pub by_degree: Vec<(u32, f64)>,
+}
+
+impl TestAudit {
+    /// `by_degree` as text, top degree first: `"SH 3: 40.14 dB, SH 2: 39.28 dB, …"`.
+    pub fn by_degree_text(&self) -> String {
+        let parts: Vec<String> = self
+            .by_degree
+            .iter()
+            .map(|(d, p)| format!("SH {d}: {p:.2} dB"))
+            .collect();
+        parts.join(", ")
+    }
 }
 
 /// Mean PSNR of `trainer`'s renders at SH degree `degree` against `views`' images, dB.
