@@ -173,6 +173,20 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     if options.resume {
         checkpoint::load(&checkpoint_path, &mut trainer)?;
     }
+    if !trainer.validation_views().is_empty() {
+        let names: Vec<&str> = trainer
+            .validation_views()
+            .iter()
+            .map(|&v| trainer.views[v].name.as_str())
+            .collect();
+        eprintln!(
+            "sizing: {} of {} views left out of all training, read for the SH decisions \
+             (sizing.validation_views): {}",
+            names.len(),
+            trainer.views.len(),
+            names.join(", ")
+        );
+    }
     let start = Instant::now();
     let elapsed = |start: &Instant| elapsed_before + start.elapsed().as_secs_f64();
     let save = |trainer: &Trainer, history: &History, elapsed_s: f64| -> Result<()> {

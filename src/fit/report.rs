@@ -160,6 +160,11 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
         g.mode, g.written, g.trained
     );
     let sh = &s.sh;
+    let unseen = if sh.validation_views.is_empty() {
+        "held-out views"
+    } else {
+        "validation views"
+    };
     let checks: Vec<String> = sh
         .band_checks
         .iter()
@@ -167,7 +172,7 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
         .chain(sh.drops.iter().map(|d| {
             let held_out = d
                 .held_out_gain_db
-                .map_or(String::new(), |g| format!(", {g:+.3} dB on held-out views"));
+                .map_or(String::new(), |g| format!(", {g:+.3} dB on {unseen}"));
             format!(
                 "band {} after the fit: renders {:.1} dB from those without it, {:+.3} dB on \
                  the training views{held_out} ({})",

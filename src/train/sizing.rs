@@ -188,6 +188,17 @@ pub struct SizingConfig {
     /// view dependence that carries over to views it did not fit (on training views it also
     /// "pays" by fitting per-view residuals).
     pub sh_holdout: bool,
+    /// Under `auto_sh`, on captures of at least `validation_min_views` training views, this
+    /// many views (spread evenly) are left out of all training and read for the SH decisions —
+    /// the checks at the ramp and the after-fit drop — in place of the `sh_holdout` views. Those
+    /// train at the confirmed degree, so their reading of the top band is biased against it:
+    /// on the procedural scene band 3 read −0.63 dB on them and was dropped at a cost of
+    /// 0.86 dB of test PSNR (docs/sizing.md). Views that train with nothing read every band
+    /// alike. 0: never.
+    pub validation_views: usize,
+    /// Fewest training views for `validation_views` to apply: sparser captures cannot spare a
+    /// view and keep the `sh_holdout` views.
+    pub validation_min_views: usize,
     /// After the fit a band is dropped when the renders without it stay at least this PSNR
     /// (dB) from the renders with it, on every training view.
     pub sh_drop_psnr: f64,
@@ -223,6 +234,8 @@ impl Default for SizingConfig {
             auto_sh: false,
             sh_min_gain_db: 0.02,
             sh_holdout: true,
+            validation_views: 2,
+            validation_min_views: 16,
             sh_drop_psnr: 45.0,
             iteration_cap: 10_000,
             min_iterations: 0,
@@ -280,6 +293,13 @@ impl SizingConfig {
             if !(value.is_finite() && (low..=high).contains(&value)) {
                 return Err(format!("`{key}` = {value}: must be in [{low}, {high}]"));
             }
+        }
+        if self.validation_views > 0 && self.validation_min_views < 2 * self.validation_views {
+            return Err(format!(
+                "`sizing.validation_min_views` = {}: must be ≥ 2 × `sizing.validation_views` ({}), \
+                 so that at least half the views train",
+                self.validation_min_views, self.validation_views
+            ));
         }
         Ok(())
     }
@@ -651,6 +671,18 @@ pub fn psnr_difference(a: f64, b: f64) -> f64 {
 
 /// Smallest budget increase per window: a tiny initial cloud still grows.
 const MIN_GROWTH: usize = 1000;
+
+/// The views left out of all training for the SH decisions ([`SizingConfig::validation_views`]):
+/// `validation_views` indices spread evenly over `num_views`, half a spacing from view 0 (so
+/// they fall between the check views), or none when `auto_sh` is off or the capture has
+/// fewer than `validation_min_views` views.
+pub fn validation_views(config: &SizingConfig, num_views: usize) -> Vec<usize> {
+    let k = config.validation_views;
+    if !config.auto_sh || k == 0 || num_views < config.validation_min_views.max(2 * k) {
+        return Vec::new();
+    }
+    (0..k).map(|i| (2 * i + 1) * num_views / (2 * k)).collect()
+}
 
 /// Indices of `count` training views spread evenly over `num_views` (all when fewer).
 pub fn check_views(num_views: usize, count: usize) -> Vec<usize> {
@@ -1105,6 +1137,10 @@ mod tests {
             (|c| c.sh_drop_psnr = f64::INFINITY, "sizing.sh_drop_psnr"),
             (|c| c.growth_step = 0.0, "sizing.growth_step"),
             (|c| c.max_loss_db = -1.0, "sizing.max_loss_db"),
+            (
+                |c| c.validation_min_views = 3,
+                "sizing.validation_min_views",
+            ),
         ] {
             let mut config = SizingConfig::default();
             change(&mut config);
@@ -1128,5 +1164,29 @@ mod tests {
         assert_eq!(prune_order(&[0.5, 0.1, 0.3, 0.0], 0.5), vec![3, 1]);
         assert_eq!(check_views(20, 8), vec![0, 2, 5, 7, 10, 12, 15, 17]);
         assert_eq!(check_views(3, 8), vec![0, 1, 2]);
+    }
+
+    #[test]
+    fn validation_views_fall_between_check_views_and_only_where_views_are_spare() {
+        let config = SizingConfig {
+            auto_sh: true,
+            ..SizingConfig::default()
+        };
+        assert_eq!(validation_views(&config, 32), vec![8, 24]);
+        assert_eq!(validation_views(&config, 16), vec![4, 12]);
+        // Sparse captures keep every view for training (and the `sh_holdout` views).
+        assert!(validation_views(&config, 15).is_empty());
+        assert!(validation_views(&config, 8).is_empty());
+        // Nothing is left out when the SH degree is not decided.
+        let fixed = SizingConfig {
+            auto_sh: false,
+            ..config.clone()
+        };
+        assert!(validation_views(&fixed, 32).is_empty());
+        let none = SizingConfig {
+            validation_views: 0,
+            ..config
+        };
+        assert!(validation_views(&none, 32).is_empty());
     }
 }

@@ -2,8 +2,8 @@
 //! that contribute least, as many as keep every training render within `sizing.prune_min_psnr`
 //! of the unpruned one and the training views' PSNR against their photos within
 //! `sizing.max_loss_db`, and drop the SH bands whose removal changes no training render by more
-//! than `sizing.sh_drop_psnr` (and costs at most `max_loss_db`) or that do not lift the held-out
-//! SH check views. The bounds are checked by rendering every training view, so they hold by
+//! than `sizing.sh_drop_psnr` (and costs at most `max_loss_db`) or that do not lift the views
+//! no band fitted (the validation views, else the held-out SH check views). The bounds are checked by rendering every training view, so they hold by
 //! construction, not by a model of the error. When the run has test views, what each step did
 //! to them is measured and reported ([`TestAudit`]), never used.
 
@@ -63,6 +63,10 @@ pub struct ShSizing {
     pub band_checks: Vec<BandCheck>,
     /// After-fit checks of the top bands, top first.
     pub drops: Vec<BandDrop>,
+    /// Names of the views left out of all training and read for the band checks and drops
+    /// (`sizing.validation_views`; empty: the held-out SH check views were read, if any).
+    #[serde(default)]
+    pub validation_views: Vec<String>,
     /// Bound of the drop, dB.
     pub sh_drop_psnr: f64,
 }
@@ -77,8 +81,9 @@ pub struct BandDrop {
     /// Mean training-view PSNR against the photos with the band minus without it, dB.
     #[serde(default)]
     pub loss_db: f64,
-    /// Under `sizing.sh_holdout`: the SH check views' PSNR against their images with the band
-    /// minus without it, dB (views the bands never trained on).
+    /// The SH check views' PSNR against their images with the band minus without it, dB:
+    /// the validation views' (they trained with nothing) when there are any, else under
+    /// `sizing.sh_holdout` the held-out views' (the bands never trained on them).
     pub held_out_gain_db: Option<f64>,
     /// Whether the band was dropped.
     pub dropped: bool,
@@ -158,8 +163,10 @@ fn mode(auto: bool) -> String {
     if auto { "auto" } else { "fixed" }.into()
 }
 
-/// Renders every training view of `trainer` from `gaussians` at SH degree `degree`: `[H,W,3]`
-/// each, plus each Gaussian's `Σ (α·T)²` summed over the views when `stats` (else `None`).
+/// Renders every view the steps trained on ([`Trainer::training_views`], in that order) from
+/// `gaussians` at SH degree `degree`: `[H,W,3]` each, plus each Gaussian's `Σ (α·T)²` summed
+/// over the views when `stats` (else `None`). Validation views are not among them: the bounds
+/// of the after-fit choices are bounds on what the fit fitted.
 fn render_views(
     trainer: &Trainer,
     gaussians: &GaussianTensors,
@@ -174,10 +181,10 @@ fn render_views(
     };
     let mut weight: Option<Tensor<1>> = None;
     let renders = trainer
-        .views
+        .training_views()
         .iter()
-        .map(|v| {
-            let out = render_tensors(gaussians, &v.camera, &options);
+        .map(|&v| {
+            let out = render_tensors(gaussians, &trainer.views[v].camera, &options);
             if stats {
                 weight = Some(match weight.take() {
                     Some(w) => w + out.weight_sq.clone(),
@@ -190,7 +197,6 @@ fn render_views(
     (renders, weight)
 }
 
-/// Worst (lowest) PSNR over views between two sets of renders, dB.
 fn worst_psnr(a: &[Tensor<3>], b: &[Tensor<3>]) -> f64 {
     a.iter()
         .zip(b)
@@ -198,30 +204,40 @@ fn worst_psnr(a: &[Tensor<3>], b: &[Tensor<3>]) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
-/// The pixels each training view's fit learns from ([`Trainer::fitted_pixels`]), computed once
-/// for the many scorings of one after-fit check.
+/// The pixels each trained view's fit learns from ([`Trainer::fitted_pixels`]), in the order
+/// of [`render_views`], computed once for the many scorings of one after-fit check.
 fn fitted_pixels(trainer: &Trainer) -> Vec<Option<Tensor<2>>> {
-    (0..trainer.views.len())
-        .map(|v| trainer.fitted_pixels(v))
+    trainer
+        .training_views()
+        .iter()
+        .map(|&v| trainer.fitted_pixels(v))
         .collect()
 }
 
-/// Mean PSNR of `renders` (one per training view of `trainer`) against the views' photos over
-/// the pixels the fit learns from (`pixels`, from [`fitted_pixels`]), dB.
+/// Mean PSNR of `renders` (from [`render_views`]) against the views' photos over the pixels
+/// the fit learns from (`pixels`, from [`fitted_pixels`]), dB.
 fn photo_psnr(trainer: &Trainer, renders: &[Tensor<3>], pixels: &[Option<Tensor<2>>]) -> f64 {
-    let all: Vec<usize> = (0..renders.len()).collect();
-    photo_psnr_of(trainer, renders, pixels, &all)
+    trainer.mean_photo_psnr(trainer.training_views(), renders, pixels)
 }
 
-/// [`photo_psnr`] over the training views `views` only.
-fn photo_psnr_of(
+/// Mean PSNR against their photos of views `views` rendered from `gaussians` at SH degree
+/// `degree`, over the pixels the fit learns from, dB: the SH check views' reading of a band.
+fn views_photo_psnr(
     trainer: &Trainer,
-    renders: &[Tensor<3>],
-    pixels: &[Option<Tensor<2>>],
+    gaussians: &GaussianTensors,
+    degree: u32,
     views: &[usize],
 ) -> f64 {
-    let renders: Vec<Tensor<3>> = views.iter().map(|&v| renders[v].clone()).collect();
-    let pixels: Vec<Option<Tensor<2>>> = views.iter().map(|&v| pixels[v].clone()).collect();
+    let options = RenderOptions {
+        background: trainer.config.model.background,
+        sh_degree: degree,
+        ..RenderOptions::default()
+    };
+    let renders: Vec<Tensor<3>> = views
+        .iter()
+        .map(|&v| render_tensors(gaussians, &trainer.views[v].camera, &options).rgb)
+        .collect();
+    let pixels: Vec<Option<Tensor<2>>> = views.iter().map(|&v| trainer.fitted_pixels(v)).collect();
     trainer.mean_photo_psnr(views, &renders, &pixels)
 }
 
@@ -326,14 +342,18 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
 
 /// Drops the top SH bands that carry nothing (see the module docs): lowers the trainer's SH
 /// limit. A band goes when the renders without it stay `sh_drop_psnr` from the renders with it
-/// on every training view, or, under `sizing.sh_holdout`, when it lifts the held-out SH check
-/// views by less than `sh_min_gain_db` (view dependence that does not carry over to views the
-/// bands did not fit is per-view residual). Returns the checks, top band first.
+/// on every training view, or when it lifts the views no band fitted — the validation views,
+/// else under `sizing.sh_holdout` the held-out SH check views — by less than `sh_min_gain_db`
+/// (view dependence that does not carry over to views the bands did not fit is per-view
+/// residual). Returns the checks, top band first.
 pub fn drop_bands(trainer: &mut Trainer) -> Vec<BandDrop> {
     let mut degree = trainer.sh_degree_at(trainer.iteration.max(1));
     let tensors = trainer.params.tensors();
     let cfg = trainer.config.sizing.clone();
-    let held_out = cfg.sh_holdout.then(|| trainer.sh_check_views());
+    // Views no band fitted: the validation views (they train with nothing), else under
+    // `sh_holdout` the held-out SH check views.
+    let held_out = (cfg.sh_holdout || !trainer.validation_views().is_empty())
+        .then(|| trainer.sh_check_views());
     let pixels = fitted_pixels(trainer);
     let mut checks = Vec::new();
     let mut with_band = render_views(trainer, &tensors, degree, false).0;
@@ -344,11 +364,10 @@ pub fn drop_bands(trainer: &mut Trainer) -> Vec<BandDrop> {
             photo_psnr(trainer, &with_band, &pixels),
             photo_psnr(trainer, &without, &pixels),
         );
-        // The held-out views are among the renders already made.
         let held_out_gain_db = held_out.as_ref().map(|views| {
             psnr_difference(
-                photo_psnr_of(trainer, &with_band, &pixels, views),
-                photo_psnr_of(trainer, &without, &pixels, views),
+                views_photo_psnr(trainer, &tensors, degree, views),
+                views_photo_psnr(trainer, &tensors, degree - 1, views),
             )
         });
         let dropped = (worst_render_psnr >= cfg.sh_drop_psnr && loss_db <= cfg.max_loss_db)
@@ -439,6 +458,11 @@ pub fn finalize(
             written: trainer.sh_degree_at(trainer.iteration.max(1)),
             band_checks: trainer.sizing.band_checks.clone(),
             drops,
+            validation_views: trainer
+                .validation_views()
+                .iter()
+                .map(|&v| trainer.views[v].name.clone())
+                .collect(),
             sh_drop_psnr: cfg.sizing.sh_drop_psnr,
         },
         iterations: IterationSizing {

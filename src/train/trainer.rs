@@ -9,7 +9,9 @@ use super::loss::{masked_photometric_loss, photometric_loss};
 use super::params::{GaussianParams, StepRates, gaussian_adam};
 use super::profile::StepProfile;
 use super::schedule::{linear, log_linear, view_for_iteration};
-use super::sizing::{BandCheck, Measurement, RunFacts, SizingState, UnpaidGrowth, check_views};
+use super::sizing::{
+    BandCheck, Measurement, RunFacts, SizingState, UnpaidGrowth, check_views, validation_views,
+};
 use super::stages::{Method, Stage};
 use crate::camera::Camera;
 use crate::gaussians::GaussianData;
@@ -122,8 +124,14 @@ pub struct Trainer {
     pub iteration: usize,
     /// Scene extent E (world units).
     pub extent: f32,
-    /// Training views.
+    /// The capture's training views, validation views included (indices match the data's).
     pub views: Vec<TrainView>,
+    /// Indices of the views the steps train on: all of [`Self::views`] but the validation
+    /// views.
+    training: Vec<usize>,
+    /// Indices of the views left out of all training for the SH decisions
+    /// ([`super::sizing::SizingConfig::validation_views`]; empty when none).
+    validation: Vec<usize>,
     /// Distractor mask (methods `mask` and `prisplat`).
     pub mask: Option<DistractorMask>,
     /// Harmonised views, one entry per training view, once the harmonisation event ran
@@ -188,8 +196,14 @@ impl Trainer {
                 .is_auto()
                 .then_some((init.len(), config.gaussian_cap())),
         );
+        let validation = validation_views(&config.sizing, views.len());
+        let training = (0..views.len())
+            .filter(|v| !validation.contains(v))
+            .collect();
         Ok(Self {
             sizing,
+            training,
+            validation,
             adam: gaussian_adam(config.lr.adam_epsilon),
             config,
             params,
@@ -370,7 +384,7 @@ impl Trainer {
         let it = self.iteration + 1;
         let cfg = self.config.clone();
         let stage = cfg.stages.stage_at(it);
-        let v = view_for_iteration(cfg.schedule.seed, it, self.views.len());
+        let v = self.training[view_for_iteration(cfg.schedule.seed, it, self.training.len())];
         let view = self.views[v].clone();
         let (width, height) = (view.camera.width as usize, view.camera.height as usize);
         let device = self.device.clone();
@@ -593,7 +607,7 @@ impl Trainer {
     /// measurement on those same pixels with that measurement's iteration (`None` without
     /// one). Keeps this measurement's renders for the next.
     fn check_view_scores(&mut self, it: usize) -> (f64, Option<f64>, Option<usize>) {
-        let views = check_views(self.views.len(), self.config.sizing.check_views);
+        let views = self.proxy_views();
         let degree = self.sh_degree_at(it);
         let renders: Vec<Tensor<3>> = views
             .iter()
@@ -612,9 +626,33 @@ impl Trainer {
         (psnr, gain_db, gain_from)
     }
 
-    /// The training views the SH-band checks render. Under `sizing.sh_holdout` they are left
-    /// out of the bands' training, so at most a quarter of the views (at least one) are used.
+    /// Indices of the views the steps train on (every view but the validation views).
+    pub fn training_views(&self) -> &[usize] {
+        &self.training
+    }
+
+    /// Indices of the views left out of all training for the SH decisions (empty when the
+    /// config or the capture leaves none out).
+    pub fn validation_views(&self) -> &[usize] {
+        &self.validation
+    }
+
+    /// The sizing proxy's check views: `sizing.check_views` of the views the steps train on,
+    /// spread evenly.
+    fn proxy_views(&self) -> Vec<usize> {
+        check_views(self.training.len(), self.config.sizing.check_views)
+            .into_iter()
+            .map(|i| self.training[i])
+            .collect()
+    }
+
+    /// The views the SH-band checks render: the validation views when there are any (they
+    /// train with nothing), else training views, which under `sizing.sh_holdout` are left out
+    /// of the bands' training, so at most a quarter of the views (at least one) are used.
     pub fn sh_check_views(&self) -> Vec<usize> {
+        if !self.validation.is_empty() {
+            return self.validation.clone();
+        }
         let (n, cfg) = (self.views.len(), &self.config.sizing);
         let count = if cfg.sh_holdout {
             cfg.check_views.min(n / SH_HOLDOUT_SHARE).max(1)
@@ -643,10 +681,14 @@ impl Trainer {
     /// Whether training view `v` gives the SH bands 1.. no gradient and trains at the
     /// confirmed degree only ([`SizingState::confirmed_sh_degree`]): `sizing.auto_sh` and
     /// `sizing.sh_holdout`, and `v` is an SH check view (for the whole fit: the after-fit band
-    /// drop checks the bands on these views too).
+    /// drop checks the bands on these views too). Never with validation views: those are the
+    /// SH check views then, and they train with nothing.
     pub fn sh_held_out(&self, v: usize) -> bool {
         let cfg = &self.config.sizing;
-        cfg.auto_sh && cfg.sh_holdout && self.sh_check_views().contains(&v)
+        cfg.auto_sh
+            && cfg.sh_holdout
+            && self.validation.is_empty()
+            && self.sh_check_views().contains(&v)
     }
 
     /// Mean PSNR of training views `views` against their images at SH degree `degree`, over

@@ -427,17 +427,21 @@ fn novel_view_psnr(trainer: &Trainer, band: u32) -> (f64, f64) {
     (with_band / n, without / n)
 }
 
-/// Trains `init` on `views` with automatic SH (`holdout`: `sizing.sh_holdout`) until the first
-/// band check, and returns it with the trainer.
+/// Trains `init` on `views` with automatic SH (`holdout`: `sizing.sh_holdout`; `validation`:
+/// `sizing.validation_views`, applied from 16 views) until the first band check, and returns
+/// it with the trainer.
 fn first_band_check(
     init: &GaussianData,
     views: Vec<prisplat::train::TrainView>,
     holdout: bool,
+    validation: usize,
 ) -> (prisplat::train::sizing::BandCheck, Trainer) {
     let mut config = tiny_config();
     config.model.sh_degree = 2;
     config.sizing.auto_sh = true;
     config.sizing.sh_holdout = holdout;
+    config.sizing.validation_views = validation;
+    config.sizing.validation_min_views = 16;
     config.densify.stop = 0;
     // The rest bands learn at the DC rate so 100 steps can fit the offsets. (With the check at
     // step 99 instead of 199, band 1 still "paid" +0.48 dB on the held-out views: an unconverged
@@ -455,8 +459,8 @@ fn first_band_check(
 #[test]
 fn an_sh_band_that_fits_per_view_residuals_does_not_pay_on_views_it_did_not_train_on() {
     let (init, views) = scene_with_per_view_offsets();
-    let (seen, _) = first_band_check(&init, views.clone(), false);
-    let (held, trainer) = first_band_check(&init, views, true);
+    let (seen, _) = first_band_check(&init, views.clone(), false, 0);
+    let (held, trainer) = first_band_check(&init, views, true, 0);
     eprintln!(
         "band 1 on training check views: {:+.3} dB; on held-out views: {:+.3} dB",
         seen.gain_db, held.gain_db
@@ -493,6 +497,34 @@ fn an_sh_band_that_fits_per_view_residuals_does_not_pay_on_views_it_did_not_trai
     eprintln!("after-fit checks: {drops:?}");
     let band1 = drops.iter().find(|d| d.band == 1).expect("band 1 checked");
     assert!(band1.dropped && band1.worst_render_psnr < trainer.config.sizing.sh_drop_psnr);
+    assert!(band1.held_out_gain_db.unwrap() < trainer.config.sizing.sh_min_gain_db);
+    assert_eq!(trainer.sh_degree_at(trainer.iteration), 0);
+}
+
+#[test]
+fn validation_views_train_with_nothing_and_decide_the_bands() {
+    // The per-view-offset scene with 2 of its 16 views left out of all training: no step
+    // picks them, no view is held out of the bands, and the band checks read them.
+    let (init, views) = scene_with_per_view_offsets();
+    let (check, trainer) = first_band_check(&init, views, true, 2);
+    assert_eq!(trainer.validation_views(), &[4, 12]);
+    assert_eq!(trainer.sh_check_views(), vec![4, 12]);
+    assert_eq!(trainer.training_views().len(), 14);
+    assert!((0..16).all(|v| !trainer.sh_held_out(v)));
+    eprintln!("band 1 on the validation views: {:+.3} dB", check.gain_db);
+    // Band 1 fitted the training views' offsets; views that trained with nothing do not gain
+    // from it (the novel views lose 1.7 dB: the held-out test above).
+    assert!(!check.raised, "{check:?}");
+    let mut trainer = trainer;
+    let mut picked = std::collections::BTreeSet::new();
+    for _ in 0..50 {
+        picked.insert(trainer.step().view);
+    }
+    assert!(!picked.contains(&4) && !picked.contains(&12), "{picked:?}");
+    let drops = drop_bands(&mut trainer);
+    eprintln!("after-fit checks: {drops:?}");
+    let band1 = drops.iter().find(|d| d.band == 1).expect("band 1 checked");
+    assert!(band1.dropped, "{band1:?}");
     assert!(band1.held_out_gain_db.unwrap() < trainer.config.sizing.sh_min_gain_db);
     assert_eq!(trainer.sh_degree_at(trainer.iteration), 0);
 }
