@@ -155,6 +155,13 @@ pub struct SizingConfig {
     /// coarsely: the budget kept is within a factor `1 + growth_step` of the count where growth
     /// stopped paying.
     pub growth_step: f64,
+    /// Grow windows in a row at the start of the fit before the first hold window. A grow
+    /// window is scored against hold windows that reset as it does, and the first window (no
+    /// reset before the first measurement) has none, so holding after it only delays growth:
+    /// on 8 sparse views the budget path grow 0–100, hold 100–200, grow 200–300 reached 30 000
+    /// Gaussians at step ~250 against ~150 for the fixed preset, and tested 1.1 dB below it at
+    /// step 750 (docs/sizing.md). 1: alternate from the start.
+    pub initial_grow_windows: usize,
     /// Growth stops when a window gains less than this many dB of proxy PSNR per 1 000
     /// Gaussians it added …
     pub min_gain_db_per_1k: f64,
@@ -223,6 +230,7 @@ impl Default for SizingConfig {
             reset_recovery: 50,
             gaussian_cap: 300_000,
             growth_step: 0.5,
+            initial_grow_windows: 1,
             min_gain_db_per_1k: 0.01,
             growth_patience: 2,
             min_growth_fraction: 0.05,
@@ -254,6 +262,7 @@ impl SizingConfig {
             ("sizing.check_views", self.check_views),
             ("sizing.gaussian_cap", self.gaussian_cap),
             ("sizing.growth_patience", self.growth_patience),
+            ("sizing.initial_grow_windows", self.initial_grow_windows),
             ("sizing.iteration_cap", self.iteration_cap),
             ("sizing.stop_patience", self.stop_patience),
         ];
@@ -491,6 +500,11 @@ impl SizingState {
                     self.budget = Some(grown(m.gaussians, config.growth_step, run.gaussian_cap));
                     self.holding = false;
                 }
+            } else if self.measurements.len() < config.initial_grow_windows {
+                // One of the first grow windows ended: the next one grows too (this one could
+                // not be scored against a hold window that resets alike).
+                self.grow_window = (Some(m.clone()), None);
+                self.budget = Some(grown(m.gaussians, config.growth_step, run.gaussian_cap));
             } else {
                 // A grow window ended: hold the count for the next one.
                 self.grow_window.1 = Some(m.clone());
@@ -1164,6 +1178,50 @@ mod tests {
         assert_eq!(prune_order(&[0.5, 0.1, 0.3, 0.0], 0.5), vec![3, 1]);
         assert_eq!(check_views(20, 8), vec![0, 2, 5, 7, 10, 12, 15, 17]);
         assert_eq!(check_views(3, 8), vec![0, 1, 2]);
+    }
+
+    #[test]
+    fn the_first_grow_windows_grow_in_a_row_then_alternate() {
+        // The benchmark schedule: a reset every 100 steps from step 100, so every window but
+        // the first starts with one. With two initial grow windows the budget grows at 100 and
+        // 200, holds over 200–300, and the first growth scored is 300–400's, at 500, against
+        // the holds on both sides of it.
+        let config = SizingConfig {
+            growth_step: 2.0,
+            initial_grow_windows: 2,
+            growth_patience: 1,
+            ..SizingConfig::default()
+        };
+        let facts = run(true, false, 0);
+        let mut state = SizingState::new(&config, 0, Some((1000, facts.gaussian_cap)));
+        let mut budgets = vec![state.budget.unwrap()];
+        for w in 0..5 {
+            let n = state.budget.unwrap();
+            state.record(
+                &config,
+                &facts,
+                Measurement {
+                    iteration: (w + 1) * 100,
+                    psnr: 20.0 + w as f64,
+                    gaussians: n,
+                    recovering: false,
+                    densifying: true,
+                    window_resets: if w == 0 { Vec::new() } else { vec![0] },
+                    gain_db: None,
+                    gain_from: None,
+                },
+            );
+            budgets.push(state.budget.unwrap());
+        }
+        // 1 000 → 3 000 (0–100) → 9 000 (100–200) → held (200–300) → 27 000 (300–400) → held
+        // (400–500) → back to 9 000 at 500, where growth 300–400 scored below the threshold.
+        assert_eq!(budgets, vec![3000, 9000, 9000, 27000, 27000, 9000]);
+        // Growth 100–200 has no hold that resets alike (0–100 had no reset): not scored; 300–400
+        // is, at step 500 (+1 dB a window in every window: growth paid nothing).
+        assert_eq!(state.growth_gains.len(), 1, "{:?}", state.growth_gains);
+        assert_eq!(state.growth_gains[0].0, 500);
+        assert!(state.growth_gains[0].1.abs() < 1e-9);
+        assert_eq!(state.growth_stop.as_ref().map(|s| s.gaussians), Some(9000));
     }
 
     #[test]
