@@ -160,7 +160,8 @@ pub struct SizingConfig {
     /// reset before the first measurement) has none, so holding after it only delays growth:
     /// on 8 sparse views the budget path grow 0–100, hold 100–200, grow 200–300 reached 30 000
     /// Gaussians at step ~250 against ~150 for the fixed preset, and tested 1.1 dB below it at
-    /// step 750 (docs/sizing.md). 1: alternate from the start.
+    /// step 750; growing over both 0–100 and 100–200 cut that to 0.3 dB (docs/sizing.md).
+    /// 1: alternate from the start.
     pub initial_grow_windows: usize,
     /// Growth stops when a window gains less than this many dB of proxy PSNR per 1 000
     /// Gaussians it added …
@@ -230,7 +231,7 @@ impl Default for SizingConfig {
             reset_recovery: 50,
             gaussian_cap: 300_000,
             growth_step: 0.5,
-            initial_grow_windows: 1,
+            initial_grow_windows: 2,
             min_gain_db_per_1k: 0.01,
             growth_patience: 2,
             min_growth_fraction: 0.05,
@@ -760,7 +761,11 @@ mod tests {
         model: impl Fn(usize, Option<usize>) -> (f64, usize, bool),
         until: impl Fn(&SizingState) -> bool,
     ) -> SizingState {
-        let config = SizingConfig::default();
+        // Alternating from the first window, as these hand-made cases were written for.
+        let config = SizingConfig {
+            initial_grow_windows: 1,
+            ..SizingConfig::default()
+        };
         let mut state = SizingState::new(
             &config,
             0,
@@ -805,6 +810,7 @@ mod tests {
     ) -> SizingState {
         let config = SizingConfig {
             growth_step,
+            initial_grow_windows: 1,
             ..SizingConfig::default()
         };
         let facts = run(true, false, 0);
@@ -952,6 +958,7 @@ mod tests {
     fn record_all(measurements: Vec<Measurement>) -> SizingState {
         let config = SizingConfig {
             growth_patience: 1,
+            initial_grow_windows: 1,
             ..SizingConfig::default()
         };
         let facts = run(true, false, 0);
