@@ -1204,20 +1204,12 @@ mod tests {
         let mut budgets = vec![state.budget.unwrap()];
         for w in 0..5 {
             let n = state.budget.unwrap();
-            state.record(
-                &config,
-                &facts,
-                Measurement {
-                    iteration: (w + 1) * 100,
-                    psnr: 20.0 + w as f64,
-                    gaussians: n,
-                    recovering: false,
-                    densifying: true,
-                    window_resets: if w == 0 { Vec::new() } else { vec![0] },
-                    gain_db: None,
-                    gain_from: None,
-                },
-            );
+            let resets = if w == 0 { Vec::new() } else { vec![0] };
+            let m = Measurement {
+                window_resets: resets,
+                ..measured((w + 1) * 100, 20.0 + w as f64, n)
+            };
+            state.record(&config, &facts, m);
             budgets.push(state.budget.unwrap());
         }
         // 1 000 → 3 000 (0–100) → 9 000 (100–200) → held (200–300) → 27 000 (300–400) → held
