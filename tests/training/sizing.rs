@@ -528,3 +528,82 @@ fn validation_views_train_with_nothing_and_decide_the_bands() {
     assert!(band1.held_out_gain_db.unwrap() < trainer.config.sizing.sh_min_gain_db);
     assert_eq!(trainer.sh_degree_at(trainer.iteration), 0);
 }
+
+/// The built-in scene seen by 16 cameras with real view dependence in bands 1 and 2 (their
+/// first coefficients 0.3): a top band that carries signal every view shares.
+fn scene_with_two_bands() -> (GaussianData, Vec<prisplat::train::TrainView>) {
+    let device = device();
+    let (truth, cameras) = prisplat::synthetic::builtin_scene(16, 32, 24, 0);
+    let mut data = prisplat::train::trainer::with_sh_degree(&truth, 2);
+    let k = 9;
+    for i in 0..data.len() {
+        for c in 3..k * 3 {
+            data.sh_coeffs[i * k * 3 + c] = if c / 3 == 1 || c / 3 == 4 { 0.3 } else { 0.0 };
+        }
+    }
+    let g = prisplat::gaussians::Gaussians::from_data(&data, &device);
+    let views = cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let rgb = host(prisplat::render::render(&g, c, &Default::default()).rgb);
+            prisplat::train::TrainView::new(&format!("v{i}"), c.clone(), &rgb, &device)
+        })
+        .collect();
+    (prisplat::train::trainer::with_sh_degree(&truth, 2), views)
+}
+
+/// Trains `views` from `init` with automatic SH (held-out SH check views; `validation`:
+/// `sizing.validation_views`) to step 400 and runs the after-fit drop.
+fn fit_and_drop(
+    init: &GaussianData,
+    views: Vec<prisplat::train::TrainView>,
+    validation: usize,
+) -> (Vec<prisplat::train::sizing_final::BandDrop>, Trainer) {
+    let mut config = tiny_config();
+    config.model.sh_degree = 2;
+    config.sizing.auto_sh = true;
+    config.sizing.sh_holdout = true;
+    config.sizing.validation_views = validation;
+    config.sizing.validation_min_views = 16;
+    config.densify.stop = 0;
+    config.lr.sh_rest = config.lr.sh_dc;
+    let mut trainer = Trainer::new(config, init, views, 1.0, &device()).unwrap();
+    while trainer.iteration < 400 {
+        trainer.step();
+    }
+    let drops = drop_bands(&mut trainer);
+    (drops, trainer)
+}
+
+#[test]
+fn a_top_band_with_shared_view_dependence_is_read_alike_by_validation_views() {
+    let (init, views) = scene_with_two_bands();
+    let (held, held_trainer) = fit_and_drop(&init, views.clone(), 0);
+    let (valid, valid_trainer) = fit_and_drop(&init, views, 2);
+    eprintln!("held-out: {:?} {held:?}", held_trainer.sizing.band_checks);
+    eprintln!(
+        "validation: {:?} {valid:?}",
+        valid_trainer.sizing.band_checks
+    );
+    let top = |drops: &[prisplat::train::sizing_final::BandDrop]| {
+        drops
+            .iter()
+            .find(|d| d.band == 2)
+            .cloned()
+            .expect("band 2 checked")
+    };
+    let (held, valid) = (top(&held), top(&valid));
+    // The band carries what every view shares: both readings keep it …
+    assert!(!held.dropped && !valid.dropped, "{held:?} {valid:?}");
+    // … but the held-out views, which trained their colours and geometry at the confirmed
+    // degree 1 around it, under-rate it against views that trained with nothing (measured
+    // +1.95 against +2.48 dB; on the procedural scene the held-out reading fell below zero and
+    // the band was dropped at a cost of 0.86 dB of test PSNR: docs/sizing.md).
+    let (h, v) = (
+        held.held_out_gain_db.unwrap(),
+        valid.held_out_gain_db.unwrap(),
+    );
+    assert!(v > h + 0.2, "validation {v:+.3} dB vs held-out {h:+.3} dB");
+    assert_eq!(valid_trainer.sh_degree_at(400), 2);
+}
