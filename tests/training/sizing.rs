@@ -577,7 +577,7 @@ fn fit_and_drop(
 }
 
 #[test]
-fn a_top_band_with_shared_view_dependence_is_read_alike_by_validation_views() {
+fn validation_views_rate_a_shared_top_band_above_the_held_out_views() {
     let (init, views) = scene_with_two_bands();
     let (held, held_trainer) = fit_and_drop(&init, views.clone(), 0);
     let (valid, valid_trainer) = fit_and_drop(&init, views, 2);
