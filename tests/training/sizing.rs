@@ -243,27 +243,41 @@ fn unpaid_growth_is_rolled_back_to_the_model_kept_at_its_window_start() {
     assert_eq!(trainer.params.len(), keep);
 }
 
-/// The built-in scene at SH degree 2 with its rest bands set to `rest` (0: view-independent).
-fn scene_with_rest(rest: f32) -> (GaussianData, Vec<prisplat::train::TrainView>) {
-    let device = device();
-    let (truth, _) = small_builtin_views(&device);
-    let mut data = prisplat::train::trainer::with_sh_degree(&truth, 2);
+/// `truth` at SH degree 2 with rest coefficient `j` (1..9, per channel) set to `value(j)`.
+fn degree2_with_rest(truth: &GaussianData, value: impl Fn(usize) -> f32) -> GaussianData {
+    let mut data = prisplat::train::trainer::with_sh_degree(truth, 2);
     let k = 9;
     for i in 0..data.len() {
         for c in 3..k * 3 {
-            data.sh_coeffs[i * k * 3 + c] = if c / 3 == 1 { rest } else { 0.0 };
+            data.sh_coeffs[i * k * 3 + c] = value(c / 3);
         }
     }
-    let (_, cameras) = prisplat::synthetic::builtin_scene(4, 32, 24, 0);
-    let g = prisplat::gaussians::Gaussians::from_data(&data, &device);
-    let views = cameras
+    data
+}
+
+/// Training views `v0…` of `data` rendered from `cameras`.
+fn views_of(
+    data: &GaussianData,
+    cameras: &[prisplat::camera::Camera],
+) -> Vec<prisplat::train::TrainView> {
+    let device = device();
+    let g = prisplat::gaussians::Gaussians::from_data(data, &device);
+    cameras
         .iter()
         .enumerate()
         .map(|(i, c)| {
             let rgb = host(prisplat::render::render(&g, c, &Default::default()).rgb);
             prisplat::train::TrainView::new(&format!("v{i}"), c.clone(), &rgb, &device)
         })
-        .collect();
+        .collect()
+}
+
+/// The built-in scene at SH degree 2 with its rest bands set to `rest` (0: view-independent).
+fn scene_with_rest(rest: f32) -> (GaussianData, Vec<prisplat::train::TrainView>) {
+    let (truth, _) = small_builtin_views(&device());
+    let data = degree2_with_rest(&truth, |j| if j == 1 { rest } else { 0.0 });
+    let (_, cameras) = prisplat::synthetic::builtin_scene(4, 32, 24, 0);
+    let views = views_of(&data, &cameras);
     (data, views)
 }
 
@@ -427,6 +441,28 @@ fn novel_view_psnr(trainer: &Trainer, band: u32) -> (f64, f64) {
     (with_band / n, without / n)
 }
 
+/// A trainer with automatic SH up to degree 2 (`holdout`: `sizing.sh_holdout`; `validation`:
+/// `sizing.validation_views`, applied from 16 views), no densification, and the rest bands at
+/// the DC rate so 100 steps can fit them. (With the check at step 99 instead of 199, band 1
+/// still "paid" +0.48 dB on the held-out views: an unconverged model has errors a low band
+/// corrects on nearby views too.)
+fn auto_sh_trainer(
+    init: &GaussianData,
+    views: Vec<prisplat::train::TrainView>,
+    holdout: bool,
+    validation: usize,
+) -> Trainer {
+    let mut config = tiny_config();
+    config.model.sh_degree = 2;
+    config.sizing.auto_sh = true;
+    config.sizing.sh_holdout = holdout;
+    config.sizing.validation_views = validation;
+    config.sizing.validation_min_views = 16;
+    config.densify.stop = 0;
+    config.lr.sh_rest = config.lr.sh_dc;
+    Trainer::new(config, init, views, 1.0, &device()).unwrap()
+}
+
 /// Trains `init` on `views` with automatic SH (`holdout`: `sizing.sh_holdout`; `validation`:
 /// `sizing.validation_views`, applied from 16 views) until the first band check, and returns
 /// it with the trainer.
@@ -436,18 +472,7 @@ fn first_band_check(
     holdout: bool,
     validation: usize,
 ) -> (prisplat::train::sizing::BandCheck, Trainer) {
-    let mut config = tiny_config();
-    config.model.sh_degree = 2;
-    config.sizing.auto_sh = true;
-    config.sizing.sh_holdout = holdout;
-    config.sizing.validation_views = validation;
-    config.sizing.validation_min_views = 16;
-    config.densify.stop = 0;
-    // The rest bands learn at the DC rate so 100 steps can fit the offsets. (With the check at
-    // step 99 instead of 199, band 1 still "paid" +0.48 dB on the held-out views: an unconverged
-    // model has errors a low band corrects on nearby views too.)
-    config.lr.sh_rest = config.lr.sh_dc;
-    let mut trainer = Trainer::new(config, init, views, 1.0, &device()).unwrap();
+    let mut trainer = auto_sh_trainer(init, views, holdout, validation);
     loop {
         if let Some(check) = trainer.step().band_check {
             return (check, trainer);
@@ -532,25 +557,12 @@ fn validation_views_train_with_nothing_and_decide_the_bands() {
 /// The built-in scene seen by 16 cameras with real view dependence in bands 1 and 2 (their
 /// first coefficients 0.3): a top band that carries signal every view shares.
 fn scene_with_two_bands() -> (GaussianData, Vec<prisplat::train::TrainView>) {
-    let device = device();
     let (truth, cameras) = prisplat::synthetic::builtin_scene(16, 32, 24, 0);
-    let mut data = prisplat::train::trainer::with_sh_degree(&truth, 2);
-    let k = 9;
-    for i in 0..data.len() {
-        for c in 3..k * 3 {
-            data.sh_coeffs[i * k * 3 + c] = if c / 3 == 1 || c / 3 == 4 { 0.3 } else { 0.0 };
-        }
-    }
-    let g = prisplat::gaussians::Gaussians::from_data(&data, &device);
-    let views = cameras
-        .iter()
-        .enumerate()
-        .map(|(i, c)| {
-            let rgb = host(prisplat::render::render(&g, c, &Default::default()).rgb);
-            prisplat::train::TrainView::new(&format!("v{i}"), c.clone(), &rgb, &device)
-        })
-        .collect();
-    (prisplat::train::trainer::with_sh_degree(&truth, 2), views)
+    let data = degree2_with_rest(&truth, |j| if j == 1 || j == 4 { 0.3 } else { 0.0 });
+    (
+        prisplat::train::trainer::with_sh_degree(&truth, 2),
+        views_of(&data, &cameras),
+    )
 }
 
 /// Trains `views` from `init` with automatic SH (held-out SH check views; `validation`:
@@ -560,15 +572,7 @@ fn fit_and_drop(
     views: Vec<prisplat::train::TrainView>,
     validation: usize,
 ) -> (Vec<prisplat::train::sizing_final::BandDrop>, Trainer) {
-    let mut config = tiny_config();
-    config.model.sh_degree = 2;
-    config.sizing.auto_sh = true;
-    config.sizing.sh_holdout = true;
-    config.sizing.validation_views = validation;
-    config.sizing.validation_min_views = 16;
-    config.densify.stop = 0;
-    config.lr.sh_rest = config.lr.sh_dc;
-    let mut trainer = Trainer::new(config, init, views, 1.0, &device()).unwrap();
+    let mut trainer = auto_sh_trainer(init, views, true, validation);
     while trainer.iteration < 400 {
         trainer.step();
     }
