@@ -173,6 +173,15 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     if options.resume {
         checkpoint::load(&checkpoint_path, &mut trainer)?;
     }
+    if let Some(degree) = trainer.sparse_sh_ceiling() {
+        eprintln!(
+            "sizing: {} training views are too few to leave validation views out \
+             (sizing.validation_min_views = {}): the SH bands follow the ramp up to degree \
+             {degree} unchecked (sizing.sparse_sh, sparse_sh_degree)",
+            trainer.views.len(),
+            options.config.sizing.validation_min_views
+        );
+    }
     if !trainer.validation_views().is_empty() {
         let names: Vec<&str> = trainer
             .validation_views()
@@ -500,7 +509,8 @@ fn finish(
         num_gaussians: data.len(),
         iterations: trainer.iteration,
         source: prepared.source.clone(),
-        train_views: prepared.train.len(),
+        train_views: trainer.training_views().len(),
+        validation_views: trainer.validation_views().len(),
         device: crate::device::adapter_name(device),
         init: prepared.init_kind.clone(),
         seconds_per_iteration: wall_time_s / trainer.iteration.max(1) as f64,
@@ -688,7 +698,8 @@ const REPORT_TRAIN_PANELS: usize = 6;
 /// Writes `masks/NAME.png` (predicted distractor probability `1 − m`, white = distractor) for
 /// every training view of a masked method and `train_views/NAME.png` panels (image | truth |
 /// loss mask overlay | render) for the first few; scores the loss masks against the data's
-/// ground-truth masks (all-static for `vanilla`).
+/// ground-truth masks (all-static for `vanilla`). Validation views (`sizing.validation_views`)
+/// never trained: their panels are labelled so, and they are left out of the mask scores.
 fn write_train_views(
     out: &Path,
     trainer: &Trainer,
@@ -699,7 +710,9 @@ fn write_train_views(
     let has_truth = prepared.train_masks.iter().any(Option::is_some);
     let mut panels = Vec::new();
     let host = |t: Tensor<2>| crate::host::to_host(t, "a training view's mask");
+    let validation = trainer.validation_views();
     for (i, view) in trainer.views.iter().enumerate() {
+        let trained = !validation.contains(&i);
         let (w, h) = (view.camera.width as usize, view.camera.height as usize);
         let device = view.image.device();
         let predicted = trainer.predicted_mask(i);
@@ -718,7 +731,7 @@ fn write_train_views(
             }
             None => vec![1.0; w * h],
         };
-        if let Some(Some(truth)) = prepared.train_masks.get(i) {
+        if let (true, Some(Some(truth))) = (trained, prepared.train_masks.get(i)) {
             counts.add(&loss_mask, truth);
         }
         if i < REPORT_TRAIN_PANELS {
@@ -744,7 +757,12 @@ fn write_train_views(
             let panel = Tensor::cat(vec![view.image.clone(), grey(truth), overlay, render], 1);
             let file = format!("train_views/{}.png", sanitize(&view.name));
             crate::image_io::save_png(panel, &out.join(&file))?;
-            panels.push((view.name.clone(), file));
+            let label = if trained {
+                view.name.clone()
+            } else {
+                format!("{} (validation view: never trained)", view.name)
+            };
+            panels.push((label, file));
         }
     }
     Ok((has_truth.then(|| counts.scores()), panels))

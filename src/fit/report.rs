@@ -61,8 +61,12 @@ pub struct RunMetrics {
     pub iterations: usize,
     /// Data source.
     pub source: String,
-    /// Training views.
+    /// Views the steps trained on.
     pub train_views: usize,
+    /// Views of the training split left out of all training for the sizing's SH decisions
+    /// (`sizing.validation_views`); not in `train_views`, not in the mask scores.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub validation_views: usize,
     /// Adapter name.
     pub device: String,
     /// How the Gaussians were initialised.
@@ -90,6 +94,11 @@ pub struct RunMetrics {
     /// evidence and thresholds ([`crate::train::sizing`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sizing: Option<crate::train::sizing_final::SizingReport>,
+}
+
+/// `serde` skip rule: zero counts stay out of `metrics.json`.
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// Quality of the harmonised pseudo ground truth Ĥ inside the frozen masks, against the clean
@@ -182,6 +191,17 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
                 if d.dropped { "dropped" } else { "kept" }
             )
         }))
+        .collect();
+    let checks: Vec<String> = sh
+        .sparse_degree
+        .map(|d| {
+            format!(
+                "a capture too sparse for validation views: the bands followed the ramp up to \
+                 {d} unchecked (sizing.sparse_sh)"
+            )
+        })
+        .into_iter()
+        .chain(checks)
         .collect();
     let _ = writeln!(
         md,
@@ -359,12 +379,23 @@ pub fn write_report(
     let _ = writeln!(md, "| config | `{config_name}` |");
     let _ = writeln!(md, "| device | {} |", metrics.device);
     let _ = writeln!(md, "| initialisation | {} |", metrics.init);
-    let _ = writeln!(
-        md,
-        "| train / test views | {} / {} |",
-        metrics.train_views,
-        metrics.views.len()
-    );
+    if metrics.validation_views > 0 {
+        let _ = writeln!(
+            md,
+            "| train / validation / test views | {} / {} / {} (validation views never trained: \
+             they decided the SH bands) |",
+            metrics.train_views,
+            metrics.validation_views,
+            metrics.views.len()
+        );
+    } else {
+        let _ = writeln!(
+            md,
+            "| train / test views | {} / {} |",
+            metrics.train_views,
+            metrics.views.len()
+        );
+    }
     let _ = writeln!(md, "| method | {:?} |", metrics.method);
     if let Some(b) = &metrics.mask_backbone {
         let _ = writeln!(md, "| mask features | {b} |");

@@ -28,7 +28,10 @@
 //!   at least `sh_min_gain_db`; otherwise the degree waits for the next boundary. Under
 //!   `sh_holdout` those views give the bands no gradient and train at the confirmed degree
 //!   ([`SizingState::confirmed_sh_degree`]), so only view dependence that carries over to
-//!   unseen views pays. After the fit,
+//!   unseen views pays. On captures of at least `validation_min_views` views the check views
+//!   are `validation_views` views that train with nothing. Captures too sparse for those
+//!   (`sparse_sh`, [`SparseSh`]) let the bands follow the ramp up to `sparse_sh_degree`
+//!   unchecked. After the fit,
 //!   bands whose removal changes every training render by less than `sh_drop_psnr` (PSNR
 //!   between the two renders) are dropped and the PLY is written at the lower degree.
 //! - Steps (`schedule.iterations = "auto"`): once densification and the staged loop are over,
@@ -137,6 +140,23 @@ pub enum UnpaidGrowth {
     Rollback,
 }
 
+/// How a capture too sparse for validation views (fewer than `sizing.validation_min_views`)
+/// sizes its SH bands under `sizing.auto_sh` (`sizing.sparse_sh`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SparseSh {
+    /// The bands follow the ramp up to `sizing.sparse_sh_degree` with no check at the ramp and
+    /// no view held out; after the fit a band goes only when it carries nothing on the
+    /// training renders. The default: no view of a sparse capture reads a band without bias.
+    /// On 8 views the held-out views read band 1 at −4.61 dB while it lifted the test views by
+    /// +0.12 dB, and the hold-out kept band 1 from rising at all in 4 of 5 fits
+    /// (docs/sizing.md).
+    Ramp,
+    /// Check the bands as a denser capture without validation views does (under `sh_holdout`
+    /// on held-out training views).
+    Check,
+}
+
 /// `[sizing]`: thresholds and caps of the automatic choices (see the module docs). The
 /// defaults were set from the procedural benchmark fits (docs/sizing.md).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -205,8 +225,14 @@ pub struct SizingConfig {
     /// alike. 0: never.
     pub validation_views: usize,
     /// Fewest training views for `validation_views` to apply: sparser captures cannot spare a
-    /// view and keep the `sh_holdout` views.
+    /// view and size their bands by `sparse_sh`.
     pub validation_min_views: usize,
+    /// How captures of fewer than `validation_min_views` views size their SH bands.
+    pub sparse_sh: SparseSh,
+    /// Under `sparse_sh = "ramp"`, the degree the bands ramp up to (at most `model.sh_degree`).
+    /// 1: on 8 procedural views SH 1 tests +0.3 dB over SH 0 at step 750 (fixed budget) and a
+    /// fixed SH 3 fit 0.6 dB below SH 1 (docs/sizing.md).
+    pub sparse_sh_degree: u32,
     /// After the fit a band is dropped when the renders without it stay at least this PSNR
     /// (dB) from the renders with it, on every training view.
     pub sh_drop_psnr: f64,
@@ -245,6 +271,8 @@ impl Default for SizingConfig {
             sh_holdout: true,
             validation_views: 2,
             validation_min_views: 16,
+            sparse_sh: SparseSh::Ramp,
+            sparse_sh_degree: 1,
             sh_drop_psnr: 45.0,
             iteration_cap: 10_000,
             min_iterations: 0,
@@ -303,6 +331,13 @@ impl SizingConfig {
             if !(value.is_finite() && (low..=high).contains(&value)) {
                 return Err(format!("`{key}` = {value}: must be in [{low}, {high}]"));
             }
+        }
+        if self.sparse_sh_degree > crate::gaussians::MAX_SH_DEGREE {
+            return Err(format!(
+                "`sizing.sparse_sh_degree` = {}: must be ≤ {}",
+                self.sparse_sh_degree,
+                crate::gaussians::MAX_SH_DEGREE
+            ));
         }
         if self.validation_views > 0 && self.validation_min_views < 2 * self.validation_views {
             return Err(format!(
@@ -466,13 +501,17 @@ impl SizingState {
     /// measured once it exists), capped by `max_degree`; with an automatic budget
     /// (`initial_budget = Some(n)`: the initial count) the budget starts one growth step above
     /// the initial count.
+    /// On a sparse capture under `sparse_sh = "ramp"` (`num_views`, [`sparse_sh_ceiling`]) the
+    /// ramp may reach the sparse degree at once and is never checked.
     pub fn new(
         config: &SizingConfig,
         max_degree: u32,
+        num_views: usize,
         initial_budget: Option<(usize, usize)>,
     ) -> Self {
+        let sparse = sparse_sh_ceiling(config, num_views, max_degree);
         Self {
-            sh_limit: config.auto_sh.then_some(max_degree.min(1)),
+            sh_limit: config.auto_sh.then(|| sparse.unwrap_or(max_degree.min(1))),
             budget: initial_budget.map(|(n, cap)| grown(n, config.growth_step, cap)),
             ..Self::default()
         }
@@ -687,6 +726,17 @@ pub fn psnr_difference(a: f64, b: f64) -> f64 {
 /// Smallest budget increase per window: a tiny initial cloud still grows.
 const MIN_GROWTH: usize = 1000;
 
+/// Under `auto_sh` and `sparse_sh = "ramp"`, on a capture of `num_views` training views too
+/// sparse for validation views (fewer than `validation_min_views`): the degree the SH bands ramp
+/// up to with no checks, `sparse_sh_degree` capped by `max_degree` (`model.sh_degree`). `None`
+/// where the bands are checked.
+pub fn sparse_sh_ceiling(config: &SizingConfig, num_views: usize, max_degree: u32) -> Option<u32> {
+    (config.auto_sh
+        && config.sparse_sh == SparseSh::Ramp
+        && num_views < config.validation_min_views)
+        .then(|| config.sparse_sh_degree.min(max_degree))
+}
+
 /// The views left out of all training for the SH decisions ([`SizingConfig::validation_views`]):
 /// `validation_views` indices spread evenly over `num_views`, half a spacing from view 0 (so
 /// they fall between the check views), or none when `auto_sh` is off or the capture has
@@ -769,6 +819,7 @@ mod tests {
         let mut state = SizingState::new(
             &config,
             0,
+            32,
             run.auto_gaussians.then_some((1000, run.gaussian_cap)),
         );
         for w in 0..count {
@@ -814,7 +865,7 @@ mod tests {
             ..SizingConfig::default()
         };
         let facts = run(true, false, 0);
-        let mut state = SizingState::new(&config, 0, Some((1000, facts.gaussian_cap)));
+        let mut state = SizingState::new(&config, 0, 32, Some((1000, facts.gaussian_cap)));
         for w in 0..count {
             let n = state.budget.unwrap();
             state.record(
@@ -875,7 +926,7 @@ mod tests {
         let needed = 20_000usize;
         let config = SizingConfig::default();
         let facts = run(true, false, 0);
-        let mut state = SizingState::new(&config, 0, Some((1000, facts.gaussian_cap)));
+        let mut state = SizingState::new(&config, 0, 32, Some((1000, facts.gaussian_cap)));
         let mut kept = Vec::new();
         for w in 0..120 {
             let n = state.budget.unwrap();
@@ -962,7 +1013,7 @@ mod tests {
             ..SizingConfig::default()
         };
         let facts = run(true, false, 0);
-        let mut state = SizingState::new(&config, 0, Some((1000, facts.gaussian_cap)));
+        let mut state = SizingState::new(&config, 0, 32, Some((1000, facts.gaussian_cap)));
         for m in measurements {
             state.record(&config, &facts, m);
         }
@@ -1162,6 +1213,7 @@ mod tests {
                 |c| c.validation_min_views = 3,
                 "sizing.validation_min_views",
             ),
+            (|c| c.sparse_sh_degree = 4, "sizing.sparse_sh_degree"),
         ] {
             let mut config = SizingConfig::default();
             change(&mut config);
@@ -1200,7 +1252,7 @@ mod tests {
             ..SizingConfig::default()
         };
         let facts = run(true, false, 0);
-        let mut state = SizingState::new(&config, 0, Some((1000, facts.gaussian_cap)));
+        let mut state = SizingState::new(&config, 0, 32, Some((1000, facts.gaussian_cap)));
         let mut budgets = vec![state.budget.unwrap()];
         for w in 0..5 {
             let n = state.budget.unwrap();
@@ -1231,7 +1283,7 @@ mod tests {
         };
         assert_eq!(validation_views(&config, 32), vec![8, 24]);
         assert_eq!(validation_views(&config, 16), vec![4, 12]);
-        // Sparse captures keep every view for training (and the `sh_holdout` views).
+        // Sparse captures keep every view for training (their bands follow `sparse_sh`).
         assert!(validation_views(&config, 15).is_empty());
         assert!(validation_views(&config, 8).is_empty());
         // Nothing is left out when the SH degree is not decided.
@@ -1245,5 +1297,52 @@ mod tests {
             ..config
         };
         assert!(validation_views(&none, 32).is_empty());
+    }
+
+    #[test]
+    fn sparse_captures_ramp_their_bands_unchecked_up_to_the_sparse_degree() {
+        let config = SizingConfig {
+            auto_sh: true,
+            ..SizingConfig::default()
+        };
+        // Too few views for validation views: ramp to `sparse_sh_degree`, capped by the model.
+        assert_eq!(sparse_sh_ceiling(&config, 8, 3), Some(1));
+        assert_eq!(sparse_sh_ceiling(&config, 15, 3), Some(1));
+        assert_eq!(sparse_sh_ceiling(&config, 8, 0), Some(0));
+        let two = SizingConfig {
+            sparse_sh_degree: 2,
+            ..config.clone()
+        };
+        assert_eq!(sparse_sh_ceiling(&two, 8, 3), Some(2));
+        // From `validation_min_views` on, the bands are checked (on the validation views).
+        assert_eq!(sparse_sh_ceiling(&config, 16, 3), None);
+        // `check` keeps the checks on sparse captures; a fixed degree has none to skip.
+        let check = SizingConfig {
+            sparse_sh: SparseSh::Check,
+            ..config.clone()
+        };
+        assert_eq!(sparse_sh_ceiling(&check, 8, 3), None);
+        let fixed = SizingConfig {
+            auto_sh: false,
+            ..config.clone()
+        };
+        assert_eq!(sparse_sh_ceiling(&fixed, 8, 3), None);
+        // The state starts the ramp's limit at the sparse degree, else at band 1.
+        assert_eq!(SizingState::new(&two, 3, 8, None).sh_limit, Some(2));
+        assert_eq!(SizingState::new(&two, 3, 32, None).sh_limit, Some(1));
+        // The TOML spelling.
+        #[derive(Deserialize)]
+        struct T {
+            s: SparseSh,
+        }
+        assert_eq!(
+            toml::from_str::<T>("s = \"ramp\"").unwrap().s,
+            SparseSh::Ramp
+        );
+        assert_eq!(
+            toml::from_str::<T>("s = \"check\"").unwrap().s,
+            SparseSh::Check
+        );
+        assert!(toml::from_str::<T>("s = \"holdout\"").is_err());
     }
 }

@@ -67,6 +67,11 @@ pub struct ShSizing {
     /// (`sizing.validation_views`; empty: the held-out SH check views were read, if any).
     #[serde(default)]
     pub validation_views: Vec<String>,
+    /// Set on a capture too sparse for validation views under `sizing.sparse_sh = "ramp"`: the
+    /// bands followed the ramp up to this degree unchecked, and the after-fit drop read the
+    /// training renders only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sparse_degree: Option<u32>,
     /// Bound of the drop, dB.
     pub sh_drop_psnr: f64,
 }
@@ -351,9 +356,11 @@ pub fn drop_bands(trainer: &mut Trainer) -> Vec<BandDrop> {
     let tensors = trainer.params.tensors();
     let cfg = trainer.config.sizing.clone();
     // Views no band fitted: the validation views (they train with nothing), else under
-    // `sh_holdout` the held-out SH check views.
-    let held_out = (cfg.sh_holdout || !trainer.validation_views().is_empty())
-        .then(|| trainer.sh_check_views());
+    // `sh_holdout` the held-out SH check views; none on a sparse capture whose bands followed
+    // the ramp (`sparse_sh = "ramp"`: no view was held out).
+    let held_out = ((cfg.sh_holdout && trainer.sparse_sh_ceiling().is_none())
+        || !trainer.validation_views().is_empty())
+    .then(|| trainer.sh_check_views());
     let pixels = fitted_pixels(trainer);
     let mut checks = Vec::new();
     let mut with_band = render_views(trainer, &tensors, degree, false).0;
@@ -463,6 +470,7 @@ pub fn finalize(
                 .iter()
                 .map(|&v| trainer.views[v].name.clone())
                 .collect(),
+            sparse_degree: trainer.sparse_sh_ceiling(),
             sh_drop_psnr: cfg.sizing.sh_drop_psnr,
         },
         iterations: IterationSizing {

@@ -190,6 +190,7 @@ impl Trainer {
         let sizing = SizingState::new(
             &config.sizing,
             config.model.sh_degree,
+            views.len(),
             config
                 .model
                 .max_gaussians
@@ -688,7 +689,19 @@ impl Trainer {
         cfg.auto_sh
             && cfg.sh_holdout
             && self.validation.is_empty()
+            && self.sparse_sh_ceiling().is_none()
             && self.sh_check_views().contains(&v)
+    }
+
+    /// Under `sizing.auto_sh` on a capture too sparse for validation views with
+    /// `sizing.sparse_sh = "ramp"`: the degree the bands ramp up to unchecked
+    /// ([`super::sizing::sparse_sh_ceiling`]). `None` where the bands are checked.
+    pub fn sparse_sh_ceiling(&self) -> Option<u32> {
+        super::sizing::sparse_sh_ceiling(
+            &self.config.sizing,
+            self.views.len(),
+            self.config.model.sh_degree,
+        )
     }
 
     /// Mean PSNR of training views `views` against their images at SH degree `degree`, over
@@ -856,6 +869,9 @@ impl Trainer {
     /// else the degree waits for the next boundary.
     fn check_band(&mut self) -> Option<BandCheck> {
         let limit = self.sizing.sh_limit?;
+        if self.sparse_sh_ceiling().is_some() {
+            return None;
+        }
         let next = self.iteration + 1;
         let interval = self.config.schedule.sh_degree_interval;
         let band = self.sh_degree_at(self.iteration.max(1));

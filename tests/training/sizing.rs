@@ -378,6 +378,16 @@ fn an_auto_fit_reports_its_choices_and_writes_what_it_chose() {
         report.contains("## Sizing"),
         "report.md has a sizing section"
     );
+    // The built-in scene's 21 training views leave 2 out for the SH decisions: the metrics
+    // and the report count them apart from the views that trained.
+    assert_eq!(sizing.sh.validation_views.len(), 2, "{:?}", sizing.sh);
+    assert_eq!(metrics.validation_views, 2);
+    assert_eq!(metrics.train_views, 19);
+    assert_eq!(json["validation_views"], 2);
+    assert!(
+        report.contains("| train / validation / test views | 19 / 2 / 3"),
+        "report.md counts the validation views apart"
+    );
     assert!(metrics.mean.psnr > 17.0, "{} dB", metrics.mean.psnr);
     // The test-view audit covers every degree from the trained one down, and its entry at the
     // written degree is the final model's (unquantised renders: within 0.1 dB of the metrics).
@@ -524,6 +534,45 @@ fn an_sh_band_that_fits_per_view_residuals_does_not_pay_on_views_it_did_not_trai
     assert!(band1.dropped && band1.worst_render_psnr < trainer.config.sizing.sh_drop_psnr);
     assert!(band1.held_out_gain_db.unwrap() < trainer.config.sizing.sh_min_gain_db);
     assert_eq!(trainer.sh_degree_at(trainer.iteration), 0);
+}
+
+#[test]
+fn a_sparse_capture_ramps_its_bands_unchecked_and_drops_only_what_carries_nothing() {
+    // 8 views of the view-dependent scene (band 1 carries 0.3): too few for validation views.
+    let (truth, _) = small_builtin_views(&device());
+    let data = degree2_with_rest(&truth, |j| if j == 1 { 0.3 } else { 0.0 });
+    let (_, cameras) = prisplat::synthetic::builtin_scene(8, 32, 24, 0);
+    let views = views_of(&data, &cameras);
+    let mut trainer = auto_sh_trainer(&truth, views.clone(), true, 2);
+    assert_eq!(trainer.sparse_sh_ceiling(), Some(1));
+    assert!(trainer.validation_views().is_empty());
+    assert!(
+        (0..8).all(|v| !trainer.sh_held_out(v)),
+        "no view is held out"
+    );
+    while trainer.iteration < 250 {
+        assert!(trainer.step().band_check.is_none(), "no band is checked");
+    }
+    // The ramp reached the sparse degree (1) at step 100 and stopped there, below the model's 2.
+    assert_eq!(trainer.sh_degree_at(99), 0);
+    assert_eq!(trainer.sh_degree_at(250), 1);
+    assert!(trainer.sizing.band_checks.is_empty());
+    // After the fit the band is read on the training renders only, and kept: it carries the
+    // scene's view dependence.
+    let drops = drop_bands(&mut trainer);
+    eprintln!("sparse after-fit checks: {drops:?}");
+    assert!(
+        drops.iter().all(|d| d.held_out_gain_db.is_none()),
+        "{drops:?}"
+    );
+    assert_eq!(trainer.sh_degree_at(250), 1, "{drops:?}");
+    // `sparse_sh = "check"` keeps the held-out check on the same capture.
+    let mut config = trainer.config.clone();
+    config.sizing.sparse_sh = prisplat::train::sizing::SparseSh::Check;
+    let checked = Trainer::new(config, &truth, views, 1.0, &device()).unwrap();
+    assert_eq!(checked.sparse_sh_ceiling(), None);
+    assert_eq!(checked.sh_check_views(), vec![0, 4]);
+    assert!(checked.sh_held_out(0) && !checked.sh_held_out(1));
 }
 
 #[test]
