@@ -175,13 +175,14 @@ pub struct SizingConfig {
     /// coarsely: the budget kept is within a factor `1 + growth_step` of the count where growth
     /// stopped paying.
     pub growth_step: f64,
-    /// Grow windows in a row at the start of the fit before the first hold window. A grow
-    /// window is scored against hold windows that reset as it does, and the first window (no
-    /// reset before the first measurement) has none, so holding after it only delays growth:
-    /// on 8 sparse views the budget path grow 0–100, hold 100–200, grow 200–300 reached 30 000
-    /// Gaussians at step ~250 against ~150 for the fixed preset, and tested 1.1 dB below it at
-    /// step 750; growing over both 0–100 and 100–200 cut that to 0.3 dB (docs/sizing.md).
-    /// 1: alternate from the start.
+    /// Windows at the start of the fit that grow as one, before the first hold window: the
+    /// budget allows all their growth from step 0, `(1 + growth_step)^initial_grow_windows` ×
+    /// the initial count. A grow window is scored against hold windows that reset as it does,
+    /// and the first window (no reset before the first measurement) has none, so its growth is
+    /// never scored and holding it back only delays the model: on 8 sparse views growing
+    /// 0–100 to 3× and 100–200 to 9× the initial count tested 0.3 dB below the fixed preset at
+    /// step 1 000, and the 9× allowed from step 0 (the fixed preset's path) matched it
+    /// (docs/sizing.md). 1: one growth step, then alternate.
     pub initial_grow_windows: usize,
     /// Growth stops when a window gains less than this many dB of proxy PSNR per 1 000
     /// Gaussians it added …
@@ -499,8 +500,8 @@ pub struct RunFacts {
 impl SizingState {
     /// A fresh state. Under `auto_sh` the ramp may reach band 1 (whether a band pays is
     /// measured once it exists), capped by `max_degree`; with an automatic budget
-    /// (`initial_budget = Some(n)`: the initial count) the budget starts one growth step above
-    /// the initial count.
+    /// (`initial_budget = Some((n, cap))`: the initial count and the cap) the budget starts
+    /// `initial_grow_windows` growth steps above the initial count.
     /// On a sparse capture under `sparse_sh = "ramp"` (`num_views`, [`sparse_sh_ceiling`]) the
     /// ramp may reach the sparse degree at once and is never checked.
     pub fn new(
@@ -512,7 +513,9 @@ impl SizingState {
         let sparse = sparse_sh_ceiling(config, num_views, max_degree);
         Self {
             sh_limit: config.auto_sh.then(|| sparse.unwrap_or(max_degree.min(1))),
-            budget: initial_budget.map(|(n, cap)| grown(n, config.growth_step, cap)),
+            budget: initial_budget.map(|(n, cap)| {
+                (0..config.initial_grow_windows).fold(n, |b, _| grown(b, config.growth_step, cap))
+            }),
             ..Self::default()
         }
     }
@@ -541,10 +544,10 @@ impl SizingState {
                     self.holding = false;
                 }
             } else if self.measurements.len() < config.initial_grow_windows {
-                // One of the first grow windows ended: the next one grows too (this one could
-                // not be scored against a hold window that resets alike).
+                // One of the first windows ended: they grow as one, to the budget set at the
+                // start (this one could not be scored against a hold window that resets
+                // alike), so the next one keeps it.
                 self.grow_window = (Some(m.clone()), None);
-                self.budget = Some(grown(m.gaussians, config.growth_step, run.gaussian_cap));
             } else {
                 // A grow window ended: hold the count for the next one.
                 self.grow_window.1 = Some(m.clone());
@@ -1240,11 +1243,11 @@ mod tests {
     }
 
     #[test]
-    fn the_first_grow_windows_grow_in_a_row_then_alternate() {
+    fn the_first_grow_windows_grow_as_one_then_alternate() {
         // The benchmark schedule: a reset every 100 steps from step 100, so every window but
-        // the first starts with one. With two initial grow windows the budget grows at 100 and
-        // 200, holds over 200–300, and the first growth scored is 300–400's, at 500, against
-        // the holds on both sides of it.
+        // the first starts with one. With two initial grow windows the budget allows both
+        // windows' growth from step 0, holds over 200–300, and the first growth scored is
+        // 300–400's, at 500, against the holds on both sides of it.
         let config = SizingConfig {
             growth_step: 2.0,
             initial_grow_windows: 2,
@@ -1264,9 +1267,9 @@ mod tests {
             state.record(&config, &facts, m);
             budgets.push(state.budget.unwrap());
         }
-        // 1 000 → 3 000 (0–100) → 9 000 (100–200) → held (200–300) → 27 000 (300–400) → held
+        // 1 000 → 9 000 from step 0 (0–200) → held (200–300) → 27 000 (300–400) → held
         // (400–500) → back to 9 000 at 500, where growth 300–400 scored below the threshold.
-        assert_eq!(budgets, vec![3000, 9000, 9000, 27000, 27000, 9000]);
+        assert_eq!(budgets, vec![9000, 9000, 9000, 27000, 27000, 9000]);
         // Growth 100–200 has no hold that resets alike (0–100 had no reset): not scored; 300–400
         // is, at step 500 (+1 dB a window in every window: growth paid nothing).
         assert_eq!(state.growth_gains.len(), 1, "{:?}", state.growth_gains);
