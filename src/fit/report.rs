@@ -174,7 +174,7 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
     } else {
         "validation views"
     };
-    let checks: Vec<String> = sh
+    let mut checks: Vec<String> = sh
         .band_checks
         .iter()
         .map(|c| format!("band {} at {}: {:+.3} dB", c.band, c.iteration, c.gain_db))
@@ -192,17 +192,15 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
             )
         }))
         .collect();
-    let checks: Vec<String> = sh
-        .sparse_degree
-        .map(|d| {
+    if let Some(d) = sh.sparse_degree {
+        checks.insert(
+            0,
             format!(
                 "a capture too sparse for validation views: the bands followed the ramp up to \
                  {d} unchecked (sizing.sparse_sh)"
-            )
-        })
-        .into_iter()
-        .chain(checks)
-        .collect();
+            ),
+        );
+    }
     let _ = writeln!(
         md,
         "| SH degree | {} | {} (configured {}) | {} |",

@@ -149,8 +149,8 @@ pub enum SparseSh {
     /// no view held out; after the fit a band goes only when it carries nothing on the
     /// training renders. The default: no view of a sparse capture reads a band without bias.
     /// On 8 views the held-out views read band 1 at −4.61 dB while it lifted the test views by
-    /// +0.12 dB, and the hold-out kept band 1 from rising at all in 4 of 5 fits
-    /// (docs/sizing.md).
+    /// +0.12 dB, and in the three sparse fits of 2026-12-19/20 with the hold-out band 1
+    /// never rose for the held-out views (docs/sizing.md).
     Ramp,
     /// Check the bands as a denser capture without validation views does (under `sh_holdout`
     /// on held-out training views).
