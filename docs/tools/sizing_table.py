@@ -29,7 +29,13 @@ for f in sorted(root.glob("*__*/metrics.json")):
             "lpips": m["mean"]["lpips"] or float("nan"),
             "gaussians": m["num_gaussians"],
             "sh": s.get("sh", {}).get("written", "?"),
-            "steps": m["iterations"],
+            # Steps a rewind undid and spent again cost time too: "2000 (+200 rewound)".
+            "steps": str(m["iterations"])
+            + (
+                f" (+{s['iterations']['rewound']} rewound)"
+                if s.get("iterations", {}).get("rewound")
+                else ""
+            ),
             "wall": m["wall_time_s"],
             "peak": m["peak_memory_bytes"] / 2**30,
             "ply": ply.stat().st_size / 2**20 if ply.is_file() else float("nan"),

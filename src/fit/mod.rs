@@ -278,6 +278,12 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
             );
         }
         history.evals.extend(evaluation);
+        if let Some(at) = step.rewound_to {
+            // The undone steps leave the curves (the sizing keeps their measurements, and the
+            // wall time their cost): the iterations after `at` are trained again.
+            history.steps.retain(|p| p.iteration <= at);
+            history.evals.retain(|e| e.iteration <= at);
+        }
         steps_this_run += 1;
         let mask_info = step.mask_loss.map_or(String::new(), |l| {
             format!(
@@ -306,7 +312,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         }
         bar.set_length(trainer.end() as u64);
         bar.set_message(message);
-        bar.set_position(step.iteration as u64);
+        bar.set_position(trainer.iteration as u64);
         let stop_requested = options.stop.load(Ordering::SeqCst);
         let stop_here = options.stop_after.is_some_and(|n| step.iteration >= n);
         let periodic = config.schedule.checkpoint_every > 0
@@ -513,7 +519,9 @@ fn finish(
         validation_views: trainer.validation_views().len(),
         device: crate::device::adapter_name(device),
         init: prepared.init_kind.clone(),
-        seconds_per_iteration: wall_time_s / trainer.iteration.max(1) as f64,
+        // Steps run: a rewind's undone steps cost time too.
+        seconds_per_iteration: wall_time_s
+            / (trainer.iteration + trainer.sizing.rewound_steps()).max(1) as f64,
         method: options.config.stages.method,
         mask_backbone: trainer.mask.as_ref().map(|m| m.backbone_name.clone()),
         mask: mask_scores,

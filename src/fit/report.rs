@@ -214,9 +214,17 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
         }
     );
     let it = &s.iterations;
+    let rewound = if it.rewound > 0 {
+        format!(
+            "; {} more were run and undone by the rewind of the unpaid growth",
+            it.rewound
+        )
+    } else {
+        String::new()
+    };
     let _ = writeln!(
         md,
-        "| steps | {} | {} (cap {}) | {} |\n",
+        "| steps | {} | {} (cap {}) | {}{rewound} |\n",
         it.mode, it.done, it.cap, it.reason
     );
     if let Some(a) = &s.test_audit {

@@ -19,8 +19,8 @@
 //!   in a row below `min_gain_db_per_1k` the budget goes back to the count before the first of
 //!   those windows and freezes there, and the unpaid growth is undone at once
 //!   (`sizing.unpaid_growth`, [`UnpaidGrowth`]): the model kept at that window's start is
-//!   restored, or the excess is removed lowest accumulated blend weight first
-//!   (`gaussian_cap` is the hard cap). At the end, Gaussians whose accumulated blend weight over
+//!   restored, with the step count rewound to it, or the excess is removed lowest accumulated
+//!   blend weight first (`gaussian_cap` is the hard cap). At the end, Gaussians whose accumulated blend weight over
 //!   the training views is smallest are pruned, as many as keep every training render within
 //!   `prune_min_psnr` dB of the unpruned one ([`super::sizing_final`]).
 //! - SH (`sizing.auto_sh`): at each ramp boundary the next band is raised only if the current
@@ -138,6 +138,14 @@ pub enum UnpaidGrowth {
     /// when the kept model is missing (a run resumed after the window started). On 8 sparse
     /// views it tested as the trim did (30.55 against 30.53 dB at step 1 000).
     Rollback,
+    /// Undo the unpaid windows completely: restore everything the steps since the start of the
+    /// first unpaid grow window changed — the Gaussians with their Adam moments and density
+    /// statistics, exposure, the mask MLP and its residual histogram, harmonised views, the
+    /// sizing's later measurements and SH checks — and rewind the step count to that start, so
+    /// the steps since are spent again at the frozen budget, as a run that never tried the
+    /// growth would spend them. Costs the undone steps' time (recorded as
+    /// [`GrowthStop::rewound_steps`]). Falls back to `trim` as `rollback` does.
+    Rewind,
 }
 
 /// How a capture too sparse for validation views (fewer than `sizing.validation_min_views`)
@@ -414,6 +422,14 @@ pub struct GrowthStop {
     /// How the unpaid growth was removed, in words (set by the trainer when it acts).
     #[serde(default)]
     pub removal: Option<String>,
+    /// Steps undone by [`UnpaidGrowth::Rewind`] (the decision's iteration minus
+    /// `from_iteration`), spent again after it; 0 for the other removals.
+    #[serde(default)]
+    pub rewound_steps: usize,
+    /// The proxy measurements of the undone steps (after `from_iteration`, up to the
+    /// decision), kept for the record: the measurements list goes on from `from_iteration`.
+    #[serde(default)]
+    pub undone_measurements: Vec<Measurement>,
 }
 
 /// The decision that ended an `"auto"` schedule.
@@ -633,6 +649,8 @@ impl SizingState {
                 gaussians_at_decision: c.gaussians,
                 from_iteration: self.growth_from_iteration.get(first).copied(),
                 removal: None,
+                rewound_steps: 0,
+                undone_measurements: Vec::new(),
             });
             self.budget = Some(keep);
             self.trim_pending = keep < c.gaussians;
@@ -690,8 +708,43 @@ impl SizingState {
             .unwrap_or(0)
     }
 
+    /// The state after the decision that froze the budget, rewound to `earlier`, the state
+    /// kept at the start of the first unpaid grow window ([`UnpaidGrowth::Rewind`]): the
+    /// decision and its scores stay (so growth stays frozen), with the steps undone and their
+    /// measurements recorded in [`GrowthStop`]; everything decided after `earlier` (later
+    /// measurements, SH checks and limit, a stop) is `earlier`'s again.
+    pub fn rewound_to(&self, earlier: &SizingState) -> SizingState {
+        let from = earlier.measurements.last().map_or(0, |m| m.iteration);
+        let growth_stop = self.growth_stop.clone().map(|stop| GrowthStop {
+            rewound_steps: stop.iteration.saturating_sub(from),
+            undone_measurements: self
+                .measurements
+                .iter()
+                .filter(|m| m.iteration > from)
+                .cloned()
+                .collect(),
+            ..stop
+        });
+        SizingState {
+            growth_gains: self.growth_gains.clone(),
+            growth_from: self.growth_from.clone(),
+            growth_from_iteration: self.growth_from_iteration.clone(),
+            budget: self.budget,
+            growth_stop,
+            trim_pending: false,
+            ..earlier.clone()
+        }
+    }
+
+    /// Steps undone by a rewind ([`UnpaidGrowth::Rewind`]) and spent again: the steps run are
+    /// the iterations plus these.
+    pub fn rewound_steps(&self) -> usize {
+        self.growth_stop.as_ref().map_or(0, |s| s.rewound_steps)
+    }
+
     /// Whether the measurement at `iteration` started a grow window that may be scored (the
-    /// trainer keeps the model there for [`UnpaidGrowth::Rollback`]).
+    /// trainer keeps the model there for [`UnpaidGrowth::Rollback`] and
+    /// [`UnpaidGrowth::Rewind`]).
     pub fn grow_window_starts_at(&self, iteration: usize) -> bool {
         self.growth_stop.is_none()
             && !self.holding
@@ -923,7 +976,7 @@ mod tests {
     }
 
     #[test]
-    fn the_rollback_point_is_a_kept_grow_window_start_with_the_budget_kept() {
+    fn the_rollback_point_is_a_kept_grow_window_start_and_a_rewind_keeps_the_decision() {
         // The trainer keeps the model at every measurement where `grow_window_starts_at` holds;
         // the growth stop must name one of those, holding exactly the budget it goes back to.
         let needed = 20_000usize;
@@ -931,6 +984,7 @@ mod tests {
         let facts = run(true, false, 0);
         let mut state = SizingState::new(&config, 0, 32, Some((1000, facts.gaussian_cap)));
         let mut kept = Vec::new();
+        let mut snapshots = Vec::new();
         for w in 0..120 {
             let n = state.budget.unwrap();
             let iteration = (w + 1) * 100;
@@ -950,6 +1004,7 @@ mod tests {
             );
             if state.grow_window_starts_at(iteration) {
                 kept.push((iteration, n));
+                snapshots.push(state.clone());
             }
             if state.growth_stop.is_some() {
                 break;
@@ -969,6 +1024,43 @@ mod tests {
         );
         // Once frozen, no later measurement starts a grow window.
         assert!(!state.grow_window_starts_at(stop.iteration));
+
+        // A rewind to that start keeps the decision and its scores, records the undone steps
+        // and their measurements, and takes the rest from the state kept there.
+        let earlier = snapshots
+            .iter()
+            .find(|s| s.measurements.last().map(|m| m.iteration) == Some(from))
+            .expect("a state kept at the start");
+        let rewound = state.rewound_to(earlier);
+        let undone = rewound.growth_stop.as_ref().unwrap();
+        assert_eq!(undone.rewound_steps, stop.iteration - from);
+        assert_eq!(rewound.rewound_steps(), stop.iteration - from);
+        assert_eq!(
+            undone
+                .undone_measurements
+                .iter()
+                .map(|m| m.iteration)
+                .collect::<Vec<_>>(),
+            ((from + 100)..=stop.iteration)
+                .step_by(100)
+                .collect::<Vec<_>>()
+        );
+        assert_eq!(rewound.measurements, earlier.measurements);
+        assert_eq!(rewound.growth_gains, state.growth_gains);
+        assert_eq!(rewound.gaussian_budget(300_000), stop.gaussians);
+        assert!(!rewound.trim_pending);
+        // The steps spent again measure again and never grow.
+        let mut again = rewound.clone();
+        for iteration in ((from + 100)..=stop.iteration + 300).step_by(100) {
+            again.record(&config, &facts, measured(iteration, 30.0, stop.gaussians));
+            assert_eq!(again.gaussian_budget(300_000), stop.gaussians);
+            assert!(!again.grow_window_starts_at(iteration));
+        }
+        let iterations: Vec<usize> = again.measurements.iter().map(|m| m.iteration).collect();
+        assert!(
+            iterations.windows(2).all(|w| w[0] < w[1]),
+            "one measurement per iteration: {iterations:?}"
+        );
     }
 
     #[test]

@@ -101,8 +101,12 @@ pub struct IterationSizing {
     pub mode: String,
     /// The hard cap.
     pub cap: usize,
-    /// Steps done.
+    /// Steps done (the iterations the model reached).
     pub done: usize,
+    /// Steps undone by a rewind and spent again ([`super::sizing::UnpaidGrowth::Rewind`]):
+    /// the fit ran `done + rewound` steps.
+    #[serde(default)]
+    pub rewound: usize,
     /// The stop decision (auto; `None`: the proxy never flattened before the cap).
     pub stop: Option<StopDecision>,
     /// Why training ended, in words.
@@ -477,6 +481,7 @@ pub fn finalize(
             mode: mode(cfg.schedule.iterations.is_auto()),
             cap: run.iteration_cap,
             done: trainer.iteration,
+            rewound: trainer.sizing.rewound_steps(),
             stop,
             reason,
         },

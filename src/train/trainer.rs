@@ -15,6 +15,8 @@ use super::sizing::{
 use super::stages::{Method, Stage};
 use crate::camera::Camera;
 use crate::gaussians::GaussianData;
+use crate::mask::mlp::MaskMlpParams;
+use crate::mask::residual::ResidualHistogram;
 use crate::mask::{DistractorMask, Supervision};
 use crate::render::{RenderOptions, render_tensors};
 use burn::optim::Adam;
@@ -82,6 +84,10 @@ pub struct StepResult {
     pub measurement: Option<Measurement>,
     /// The SH-band check run after this step, if any (`sizing.auto_sh`).
     pub band_check: Option<BandCheck>,
+    /// Set when this step's sizing decision rewound the run ([`UnpaidGrowth::Rewind`]): the
+    /// iteration the trainer is back at (its density control done), whose next step comes
+    /// next.
+    pub rewound_to: Option<usize>,
     /// The harmonisation event, when it ran in this step: harmonised views and the event's
     /// summary, or why it failed (the caller stops the fit).
     pub event: Option<Result<EventOutcome, String>>,
@@ -106,6 +112,29 @@ struct DensityPlan {
     densify: Option<DensifyConfig>,
     /// Reset opacities after this step.
     reset_opacity: bool,
+}
+
+/// The trainer's state at the measurement that started a grow window (after that step's
+/// update, before its density control): what [`UnpaidGrowth::Rollback`] (the Gaussians) and
+/// [`UnpaidGrowth::Rewind`] (all of it, and the step count) restore when the window's growth
+/// did not pay. Tensors are shared with the live state until it changes them, so keeping one
+/// costs the memory of the tensors the steps since replaced.
+struct GrowthStart {
+    /// Iteration of the measurement.
+    iteration: usize,
+    /// Gaussian values and Adam moments.
+    params: GaussianParams,
+    /// Densification statistics since the last densification (the step's density control
+    /// still uses them).
+    stats: DensityStats,
+    /// Per-view exposure with its Adam state.
+    exposure: Exposure,
+    /// The mask MLP with its Adam state, and the residual histogram (masked methods).
+    mask: Option<(MaskMlpParams, ResidualHistogram)>,
+    /// Harmonised views.
+    harmonized: Option<Vec<Option<HarmonizedView>>>,
+    /// The sizing decisions up to and including the measurement.
+    sizing: SizingState,
 }
 
 /// Vanilla 3DGS training state. Everything needed to continue lives here (see
@@ -147,10 +176,10 @@ pub struct Trainer {
     /// measurement's iteration: the next measurement scores them and its own renders on the
     /// same pixels ([`Measurement::gain_db`]). Not checkpointed.
     check_renders: Option<(usize, Vec<Tensor<3>>)>,
-    /// The model (values and Adam moments) at the start of the last `sizing.growth_patience`
-    /// grow windows, with the measurement's iteration: what [`UnpaidGrowth::Rollback`]
-    /// restores when their growth did not pay. Not checkpointed (a resumed run trims instead).
-    growth_starts: Vec<(usize, GaussianParams)>,
+    /// The state at the start of the last `sizing.growth_patience` grow windows: what
+    /// [`UnpaidGrowth::Rollback`] and [`UnpaidGrowth::Rewind`] restore when their growth did
+    /// not pay. Not checkpointed (a resumed run trims instead).
+    growth_starts: Vec<GrowthStart>,
     adam: Adam,
     device: Device,
 }
@@ -568,14 +597,21 @@ impl Trainer {
         if self.sizing.trim_pending {
             self.remove_unpaid_growth();
         }
+        // After a rewind the density control due is that of the iteration rewound to (its
+        // state was kept before it ran), at the frozen budget.
+        let rewound_to = (self.iteration != it).then_some(self.iteration);
+        let (control_it, plan) = match rewound_to {
+            Some(at) => (at, self.density_plan(at)),
+            None => (it, plan),
+        };
         let mut densified = None;
         if let Some(densify_config) = &plan.densify {
             let step = DensifyStep {
                 config: densify_config,
                 extent: self.extent,
-                iteration: it,
+                iteration: control_it,
                 max_gaussians: self.gaussian_budget(),
-                seed: cfg.schedule.seed ^ (it as u64).wrapping_mul(0xD1B5_4A32_D192_ED03),
+                seed: cfg.schedule.seed ^ (control_it as u64).wrapping_mul(0xD1B5_4A32_D192_ED03),
             };
             densified = Some(densify_and_prune(&mut self.params, &self.stats, &step));
             self.stats = DensityStats::zeros(self.params.len(), &self.device);
@@ -590,6 +626,7 @@ impl Trainer {
                 / (width * height).max(1) as f32,
             measurement,
             band_check,
+            rewound_to,
             iteration: it,
             view: v,
             loss: loss_value,
@@ -795,8 +832,19 @@ impl Trainer {
         };
         let config = self.config.sizing.clone();
         self.sizing.record(&config, &run, m.clone());
-        if self.sizing.grow_window_starts_at(it) && config.unpaid_growth == UnpaidGrowth::Rollback {
-            self.growth_starts.push((it, self.params.clone()));
+        if self.sizing.grow_window_starts_at(it) && config.unpaid_growth != UnpaidGrowth::Trim {
+            self.growth_starts.push(GrowthStart {
+                iteration: it,
+                params: self.params.clone(),
+                stats: self.stats.clone(),
+                exposure: self.exposure.clone(),
+                mask: self
+                    .mask
+                    .as_ref()
+                    .map(|m| (m.mlp.clone(), m.histogram.clone())),
+                harmonized: self.harmonized.clone(),
+                sizing: self.sizing.clone(),
+            });
             let excess = self
                 .growth_starts
                 .len()
@@ -808,43 +856,63 @@ impl Trainer {
 
     /// Removes the growth that did not pay (the budget went back below the count,
     /// [`SizingState::trim_pending`]): restores the model kept at the start of the first unpaid
-    /// grow window under [`UnpaidGrowth::Rollback`] when it is there, else removes the excess
-    /// Gaussians lowest blend weight first; records which in the growth stop.
+    /// grow window under [`UnpaidGrowth::Rollback`], or that window's whole state and step
+    /// count under [`UnpaidGrowth::Rewind`], when it is there; else removes the excess
+    /// Gaussians lowest blend weight first. Records which in the growth stop.
     pub fn remove_unpaid_growth(&mut self) {
         let keep = self.gaussian_budget();
         let before = self.params.len();
+        let decided_at = self.iteration;
         let from = self
             .sizing
             .growth_stop
             .as_ref()
             .and_then(|s| s.from_iteration);
-        let kept = from.and_then(|at| {
-            self.growth_starts
-                .iter()
-                .find(|(i, _)| *i == at)
-                .map(|(i, params)| (*i, params.clone()))
-        });
-        let removal = match (self.config.sizing.unpaid_growth, &kept) {
-            (UnpaidGrowth::Rollback, Some((at, params))) if params.len() == keep => {
-                let at = *at;
-                self.params = params.clone();
+        let kept = from
+            .and_then(|at| self.growth_starts.iter().position(|g| g.iteration == at))
+            .map(|i| self.growth_starts.swap_remove(i));
+        let mode = self.config.sizing.unpaid_growth;
+        let removal = match (mode, kept) {
+            (UnpaidGrowth::Rollback, Some(start)) if start.params.len() == keep => {
+                self.params = start.params;
                 self.stats = DensityStats::zeros(self.params.len(), &self.device);
                 format!(
-                    "rolled back to the model of iteration {at} ({keep} Gaussians, {before} before)"
+                    "rolled back to the model of iteration {} ({keep} Gaussians, {before} before)",
+                    start.iteration
                 )
             }
-            (mode, _) => {
+            (UnpaidGrowth::Rewind, Some(start)) if start.params.len() == keep => {
+                let at = start.iteration;
+                self.sizing = self.sizing.rewound_to(&start.sizing);
+                self.params = start.params;
+                self.stats = start.stats;
+                self.exposure = start.exposure;
+                if let (Some(mask), Some((mlp, histogram))) = (self.mask.as_mut(), start.mask) {
+                    mask.mlp = mlp;
+                    mask.histogram = histogram;
+                }
+                self.harmonized = start.harmonized;
+                self.iteration = at;
+                format!(
+                    "rewound to iteration {at} ({keep} Gaussians, {before} before): the model, \
+                     its optimiser, statistics and the sizing as they were then; the {} steps \
+                     since are spent again at the frozen budget",
+                    decided_at - at
+                )
+            }
+            (mode, kept) => {
                 if let Err(e) = super::sizing_final::trim_to(self, keep) {
                     panic!("sizing: removing the growth that did not pay: {e:#}");
                 }
                 let why = match (mode, kept) {
                     (UnpaidGrowth::Trim, _) => String::new(),
-                    (UnpaidGrowth::Rollback, None) => {
+                    (_, None) => {
                         " (no model kept at the window's start: the run resumed after it)".into()
                     }
-                    (UnpaidGrowth::Rollback, Some((at, params))) => format!(
-                        " (the model kept at iteration {at} has {} Gaussians, not {keep})",
-                        params.len()
+                    (_, Some(start)) => format!(
+                        " (the model kept at iteration {} has {} Gaussians, not {keep})",
+                        start.iteration,
+                        start.params.len()
                     ),
                 };
                 format!(

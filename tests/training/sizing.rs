@@ -1,5 +1,5 @@
 //! Automatic sizing: growth that did not pay is rolled back to the model kept at its window's
-//! start (or trimmed weakest first), the final prune keeps its
+//! start, rewound with the step count, or trimmed weakest first, the final prune keeps its
 //! bound, SH bands that carry nothing are dropped and bands that carry signal are kept, and an
 //! all-`"auto"` fit reports every choice and writes what it chose.
 
@@ -209,6 +209,8 @@ fn unpaid_growth_is_rolled_back_to_the_model_kept_at_its_window_start() {
         gaussians_at_decision: grown,
         from_iteration: Some(start),
         removal: None,
+        rewound_steps: 0,
+        undone_measurements: Vec::new(),
     });
     trainer.sizing.budget = Some(kept.len());
     trainer.sizing.trim_pending = true;
@@ -241,6 +243,113 @@ fn unpaid_growth_is_rolled_back_to_the_model_kept_at_its_window_start() {
         "{removal:?}"
     );
     assert_eq!(trainer.params.len(), keep);
+}
+
+#[test]
+fn unpaid_growth_is_rewound_with_the_step_count_and_the_steps_are_spent_again() {
+    // Under `rewind` the decision that growth did not pay takes the trainer back to the
+    // measurement that started the window: the same model, the same iteration, the sizing's
+    // later measurements undone (kept in the growth stop); the steps since run again, on the
+    // same views, at the frozen budget.
+    use prisplat::train::sizing::{GrowthStop, UnpaidGrowth};
+    let device = device();
+    let (truth, views) = small_builtin_views(&device);
+    let mut config = tiny_config();
+    config.model.max_gaussians = Count::Auto;
+    config.sizing.window = 50;
+    config.sizing.growth_patience = 1;
+    config.densify.stop = 1000;
+    // Density control every 11 steps: none at the measurements before 550 (multiples of 50),
+    // so the kept model is also the model after the kept step's density control.
+    config.densify.interval = 11;
+    config.sizing.unpaid_growth = UnpaidGrowth::Rewind;
+    let mut trainer = Trainer::new(config, &truth, views, 1.0, &device).unwrap();
+    let mut kept = None;
+    let mut views_trained = std::collections::BTreeMap::new();
+    while kept.is_none() {
+        let step = trainer.step();
+        views_trained.insert(step.iteration, step.view);
+        let it = trainer.iteration;
+        if trainer.sizing.grow_window_starts_at(it) {
+            kept = Some((it, trainer.params.to_data()));
+        }
+        assert!(it < 400, "no grow window started");
+    }
+    let (start, kept) = kept.unwrap();
+    let kept_measurements = trainer.sizing.measurements.clone();
+    for _ in 0..49 {
+        let step = trainer.step();
+        views_trained.insert(step.iteration, step.view);
+    }
+    // The decision, as the next measurement would take it: the window did not pay.
+    let decided = start + 50;
+    trainer.sizing.growth_stop = Some(GrowthStop {
+        iteration: decided,
+        gaussians: kept.len(),
+        gain_db_per_1k: -1.0,
+        gaussians_at_decision: trainer.params.len(),
+        from_iteration: Some(start),
+        removal: None,
+        rewound_steps: 0,
+        undone_measurements: Vec::new(),
+    });
+    trainer.sizing.budget = Some(kept.len());
+    trainer.sizing.trim_pending = true;
+    let step = trainer.step();
+    assert_eq!(step.iteration, decided);
+    assert_eq!(
+        step.rewound_to,
+        Some(start),
+        "the step that decided rewinds"
+    );
+    assert_eq!(trainer.iteration, start);
+    assert_eq!(
+        trainer.params.to_data(),
+        kept,
+        "the kept model, bit for bit"
+    );
+    assert_eq!(trainer.stats.grad_sum.dims(), [kept.len()]);
+    let stop = trainer.sizing.growth_stop.clone().unwrap();
+    eprintln!("rewound: {:?}", stop.removal);
+    assert!(
+        stop.removal
+            .as_deref()
+            .unwrap()
+            .starts_with("rewound to iteration"),
+        "{:?}",
+        stop.removal
+    );
+    assert_eq!(stop.rewound_steps, 50);
+    assert_eq!(
+        stop.undone_measurements
+            .iter()
+            .map(|m| m.iteration)
+            .collect::<Vec<_>>(),
+        vec![decided]
+    );
+    assert_eq!(trainer.sizing.measurements, kept_measurements);
+    assert!(!trainer.sizing.trim_pending);
+    // The steps since run again on the views they ran on, and the budget stays frozen.
+    for _ in 0..60 {
+        let step = trainer.step();
+        assert_eq!(step.rewound_to, None);
+        if let Some(&v) = views_trained.get(&step.iteration) {
+            assert_eq!(step.view, v, "iteration {}", step.iteration);
+        }
+        assert!(trainer.params.len() <= kept.len());
+    }
+    assert_eq!(trainer.iteration, start + 60);
+    assert_eq!(trainer.sizing.rewound_steps(), 50);
+    let iterations: Vec<usize> = trainer
+        .sizing
+        .measurements
+        .iter()
+        .map(|m| m.iteration)
+        .collect();
+    assert!(
+        iterations.windows(2).all(|w| w[0] < w[1]) && iterations.contains(&decided),
+        "measured again, once per iteration: {iterations:?}"
+    );
 }
 
 /// `truth` at SH degree 2 with rest coefficient `j` (1..9, per channel) set to `value(j)`.
