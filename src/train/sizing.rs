@@ -129,14 +129,16 @@ impl<'de> Deserialize<'de> for Count {
 #[serde(rename_all = "lowercase")]
 pub enum UnpaidGrowth {
     /// Remove the excess, lowest accumulated blend weight first, and keep the rest as trained
-    /// (the default: on the procedural scene the trimmed 30 537 tested 38.27 dB at step 1 000,
-    /// the rolled-back 30 565 37.24 dB; docs/sizing.md).
+    /// (cheapest: no step is spent twice). On the procedural scene the trimmed 30 537 tested
+    /// 38.27 dB at step 1 000, the rolled-back 30 565 37.24 dB; on 8 sparse views the trimmed
+    /// 31 103 ended 0.3 dB below the rewound ones (docs/sizing.md).
     Trim,
     /// Restore the model (values and Adam moments) kept at the start of the first unpaid grow
     /// window, so the Gaussians it added and everything they did to the others are undone
-    /// exactly; the steps since are spent again at the frozen budget. Falls back to `trim`
-    /// when the kept model is missing (a run resumed after the window started). On 8 sparse
-    /// views it tested as the trim did (30.55 against 30.53 dB at step 1 000).
+    /// exactly; the schedule goes on from the decision's iteration, so the steps since are
+    /// lost to the model. Falls back to `trim` when the kept model is missing (a run resumed
+    /// after the window started). On 8 sparse views it tested as the trim did (30.55 against
+    /// 30.53 dB at step 1 000).
     Rollback,
     /// Undo the unpaid windows completely: restore everything the steps since the start of the
     /// first unpaid grow window changed — the Gaussians with their Adam moments and density
@@ -144,7 +146,10 @@ pub enum UnpaidGrowth {
     /// sizing's later measurements and SH checks — and rewind the step count to that start, so
     /// the steps since are spent again at the frozen budget, as a run that never tried the
     /// growth would spend them. Costs the undone steps' time (recorded as
-    /// [`GrowthStop::rewound_steps`]). Falls back to `trim` as `rollback` does.
+    /// [`GrowthStop::rewound_steps`]). Falls back to `trim` as `rollback` does. The default: on 8
+    /// sparse views (`configs/bench-auto.toml`, 2 000 steps) it ended at 32.17 dB with 29 827
+    /// Gaussians where `trim` ended at 31.85 with 30 765, and on the procedural scene at
+    /// 40.49 dB with 29 011 where `trim` ended at 40.24 with 29 777 (docs/sizing.md).
     Rewind,
 }
 
@@ -270,7 +275,7 @@ impl Default for SizingConfig {
             min_gain_db_per_1k: 0.01,
             growth_patience: 2,
             min_growth_fraction: 0.05,
-            unpaid_growth: UnpaidGrowth::Trim,
+            unpaid_growth: UnpaidGrowth::Rewind,
             final_prune: true,
             prune_min_psnr: 45.0,
             prune_max_fraction: 0.5,

@@ -182,7 +182,7 @@ fn unpaid_growth_is_rolled_back_to_the_model_kept_at_its_window_start() {
     config.densify.interval = 7;
     assert_eq!(
         config.sizing.unpaid_growth,
-        UnpaidGrowth::Trim,
+        UnpaidGrowth::Rewind,
         "the default"
     );
     config.sizing.unpaid_growth = UnpaidGrowth::Rollback;
