@@ -8,9 +8,9 @@ use crate::common::{fit_options, temp_dir};
 use prisplat::fit::{FitOutcome, fit};
 use prisplat::gaussians::GaussianData;
 use prisplat::metrics::psnr;
-use prisplat::train::Trainer;
-use prisplat::train::sizing::Count;
+use prisplat::train::sizing::{Count, GrowthStop, UnpaidGrowth};
 use prisplat::train::sizing_final::{drop_bands, final_prune, trim_to};
+use prisplat::train::{StepResult, Trainer};
 
 /// Renders every training view of `trainer` at its current degree.
 fn renders(trainer: &Trainer) -> Vec<burn::tensor::Tensor<3>> {
@@ -163,73 +163,97 @@ fn trimming_unpaid_growth_removes_the_weakest_gaussians_first() {
     );
 }
 
-#[test]
-fn unpaid_growth_is_rolled_back_to_the_model_kept_at_its_window_start() {
-    // An automatic budget with 50-step windows: the model at the measurement that starts a
-    // grow window is kept; when that window's growth does not pay, exactly that model (values
-    // and count) comes back. Under `trim` the excess goes by blend weight instead.
-    use prisplat::train::sizing::{GrowthStop, UnpaidGrowth};
-    let device = device();
-    let (truth, views) = small_builtin_views(&device);
+/// A trainer on the small built-in views with an automatic budget, 50-step windows, one unpaid
+/// score freezing the budget, density control every `interval` steps until 1 000 (tiny.toml:
+/// no opacity reset) and `unpaid` as the removal.
+fn windowed_trainer(unpaid: UnpaidGrowth, interval: usize) -> Trainer {
+    let (truth, views) = small_builtin_views(&device());
     let mut config = tiny_config();
     config.model.max_gaussians = Count::Auto;
     config.sizing.window = 50;
     config.sizing.growth_patience = 1;
     config.densify.stop = 1000;
-    // The model is kept after the update of the step that measures, before its density
-    // control: with density control every 7 steps (tiny.toml: no opacity reset), none runs at
-    // the measurements (multiples of 50), so the model after such a step is the kept one.
-    config.densify.interval = 7;
-    assert_eq!(
-        config.sizing.unpaid_growth,
-        UnpaidGrowth::Rewind,
-        "the default"
-    );
-    config.sizing.unpaid_growth = UnpaidGrowth::Rollback;
-    let mut trainer = Trainer::new(config, &truth, views, 1.0, &device).unwrap();
-    let mut kept = None;
-    while kept.is_none() {
-        trainer.step();
+    config.densify.interval = interval;
+    config.sizing.unpaid_growth = unpaid;
+    Trainer::new(config, &truth, views, 1.0, &device()).unwrap()
+}
+
+/// Steps `trainer` until a measurement starts a grow window (`seen` gets every step's result);
+/// returns that iteration and the model there.
+fn step_to_a_grow_window_start(
+    trainer: &mut Trainer,
+    mut seen: impl FnMut(&StepResult),
+) -> (usize, GaussianData) {
+    loop {
+        let step = trainer.step();
+        seen(&step);
         let it = trainer.iteration;
         if trainer.sizing.grow_window_starts_at(it) {
-            kept = Some((it, trainer.params.to_data()));
+            return (it, trainer.params.to_data());
         }
         assert!(it < 400, "no grow window started");
     }
-    let (start, kept) = kept.unwrap();
-    for _ in 0..50 {
-        trainer.step();
-    }
-    let grown = trainer.params.len();
-    assert_ne!(trainer.params.to_data(), kept, "the model moved on");
+}
+
+/// The decision the measurement at `decided` would take when the growth since `start` did not
+/// pay: the budget goes back to `keep` and the removal is pending.
+fn decide_unpaid(trainer: &mut Trainer, start: usize, decided: usize, keep: usize) {
     trainer.sizing.growth_stop = Some(GrowthStop {
-        iteration: trainer.iteration,
-        gaussians: kept.len(),
+        iteration: decided,
+        gaussians: keep,
         gain_db_per_1k: -1.0,
-        gaussians_at_decision: grown,
+        gaussians_at_decision: trainer.params.len(),
         from_iteration: Some(start),
         removal: None,
         rewound_steps: 0,
         undone_measurements: Vec::new(),
     });
-    trainer.sizing.budget = Some(kept.len());
+    trainer.sizing.budget = Some(keep);
     trainer.sizing.trim_pending = true;
+}
+
+/// How the growth stop says the growth was removed.
+fn removal(trainer: &Trainer) -> String {
+    let stop = trainer.sizing.growth_stop.as_ref().unwrap();
+    stop.removal.clone().expect("a removal recorded")
+}
+
+#[test]
+fn unpaid_growth_is_rolled_back_to_the_model_kept_at_its_window_start() {
+    // An automatic budget with 50-step windows: the model at the measurement that starts a
+    // grow window is kept; when that window's growth does not pay, exactly that model (values
+    // and count) comes back. Under `trim` the excess goes by blend weight instead.
+    assert_eq!(
+        tiny_config().sizing.unpaid_growth,
+        UnpaidGrowth::Rewind,
+        "the default"
+    );
+    // The model is kept after the update of the step that measures, before its density
+    // control: with density control every 7 steps, none runs at the measurements (multiples of
+    // 50) before 350, so the model after such a step is the kept one.
+    let mut trainer = windowed_trainer(UnpaidGrowth::Rollback, 7);
+    let (start, kept) = step_to_a_grow_window_start(&mut trainer, |_| ());
+    for _ in 0..50 {
+        trainer.step();
+    }
+    let grown = trainer.params.len();
+    assert_ne!(trainer.params.to_data(), kept, "the model moved on");
+    let decided = trainer.iteration;
+    decide_unpaid(&mut trainer, start, decided, kept.len());
     trainer.remove_unpaid_growth();
-    let removal = trainer.sizing.growth_stop.as_ref().unwrap().removal.clone();
+    let how = removal(&trainer);
     eprintln!(
-        "kept at {start}: {} Gaussians, grown to {grown}: {removal:?}",
+        "kept at {start}: {} Gaussians, grown to {grown}: {how}",
         kept.len()
     );
-    assert!(
-        removal.as_deref().unwrap().starts_with("rolled back"),
-        "{removal:?}"
-    );
+    assert!(how.starts_with("rolled back"), "{how}");
     assert_eq!(
         trainer.params.to_data(),
         kept,
         "the kept model, bit for bit"
     );
     assert_eq!(trainer.stats.grad_sum.dims(), [kept.len()]);
+    assert_eq!(trainer.iteration, decided, "rollback keeps the step count");
     assert!(!trainer.sizing.trim_pending);
     // The same request under `trim`: the excess goes, the rest stays as trained.
     trainer.config.sizing.unpaid_growth = UnpaidGrowth::Trim;
@@ -237,11 +261,8 @@ fn unpaid_growth_is_rolled_back_to_the_model_kept_at_its_window_start() {
     trainer.sizing.budget = Some(keep);
     trainer.sizing.trim_pending = true;
     trainer.remove_unpaid_growth();
-    let removal = trainer.sizing.growth_stop.as_ref().unwrap().removal.clone();
-    assert!(
-        removal.as_deref().unwrap().starts_with("trimmed 10 of"),
-        "{removal:?}"
-    );
+    let how = removal(&trainer);
+    assert!(how.starts_with("trimmed 10 of"), "{how}");
     assert_eq!(trainer.params.len(), keep);
 }
 
@@ -251,31 +272,13 @@ fn unpaid_growth_is_rewound_with_the_step_count_and_the_steps_are_spent_again() 
     // measurement that started the window: the same model, the same iteration, the sizing's
     // later measurements undone (kept in the growth stop); the steps since run again, on the
     // same views, at the frozen budget.
-    use prisplat::train::sizing::{GrowthStop, UnpaidGrowth};
-    let device = device();
-    let (truth, views) = small_builtin_views(&device);
-    let mut config = tiny_config();
-    config.model.max_gaussians = Count::Auto;
-    config.sizing.window = 50;
-    config.sizing.growth_patience = 1;
-    config.densify.stop = 1000;
     // Density control every 11 steps: none at the measurements before 550 (multiples of 50),
     // so the kept model is also the model after the kept step's density control.
-    config.densify.interval = 11;
-    config.sizing.unpaid_growth = UnpaidGrowth::Rewind;
-    let mut trainer = Trainer::new(config, &truth, views, 1.0, &device).unwrap();
-    let mut kept = None;
+    let mut trainer = windowed_trainer(UnpaidGrowth::Rewind, 11);
     let mut views_trained = std::collections::BTreeMap::new();
-    while kept.is_none() {
-        let step = trainer.step();
+    let (start, kept) = step_to_a_grow_window_start(&mut trainer, |step| {
         views_trained.insert(step.iteration, step.view);
-        let it = trainer.iteration;
-        if trainer.sizing.grow_window_starts_at(it) {
-            kept = Some((it, trainer.params.to_data()));
-        }
-        assert!(it < 400, "no grow window started");
-    }
-    let (start, kept) = kept.unwrap();
+    });
     let kept_measurements = trainer.sizing.measurements.clone();
     for _ in 0..49 {
         let step = trainer.step();
@@ -283,18 +286,7 @@ fn unpaid_growth_is_rewound_with_the_step_count_and_the_steps_are_spent_again() 
     }
     // The decision, as the next measurement would take it: the window did not pay.
     let decided = start + 50;
-    trainer.sizing.growth_stop = Some(GrowthStop {
-        iteration: decided,
-        gaussians: kept.len(),
-        gain_db_per_1k: -1.0,
-        gaussians_at_decision: trainer.params.len(),
-        from_iteration: Some(start),
-        removal: None,
-        rewound_steps: 0,
-        undone_measurements: Vec::new(),
-    });
-    trainer.sizing.budget = Some(kept.len());
-    trainer.sizing.trim_pending = true;
+    decide_unpaid(&mut trainer, start, decided, kept.len());
     let step = trainer.step();
     assert_eq!(step.iteration, decided);
     assert_eq!(
@@ -309,16 +301,10 @@ fn unpaid_growth_is_rewound_with_the_step_count_and_the_steps_are_spent_again() 
         "the kept model, bit for bit"
     );
     assert_eq!(trainer.stats.grad_sum.dims(), [kept.len()]);
+    let how = removal(&trainer);
+    eprintln!("rewound: {how}");
+    assert!(how.starts_with("rewound to iteration"), "{how}");
     let stop = trainer.sizing.growth_stop.clone().unwrap();
-    eprintln!("rewound: {:?}", stop.removal);
-    assert!(
-        stop.removal
-            .as_deref()
-            .unwrap()
-            .starts_with("rewound to iteration"),
-        "{:?}",
-        stop.removal
-    );
     assert_eq!(stop.rewound_steps, 50);
     assert_eq!(
         stop.undone_measurements
