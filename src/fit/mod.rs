@@ -224,6 +224,8 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     );
     bar.set_position(trainer.iteration as u64);
     let mut steps_this_run = 0usize;
+    // Curve points of the last branch a rewind undid (see `StepResult::restored_branch`).
+    let mut parked: (Vec<HistoryPoint>, Vec<EvalPoint>) = Default::default();
     let log_is_terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
     while !trainer.finished() {
         // In-run evaluation inside the step, before this iteration's density control (an
@@ -280,9 +282,21 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         history.evals.extend(evaluation);
         if let Some(at) = step.rewound_to {
             // The undone steps leave the curves (the sizing keeps their measurements, and the
-            // wall time their cost): the iterations after `at` are trained again.
+            // wall time their cost): the iterations after `at` are trained again. They are set
+            // aside: a shrink trial may put their branch back.
+            parked = (
+                history.steps.extract_if(.., |p| p.iteration > at).collect(),
+                history.evals.extract_if(.., |e| e.iteration > at).collect(),
+            );
+        }
+        if let Some(at) = step.restored_branch {
+            // A shrink trial put back the branch that trained first: its steps are the curve's
+            // again, the other branch's leave it.
             history.steps.retain(|p| p.iteration <= at);
             history.evals.retain(|e| e.iteration <= at);
+            let (steps, evals) = std::mem::take(&mut parked);
+            history.steps.extend(steps);
+            history.evals.extend(evals);
         }
         steps_this_run += 1;
         let mask_info = step.mask_loss.map_or(String::new(), |l| {
@@ -421,6 +435,9 @@ fn sizing_log(trainer: &Trainer, step: &crate::train::StepResult) -> Vec<String>
                 g.removal.clone().unwrap_or_else(|| "nothing to remove".into())
             ));
         }
+        if let Some(t) = s.shrink_trials.last() {
+            lines.extend(shrink_trial_log(trainer, step, m, t));
+        }
         if let Some(stop) = s.stop.as_ref().filter(|d| d.iteration == m.iteration) {
             lines.push(format!(
                 "sizing: training ends at iteration {}: {}",
@@ -442,6 +459,50 @@ fn sizing_log(trainer: &Trainer, step: &crate::train::StepResult) -> Vec<String>
         ));
     }
     lines
+}
+
+/// The log lines of a shrink trial at measurement `m` (`sizing.shrink_trials`): its start, the
+/// switch of branches, its decision.
+fn shrink_trial_log(
+    trainer: &Trainer,
+    step: &crate::train::StepResult,
+    m: &crate::train::sizing::Measurement,
+    t: &crate::train::sizing::ShrinkTrial,
+) -> Option<String> {
+    use crate::train::sizing::TrialOutcome;
+    let end = t.iteration + t.steps;
+    match t.outcome {
+        TrialOutcome::Running if step.rewound_to == Some(t.iteration) => Some(format!(
+            "sizing: shrink trial: the {} Gaussians reached {:.2} dB at iteration {end}; the whole \
+             model ({}) trains {}–{end} again",
+            t.shrunk_to, m.psnr, t.gaussians, t.iteration
+        )),
+        TrialOutcome::Running if m.iteration == t.iteration => Some(format!(
+            "sizing: shrink trial from iteration {}: {} → {} Gaussians (lowest blend weight \
+             first), then the whole model, each {} steps",
+            t.iteration, t.gaussians, t.shrunk_to, t.steps
+        )),
+        TrialOutcome::Shrunk | TrialOutcome::Kept if m.iteration == end => Some(format!(
+            "sizing: shrink trial: whole {:.2} dB, shrunk {:.2} dB: the {} removed paid {:+.4} dB \
+             per 1 000 (threshold {}): the {} model goes on",
+            t.full_psnr.unwrap_or(f64::NAN),
+            t.shrunk_psnr.unwrap_or(f64::NAN),
+            t.gaussians.saturating_sub(t.shrunk_to),
+            t.gain_db_per_1k.unwrap_or(f64::NAN),
+            trainer.config.sizing.min_gain_db_per_1k,
+            if t.outcome == TrialOutcome::Shrunk {
+                format!("shrunk {}", t.shrunk_to)
+            } else {
+                format!("whole {}", t.gaussians)
+            }
+        )),
+        TrialOutcome::Abandoned if m.iteration > t.iteration && m.iteration <= end => Some(
+            "sizing: shrink trial abandoned: the run resumed during it (its other branch was \
+             in memory); the checkpoint's model goes on"
+                .to_string(),
+        ),
+        _ => None,
+    }
 }
 
 /// Final evaluation and every output file.

@@ -152,6 +152,36 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
             scores.join(", ")
         )
     };
+    let trials: Vec<String> = g
+        .shrink_trials
+        .iter()
+        .map(|t| {
+            let outcome = match t.outcome {
+                crate::train::sizing::TrialOutcome::Shrunk => "shrunk",
+                crate::train::sizing::TrialOutcome::Kept => "kept whole",
+                crate::train::sizing::TrialOutcome::Abandoned => "abandoned (resumed)",
+                crate::train::sizing::TrialOutcome::Running => "running",
+            };
+            match t.gain_db_per_1k {
+                Some(gain) => format!(
+                    "{} → {} at {}–{}: the removed paid {gain:+.4} dB per 1 000, {outcome}",
+                    t.gaussians,
+                    t.shrunk_to,
+                    t.iteration,
+                    t.iteration + t.steps
+                ),
+                None => format!(
+                    "{} → {} at {}: {outcome}",
+                    t.gaussians, t.shrunk_to, t.iteration
+                ),
+            }
+        })
+        .collect();
+    let growth = if trials.is_empty() {
+        growth
+    } else {
+        format!("{growth}; shrink trials {}", trials.join("; "))
+    };
     let prune = match g.prune_worst_psnr {
         Some(p) => format!(
             "; pruned {} (worst training render {p:.1} dB from the unpruned, bound {}; \
@@ -216,7 +246,8 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
     let it = &s.iterations;
     let rewound = if it.rewound > 0 {
         format!(
-            "; {} more were run and undone by the rewind of the unpaid growth",
+            "; {} more were run and undone (the rewind of unpaid growth, the losing branches \
+             of shrink trials)",
             it.rewound
         )
     } else {

@@ -11,6 +11,7 @@ pub mod loss;
 pub mod params;
 pub mod profile;
 pub mod schedule;
+pub mod shrink_trial;
 pub mod sizing;
 pub mod sizing_final;
 pub mod stages;

@@ -20,7 +20,11 @@
 //!   those windows and freezes there, and the unpaid growth is undone at once
 //!   (`sizing.unpaid_growth`, [`UnpaidGrowth`]): the model kept at that window's start is
 //!   restored, with the step count rewound to it, or the excess is removed lowest accumulated
-//!   blend weight first (`gaussian_cap` is the hard cap). At the end, Gaussians whose accumulated blend weight over
+//!   blend weight first (`gaussian_cap` is the hard cap). Growth that paid is checked again
+//!   after densification by paired shrink trials (`shrink_trials`, [`ShrinkTrial`],
+//!   [`super::shrink_trial`]): the model and a copy shrunk by a growth step train the same
+//!   steps from one state, and the smaller goes on unless the Gaussians it lacks paid on the
+//!   validation views. At the end, Gaussians whose accumulated blend weight over
 //!   the training views is smallest are pruned, as many as keep every training render within
 //!   `prune_min_psnr` dB of the unpruned one ([`super::sizing_final`]).
 //! - SH (`sizing.auto_sh`): at each ramp boundary the next band is raised only if the current
@@ -207,6 +211,21 @@ pub struct SizingConfig {
     pub min_growth_fraction: f64,
     /// How the growth that did not pay is removed when the budget freezes.
     pub unpaid_growth: UnpaidGrowth,
+    /// Paired shrink trials after densification (0: none). Growth is scored at the end of
+    /// densification, where a larger model is ahead by fitting faster: on fox the growth
+    /// 300–400 (44 000 → 99 700) scored +0.020 dB per 1 000 at step 500, and a fixed 30 000
+    /// caught up by step 1 250 and tested level at step 2 000 (docs/sizing.md). So a model
+    /// that still holds growth that paid is checked again once densification is over: from
+    /// one state, the model shrunk by a growth step (`count / (1 + growth_step)`, lowest blend
+    /// weight first) and the model as it is each train `shrink_steps` steps on the same views,
+    /// and the shrunk one goes on when the Gaussians it lacks lift the validation views (no
+    /// step trains on them; the check views on captures without them) by less than
+    /// `min_gain_db_per_1k` per 1 000; then the next trial starts from it. The branch that
+    /// loses costs its steps ([`ShrinkTrial::steps`]; `src/train/shrink_trial.rs`).
+    pub shrink_trials: usize,
+    /// Steps each branch of a shrink trial trains before the two are compared (a multiple of
+    /// `window`).
+    pub shrink_steps: usize,
     /// Prune at the end of an `"auto"` budget fit (see `prune_min_psnr`).
     pub final_prune: bool,
     /// The pruned model's render of every training view stays at least this PSNR (dB) from
@@ -276,6 +295,8 @@ impl Default for SizingConfig {
             growth_patience: 2,
             min_growth_fraction: 0.05,
             unpaid_growth: UnpaidGrowth::Rewind,
+            shrink_trials: 0,
+            shrink_steps: 200,
             final_prune: true,
             prune_min_psnr: 45.0,
             prune_max_fraction: 0.5,
@@ -345,6 +366,15 @@ impl SizingConfig {
             if !(value.is_finite() && (low..=high).contains(&value)) {
                 return Err(format!("`{key}` = {value}: must be in [{low}, {high}]"));
             }
+        }
+        if self.shrink_trials > 0
+            && (self.shrink_steps == 0 || !self.shrink_steps.is_multiple_of(self.window))
+        {
+            return Err(format!(
+                "`sizing.shrink_steps` = {}: must be a positive multiple of `sizing.window` ({}) \
+                 when `sizing.shrink_trials` > 0",
+                self.shrink_steps, self.window
+            ));
         }
         if self.sparse_sh_degree > crate::gaussians::MAX_SH_DEGREE {
             return Err(format!(
@@ -437,6 +467,53 @@ pub struct GrowthStop {
     pub undone_measurements: Vec<Measurement>,
 }
 
+/// Where a shrink trial stands ([`SizingConfig::shrink_trials`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TrialOutcome {
+    /// The branches are training.
+    Running,
+    /// The shrunk model went on: the Gaussians it lacks lifted the check views by less than
+    /// the threshold.
+    Shrunk,
+    /// The whole model went on: the Gaussians the shrunk one lacks paid.
+    Kept,
+    /// The run resumed during the trial (the other branch lived in memory only): the model the
+    /// checkpoint held went on, and no further trial runs.
+    Abandoned,
+}
+
+/// One paired shrink trial: from one state at `iteration`, the model shrunk to `shrunk_to`
+/// and the whole model each trained `steps` steps on the same views, then compared on the
+/// check views over the same pixels.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShrinkTrial {
+    /// Iteration both branches start from (a proxy measurement).
+    pub iteration: usize,
+    /// Steps each branch trains; the losing branch's are spent twice.
+    pub steps: usize,
+    /// Gaussians of the whole model.
+    pub gaussians: usize,
+    /// Gaussians of the shrunk model (lowest blend weight removed first).
+    pub shrunk_to: usize,
+    /// PSNR of the whole model's branch at the comparison on the views the trial is scored on
+    /// (`validation`), dB.
+    pub full_psnr: Option<f64>,
+    /// The same for the shrunk model's branch (same views, same pixels), dB.
+    pub shrunk_psnr: Option<f64>,
+    /// `(full_psnr − shrunk_psnr) / (removed / 1000)`: what the removed Gaussians paid, dB per
+    /// 1 000.
+    pub gain_db_per_1k: Option<f64>,
+    /// Scored on the validation views (no step trains on them); else on the check views.
+    #[serde(default)]
+    pub validation: bool,
+    /// Where the trial stands.
+    pub outcome: TrialOutcome,
+    /// The proxy measurements of the losing branch, kept for the record.
+    #[serde(default)]
+    pub undone_measurements: Vec<Measurement>,
+}
+
 /// The decision that ended an `"auto"` schedule.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StopDecision {
@@ -501,6 +578,9 @@ pub struct SizingState {
     pub sh_limit: Option<u32>,
     /// SH-band checks so far.
     pub band_checks: Vec<BandCheck>,
+    /// Shrink trials so far ([`SizingConfig::shrink_trials`]).
+    #[serde(default)]
+    pub shrink_trials: Vec<ShrinkTrial>,
 }
 
 /// Fixed facts of the run the sizing decides within.
@@ -741,10 +821,88 @@ impl SizingState {
         }
     }
 
-    /// Steps undone by a rewind ([`UnpaidGrowth::Rewind`]) and spent again: the steps run are
-    /// the iterations plus these.
+    /// Steps undone by a rewind ([`UnpaidGrowth::Rewind`]) and by the losing branches of
+    /// decided shrink trials, spent again: the steps run are the iterations plus these.
     pub fn rewound_steps(&self) -> usize {
         self.growth_stop.as_ref().map_or(0, |s| s.rewound_steps)
+            + self
+                .shrink_trials
+                .iter()
+                .filter(|t| matches!(t.outcome, TrialOutcome::Shrunk | TrialOutcome::Kept))
+                .map(|t| t.steps)
+                .sum::<usize>()
+    }
+
+    /// The count a shrink trial starting at measurement `m` shrinks the model to, when one is
+    /// due there ([`SizingConfig::shrink_trials`]): an automatic budget, densification over, no
+    /// reset recovery, no stop decided, room for both branches before `end`, trials left, and
+    /// either the previous trial shrank the model or, for the first, the model still holds the
+    /// growth of a window that paid. A model whose scored growth was all undone holds the
+    /// unscored initial budget only, and no trial starts.
+    pub fn shrink_trial_due(
+        &self,
+        config: &SizingConfig,
+        run: &RunFacts,
+        m: &Measurement,
+        end: usize,
+    ) -> Option<usize> {
+        let eligible = run.auto_gaussians
+            && config.shrink_trials > 0
+            && self.shrink_trials.len() < config.shrink_trials
+            && !m.densifying
+            && !m.recovering
+            && self.stop.is_none()
+            && m.iteration + config.shrink_steps < end;
+        // Growth undone by a freeze started at the first unpaid window; windows that paid
+        // before it are still in the model.
+        let undone_from = self
+            .growth_stop
+            .as_ref()
+            .map(|s| s.from_iteration.unwrap_or(s.iteration));
+        let kept_paid_growth = self
+            .growth_gains
+            .iter()
+            .zip(&self.growth_from_iteration)
+            .any(|(&(_, gain), &from)| {
+                gain >= config.min_gain_db_per_1k && undone_from.is_none_or(|u| from < u)
+            });
+        let previous_shrank = match self.shrink_trials.last() {
+            Some(t) => t.outcome == TrialOutcome::Shrunk,
+            None => kept_paid_growth,
+        };
+        let target = (m.gaussians as f64 / (1.0 + config.growth_step)).floor() as usize;
+        (eligible && previous_shrank && target > 0 && target < m.gaussians).then_some(target)
+    }
+
+    /// Decides the running shrink trial from the two branches' check-view PSNR over the same
+    /// pixels (dB): the shrunk model goes on when the Gaussians it lacks paid less than
+    /// `min_gain_db_per_1k` per 1 000. Records the scores and the outcome; returns whether the
+    /// shrunk model goes on. No running trial: `false`.
+    pub fn decide_shrink_trial(
+        &mut self,
+        config: &SizingConfig,
+        full_psnr: f64,
+        shrunk_psnr: f64,
+    ) -> bool {
+        let Some(t) = self
+            .shrink_trials
+            .last_mut()
+            .filter(|t| t.outcome == TrialOutcome::Running)
+        else {
+            return false;
+        };
+        let removed = t.gaussians.saturating_sub(t.shrunk_to).max(1) as f64;
+        let gain = psnr_difference(full_psnr, shrunk_psnr) / (removed / 1000.0);
+        let shrink = gain < config.min_gain_db_per_1k;
+        t.full_psnr = Some(full_psnr);
+        t.shrunk_psnr = Some(shrunk_psnr);
+        t.gain_db_per_1k = Some(gain);
+        t.outcome = if shrink {
+            TrialOutcome::Shrunk
+        } else {
+            TrialOutcome::Kept
+        };
+        shrink
     }
 
     /// Whether the measurement at `iteration` started a grow window that may be scored (the
@@ -852,6 +1010,158 @@ pub fn largest_acceptable(candidates: usize, mut acceptable: impl FnMut(usize) -
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_shrink_trial_is_due_only_after_paid_growth_and_decides_by_the_removed_gaussians() {
+        let config = SizingConfig {
+            shrink_trials: 2,
+            shrink_steps: 200,
+            growth_step: 2.0,
+            ..SizingConfig::default()
+        };
+        let facts = run(true, false, 0);
+        let at = |iteration: usize, densifying: bool, recovering: bool| Measurement {
+            iteration,
+            psnr: 25.0,
+            gaussians: 99_000,
+            recovering,
+            densifying,
+            window_resets: Vec::new(),
+            gain_db: None,
+            gain_from: None,
+        };
+        let mut paid = SizingState {
+            growth_gains: vec![(500, 0.02)],
+            growth_from: vec![44_000],
+            growth_from_iteration: vec![300],
+            ..SizingState::default()
+        };
+        let due = |s: &SizingState, m: &Measurement| s.shrink_trial_due(&config, &facts, m, 2000);
+        assert_eq!(
+            due(&paid, &at(600, false, false)),
+            Some(33_000),
+            "a growth step down"
+        );
+        assert_eq!(due(&paid, &at(400, true, false)), None, "densifying");
+        assert_eq!(
+            due(&paid, &at(600, false, true)),
+            None,
+            "recovering from a reset"
+        );
+        assert_eq!(
+            due(&paid, &at(1800, false, false)),
+            None,
+            "no room for both branches"
+        );
+        assert_eq!(
+            due(&SizingState::default(), &at(600, false, false)),
+            None,
+            "no growth was scored: the model is the unscored initial budget"
+        );
+        let frozen = SizingState {
+            growth_stop: Some(GrowthStop {
+                iteration: 500,
+                gaussians: 30_000,
+                gain_db_per_1k: -0.01,
+                gaussians_at_decision: 90_000,
+                from_iteration: Some(300),
+                removal: None,
+                rewound_steps: 200,
+                undone_measurements: Vec::new(),
+            }),
+            ..paid.clone()
+        };
+        assert_eq!(
+            due(&frozen, &at(600, false, false)),
+            None,
+            "the growth was undone"
+        );
+        let paid_then_frozen = SizingState {
+            growth_gains: vec![(300, 0.05), (500, -0.01)],
+            growth_from: vec![10_000, 30_000],
+            growth_from_iteration: vec![100, 300],
+            ..frozen.clone()
+        };
+        assert_eq!(
+            due(&paid_then_frozen, &at(600, false, false)),
+            Some(33_000),
+            "the growth 100–200 paid and stays"
+        );
+        let unpaid = SizingState {
+            growth_gains: vec![(500, 0.005)],
+            ..paid.clone()
+        };
+        assert_eq!(
+            due(&unpaid, &at(600, false, false)),
+            None,
+            "below the threshold"
+        );
+        let off = SizingConfig {
+            shrink_trials: 0,
+            ..config.clone()
+        };
+        assert_eq!(
+            paid.shrink_trial_due(&off, &facts, &at(600, false, false), 2000),
+            None
+        );
+        // 66 000 removed: they must have paid 0.01 dB per 1 000, i.e. 0.66 dB.
+        let trial = |s: &mut SizingState| {
+            s.shrink_trials.push(ShrinkTrial {
+                iteration: 600,
+                steps: 200,
+                gaussians: 99_000,
+                shrunk_to: 33_000,
+                full_psnr: None,
+                shrunk_psnr: None,
+                gain_db_per_1k: None,
+                validation: false,
+                outcome: TrialOutcome::Running,
+                undone_measurements: Vec::new(),
+            })
+        };
+        let mut kept = paid.clone();
+        trial(&mut kept);
+        assert_eq!(
+            due(&kept, &at(800, false, false)),
+            None,
+            "one trial at a time"
+        );
+        assert!(!kept.decide_shrink_trial(&config, 26.0, 25.0), "1 dB paid");
+        let t = kept.shrink_trials[0].clone();
+        assert_eq!(t.outcome, TrialOutcome::Kept);
+        assert!((t.gain_db_per_1k.unwrap() - 1.0 / 66.0).abs() < 1e-12);
+        assert_eq!(kept.rewound_steps(), 200);
+        assert_eq!(
+            due(&kept, &at(800, false, false)),
+            None,
+            "none after a kept one"
+        );
+        trial(&mut paid);
+        assert!(
+            paid.decide_shrink_trial(&config, 25.5, 25.0),
+            "0.5 dB did not pay"
+        );
+        assert_eq!(paid.shrink_trials[0].outcome, TrialOutcome::Shrunk);
+        let mut shrunk_m = at(800, false, false);
+        shrunk_m.gaussians = 33_000;
+        assert_eq!(
+            due(&paid, &shrunk_m),
+            Some(11_000),
+            "the next trial from the shrunk model"
+        );
+        trial(&mut paid);
+        assert!(paid.decide_shrink_trial(&config, f64::INFINITY, f64::INFINITY));
+        assert_eq!(due(&paid, &shrunk_m), None, "the trials are spent");
+        assert!(
+            !paid.decide_shrink_trial(&config, 1.0, 0.0),
+            "no running trial"
+        );
+        let bad = SizingConfig {
+            shrink_steps: 150,
+            ..config.clone()
+        };
+        assert!(bad.validate().unwrap_err().contains("sizing.shrink_steps"));
+    }
 
     fn run(auto_gaussians: bool, auto_iterations: bool, earliest_stop: usize) -> RunFacts {
         RunFacts {

@@ -30,6 +30,9 @@ pub struct GaussianSizing {
     pub growth_stop: Option<GrowthStop>,
     /// Marginal gains of the scored windows, `(window end, dB per 1 000)`.
     pub growth_gains: Vec<(usize, f64)>,
+    /// Shrink trials after densification (`sizing.shrink_trials`).
+    #[serde(default)]
+    pub shrink_trials: Vec<super::sizing::ShrinkTrial>,
     /// Gaussians when training ended.
     pub trained: usize,
     /// Gaussians removed by the final prune.
@@ -454,6 +457,7 @@ pub fn finalize(
             min_gain_db_per_1k: cfg.sizing.min_gain_db_per_1k,
             growth_stop: trainer.sizing.growth_stop.clone(),
             growth_gains: trainer.sizing.growth_gains.clone(),
+            shrink_trials: trainer.sizing.shrink_trials.clone(),
             trained: trained_gaussians,
             pruned: pruned.count,
             written: trainer.params.len(),

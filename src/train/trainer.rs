@@ -88,6 +88,11 @@ pub struct StepResult {
     /// iteration the trainer is back at (its density control done), whose next step comes
     /// next.
     pub rewound_to: Option<usize>,
+    /// Set when this step ended a shrink trial ([`super::shrink_trial`]) by putting back the
+    /// branch that trained first: the iteration both branches started from. The steps after
+    /// it that the caller dropped at that branch's end ([`Self::rewound_to`]) are the model's
+    /// again, and the ones since are undone.
+    pub restored_branch: Option<usize>,
     /// The harmonisation event, when it ran in this step: harmonised views and the event's
     /// summary, or why it failed (the caller stops the fit).
     pub event: Option<Result<EventOutcome, String>>,
@@ -114,27 +119,28 @@ struct DensityPlan {
     reset_opacity: bool,
 }
 
-/// The trainer's state at the measurement that started a grow window (after that step's
-/// update, before its density control): what [`UnpaidGrowth::Rollback`] (the Gaussians) and
-/// [`UnpaidGrowth::Rewind`] (all of it, and the step count) restore when the window's growth
-/// did not pay. Tensors are shared with the live state until it changes them, so keeping one
-/// costs the memory of the tensors the steps since replaced.
-struct GrowthStart {
+/// The trainer's whole state at a proxy measurement (after that step's update, before its
+/// density control). Kept at the start of a grow window, it is what
+/// [`UnpaidGrowth::Rollback`] (the Gaussians) and [`UnpaidGrowth::Rewind`] (all of it, and the
+/// step count) restore when the window's growth did not pay; a shrink trial keeps one per
+/// branch ([`super::shrink_trial`]). Tensors are shared with the live state until it changes
+/// them, so keeping one costs the memory of the tensors the steps since replaced.
+pub(super) struct KeptState {
     /// Iteration of the measurement.
-    iteration: usize,
+    pub(super) iteration: usize,
     /// Gaussian values and Adam moments.
-    params: GaussianParams,
+    pub(super) params: GaussianParams,
     /// Densification statistics since the last densification (the step's density control
     /// still uses them).
-    stats: DensityStats,
+    pub(super) stats: DensityStats,
     /// Per-view exposure with its Adam state.
-    exposure: Exposure,
+    pub(super) exposure: Exposure,
     /// The mask MLP with its Adam state, and the residual histogram (masked methods).
-    mask: Option<(MaskMlpParams, ResidualHistogram)>,
+    pub(super) mask: Option<(MaskMlpParams, ResidualHistogram)>,
     /// Harmonised views.
-    harmonized: Option<Vec<Option<HarmonizedView>>>,
+    pub(super) harmonized: Option<Vec<Option<HarmonizedView>>>,
     /// The sizing decisions up to and including the measurement.
-    sizing: SizingState,
+    pub(super) sizing: SizingState,
 }
 
 /// Vanilla 3DGS training state. Everything needed to continue lives here (see
@@ -175,11 +181,14 @@ pub struct Trainer {
     /// The sizing's check-view renders `[H,W,3]` of its last measurement and that
     /// measurement's iteration: the next measurement scores them and its own renders on the
     /// same pixels ([`Measurement::gain_db`]). Not checkpointed.
-    check_renders: Option<(usize, Vec<Tensor<3>>)>,
+    pub(super) check_renders: Option<(usize, Vec<Tensor<3>>)>,
     /// The state at the start of the last `sizing.growth_patience` grow windows: what
     /// [`UnpaidGrowth::Rollback`] and [`UnpaidGrowth::Rewind`] restore when their growth did
     /// not pay. Not checkpointed (a resumed run trims instead).
-    growth_starts: Vec<GrowthStart>,
+    growth_starts: Vec<KeptState>,
+    /// The other branch of the running shrink trial ([`super::shrink_trial`]). Not
+    /// checkpointed (a resumed run abandons the trial).
+    pub(super) trial: Option<super::shrink_trial::TrialBranch>,
     adam: Adam,
     device: Device,
 }
@@ -248,6 +257,7 @@ impl Trainer {
             profile: StepProfile::from_env(),
             check_renders: None,
             growth_starts: Vec::new(),
+            trial: None,
             device: device.clone(),
         })
     }
@@ -597,6 +607,10 @@ impl Trainer {
         if self.sizing.trim_pending {
             self.remove_unpaid_growth();
         }
+        let restored_branch = match &measurement {
+            Some(m) if self.iteration == it => self.shrink_trial_step(m),
+            _ => None,
+        };
         // After a rewind the density control due is that of the iteration rewound to (its
         // state was kept before it ran), at the frozen budget.
         let rewound_to = (self.iteration != it).then_some(self.iteration);
@@ -627,6 +641,7 @@ impl Trainer {
             measurement,
             band_check,
             rewound_to,
+            restored_branch,
             iteration: it,
             view: v,
             loss: loss_value,
@@ -644,7 +659,7 @@ impl Trainer {
     /// pixels the fit learns from now, and the gain over the renders kept from the previous
     /// measurement on those same pixels with that measurement's iteration (`None` without
     /// one). Keeps this measurement's renders for the next.
-    fn check_view_scores(&mut self, it: usize) -> (f64, Option<f64>, Option<usize>) {
+    pub(super) fn check_view_scores(&mut self, it: usize) -> (f64, Option<f64>, Option<usize>) {
         let views = self.proxy_views();
         let degree = self.sh_degree_at(it);
         let renders: Vec<Tensor<3>> = views
@@ -677,7 +692,7 @@ impl Trainer {
 
     /// The sizing proxy's check views: `sizing.check_views` of the views the steps train on,
     /// spread evenly.
-    fn proxy_views(&self) -> Vec<usize> {
+    pub(super) fn proxy_views(&self) -> Vec<usize> {
         check_views(self.training.len(), self.config.sizing.check_views)
             .into_iter()
             .map(|i| self.training[i])
@@ -803,6 +818,37 @@ impl Trainer {
         }
     }
 
+    /// The whole state now, with the iteration, for a later [`Self::restore_state`].
+    pub(super) fn keep_state(&self) -> KeptState {
+        KeptState {
+            iteration: self.iteration,
+            params: self.params.clone(),
+            stats: self.stats.clone(),
+            exposure: self.exposure.clone(),
+            mask: self
+                .mask
+                .as_ref()
+                .map(|m| (m.mlp.clone(), m.histogram.clone())),
+            harmonized: self.harmonized.clone(),
+            sizing: self.sizing.clone(),
+        }
+    }
+
+    /// Puts back a state from [`Self::keep_state`], the iteration and the sizing decisions
+    /// included.
+    pub(super) fn restore_state(&mut self, kept: KeptState) {
+        self.iteration = kept.iteration;
+        self.params = kept.params;
+        self.stats = kept.stats;
+        self.exposure = kept.exposure;
+        if let (Some(mask), Some((mlp, histogram))) = (self.mask.as_mut(), kept.mask) {
+            mask.mlp = mlp;
+            mask.histogram = histogram;
+        }
+        self.harmonized = kept.harmonized;
+        self.sizing = kept.sizing;
+    }
+
     /// The sizing proxy measurement of this iteration, when one is due (after the update,
     /// before density control); recorded in [`Self::sizing`], which takes its decisions.
     fn measure(&mut self, densifying: bool) -> Option<Measurement> {
@@ -833,18 +879,8 @@ impl Trainer {
         let config = self.config.sizing.clone();
         self.sizing.record(&config, &run, m.clone());
         if self.sizing.grow_window_starts_at(it) && config.unpaid_growth != UnpaidGrowth::Trim {
-            self.growth_starts.push(GrowthStart {
-                iteration: it,
-                params: self.params.clone(),
-                stats: self.stats.clone(),
-                exposure: self.exposure.clone(),
-                mask: self
-                    .mask
-                    .as_ref()
-                    .map(|m| (m.mlp.clone(), m.histogram.clone())),
-                harmonized: self.harmonized.clone(),
-                sizing: self.sizing.clone(),
-            });
+            let kept = self.keep_state();
+            self.growth_starts.push(kept);
             let excess = self
                 .growth_starts
                 .len()
@@ -859,6 +895,11 @@ impl Trainer {
     /// grow window under [`UnpaidGrowth::Rollback`], or that window's whole state and step
     /// count under [`UnpaidGrowth::Rewind`], when it is there; else removes the excess
     /// Gaussians lowest blend weight first. Records which in the growth stop.
+    ///
+    /// A step calls this itself when the decision comes. Called outside a step under
+    /// [`UnpaidGrowth::Rewind`], it restores the state and the step count only: the density
+    /// control of the iteration it went back to, which a step runs after the rewind at the
+    /// frozen budget, is left to the caller.
     pub fn remove_unpaid_growth(&mut self) {
         let keep = self.gaussian_budget();
         let before = self.params.len();
@@ -883,16 +924,9 @@ impl Trainer {
             }
             (UnpaidGrowth::Rewind, Some(start)) if start.params.len() == keep => {
                 let at = start.iteration;
-                self.sizing = self.sizing.rewound_to(&start.sizing);
-                self.params = start.params;
-                self.stats = start.stats;
-                self.exposure = start.exposure;
-                if let (Some(mask), Some((mlp, histogram))) = (self.mask.as_mut(), start.mask) {
-                    mask.mlp = mlp;
-                    mask.histogram = histogram;
-                }
-                self.harmonized = start.harmonized;
-                self.iteration = at;
+                let sizing = self.sizing.rewound_to(&start.sizing);
+                self.restore_state(start);
+                self.sizing = sizing;
                 format!(
                     "rewound to iteration {at} ({keep} Gaussians, {before} before): the model, \
                      its optimiser, statistics and the sizing as they were then; the {} steps \

@@ -1,16 +1,17 @@
 //! Automatic sizing: growth that did not pay is rolled back to the model kept at its window's
 //! start, rewound with the step count, or trimmed weakest first, the final prune keeps its
-//! bound, SH bands that carry nothing are dropped and bands that carry signal are kept, and an
-//! all-`"auto"` fit reports every choice and writes what it chose.
+//! bound, SH bands that carry nothing are dropped and bands that carry signal are kept, a
+//! shrink trial trains both branches on the same views and goes on with the one it chose, and
+//! an all-`"auto"` fit reports every choice and writes what it chose.
 
 use super::{device, host, small_builtin_views, tiny_config};
 use crate::common::{fit_options, temp_dir};
 use prisplat::fit::{FitOutcome, fit};
 use prisplat::gaussians::GaussianData;
 use prisplat::metrics::psnr;
-use prisplat::train::sizing::{Count, GrowthStop, UnpaidGrowth};
+use prisplat::train::sizing::{Count, GrowthStop, TrialOutcome, UnpaidGrowth};
 use prisplat::train::sizing_final::{drop_bands, final_prune, trim_to};
-use prisplat::train::{StepResult, Trainer};
+use prisplat::train::{StepResult, Trainer, checkpoint};
 
 /// Renders every training view of `trainer` at its current degree.
 fn renders(trainer: &Trainer) -> Vec<burn::tensor::Tensor<3>> {
@@ -754,4 +755,170 @@ fn validation_views_rate_a_shared_top_band_above_the_held_out_views() {
     );
     assert!(v > h + 0.2, "validation {v:+.3} dB vs held-out {h:+.3} dB");
     assert_eq!(valid_trainer.sh_degree_at(400), 2);
+}
+
+/// A trainer for shrink trials on the small built-in views from `init`: an automatic budget,
+/// no densification (every measurement is past it), 50-step windows and trial branches,
+/// growth step 1 (a trial halves the model), `threshold` dB per 1 000 deciding, and a paid
+/// growth score on record (the first trial's condition).
+fn shrink_trainer(init: &GaussianData, threshold: f64) -> Trainer {
+    let (_, views) = small_builtin_views(&device());
+    let mut config = tiny_config();
+    config.model.max_gaussians = Count::Auto;
+    config.densify.stop = 0;
+    config.sizing.window = 50;
+    config.sizing.growth_step = 1.0;
+    config.sizing.shrink_trials = 2;
+    config.sizing.shrink_steps = 50;
+    config.sizing.min_gain_db_per_1k = threshold;
+    let mut trainer = Trainer::new(config, init, views, 1.0, &device()).unwrap();
+    trainer.sizing.growth_gains.push((0, threshold + 1.0));
+    trainer.sizing.growth_from_iteration.push(0);
+    trainer
+}
+
+/// Steps `trainer` to iteration `to` (it must be behind), recording each step's view.
+fn step_to(
+    trainer: &mut Trainer,
+    to: usize,
+    views: &mut std::collections::BTreeMap<usize, usize>,
+) -> StepResult {
+    loop {
+        let step = trainer.step();
+        views.insert(step.iteration, step.view);
+        if step.iteration == to {
+            return step;
+        }
+        assert!(step.iteration < to, "passed {to}");
+    }
+}
+
+#[test]
+fn a_shrink_trial_trains_both_branches_on_the_same_views_and_goes_on_with_the_winner() {
+    // 1. Growth that paid nothing (faint extras as many as the scene's Gaussians) and a
+    //    threshold no removal can reach: the trial at the first measurement halves the model,
+    //    trains it 50 steps, goes back to the whole model at the trial's start and trains the
+    //    same 50 steps on the same views, then puts the shrunk branch back; the next trial
+    //    starts from it.
+    let (truth, _) = small_builtin_views(&device());
+    let init = with_faint_extras(&truth, truth.len());
+    let n = init.len();
+    let mut trainer = shrink_trainer(&init, 1000.0);
+    let mut first = std::collections::BTreeMap::new();
+    step_to(&mut trainer, 50, &mut first);
+    let trial = trainer.sizing.shrink_trials[0].clone();
+    assert_eq!(trial.outcome, TrialOutcome::Running);
+    assert_eq!(
+        (trial.iteration, trial.gaussians, trial.shrunk_to),
+        (50, n, n / 2)
+    );
+    assert_eq!(
+        trainer.params.len(),
+        n / 2,
+        "the shrunk branch trains first"
+    );
+    let measured_at_start = trainer.sizing.measurements.clone();
+    let end_of_shrunk = step_to(&mut trainer, 100, &mut first);
+    assert_eq!(
+        end_of_shrunk.rewound_to,
+        Some(50),
+        "back to the trial's start"
+    );
+    assert_eq!(trainer.iteration, 50);
+    assert_eq!(trainer.params.len(), n, "the whole model trains second");
+    assert_eq!(trainer.sizing.measurements, measured_at_start);
+    for _ in 0..50 {
+        let step = trainer.step();
+        assert_eq!(
+            step.view, first[&step.iteration],
+            "iteration {}",
+            step.iteration
+        );
+        if step.iteration < 100 {
+            assert_eq!(step.restored_branch, None);
+        } else {
+            assert_eq!(
+                step.restored_branch,
+                Some(50),
+                "the shrunk branch comes back"
+            );
+        }
+    }
+    let trial = trainer.sizing.shrink_trials[0].clone();
+    eprintln!("trial 1: {trial:?}");
+    assert_eq!(trial.outcome, TrialOutcome::Shrunk);
+    assert!(trial.gain_db_per_1k.unwrap() < 1000.0);
+    assert_eq!(trainer.iteration, 100);
+    assert_eq!(
+        trainer.sizing.rewound_steps(),
+        50,
+        "the losing branch's steps"
+    );
+    let undone: Vec<usize> = trial
+        .undone_measurements
+        .iter()
+        .map(|m| m.iteration)
+        .collect();
+    assert_eq!(undone, vec![100], "the whole branch's measurement");
+    let iterations: Vec<usize> = trainer
+        .sizing
+        .measurements
+        .iter()
+        .map(|m| m.iteration)
+        .collect();
+    assert_eq!(
+        iterations,
+        vec![50, 100],
+        "one measurement per iteration: {iterations:?}"
+    );
+    // The next trial started at the same measurement, from the shrunk model.
+    let next = trainer.sizing.shrink_trials[1].clone();
+    assert_eq!(
+        (next.iteration, next.gaussians, next.shrunk_to),
+        (100, n / 2, n / 4)
+    );
+    assert_eq!(next.outcome, TrialOutcome::Running);
+    assert_eq!(trainer.params.len(), n / 4);
+
+    // 2. A run resumed during a trial has no other branch: it goes on with the checkpoint's
+    //    model and records the trial as abandoned.
+    let file = temp_dir("shrink-resume").join("c.safetensors");
+    checkpoint::save(&file, &trainer, &Default::default()).unwrap();
+    let mut resumed = shrink_trainer(&init, 1000.0);
+    checkpoint::load(&file, &mut resumed).unwrap();
+    let shrunk = resumed.params.len();
+    step_to(&mut resumed, 150, &mut std::collections::BTreeMap::new());
+    assert_eq!(resumed.iteration, 150, "no rewind without the other branch");
+    assert_eq!(resumed.params.len(), shrunk);
+    assert_eq!(
+        resumed.sizing.shrink_trials[1].outcome,
+        TrialOutcome::Abandoned
+    );
+    assert_eq!(resumed.sizing.shrink_trials.len(), 2, "no trial after it");
+
+    // 3. The scene's own Gaussians and a threshold of 0: the removed half paid, the whole model
+    //    goes on, and no trial follows.
+    let mut trainer = shrink_trainer(&truth, 0.0);
+    let mut views = std::collections::BTreeMap::new();
+    step_to(&mut trainer, 100, &mut views);
+    assert_eq!(trainer.iteration, 50);
+    let decided = step_to(&mut trainer, 100, &mut views);
+    assert_eq!(decided.restored_branch, None);
+    let trial = trainer.sizing.shrink_trials[0].clone();
+    eprintln!("trial with the scene's Gaussians: {trial:?}");
+    assert_eq!(trial.outcome, TrialOutcome::Kept);
+    assert!(trial.full_psnr.unwrap() > trial.shrunk_psnr.unwrap());
+    assert_eq!(trainer.params.len(), truth.len());
+    let undone: Vec<usize> = trial
+        .undone_measurements
+        .iter()
+        .map(|m| m.iteration)
+        .collect();
+    assert_eq!(undone, vec![100], "the shrunk branch's measurement");
+    step_to(&mut trainer, 200, &mut views);
+    assert_eq!(
+        trainer.sizing.shrink_trials.len(),
+        1,
+        "no trial after a kept one"
+    );
 }
