@@ -435,7 +435,10 @@ fn sizing_log(trainer: &Trainer, step: &crate::train::StepResult) -> Vec<String>
                 g.removal.clone().unwrap_or_else(|| "nothing to remove".into())
             ));
         }
-        if let Some(t) = s.shrink_trials.last() {
+        // A decision that shrinks starts the next trial at the same measurement: the last two
+        // trials may both have news.
+        let recent = s.shrink_trials.len().saturating_sub(2);
+        for t in &s.shrink_trials[recent..] {
             lines.extend(shrink_trial_log(trainer, step, m, t));
         }
         if let Some(stop) = s.stop.as_ref().filter(|d| d.iteration == m.iteration) {
