@@ -3,6 +3,11 @@ and draws quality vs Gaussians and vs wall time per scene with the auto choice m
 
 python3 docs/tools/sizing_table.py runs/sizing            # table
 python3 docs/tools/sizing_table.py runs/sizing --plot docs/images   # + sizing_SCENE.svg
+python3 docs/tools/sizing_table.py runs/sizing --points docs/tools/sizing_points.json --plot docs/images
+
+`--points FILE`: rows of earlier runs whose folders are gone (runs/ does not outlive a session),
+as recorded in docs/results.md: a JSON list of objects with the keys of a row below plus
+"scene" and "date"; they are listed and drawn with the run folders' rows.
 
 Run folders are named SCENE__PRESET (e.g. proc_clean__bench, proc_clean__auto); the preset
 named "auto" is the automatic one, compared with the best fixed preset; other presets whose name
@@ -42,6 +47,13 @@ for f in sorted(root.glob("*__*/metrics.json")):
             "why": s.get("iterations", {}).get("reason", ""),
         }
     )
+if "--points" in sys.argv:
+    for r in json.loads(Path(sys.argv[sys.argv.index("--points") + 1]).read_text()):
+        r = dict(r)
+        scene = r.pop("scene")
+        r["preset"] = f"{r['preset']} ({r.pop('date')})"
+        r.setdefault("why", "")
+        rows.setdefault(scene, []).append(r)
 print("| scene | preset | PSNR | SSIM | LPIPS | Gaussians | SH | steps | wall time | peak memory | PLY |")
 print("|---|---|---|---|---|---|---|---|---|---|---|")
 for scene, runs in rows.items():
