@@ -403,10 +403,16 @@ fn sizing_log(trainer: &Trainer, step: &crate::train::StepResult) -> Vec<String>
     let mut lines = Vec::new();
     let s = &trainer.sizing;
     if let Some(m) = &step.measurement {
+        // After a rewind the steps up to the decision run again: their measurements do not
+        // decide again, and the log does not repeat the decision.
+        let replayed = step.rewound_to.is_none()
+            && s.growth_stop
+                .as_ref()
+                .is_some_and(|g| g.rewound_steps > 0 && m.iteration <= g.iteration);
         let score = s
             .growth_gains
             .last()
-            .filter(|(at, _)| *at == m.iteration)
+            .filter(|(at, _)| *at == m.iteration && !replayed)
             .map_or(String::new(), |(_, g)| {
                 format!(", growth scored {g:+.4} dB per 1 000 added")
             });
@@ -424,7 +430,7 @@ fn sizing_log(trainer: &Trainer, step: &crate::train::StepResult) -> Vec<String>
         if let Some(g) = s
             .growth_stop
             .as_ref()
-            .filter(|g| g.iteration == m.iteration)
+            .filter(|g| g.iteration == m.iteration && !replayed)
         {
             lines.push(format!(
                 "sizing: growth stops at {} Gaussians (iteration {}: {:.4} dB per 1 000 added, threshold {}); {}",

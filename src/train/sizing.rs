@@ -644,10 +644,13 @@ impl SizingState {
                     self.budget = Some(grown(m.gaussians, config.growth_step, run.gaussian_cap));
                     self.holding = false;
                 }
-            } else if self.measurements.len() < config.initial_grow_windows {
-                // One of the first windows ended: they grow as one, to the budget set at the
-                // start (this one could not be scored against a hold window that resets
-                // alike), so the next one keeps it.
+            } else if self.measurements.iter().filter(|x| x.densifying).count()
+                < config.initial_grow_windows
+            {
+                // One of the first windows of densification ended: they grow as one, to the
+                // budget set at the start (this one could not be scored against a hold window
+                // that resets alike), so the next one keeps it. Windows before densification
+                // starts (the masked methods' delayed growth) do not count: they cannot grow.
                 self.grow_window = (Some(m.clone()), None);
             } else {
                 // A grow window ended: hold the count for the next one.
@@ -1010,6 +1013,59 @@ pub fn largest_acceptable(candidates: usize, mut acceptable: impl FnMut(usize) -
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn windows_before_densification_starts_leave_the_initial_grow_windows_to_it() {
+        // The masked methods densify from step 333: the measurements at 100–300 find nothing
+        // grown and must not use up the two initial grow windows, so the budget allowed from
+        // the start stays until two windows of densification have ended.
+        let config = SizingConfig {
+            growth_step: 2.0,
+            ..SizingConfig::default()
+        };
+        let facts = run(true, false, 0);
+        let mut state = SizingState::new(&config, 0, 32, Some((3462, 100_000)));
+        assert_eq!(state.budget, Some(31_158));
+        for (iteration, densifying, gaussians) in [
+            (100, false, 3462),
+            (200, false, 3462),
+            (300, false, 3462),
+            (400, true, 20_000),
+        ] {
+            state.record(
+                &config,
+                &facts,
+                Measurement {
+                    iteration,
+                    psnr: 20.0,
+                    gaussians,
+                    recovering: false,
+                    densifying,
+                    window_resets: Vec::new(),
+                    gain_db: None,
+                    gain_from: None,
+                },
+            );
+            assert!(!state.holding, "still growing at {iteration}");
+            assert_eq!(state.budget, Some(31_158), "at {iteration}");
+        }
+        state.record(
+            &config,
+            &facts,
+            Measurement {
+                iteration: 500,
+                psnr: 22.0,
+                gaussians: 31_000,
+                recovering: false,
+                densifying: true,
+                window_resets: Vec::new(),
+                gain_db: None,
+                gain_from: None,
+            },
+        );
+        assert!(state.holding, "two windows of densification ended: hold");
+        assert_eq!(state.budget, Some(31_000));
+    }
 
     #[test]
     fn a_shrink_trial_is_due_only_after_paid_growth_and_decides_by_the_removed_gaussians() {
