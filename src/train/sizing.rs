@@ -407,6 +407,12 @@ pub struct Measurement {
     pub recovering: bool,
     /// Whether densification was running.
     pub densifying: bool,
+    /// Whether density control could add Gaussians in the window that ends here (the masked
+    /// methods grow from `robust_densify.start` only, though their statistics accumulate from
+    /// step 1). Only such windows count as initial grow windows. Older checkpoints lack it:
+    /// `true`, as they counted every window.
+    #[serde(default = "could_grow_default")]
+    pub could_grow: bool,
     /// Opacity resets in the window that ends here, as offsets from its start (a reset at the
     /// start's iteration counts: the measurement there was taken before it). Two windows are
     /// compared only when they and the windows before them reset alike: a reset changes the
@@ -644,7 +650,7 @@ impl SizingState {
                     self.budget = Some(grown(m.gaussians, config.growth_step, run.gaussian_cap));
                     self.holding = false;
                 }
-            } else if self.measurements.iter().filter(|x| x.densifying).count()
+            } else if self.measurements.iter().filter(|x| x.could_grow).count()
                 < config.initial_grow_windows
             {
                 // One of the first windows of densification ended: they grow as one, to the
@@ -945,6 +951,11 @@ pub fn psnr_difference(a: f64, b: f64) -> f64 {
     if a == b { 0.0 } else { a - b }
 }
 
+/// [`Measurement::could_grow`] of measurements recorded before it existed.
+fn could_grow_default() -> bool {
+    true
+}
+
 /// Smallest budget increase per window: a tiny initial cloud still grows.
 const MIN_GROWTH: usize = 1000;
 
@@ -1026,7 +1037,8 @@ mod tests {
         let facts = run(true, false, 0);
         let mut state = SizingState::new(&config, 0, 32, Some((3462, 100_000)));
         assert_eq!(state.budget, Some(31_158));
-        for (iteration, densifying, gaussians) in [
+        // Their statistics accumulate from step 1 (`densifying`); growth starts at 333.
+        for (iteration, could_grow, gaussians) in [
             (100, false, 3462),
             (200, false, 3462),
             (300, false, 3462),
@@ -1040,7 +1052,8 @@ mod tests {
                     psnr: 20.0,
                     gaussians,
                     recovering: false,
-                    densifying,
+                    densifying: true,
+                    could_grow,
                     window_resets: Vec::new(),
                     gain_db: None,
                     gain_from: None,
@@ -1058,6 +1071,7 @@ mod tests {
                 gaussians: 31_000,
                 recovering: false,
                 densifying: true,
+                could_grow: true,
                 window_resets: Vec::new(),
                 gain_db: None,
                 gain_from: None,
@@ -1082,6 +1096,7 @@ mod tests {
             gaussians: 99_000,
             recovering,
             densifying,
+            could_grow: true,
             window_resets: Vec::new(),
             gain_db: None,
             gain_from: None,
@@ -1265,6 +1280,7 @@ mod tests {
                     gaussians,
                     recovering,
                     densifying: true,
+                    could_grow: true,
                     window_resets: Vec::new(),
                     gain_db: None,
                     gain_from: None,
@@ -1304,6 +1320,7 @@ mod tests {
                     gaussians: n,
                     recovering: recovering(w),
                     densifying: true,
+                    could_grow: true,
                     window_resets: Vec::new(),
                     gain_db: None,
                     gain_from: None,
@@ -1368,6 +1385,7 @@ mod tests {
                     gaussians: n,
                     recovering: false,
                     densifying: true,
+                    could_grow: true,
                     window_resets: Vec::new(),
                     gain_db: None,
                     gain_from: None,
@@ -1494,6 +1512,7 @@ mod tests {
             gaussians,
             recovering: false,
             densifying: true,
+            could_grow: true,
             window_resets: Vec::new(),
             gain_db: None,
             gain_from: None,
@@ -1562,6 +1581,7 @@ mod tests {
             .into_iter()
             .map(|(iteration, psnr, gaussians, window_resets)| Measurement {
                 densifying: iteration <= 500,
+                could_grow: true,
                 window_resets,
                 ..measured(iteration, psnr, gaussians)
             })

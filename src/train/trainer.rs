@@ -319,6 +319,21 @@ impl Trainer {
     /// its regular resets; here every reset pauses it, extra ones included, because on short
     /// CPU schedules a reset's dark renders would otherwise teach the MLP that everything is a
     /// distractor).
+    /// Whether density control could add Gaussians in the `sizing.window` steps that end at
+    /// 1-based iteration `it`: they overlap the method's densification steps
+    /// (`densify.start < step < densify.stop` for `vanilla`, `robust_densify` for the masked
+    /// methods, whose statistics accumulate from step 1 but whose growth starts at
+    /// `robust_densify.start`). A sizing measurement records it ([`Measurement::could_grow`]).
+    fn could_grow_before(&self, it: usize) -> bool {
+        let cfg = &self.config;
+        let (start, stop) = if cfg.stages.method == Method::Vanilla {
+            (cfg.densify.start, cfg.densify.stop)
+        } else {
+            (cfg.robust_densify.start, cfg.robust_densify.stop)
+        };
+        start < it && it.saturating_sub(cfg.sizing.window) + 1 < stop
+    }
+
     fn mlp_trains_at(&self, it: usize) -> bool {
         let st = &self.config.stages;
         if it < st.mask_start {
@@ -872,6 +887,7 @@ impl Trainer {
             gaussians: self.params.len(),
             recovering,
             densifying,
+            could_grow: self.could_grow_before(it),
             window_resets,
             gain_db,
             gain_from,

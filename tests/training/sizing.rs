@@ -179,8 +179,9 @@ fn windowed_trainer(unpaid: UnpaidGrowth, interval: usize) -> Trainer {
     Trainer::new(config, &truth, views, 1.0, &device()).unwrap()
 }
 
-/// Steps `trainer` until a measurement starts a grow window (`seen` gets every step's result);
-/// returns that iteration and the model there.
+/// Steps `trainer` until a measurement starts a grow window after the initial ones (which
+/// grow as one and are not scored; `seen` gets every step's result); returns that iteration
+/// and the model there.
 fn step_to_a_grow_window_start(
     trainer: &mut Trainer,
     mut seen: impl FnMut(&StepResult),
@@ -189,7 +190,14 @@ fn step_to_a_grow_window_start(
         let step = trainer.step();
         seen(&step);
         let it = trainer.iteration;
-        if trainer.sizing.grow_window_starts_at(it) {
+        let initial_done = trainer
+            .sizing
+            .measurements
+            .iter()
+            .filter(|m| m.could_grow)
+            .count()
+            >= trainer.config.sizing.initial_grow_windows;
+        if initial_done && trainer.sizing.grow_window_starts_at(it) {
             return (it, trainer.params.to_data());
         }
         assert!(it < 400, "no grow window started");
