@@ -1044,39 +1044,15 @@ mod tests {
             (300, false, 3462),
             (400, true, 20_000),
         ] {
-            state.record(
-                &config,
-                &facts,
-                Measurement {
-                    iteration,
-                    psnr: 20.0,
-                    gaussians,
-                    recovering: false,
-                    densifying: true,
-                    could_grow,
-                    window_resets: Vec::new(),
-                    gain_db: None,
-                    gain_from: None,
-                },
-            );
+            let m = Measurement {
+                could_grow,
+                ..measured(iteration, 20.0, gaussians)
+            };
+            state.record(&config, &facts, m);
             assert!(!state.holding, "still growing at {iteration}");
             assert_eq!(state.budget, Some(31_158), "at {iteration}");
         }
-        state.record(
-            &config,
-            &facts,
-            Measurement {
-                iteration: 500,
-                psnr: 22.0,
-                gaussians: 31_000,
-                recovering: false,
-                densifying: true,
-                could_grow: true,
-                window_resets: Vec::new(),
-                gain_db: None,
-                gain_from: None,
-            },
-        );
+        state.record(&config, &facts, measured(500, 22.0, 31_000));
         assert!(state.holding, "two windows of densification ended: hold");
         assert_eq!(state.budget, Some(31_000));
     }
@@ -1091,15 +1067,9 @@ mod tests {
         };
         let facts = run(true, false, 0);
         let at = |iteration: usize, densifying: bool, recovering: bool| Measurement {
-            iteration,
-            psnr: 25.0,
-            gaussians: 99_000,
             recovering,
             densifying,
-            could_grow: true,
-            window_resets: Vec::new(),
-            gain_db: None,
-            gain_from: None,
+            ..measured(iteration, 25.0, 99_000)
         };
         let mut paid = SizingState {
             growth_gains: vec![(500, 0.02)],

@@ -164,14 +164,21 @@ fn trimming_unpaid_growth_removes_the_weakest_gaussians_first() {
     );
 }
 
-/// A trainer on the small built-in views with an automatic budget, 50-step windows, one unpaid
-/// score freezing the budget, density control every `interval` steps until 1 000 (tiny.toml:
-/// no opacity reset) and `unpaid` as the removal.
-fn windowed_trainer(unpaid: UnpaidGrowth, interval: usize) -> Trainer {
-    let (truth, views) = small_builtin_views(&device());
+/// tiny.toml with an automatic budget and 50-step sizing windows.
+fn auto_tiny_config() -> prisplat::train::TrainConfig {
     let mut config = tiny_config();
     config.model.max_gaussians = Count::Auto;
     config.sizing.window = 50;
+    config
+}
+
+/// A trainer on the small built-in views with an automatic budget, 50-step windows, one unpaid
+/// score freezing the budget, density control every `interval` steps until 1 000 (tiny.toml:
+/// no opacity reset) and `unpaid` as the removal.
+
+fn windowed_trainer(unpaid: UnpaidGrowth, interval: usize) -> Trainer {
+    let (truth, views) = small_builtin_views(&device());
+    let mut config = auto_tiny_config();
     config.sizing.growth_patience = 1;
     config.densify.stop = 1000;
     config.densify.interval = interval;
@@ -335,12 +342,7 @@ fn unpaid_growth_is_rewound_with_the_step_count_and_the_steps_are_spent_again() 
     }
     assert_eq!(trainer.iteration, start + 60);
     assert_eq!(trainer.sizing.rewound_steps(), 50);
-    let iterations: Vec<usize> = trainer
-        .sizing
-        .measurements
-        .iter()
-        .map(|m| m.iteration)
-        .collect();
+    let iterations = measured_iterations(&trainer);
     assert!(
         iterations.windows(2).all(|w| w[0] < w[1]) && iterations.contains(&decided),
         "measured again, once per iteration: {iterations:?}"
@@ -771,10 +773,8 @@ fn validation_views_rate_a_shared_top_band_above_the_held_out_views() {
 /// growth score on record (the first trial's condition).
 fn shrink_trainer(init: &GaussianData, threshold: f64) -> Trainer {
     let (_, views) = small_builtin_views(&device());
-    let mut config = tiny_config();
-    config.model.max_gaussians = Count::Auto;
+    let mut config = auto_tiny_config();
     config.densify.stop = 0;
-    config.sizing.window = 50;
     config.sizing.growth_step = 1.0;
     config.sizing.shrink_trials = 2;
     config.sizing.shrink_steps = 50;
@@ -783,6 +783,25 @@ fn shrink_trainer(init: &GaussianData, threshold: f64) -> Trainer {
     trainer.sizing.growth_gains.push((0, threshold + 1.0));
     trainer.sizing.growth_from_iteration.push(0);
     trainer
+}
+
+/// Iterations of the sizing's measurements, in order.
+fn measured_iterations(trainer: &Trainer) -> Vec<usize> {
+    trainer
+        .sizing
+        .measurements
+        .iter()
+        .map(|m| m.iteration)
+        .collect()
+}
+
+/// Iterations of the losing branch's measurements a shrink trial kept.
+fn undone(trial: &prisplat::train::sizing::ShrinkTrial) -> Vec<usize> {
+    trial
+        .undone_measurements
+        .iter()
+        .map(|m| m.iteration)
+        .collect()
 }
 
 /// Steps `trainer` to iteration `to` (it must be behind), recording each step's view.
@@ -862,18 +881,8 @@ fn a_shrink_trial_trains_both_branches_on_the_same_views_and_goes_on_with_the_wi
         50,
         "the losing branch's steps"
     );
-    let undone: Vec<usize> = trial
-        .undone_measurements
-        .iter()
-        .map(|m| m.iteration)
-        .collect();
-    assert_eq!(undone, vec![100], "the whole branch's measurement");
-    let iterations: Vec<usize> = trainer
-        .sizing
-        .measurements
-        .iter()
-        .map(|m| m.iteration)
-        .collect();
+    assert_eq!(undone(&trial), vec![100], "the whole branch's measurement");
+    let iterations = measured_iterations(&trainer);
     assert_eq!(
         iterations,
         vec![50, 100],
@@ -917,12 +926,7 @@ fn a_shrink_trial_trains_both_branches_on_the_same_views_and_goes_on_with_the_wi
     assert_eq!(trial.outcome, TrialOutcome::Kept);
     assert!(trial.full_psnr.unwrap() > trial.shrunk_psnr.unwrap());
     assert_eq!(trainer.params.len(), truth.len());
-    let undone: Vec<usize> = trial
-        .undone_measurements
-        .iter()
-        .map(|m| m.iteration)
-        .collect();
-    assert_eq!(undone, vec![100], "the shrunk branch's measurement");
+    assert_eq!(undone(&trial), vec![100], "the shrunk branch's measurement");
     step_to(&mut trainer, 200, &mut views);
     assert_eq!(
         trainer.sizing.shrink_trials.len(),
