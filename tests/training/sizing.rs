@@ -175,7 +175,6 @@ fn auto_tiny_config() -> prisplat::train::TrainConfig {
 /// A trainer on the small built-in views with an automatic budget, 50-step windows, one unpaid
 /// score freezing the budget, density control every `interval` steps until 1 000 (tiny.toml:
 /// no opacity reset) and `unpaid` as the removal.
-
 fn windowed_trainer(unpaid: UnpaidGrowth, interval: usize) -> Trainer {
     let (truth, views) = small_builtin_views(&device());
     let mut config = auto_tiny_config();
