@@ -1,5 +1,6 @@
 //! Paired shrink trials (`sizing.shrink_trials`, docs/sizing.md): once densification is over, a
-//! model that holds growth that paid is checked again against a copy shrunk by one growth step.
+//! model that holds growth that paid, or that no window scored, is checked again against a copy
+//! shrunk by one growth step.
 //!
 //! Growth is scored while the model grows, and there a larger model is ahead partly because it
 //! fits faster: on fox the growth 300–400 scored +0.020 dB per 1 000 at step 500, and a fixed

@@ -20,13 +20,13 @@
 //!   those windows and freezes there, and the unpaid growth is undone at once
 //!   (`sizing.unpaid_growth`, [`UnpaidGrowth`]): the model kept at that window's start is
 //!   restored, with the step count rewound to it, or the excess is removed lowest accumulated
-//!   blend weight first (`gaussian_cap` is the hard cap). Growth that paid is checked again
-//!   after densification by paired shrink trials (`shrink_trials`, [`ShrinkTrial`],
-//!   [`super::shrink_trial`]): the model and a copy shrunk by a growth step train the same
-//!   steps from one state, and the smaller goes on unless the Gaussians it lacks paid on the
-//!   validation views. At the end, Gaussians whose accumulated blend weight over
-//!   the training views is smallest are pruned, as many as keep every training render within
-//!   `prune_min_psnr` dB of the unpruned one ([`super::sizing_final`]).
+//!   blend weight first (`gaussian_cap` is the hard cap). Growth that paid, or that no
+//!   window scored, is checked again after densification by paired shrink trials
+//!   (`shrink_trials`, [`ShrinkTrial`], [`super::shrink_trial`]): the model and a copy shrunk
+//!   by a growth step train the same steps from one state, and the smaller goes on unless the
+//!   Gaussians it lacks paid on the validation views. At the end, Gaussians whose accumulated
+//!   blend weight over the training views is smallest are pruned, as many as keep every
+//!   training render within `prune_min_psnr` dB of the unpruned one ([`super::sizing_final`]).
 //! - SH (`sizing.auto_sh`): at each ramp boundary the next band is raised only if the current
 //!   band pays — rendering the SH check views with it raises their PSNR against the images by
 //!   at least `sh_min_gain_db`; otherwise the degree waits for the next boundary. Under
@@ -846,8 +846,10 @@ impl SizingState {
     /// due there ([`SizingConfig::shrink_trials`]): an automatic budget, densification over, no
     /// reset recovery, no stop decided, room for both branches before `end`, trials left, and
     /// either the previous trial shrank the model or, for the first, the model still holds the
-    /// growth of a window that paid. A model whose scored growth was all undone holds the
-    /// unscored initial budget only, and no trial starts.
+    /// growth of a window that paid, or growth past the initial windows that no window scored
+    /// (no score, no freeze; more than `min_growth_fraction` above the count at the initial
+    /// windows' end). A model whose scored growth was all undone holds the unscored initial
+    /// budget only, and no trial starts.
     pub fn shrink_trial_due(
         &self,
         config: &SizingConfig,
@@ -875,12 +877,31 @@ impl SizingState {
             .any(|(&(_, gain), &from)| {
                 gain >= config.min_gain_db_per_1k && undone_from.is_none_or(|u| from < u)
             });
+        // Growth past the initial windows that no score judged: the budget never froze and no
+        // window was scored (procedural medium, mask method: the growth 600–700 met resets on
+        // both sides, no hold window compared alike, and 75 954 Gaussians stayed unchecked).
+        let kept_unscored_growth = self.growth_stop.is_none()
+            && self.growth_gains.is_empty()
+            && self.initial_windows_gaussians(config).is_some_and(|n| {
+                m.gaussians as f64 > n as f64 * (1.0 + config.min_growth_fraction)
+            });
         let previous_shrank = match self.shrink_trials.last() {
             Some(t) => t.outcome == TrialOutcome::Shrunk,
-            None => kept_paid_growth,
+            None => kept_paid_growth || kept_unscored_growth,
         };
         let target = (m.gaussians as f64 / (1.0 + config.growth_step)).floor() as usize;
         (eligible && previous_shrank && target > 0 && target < m.gaussians).then_some(target)
+    }
+
+    /// Gaussians at the end of the initial grow windows (the measurement that completed
+    /// `initial_grow_windows` windows in which density control could grow; with none, the
+    /// first such window); `None` before it.
+    fn initial_windows_gaussians(&self, config: &SizingConfig) -> Option<usize> {
+        self.measurements
+            .iter()
+            .filter(|m| m.could_grow)
+            .nth(config.initial_grow_windows.max(1) - 1)
+            .map(|m| m.gaussians)
     }
 
     /// Decides the running shrink trial from the two branches' check-view PSNR over the same
@@ -1058,7 +1079,7 @@ mod tests {
     }
 
     #[test]
-    fn a_shrink_trial_is_due_only_after_paid_growth_and_decides_by_the_removed_gaussians() {
+    fn a_shrink_trial_is_due_after_paid_or_unscored_growth_and_decides_by_the_removed_gaussians() {
         let config = SizingConfig {
             shrink_trials: 2,
             shrink_steps: 200,
@@ -1097,7 +1118,49 @@ mod tests {
         assert_eq!(
             due(&SizingState::default(), &at(600, false, false)),
             None,
-            "no growth was scored: the model is the unscored initial budget"
+            "no growth was scored and no initial windows ended"
+        );
+        // The masked procedural run: initial windows 300–500 (densification from 333) end at
+        // 31 158; the growth 600–700 to 75 954 met resets on both sides and was never scored.
+        let initial_end = |gaussians: usize| SizingState {
+            measurements: [(300, false, 3462), (400, true, 20_000), (500, true, gaussians)]
+                .into_iter()
+                .map(|(iteration, could_grow, n)| Measurement {
+                    could_grow,
+                    ..measured(iteration, 25.0, n)
+                })
+                .collect(),
+            ..SizingState::default()
+        };
+        let mut unscored = at(800, false, false);
+        unscored.gaussians = 75_954;
+        assert_eq!(
+            due(&initial_end(31_158), &unscored),
+            Some(25_318),
+            "unscored growth past the initial windows is tried"
+        );
+        assert_eq!(
+            due(&initial_end(74_000), &unscored),
+            None,
+            "within min_growth_fraction of the initial windows' end: nothing grew since"
+        );
+        let unscored_then_frozen = SizingState {
+            growth_stop: Some(GrowthStop {
+                iteration: 500,
+                gaussians: 31_158,
+                gain_db_per_1k: -0.01,
+                gaussians_at_decision: 90_000,
+                from_iteration: Some(300),
+                removal: None,
+                rewound_steps: 200,
+                undone_measurements: Vec::new(),
+            }),
+            ..initial_end(31_158)
+        };
+        assert_eq!(
+            due(&unscored_then_frozen, &unscored),
+            None,
+            "a freeze judged the growth"
         );
         let frozen = SizingState {
             growth_stop: Some(GrowthStop {
