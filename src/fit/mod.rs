@@ -356,7 +356,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     let sizing = crate::train::sizing_final::finalize(&mut trainer, &prepared.test)?;
     if sizing.gaussians.pruned > 0 || !sizing.sh.drops.is_empty() {
         eprintln!(
-            "sizing: pruned {} of {} Gaussians (worst training render {} dB vs unpruned, bound {}; training PSNR {} dB lost, bound {}); SH degree {} → {} ({:.1} s)",
+            "sizing: pruned {} of {} Gaussians (worst training render {} dB vs unpruned, bound {}; training PSNR {} dB lost, bound {}); SH degree {} → {} ({:.1} s: prune {:.1} s, bands {:.1} s, test audit {:.1} s)",
             sizing.gaussians.pruned,
             sizing.gaussians.trained,
             sizing
@@ -371,7 +371,10 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
             sizing.gaussians.max_loss_db,
             sizing.sh.trained,
             sizing.sh.written,
-            sized.elapsed().as_secs_f64()
+            sized.elapsed().as_secs_f64(),
+            sizing.seconds.prune,
+            sizing.seconds.bands,
+            sizing.seconds.audit
         );
     }
     if let Some(a) = &sizing.test_audit {

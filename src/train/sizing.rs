@@ -1123,13 +1123,17 @@ mod tests {
         // The masked procedural run: initial windows 300–500 (densification from 333) end at
         // 31 158; the growth 600–700 to 75 954 met resets on both sides and was never scored.
         let initial_end = |gaussians: usize| SizingState {
-            measurements: [(300, false, 3462), (400, true, 20_000), (500, true, gaussians)]
-                .into_iter()
-                .map(|(iteration, could_grow, n)| Measurement {
-                    could_grow,
-                    ..measured(iteration, 25.0, n)
-                })
-                .collect(),
+            measurements: [
+                (300, false, 3462),
+                (400, true, 20_000),
+                (500, true, gaussians),
+            ]
+            .into_iter()
+            .map(|(iteration, could_grow, n)| Measurement {
+                could_grow,
+                ..measured(iteration, 25.0, n)
+            })
+            .collect(),
             ..SizingState::default()
         };
         let mut unscored = at(800, false, false);

@@ -133,6 +133,20 @@ pub struct SizingReport {
     /// otherwise, and in metrics written before it existed).
     #[serde(default)]
     pub test_audit: Option<TestAudit>,
+    /// Where the after-fit sizing's time went (zeros in metrics written before it existed).
+    #[serde(default)]
+    pub seconds: AfterFitSeconds,
+}
+
+/// Wall seconds of the after-fit sizing's parts ([`finalize`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct AfterFitSeconds {
+    /// The final prune's search (every probe renders the trained views).
+    pub prune: f64,
+    /// The SH band drop.
+    pub bands: f64,
+    /// The test views' audit ([`TestAudit`]; reporting only).
+    pub audit: f64,
 }
 
 /// The test views' mean PSNR at each stage of the after-fit sizing, dB (renders not quantised
@@ -207,6 +221,43 @@ fn render_views(
         })
         .collect();
     (renders, weight)
+}
+
+/// Renders the trained views ([`render_views`]' order) from `gaussians` one at a time and
+/// compares each with its `reference` render: `None` at the first whose PSNR against it is below
+/// `bound` dB, else every render and the worst PSNR. The views are tried in `first_views`' order
+/// (positions in `reference`), and a view that failed moves to its front: a prune that fails the
+/// bound usually fails it on the view that failed the last one, so a failing probe of the final
+/// prune's search costs about one render instead of one per view (the decisions are those of
+/// rendering every view).
+fn renders_within(
+    trainer: &Trainer,
+    gaussians: &GaussianTensors,
+    degree: u32,
+    reference: &[Tensor<3>],
+    bound: f64,
+    first_views: &mut Vec<usize>,
+) -> Option<(Vec<Tensor<3>>, f64)> {
+    let options = RenderOptions {
+        background: trainer.config.model.background,
+        sh_degree: degree,
+        ..RenderOptions::default()
+    };
+    let views = trainer.training_views();
+    let mut renders: Vec<Option<Tensor<3>>> = vec![None; reference.len()];
+    let mut worst = f64::INFINITY;
+    for at in 0..first_views.len() {
+        let i = first_views[at];
+        let render = render_tensors(gaussians, &trainer.views[views[i]].camera, &options).rgb;
+        let psnr = crate::metrics::psnr(render.clone(), reference[i].clone());
+        if psnr < bound {
+            first_views[..=at].rotate_right(1);
+            return None;
+        }
+        worst = worst.min(psnr);
+        renders[i] = Some(render);
+    }
+    Some((renders.into_iter().flatten().collect(), worst))
 }
 
 fn worst_psnr(a: &[Tensor<3>], b: &[Tensor<3>]) -> f64 {
@@ -329,10 +380,20 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
         (0..n as u32).filter(|&i| !removed[i as usize]).collect()
     };
     let mut found = none;
+    let mut first_views: Vec<usize> = (0..reference.len()).collect();
     let k = largest_acceptable(order.len(), |k| {
         let rows = super::params::row_index(&keep_without(k), &device);
-        let (renders, _) = render_views(trainer, &full.select_rows(&rows), degree, false);
-        let w = worst_psnr(&renders, &reference);
+        let candidate = full.select_rows(&rows);
+        let Some((renders, w)) = renders_within(
+            trainer,
+            &candidate,
+            degree,
+            &reference,
+            bound,
+            &mut first_views,
+        ) else {
+            return false;
+        };
         let loss = psnr_difference(reference_photo_psnr, photo_psnr(trainer, &renders, &pixels));
         let ok = w >= bound && loss <= max_loss;
         if ok {
@@ -414,7 +475,11 @@ pub fn finalize(
     let trained_degree = trainer.sh_degree_at(trainer.iteration.max(1));
     let auto_gaussians = cfg.model.max_gaussians.is_auto();
     let audit = !test_views.is_empty() && (auto_gaussians || cfg.sizing.auto_sh);
+    let mut seconds = AfterFitSeconds::default();
+    let clock = std::time::Instant::now();
     let trained_psnr = audit.then(|| views_psnr_at(trainer, test_views, trained_degree));
+    seconds.audit += clock.elapsed().as_secs_f64();
+    let clock = std::time::Instant::now();
     let pruned = if auto_gaussians && cfg.sizing.final_prune {
         final_prune(trainer)?
     } else {
@@ -424,6 +489,8 @@ pub fn finalize(
             loss_db: None,
         }
     };
+    seconds.prune = clock.elapsed().as_secs_f64();
+    let clock = std::time::Instant::now();
     let test_audit = trained_psnr.map(|trained_psnr| {
         let by_degree: Vec<(u32, f64)> = (0..=trained_degree)
             .rev()
@@ -435,11 +502,14 @@ pub fn finalize(
             by_degree,
         }
     });
+    seconds.audit += clock.elapsed().as_secs_f64();
+    let clock = std::time::Instant::now();
     let drops = if cfg.sizing.auto_sh {
         drop_bands(trainer)
     } else {
         Vec::new()
     };
+    seconds.bands = clock.elapsed().as_secs_f64();
     let run = trainer.run_facts();
     let stop = trainer.sizing.stop.clone();
     let reason = match (&stop, cfg.schedule.iterations.is_auto()) {
@@ -492,5 +562,6 @@ pub fn finalize(
         window: cfg.sizing.window,
         measurements: trainer.sizing.measurements.clone(),
         test_audit,
+        seconds,
     })
 }
