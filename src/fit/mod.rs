@@ -508,7 +508,7 @@ fn shrink_trial_log(
                 format!("whole {}", t.gaussians)
             }
         )),
-        TrialOutcome::Abandoned if m.iteration > t.iteration && m.iteration <= end => Some(
+        TrialOutcome::Abandoned if t.abandoned_at == Some(m.iteration) => Some(
             "sizing: shrink trial abandoned: the run resumed during it (its other branch was \
              in memory); the checkpoint's model goes on"
                 .to_string(),

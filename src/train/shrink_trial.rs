@@ -120,6 +120,7 @@ impl Trainer {
             .filter(|t| t.outcome == TrialOutcome::Running)
         {
             t.outcome = TrialOutcome::Abandoned;
+            t.abandoned_at = Some(m.iteration);
             return;
         }
         let config = self.config.sizing.clone();
@@ -138,6 +139,7 @@ impl Trainer {
             validation: !self.validation_views().is_empty(),
             outcome: TrialOutcome::Running,
             undone_measurements: Vec::new(),
+            abandoned_at: None,
         });
         let whole = self.keep_state();
         if let Err(e) = super::sizing_final::trim_to(self, target) {

@@ -518,6 +518,10 @@ pub struct ShrinkTrial {
     /// The proxy measurements of the losing branch, kept for the record.
     #[serde(default)]
     pub undone_measurements: Vec<Measurement>,
+    /// The measurement at which a run resumed during the trial found it without branches and
+    /// marked it abandoned (`None` otherwise).
+    #[serde(default)]
+    pub abandoned_at: Option<usize>,
 }
 
 /// The decision that ended an `"auto"` schedule.
@@ -1225,6 +1229,7 @@ mod tests {
                 validation: false,
                 outcome: TrialOutcome::Running,
                 undone_measurements: Vec::new(),
+                abandoned_at: None,
             })
         };
         let mut kept = paid.clone();

@@ -910,6 +910,11 @@ fn a_shrink_trial_trains_both_branches_on_the_same_views_and_goes_on_with_the_wi
         resumed.sizing.shrink_trials[1].outcome,
         TrialOutcome::Abandoned
     );
+    assert_eq!(
+        resumed.sizing.shrink_trials[1].abandoned_at,
+        Some(150),
+        "marked at the first measurement after the resume (the log's one line)"
+    );
     assert_eq!(resumed.sizing.shrink_trials.len(), 2, "no trial after it");
 
     // 3. The scene's own Gaussians and a threshold of 0: the removed half paid, the whole model
