@@ -92,8 +92,17 @@ impl Trainer {
         }
     }
 
-    /// Renders `[H,W,3]` of [`Self::trial_views`] by the model now, at its SH degree.
+    /// Renders `[H,W,3]` of [`Self::trial_views`] by the model now, at its SH degree. Without
+    /// validation views they are the proxy's check views, whose renders this iteration's
+    /// measurement has just made ([`Trainer::check_view_scores`], same degree): those are
+    /// reused.
     fn trial_renders(&self) -> Vec<Tensor<3>> {
+        if self.validation_views().is_empty()
+            && let Some((it, renders)) = &self.check_renders
+            && *it == self.iteration
+        {
+            return renders.clone();
+        }
         let degree = self.sh_degree_at(self.iteration.max(1));
         self.trial_views()
             .iter()
