@@ -430,6 +430,15 @@ fn sizing_log(trainer: &Trainer, step: &crate::train::StepResult) -> Vec<String>
                 ""
             }
         ));
+        if s.unscorable_holds.last() == Some(&m.iteration) && !replayed {
+            let w = trainer.config.sizing.window;
+            lines.push(format!(
+                "sizing: growth waits: no hold window beside {}–{} resets as it would, so its \
+                 growth could not be scored; the count holds",
+                m.iteration,
+                m.iteration + w
+            ));
+        }
         if let Some(g) = s
             .growth_stop
             .as_ref()

@@ -591,6 +591,22 @@ pub struct SizingState {
     /// Shrink trials so far ([`SizingConfig::shrink_trials`]).
     #[serde(default)]
     pub shrink_trials: Vec<ShrinkTrial>,
+    /// Measurements at which a grow window was due but held, because the reset schedule left
+    /// no hold window to score it against ([`Self::record_scheduled`]).
+    #[serde(default)]
+    pub unscorable_holds: Vec<usize>,
+}
+
+/// The scheduled opacity resets of the two windows after a measurement at iteration `it`
+/// (`[it, it + window)` and the next), as [`Measurement::window_resets`] offsets, and whether
+/// the measurements ending them would be within `reset_recovery` of a reset: what a grow
+/// window starting at `it` could be scored against.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct UpcomingWindows {
+    /// Reset offsets of the next window and of the one after it.
+    pub resets: [Vec<usize>; 2],
+    /// Whether the measurement ending each of them would be recovering from a reset.
+    pub recovering: [bool; 2],
 }
 
 /// Fixed facts of the run the sizing decides within.
@@ -636,8 +652,27 @@ impl SizingState {
         (run.auto_gaussians || run.auto_iterations) && iteration.is_multiple_of(config.window)
     }
 
-    /// Records a measurement and takes the decisions it allows.
+    /// Records a measurement and takes the decisions it allows, with no knowledge of the reset
+    /// schedule ahead: every grow window grows ([`Self::record_scheduled`]).
     pub fn record(&mut self, config: &SizingConfig, run: &RunFacts, m: Measurement) {
+        self.record_scheduled(config, run, m, None);
+    }
+
+    /// Records a measurement and takes the decisions it allows. `upcoming`: the scheduled
+    /// resets of the two windows after `m`; a grow window that would start at `m` but could
+    /// not be scored — neither hold window beside it resets as it and the window before it do
+    /// ([`Self::score_growth`]) — holds instead, and growth waits for a window it can be
+    /// scored in (recorded in [`Self::unscorable_holds`]). Measured: with the masked methods'
+    /// resets at 500 and 600 only, the growth 600–700 on the procedural scene (31 158 → 72 486)
+    /// could not be scored, stayed, and a shrink trial then cut the model to 24 162, which
+    /// tested 0.6–0.8 dB below the fixed 30 000 (docs/sizing.md).
+    pub fn record_scheduled(
+        &mut self,
+        config: &SizingConfig,
+        run: &RunFacts,
+        m: Measurement,
+        upcoming: Option<&UpcomingWindows>,
+    ) {
         self.measurements.push(m.clone());
         if run.auto_gaussians && self.growth_stop.is_none() {
             if self.holding {
@@ -650,9 +685,17 @@ impl SizingState {
                 }
                 self.hold_before = end.map(|b| (b, m.clone()));
                 if self.growth_stop.is_none() {
-                    self.grow_window = (Some(m.clone()), None);
-                    self.budget = Some(grown(m.gaussians, config.growth_step, run.gaussian_cap));
-                    self.holding = false;
+                    if upcoming.is_some_and(|u| !self.growth_scorable(&m, u)) {
+                        // Hold one more window: it is the baseline before the next grow window.
+                        self.unscorable_holds.push(m.iteration);
+                        self.grow_window = (None, Some(m.clone()));
+                        self.budget = Some(m.gaussians.min(run.gaussian_cap));
+                    } else {
+                        self.grow_window = (Some(m.clone()), None);
+                        self.budget =
+                            Some(grown(m.gaussians, config.growth_step, run.gaussian_cap));
+                        self.holding = false;
+                    }
                 }
             } else if self.measurements.iter().filter(|x| x.could_grow).count()
                 < config.initial_grow_windows
@@ -672,6 +715,26 @@ impl SizingState {
         if run.auto_iterations && self.stop.is_none() && m.iteration >= run.earliest_stop {
             self.decide_stop(config, run);
         }
+    }
+
+    /// Whether a grow window starting at measurement `a` (a hold window just ended there) could
+    /// be scored by [`Self::score_growth`], from the scheduled resets of the grow window and
+    /// the hold window after it (`upcoming`): `a` clean, and the hold window before it
+    /// ([`Self::hold_before`]) or the one after it clean and resetting alike.
+    fn growth_scorable(&self, a: &Measurement, upcoming: &UpcomingWindows) -> bool {
+        let [grow, hold] = &upcoming.resets;
+        let [grow_end_recovering, hold_end_recovering] = upcoming.recovering;
+        if a.recovering || grow_end_recovering {
+            return false;
+        }
+        let after = !hold_end_recovering && grow == &a.window_resets && hold == grow;
+        let before = self.hold_before.as_ref().is_some_and(|(p, q)| {
+            q.iteration == a.iteration
+                && !p.recovering
+                && p.window_resets == a.window_resets
+                && &a.window_resets == grow
+        });
+        after || before
     }
 
     /// Scores the grow window `a → b` against the optimisation-only baseline: the mean per-step
@@ -1080,6 +1143,91 @@ mod tests {
         state.record(&config, &facts, measured(500, 22.0, 31_000));
         assert!(state.holding, "two windows of densification ended: hold");
         assert_eq!(state.budget, Some(31_000));
+    }
+
+    #[test]
+    fn growth_waits_for_a_window_a_hold_window_can_score() {
+        // The masked schedule: resets at 500 and 600 only. At 600 a grow window 600–700 (a
+        // reset at its start, after the window 500–600 with one) has no hold window beside it
+        // that resets alike (400–500 none, 700–800 none): it holds instead.
+        let config = SizingConfig {
+            growth_step: 2.0,
+            ..SizingConfig::default()
+        };
+        let facts = run(true, false, 0);
+        let with_resets = |iteration: usize, resets: &[usize], gaussians: usize| Measurement {
+            window_resets: resets.to_vec(),
+            ..measured(iteration, 20.0, gaussians)
+        };
+        let upcoming = |a: &[usize], b: &[usize]| UpcomingWindows {
+            resets: [a.to_vec(), b.to_vec()],
+            recovering: [false, false],
+        };
+        let mut state = SizingState {
+            holding: true,
+            budget: Some(31_158),
+            grow_window: (
+                Some(with_resets(300, &[], 3462)),
+                Some(with_resets(400, &[], 31_158)),
+            ),
+            ..SizingState::default()
+        };
+        // 500: the hold 400–500 ends; the grow window 500–600 resets at its start, the window
+        // before it did not, and neither does 600–700 reset as it alike: hold.
+        state.record_scheduled(
+            &config,
+            &facts,
+            with_resets(500, &[], 31_158),
+            Some(&upcoming(&[0], &[0])),
+        );
+        assert!(state.holding, "500–600 cannot be scored");
+        assert_eq!(state.unscorable_holds, vec![500]);
+        assert_eq!(state.budget, Some(31_158));
+        // 600: 600–700 and 700–800 reset at their start and 500–600 did: the hold after the
+        // grow window compares alike, so it grows.
+        let mut alike = state.clone();
+        alike.record_scheduled(
+            &config,
+            &facts,
+            with_resets(600, &[0], 31_158),
+            Some(&upcoming(&[0], &[0])),
+        );
+        assert!(!alike.holding, "the hold window after it resets alike");
+        assert_eq!(alike.budget, Some(93_474));
+        assert_eq!(
+            alike
+                .hold_before
+                .as_ref()
+                .map(|(p, q)| (p.iteration, q.iteration)),
+            Some((500, 600)),
+            "the window that held is the baseline before the grow window"
+        );
+        // The masked schedule: 700–800 has no reset: hold again.
+        state.record_scheduled(
+            &config,
+            &facts,
+            with_resets(600, &[0], 31_158),
+            Some(&upcoming(&[0], &[])),
+        );
+        assert!(state.holding);
+        assert_eq!(state.unscorable_holds, vec![500, 600]);
+        // A recovering grow window end cannot be scored either.
+        let mut recovering = alike.clone();
+        recovering.holding = true;
+        recovering.record_scheduled(
+            &config,
+            &facts,
+            with_resets(800, &[], 90_000),
+            Some(&UpcomingWindows {
+                recovering: [true, false],
+                ..upcoming(&[], &[])
+            }),
+        );
+        assert!(recovering.holding);
+        // Without the schedule (`record`), every grow window grows, as before.
+        let mut blind = state.clone();
+        blind.record(&config, &facts, with_resets(700, &[0], 31_158));
+        assert!(!blind.holding);
     }
 
     #[test]

@@ -33,6 +33,10 @@ pub struct GaussianSizing {
     /// Shrink trials after densification (`sizing.shrink_trials`).
     #[serde(default)]
     pub shrink_trials: Vec<super::sizing::ShrinkTrial>,
+    /// Measurements at which growth waited: the reset schedule left no hold window to score
+    /// the grow window against ([`super::sizing::SizingState::unscorable_holds`]).
+    #[serde(default)]
+    pub unscorable_holds: Vec<usize>,
     /// Gaussians when training ended.
     pub trained: usize,
     /// Gaussians removed by the final prune.
@@ -528,6 +532,7 @@ pub fn finalize(
             growth_stop: trainer.sizing.growth_stop.clone(),
             growth_gains: trainer.sizing.growth_gains.clone(),
             shrink_trials: trainer.sizing.shrink_trials.clone(),
+            unscorable_holds: trainer.sizing.unscorable_holds.clone(),
             trained: trained_gaussians,
             pruned: pruned.count,
             written: trainer.params.len(),

@@ -10,7 +10,8 @@ use super::params::{GaussianParams, StepRates, gaussian_adam};
 use super::profile::StepProfile;
 use super::schedule::{linear, log_linear, view_for_iteration};
 use super::sizing::{
-    BandCheck, Measurement, RunFacts, SizingState, UnpaidGrowth, check_views, validation_views,
+    BandCheck, Measurement, RunFacts, SizingState, UnpaidGrowth, UpcomingWindows, check_views,
+    validation_views,
 };
 use super::stages::{Method, Stage};
 use crate::camera::Camera;
@@ -864,6 +865,32 @@ impl Trainer {
         self.sizing = kept.sizing;
     }
 
+    /// Whether a measurement at iteration `it` falls within `sizing.reset_recovery` steps after
+    /// an opacity reset (not scored).
+    fn recovering_at(&self, it: usize) -> bool {
+        (it.saturating_sub(self.config.sizing.reset_recovery).max(1)..it)
+            .any(|r| self.resets_opacity_at(r))
+    }
+
+    /// The opacity resets of the window of `sizing.window` steps starting at iteration `start`,
+    /// as offsets from it ([`Measurement::window_resets`]).
+    fn resets_in_window(&self, start: usize) -> Vec<usize> {
+        (start.max(1)..start + self.config.sizing.window)
+            .filter(|&r| self.resets_opacity_at(r))
+            .map(|r| r - start)
+            .collect()
+    }
+
+    /// The reset schedule of the two windows after a measurement at `it`
+    /// ([`SizingState::record_scheduled`]).
+    fn upcoming_windows(&self, it: usize) -> UpcomingWindows {
+        let w = self.config.sizing.window;
+        UpcomingWindows {
+            resets: [self.resets_in_window(it), self.resets_in_window(it + w)],
+            recovering: [self.recovering_at(it + w), self.recovering_at(it + 2 * w)],
+        }
+    }
+
     /// The sizing proxy measurement of this iteration, when one is due (after the update,
     /// before density control); recorded in [`Self::sizing`], which takes its decisions.
     fn measure(&mut self, densifying: bool) -> Option<Measurement> {
@@ -873,13 +900,8 @@ impl Trainer {
         if !SizingState::measurement_due(cfg, &run, it) {
             return None;
         }
-        let recovering =
-            (it.saturating_sub(cfg.reset_recovery).max(1)..it).any(|r| self.resets_opacity_at(r));
-        let start = it.saturating_sub(cfg.window);
-        let window_resets = (start.max(1)..it)
-            .filter(|&r| self.resets_opacity_at(r))
-            .map(|r| r - start)
-            .collect();
+        let recovering = self.recovering_at(it);
+        let window_resets = self.resets_in_window(it.saturating_sub(cfg.window));
         let (psnr, gain_db, gain_from) = self.check_view_scores(it);
         let m = Measurement {
             iteration: it,
@@ -893,7 +915,9 @@ impl Trainer {
             gain_from,
         };
         let config = self.config.sizing.clone();
-        self.sizing.record(&config, &run, m.clone());
+        let upcoming = self.upcoming_windows(it);
+        self.sizing
+            .record_scheduled(&config, &run, m.clone(), Some(&upcoming));
         if self.sizing.grow_window_starts_at(it) && config.unpaid_growth != UnpaidGrowth::Trim {
             let kept = self.keep_state();
             self.growth_starts.push(kept);
