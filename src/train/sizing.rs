@@ -661,8 +661,8 @@ impl SizingState {
     /// Records a measurement and takes the decisions it allows. `upcoming`: the scheduled
     /// resets of the two windows after `m`; a grow window that would start at `m` but could
     /// not be scored — neither hold window beside it resets as it and the window before it do
-    /// ([`Self::score_growth`]) — holds instead, and growth waits for a window it can be
-    /// scored in (recorded in [`Self::unscorable_holds`]). Measured: with the masked methods'
+    /// ([`Self::score_growth`]) — holds instead while densification runs, and growth waits for
+    /// a window it can be scored in (recorded in [`Self::unscorable_holds`]). Measured: with the masked methods'
     /// resets at 500 and 600 only, the growth 600–700 on the procedural scene (31 158 → 72 486)
     /// could not be scored, stayed, and a shrink trial then cut the model to 24 162, which
     /// tested 0.6–0.8 dB below the fixed 30 000 (docs/sizing.md).
@@ -685,7 +685,8 @@ impl SizingState {
                 }
                 self.hold_before = end.map(|b| (b, m.clone()));
                 if self.growth_stop.is_none() {
-                    if upcoming.is_some_and(|u| !self.growth_scorable(&m, u)) {
+                    // After densification nothing grows: no window waits for it.
+                    if m.densifying && upcoming.is_some_and(|u| !self.growth_scorable(&m, u)) {
                         // Hold one more window: it is the baseline before the next grow window.
                         self.unscorable_holds.push(m.iteration);
                         self.grow_window = (None, Some(m.clone()));
@@ -1224,6 +1225,18 @@ mod tests {
             }),
         );
         assert!(recovering.holding);
+        // After densification nothing can grow: no window is recorded as waiting.
+        let mut done = state.clone();
+        done.record_scheduled(
+            &config,
+            &facts,
+            Measurement {
+                densifying: false,
+                ..with_resets(700, &[0], 31_158)
+            },
+            Some(&upcoming(&[], &[])),
+        );
+        assert_eq!(done.unscorable_holds, vec![500, 600]);
         // Without the schedule (`record`), every grow window grows, as before.
         let mut blind = state.clone();
         blind.record(&config, &facts, with_resets(700, &[0], 31_158));
