@@ -1313,17 +1313,21 @@ mod tests {
             None,
             "within min_growth_fraction of the initial windows' end: nothing grew since"
         );
-        let unscored_then_frozen = SizingState {
-            growth_stop: Some(GrowthStop {
+        // The growth 300–500 scored below the threshold at 500 and was rewound to `gaussians`.
+        let freeze = |gaussians: usize| {
+            Some(GrowthStop {
                 iteration: 500,
-                gaussians: 31_158,
+                gaussians,
                 gain_db_per_1k: -0.01,
                 gaussians_at_decision: 90_000,
                 from_iteration: Some(300),
                 removal: None,
                 rewound_steps: 200,
                 undone_measurements: Vec::new(),
-            }),
+            })
+        };
+        let unscored_then_frozen = SizingState {
+            growth_stop: freeze(31_158),
             ..initial_end(31_158)
         };
         assert_eq!(
@@ -1332,16 +1336,7 @@ mod tests {
             "a freeze judged the growth"
         );
         let frozen = SizingState {
-            growth_stop: Some(GrowthStop {
-                iteration: 500,
-                gaussians: 30_000,
-                gain_db_per_1k: -0.01,
-                gaussians_at_decision: 90_000,
-                from_iteration: Some(300),
-                removal: None,
-                rewound_steps: 200,
-                undone_measurements: Vec::new(),
-            }),
+            growth_stop: freeze(30_000),
             ..paid.clone()
         };
         assert_eq!(
