@@ -240,7 +240,7 @@ fn renders_within(
     degree: u32,
     reference: &[Tensor<3>],
     bound: f64,
-    first_views: &mut Vec<usize>,
+    first_views: &mut [usize],
 ) -> Option<(Vec<Tensor<3>>, f64)> {
     let options = RenderOptions {
         background: trainer.config.model.background,
