@@ -1244,6 +1244,70 @@ mod tests {
     }
 
     #[test]
+    fn the_benchmark_schedules_wait_only_where_no_hold_window_can_score() {
+        // The reset schedules the runs of 2026-12-21 measured (`window_resets`, `densifying`,
+        // `could_grow` of their metrics.json), replayed with and without the schedule ahead:
+        // fox, vanilla (a reset at the start of every window of 100–500) decides exactly as
+        // before; the masked procedural run (resets at 500 and 600 only) waits at 600 only.
+        let config = SizingConfig {
+            growth_step: 2.0,
+            ..SizingConfig::default()
+        };
+        let facts = run(true, false, 0);
+        let replay = |schedule: &[(usize, &[usize], bool, bool)], ahead: bool| {
+            let mut state = SizingState::new(&config, 0, 32, Some((3462, 100_000)));
+            for (i, &(iteration, resets, densifying, could_grow)) in schedule.iter().enumerate() {
+                let next = |k: usize| schedule.get(i + k).map_or(Vec::new(), |s| s.1.to_vec());
+                let m = Measurement {
+                    window_resets: resets.to_vec(),
+                    densifying,
+                    could_grow,
+                    ..measured(iteration, 20.0 + i as f64, state.budget.unwrap_or(0))
+                };
+                let upcoming = UpcomingWindows {
+                    resets: [next(1), next(2)],
+                    recovering: [false, false],
+                };
+                state.record_scheduled(&config, &facts, m, ahead.then_some(&upcoming));
+            }
+            state
+        };
+        let fox: &[(usize, &[usize], bool, bool)] = &[
+            (100, &[], true, true),
+            (200, &[0], true, true),
+            (300, &[0], true, true),
+            (400, &[0], true, true),
+            (500, &[0], false, true),
+            (600, &[], false, false),
+            (700, &[], false, false),
+            (800, &[], false, false),
+        ];
+        let blind = replay(fox, false);
+        let scheduled = replay(fox, true);
+        assert!(scheduled.unscorable_holds.is_empty());
+        assert_eq!(scheduled, blind, "vanilla: the same decisions");
+        assert_eq!(
+            scheduled.growth_gains.len(),
+            1,
+            "the growth 300–400, scored at 500"
+        );
+        let masked: &[(usize, &[usize], bool, bool)] = &[
+            (100, &[], true, false),
+            (200, &[], true, false),
+            (300, &[], true, false),
+            (400, &[], true, true),
+            (500, &[], true, true),
+            (600, &[0], true, true),
+            (700, &[0], false, true),
+            (800, &[], false, false),
+            (900, &[], false, false),
+        ];
+        let scheduled = replay(masked, true);
+        assert_eq!(scheduled.unscorable_holds, vec![600]);
+        assert!(replay(masked, false).unscorable_holds.is_empty());
+    }
+
+    #[test]
     fn a_shrink_trial_is_due_after_paid_or_unscored_growth_and_decides_by_the_removed_gaussians() {
         let config = SizingConfig {
             shrink_trials: 2,
