@@ -133,6 +133,9 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
             stop.gaussians_at_decision.saturating_sub(stop.gaussians),
             stop.removal.as_deref().unwrap_or("nothing to remove")
         ),
+        None if g.mode == "auto" && g.growth_gains.is_empty() => {
+            "no grow window was scored: the model kept what the initial windows grew".to_string()
+        }
         None if g.mode == "auto" => format!(
             "growth paid until densification ended (≥ {} dB per 1 000)",
             g.min_gain_db_per_1k
@@ -150,6 +153,15 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
         format!(
             "{growth}; growth scores (dB per 1 000) {}",
             scores.join(", ")
+        )
+    };
+    let growth = if g.unscorable_holds.is_empty() {
+        growth
+    } else {
+        let at: Vec<String> = g.unscorable_holds.iter().map(|i| i.to_string()).collect();
+        format!(
+            "{growth}; growth waited at {} (no hold window could score a grow window there)",
+            at.join(", ")
         )
     };
     let trials: Vec<String> = g
