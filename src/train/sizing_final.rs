@@ -193,6 +193,17 @@ fn mode(auto: bool) -> String {
     if auto { "auto" } else { "fixed" }.into()
 }
 
+/// The render options of the after-fit checks: the fit's background, SH degree `degree`, the
+/// rasterizer's per-Gaussian statistics when `stats`.
+fn after_fit_options(trainer: &Trainer, degree: u32, stats: bool) -> RenderOptions {
+    RenderOptions {
+        background: trainer.config.model.background,
+        sh_degree: degree,
+        accumulate_stats: stats,
+        ..RenderOptions::default()
+    }
+}
+
 /// Renders every view the steps trained on ([`Trainer::training_views`], in that order) from
 /// `gaussians` at SH degree `degree`: `[H,W,3]` each, plus each Gaussian's `Σ (α·T)²` summed
 /// over the views when `stats` (else `None`). Validation views are not among them: the bounds
@@ -203,12 +214,7 @@ fn render_views(
     degree: u32,
     stats: bool,
 ) -> (Vec<Tensor<3>>, Option<Tensor<1>>) {
-    let options = RenderOptions {
-        background: trainer.config.model.background,
-        sh_degree: degree,
-        accumulate_stats: stats,
-        ..RenderOptions::default()
-    };
+    let options = after_fit_options(trainer, degree, stats);
     let mut weight: Option<Tensor<1>> = None;
     let renders = trainer
         .training_views()
@@ -242,11 +248,7 @@ fn renders_within(
     bound: f64,
     first_views: &mut [usize],
 ) -> Option<(Vec<Tensor<3>>, f64)> {
-    let options = RenderOptions {
-        background: trainer.config.model.background,
-        sh_degree: degree,
-        ..RenderOptions::default()
-    };
+    let options = after_fit_options(trainer, degree, false);
     let views = trainer.training_views();
     let mut renders: Vec<Option<Tensor<3>>> = vec![None; reference.len()];
     let mut worst = f64::INFINITY;
@@ -295,11 +297,7 @@ fn views_photo_psnr(
     degree: u32,
     views: &[usize],
 ) -> f64 {
-    let options = RenderOptions {
-        background: trainer.config.model.background,
-        sh_degree: degree,
-        ..RenderOptions::default()
-    };
+    let options = after_fit_options(trainer, degree, false);
     let renders: Vec<Tensor<3>> = views
         .iter()
         .map(|&v| render_tensors(gaussians, &trainer.views[v].camera, &options).rgb)
