@@ -2,7 +2,8 @@
 //! resolution on the wgpu device, with the dense reference beside it where it fits.
 //!
 //! `cargo bench --bench rasterizer` (add `-- --quick` for one repetition per row, `-- --only N`
-//! for the rows with N Gaussians without writing the doc). Writes
+//! for the rows with N Gaussians without writing the doc, `-- --ab NAME [--only N]` for an
+//! alternating A/B of one kernel refinement at 648×420, see [`ab_compare`]). Writes
 //! `docs/benchmarks.md`. Gaussians are initialised from `../shared/data/garden_points`
 //! (replicated with jitter above its 138 766 points); without that folder a random scene is used.
 
@@ -109,6 +110,67 @@ fn time_render(
 /// Heading of the hand-written part of docs/benchmarks.md, kept across reruns.
 const NOTES_HEADING: &str = "## Reading the table";
 
+/// Rounds of an `--ab` comparison; each round times both variants, in alternating order.
+const AB_ROUNDS: usize = 8;
+
+/// `--ab NAME`: times forward and forward+backward of one row with the kernel refinement
+/// `NAME` off and on (`PRISPLAT_KERNEL_OFF`, `prisplat::render::splat::kernel_refinement`),
+/// alternating within this one process (ABBA order) so that the shared machine's drift falls
+/// on both alike. Prints each variant's medians and the median of the per-round ratios.
+fn ab_compare(name: &str, n: usize, camera: &Camera, device: &Device, garden: &common::Garden) {
+    let data = garden_gaussians(garden, n);
+    let set = |on: bool| {
+        // SAFETY: the benchmark is single-threaded at this point; no other thread reads the
+        // environment while it changes.
+        unsafe {
+            if on {
+                std::env::remove_var("PRISPLAT_KERNEL_OFF");
+            } else {
+                std::env::set_var("PRISPLAT_KERNEL_OFF", name);
+            }
+        }
+    };
+    let mut times: [Vec<(f64, f64)>; 2] = [Vec::new(), Vec::new()];
+    for round in 0..AB_ROUNDS + 1 {
+        let order = if round % 2 == 0 {
+            [false, true]
+        } else {
+            [true, false]
+        };
+        for on in order {
+            set(on);
+            // One repetition after a warm-up run inside `time_render`.
+            let t = time_render(&data, camera, device, Rasterizer::Kernel, 1);
+            if round > 0 {
+                times[on as usize].push((t.forward_s, t.backward_s));
+            }
+        }
+    }
+    set(true);
+    let med = |v: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| median(v.iter().map(f).collect());
+    let ratio = |f: fn(&(f64, f64)) -> f64| {
+        median(
+            times[1]
+                .iter()
+                .zip(&times[0])
+                .map(|(on, off)| f(on) / f(off))
+                .collect(),
+        )
+    };
+    println!(
+        "A/B `{name}`, {n} Gaussians, {}×{}, {AB_ROUNDS} alternating rounds: forward off {:.3} s / \
+         on {:.3} s (on/off {:.3}), fwd+bwd off {:.3} s / on {:.3} s (on/off {:.3})",
+        camera.width,
+        camera.height,
+        med(&times[0], |t| t.0),
+        med(&times[1], |t| t.0),
+        ratio(|t| t.0),
+        med(&times[0], |t| t.1),
+        med(&times[1], |t| t.1),
+        ratio(|t| t.1),
+    );
+}
+
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
@@ -126,6 +188,14 @@ fn main() -> Result<()> {
         anyhow::anyhow!("../shared/data/garden_points is required for this benchmark")
     })?;
     let base = with_size(&garden.camera, 648, 420);
+    if let Some(name) = args
+        .iter()
+        .position(|a| a == "--ab")
+        .and_then(|i| args.get(i + 1))
+    {
+        ab_compare(name, only.unwrap_or(100_000), &base, &device, &garden);
+        return Ok(());
+    }
     let mut table = String::new();
     writeln!(
         table,

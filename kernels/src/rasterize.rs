@@ -266,12 +266,14 @@ macro_rules! rasterize_kernels {
                 }
             }
 
-            /// Forward blending without shared memory or barriers, `ROWS_PER_THREAD` vertically
-            /// adjacent pixels per thread: each Gaussian is read once from global memory and
-            /// evaluated for all of them. Same results as [`rasterize_forward`]; much faster on
-            /// CPU adapters (lavapipe), where barriers are costly and every per-lane load is a
-            /// gather. Launch: cube count `(tiles_x, tiles_y)`, cube dim
-            /// `(TILE_SIZE, TILE_SIZE / rows_per_thread)`.
+            /// Forward blending without shared memory or barriers: each thread blends a block of
+            /// `rows_per_thread` vertically adjacent pixels in each of `cols_per_thread` columns
+            /// (`TILE_SIZE / cols_per_thread` apart), so each Gaussian is read once from global
+            /// memory and evaluated for all of them. Same results as [`rasterize_forward`]; much
+            /// faster on CPU adapters (lavapipe), where barriers are costly and every load whose
+            /// index is not a compile-time constant is a loop over the SIMD lanes, one scalar
+            /// read per lane and component. Launch: cube count `(tiles_x, tiles_y)`, cube dim
+            /// `(TILE_SIZE / cols_per_thread, TILE_SIZE / rows_per_thread)`.
             #[cube(launch)]
             pub fn rasterize_forward_direct(
                 means2d: &[f32],
@@ -292,48 +294,57 @@ macro_rules! rasterize_kernels {
                 background_b: f32,
                 #[comptime] accumulate_stats: bool,
                 #[comptime] rows_per_thread: u32,
+                #[comptime] cols_per_thread: u32,
             ) {
-                let px = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
+                let px0 = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
                 let py0 = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y * rows_per_thread;
-                if px >= grid.width || py0 >= grid.height {
+                if px0 >= grid.width || py0 >= grid.height {
                     terminate!();
                 }
-                let pix_x = px as f32 + 0.5f32;
+                let col_step = comptime![TILE_SIZE / cols_per_thread];
                 let tile = (CUBE_POS_Y * grid.tiles_x + CUBE_POS_X) as usize;
                 let start = ranges[2 * tile];
                 let end = ranges[2 * tile + 1];
                 let rows = comptime![rows_per_thread as usize];
-                let mut transmittance = Array::<f32>::new(rows);
-                let mut acc_r = Array::<f32>::new(rows);
-                let mut acc_g = Array::<f32>::new(rows);
-                let mut acc_b = Array::<f32>::new(rows);
-                let mut acc_depth = Array::<f32>::new(rows);
-                let mut contributed = Array::<u32>::new(rows);
-                let mut active = Array::<u32>::new(rows);
-                let mut mask_value = Array::<f32>::new(rows);
+                let cols = comptime![cols_per_thread as usize];
+                // Pixel `p = c · rows + r`: column `c`, row `r` of this thread's block.
+                let pixels = comptime![(rows_per_thread * cols_per_thread) as usize];
+                let mut transmittance = Array::<f32>::new(pixels);
+                let mut acc_r = Array::<f32>::new(pixels);
+                let mut acc_g = Array::<f32>::new(pixels);
+                let mut acc_b = Array::<f32>::new(pixels);
+                let mut acc_depth = Array::<f32>::new(pixels);
+                let mut contributed = Array::<u32>::new(pixels);
+                let mut active = Array::<u32>::new(pixels);
+                let mut mask_value = Array::<f32>::new(pixels);
                 let mut num_active = 0u32;
                 #[unroll]
-                for r in 0..rows {
-                    transmittance[r] = 1.0f32;
-                    acc_r[r] = 0.0f32;
-                    acc_g[r] = 0.0f32;
-                    acc_b[r] = 0.0f32;
-                    acc_depth[r] = 0.0f32;
-                    contributed[r] = 0u32;
-                    active[r] = 0u32;
-                    mask_value[r] = 0.0f32;
-                    let py = py0 + r as u32;
-                    if py < grid.height {
-                        active[r] = 1u32;
-                        num_active += 1u32;
-                        if comptime![accumulate_stats] {
-                            mask_value[r] = stats_mask[(py * grid.width + px) as usize];
+                for c in 0..cols {
+                    let px = px0 + c as u32 * col_step;
+                    #[unroll]
+                    for r in 0..rows {
+                        let p = c * rows + r;
+                        transmittance[p] = 1.0f32;
+                        acc_r[p] = 0.0f32;
+                        acc_g[p] = 0.0f32;
+                        acc_b[p] = 0.0f32;
+                        acc_depth[p] = 0.0f32;
+                        contributed[p] = 0u32;
+                        active[p] = 0u32;
+                        mask_value[p] = 0.0f32;
+                        let py = py0 + r as u32;
+                        if px < grid.width && py < grid.height {
+                            active[p] = 1u32;
+                            num_active += 1u32;
+                            if comptime![accumulate_stats] {
+                                mask_value[p] = stats_mask[(py * grid.width + px) as usize];
+                            }
                         }
                     }
                 }
                 for idx in start..end {
                     let gi = gaussian_ids[idx as usize] as usize;
-                    let dx = means2d[2 * gi] - pix_x;
+                    let mx = means2d[2 * gi];
                     let my = means2d[2 * gi + 1];
                     let ca = conics[3 * gi];
                     let cb = conics[3 * gi + 1];
@@ -343,31 +354,46 @@ macro_rules! rasterize_kernels {
                     let col_g = colors[3 * gi + 1];
                     let col_b = colors[3 * gi + 2];
                     let depth = depths[gi];
+                    // This thread's share of the Gaussian's statistics, one atomic pair per
+                    // (thread, Gaussian) instead of one per (pixel, Gaussian).
+                    let mut count_sum = 0.0f32;
+                    let mut weight_sq_sum = 0.0f32;
                     #[unroll]
-                    for r in 0..rows {
-                        if active[r] == 1u32 {
-                            let dy = my - ((py0 + r as u32) as f32 + 0.5f32);
-                            let sigma = footprint(dx, dy, ca, cb, cc);
-                            let alpha = f32::min(MAX_ALPHA, opacity * f32::exp(-sigma));
-                            if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
-                                let next_t = transmittance[r] * (1.0f32 - alpha);
-                                if next_t <= TRANSMITTANCE_EPS {
-                                    active[r] = 0u32;
-                                    num_active -= 1u32;
-                                } else {
-                                    let weight = alpha * transmittance[r];
-                                    acc_r[r] += weight * col_r;
-                                    acc_g[r] += weight * col_g;
-                                    acc_b[r] += weight * col_b;
-                                    acc_depth[r] += weight * depth;
-                                    transmittance[r] = next_t;
-                                    contributed[r] = idx - start + 1u32;
-                                    if comptime![accumulate_stats] {
-                                        accumulate(pixel_counts, gi, 1.0f32);
-                                        accumulate(weight_sq, gi, mask_value[r] * weight * weight);
+                    for c in 0..cols {
+                        let dx = mx - ((px0 + c as u32 * col_step) as f32 + 0.5f32);
+                        #[unroll]
+                        for r in 0..rows {
+                            let p = c * rows + r;
+                            if active[p] == 1u32 {
+                                let dy = my - ((py0 + r as u32) as f32 + 0.5f32);
+                                let sigma = footprint(dx, dy, ca, cb, cc);
+                                let alpha = f32::min(MAX_ALPHA, opacity * f32::exp(-sigma));
+                                if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
+                                    let next_t = transmittance[p] * (1.0f32 - alpha);
+                                    if next_t <= TRANSMITTANCE_EPS {
+                                        active[p] = 0u32;
+                                        num_active -= 1u32;
+                                    } else {
+                                        let weight = alpha * transmittance[p];
+                                        acc_r[p] += weight * col_r;
+                                        acc_g[p] += weight * col_g;
+                                        acc_b[p] += weight * col_b;
+                                        acc_depth[p] += weight * depth;
+                                        transmittance[p] = next_t;
+                                        contributed[p] = idx - start + 1u32;
+                                        if comptime![accumulate_stats] {
+                                            count_sum += 1.0f32;
+                                            weight_sq_sum += mask_value[p] * weight * weight;
+                                        }
                                     }
                                 }
                             }
+                        }
+                    }
+                    if comptime![accumulate_stats] {
+                        if count_sum > 0.0f32 {
+                            accumulate(pixel_counts, gi, count_sum);
+                            accumulate(weight_sq, gi, weight_sq_sum);
                         }
                     }
                     if num_active == 0u32 {
@@ -375,23 +401,28 @@ macro_rules! rasterize_kernels {
                     }
                 }
                 #[unroll]
-                for r in 0..rows {
-                    let py = py0 + r as u32;
-                    if py < grid.height {
-                        let pixel = (py * grid.width + px) as usize;
-                        let t = transmittance[r];
-                        let alpha = 1.0f32 - t;
-                        image[5 * pixel] = acc_r[r] + t * background_r;
-                        image[5 * pixel + 1] = acc_g[r] + t * background_g;
-                        image[5 * pixel + 2] = acc_b[r] + t * background_b;
-                        image[5 * pixel + 3] = alpha;
-                        let mut d = 0.0f32;
-                        if alpha > 0.0f32 {
-                            d = acc_depth[r] / alpha;
+                for c in 0..cols {
+                    let px = px0 + c as u32 * col_step;
+                    #[unroll]
+                    for r in 0..rows {
+                        let p = c * rows + r;
+                        let py = py0 + r as u32;
+                        if px < grid.width && py < grid.height {
+                            let pixel = (py * grid.width + px) as usize;
+                            let t = transmittance[p];
+                            let alpha = 1.0f32 - t;
+                            image[5 * pixel] = acc_r[p] + t * background_r;
+                            image[5 * pixel + 1] = acc_g[p] + t * background_g;
+                            image[5 * pixel + 2] = acc_b[p] + t * background_b;
+                            image[5 * pixel + 3] = alpha;
+                            let mut d = 0.0f32;
+                            if alpha > 0.0f32 {
+                                d = acc_depth[p] / alpha;
+                            }
+                            image[5 * pixel + 4] = d;
+                            aux[2 * pixel] = u32::reinterpret(t);
+                            aux[2 * pixel + 1] = contributed[p];
                         }
-                        image[5 * pixel + 4] = d;
-                        aux[2 * pixel] = u32::reinterpret(t);
-                        aux[2 * pixel + 1] = contributed[r];
                     }
                 }
             }

@@ -51,6 +51,26 @@ fn rows_per_thread() -> u32 {
         .unwrap_or(ROWS_PER_THREAD)
 }
 
+/// Whether the kernel refinement `name` is on: all are, unless `PRISPLAT_KERNEL_OFF` lists it
+/// (comma-separated). For A/B runs of one binary (`cargo bench --bench rasterizer -- --ab
+/// NAME`); results are the same either way, only the work skipped differs. Names:
+/// `column_cull` (the CPU-adapter backward skips columns an ellipse misses).
+pub fn kernel_refinement(name: &str) -> bool {
+    std::env::var("PRISPLAT_KERNEL_OFF")
+        .map(|off| !off.split(',').any(|n| n.trim() == name))
+        .unwrap_or(true)
+}
+
+/// Pixel columns per thread of the direct forward kernel (`FORWARD_COLS_PER_THREAD`; 1 when
+/// the `two_columns` refinement is off).
+fn forward_cols() -> u32 {
+    if kernel_refinement("two_columns") {
+        2
+    } else {
+        1
+    }
+}
+
 /// Whether the adapter behind `tensor` supports float atomic add on storage buffers.
 pub fn supports_float_atomic_add(tensor: &CubeTensor) -> bool {
     tensor
@@ -224,12 +244,16 @@ impl Grid {
         ImageGridLaunch::new(self.width, self.height, self.tiles_x, self.tiles_y)
     }
     /// Launch shape of the tile kernels: one cube per tile, one thread per pixel (shared-memory
-    /// kernels) or per `ROWS_PER_THREAD` pixels (direct kernels).
-    fn tile_launch(&self, direct: bool) -> (CubeCount, CubeDim) {
-        let rows = if direct { rows_per_thread() } else { 1 };
+    /// kernels) or per `ROWS_PER_THREAD` rows of `cols` columns (direct kernels).
+    fn tile_launch(&self, direct: bool, cols: u32) -> (CubeCount, CubeDim) {
+        let (rows, cols) = if direct {
+            (rows_per_thread(), cols)
+        } else {
+            (1, 1)
+        };
         (
             CubeCount::Static(self.tiles_x, self.tiles_y, 1),
-            CubeDim::new_2d(TILE_SIZE, TILE_SIZE / rows),
+            CubeDim::new_2d(TILE_SIZE / cols, TILE_SIZE / rows),
         )
     }
 }
@@ -570,7 +594,7 @@ impl SplatBackend for CubeBackend {
         let pixel_counts = alloc.zeros(Shape::new([n]), DType::F32);
         let weight_sq = alloc.zeros(Shape::new([n]), DType::F32);
         let direct = config.tile_kernel == TileKernel::Direct;
-        let (count, dim) = grid.tile_launch(direct);
+        let (count, dim) = grid.tile_launch(direct, forward_cols());
         let [bg_r, bg_g, bg_b] = config.background;
         macro_rules! launch_forward {
             ($module:ident, $kernel:ident $(, $extra:expr)*) => {
@@ -604,9 +628,19 @@ impl SplatBackend for CubeBackend {
 
         match (native, direct) {
             (true, false) => launch_forward!(native, rasterize_forward),
-            (true, true) => launch_forward!(native, rasterize_forward_direct, rows_per_thread()),
+            (true, true) => launch_forward!(
+                native,
+                rasterize_forward_direct,
+                rows_per_thread(),
+                forward_cols()
+            ),
             (false, false) => launch_forward!(cas, rasterize_forward),
-            (false, true) => launch_forward!(cas, rasterize_forward_direct, rows_per_thread()),
+            (false, true) => launch_forward!(
+                cas,
+                rasterize_forward_direct,
+                rows_per_thread(),
+                forward_cols()
+            ),
         }
         stage(client, "rasterize forward", &mut t0);
         (image, aux, pixel_counts, weight_sq)
@@ -633,7 +667,7 @@ impl SplatBackend for CubeBackend {
         let v_colors = alloc.zeros(Shape::new([n, 3]), DType::F32);
         let v_opacities = alloc.zeros(Shape::new([n]), DType::F32);
         let direct = config.tile_kernel == TileKernel::Direct;
-        let (count, dim) = grid.tile_launch(direct);
+        let (count, dim) = grid.tile_launch(direct, 1);
         let [bg_r, bg_g, bg_b] = config.background;
         let native = use_native_atomics(config.atomics, &means2d);
         macro_rules! launch_backward {
