@@ -428,11 +428,14 @@ macro_rules! rasterize_kernels {
             }
 
             /// Backward counterpart of [`rasterize_forward_direct`] that sums each Gaussian's
-            /// gradient over the whole tile before touching global memory: threads walk the
-            /// tile's list back to front in lockstep, `rows_per_thread` Gaussians per batch,
-            /// write their per-Gaussian partial sums (9 floats) to shared memory, and after one
-            /// barrier the cube reduces them and issues 9 atomics per (tile, Gaussian) instead of
-            /// 9 per (column, Gaussian). Same launch shape as [`rasterize_forward_direct`].
+            /// gradient over the whole tile before touching global memory: threads (each a block
+            /// of `rows_per_thread` rows in `cols_per_thread` columns `TILE_SIZE /
+            /// cols_per_thread` apart) walk the tile's list back to front in lockstep, a batch of
+            /// `TILE_PIXELS / threads` Gaussians at a time, write their per-Gaussian partial sums
+            /// (9 floats) to shared memory, and after one barrier the cube reduces them and issues
+            /// 9 atomics per (tile, Gaussian) instead of 9 per (thread, Gaussian). Launch: cube
+            /// count `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE / cols_per_thread, TILE_SIZE /
+            /// rows_per_thread)`.
             #[cube(launch)]
             pub fn rasterize_backward_tile_sum(
                 means2d: &[f32],
@@ -452,17 +455,23 @@ macro_rules! rasterize_kernels {
                 background_g: f32,
                 background_b: f32,
                 #[comptime] rows_per_thread: u32,
+                #[comptime] cols_per_thread: u32,
             ) {
                 let t = UNIT_POS as usize;
-                let threads = comptime![(TILE_SIZE * (TILE_SIZE / rows_per_thread)) as usize];
+                let threads = comptime![
+                    ((TILE_SIZE / cols_per_thread) * (TILE_SIZE / rows_per_thread)) as usize
+                ];
                 // Gaussians per batch: the shared buffer holds TILE_PIXELS partial sums.
-                let batch = comptime![rows_per_thread];
-                let px = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
+                let batch = comptime![TILE_PIXELS / ((TILE_SIZE / cols_per_thread) * (TILE_SIZE / rows_per_thread))];
+                let col_step = comptime![TILE_SIZE / cols_per_thread];
+                let px0 = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
                 let py0 = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y * rows_per_thread;
-                let pix_x = px as f32 + 0.5f32;
                 let tile = (CUBE_POS_Y * grid.tiles_x + CUBE_POS_X) as usize;
                 let start = ranges[2 * tile];
                 let rows = comptime![rows_per_thread as usize];
+                let cols = comptime![cols_per_thread as usize];
+                // Pixel `p = c · rows + r`: column `c`, row `r` of this thread's block.
+                let pixels = comptime![(rows_per_thread * cols_per_thread) as usize];
                 let mut s_grad =
                     Shared::<[f32]>::new_slice(comptime![(GRADIENT_PARTS * TILE_PIXELS) as usize]);
                 let tile_longest = Shared::<[Atomic<u32>]>::new_slice(1usize);
@@ -470,42 +479,48 @@ macro_rules! rasterize_kernels {
                     tile_longest[0].store(0u32);
                 }
                 sync_cube();
-                let mut transmittance = Array::<f32>::new(rows);
-                let mut final_t = Array::<f32>::new(rows);
-                let mut contributed = Array::<u32>::new(rows);
-                let mut v_r = Array::<f32>::new(rows);
-                let mut v_g = Array::<f32>::new(rows);
-                let mut v_b = Array::<f32>::new(rows);
-                let mut v_final_t = Array::<f32>::new(rows);
-                let mut buf_r = Array::<f32>::new(rows);
-                let mut buf_g = Array::<f32>::new(rows);
-                let mut buf_b = Array::<f32>::new(rows);
+                let mut transmittance = Array::<f32>::new(pixels);
+                let mut final_t = Array::<f32>::new(pixels);
+                let mut contributed = Array::<u32>::new(pixels);
+                let mut v_r = Array::<f32>::new(pixels);
+                let mut v_g = Array::<f32>::new(pixels);
+                let mut v_b = Array::<f32>::new(pixels);
+                let mut v_final_t = Array::<f32>::new(pixels);
+                let mut buf_r = Array::<f32>::new(pixels);
+                let mut buf_g = Array::<f32>::new(pixels);
+                let mut buf_b = Array::<f32>::new(pixels);
                 let mut longest = 0u32;
                 #[unroll]
-                for r in 0..rows {
-                    transmittance[r] = 1.0f32;
-                    final_t[r] = 1.0f32;
-                    contributed[r] = 0u32;
-                    v_r[r] = 0.0f32;
-                    v_g[r] = 0.0f32;
-                    v_b[r] = 0.0f32;
-                    v_final_t[r] = 0.0f32;
-                    buf_r[r] = 0.0f32;
-                    buf_g[r] = 0.0f32;
-                    buf_b[r] = 0.0f32;
-                    let py = py0 + r as u32;
-                    if px < grid.width && py < grid.height {
-                        let pixel = (py * grid.width + px) as usize;
-                        final_t[r] = f32::reinterpret(aux[2 * pixel]);
-                        transmittance[r] = final_t[r];
-                        contributed[r] = aux[2 * pixel + 1];
-                        v_r[r] = v_image[5 * pixel];
-                        v_g[r] = v_image[5 * pixel + 1];
-                        v_b[r] = v_image[5 * pixel + 2];
-                        v_final_t[r] =
-                            background_r * v_r[r] + background_g * v_g[r] + background_b * v_b[r]
+                for c in 0..cols {
+                    let px = px0 + c as u32 * col_step;
+                    #[unroll]
+                    for r in 0..rows {
+                        let p = c * rows + r;
+                        transmittance[p] = 1.0f32;
+                        final_t[p] = 1.0f32;
+                        contributed[p] = 0u32;
+                        v_r[p] = 0.0f32;
+                        v_g[p] = 0.0f32;
+                        v_b[p] = 0.0f32;
+                        v_final_t[p] = 0.0f32;
+                        buf_r[p] = 0.0f32;
+                        buf_g[p] = 0.0f32;
+                        buf_b[p] = 0.0f32;
+                        let py = py0 + r as u32;
+                        if px < grid.width && py < grid.height {
+                            let pixel = (py * grid.width + px) as usize;
+                            final_t[p] = f32::reinterpret(aux[2 * pixel]);
+                            transmittance[p] = final_t[p];
+                            contributed[p] = aux[2 * pixel + 1];
+                            v_r[p] = v_image[5 * pixel];
+                            v_g[p] = v_image[5 * pixel + 1];
+                            v_b[p] = v_image[5 * pixel + 2];
+                            v_final_t[p] = background_r * v_r[p]
+                                + background_g * v_g[p]
+                                + background_b * v_b[p]
                                 - v_image[5 * pixel + 3];
-                        longest = u32::max(longest, contributed[r]);
+                            longest = u32::max(longest, contributed[p]);
+                        }
                     }
                 }
                 tile_longest[0].fetch_max(longest);
@@ -514,7 +529,6 @@ macro_rules! rasterize_kernels {
                 let list_len = workgroup_uniform_load_atomic(&tile_longest[0]);
                 let num_batches = (list_len + batch - 1) / batch;
                 for b in 0..num_batches {
-                    #[unroll]
                     for j in 0..batch {
                         let offset = b * batch + j;
                         let mut g_col_r = 0.0f32;
@@ -529,7 +543,7 @@ macro_rules! rasterize_kernels {
                         if offset < list_len && rel_in_range(longest, list_len, offset) {
                             let rel = list_len - 1u32 - offset;
                             let gi = gaussian_ids[(start + rel) as usize] as usize;
-                            let dx = means2d[2 * gi] - pix_x;
+                            let mx = means2d[2 * gi];
                             let my = means2d[2 * gi + 1];
                             let ca = conics[3 * gi];
                             let cb = conics[3 * gi + 1];
@@ -542,35 +556,39 @@ macro_rules! rasterize_kernels {
                             let (row_lo, row_hi) =
                                 visible_rows(my, ca, cb, cc, sigma_cut, py0, rows_per_thread);
                             for r32 in row_lo..row_hi {
-                                let r = r32 as usize;
                                 let dy = my - ((py0 + r32) as f32 + 0.5f32);
-                                let sigma = footprint(dx, dy, ca, cb, cc);
-                                if rel < contributed[r] && sigma <= sigma_cut {
-                                    let vis = f32::exp(-sigma);
-                                    let alpha = f32::min(MAX_ALPHA, opacity * vis);
-                                    if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
-                                        let ra = 1.0f32 / (1.0f32 - alpha);
-                                        transmittance[r] *= ra;
-                                        let tr = transmittance[r];
-                                        let fac = alpha * tr;
-                                        let v_alpha = (col_r * tr - buf_r[r] * ra) * v_r[r]
-                                            + (col_g * tr - buf_g[r] * ra) * v_g[r]
-                                            + (col_b * tr - buf_b[r] * ra) * v_b[r]
-                                            - final_t[r] * ra * v_final_t[r];
-                                        buf_r[r] += col_r * fac;
-                                        buf_g[r] += col_g * fac;
-                                        buf_b[r] += col_b * fac;
-                                        g_col_r += fac * v_r[r];
-                                        g_col_g += fac * v_g[r];
-                                        g_col_b += fac * v_b[r];
-                                        if opacity * vis <= MAX_ALPHA {
-                                            let v_sigma = -opacity * vis * v_alpha;
-                                            g_conic_a += 0.5f32 * v_sigma * dx * dx;
-                                            g_conic_b += v_sigma * dx * dy;
-                                            g_conic_c += 0.5f32 * v_sigma * dy * dy;
-                                            g_mean_x += v_sigma * (ca * dx + cb * dy);
-                                            g_mean_y += v_sigma * (cb * dx + cc * dy);
-                                            g_opacity += vis * v_alpha;
+                                #[unroll]
+                                for c in 0..cols {
+                                    let p = c * rows + r32 as usize;
+                                    let dx = mx - ((px0 + c as u32 * col_step) as f32 + 0.5f32);
+                                    let sigma = footprint(dx, dy, ca, cb, cc);
+                                    if rel < contributed[p] && sigma <= sigma_cut {
+                                        let vis = f32::exp(-sigma);
+                                        let alpha = f32::min(MAX_ALPHA, opacity * vis);
+                                        if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
+                                            let ra = 1.0f32 / (1.0f32 - alpha);
+                                            transmittance[p] *= ra;
+                                            let tr = transmittance[p];
+                                            let fac = alpha * tr;
+                                            let v_alpha = (col_r * tr - buf_r[p] * ra) * v_r[p]
+                                                + (col_g * tr - buf_g[p] * ra) * v_g[p]
+                                                + (col_b * tr - buf_b[p] * ra) * v_b[p]
+                                                - final_t[p] * ra * v_final_t[p];
+                                            buf_r[p] += col_r * fac;
+                                            buf_g[p] += col_g * fac;
+                                            buf_b[p] += col_b * fac;
+                                            g_col_r += fac * v_r[p];
+                                            g_col_g += fac * v_g[p];
+                                            g_col_b += fac * v_b[p];
+                                            if opacity * vis <= MAX_ALPHA {
+                                                let v_sigma = -opacity * vis * v_alpha;
+                                                g_conic_a += 0.5f32 * v_sigma * dx * dx;
+                                                g_conic_b += v_sigma * dx * dy;
+                                                g_conic_c += 0.5f32 * v_sigma * dy * dy;
+                                                g_mean_x += v_sigma * (ca * dx + cb * dy);
+                                                g_mean_y += v_sigma * (cb * dx + cc * dy);
+                                                g_opacity += vis * v_alpha;
+                                            }
                                         }
                                     }
                                 }

@@ -71,6 +71,12 @@ fn forward_cols() -> u32 {
     }
 }
 
+/// Pixel columns per thread of the direct backward kernel (2; 1 when the
+/// `two_columns_backward` refinement is off).
+fn backward_cols() -> u32 {
+    if kernel_refinement("two_columns_backward") { 2 } else { 1 }
+}
+
 /// Whether the adapter behind `tensor` supports float atomic add on storage buffers.
 pub fn supports_float_atomic_add(tensor: &CubeTensor) -> bool {
     tensor
@@ -667,7 +673,7 @@ impl SplatBackend for CubeBackend {
         let v_colors = alloc.zeros(Shape::new([n, 3]), DType::F32);
         let v_opacities = alloc.zeros(Shape::new([n]), DType::F32);
         let direct = config.tile_kernel == TileKernel::Direct;
-        let (count, dim) = grid.tile_launch(direct, 1);
+        let (count, dim) = grid.tile_launch(direct, backward_cols());
         let [bg_r, bg_g, bg_b] = config.background;
         let native = use_native_atomics(config.atomics, &means2d);
         macro_rules! launch_backward {
@@ -700,10 +706,10 @@ impl SplatBackend for CubeBackend {
         match (native, direct) {
             (true, false) => launch_backward!(native, rasterize_backward),
             (true, true) => {
-                launch_backward!(native, rasterize_backward_tile_sum, rows_per_thread())
+                launch_backward!(native, rasterize_backward_tile_sum, rows_per_thread(), backward_cols())
             }
             (false, false) => launch_backward!(cas, rasterize_backward),
-            (false, true) => launch_backward!(cas, rasterize_backward_tile_sum, rows_per_thread()),
+            (false, true) => launch_backward!(cas, rasterize_backward_tile_sum, rows_per_thread(), backward_cols()),
         }
         stage(client, "rasterize backward", &mut t0);
         (v_means2d, v_conics, v_colors, v_opacities)
