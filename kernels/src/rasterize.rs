@@ -46,10 +46,6 @@ pub fn atomic_add_cas(buf: &[Atomic<u32>], i: usize, v: f32) {
     }
 }
 
-/// Per-Gaussian gradient parts one pixel column contributes: colour (3), conic (3), 2D mean
-/// (2), opacity (1).
-pub const GRADIENT_PARTS: u32 = 9;
-
 /// Slack (in units of `σ`) added to the visibility cut of the culling tests, far above f32
 /// rounding of `ln`/`exp` (~1e-6 relative), so culling never changes which pixels blend.
 const SIGMA_CUT_MARGIN: f32 = 1e-3;
@@ -68,14 +64,6 @@ fn rel_in_range(longest: u32, list_len: u32, offset: u32) -> bool {
 #[cube]
 fn visible_sigma(opacity: f32) -> f32 {
     f32::ln(opacity / ALPHA_THRESHOLD) + SIGMA_CUT_MARGIN
-}
-
-/// Smallest footprint exponent along a pixel column at horizontal offset `dx`:
-/// `min over dy of σ = ½·dx²·(a − b²/c)` (conic `[a, b, c]`, `c > 0`). A Gaussian whose column
-/// minimum exceeds [`visible_sigma`] touches no pixel of the column.
-#[cube]
-fn column_sigma(dx: f32, a: f32, b: f32, c: f32) -> f32 {
-    0.5f32 * dx * dx * (a - b * b / c)
 }
 
 /// Rows `[lo, hi)` of a `rows`-pixel column starting at pixel row `py0` that a Gaussian (2D
@@ -427,17 +415,20 @@ macro_rules! rasterize_kernels {
                 }
             }
 
-            /// Backward counterpart of [`rasterize_forward_direct`] that sums each Gaussian's
-            /// gradient over the whole tile before touching global memory: threads (each a block
-            /// of `rows_per_thread` rows in `cols_per_thread` columns `TILE_SIZE /
-            /// cols_per_thread` apart) walk the tile's list back to front in lockstep, a batch of
-            /// `TILE_PIXELS / threads` Gaussians at a time, write their per-Gaussian partial sums
-            /// (9 floats) to shared memory, and after one barrier the cube reduces them and issues
-            /// 9 atomics per (tile, Gaussian) instead of 9 per (thread, Gaussian). Launch: cube
+            /// Backward counterpart of [`rasterize_forward_direct`], for CPU adapters: each
+            /// thread (a block of `rows_per_thread` rows in `cols_per_thread` columns
+            /// `TILE_SIZE / cols_per_thread` apart, as in the forward) walks the tile's list back
+            /// to front from the tile's longest contributing list, loops over the tile-uniform
+            /// rows each Gaussian can reach ([`visible_rows`]), sums the Gaussian's gradient over
+            /// its pixels and issues the 9 atomics once per (thread, Gaussian) it touched.
+            /// Measured on lavapipe against summing over the tile in shared memory first (9
+            /// atomics per tile and Gaussian, but 9 shared stores and loads per lane and a
+            /// barrier pair per batch): forward+backward 1.26 vs 1.42 s at 100k Gaussians,
+            /// 648×420 (`cargo bench --bench rasterizer -- --ab`, alternating). Launch: cube
             /// count `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE / cols_per_thread, TILE_SIZE /
             /// rows_per_thread)`.
             #[cube(launch)]
-            pub fn rasterize_backward_tile_sum(
+            pub fn rasterize_backward_direct(
                 means2d: &[f32],
                 conics: &[f32],
                 colors: &[f32],
@@ -458,11 +449,6 @@ macro_rules! rasterize_kernels {
                 #[comptime] cols_per_thread: u32,
             ) {
                 let t = UNIT_POS as usize;
-                let threads = comptime![
-                    ((TILE_SIZE / cols_per_thread) * (TILE_SIZE / rows_per_thread)) as usize
-                ];
-                // Gaussians per batch: the shared buffer holds TILE_PIXELS partial sums.
-                let batch = comptime![TILE_PIXELS / ((TILE_SIZE / cols_per_thread) * (TILE_SIZE / rows_per_thread))];
                 let col_step = comptime![TILE_SIZE / cols_per_thread];
                 let px0 = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
                 let py0 = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y * rows_per_thread;
@@ -472,8 +458,6 @@ macro_rules! rasterize_kernels {
                 let cols = comptime![cols_per_thread as usize];
                 // Pixel `p = c · rows + r`: column `c`, row `r` of this thread's block.
                 let pixels = comptime![(rows_per_thread * cols_per_thread) as usize];
-                let mut s_grad =
-                    Shared::<[f32]>::new_slice(comptime![(GRADIENT_PARTS * TILE_PIXELS) as usize]);
                 let tile_longest = Shared::<[Atomic<u32>]>::new_slice(1usize);
                 if t == 0 {
                     tile_longest[0].store(0u32);
@@ -525,12 +509,21 @@ macro_rules! rasterize_kernels {
                 }
                 tile_longest[0].fetch_max(longest);
                 sync_cube();
-                // Uniform across the cube, so the barriers below are in uniform control flow.
+                // The tile's longest contributing list: entries past it touch no pixel.
                 let list_len = workgroup_uniform_load_atomic(&tile_longest[0]);
-                let num_batches = (list_len + batch - 1) / batch;
-                for b in 0..num_batches {
-                    for j in 0..batch {
-                        let offset = b * batch + j;
+                for offset in 0..list_len {
+                    if rel_in_range(longest, list_len, offset) {
+                        let rel = list_len - 1u32 - offset;
+                        let gi = gaussian_ids[(start + rel) as usize] as usize;
+                        let mx = means2d[2 * gi];
+                        let my = means2d[2 * gi + 1];
+                        let ca = conics[3 * gi];
+                        let cb = conics[3 * gi + 1];
+                        let cc = conics[3 * gi + 2];
+                        let opacity = opacities[gi];
+                        let col_r = colors[3 * gi];
+                        let col_g = colors[3 * gi + 1];
+                        let col_b = colors[3 * gi + 2];
                         let mut g_col_r = 0.0f32;
                         let mut g_col_g = 0.0f32;
                         let mut g_col_b = 0.0f32;
@@ -540,101 +533,62 @@ macro_rules! rasterize_kernels {
                         let mut g_mean_x = 0.0f32;
                         let mut g_mean_y = 0.0f32;
                         let mut g_opacity = 0.0f32;
-                        if offset < list_len && rel_in_range(longest, list_len, offset) {
-                            let rel = list_len - 1u32 - offset;
-                            let gi = gaussian_ids[(start + rel) as usize] as usize;
-                            let mx = means2d[2 * gi];
-                            let my = means2d[2 * gi + 1];
-                            let ca = conics[3 * gi];
-                            let cb = conics[3 * gi + 1];
-                            let cc = conics[3 * gi + 2];
-                            let opacity = opacities[gi];
-                            let col_r = colors[3 * gi];
-                            let col_g = colors[3 * gi + 1];
-                            let col_b = colors[3 * gi + 2];
-                            let sigma_cut = visible_sigma(opacity);
-                            let (row_lo, row_hi) =
-                                visible_rows(my, ca, cb, cc, sigma_cut, py0, rows_per_thread);
-                            for r32 in row_lo..row_hi {
-                                let dy = my - ((py0 + r32) as f32 + 0.5f32);
-                                #[unroll]
-                                for c in 0..cols {
-                                    let p = c * rows + r32 as usize;
-                                    let dx = mx - ((px0 + c as u32 * col_step) as f32 + 0.5f32);
-                                    let sigma = footprint(dx, dy, ca, cb, cc);
-                                    if rel < contributed[p] && sigma <= sigma_cut {
-                                        let vis = f32::exp(-sigma);
-                                        let alpha = f32::min(MAX_ALPHA, opacity * vis);
-                                        if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
-                                            let ra = 1.0f32 / (1.0f32 - alpha);
-                                            transmittance[p] *= ra;
-                                            let tr = transmittance[p];
-                                            let fac = alpha * tr;
-                                            let v_alpha = (col_r * tr - buf_r[p] * ra) * v_r[p]
-                                                + (col_g * tr - buf_g[p] * ra) * v_g[p]
-                                                + (col_b * tr - buf_b[p] * ra) * v_b[p]
-                                                - final_t[p] * ra * v_final_t[p];
-                                            buf_r[p] += col_r * fac;
-                                            buf_g[p] += col_g * fac;
-                                            buf_b[p] += col_b * fac;
-                                            g_col_r += fac * v_r[p];
-                                            g_col_g += fac * v_g[p];
-                                            g_col_b += fac * v_b[p];
-                                            if opacity * vis <= MAX_ALPHA {
-                                                let v_sigma = -opacity * vis * v_alpha;
-                                                g_conic_a += 0.5f32 * v_sigma * dx * dx;
-                                                g_conic_b += v_sigma * dx * dy;
-                                                g_conic_c += 0.5f32 * v_sigma * dy * dy;
-                                                g_mean_x += v_sigma * (ca * dx + cb * dy);
-                                                g_mean_y += v_sigma * (cb * dx + cc * dy);
-                                                g_opacity += vis * v_alpha;
-                                            }
+                        let mut touched = false;
+                        let sigma_cut = visible_sigma(opacity);
+                        let (row_lo, row_hi) =
+                            visible_rows(my, ca, cb, cc, sigma_cut, py0, rows_per_thread);
+                        for r32 in row_lo..row_hi {
+                            let dy = my - ((py0 + r32) as f32 + 0.5f32);
+                            #[unroll]
+                            for c in 0..cols {
+                                let p = c * rows + r32 as usize;
+                                let dx = mx - ((px0 + c as u32 * col_step) as f32 + 0.5f32);
+                                let sigma = footprint(dx, dy, ca, cb, cc);
+                                if rel < contributed[p] && sigma <= sigma_cut {
+                                    let vis = f32::exp(-sigma);
+                                    let alpha = f32::min(MAX_ALPHA, opacity * vis);
+                                    if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
+                                        touched = true;
+                                        let ra = 1.0f32 / (1.0f32 - alpha);
+                                        transmittance[p] *= ra;
+                                        let tr = transmittance[p];
+                                        let fac = alpha * tr;
+                                        let v_alpha = (col_r * tr - buf_r[p] * ra) * v_r[p]
+                                            + (col_g * tr - buf_g[p] * ra) * v_g[p]
+                                            + (col_b * tr - buf_b[p] * ra) * v_b[p]
+                                            - final_t[p] * ra * v_final_t[p];
+                                        buf_r[p] += col_r * fac;
+                                        buf_g[p] += col_g * fac;
+                                        buf_b[p] += col_b * fac;
+                                        g_col_r += fac * v_r[p];
+                                        g_col_g += fac * v_g[p];
+                                        g_col_b += fac * v_b[p];
+                                        if opacity * vis <= MAX_ALPHA {
+                                            let v_sigma = -opacity * vis * v_alpha;
+                                            g_conic_a += 0.5f32 * v_sigma * dx * dx;
+                                            g_conic_b += v_sigma * dx * dy;
+                                            g_conic_c += 0.5f32 * v_sigma * dy * dy;
+                                            g_mean_x += v_sigma * (ca * dx + cb * dy);
+                                            g_mean_y += v_sigma * (cb * dx + cc * dy);
+                                            g_opacity += vis * v_alpha;
                                         }
                                     }
                                 }
                             }
                         }
-                        let slot = (j as usize * threads + t) * GRADIENT_PARTS as usize;
-                        s_grad[slot] = g_col_r;
-                        s_grad[slot + 1] = g_col_g;
-                        s_grad[slot + 2] = g_col_b;
-                        s_grad[slot + 3] = g_conic_a;
-                        s_grad[slot + 4] = g_conic_b;
-                        s_grad[slot + 5] = g_conic_c;
-                        s_grad[slot + 6] = g_mean_x;
-                        s_grad[slot + 7] = g_mean_y;
-                        s_grad[slot + 8] = g_opacity;
-                    }
-                    sync_cube();
-                    // Reduce: output `o` = (Gaussian j of the batch, gradient part c).
-                    let outputs = comptime![(batch * GRADIENT_PARTS) as usize];
-                    let mut o = t;
-                    while o < outputs {
-                        let j = o / GRADIENT_PARTS as usize;
-                        let c = o % GRADIENT_PARTS as usize;
-                        let offset = b * batch + j as u32;
-                        if offset < list_len {
-                            let mut sum = 0.0f32;
-                            for k in 0..threads {
-                                sum += s_grad[(j * threads + k) * GRADIENT_PARTS as usize + c];
-                            }
-                            if sum != 0.0f32 {
-                                let rel = list_len - 1u32 - offset;
-                                let gi = gaussian_ids[(start + rel) as usize] as usize;
-                                if c < 3 {
-                                    accumulate(v_colors, 3 * gi + c, sum);
-                                } else if c < 6 {
-                                    accumulate(v_conics, 3 * gi + c - 3, sum);
-                                } else if c < 8 {
-                                    accumulate(v_means2d, 2 * gi + c - 6, sum);
-                                } else {
-                                    accumulate(v_opacities, gi, sum);
-                                }
-                            }
+                        // Threads whose pixels the Gaussian did not blend skip their atomics.
+                        if touched {
+                            accumulate(v_colors, 3 * gi, g_col_r);
+                            accumulate(v_colors, 3 * gi + 1, g_col_g);
+                            accumulate(v_colors, 3 * gi + 2, g_col_b);
+                            accumulate(v_conics, 3 * gi, g_conic_a);
+                            accumulate(v_conics, 3 * gi + 1, g_conic_b);
+                            accumulate(v_conics, 3 * gi + 2, g_conic_c);
+                            accumulate(v_means2d, 2 * gi, g_mean_x);
+                            accumulate(v_means2d, 2 * gi + 1, g_mean_y);
+                            accumulate(v_opacities, gi, g_opacity);
                         }
-                        o += threads;
                     }
-                    sync_cube();
                 }
             }
 

@@ -706,10 +706,10 @@ impl SplatBackend for CubeBackend {
         match (native, direct) {
             (true, false) => launch_backward!(native, rasterize_backward),
             (true, true) => {
-                launch_backward!(native, rasterize_backward_tile_sum, rows_per_thread(), backward_cols())
+                launch_backward!(native, rasterize_backward_direct, rows_per_thread(), backward_cols())
             }
             (false, false) => launch_backward!(cas, rasterize_backward),
-            (false, true) => launch_backward!(cas, rasterize_backward_tile_sum, rows_per_thread(), backward_cols()),
+            (false, true) => launch_backward!(cas, rasterize_backward_direct, rows_per_thread(), backward_cols()),
         }
         stage(client, "rasterize backward", &mut t0);
         (v_means2d, v_conics, v_colors, v_opacities)
