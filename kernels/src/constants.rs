@@ -21,10 +21,15 @@ pub const MAX_EXTENT_SIGMA: f32 = 3.33;
 pub const ROWS_PER_THREAD: u32 = 16;
 /// Threads per workgroup of the 1D kernels (scan, radix sort, per-Gaussian work).
 pub const WORKGROUP: u32 = 256;
-/// Elements each thread of the scan / radix kernels handles.
+/// Elements each thread of the scan kernels handles.
 pub const ITEMS_PER_THREAD: u32 = 4;
-/// Elements per scan / radix block (`WORKGROUP * ITEMS_PER_THREAD`).
+/// Elements per scan block (`WORKGROUP * ITEMS_PER_THREAD`).
 pub const BLOCK: u32 = WORKGROUP * ITEMS_PER_THREAD;
+/// Elements each thread of the radix kernels holds in registers (16 measured on lavapipe against
+/// 4: see `radix.rs`).
+pub const RADIX_ITEMS_PER_THREAD: u32 = 16;
+/// Elements per radix block (`WORKGROUP * RADIX_ITEMS_PER_THREAD`).
+pub const RADIX_BLOCK: u32 = WORKGROUP * RADIX_ITEMS_PER_THREAD;
 /// Radix digit width in bits.
 pub const RADIX_BITS: u32 = 4;
 /// Number of radix digit values (`2^RADIX_BITS`).

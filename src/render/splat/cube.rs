@@ -21,7 +21,7 @@ use prisplat_kernels::binning::{
     ImageGridLaunch, emit_intersections, gather_u32, tile_bounds, tile_ranges,
 };
 use prisplat_kernels::constants::{
-    BLOCK, RADIX_BINS, RADIX_BITS, ROWS_PER_THREAD, TILE_SIZE, WORKGROUP,
+    BLOCK, RADIX_BINS, RADIX_BITS, RADIX_BLOCK, ROWS_PER_THREAD, TILE_SIZE, WORKGROUP,
 };
 use prisplat_kernels::project::{
     PROJECTED_WIDTH, ProjectionCameraLaunch, project_backward, project_forward,
@@ -74,7 +74,11 @@ fn forward_cols() -> u32 {
 /// Pixel columns per thread of the direct backward kernel (2; 1 when the
 /// `two_columns_backward` refinement is off).
 fn backward_cols() -> u32 {
-    if kernel_refinement("two_columns_backward") { 2 } else { 1 }
+    if kernel_refinement("two_columns_backward") {
+        2
+    } else {
+        1
+    }
 }
 
 /// Whether the adapter behind `tensor` supports float atomic add on storage buffers.
@@ -131,12 +135,18 @@ fn elementwise(client: &Client, n: usize) -> (CubeCount, CubeDim) {
     )
 }
 
+/// Cubes of a scan launch over `n` elements (`BLOCK` per cube).
 fn blocks(n: usize) -> usize {
-    let count = n.div_ceil(BLOCK as usize).max(1);
+    blocks_of(n, BLOCK as usize)
+}
+
+/// Cubes of a launch over `n` elements, `block` per cube, within the dispatch limit.
+fn blocks_of(n: usize, block: usize) -> usize {
+    let count = n.div_ceil(block).max(1);
     assert!(
         count <= MAX_BLOCKS,
         "splat: {n} elements exceed the scan/sort limit of {} elements",
-        MAX_BLOCKS * BLOCK as usize
+        MAX_BLOCKS * block
     );
     count
 }
@@ -182,7 +192,7 @@ fn radix_sort(
     bits: u32,
 ) -> (CubeTensor, CubeTensor) {
     let client = &alloc.like.client;
-    let num_blocks = blocks(n);
+    let num_blocks = blocks_of(n, RADIX_BLOCK as usize);
     for pass in 0..bits.div_ceil(RADIX_BITS) {
         let shift = pass * RADIX_BITS;
         let hist_len = RADIX_BINS as usize * num_blocks;
@@ -706,10 +716,20 @@ impl SplatBackend for CubeBackend {
         match (native, direct) {
             (true, false) => launch_backward!(native, rasterize_backward),
             (true, true) => {
-                launch_backward!(native, rasterize_backward_direct, rows_per_thread(), backward_cols())
+                launch_backward!(
+                    native,
+                    rasterize_backward_direct,
+                    rows_per_thread(),
+                    backward_cols()
+                )
             }
             (false, false) => launch_backward!(cas, rasterize_backward),
-            (false, true) => launch_backward!(cas, rasterize_backward_direct, rows_per_thread(), backward_cols()),
+            (false, true) => launch_backward!(
+                cas,
+                rasterize_backward_direct,
+                rows_per_thread(),
+                backward_cols()
+            ),
         }
         stage(client, "rasterize backward", &mut t0);
         (v_means2d, v_conics, v_colors, v_opacities)
