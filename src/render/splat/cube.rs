@@ -53,16 +53,17 @@ fn rows_per_thread() -> u32 {
 
 /// Whether the kernel refinement `name` is on: all are, unless `PRISPLAT_KERNEL_OFF` lists it
 /// (comma-separated). For A/B runs of one binary (`cargo bench --bench rasterizer -- --ab
-/// NAME`); results are the same either way, only the work skipped differs. Names:
-/// `column_cull` (the CPU-adapter backward skips columns an ellipse misses).
+/// NAME`); results are the same up to float summation order. Names: `two_columns` (the
+/// direct forward blends two pixel columns per thread, else one), `two_columns_backward` (the
+/// same for the direct backward).
 pub fn kernel_refinement(name: &str) -> bool {
     std::env::var("PRISPLAT_KERNEL_OFF")
         .map(|off| !off.split(',').any(|n| n.trim() == name))
         .unwrap_or(true)
 }
 
-/// Pixel columns per thread of the direct forward kernel (`FORWARD_COLS_PER_THREAD`; 1 when
-/// the `two_columns` refinement is off).
+/// Pixel columns per thread of the direct forward kernel: 2 (one Gaussian load serves 32
+/// pixels; measured in docs/rasterizer.md), 1 when the `two_columns` refinement is off.
 fn forward_cols() -> u32 {
     if kernel_refinement("two_columns") {
         2
@@ -71,8 +72,8 @@ fn forward_cols() -> u32 {
     }
 }
 
-/// Pixel columns per thread of the direct backward kernel (2; 1 when the
-/// `two_columns_backward` refinement is off).
+/// Pixel columns per thread of the direct backward kernel: 2, 1 when the
+/// `two_columns_backward` refinement is off.
 fn backward_cols() -> u32 {
     if kernel_refinement("two_columns_backward") {
         2
