@@ -97,6 +97,43 @@ fn visible_rows(
     (lo, hi)
 }
 
+/// One Gaussian's screen-space rasterizer inputs, read once per tile list entry by the direct
+/// kernels: 2D mean (px), conic `[a, b, c]`, opacity, colour.
+#[derive(CubeType)]
+struct ScreenSplat {
+    mx: f32,
+    my: f32,
+    ca: f32,
+    cb: f32,
+    cc: f32,
+    opacity: f32,
+    col_r: f32,
+    col_g: f32,
+    col_b: f32,
+}
+
+/// Reads Gaussian `gi`'s [`ScreenSplat`] from the flat input buffers.
+#[cube]
+fn load_splat(
+    means2d: &[f32],
+    conics: &[f32],
+    colors: &[f32],
+    opacities: &[f32],
+    gi: usize,
+) -> ScreenSplat {
+    ScreenSplat {
+        mx: means2d[2 * gi],
+        my: means2d[2 * gi + 1],
+        ca: conics[3 * gi],
+        cb: conics[3 * gi + 1],
+        cc: conics[3 * gi + 2],
+        opacity: opacities[gi],
+        col_r: colors[3 * gi],
+        col_g: colors[3 * gi + 1],
+        col_b: colors[3 * gi + 2],
+    }
+}
+
 /// Gaussian footprint exponent at a pixel: `sigma` with
 /// `delta = mean - pixel` and `sigma = ½(a dx² + c dy²) + b dx dy`.
 #[cube]
@@ -332,15 +369,18 @@ macro_rules! rasterize_kernels {
                 }
                 for idx in start..end {
                     let gi = gaussian_ids[idx as usize] as usize;
-                    let mx = means2d[2 * gi];
-                    let my = means2d[2 * gi + 1];
-                    let ca = conics[3 * gi];
-                    let cb = conics[3 * gi + 1];
-                    let cc = conics[3 * gi + 2];
-                    let opacity = opacities[gi];
-                    let col_r = colors[3 * gi];
-                    let col_g = colors[3 * gi + 1];
-                    let col_b = colors[3 * gi + 2];
+                    let splat = load_splat(means2d, conics, colors, opacities, gi);
+                    let ScreenSplat {
+                        mx,
+                        my,
+                        ca,
+                        cb,
+                        cc,
+                        opacity,
+                        col_r,
+                        col_g,
+                        col_b,
+                    } = splat;
                     let depth = depths[gi];
                     // This thread's share of the Gaussian's statistics, one atomic pair per
                     // (thread, Gaussian) instead of one per (pixel, Gaussian).
@@ -515,15 +555,18 @@ macro_rules! rasterize_kernels {
                     if rel_in_range(longest, list_len, offset) {
                         let rel = list_len - 1u32 - offset;
                         let gi = gaussian_ids[(start + rel) as usize] as usize;
-                        let mx = means2d[2 * gi];
-                        let my = means2d[2 * gi + 1];
-                        let ca = conics[3 * gi];
-                        let cb = conics[3 * gi + 1];
-                        let cc = conics[3 * gi + 2];
-                        let opacity = opacities[gi];
-                        let col_r = colors[3 * gi];
-                        let col_g = colors[3 * gi + 1];
-                        let col_b = colors[3 * gi + 2];
+                        let splat = load_splat(means2d, conics, colors, opacities, gi);
+                        let ScreenSplat {
+                            mx,
+                            my,
+                            ca,
+                            cb,
+                            cc,
+                            opacity,
+                            col_r,
+                            col_g,
+                            col_b,
+                        } = splat;
                         let mut g_col_r = 0.0f32;
                         let mut g_col_g = 0.0f32;
                         let mut g_col_b = 0.0f32;
