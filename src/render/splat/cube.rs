@@ -62,24 +62,12 @@ pub fn kernel_refinement(name: &str) -> bool {
         .unwrap_or(true)
 }
 
-/// Pixel columns per thread of the direct forward kernel: 2 (one Gaussian load serves 32
-/// pixels; measured in docs/rasterizer.md), 1 when the `two_columns` refinement is off.
-fn forward_cols() -> u32 {
-    if kernel_refinement("two_columns") {
-        2
-    } else {
-        1
-    }
-}
-
-/// Pixel columns per thread of the direct backward kernel: 2, 1 when the
-/// `two_columns_backward` refinement is off.
-fn backward_cols() -> u32 {
-    if kernel_refinement("two_columns_backward") {
-        2
-    } else {
-        1
-    }
+/// Pixel columns per thread of a direct tile kernel: 2 (one Gaussian load serves 32 pixels;
+/// measured in docs/rasterizer.md), 1 when the kernel `refinement` (`two_columns` for the
+/// forward, `two_columns_backward` for the backward) is off. Read once per launch, so the launch
+/// shape and the kernel's comptime argument agree.
+fn direct_cols(refinement: &str) -> u32 {
+    if kernel_refinement(refinement) { 2 } else { 1 }
 }
 
 /// Whether the adapter behind `tensor` supports float atomic add on storage buffers.
@@ -611,7 +599,8 @@ impl SplatBackend for CubeBackend {
         let pixel_counts = alloc.zeros(Shape::new([n]), DType::F32);
         let weight_sq = alloc.zeros(Shape::new([n]), DType::F32);
         let direct = config.tile_kernel == TileKernel::Direct;
-        let (count, dim) = grid.tile_launch(direct, forward_cols());
+        let cols = direct_cols("two_columns");
+        let (count, dim) = grid.tile_launch(direct, cols);
         let [bg_r, bg_g, bg_b] = config.background;
         macro_rules! launch_forward {
             ($module:ident, $kernel:ident $(, $extra:expr)*) => {
@@ -645,19 +634,13 @@ impl SplatBackend for CubeBackend {
 
         match (native, direct) {
             (true, false) => launch_forward!(native, rasterize_forward),
-            (true, true) => launch_forward!(
-                native,
-                rasterize_forward_direct,
-                rows_per_thread(),
-                forward_cols()
-            ),
+            (true, true) => {
+                launch_forward!(native, rasterize_forward_direct, rows_per_thread(), cols)
+            }
             (false, false) => launch_forward!(cas, rasterize_forward),
-            (false, true) => launch_forward!(
-                cas,
-                rasterize_forward_direct,
-                rows_per_thread(),
-                forward_cols()
-            ),
+            (false, true) => {
+                launch_forward!(cas, rasterize_forward_direct, rows_per_thread(), cols)
+            }
         }
         stage(client, "rasterize forward", &mut t0);
         (image, aux, pixel_counts, weight_sq)
@@ -684,7 +667,8 @@ impl SplatBackend for CubeBackend {
         let v_colors = alloc.zeros(Shape::new([n, 3]), DType::F32);
         let v_opacities = alloc.zeros(Shape::new([n]), DType::F32);
         let direct = config.tile_kernel == TileKernel::Direct;
-        let (count, dim) = grid.tile_launch(direct, backward_cols());
+        let cols = direct_cols("two_columns_backward");
+        let (count, dim) = grid.tile_launch(direct, cols);
         let [bg_r, bg_g, bg_b] = config.background;
         let native = use_native_atomics(config.atomics, &means2d);
         macro_rules! launch_backward {
@@ -717,20 +701,12 @@ impl SplatBackend for CubeBackend {
         match (native, direct) {
             (true, false) => launch_backward!(native, rasterize_backward),
             (true, true) => {
-                launch_backward!(
-                    native,
-                    rasterize_backward_direct,
-                    rows_per_thread(),
-                    backward_cols()
-                )
+                launch_backward!(native, rasterize_backward_direct, rows_per_thread(), cols)
             }
             (false, false) => launch_backward!(cas, rasterize_backward),
-            (false, true) => launch_backward!(
-                cas,
-                rasterize_backward_direct,
-                rows_per_thread(),
-                backward_cols()
-            ),
+            (false, true) => {
+                launch_backward!(cas, rasterize_backward_direct, rows_per_thread(), cols)
+            }
         }
         stage(client, "rasterize backward", &mut t0);
         (v_means2d, v_conics, v_colors, v_opacities)
