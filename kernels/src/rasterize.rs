@@ -464,8 +464,14 @@ macro_rules! rasterize_kernels {
             /// Measured on lavapipe against summing over the tile in shared memory first (9
             /// atomics per tile and Gaussian, but 9 shared stores and loads per lane and a
             /// barrier pair per batch): forward+backward 1.26 vs 1.42 s at 100k Gaussians,
-            /// 648×420 (`cargo bench --bench rasterizer -- --ab`, alternating). Launch: cube
-            /// count `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE / cols_per_thread, TILE_SIZE /
+            /// 648×420 (`cargo bench --bench rasterizer -- --ab`, alternating).
+            ///
+            /// With `merged_buffer` a pixel keeps one running scalar `s = Σ_c buf_c·v_c +
+            /// T_final·v_T` instead of the three colour buffers and `T_final`, `v_T`: the
+            /// α-gradient needs only that sum (`v_α = T·(c·v) − s/(1−α)`), and its update is
+            /// `s += α·T·(c·v)`. Each private-array access is a per-lane loop on lavapipe when
+            /// the row index is dynamic, so this cuts them from 14 to 8 per pixel and Gaussian.
+            /// Launch: cube count `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE / cols_per_thread, TILE_SIZE /
             /// rows_per_thread)`.
             #[cube(launch)]
             pub fn rasterize_backward_direct(
@@ -487,6 +493,7 @@ macro_rules! rasterize_kernels {
                 background_b: f32,
                 #[comptime] rows_per_thread: u32,
                 #[comptime] cols_per_thread: u32,
+                #[comptime] merged_buffer: bool,
             ) {
                 let t = UNIT_POS as usize;
                 let col_step = comptime![TILE_SIZE / cols_per_thread];
@@ -513,6 +520,8 @@ macro_rules! rasterize_kernels {
                 let mut buf_r = Array::<f32>::new(pixels);
                 let mut buf_g = Array::<f32>::new(pixels);
                 let mut buf_b = Array::<f32>::new(pixels);
+                // `merged_buffer`: `Σ_c buf_c·v_c + T_final·v_T`, the α-gradient's one sum.
+                let mut behind = Array::<f32>::new(pixels);
                 let mut longest = 0u32;
                 #[unroll]
                 for c in 0..cols {
@@ -530,6 +539,7 @@ macro_rules! rasterize_kernels {
                         buf_r[p] = 0.0f32;
                         buf_g[p] = 0.0f32;
                         buf_b[p] = 0.0f32;
+                        behind[p] = 0.0f32;
                         let py = py0 + r as u32;
                         if px < grid.width && py < grid.height {
                             let pixel = (py * grid.width + px) as usize;
@@ -543,6 +553,7 @@ macro_rules! rasterize_kernels {
                                 + background_g * v_g[p]
                                 + background_b * v_b[p]
                                 - v_image[5 * pixel + 3];
+                            behind[p] = final_t[p] * v_final_t[p];
                             longest = u32::max(longest, contributed[p]);
                         }
                     }
@@ -596,16 +607,27 @@ macro_rules! rasterize_kernels {
                                         transmittance[p] *= ra;
                                         let tr = transmittance[p];
                                         let fac = alpha * tr;
-                                        let v_alpha = (col_r * tr - buf_r[p] * ra) * v_r[p]
-                                            + (col_g * tr - buf_g[p] * ra) * v_g[p]
-                                            + (col_b * tr - buf_b[p] * ra) * v_b[p]
-                                            - final_t[p] * ra * v_final_t[p];
-                                        buf_r[p] += col_r * fac;
-                                        buf_g[p] += col_g * fac;
-                                        buf_b[p] += col_b * fac;
-                                        g_col_r += fac * v_r[p];
-                                        g_col_g += fac * v_g[p];
-                                        g_col_b += fac * v_b[p];
+                                        let vr = v_r[p];
+                                        let vg = v_g[p];
+                                        let vb = v_b[p];
+                                        let v_alpha = if comptime![merged_buffer] {
+                                            let cv = col_r * vr + col_g * vg + col_b * vb;
+                                            let v = cv * tr - behind[p] * ra;
+                                            behind[p] += fac * cv;
+                                            v
+                                        } else {
+                                            let v = (col_r * tr - buf_r[p] * ra) * vr
+                                                + (col_g * tr - buf_g[p] * ra) * vg
+                                                + (col_b * tr - buf_b[p] * ra) * vb
+                                                - final_t[p] * ra * v_final_t[p];
+                                            buf_r[p] += col_r * fac;
+                                            buf_g[p] += col_g * fac;
+                                            buf_b[p] += col_b * fac;
+                                            v
+                                        };
+                                        g_col_r += fac * vr;
+                                        g_col_g += fac * vg;
+                                        g_col_b += fac * vb;
                                         if opacity * vis <= MAX_ALPHA {
                                             let v_sigma = -opacity * vis * v_alpha;
                                             g_conic_a += 0.5f32 * v_sigma * dx * dx;

@@ -55,7 +55,8 @@ fn rows_per_thread() -> u32 {
 /// (comma-separated). For A/B runs of one binary (`cargo bench --bench rasterizer -- --ab
 /// NAME`); results are the same up to float summation order. Names: `two_columns` (the
 /// direct forward blends two pixel columns per thread, else one), `two_columns_backward` (the
-/// same for the direct backward).
+/// same for the direct backward), `merged_buffer` (the direct backward keeps one running sum
+/// per pixel for the α-gradient instead of three colour buffers).
 pub fn kernel_refinement(name: &str) -> bool {
     std::env::var("PRISPLAT_KERNEL_OFF")
         .map(|off| !off.split(',').any(|n| n.trim() == name))
@@ -668,6 +669,7 @@ impl SplatBackend for CubeBackend {
         let v_opacities = alloc.zeros(Shape::new([n]), DType::F32);
         let direct = config.tile_kernel == TileKernel::Direct;
         let cols = direct_cols("two_columns_backward");
+        let merged = kernel_refinement("merged_buffer");
         let (count, dim) = grid.tile_launch(direct, cols);
         let [bg_r, bg_g, bg_b] = config.background;
         let native = use_native_atomics(config.atomics, &means2d);
@@ -700,13 +702,21 @@ impl SplatBackend for CubeBackend {
         let mut t0 = std::time::Instant::now();
         match (native, direct) {
             (true, false) => launch_backward!(native, rasterize_backward),
-            (true, true) => {
-                launch_backward!(native, rasterize_backward_direct, rows_per_thread(), cols)
-            }
+            (true, true) => launch_backward!(
+                native,
+                rasterize_backward_direct,
+                rows_per_thread(),
+                cols,
+                merged
+            ),
             (false, false) => launch_backward!(cas, rasterize_backward),
-            (false, true) => {
-                launch_backward!(cas, rasterize_backward_direct, rows_per_thread(), cols)
-            }
+            (false, true) => launch_backward!(
+                cas,
+                rasterize_backward_direct,
+                rows_per_thread(),
+                cols,
+                merged
+            ),
         }
         stage(client, "rasterize backward", &mut t0);
         (v_means2d, v_conics, v_colors, v_opacities)
