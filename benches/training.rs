@@ -3,6 +3,8 @@
 //!
 //! `cargo bench --bench training` (add `-- --quick` for fewer steps). Writes
 //! `docs/training_benchmark.md`. Target on this 2-core lavapipe machine: ≤ 0.5 s per iteration.
+//! `-- --ab NAME` times the fused SSIM term alone with the kernel refinement `NAME` off and on
+//! (`PRISPLAT_KERNEL_OFF`), alternating in one process, and writes nothing.
 
 #![allow(deprecated)]
 mod common;
@@ -201,11 +203,78 @@ fn fox_rows(device: &burn::tensor::Device, quick: bool) -> Result<(String, Strin
     Ok((row, split))
 }
 
+/// One forward + backward of the SSIM term at 480×270 (fused kernels or tensor ops), seconds.
+fn time_ssim(a: &Tensor<3>, b: &Tensor<3>, fused: bool) -> f64 {
+    let start = Instant::now();
+    let leaf = a.clone().autodiff().require_grad();
+    let value = if fused {
+        prisplat::fused_ssim::ssim_zero_padded(leaf.clone(), b.clone())
+    } else {
+        prisplat::metrics::ssim(leaf.clone(), b.clone(), SsimPadding::Zero)
+    };
+    let grads = value.backward();
+    let _ = leaf
+        .grad(&grads)
+        .expect("gradient")
+        .sum()
+        .into_scalar::<f32>();
+    start.elapsed().as_secs_f64()
+}
+
+/// Rounds of an `--ab` comparison, each timing both variants (ABBA order).
+const AB_ROUNDS: usize = 12;
+
+/// `--ab NAME`: the fused SSIM term alone with `NAME` off and on, alternating; prints medians
+/// and the median of the per-round on/off ratios.
+fn ssim_ab(name: &str, a: &Tensor<3>, b: &Tensor<3>) {
+    let set = |on: bool| {
+        // SAFETY: single-threaded here; nothing else reads the environment meanwhile.
+        unsafe {
+            if on {
+                std::env::remove_var("PRISPLAT_KERNEL_OFF");
+            } else {
+                std::env::set_var("PRISPLAT_KERNEL_OFF", name);
+            }
+        }
+    };
+    let mut times: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    for round in 0..AB_ROUNDS + 1 {
+        let order = if round % 2 == 0 { [false, true] } else { [true, false] };
+        for on in order {
+            set(on);
+            let t = time_ssim(a, b, true);
+            if round > 0 {
+                times[on as usize].push(t);
+            }
+        }
+    }
+    set(true);
+    let ratios: Vec<f64> = times[1].iter().zip(&times[0]).map(|(on, off)| on / off).collect();
+    println!(
+        "A/B `{name}`, fused SSIM fwd+bwd 480×270, {AB_ROUNDS} alternating rounds: off {:.4} s / \
+         on {:.4} s (on/off {:.3})",
+        median(times[0].clone()),
+        median(times[1].clone()),
+        median(ratios)
+    );
+}
+
 fn main() -> Result<()> {
-    let quick = std::env::args().any(|a| a == "--quick");
+    let args: Vec<String> = std::env::args().collect();
+    let quick = args.iter().any(|a| a == "--quick");
     let start_load = common::load_average();
     let device = prisplat::device::wgpu_device();
     let adapter = prisplat::device::adapter_name(&device);
+    if let Some(name) = args
+        .iter()
+        .position(|a| a == "--ab")
+        .and_then(|i| args.get(i + 1))
+    {
+        let a = Tensor::<3>::random([270, 480, 3], Distribution::Default, &device);
+        let b = Tensor::<3>::random([270, 480, 3], Distribution::Default, &device);
+        ssim_ab(name, &a, &b);
+        return Ok(());
+    }
     let garden =
         load_garden().ok_or_else(|| anyhow::anyhow!("../shared/data/garden_points is required"))?;
     let camera = with_size(&garden.camera, 480, 270);
@@ -269,29 +338,9 @@ fn main() -> Result<()> {
     let a = Tensor::<3>::random([270, 480, 3], Distribution::Default, &device);
     let b = Tensor::<3>::random([270, 480, 3], Distribution::Default, &device);
     for fused in [true, false] {
-        let run = || {
-            let leaf = a.clone().autodiff().require_grad();
-            let value = if fused {
-                prisplat::fused_ssim::ssim_zero_padded(leaf.clone(), b.clone())
-            } else {
-                prisplat::metrics::ssim(leaf.clone(), b.clone(), SsimPadding::Zero)
-            };
-            let grads = value.backward();
-            let _ = leaf
-                .grad(&grads)
-                .expect("gradient")
-                .sum()
-                .into_scalar::<f32>();
-        };
-        run();
+        time_ssim(&a, &b, fused);
         let reps = if quick { 2 } else { 5 };
-        let times: Vec<f64> = (0..reps)
-            .map(|_| {
-                let t = Instant::now();
-                run();
-                t.elapsed().as_secs_f64()
-            })
-            .collect();
+        let times: Vec<f64> = (0..reps).map(|_| time_ssim(&a, &b, fused)).collect();
         let name = if fused {
             "fused CubeCL kernels"
         } else {

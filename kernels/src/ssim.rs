@@ -8,6 +8,14 @@
 //! ∂S/∂E[ab]. Backward: [`ssim_grad_rows`] and [`ssim_grad_columns`] blur `g·∂S/∂·` with the same
 //! (symmetric, zero-padded, hence self-adjoint) window and combine
 //! `∂L/∂a = B(g·∂S/∂μ_a) + 2a·B(g·∂S/∂E[a²]) + b·B(g·∂S/∂E[ab])`.
+//!
+//! Each thread computes a run of `run` consecutive outputs along its pass's axis (comptime;
+//! [`SSIM_RUN`] by default, 1 for A/B runs) from `run + SSIM_TAPS − 1` inputs held in registers,
+//! with the taps unrolled and the window read once. On CPU Vulkan drivers (lavapipe) every
+//! non-constant memory access is a per-lane loop (docs/rasterizer.md), so loads, not arithmetic,
+//! were the cost: one output per thread read `SSIM_TAPS` inputs and weights per moment map.
+//! Thread layout: the row passes take `(y, x block, c)` with `c` fastest, the column passes
+//! `(y block, x·C + c)`; [`run_threads`] gives the launch size.
 
 use cubecl::prelude::*;
 
@@ -19,6 +27,60 @@ pub const SSIM_RADIUS: i32 = 5;
 pub const SSIM_C1: f32 = 0.0001;
 /// SSIM stabiliser C2 = (0.03·L)².
 pub const SSIM_C2: f32 = 0.0009;
+/// Outputs per thread along a pass's axis: 8 → 18 loads per moment map per 8 outputs instead of
+/// 88 (ours; measured in docs/training_benchmark.md).
+pub const SSIM_RUN: u32 = 8;
+
+/// Threads of a pass over `outer × axis × inner` elements (`axis` the blurred axis) with runs
+/// of `run` outputs along `axis`.
+pub fn run_threads(outer: u32, axis: u32, inner: u32, run: u32) -> u32 {
+    outer * axis.div_ceil(run) * inner
+}
+
+/// Reads `span` consecutive values `src[offset + (first + s)·step]`, `s < span`, zero where
+/// `first + s` is outside `[0, len)` (the window's zero padding).
+#[cube]
+fn load_span(
+    src: &[f32],
+    offset: u32,
+    first: i32,
+    step: u32,
+    len: u32,
+    #[comptime] span: u32,
+) -> Array<f32> {
+    let mut out = Array::<f32>::new(span as usize);
+    #[unroll]
+    for s in 0..span {
+        let at = first + s as i32;
+        out[s as usize] = 0.0f32;
+        if at >= 0 && at < len as i32 {
+            out[s as usize] = src[(offset + at as u32 * step) as usize];
+        }
+    }
+    out
+}
+
+/// The window's taps, read once per thread.
+#[cube]
+fn load_window(window: &[f32]) -> Array<f32> {
+    let mut w = Array::<f32>::new(SSIM_TAPS as usize);
+    #[unroll]
+    for t in 0..SSIM_TAPS {
+        w[t as usize] = window[t as usize];
+    }
+    w
+}
+
+/// Σ_t w[t]·v[k + t]: output `k` of a run blurred from its span.
+#[cube]
+fn blur_at(w: &Array<f32>, v: &Array<f32>, #[comptime] k: u32) -> f32 {
+    let mut sum = 0.0f32;
+    #[unroll]
+    for t in 0..SSIM_TAPS {
+        sum += w[t as usize] * v[(k + t) as usize];
+    }
+    sum
+}
 
 /// Horizontal pass of the forward: `rows[k·n + i]` = Σ_dx w[dx]·m_k(x+dx) for the moments
 /// m = (a, b, a², b², ab), zero outside the image.
@@ -31,38 +93,43 @@ pub fn ssim_rows(
     width: u32,
     channels: u32,
     n: u32,
+    #[comptime] run: u32,
 ) {
-    let i = ABSOLUTE_POS as u32;
-    if i < n {
-        let c = i % channels;
-        let x = (i / channels) % width;
-        let row_start = i - c - x * channels;
-        let mut s0 = 0.0f32;
-        let mut s1 = 0.0f32;
-        let mut s2 = 0.0f32;
-        let mut s3 = 0.0f32;
-        let mut s4 = 0.0f32;
-        for t in 0..SSIM_TAPS {
-            let xx = x as i32 + t as i32 - SSIM_RADIUS;
-            if xx >= 0 && xx < width as i32 {
-                let j = (row_start + xx as u32 * channels + c) as usize;
-                let w = window[t as usize];
-                let va = a[j];
-                let vb = b[j];
-                s0 += w * va;
-                s1 += w * vb;
-                s2 += w * va * va;
-                s3 += w * vb * vb;
-                s4 += w * va * vb;
+    let blocks = (width + run - 1) / run;
+    let t = ABSOLUTE_POS as u32;
+    let c = t % channels;
+    let xb = (t / channels) % blocks;
+    let y = t / (channels * blocks);
+    if y * width * channels < n {
+        let span = comptime![run + SSIM_TAPS - 1];
+        let x0 = xb * run;
+        let offset = y * width * channels + c;
+        let first = x0 as i32 - SSIM_RADIUS;
+        let va = load_span(a, offset, first, channels, width, span);
+        let vb = load_span(b, offset, first, channels, width, span);
+        let mut vaa = Array::<f32>::new(span as usize);
+        let mut vbb = Array::<f32>::new(span as usize);
+        let mut vab = Array::<f32>::new(span as usize);
+        #[unroll]
+        for s in 0..span {
+            let i = s as usize;
+            vaa[i] = va[i] * va[i];
+            vbb[i] = vb[i] * vb[i];
+            vab[i] = va[i] * vb[i];
+        }
+        let w = load_window(window);
+        let nn = n as usize;
+        #[unroll]
+        for k in 0..run {
+            if x0 + k < width {
+                let o = (offset + (x0 + k) * channels) as usize;
+                rows[o] = blur_at(&w, &va, k);
+                rows[nn + o] = blur_at(&w, &vb, k);
+                rows[2 * nn + o] = blur_at(&w, &vaa, k);
+                rows[3 * nn + o] = blur_at(&w, &vbb, k);
+                rows[4 * nn + o] = blur_at(&w, &vab, k);
             }
         }
-        let nn = n as usize;
-        let o = i as usize;
-        rows[o] = s0;
-        rows[nn + o] = s1;
-        rows[2 * nn + o] = s2;
-        rows[3 * nn + o] = s3;
-        rows[4 * nn + o] = s4;
     }
 }
 
@@ -76,48 +143,51 @@ pub fn ssim_columns(
     height: u32,
     channels: u32,
     n: u32,
+    #[comptime] run: u32,
 ) {
-    let i = ABSOLUTE_POS as u32;
-    if i < n {
-        let stride = width * channels;
-        let y = i / stride;
-        let base = i - y * stride;
+    let stride = width * channels;
+    let t = ABSOLUTE_POS as u32;
+    let col = t % stride;
+    let y0 = (t / stride) * run;
+    if y0 < height {
+        let span = comptime![run + SSIM_TAPS - 1];
+        let first = y0 as i32 - SSIM_RADIUS;
+        let v_mu_a = load_span(rows, col, first, stride, height, span);
+        let v_mu_b = load_span(rows, n + col, first, stride, height, span);
+        let v_aa = load_span(rows, 2 * n + col, first, stride, height, span);
+        let v_bb = load_span(rows, 3 * n + col, first, stride, height, span);
+        let v_ab = load_span(rows, 4 * n + col, first, stride, height, span);
+        let w = load_window(window);
         let nn = n as usize;
-        let mut mu_a = 0.0f32;
-        let mut mu_b = 0.0f32;
-        let mut e_aa = 0.0f32;
-        let mut e_bb = 0.0f32;
-        let mut e_ab = 0.0f32;
-        for t in 0..SSIM_TAPS {
-            let yy = y as i32 + t as i32 - SSIM_RADIUS;
-            if yy >= 0 && yy < height as i32 {
-                let j = (base + yy as u32 * stride) as usize;
-                let w = window[t as usize];
-                mu_a += w * rows[j];
-                mu_b += w * rows[nn + j];
-                e_aa += w * rows[2 * nn + j];
-                e_bb += w * rows[3 * nn + j];
-                e_ab += w * rows[4 * nn + j];
+        #[unroll]
+        for k in 0..run {
+            if y0 + k < height {
+                let mu_a = blur_at(&w, &v_mu_a, k);
+                let mu_b = blur_at(&w, &v_mu_b, k);
+                let e_aa = blur_at(&w, &v_aa, k);
+                let e_bb = blur_at(&w, &v_bb, k);
+                let e_ab = blur_at(&w, &v_ab, k);
+                let var_a = e_aa - mu_a * mu_a;
+                let var_b = e_bb - mu_b * mu_b;
+                let cov = e_ab - mu_a * mu_b;
+                let num_l = 2.0 * mu_a * mu_b + SSIM_C1;
+                let num_c = 2.0 * cov + SSIM_C2;
+                let den_l = mu_a * mu_a + mu_b * mu_b + SSIM_C1;
+                let den_c = var_a + var_b + SSIM_C2;
+                let den = den_l * den_c;
+                let map = num_l * num_c / den;
+                // ∂S/∂μ_a with var_a and cov depending on μ_a; ∂S/∂E[a²]; ∂S/∂E[ab].
+                let d_mu =
+                    2.0 * mu_b * (num_c - num_l) / den - 2.0 * mu_a * map * (den_c - den_l) / den;
+                let d_aa = -map / den_c;
+                let d_ab = 2.0 * num_l / den;
+                let o = (col + (y0 + k) * stride) as usize;
+                out[o] = map;
+                out[nn + o] = d_mu;
+                out[2 * nn + o] = d_aa;
+                out[3 * nn + o] = d_ab;
             }
         }
-        let var_a = e_aa - mu_a * mu_a;
-        let var_b = e_bb - mu_b * mu_b;
-        let cov = e_ab - mu_a * mu_b;
-        let num_l = 2.0 * mu_a * mu_b + SSIM_C1;
-        let num_c = 2.0 * cov + SSIM_C2;
-        let den_l = mu_a * mu_a + mu_b * mu_b + SSIM_C1;
-        let den_c = var_a + var_b + SSIM_C2;
-        let den = den_l * den_c;
-        let map = num_l * num_c / den;
-        // ∂S/∂μ_a with var_a and cov depending on μ_a; ∂S/∂E[a²]; ∂S/∂E[ab].
-        let d_mu = 2.0 * mu_b * (num_c - num_l) / den - 2.0 * mu_a * map * (den_c - den_l) / den;
-        let d_aa = -map / den_c;
-        let d_ab = 2.0 * num_l / den;
-        let o = i as usize;
-        out[o] = map;
-        out[nn + o] = d_mu;
-        out[2 * nn + o] = d_aa;
-        out[3 * nn + o] = d_ab;
     }
 }
 
@@ -131,30 +201,40 @@ pub fn ssim_grad_rows(
     width: u32,
     channels: u32,
     n: u32,
+    #[comptime] run: u32,
 ) {
-    let i = ABSOLUTE_POS as u32;
-    if i < n {
-        let c = i % channels;
-        let x = (i / channels) % width;
-        let row_start = i - c - x * channels;
+    let blocks = (width + run - 1) / run;
+    let t = ABSOLUTE_POS as u32;
+    let c = t % channels;
+    let xb = (t / channels) % blocks;
+    let y = t / (channels * blocks);
+    if y * width * channels < n {
+        let span = comptime![run + SSIM_TAPS - 1];
+        let x0 = xb * run;
+        let offset = y * width * channels + c;
+        let first = x0 as i32 - SSIM_RADIUS;
+        let g = load_span(v_packed, offset, first, channels, width, span);
+        let mut g_mu = load_span(packed, n + offset, first, channels, width, span);
+        let mut g_aa = load_span(packed, 2 * n + offset, first, channels, width, span);
+        let mut g_ab = load_span(packed, 3 * n + offset, first, channels, width, span);
+        #[unroll]
+        for s in 0..span {
+            let i = s as usize;
+            g_mu[i] *= g[i];
+            g_aa[i] *= g[i];
+            g_ab[i] *= g[i];
+        }
+        let w = load_window(window);
         let nn = n as usize;
-        let mut s0 = 0.0f32;
-        let mut s1 = 0.0f32;
-        let mut s2 = 0.0f32;
-        for t in 0..SSIM_TAPS {
-            let xx = x as i32 + t as i32 - SSIM_RADIUS;
-            if xx >= 0 && xx < width as i32 {
-                let j = (row_start + xx as u32 * channels + c) as usize;
-                let wg = window[t as usize] * v_packed[j];
-                s0 += wg * packed[nn + j];
-                s1 += wg * packed[2 * nn + j];
-                s2 += wg * packed[3 * nn + j];
+        #[unroll]
+        for k in 0..run {
+            if x0 + k < width {
+                let o = (offset + (x0 + k) * channels) as usize;
+                rows[o] = blur_at(&w, &g_mu, k);
+                rows[nn + o] = blur_at(&w, &g_aa, k);
+                rows[2 * nn + o] = blur_at(&w, &g_ab, k);
             }
         }
-        let o = i as usize;
-        rows[o] = s0;
-        rows[nn + o] = s1;
-        rows[2 * nn + o] = s2;
     }
 }
 
@@ -171,27 +251,27 @@ pub fn ssim_grad_columns(
     height: u32,
     channels: u32,
     n: u32,
+    #[comptime] run: u32,
 ) {
-    let i = ABSOLUTE_POS as u32;
-    if i < n {
-        let stride = width * channels;
-        let y = i / stride;
-        let base = i - y * stride;
-        let nn = n as usize;
-        let mut b0 = 0.0f32;
-        let mut b1 = 0.0f32;
-        let mut b2 = 0.0f32;
-        for t in 0..SSIM_TAPS {
-            let yy = y as i32 + t as i32 - SSIM_RADIUS;
-            if yy >= 0 && yy < height as i32 {
-                let j = (base + yy as u32 * stride) as usize;
-                let w = window[t as usize];
-                b0 += w * rows[j];
-                b1 += w * rows[nn + j];
-                b2 += w * rows[2 * nn + j];
+    let stride = width * channels;
+    let t = ABSOLUTE_POS as u32;
+    let col = t % stride;
+    let y0 = (t / stride) * run;
+    if y0 < height {
+        let span = comptime![run + SSIM_TAPS - 1];
+        let first = y0 as i32 - SSIM_RADIUS;
+        let r_mu = load_span(rows, col, first, stride, height, span);
+        let r_aa = load_span(rows, n + col, first, stride, height, span);
+        let r_ab = load_span(rows, 2 * n + col, first, stride, height, span);
+        let w = load_window(window);
+        #[unroll]
+        for k in 0..run {
+            if y0 + k < height {
+                let o = (col + (y0 + k) * stride) as usize;
+                v_a[o] = blur_at(&w, &r_mu, k)
+                    + 2.0 * a[o] * blur_at(&w, &r_aa, k)
+                    + b[o] * blur_at(&w, &r_ab, k);
             }
         }
-        let o = i as usize;
-        v_a[o] = b0 + 2.0 * a[o] * b1 + b[o] * b2;
     }
 }

@@ -9,7 +9,9 @@ use burn_cubecl::ops::numeric::empty_device_contiguous_dtype;
 use burn_cubecl::tensor::CubeTensor;
 use cubecl::prelude::*;
 use prisplat_kernels::constants::WORKGROUP;
-use prisplat_kernels::ssim::{ssim_columns, ssim_grad_columns, ssim_grad_rows, ssim_rows};
+use prisplat_kernels::ssim::{
+    SSIM_RUN, run_threads, ssim_columns, ssim_grad_columns, ssim_grad_rows, ssim_rows,
+};
 
 fn empty(like: &CubeTensor, len: usize) -> CubeTensor {
     empty_device_contiguous_dtype(
@@ -20,12 +22,31 @@ fn empty(like: &CubeTensor, len: usize) -> CubeTensor {
     )
 }
 
-fn launch_dims(like: &CubeTensor, n: usize) -> (CubeCount, CubeDim) {
+fn launch_dims(like: &CubeTensor, threads: u32) -> (CubeCount, CubeDim) {
     let dim = CubeDim::new_1d(WORKGROUP);
     (
-        cubecl::calculate_cube_count_elemwise(&like.client, n.max(1), dim),
+        cubecl::calculate_cube_count_elemwise(&like.client, (threads as usize).max(1), dim),
         dim,
     )
+}
+
+/// Outputs per thread of the four passes: [`SSIM_RUN`], or 1 with `PRISPLAT_KERNEL_OFF=ssim_runs`
+/// (A/B runs, `crate::render::splat::kernel_refinement`).
+fn run_length() -> u32 {
+    if crate::render::splat::kernel_refinement("ssim_runs") {
+        SSIM_RUN
+    } else {
+        1
+    }
+}
+
+/// Launch shapes of the row passes and the column passes for `shape` and runs of `run`.
+fn pass_dims(like: &CubeTensor, shape: &SsimShape, run: u32) -> [(CubeCount, CubeDim); 2] {
+    let (w, h, c) = (shape.width, shape.height, shape.channels);
+    [
+        launch_dims(like, run_threads(h, w, c, run)),
+        launch_dims(like, run_threads(1, h, w * c, run)),
+    ]
 }
 
 impl SsimBackend for CubeBackend {
@@ -46,11 +67,12 @@ impl SsimBackend for CubeBackend {
         );
         let rows = empty(&a, 5 * n);
         let out = empty(&a, 4 * n);
-        let (count, dim) = launch_dims(&a, n);
+        let run = run_length();
+        let [(row_count, row_dim), (column_count, column_dim)] = pass_dims(&a, &shape, run);
         ssim_rows::launch(
             &a.client,
-            count.clone(),
-            dim,
+            row_count,
+            row_dim,
             a.clone().into_buffer_arg(),
             b.into_buffer_arg(),
             window.clone().into_buffer_arg(),
@@ -58,11 +80,12 @@ impl SsimBackend for CubeBackend {
             shape.width,
             shape.channels,
             n as u32,
+            run,
         );
         ssim_columns::launch(
             &a.client,
-            count,
-            dim,
+            column_count,
+            column_dim,
             rows.into_buffer_arg(),
             window.into_buffer_arg(),
             out.clone().into_buffer_arg(),
@@ -70,6 +93,7 @@ impl SsimBackend for CubeBackend {
             shape.height,
             shape.channels,
             n as u32,
+            run,
         );
         out
     }
@@ -90,11 +114,12 @@ impl SsimBackend for CubeBackend {
         let n = shape.len();
         let rows = empty(&a, 3 * n);
         let v_a = empty(&a, n);
-        let (count, dim) = launch_dims(&a, n);
+        let run = run_length();
+        let [(row_count, row_dim), (column_count, column_dim)] = pass_dims(&a, &shape, run);
         ssim_grad_rows::launch(
             &a.client,
-            count.clone(),
-            dim,
+            row_count,
+            row_dim,
             packed.into_buffer_arg(),
             v_packed.into_buffer_arg(),
             window.clone().into_buffer_arg(),
@@ -102,11 +127,12 @@ impl SsimBackend for CubeBackend {
             shape.width,
             shape.channels,
             n as u32,
+            run,
         );
         ssim_grad_columns::launch(
             &a.client,
-            count,
-            dim,
+            column_count,
+            column_dim,
             a.clone().into_buffer_arg(),
             b.into_buffer_arg(),
             rows.into_buffer_arg(),
@@ -116,6 +142,7 @@ impl SsimBackend for CubeBackend {
             shape.height,
             shape.channels,
             n as u32,
+            run,
         );
         v_a
     }

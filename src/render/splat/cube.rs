@@ -56,7 +56,8 @@ fn rows_per_thread() -> u32 {
 /// NAME`); results are the same up to float summation order. Names: `two_columns` (the
 /// direct forward blends two pixel columns per thread, else one), `two_columns_backward` (the
 /// same for the direct backward), `merged_buffer` (the direct backward keeps one running sum
-/// per pixel for the α-gradient instead of three colour buffers).
+/// per pixel for the α-gradient instead of three colour buffers), `ssim_runs` (the fused SSIM
+/// passes compute `SSIM_RUN` outputs per thread, else one).
 pub fn kernel_refinement(name: &str) -> bool {
     std::env::var("PRISPLAT_KERNEL_OFF")
         .map(|off| !off.split(',').any(|n| n.trim() == name))

@@ -19,6 +19,8 @@
 mod autodiff;
 mod cube;
 
+pub use cube::kernel_refinement;
+
 use burn::backend::fusion::custom::TensorSpec;
 use burn::backend::tensor::{FloatTensor, IntTensor};
 use burn::backend::{Backend, Dispatch, ExtensionType, TensorMetadata, backend_extension};
