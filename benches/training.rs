@@ -239,7 +239,11 @@ fn ssim_ab(name: &str, a: &Tensor<3>, b: &Tensor<3>) {
     };
     let mut times: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
     for round in 0..AB_ROUNDS + 1 {
-        let order = if round % 2 == 0 { [false, true] } else { [true, false] };
+        let order = if round % 2 == 0 {
+            [false, true]
+        } else {
+            [true, false]
+        };
         for on in order {
             set(on);
             let t = time_ssim(a, b, true);
@@ -249,7 +253,11 @@ fn ssim_ab(name: &str, a: &Tensor<3>, b: &Tensor<3>) {
         }
     }
     set(true);
-    let ratios: Vec<f64> = times[1].iter().zip(&times[0]).map(|(on, off)| on / off).collect();
+    let ratios: Vec<f64> = times[1]
+        .iter()
+        .zip(&times[0])
+        .map(|(on, off)| on / off)
+        .collect();
     println!(
         "A/B `{name}`, fused SSIM fwd+bwd 480×270, {AB_ROUNDS} alternating rounds: off {:.4} s / \
          on {:.4} s (on/off {:.3})",

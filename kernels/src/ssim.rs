@@ -27,9 +27,11 @@ pub const SSIM_RADIUS: i32 = 5;
 pub const SSIM_C1: f32 = 0.0001;
 /// SSIM stabiliser C2 = (0.03·L)².
 pub const SSIM_C2: f32 = 0.0009;
-/// Outputs per thread along a pass's axis: 8 → 18 loads per moment map per 8 outputs instead of
-/// 88 (ours; measured in docs/training_benchmark.md).
-pub const SSIM_RUN: u32 = 8;
+/// Outputs per thread along a pass's axis: 26 loads per moment map per 16 outputs instead of
+/// 176. Ours, measured with `cargo bench --bench training -- --ab ssim_runs` (2026-12-22,
+/// 480×270, fwd+bwd against one output per thread): 8 → on/off 0.32, 16 → 0.25, 32 → 0.23 at
+/// the same absolute time as 16.
+pub const SSIM_RUN: u32 = 16;
 
 /// Threads of a pass over `outer × axis × inner` elements (`axis` the blurred axis) with runs
 /// of `run` outputs along `axis`.
