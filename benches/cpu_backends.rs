@@ -1,5 +1,6 @@
-//! The two pure-Rust CPU tensor backends of burn 0.22 on the work this crate runs there (issue
-//! 16): NdArray (deprecated in 0.22) against Flex (its announced replacement), for
+//! Where the frozen networks beside a fit run on a machine without a GPU (issue 16): burn's
+//! pure-Rust CPU tensor backend Flex (`device::cpu_device`) against the wgpu device (lavapipe
+//! there, a GPU elsewhere), for
 //!
 //! - one harmonizer training step (forward, backward, AdamW) of `configs/harmonizer-tiny.toml`
 //!   (geometry-conditioned H-S with the mixing head, 128², target + 3 supports), and
@@ -10,8 +11,6 @@
 //! the same machine load. `cargo bench --bench cpu_backends` (`-- --quick` for fewer
 //! repetitions). Writes `docs/cpu_backends.md`.
 
-#![allow(deprecated)] // Device::ndarray: the deprecated backend is one side of the comparison
-
 use anyhow::Result;
 use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -21,6 +20,14 @@ use prisplat::mask::backbone::Backbone;
 use prisplat::synthetic::noise;
 use std::path::Path;
 use std::time::Instant;
+
+/// The measurement that moved the CPU side from NdArray to Flex (NdArray is no longer built).
+const HISTORY: &str = "Before 2026-12-16 the CPU side ran on burn's NdArray backend (deprecated in \
+burn 0.22). The same bench then compared NdArray with Flex, alternating in one run on the \
+2-core CPU machine beside two fits: harmonizer training step 0.2729 s (NdArray) vs 0.0887 s \
+(Flex), MobileNetV2 block 13 0.2637 s vs 0.1755 s. The CPU side has been Flex since; on \
+2026-12-22 NdArray, until then kept as the tests' f64 oracle, was dropped from the build \
+(the oracle is Flex configured for f64; docs/results.md, \"The cold build\").\n";
 
 /// Calls before timing (allocator warm-up, lazy initialisation).
 const WARMUP: usize = 2;
@@ -37,7 +44,12 @@ fn main() -> Result<()> {
     let preset = HarmonizerPreset::load(&root.join("configs/harmonizer-tiny.toml"))?;
     let s = preset.model.image_size;
     let supports = preset.training.context_views - 1;
-    let backends = [("NdArray", Device::ndarray()), ("Flex", Device::flex())];
+    let wgpu = prisplat::device::wgpu_device();
+    let wgpu_name = format!("wgpu ({})", prisplat::device::adapter_name(&wgpu));
+    let backends = [
+        (wgpu_name.as_str(), wgpu),
+        ("Flex", prisplat::device::cpu_device()),
+    ];
     let mut harmonizer_times: Vec<Vec<f64>> = vec![Vec::new(); backends.len()];
     let mut backbone_times: Vec<Vec<f64>> = vec![Vec::new(); backends.len()];
     let weights = root.join("../shared/data/mobilenet_v2/mobilenet_v2.safetensors");
@@ -102,12 +114,12 @@ fn main() -> Result<()> {
     }
     println!("{table}");
     let doc = format!(
-        "# CPU tensor backends: NdArray vs Flex\n\n\
+        "# CPU tensor backend (Flex) vs the wgpu device\n\n\
          Command: `cargo bench --bench cpu_backends{}`. {} rounds, backends alternating within each \
          round (A/B in one run, medians), after {WARMUP} warm-up rounds. Harmonizer: \
          `configs/harmonizer-tiny.toml` ({} parameters), one step = forward, backward and AdamW \
          on a synthetic 128² geometry input with {supports} supports. Backbone: one feature \
-         pass as the mask runs it on a render.\n\n{table}",
+         pass as the mask runs it on a render.\n\n{table}\n{HISTORY}",
         if quick { " -- --quick" } else { "" },
         reps,
         preset.model.parameter_count(),

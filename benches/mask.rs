@@ -14,7 +14,7 @@
 
 use anyhow::Result;
 use burn::optim::AdamConfig;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Tensor, TensorData};
 use prisplat::mask::config::{BackboneKind, FeatureDevice, MaskConfig};
 use prisplat::mask::mlp::MaskMlpParams;
 use prisplat::mask::scores::MaskCounts;
@@ -236,8 +236,8 @@ fn main() -> Result<()> {
             s.iou
         );
     }
-    // The backbone alone on the CPU tensor backend (NdArray) instead of wgpu/lavapipe.
-    let cpu = Device::ndarray();
+    // The backbone alone on the CPU tensor backend (Flex) instead of wgpu/lavapipe.
+    let cpu = prisplat::device::cpu_device();
     let backbone = prisplat::mask::backbone::Backbone::mobilenet_v2(&mobilenet, &[13], &cpu)?;
     let image = Tensor::<3>::from_data(images[0].clone().into_data(), &cpu);
     let sync3 = |t: &Tensor<3>| {
@@ -247,9 +247,9 @@ fn main() -> Result<()> {
     let cpu_fine = time(reps, || backbone.features(image.clone(), 24), sync3);
     let _ = writeln!(
         table,
-        "| MobileNetV2 block 13 on the NdArray CPU backend | {cpu_coarse:.3} | {cpu_fine:.3} | – | – | – | – | – |"
+        "| MobileNetV2 block 13 on the Flex CPU backend | {cpu_coarse:.3} | {cpu_fine:.3} | – | – | – | – | – |"
     );
-    println!("ndarray block 13: {cpu_coarse:.3}/{cpu_fine:.3} s");
+    println!("flex block 13: {cpu_coarse:.3}/{cpu_fine:.3} s");
     let doc = format!(
         "# Mask features: cost and usefulness\n\nDevice: {adapter}. Command: `cargo bench --bench mask{}`.\n\
          Data: procedural benchmark, 160×120, medium occlusion (seed 0), 32 training views.\n\

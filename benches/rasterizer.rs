@@ -182,7 +182,7 @@ fn main() -> Result<()> {
         .and_then(|i| args.get(i + 1))
         .and_then(|v| v.parse().ok());
     let device = prisplat::device::wgpu_device();
-    let cpu = Device::ndarray();
+    let cpu = prisplat::device::cpu_device();
     let adapter = prisplat::device::adapter_name(&device);
     let garden = load_garden().ok_or_else(|| {
         anyhow::anyhow!("../shared/data/garden_points is required for this benchmark")
@@ -264,7 +264,7 @@ fn main() -> Result<()> {
          projection fwd = the projection alone (CubeCL kernel on the kernel rows; part of forward); forward = render + sync; fwd+bwd = render + `Σ rgba·w` + backward + sync. \
          Blends = 256 × tile intersections (an upper bound of pixel×Gaussian evaluations; early \
          termination skips some). Reserved MiB = the device memory pool after the row (≈ peak). \
-         Reference = the dense tensor-op rasterizer on NdArray (CPU, f32), where `pixels × N ≤ 3e8`. {}\n\n{table}",
+         Reference = the dense tensor-op rasterizer on the Flex CPU backend (f32), where `pixels × N ≤ 3e8`. {}\n\n{table}",
         if quick { " -- --quick" } else { "" },
         std::env::consts::ARCH,
         common::run_conditions(start_load),

@@ -50,15 +50,14 @@ pub fn prepare_runtime_dir() -> Option<std::path::PathBuf> {
     .clone()
 }
 
-/// Adapter name as reported by the driver ("llvmpipe (LLVM …)" under lavapipe); for a CPU
-/// tensor backend, which one (Flex for [`cpu_device`], NdArray in f64 reference tests).
+/// Adapter name as reported by the driver ("llvmpipe (LLVM …)" under lavapipe); for the CPU
+/// tensor backend ([`cpu_device`]), "CPU tensor backend (Flex)".
 pub fn adapter_name(device: &Device) -> String {
     if let Some(id) = device.identity() {
         return id.name.to_string();
     }
     let backend = match device.clone().inner().as_dispatch() {
         DispatchDevice::Flex(_) => "Flex",
-        DispatchDevice::NdArray(_) => "NdArray",
         _ => "unknown",
     };
     format!("CPU tensor backend ({backend})")
@@ -80,8 +79,8 @@ pub fn float_atomic_add_supported(device: &Device) -> bool {
 /// The CPU tensor backend for the work that runs beside a CPU Vulkan driver (the mask
 /// backbone, the harmonizer): burn's Flex (pure Rust, gemm + SIMD). Measured against the
 /// deprecated NdArray in one alternating run (docs/cpu_backends.md, 2026-12-16): 3.1× faster
-/// on a harmonizer training step and 1.5× on a MobileNetV2 feature pass. f64 reference tests
-/// keep NdArray.
+/// on a harmonizer training step and 1.5× on a MobileNetV2 feature pass; NdArray is no longer
+/// built. The tests' f64 oracle is this device configured to `F64` in its own test binary.
 pub fn cpu_device() -> Device {
     Device::flex()
 }
@@ -113,12 +112,9 @@ mod tests {
     use super::*;
 
     #[test]
-    #[allow(deprecated)] // Device::ndarray: the f64 reference tests' backend
     fn a_cpu_tensor_backend_is_named_by_its_backend() {
         assert_eq!(adapter_name(&cpu_device()), "CPU tensor backend (Flex)");
-        assert_eq!(
-            adapter_name(&Device::ndarray()),
-            "CPU tensor backend (NdArray)"
-        );
+        assert!(!is_cpu_adapter(&cpu_device()));
+        assert!(!float_atomic_add_supported(&cpu_device()));
     }
 }

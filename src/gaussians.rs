@@ -152,7 +152,7 @@ impl GaussianData {
     }
 }
 
-/// A float tensor from host `f32` values in the device's default float dtype (f64 on an NdArray
+/// A float tensor from host `f32` values in the device's default float dtype (f64 on a CPU
 /// device configured for f64), so host data never silently pins a computation to f32.
 pub fn float_tensor<const D: usize>(
     values: Vec<f32>,

@@ -26,11 +26,11 @@ pub fn to_host<const D: usize>(tensor: Tensor<D>, what: &str) -> Result<Vec<f32>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::{Device, TensorData};
+    use burn::tensor::TensorData;
 
     #[test]
     fn values_come_back_in_row_major_order() {
-        let device = Device::ndarray();
+        let device = crate::device::cpu_device();
         let t = Tensor::<2>::from_data(
             TensorData::new(vec![1.0f32, 2.0, 3.0, 4.0], [2, 2]),
             &device,

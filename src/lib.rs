@@ -7,7 +7,7 @@
 //! let rgb = out.rgb; // [H, W, 3], differentiable w.r.t. every Gaussian parameter
 //! # }
 //! ```
-#![allow(deprecated)] // burn 0.22 marks NdArray deprecated in favour of Flex; it is our f64 oracle.
+#![allow(deprecated)] // burn 0.22 deprecates `TensorData::into_vec`/`as_slice`, which the host side reads with.
 
 pub mod camera;
 pub mod device;

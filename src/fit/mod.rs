@@ -878,7 +878,7 @@ mod tests {
     use crate::train::TrainView;
 
     fn prepared(names: &[&str], shift: f32) -> data::PreparedData {
-        let device = burn::tensor::Device::ndarray();
+        let device = crate::device::cpu_device();
         let view = |i: usize, name: &str| {
             let camera = crate::synthetic::look_at(
                 glam::Vec3::new(i as f32 + shift, 0.0, -3.0),

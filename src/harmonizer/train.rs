@@ -564,7 +564,7 @@ mod tests {
 
     #[test]
     fn weight_decay_scales_matrices_and_leaves_gains_alone() {
-        let device = Device::ndarray();
+        let device = crate::device::cpu_device();
         let model = Harmonizer::new(&HarmonizerConfig::test_size(), &device).expect("model");
         let decayed = model.clone().map(&mut DecayMatrices { keep: 0.5 });
         let halved: Vec<f32> = values(model.embed.weight.val())
@@ -625,7 +625,7 @@ mod tests {
 
     #[test]
     fn a_resumed_run_repeats_the_uninterrupted_one() {
-        let device = Device::ndarray();
+        let device = crate::device::cpu_device();
         let preset = HarmonizerPreset {
             model: HarmonizerConfig::test_size(),
             training: TrainingConfig {

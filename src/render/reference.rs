@@ -1,7 +1,7 @@
 //! Reference rasterizer in plain burn tensor ops: every pixel against every Gaussian, sorted by
 //! depth, with the kernel's exact rules (α = min(0.99, o·e^{-σ}), skip α < 1/255, stop once
 //! transmittance would fall to 1e-4). Dense `[pixels, N]` work, chunked over pixel rows; it is
-//! the test oracle (any backend, f64 on NdArray, autodiff through it), not the training path.
+//! the test oracle (any backend, f64 on the Flex CPU backend, autodiff through it), not the training path.
 
 use super::project::Projected;
 use burn::tensor::{Int, Tensor, TensorData};

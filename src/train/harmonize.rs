@@ -584,9 +584,8 @@ mod tests {
     use super::*;
 
     #[test]
-    #[allow(deprecated)] // Device::ndarray: the crate's CPU backend
     fn the_oracle_image_is_read_by_view_name_and_checked() {
-        let device = Device::ndarray();
+        let device = crate::device::cpu_device();
         let dir = std::env::temp_dir().join(format!("prisplat_oracle_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let camera =

@@ -359,32 +359,31 @@ fn bad_geometry_inputs_get_errors_naming_the_view_and_field() {
 }
 
 #[test]
-fn the_flex_cpu_backend_runs_the_harmonizer_as_ndarray_does() {
-    // The harmonizer runs on `device::cpu_device()` (Flex) beside a CPU Vulkan driver. Both
-    // sides in f64 (this test binary's NdArray device is configured to f64 by `cpu64`, and
-    // burn's dtype is per device), so the comparison sees the backends' ops, not rounding.
+fn the_wgpu_device_runs_the_harmonizer_as_the_f64_cpu_oracle_does() {
+    // The harmonizer runs on Flex (`device::cpu_device()`) beside a CPU Vulkan driver and on the
+    // render device on a GPU. The oracle is this binary's Flex device in f64 (`cpu64`); the
+    // wgpu side runs in f32, so the bound is f32 rounding through the layers.
     let reference = cpu64();
-    let mut flex = prisplat::device::cpu_device();
-    flex.configure(burn::tensor::FloatDType::F64)
-        .expect("Flex in f64");
+    let gpu = prisplat::device::wgpu_device();
     let config = HarmonizerConfig {
         mixing_supports: 2,
         ..geometry_config()
     };
     let model = with_random_head(Harmonizer::new(&config, &reference).unwrap(), &reference);
-    let dir = std::env::temp_dir().join(format!("prisplat_flex_{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("prisplat_wgpu_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("h.safetensors");
     checkpoint::save(&model, &config, &path).unwrap();
-    let (on_flex, _) = checkpoint::load(&path, &flex).unwrap();
+    let (on_gpu, _) = checkpoint::load(&path, &gpu).unwrap();
     std::fs::remove_dir_all(&dir).ok();
     let input = hand_made_input();
     let a = values(model.forward_geometry(&input, &reference).unwrap());
-    let b = values(on_flex.forward_geometry(&input, &flex).unwrap());
+    let b = values(on_gpu.forward_geometry(&input, &gpu).unwrap());
     let largest = a
         .iter()
         .zip(&b)
         .map(|(x, y)| (x - y).abs())
         .fold(0.0f64, f64::max);
-    assert!(largest < 1e-6, "Flex differs from NdArray by {largest}");
+    eprintln!("harmonizer, wgpu f32 vs Flex f64: largest difference {largest:.2e}");
+    assert!(largest < 1e-4, "wgpu differs from the f64 oracle by {largest}");
 }

@@ -11,14 +11,16 @@ use prisplat::synthetic::look_at;
 
 mod geometry;
 
-/// NdArray configured for f64 once, before any test of this binary touches it.
+/// The CPU tensor backend (Flex, `device::cpu_device`) configured for f64 once, before any
+/// test of this binary touches it: the oracle precision. burn's default dtype is per device and
+/// per process, so everything this binary runs on Flex runs in f64.
 fn cpu64() -> Device {
     static DEVICE: std::sync::OnceLock<Device> = std::sync::OnceLock::new();
     DEVICE
         .get_or_init(|| {
-            let mut d = Device::ndarray();
+            let mut d = prisplat::device::cpu_device();
             d.configure(burn::tensor::FloatDType::F64)
-                .expect("configure NdArray f64 before first use");
+                .expect("configure Flex f64 before first use");
             d
         })
         .clone()

@@ -161,14 +161,14 @@ fn views_of(spec: &BenchmarkSpec, device: &Device) -> (Vec<Tensor<3>>, Vec<Tenso
 }
 
 #[test]
-#[allow(deprecated)] // Device::ndarray: the reference side of the comparison
-fn the_flex_cpu_backend_extracts_the_same_mobilenet_features_as_ndarray() {
-    // The backbone runs on `device::cpu_device()` (Flex) beside a CPU Vulkan driver.
+fn the_flex_cpu_backend_extracts_the_same_mobilenet_features_as_the_wgpu_device() {
+    // The backbone runs on `device::cpu_device()` (Flex) beside a CPU Vulkan driver and on the
+    // render device on a GPU: both must give the same features.
     let Some(weights) = shared("mobilenet_v2/mobilenet_v2.safetensors") else {
         return;
     };
     use prisplat::mask::backbone::Backbone;
-    let (reference, flex) = (Device::ndarray(), prisplat::device::cpu_device());
+    let (reference, flex) = (device(), prisplat::device::cpu_device());
     let (images, _) = views_of(&small_spec(0.2, 7), &device());
     let (h, w) = (images[0].dims()[0], images[0].dims()[1]);
     let pixels = host(images[0].clone());
@@ -191,7 +191,7 @@ fn the_flex_cpu_backend_extracts_the_same_mobilenet_features_as_ndarray() {
         .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
     assert!(
         largest <= 1e-3 * scale.max(1.0),
-        "Flex differs from NdArray by {largest} (features up to {scale})"
+        "Flex differs from wgpu by {largest} (features up to {scale})"
     );
 }
 
@@ -450,7 +450,7 @@ fn untrained_harmonizer_of_kind(dir: &Path, geometry: bool) -> std::path::PathBu
         geometry,
         ..HarmonizerConfig::small_cpu()
     };
-    let model = Harmonizer::new(&config, &Device::ndarray()).unwrap();
+    let model = Harmonizer::new(&config, &prisplat::device::cpu_device()).unwrap();
     checkpoint::save(&model, &config, &weights).unwrap();
     weights
 }

@@ -19,14 +19,15 @@ pub fn wgpu() -> Device {
         .clone()
 }
 
-/// The NdArray device configured for f64 (the oracle precision).
+/// The CPU tensor backend (Flex) configured for f64, the oracle precision; once per process,
+/// before any test of this binary creates a tensor on it.
 pub fn cpu64() -> Device {
     static DEVICE: OnceLock<Device> = OnceLock::new();
     DEVICE
         .get_or_init(|| {
-            let mut d = Device::ndarray();
+            let mut d = prisplat::device::cpu_device();
             d.configure(FloatDType::F64)
-                .expect("configure NdArray f64 before first use");
+                .expect("configure Flex f64 before first use");
             d
         })
         .clone()
