@@ -17,6 +17,9 @@
 //! Thread layout: the row passes take `(y, x block, c)` with `c` fastest, the column passes
 //! `(y block, x·C + c)`; [`run_threads`] gives the launch size.
 
+// Kernel code spells out `(a + b - 1) / b`: the CubeCL frontend expands plain arithmetic.
+#![allow(clippy::manual_div_ceil)]
+
 use cubecl::prelude::*;
 
 /// Taps of the SSIM window (odd; radius = taps / 2).

@@ -4,8 +4,9 @@
 use super::config::HarmonizerConfig;
 use super::model::Harmonizer;
 use anyhow::{Context, Result, bail};
+use burn::module::{Module, ModuleMapper, Param};
 use burn::store::{ModuleSnapshot, SafetensorsStore};
-use burn::tensor::Device;
+use burn::tensor::{Device, FloatDType, Tensor};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -47,7 +48,8 @@ pub fn metadata(path: &Path) -> Result<std::collections::HashMap<String, String>
     Ok(header.metadata().clone().unwrap_or_default())
 }
 
-/// Loads a checkpoint: builds the model from the stored configuration and applies the weights.
+/// Loads a checkpoint: builds the model from the stored configuration and applies the weights,
+/// cast to `device`'s default float dtype.
 pub fn load(path: &Path, device: &Device) -> Result<(Harmonizer, HarmonizerConfig)> {
     let meta = metadata(path)?;
     let config: HarmonizerConfig =
@@ -74,5 +76,26 @@ pub fn load(path: &Path, device: &Device) -> Result<(Harmonizer, HarmonizerConfi
             path.display()
         );
     }
+    // The store keeps the file's dtype; the device computes in its own default.
+    let model = model.map(&mut CastFloats(device.settings().float_dtype));
     Ok((model, config))
+}
+
+/// Casts every float parameter to one dtype (the loading device's default), so a checkpoint
+/// written at another precision (the tests' f64 oracle writes f64) runs on any device instead
+/// of failing at the first op that mixes it with the device's inputs.
+struct CastFloats(FloatDType);
+
+impl ModuleMapper for CastFloats {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let dtype = self.0;
+        param.map(|value| {
+            if value.dtype() == dtype.into() {
+                return value;
+            }
+            let tracked = value.is_require_grad();
+            let cast = value.cast(dtype).detach();
+            if tracked { cast.require_grad() } else { cast }
+        })
+    }
 }

@@ -362,7 +362,8 @@ fn bad_geometry_inputs_get_errors_naming_the_view_and_field() {
 fn the_wgpu_device_runs_the_harmonizer_as_the_f64_cpu_oracle_does() {
     // The harmonizer runs on Flex (`device::cpu_device()`) beside a CPU Vulkan driver and on the
     // render device on a GPU. The oracle is this binary's Flex device in f64 (`cpu64`); the
-    // wgpu side runs in f32, so the bound is f32 rounding through the layers.
+    // wgpu side runs in f32, so the bound is f32 rounding through the layers (1.75e-7 measured
+    // on 2026-12-22).
     let reference = cpu64();
     let gpu = prisplat::device::wgpu_device();
     let config = HarmonizerConfig {
@@ -385,5 +386,8 @@ fn the_wgpu_device_runs_the_harmonizer_as_the_f64_cpu_oracle_does() {
         .map(|(x, y)| (x - y).abs())
         .fold(0.0f64, f64::max);
     eprintln!("harmonizer, wgpu f32 vs Flex f64: largest difference {largest:.2e}");
-    assert!(largest < 1e-4, "wgpu differs from the f64 oracle by {largest}");
+    assert!(
+        largest < 1e-5,
+        "wgpu differs from the f64 oracle by {largest}"
+    );
 }
