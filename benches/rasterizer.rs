@@ -119,34 +119,11 @@ const AB_ROUNDS: usize = 8;
 /// on both alike. Prints each variant's medians and the median of the per-round ratios.
 fn ab_compare(name: &str, n: usize, camera: &Camera, device: &Device, garden: &common::Garden) {
     let data = garden_gaussians(garden, n);
-    let set = |on: bool| {
-        // SAFETY: the benchmark is single-threaded at this point; no other thread reads the
-        // environment while it changes.
-        unsafe {
-            if on {
-                std::env::remove_var("PRISPLAT_KERNEL_OFF");
-            } else {
-                std::env::set_var("PRISPLAT_KERNEL_OFF", name);
-            }
-        }
-    };
-    let mut times: [Vec<(f64, f64)>; 2] = [Vec::new(), Vec::new()];
-    for round in 0..AB_ROUNDS + 1 {
-        let order = if round % 2 == 0 {
-            [false, true]
-        } else {
-            [true, false]
-        };
-        for on in order {
-            set(on);
-            // One repetition after a warm-up run inside `time_render`.
-            let t = time_render(&data, camera, device, Rasterizer::Kernel, 1);
-            if round > 0 {
-                times[on as usize].push((t.forward_s, t.backward_s));
-            }
-        }
-    }
-    set(true);
+    // One repetition after a warm-up run inside `time_render`.
+    let times = common::ab_rounds(name, AB_ROUNDS, || {
+        let t = time_render(&data, camera, device, Rasterizer::Kernel, 1);
+        (t.forward_s, t.backward_s)
+    });
     let med = |v: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| median(v.iter().map(f).collect());
     let ratio = |f: fn(&(f64, f64)) -> f64| {
         median(

@@ -227,32 +227,7 @@ const AB_ROUNDS: usize = 12;
 /// `--ab NAME`: the fused SSIM term alone with `NAME` off and on, alternating; prints medians
 /// and the median of the per-round on/off ratios.
 fn ssim_ab(name: &str, a: &Tensor<3>, b: &Tensor<3>) {
-    let set = |on: bool| {
-        // SAFETY: single-threaded here; nothing else reads the environment meanwhile.
-        unsafe {
-            if on {
-                std::env::remove_var("PRISPLAT_KERNEL_OFF");
-            } else {
-                std::env::set_var("PRISPLAT_KERNEL_OFF", name);
-            }
-        }
-    };
-    let mut times: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
-    for round in 0..AB_ROUNDS + 1 {
-        let order = if round % 2 == 0 {
-            [false, true]
-        } else {
-            [true, false]
-        };
-        for on in order {
-            set(on);
-            let t = time_ssim(a, b, true);
-            if round > 0 {
-                times[on as usize].push(t);
-            }
-        }
-    }
-    set(true);
+    let times = common::ab_rounds(name, AB_ROUNDS, || time_ssim(a, b, true));
     let ratios: Vec<f64> = times[1]
         .iter()
         .zip(&times[0])

@@ -99,6 +99,41 @@ pub fn with_size(camera: &Camera, width: u32, height: u32) -> Camera {
     prisplat::scene::images::scale_camera(camera, width, height)
 }
 
+/// Times `measure` with the kernel refinement `name` off and on (`PRISPLAT_KERNEL_OFF`,
+/// `prisplat::render::splat::kernel_refinement`) for `rounds` rounds after one warm-up round,
+/// alternating the order within each round (ABBA), so that a shared machine's drift falls on
+/// both alike. Returns `[off, on]` in round order.
+pub fn ab_rounds<T>(name: &str, rounds: usize, mut measure: impl FnMut() -> T) -> [Vec<T>; 2] {
+    let set = |on: bool| {
+        // SAFETY: the benchmark is single-threaded at this point; no other thread reads the
+        // environment while it changes.
+        unsafe {
+            if on {
+                std::env::remove_var("PRISPLAT_KERNEL_OFF");
+            } else {
+                std::env::set_var("PRISPLAT_KERNEL_OFF", name);
+            }
+        }
+    };
+    let mut times: [Vec<T>; 2] = [Vec::new(), Vec::new()];
+    for round in 0..rounds + 1 {
+        let order = if round % 2 == 0 {
+            [false, true]
+        } else {
+            [true, false]
+        };
+        for on in order {
+            set(on);
+            let t = measure();
+            if round > 0 {
+                times[on as usize].push(t);
+            }
+        }
+    }
+    set(true);
+    times
+}
+
 /// The 1-minute load average from `/proc/loadavg` (`None` where it cannot be read). The
 /// benchmark machines are shared: printed before and after a run, it tells a slow row from a
 /// busy machine.

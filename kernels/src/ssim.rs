@@ -76,6 +76,27 @@ fn load_window(window: &[f32]) -> Array<f32> {
     w
 }
 
+/// A row pass's thread (`(y, x block, c)`, `c` fastest): the offset of element `(y, 0, c)`, the
+/// first x of its run, and whether `y` is inside the `n`-element image.
+#[cube]
+fn row_run(width: u32, channels: u32, n: u32, #[comptime] run: u32) -> (u32, u32, bool) {
+    let blocks = (width + run - 1) / run;
+    let t = ABSOLUTE_POS as u32;
+    let c = t % channels;
+    let xb = (t / channels) % blocks;
+    let y = t / (channels * blocks);
+    let row = y * width * channels;
+    (row + c, xb * run, row < n)
+}
+
+/// A column pass's thread (`(y block, x·C + c)`, `stride = W·C`): its column `x·C + c` and the
+/// first y of its run.
+#[cube]
+fn column_run(stride: u32, #[comptime] run: u32) -> (u32, u32) {
+    let t = ABSOLUTE_POS as u32;
+    (t % stride, (t / stride) * run)
+}
+
 /// Σ_t w[t]·v[k + t]: output `k` of a run blurred from its span.
 #[cube]
 fn blur_at(w: &Array<f32>, v: &Array<f32>, #[comptime] k: u32) -> f32 {
@@ -100,15 +121,9 @@ pub fn ssim_rows(
     n: u32,
     #[comptime] run: u32,
 ) {
-    let blocks = (width + run - 1) / run;
-    let t = ABSOLUTE_POS as u32;
-    let c = t % channels;
-    let xb = (t / channels) % blocks;
-    let y = t / (channels * blocks);
-    if y * width * channels < n {
+    let (offset, x0, inside) = row_run(width, channels, n, run);
+    if inside {
         let span = comptime![run + SSIM_TAPS - 1];
-        let x0 = xb * run;
-        let offset = y * width * channels + c;
         let first = x0 as i32 - SSIM_RADIUS;
         let va = load_span(a, offset, first, channels, width, span);
         let vb = load_span(b, offset, first, channels, width, span);
@@ -151,9 +166,7 @@ pub fn ssim_columns(
     #[comptime] run: u32,
 ) {
     let stride = width * channels;
-    let t = ABSOLUTE_POS as u32;
-    let col = t % stride;
-    let y0 = (t / stride) * run;
+    let (col, y0) = column_run(stride, run);
     if y0 < height {
         let span = comptime![run + SSIM_TAPS - 1];
         let first = y0 as i32 - SSIM_RADIUS;
@@ -208,15 +221,9 @@ pub fn ssim_grad_rows(
     n: u32,
     #[comptime] run: u32,
 ) {
-    let blocks = (width + run - 1) / run;
-    let t = ABSOLUTE_POS as u32;
-    let c = t % channels;
-    let xb = (t / channels) % blocks;
-    let y = t / (channels * blocks);
-    if y * width * channels < n {
+    let (offset, x0, inside) = row_run(width, channels, n, run);
+    if inside {
         let span = comptime![run + SSIM_TAPS - 1];
-        let x0 = xb * run;
-        let offset = y * width * channels + c;
         let first = x0 as i32 - SSIM_RADIUS;
         let g = load_span(v_packed, offset, first, channels, width, span);
         let mut g_mu = load_span(packed, n + offset, first, channels, width, span);
@@ -259,9 +266,7 @@ pub fn ssim_grad_columns(
     #[comptime] run: u32,
 ) {
     let stride = width * channels;
-    let t = ABSOLUTE_POS as u32;
-    let col = t % stride;
-    let y0 = (t / stride) * run;
+    let (col, y0) = column_run(stride, run);
     if y0 < height {
         let span = comptime![run + SSIM_TAPS - 1];
         let first = y0 as i32 - SSIM_RADIUS;
