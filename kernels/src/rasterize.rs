@@ -471,8 +471,8 @@ macro_rules! rasterize_kernels {
             /// α-gradient needs only that sum (`v_α = T·(c·v) − s/(1−α)`), and its update is
             /// `s += α·T·(c·v)`. Each private-array access is a per-lane loop on lavapipe when
             /// the row index is dynamic, so this cuts them from 14 to 8 per pixel and Gaussian.
-            /// Launch: cube count `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE / cols_per_thread, TILE_SIZE /
-            /// rows_per_thread)`.
+            /// Launch: cube count `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE / cols_per_thread,
+            /// TILE_SIZE / rows_per_thread)`.
             #[cube(launch)]
             pub fn rasterize_backward_direct(
                 means2d: &[f32],
