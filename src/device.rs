@@ -76,6 +76,24 @@ pub fn float_atomic_add_supported(device: &Device) -> bool {
     }
 }
 
+/// The plane (subgroup) size of `device`'s adapter when it is fixed (lavapipe: 8 lanes, one
+/// AVX2 vector), else `None` (a range such as WARP's 4–128, or not a CubeCL device). CubeCL
+/// 0.11 does not list plane operations among a CPU adapter's features, but the wgpu device is
+/// created with every feature the adapter has, lavapipe's subgroup operations included, and
+/// the plane sizes come from the adapter; the direct tile kernels use them
+/// (`TileKernel::DirectPlanes`, docs/rasterizer.md).
+pub fn fixed_plane_size(device: &Device) -> Option<u32> {
+    match device.clone().inner().as_dispatch() {
+        DispatchDevice::Cube(cube) => {
+            let client = cube.client();
+            let hardware = &client.properties().hardware;
+            (hardware.plane_size_min == hardware.plane_size_max && hardware.plane_size_min > 0)
+                .then_some(hardware.plane_size_min)
+        }
+        _ => None,
+    }
+}
+
 /// The CPU tensor backend for the work that runs beside a CPU Vulkan driver (the mask
 /// backbone, the harmonizer): burn's Flex (pure Rust, gemm + SIMD). Measured against the
 /// deprecated NdArray in one alternating run (docs/cpu_backends.md, 2026-12-16): 3.1× faster

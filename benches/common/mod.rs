@@ -102,17 +102,20 @@ pub fn with_size(camera: &Camera, width: u32, height: u32) -> Camera {
 /// Times `measure` with the kernel refinement `name` off and on (`PRISPLAT_KERNEL_OFF`,
 /// `prisplat::render::splat::kernel_refinement`) for `rounds` rounds after one warm-up round,
 /// alternating the order within each round (ABBA), so that a shared machine's drift falls on
-/// both alike. Returns `[off, on]` in round order.
+/// both alike. Refinements already listed in `PRISPLAT_KERNEL_OFF` when it starts stay off in
+/// both variants. Returns `[off, on]` in round order.
 pub fn ab_rounds<T>(name: &str, rounds: usize, mut measure: impl FnMut() -> T) -> [Vec<T>; 2] {
+    let base = std::env::var("PRISPLAT_KERNEL_OFF").unwrap_or_default();
+    let with_name = if base.is_empty() {
+        name.to_string()
+    } else {
+        format!("{base},{name}")
+    };
     let set = |on: bool| {
         // SAFETY: the benchmark is single-threaded at this point; no other thread reads the
         // environment while it changes.
         unsafe {
-            if on {
-                std::env::remove_var("PRISPLAT_KERNEL_OFF");
-            } else {
-                std::env::set_var("PRISPLAT_KERNEL_OFF", name);
-            }
+            std::env::set_var("PRISPLAT_KERNEL_OFF", if on { &base } else { &with_name });
         }
     };
     let mut times: [Vec<T>; 2] = [Vec::new(), Vec::new()];

@@ -134,6 +134,222 @@ fn load_splat(
     }
 }
 
+/// One Gaussian's gradient summed over one thread's pixels by the direct backward: colour,
+/// conic `[a, b, c]`, 2D mean and opacity (the 9 values of its atomics).
+#[derive(CubeType)]
+struct SplatGradient {
+    col_r: f32,
+    col_g: f32,
+    col_b: f32,
+    conic_a: f32,
+    conic_b: f32,
+    conic_c: f32,
+    mean_x: f32,
+    mean_y: f32,
+    opacity: f32,
+}
+
+/// A zero [`SplatGradient`].
+#[cube]
+fn zero_gradient() -> SplatGradient {
+    SplatGradient {
+        col_r: 0.0f32,
+        col_g: 0.0f32,
+        col_b: 0.0f32,
+        conic_a: 0.0f32,
+        conic_b: 0.0f32,
+        conic_c: 0.0f32,
+        mean_x: 0.0f32,
+        mean_y: 0.0f32,
+        opacity: 0.0f32,
+    }
+}
+
+/// `grad` summed over the plane's lanes.
+#[cube]
+fn plane_sum_gradient(grad: &SplatGradient) -> SplatGradient {
+    SplatGradient {
+        col_r: plane_sum(grad.col_r),
+        col_g: plane_sum(grad.col_g),
+        col_b: plane_sum(grad.col_b),
+        conic_a: plane_sum(grad.conic_a),
+        conic_b: plane_sum(grad.conic_b),
+        conic_c: plane_sum(grad.conic_c),
+        mean_x: plane_sum(grad.mean_x),
+        mean_y: plane_sum(grad.mean_y),
+        opacity: plane_sum(grad.opacity),
+    }
+}
+
+/// Per-pixel state of one thread of the direct backward, indexed by its pixel
+/// `p = c · rows + r`: transmittance in front of the current Gaussian, the number of list
+/// entries up to the pixel's last contributor, the upstream colour gradient and the
+/// α-gradient's running sums (`behind` with `merged_buffer`, else the three colour buffers,
+/// `T_final` and `v_T`).
+#[derive(CubeType)]
+struct BackwardPixels {
+    transmittance: Array<f32>,
+    contributed: Array<u32>,
+    v_r: Array<f32>,
+    v_g: Array<f32>,
+    v_b: Array<f32>,
+    behind: Array<f32>,
+    final_t: Array<f32>,
+    v_final_t: Array<f32>,
+    buf_r: Array<f32>,
+    buf_g: Array<f32>,
+    buf_b: Array<f32>,
+}
+
+/// Blends list entry `rel` (the Gaussian `s`, whose visibility cut is `sigma_cut`) backward
+/// through pixel `p` at offset `(dx, dy)` from its mean: undoes its α from the pixel's
+/// transmittance, adds its gradient to `grad` and updates the pixel's running sums. Returns
+/// whether the Gaussian blended at the pixel.
+#[cube]
+fn backward_pixel(
+    state: &mut BackwardPixels,
+    p: usize,
+    rel: u32,
+    dx: f32,
+    dy: f32,
+    s: &ScreenSplat,
+    sigma_cut: f32,
+    grad: &mut SplatGradient,
+    #[comptime] merged_buffer: bool,
+) -> bool {
+    let mut blended = false;
+    let sigma = footprint(dx, dy, s.ca, s.cb, s.cc);
+    if rel < state.contributed[p] && sigma <= sigma_cut {
+        let vis = f32::exp(-sigma);
+        let alpha = f32::min(MAX_ALPHA, s.opacity * vis);
+        if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
+            blended = true;
+            let ra = 1.0f32 / (1.0f32 - alpha);
+            state.transmittance[p] *= ra;
+            let tr = state.transmittance[p];
+            let fac = alpha * tr;
+            let vr = state.v_r[p];
+            let vg = state.v_g[p];
+            let vb = state.v_b[p];
+            let v_alpha = if comptime![merged_buffer] {
+                let cv = s.col_r * vr + s.col_g * vg + s.col_b * vb;
+                let v = cv * tr - state.behind[p] * ra;
+                state.behind[p] += fac * cv;
+                v
+            } else {
+                let v = (s.col_r * tr - state.buf_r[p] * ra) * vr
+                    + (s.col_g * tr - state.buf_g[p] * ra) * vg
+                    + (s.col_b * tr - state.buf_b[p] * ra) * vb
+                    - state.final_t[p] * ra * state.v_final_t[p];
+                state.buf_r[p] += s.col_r * fac;
+                state.buf_g[p] += s.col_g * fac;
+                state.buf_b[p] += s.col_b * fac;
+                v
+            };
+            grad.col_r += fac * vr;
+            grad.col_g += fac * vg;
+            grad.col_b += fac * vb;
+            if s.opacity * vis <= MAX_ALPHA {
+                let v_sigma = -s.opacity * vis * v_alpha;
+                grad.conic_a += 0.5f32 * v_sigma * dx * dx;
+                grad.conic_b += v_sigma * dx * dy;
+                grad.conic_c += 0.5f32 * v_sigma * dy * dy;
+                grad.mean_x += v_sigma * (s.ca * dx + s.cb * dy);
+                grad.mean_y += v_sigma * (s.cb * dx + s.cc * dy);
+                grad.opacity += vis * v_alpha;
+            }
+        }
+    }
+    blended
+}
+
+/// Reads list entry `entry` (its Gaussian id and [`ScreenSplat`]) in plane lane 0 only and
+/// broadcasts it to the plane. Every lane of a tile's plane blends the same entry, and on
+/// lavapipe a storage-buffer read whose address is not built from constants is a loop over
+/// the SIMD lanes with two trips through the stack per lane and component; with the other
+/// lanes masked off that loop does one read, and the broadcast is a register operation. Call
+/// in control flow where plane lane 0 is active.
+#[cube]
+fn load_entry_broadcast(
+    gaussian_ids: &[u32],
+    entry: usize,
+    means2d: &[f32],
+    conics: &[f32],
+    colors: &[f32],
+    opacities: &[f32],
+) -> (usize, ScreenSplat) {
+    let mut gi = 0u32;
+    let mut mx = 0.0f32;
+    let mut my = 0.0f32;
+    let mut ca = 0.0f32;
+    let mut cb = 0.0f32;
+    let mut cc = 0.0f32;
+    let mut opacity = 0.0f32;
+    let mut col_r = 0.0f32;
+    let mut col_g = 0.0f32;
+    let mut col_b = 0.0f32;
+    if UNIT_POS_PLANE == 0u32 {
+        gi = gaussian_ids[entry];
+        let g = gi as usize;
+        mx = means2d[2 * g];
+        my = means2d[2 * g + 1];
+        ca = conics[3 * g];
+        cb = conics[3 * g + 1];
+        cc = conics[3 * g + 2];
+        opacity = opacities[g];
+        col_r = colors[3 * g];
+        col_g = colors[3 * g + 1];
+        col_b = colors[3 * g + 2];
+    }
+    let splat = ScreenSplat {
+        mx: plane_broadcast(mx, 0u32),
+        my: plane_broadcast(my, 0u32),
+        ca: plane_broadcast(ca, 0u32),
+        cb: plane_broadcast(cb, 0u32),
+        cc: plane_broadcast(cc, 0u32),
+        opacity: plane_broadcast(opacity, 0u32),
+        col_r: plane_broadcast(col_r, 0u32),
+        col_g: plane_broadcast(col_g, 0u32),
+        col_b: plane_broadcast(col_b, 0u32),
+    };
+    (plane_broadcast(gi, 0u32) as usize, splat)
+}
+
+/// List entry `entry`'s Gaussian id and [`ScreenSplat`]: read by every lane, or with
+/// `broadcast` by plane lane 0 only ([`load_entry_broadcast`]).
+#[cube]
+fn load_entry(
+    gaussian_ids: &[u32],
+    entry: usize,
+    means2d: &[f32],
+    conics: &[f32],
+    colors: &[f32],
+    opacities: &[f32],
+    #[comptime] broadcast: bool,
+) -> (usize, ScreenSplat) {
+    if comptime![broadcast] {
+        load_entry_broadcast(gaussian_ids, entry, means2d, conics, colors, opacities)
+    } else {
+        let gi = gaussian_ids[entry] as usize;
+        (gi, load_splat(means2d, conics, colors, opacities, gi))
+    }
+}
+
+/// `value` read in plane lane 0 only and broadcast, or read by every lane (see
+/// [`load_entry_broadcast`]).
+#[cube]
+fn load_scalar(buf: &[f32], i: usize, #[comptime] broadcast: bool) -> f32 {
+    if comptime![broadcast] {
+        let mut v = 0.0f32;
+        if UNIT_POS_PLANE == 0u32 {
+            v = buf[i];
+        }
+        plane_broadcast(v, 0u32)
+    } else {
+        buf[i]
+    }
+}
+
 /// Gaussian footprint exponent at a pixel: `sigma` with
 /// `delta = mean - pixel` and `sigma = ½(a dx² + c dy²) + b dx dy`.
 #[cube]
@@ -147,6 +363,28 @@ macro_rules! rasterize_kernels {
         pub mod $module {
             use super::$add as accumulate;
             use super::*;
+
+            /// Adds one Gaussian's [`SplatGradient`] to its rows `gi` of the gradient buffers:
+            /// 9 atomics.
+            #[cube]
+            fn add_gradient(
+                v_means2d: &[Atomic<$elem>],
+                v_conics: &[Atomic<$elem>],
+                v_colors: &[Atomic<$elem>],
+                v_opacities: &[Atomic<$elem>],
+                gi: usize,
+                grad: &SplatGradient,
+            ) {
+                accumulate(v_colors, 3 * gi, grad.col_r);
+                accumulate(v_colors, 3 * gi + 1, grad.col_g);
+                accumulate(v_colors, 3 * gi + 2, grad.col_b);
+                accumulate(v_conics, 3 * gi, grad.conic_a);
+                accumulate(v_conics, 3 * gi + 1, grad.conic_b);
+                accumulate(v_conics, 3 * gi + 2, grad.conic_c);
+                accumulate(v_means2d, 2 * gi, grad.mean_x);
+                accumulate(v_means2d, 2 * gi + 1, grad.mean_y);
+                accumulate(v_opacities, gi, grad.opacity);
+            }
 
             /// Forward tile blending (front to back, early stop at `TRANSMITTANCE_EPS`).
             /// Launch: cube count `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE, TILE_SIZE)`.
@@ -320,6 +558,7 @@ macro_rules! rasterize_kernels {
                 #[comptime] accumulate_stats: bool,
                 #[comptime] rows_per_thread: u32,
                 #[comptime] cols_per_thread: u32,
+                #[comptime] plane_ops: bool,
             ) {
                 let px0 = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
                 let py0 = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y * rows_per_thread;
@@ -368,8 +607,15 @@ macro_rules! rasterize_kernels {
                     }
                 }
                 for idx in start..end {
-                    let gi = gaussian_ids[idx as usize] as usize;
-                    let splat = load_splat(means2d, conics, colors, opacities, gi);
+                    let (gi, splat) = load_entry(
+                        gaussian_ids,
+                        idx as usize,
+                        means2d,
+                        conics,
+                        colors,
+                        opacities,
+                        plane_ops,
+                    );
                     let ScreenSplat {
                         mx,
                         my,
@@ -381,7 +627,7 @@ macro_rules! rasterize_kernels {
                         col_g,
                         col_b,
                     } = splat;
-                    let depth = depths[gi];
+                    let depth = load_scalar(depths, gi, plane_ops);
                     // This thread's share of the Gaussian's statistics, one atomic pair per
                     // (thread, Gaussian) instead of one per (pixel, Gaussian).
                     let mut count_sum = 0.0f32;
@@ -419,12 +665,25 @@ macro_rules! rasterize_kernels {
                         }
                     }
                     if comptime![accumulate_stats] {
-                        if count_sum > 0.0f32 {
+                        if comptime![plane_ops] {
+                            let count_total = plane_sum(count_sum);
+                            let weight_sq_total = plane_sum(weight_sq_sum);
+                            if UNIT_POS_PLANE == 0u32 && count_total > 0.0f32 {
+                                accumulate(pixel_counts, gi, count_total);
+                                accumulate(weight_sq, gi, weight_sq_total);
+                            }
+                        } else if count_sum > 0.0f32 {
                             accumulate(pixel_counts, gi, count_sum);
                             accumulate(weight_sq, gi, weight_sq_sum);
                         }
                     }
-                    if num_active == 0u32 {
+                    if comptime![plane_ops] {
+                        // The whole plane leaves together, so lane 0 reads every entry the
+                        // others blend.
+                        if plane_all(num_active == 0u32) {
+                            break;
+                        }
+                    } else if num_active == 0u32 {
                         break;
                     }
                 }
@@ -494,8 +753,9 @@ macro_rules! rasterize_kernels {
                 #[comptime] rows_per_thread: u32,
                 #[comptime] cols_per_thread: u32,
                 #[comptime] merged_buffer: bool,
+                #[comptime] plane_ops: bool,
             ) {
-                let t = UNIT_POS as usize;
+                let t = UNIT_POS;
                 let col_step = comptime![TILE_SIZE / cols_per_thread];
                 let px0 = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
                 let py0 = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y * rows_per_thread;
@@ -510,18 +770,19 @@ macro_rules! rasterize_kernels {
                     tile_longest[0].store(0u32);
                 }
                 sync_cube();
-                let mut transmittance = Array::<f32>::new(pixels);
-                let mut final_t = Array::<f32>::new(pixels);
-                let mut contributed = Array::<u32>::new(pixels);
-                let mut v_r = Array::<f32>::new(pixels);
-                let mut v_g = Array::<f32>::new(pixels);
-                let mut v_b = Array::<f32>::new(pixels);
-                let mut v_final_t = Array::<f32>::new(pixels);
-                let mut buf_r = Array::<f32>::new(pixels);
-                let mut buf_g = Array::<f32>::new(pixels);
-                let mut buf_b = Array::<f32>::new(pixels);
-                // `merged_buffer`: `Σ_c buf_c·v_c + T_final·v_T`, the α-gradient's one sum.
-                let mut behind = Array::<f32>::new(pixels);
+                let mut state = BackwardPixels {
+                    transmittance: Array::<f32>::new(pixels),
+                    contributed: Array::<u32>::new(pixels),
+                    v_r: Array::<f32>::new(pixels),
+                    v_g: Array::<f32>::new(pixels),
+                    v_b: Array::<f32>::new(pixels),
+                    behind: Array::<f32>::new(pixels),
+                    final_t: Array::<f32>::new(pixels),
+                    v_final_t: Array::<f32>::new(pixels),
+                    buf_r: Array::<f32>::new(pixels),
+                    buf_g: Array::<f32>::new(pixels),
+                    buf_b: Array::<f32>::new(pixels),
+                };
                 let mut longest = 0u32;
                 #[unroll]
                 for c in 0..cols {
@@ -529,32 +790,36 @@ macro_rules! rasterize_kernels {
                     #[unroll]
                     for r in 0..rows {
                         let p = c * rows + r;
-                        transmittance[p] = 1.0f32;
-                        final_t[p] = 1.0f32;
-                        contributed[p] = 0u32;
-                        v_r[p] = 0.0f32;
-                        v_g[p] = 0.0f32;
-                        v_b[p] = 0.0f32;
-                        v_final_t[p] = 0.0f32;
-                        buf_r[p] = 0.0f32;
-                        buf_g[p] = 0.0f32;
-                        buf_b[p] = 0.0f32;
-                        behind[p] = 0.0f32;
+                        state.transmittance[p] = 1.0f32;
+                        state.final_t[p] = 1.0f32;
+                        state.contributed[p] = 0u32;
+                        state.v_r[p] = 0.0f32;
+                        state.v_g[p] = 0.0f32;
+                        state.v_b[p] = 0.0f32;
+                        state.v_final_t[p] = 0.0f32;
+                        state.buf_r[p] = 0.0f32;
+                        state.buf_g[p] = 0.0f32;
+                        state.buf_b[p] = 0.0f32;
+                        state.behind[p] = 0.0f32;
                         let py = py0 + r as u32;
                         if px < grid.width && py < grid.height {
                             let pixel = (py * grid.width + px) as usize;
-                            final_t[p] = f32::reinterpret(aux[2 * pixel]);
-                            transmittance[p] = final_t[p];
-                            contributed[p] = aux[2 * pixel + 1];
-                            v_r[p] = v_image[5 * pixel];
-                            v_g[p] = v_image[5 * pixel + 1];
-                            v_b[p] = v_image[5 * pixel + 2];
-                            v_final_t[p] = background_r * v_r[p]
-                                + background_g * v_g[p]
-                                + background_b * v_b[p]
-                                - v_image[5 * pixel + 3];
-                            behind[p] = final_t[p] * v_final_t[p];
-                            longest = u32::max(longest, contributed[p]);
+                            let final_t = f32::reinterpret(aux[2 * pixel]);
+                            state.final_t[p] = final_t;
+                            state.transmittance[p] = final_t;
+                            state.contributed[p] = aux[2 * pixel + 1];
+                            let vr = v_image[5 * pixel];
+                            let vg = v_image[5 * pixel + 1];
+                            let vb = v_image[5 * pixel + 2];
+                            state.v_r[p] = vr;
+                            state.v_g[p] = vg;
+                            state.v_b[p] = vb;
+                            let v_final_t =
+                                background_r * vr + background_g * vg + background_b * vb
+                                    - v_image[5 * pixel + 3];
+                            state.v_final_t[p] = v_final_t;
+                            state.behind[p] = final_t * v_final_t;
+                            longest = u32::max(longest, aux[2 * pixel + 1]);
                         }
                     }
                 }
@@ -563,96 +828,64 @@ macro_rules! rasterize_kernels {
                 // The tile's longest contributing list: entries past it touch no pixel.
                 let list_len = workgroup_uniform_load_atomic(&tile_longest[0]);
                 for offset in 0..list_len {
+                    let rel = list_len - 1u32 - offset;
+                    let mut grad = zero_gradient();
+                    let mut touched = false;
+                    // Read outside any branch on this thread's own state: the entry is uniform
+                    // across the tile, so plane lane 0 can read it for all.
+                    let (gi, splat) = load_entry(
+                        gaussian_ids,
+                        (start + rel) as usize,
+                        means2d,
+                        conics,
+                        colors,
+                        opacities,
+                        plane_ops,
+                    );
+                    let sigma_cut = visible_sigma(splat.opacity);
+                    let (row_lo, row_hi) = visible_rows(
+                        splat.my,
+                        splat.ca,
+                        splat.cb,
+                        splat.cc,
+                        sigma_cut,
+                        py0,
+                        rows_per_thread,
+                    );
                     if rel_in_range(longest, list_len, offset) {
-                        let rel = list_len - 1u32 - offset;
-                        let gi = gaussian_ids[(start + rel) as usize] as usize;
-                        let splat = load_splat(means2d, conics, colors, opacities, gi);
-                        let ScreenSplat {
-                            mx,
-                            my,
-                            ca,
-                            cb,
-                            cc,
-                            opacity,
-                            col_r,
-                            col_g,
-                            col_b,
-                        } = splat;
-                        let mut g_col_r = 0.0f32;
-                        let mut g_col_g = 0.0f32;
-                        let mut g_col_b = 0.0f32;
-                        let mut g_conic_a = 0.0f32;
-                        let mut g_conic_b = 0.0f32;
-                        let mut g_conic_c = 0.0f32;
-                        let mut g_mean_x = 0.0f32;
-                        let mut g_mean_y = 0.0f32;
-                        let mut g_opacity = 0.0f32;
-                        let mut touched = false;
-                        let sigma_cut = visible_sigma(opacity);
-                        let (row_lo, row_hi) =
-                            visible_rows(my, ca, cb, cc, sigma_cut, py0, rows_per_thread);
                         for r32 in row_lo..row_hi {
-                            let dy = my - ((py0 + r32) as f32 + 0.5f32);
+                            let dy = splat.my - ((py0 + r32) as f32 + 0.5f32);
                             #[unroll]
                             for c in 0..cols {
                                 let p = c * rows + r32 as usize;
-                                let dx = mx - ((px0 + c as u32 * col_step) as f32 + 0.5f32);
-                                let sigma = footprint(dx, dy, ca, cb, cc);
-                                if rel < contributed[p] && sigma <= sigma_cut {
-                                    let vis = f32::exp(-sigma);
-                                    let alpha = f32::min(MAX_ALPHA, opacity * vis);
-                                    if sigma >= 0.0f32 && alpha >= ALPHA_THRESHOLD {
-                                        touched = true;
-                                        let ra = 1.0f32 / (1.0f32 - alpha);
-                                        transmittance[p] *= ra;
-                                        let tr = transmittance[p];
-                                        let fac = alpha * tr;
-                                        let vr = v_r[p];
-                                        let vg = v_g[p];
-                                        let vb = v_b[p];
-                                        let v_alpha = if comptime![merged_buffer] {
-                                            let cv = col_r * vr + col_g * vg + col_b * vb;
-                                            let v = cv * tr - behind[p] * ra;
-                                            behind[p] += fac * cv;
-                                            v
-                                        } else {
-                                            let v = (col_r * tr - buf_r[p] * ra) * vr
-                                                + (col_g * tr - buf_g[p] * ra) * vg
-                                                + (col_b * tr - buf_b[p] * ra) * vb
-                                                - final_t[p] * ra * v_final_t[p];
-                                            buf_r[p] += col_r * fac;
-                                            buf_g[p] += col_g * fac;
-                                            buf_b[p] += col_b * fac;
-                                            v
-                                        };
-                                        g_col_r += fac * vr;
-                                        g_col_g += fac * vg;
-                                        g_col_b += fac * vb;
-                                        if opacity * vis <= MAX_ALPHA {
-                                            let v_sigma = -opacity * vis * v_alpha;
-                                            g_conic_a += 0.5f32 * v_sigma * dx * dx;
-                                            g_conic_b += v_sigma * dx * dy;
-                                            g_conic_c += 0.5f32 * v_sigma * dy * dy;
-                                            g_mean_x += v_sigma * (ca * dx + cb * dy);
-                                            g_mean_y += v_sigma * (cb * dx + cc * dy);
-                                            g_opacity += vis * v_alpha;
-                                        }
-                                    }
+                                let dx = splat.mx - ((px0 + c as u32 * col_step) as f32 + 0.5f32);
+                                if backward_pixel(
+                                    &mut state,
+                                    p,
+                                    rel,
+                                    dx,
+                                    dy,
+                                    &splat,
+                                    sigma_cut,
+                                    &mut grad,
+                                    merged_buffer,
+                                ) {
+                                    touched = true;
                                 }
                             }
                         }
-                        // Threads whose pixels the Gaussian did not blend skip their atomics.
-                        if touched {
-                            accumulate(v_colors, 3 * gi, g_col_r);
-                            accumulate(v_colors, 3 * gi + 1, g_col_g);
-                            accumulate(v_colors, 3 * gi + 2, g_col_b);
-                            accumulate(v_conics, 3 * gi, g_conic_a);
-                            accumulate(v_conics, 3 * gi + 1, g_conic_b);
-                            accumulate(v_conics, 3 * gi + 2, g_conic_c);
-                            accumulate(v_means2d, 2 * gi, g_mean_x);
-                            accumulate(v_means2d, 2 * gi + 1, g_mean_y);
-                            accumulate(v_opacities, gi, g_opacity);
+                    }
+                    if comptime![plane_ops] {
+                        // One lane adds the plane's sum: 9 atomics per plane, not per thread.
+                        if plane_any(touched) {
+                            let sum = plane_sum_gradient(&grad);
+                            if UNIT_POS_PLANE == 0u32 {
+                                add_gradient(v_means2d, v_conics, v_colors, v_opacities, gi, &sum);
+                            }
                         }
+                    } else if touched {
+                        // Threads whose pixels the Gaussian did not blend skip their atomics.
+                        add_gradient(v_means2d, v_conics, v_colors, v_opacities, gi, &grad);
                     }
                 }
             }

@@ -146,7 +146,15 @@ pub fn render_tensors(
             accumulate_stats: options.accumulate_stats,
             atomics: options.atomics,
             tile_kernel: match options.tile_kernel {
-                TileKernel::Auto if is_software_adapter(&device) => TileKernel::Direct,
+                TileKernel::Auto if is_software_adapter(&device) => {
+                    if crate::device::fixed_plane_size(&device).is_some()
+                        && splat::kernel_refinement("plane_ops")
+                    {
+                        TileKernel::DirectPlanes
+                    } else {
+                        TileKernel::Direct
+                    }
+                }
                 TileKernel::Auto => TileKernel::SharedMemory,
                 chosen => chosen,
             },

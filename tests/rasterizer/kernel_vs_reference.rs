@@ -120,6 +120,16 @@ fn gradients_match_reference_float_atomics() {
         return;
     }
     compare_gradients(10, 300, 123, 82, AtomicMode::FloatAdd, TileKernel::Direct);
+    if plane_ops_available() {
+        compare_gradients(
+            14,
+            300,
+            123,
+            82,
+            AtomicMode::FloatAdd,
+            TileKernel::DirectPlanes,
+        );
+    }
     compare_gradients(
         11,
         2000,
@@ -148,14 +158,75 @@ fn gradients_match_reference_compare_and_swap() {
         AtomicMode::CompareExchange,
         TileKernel::Direct,
     );
+    if plane_ops_available() {
+        compare_gradients(
+            15,
+            300,
+            61,
+            47,
+            AtomicMode::CompareExchange,
+            TileKernel::DirectPlanes,
+        );
+    }
+}
+
+/// Whether the adapter has a fixed plane size, so `TileKernel::DirectPlanes` can run; says so
+/// on stderr when it cannot. Lavapipe (8 lanes) has one, so under `CI=true` its absence fails.
+fn plane_ops_available() -> bool {
+    let available = prisplat::device::fixed_plane_size(&wgpu()).is_some();
+    if !available {
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "CI runs on lavapipe, whose 8-lane planes the DirectPlanes kernels use"
+        );
+        use std::io::Write;
+        let _ = writeln!(
+            std::io::stderr().lock(),
+            "SKIPPED: this adapter has no fixed plane size; the DirectPlanes kernels did not run"
+        );
+    }
+    available
+}
+
+/// On a CPU adapter with fixed-size planes, `TileKernel::Auto` renders with the plane kernels:
+/// the same image as `DirectPlanes` named explicitly, and within float rounding of `Direct`.
+#[test]
+fn auto_picks_the_plane_kernels_where_the_adapter_has_them() {
+    if !plane_ops_available() || !prisplat::device::is_cpu_adapter(&wgpu()) {
+        return;
+    }
+    let data = random_gaussians(800, 3, 31);
+    let cam = camera(57, 40);
+    let image = |tile_kernel| {
+        let options = RenderOptions {
+            rasterizer: Rasterizer::Kernel,
+            tile_kernel,
+            ..RenderOptions::default()
+        };
+        values(prisplat::render::render(&upload(&data, &wgpu()), &cam, &options).rgba())
+    };
+    let auto = image(TileKernel::Auto);
+    let planes = image(TileKernel::DirectPlanes);
+    let direct = image(TileKernel::Direct);
+    assert_eq!(auto, planes, "Auto should render with DirectPlanes here");
+    let (max, _, _) = image_errors(&planes, &direct);
+    assert!(max <= 1e-6, "DirectPlanes vs Direct: max {max:.2e}");
 }
 
 #[test]
 fn stats_match_reference() {
+    check_stats(TileKernel::Direct);
+    if plane_ops_available() {
+        check_stats(TileKernel::DirectPlanes);
+    }
+}
+
+fn check_stats(tile_kernel: TileKernel) {
     let data = random_gaussians(500, 1, 21);
     let cam = camera(40, 30);
     let opts = |rasterizer| RenderOptions {
         rasterizer,
+        tile_kernel,
         accumulate_stats: true,
         ..RenderOptions::default()
     };
@@ -170,7 +241,7 @@ fn stats_match_reference() {
         .filter(|(a, b)| (*a - *b).abs() > 0.5)
         .count();
     eprintln!(
-        "stats: {count_diff} of {} pixel counts differ; weight_sq rel L2 {:.2e}",
+        "stats ({tile_kernel:?}): {count_diff} of {} pixel counts differ; weight_sq rel L2 {:.2e}",
         kc.len(),
         relative_l2(&kw, &rw)
     );

@@ -56,8 +56,9 @@ fn rows_per_thread() -> u32 {
 /// NAME`); results are the same up to float summation order. Names: `two_columns` (the
 /// direct forward blends two pixel columns per thread, else one), `two_columns_backward` (the
 /// same for the direct backward), `merged_buffer` (the direct backward keeps one running sum
-/// per pixel for the α-gradient instead of three colour buffers), `ssim_runs` (the fused SSIM
-/// passes compute `SSIM_RUN` outputs per thread, else one).
+/// per pixel for the α-gradient instead of three colour buffers), `plane_ops`
+/// (`TileKernel::Auto` picks `DirectPlanes` where the adapter allows, else `Direct`), `ssim_runs` (the fused
+/// SSIM passes compute `SSIM_RUN` outputs per thread, else one).
 pub fn kernel_refinement(name: &str) -> bool {
     std::env::var("PRISPLAT_KERNEL_OFF")
         .map(|off| !off.split(',').any(|n| n.trim() == name))
@@ -600,7 +601,11 @@ impl SplatBackend for CubeBackend {
         let aux = alloc.empty(Shape::new([h, w, 2]), DType::F32);
         let pixel_counts = alloc.zeros(Shape::new([n]), DType::F32);
         let weight_sq = alloc.zeros(Shape::new([n]), DType::F32);
-        let direct = config.tile_kernel == TileKernel::Direct;
+        let direct = matches!(
+            config.tile_kernel,
+            TileKernel::Direct | TileKernel::DirectPlanes
+        );
+        let planes = config.tile_kernel == TileKernel::DirectPlanes;
         let cols = direct_cols("two_columns");
         let (count, dim) = grid.tile_launch(direct, cols);
         let [bg_r, bg_g, bg_b] = config.background;
@@ -637,11 +642,23 @@ impl SplatBackend for CubeBackend {
         match (native, direct) {
             (true, false) => launch_forward!(native, rasterize_forward),
             (true, true) => {
-                launch_forward!(native, rasterize_forward_direct, rows_per_thread(), cols)
+                launch_forward!(
+                    native,
+                    rasterize_forward_direct,
+                    rows_per_thread(),
+                    cols,
+                    planes
+                )
             }
             (false, false) => launch_forward!(cas, rasterize_forward),
             (false, true) => {
-                launch_forward!(cas, rasterize_forward_direct, rows_per_thread(), cols)
+                launch_forward!(
+                    cas,
+                    rasterize_forward_direct,
+                    rows_per_thread(),
+                    cols,
+                    planes
+                )
             }
         }
         stage(client, "rasterize forward", &mut t0);
@@ -668,7 +685,11 @@ impl SplatBackend for CubeBackend {
         let v_conics = alloc.zeros(Shape::new([n, 3]), DType::F32);
         let v_colors = alloc.zeros(Shape::new([n, 3]), DType::F32);
         let v_opacities = alloc.zeros(Shape::new([n]), DType::F32);
-        let direct = config.tile_kernel == TileKernel::Direct;
+        let direct = matches!(
+            config.tile_kernel,
+            TileKernel::Direct | TileKernel::DirectPlanes
+        );
+        let planes = config.tile_kernel == TileKernel::DirectPlanes;
         let cols = direct_cols("two_columns_backward");
         let merged = kernel_refinement("merged_buffer");
         let (count, dim) = grid.tile_launch(direct, cols);
@@ -708,7 +729,8 @@ impl SplatBackend for CubeBackend {
                 rasterize_backward_direct,
                 rows_per_thread(),
                 cols,
-                merged
+                merged,
+                planes
             ),
             (false, false) => launch_backward!(cas, rasterize_backward),
             (false, true) => launch_backward!(
@@ -716,7 +738,8 @@ impl SplatBackend for CubeBackend {
                 rasterize_backward_direct,
                 rows_per_thread(),
                 cols,
-                merged
+                merged,
+                planes
             ),
         }
         stage(client, "rasterize backward", &mut t0);

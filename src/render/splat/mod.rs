@@ -55,6 +55,12 @@ pub enum TileKernel {
     /// before its atomics (faster on CPU adapters: barriers are costly there, every per-lane
     /// load is a gather, and float atomics are compare-and-swap loops).
     Direct,
+    /// `Direct` with plane (subgroup) operations: lane 0 of each plane reads each Gaussian and
+    /// broadcasts it, and the backward sums each Gaussian's gradient over the plane before one
+    /// lane's 9 atomics. Needs an adapter with subgroup operations (fails to compile without);
+    /// `Auto` picks it on CPU adapters with a fixed plane size
+    /// ([`crate::device::fixed_plane_size`]).
+    DirectPlanes,
 }
 
 /// Host parameters of one rasterization (everything but the tensors).
