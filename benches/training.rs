@@ -4,7 +4,8 @@
 //! `cargo bench --bench training` (add `-- --quick` for fewer steps). Writes
 //! `docs/training_benchmark.md`. Target on this 2-core lavapipe machine: ≤ 0.5 s per iteration.
 //! `-- --ab NAME` times the fused SSIM term alone with the kernel refinement `NAME` off and on
-//! (`PRISPLAT_KERNEL_OFF`), alternating in one process, and writes nothing.
+//! (`PRISPLAT_KERNEL_OFF`), alternating in one process, and writes nothing; `-- --ab-step NAME`
+//! does the same for the whole 100k-Gaussian step.
 
 #![allow(deprecated)]
 mod common;
@@ -242,6 +243,75 @@ fn ssim_ab(name: &str, a: &Tensor<3>, b: &Tensor<3>) {
     );
 }
 
+/// `n` garden Gaussians at SH `degree` and a training view of them at `camera` whose target is
+/// the same Gaussians with shifted colours, so the loss and its gradients are real.
+fn garden_case(
+    garden: &common::Garden,
+    camera: &prisplat::camera::Camera,
+    n: usize,
+    degree: u32,
+    device: &burn::tensor::Device,
+) -> (prisplat::gaussians::GaussianData, TrainView) {
+    let data = prisplat::train::trainer::with_sh_degree(&garden_gaussians(garden, n), degree);
+    let mut target = data.clone();
+    target
+        .sh_coeffs
+        .iter_mut()
+        .step_by(3)
+        .for_each(|c| *c += 0.3);
+    let image = render(
+        &Gaussians::from_data(&target, device),
+        camera,
+        &RenderOptions::default(),
+    )
+    .rgb;
+    let view = TrainView {
+        name: "garden".into(),
+        camera: camera.clone(),
+        image,
+    };
+    (data, view)
+}
+
+/// A vanilla `Trainer` on one view at full SH degree from the first step, without density
+/// control or exposure: the step itself.
+fn garden_trainer(
+    data: &prisplat::gaussians::GaussianData,
+    view: TrainView,
+    degree: u32,
+    device: &burn::tensor::Device,
+) -> Trainer {
+    let mut config = TrainConfig::default();
+    config.model.sh_degree = degree;
+    config.schedule.sh_degree_interval = 1;
+    config.densify.stop = 0;
+    config.exposure.mode = prisplat::train::config::ExposureMode::Off;
+    Trainer::new(config, data, vec![view], 1.0, device).expect("vanilla trainer")
+}
+
+/// `--ab-step NAME`: the 100k-Gaussian garden training step (median of 3 steps per variant and
+/// round) with the kernel refinement `NAME` off and on, alternating; prints medians and the
+/// median of the per-round on/off ratios.
+fn step_ab(name: &str, garden: &common::Garden, device: &burn::tensor::Device) {
+    let camera = with_size(&garden.camera, 480, 270);
+    let (data, view) = garden_case(garden, &camera, 100_000, 3, device);
+    let mut trainer = garden_trainer(&data, view, 3, device);
+    const ROUNDS: usize = 6;
+    let times = common::ab_rounds(name, ROUNDS, || time_steps(&mut trainer, 1, 3).median);
+    let ratios: Vec<f64> = times[1]
+        .iter()
+        .zip(&times[0])
+        .map(|(on, off)| on / off)
+        .collect();
+    println!(
+        "A/B `{name}`, training step 100k garden Gaussians 480×270, {ROUNDS} alternating \
+         rounds: off {:.3} s / on {:.3} s (on/off {:.3})",
+        median(times[0].clone()),
+        median(times[1].clone()),
+        median(ratios)
+    );
+}
+
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
@@ -260,6 +330,14 @@ fn main() -> Result<()> {
     }
     let garden =
         load_garden().ok_or_else(|| anyhow::anyhow!("../shared/data/garden_points is required"))?;
+    if let Some(name) = args
+        .iter()
+        .position(|a| a == "--ab-step")
+        .and_then(|i| args.get(i + 1))
+    {
+        step_ab(name, &garden, &device);
+        return Ok(());
+    }
     let camera = with_size(&garden.camera, 480, 270);
     let mut phase_table = String::from(
         "| Gaussians | render fwd s | loss fwd s | backward s | Adam s | sum s |\n|---|---|---|---|---|---|\n",
@@ -268,26 +346,7 @@ fn main() -> Result<()> {
         "| Gaussians | SH degree | resolution | median s/iteration | min s | max s | blends/px | steps |\n|---|---|---|---|---|---|---|---|\n",
     );
     for (n, degree) in [(10_000usize, 3u32), (100_000, 3)] {
-        let mut data = garden_gaussians(&garden, n);
-        data = prisplat::train::trainer::with_sh_degree(&data, degree);
-        // Target: the same Gaussians with shifted colours, so the loss and gradients are real.
-        let mut target = data.clone();
-        target
-            .sh_coeffs
-            .iter_mut()
-            .step_by(3)
-            .for_each(|c| *c += 0.3);
-        let target_image = render(
-            &Gaussians::from_data(&target, &device),
-            &camera,
-            &RenderOptions::default(),
-        )
-        .rgb;
-        let view = TrainView {
-            name: "garden".into(),
-            camera: camera.clone(),
-            image: target_image,
-        };
+        let (data, view) = garden_case(&garden, &camera, n, degree, &device);
         let phases = phase_breakdown(&data, &view, &device, if quick { 3 } else { 7 });
         let sum = phases.render + phases.loss + phases.backward + phases.adam;
         println!(
@@ -299,13 +358,7 @@ fn main() -> Result<()> {
             "| {n} | {:.3} | {:.3} | {:.3} | {:.3} | {sum:.3} |",
             phases.render, phases.loss, phases.backward, phases.adam
         )?;
-        let mut config = TrainConfig::default();
-        config.model.sh_degree = degree;
-        config.schedule.sh_degree_interval = 1; // full SH degree from the first step
-        config.densify.stop = 0; // no density control: time the iteration itself
-        config.exposure.mode = prisplat::train::config::ExposureMode::Off;
-        let mut trainer =
-            Trainer::new(config, &data, vec![view], 1.0, &device).expect("vanilla trainer");
+        let mut trainer = garden_trainer(&data, view, degree, &device);
         let (warmup, steps) = if quick { (2, 5) } else { (3, 15) };
         let times = time_steps(&mut trainer, warmup, steps);
         println!("{n} Gaussians: {}", times.summary());

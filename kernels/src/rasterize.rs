@@ -843,16 +843,16 @@ macro_rules! rasterize_kernels {
                         plane_ops,
                     );
                     let sigma_cut = visible_sigma(splat.opacity);
-                    let (row_lo, row_hi) = visible_rows(
-                        splat.my,
-                        splat.ca,
-                        splat.cb,
-                        splat.cc,
-                        sigma_cut,
-                        py0,
-                        rows_per_thread,
-                    );
                     if rel_in_range(longest, list_len, offset) {
+                        let (row_lo, row_hi) = visible_rows(
+                            splat.my,
+                            splat.ca,
+                            splat.cb,
+                            splat.cc,
+                            sigma_cut,
+                            py0,
+                            rows_per_thread,
+                        );
                         for r32 in row_lo..row_hi {
                             let dy = splat.my - ((py0 + r32) as f32 + 0.5f32);
                             #[unroll]
