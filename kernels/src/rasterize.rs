@@ -2,11 +2,13 @@
 //!
 //! One workgroup of `TILE_SIZE × TILE_SIZE` threads per tile, one thread per pixel. The tile's
 //! Gaussians (depth-sorted, see `binning`) are staged through shared memory in batches of
-//! `TILE_PIXELS`. CPU adapters (lavapipe) get "direct" variants instead: one thread per
-//! `ROWS_PER_THREAD`-pixel column, no staging, and a backward that sums each Gaussian's gradient
-//! over the tile in shared memory before its atomics. On such SIMD CPU adapters both sides of
-//! every branch run (masked) and only loop trip counts skip work, so the backward loops over
-//! the tile-uniform rows a Gaussian can reach ([`visible_rows`]). Each kernel exists twice: [`native`] accumulates with float atomic add,
+//! `TILE_PIXELS`. CPU adapters (lavapipe) get "direct" variants instead: each thread blends
+//! `ROWS_PER_THREAD` rows in two columns, reading every Gaussian straight from global memory
+//! (with `plane_ops`, plane lane 0 reads it and broadcasts it to the plane), and the backward
+//! sums each Gaussian's gradient over the thread's pixels (and the plane) before its atomics.
+//! On such SIMD CPU adapters both sides of every branch run (masked) and only loop trip counts
+//! skip work, so the backward loops over the tile-uniform rows a Gaussian can reach
+//! ([`visible_rows`]). Each kernel exists twice: [`native`] accumulates with float atomic add,
 //! [`cas`] with a compare-and-swap loop on the `u32` bits, for adapters without float atomics.
 //!
 //! Buffers (flat, contiguous):
@@ -535,8 +537,11 @@ macro_rules! rasterize_kernels {
             /// memory and evaluated for all of them. Same results as [`rasterize_forward`]; much
             /// faster on CPU adapters (lavapipe), where barriers are costly and every load whose
             /// index is not a compile-time constant is a loop over the SIMD lanes, one scalar
-            /// read per lane and component. Launch: cube count `(tiles_x, tiles_y)`, cube dim
-            /// `(TILE_SIZE / cols_per_thread, TILE_SIZE / rows_per_thread)`.
+            /// read per lane and component. With `plane_ops` (adapters with subgroups) plane
+            /// lane 0 reads each Gaussian and broadcasts it, the statistics are summed over the
+            /// plane before one lane's atomics, and a plane leaves the list together. Launch:
+            /// cube count `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE / cols_per_thread,
+            /// TILE_SIZE / rows_per_thread)`.
             #[cube(launch)]
             pub fn rasterize_forward_direct(
                 means2d: &[f32],
@@ -730,8 +735,12 @@ macro_rules! rasterize_kernels {
             /// α-gradient needs only that sum (`v_α = T·(c·v) − s/(1−α)`), and its update is
             /// `s += α·T·(c·v)`. Each private-array access is a per-lane loop on lavapipe when
             /// the row index is dynamic, so this cuts them from 14 to 8 per pixel and Gaussian.
-            /// Launch: cube count `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE / cols_per_thread,
-            /// TILE_SIZE / rows_per_thread)`.
+            ///
+            /// With `plane_ops` plane lane 0 reads each list entry and broadcasts it, and the 9
+            /// gradients are summed over the plane before one lane's atomics (forward+backward
+            /// on/off 0.84 at 100k, 648×420, docs/rasterizer.md). Launch: cube count
+            /// `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE / cols_per_thread, TILE_SIZE /
+            /// rows_per_thread)`.
             #[cube(launch)]
             pub fn rasterize_backward_direct(
                 means2d: &[f32],
