@@ -229,14 +229,23 @@ const AB_ROUNDS: usize = 12;
 /// and the median of the per-round on/off ratios.
 fn ssim_ab(name: &str, a: &Tensor<3>, b: &Tensor<3>) {
     let times = common::ab_rounds(name, AB_ROUNDS, || time_ssim(a, b, true));
+    print_ab(
+        name,
+        &format!("fused SSIM fwd+bwd 480×270, {AB_ROUNDS} alternating rounds"),
+        &times,
+    );
+}
+
+/// Prints an `--ab` result: each variant's median seconds and the median of the per-round
+/// on/off ratios.
+fn print_ab(name: &str, what: &str, times: &[Vec<f64>; 2]) {
     let ratios: Vec<f64> = times[1]
         .iter()
         .zip(&times[0])
         .map(|(on, off)| on / off)
         .collect();
     println!(
-        "A/B `{name}`, fused SSIM fwd+bwd 480×270, {AB_ROUNDS} alternating rounds: off {:.4} s / \
-         on {:.4} s (on/off {:.3})",
+        "A/B `{name}`, {what}: off {:.4} s / on {:.4} s (on/off {:.3})",
         median(times[0].clone()),
         median(times[1].clone()),
         median(ratios)
@@ -298,17 +307,10 @@ fn step_ab(name: &str, garden: &common::Garden, device: &burn::tensor::Device) {
     let mut trainer = garden_trainer(&data, view, 3, device);
     const ROUNDS: usize = 6;
     let times = common::ab_rounds(name, ROUNDS, || time_steps(&mut trainer, 1, 3).median);
-    let ratios: Vec<f64> = times[1]
-        .iter()
-        .zip(&times[0])
-        .map(|(on, off)| on / off)
-        .collect();
-    println!(
-        "A/B `{name}`, training step 100k garden Gaussians 480×270, {ROUNDS} alternating \
-         rounds: off {:.3} s / on {:.3} s (on/off {:.3})",
-        median(times[0].clone()),
-        median(times[1].clone()),
-        median(ratios)
+    print_ab(
+        name,
+        &format!("training step 100k garden Gaussians 480×270, {ROUNDS} alternating rounds"),
+        &times,
     );
 }
 

@@ -265,60 +265,12 @@ fn backward_pixel(
     blended
 }
 
-/// Reads list entry `entry` (its Gaussian id and [`ScreenSplat`]) in plane lane 0 only and
-/// broadcasts it to the plane. Every lane of a tile's plane blends the same entry, and on
-/// lavapipe a storage-buffer read whose address is not built from constants is a loop over
-/// the SIMD lanes with two trips through the stack per lane and component; with the other
-/// lanes masked off that loop does one read, and the broadcast is a register operation. Call
-/// in control flow where plane lane 0 is active.
-#[cube]
-fn load_entry_broadcast(
-    gaussian_ids: &[u32],
-    entry: usize,
-    means2d: &[f32],
-    conics: &[f32],
-    colors: &[f32],
-    opacities: &[f32],
-) -> (usize, ScreenSplat) {
-    let mut gi = 0u32;
-    let mut mx = 0.0f32;
-    let mut my = 0.0f32;
-    let mut ca = 0.0f32;
-    let mut cb = 0.0f32;
-    let mut cc = 0.0f32;
-    let mut opacity = 0.0f32;
-    let mut col_r = 0.0f32;
-    let mut col_g = 0.0f32;
-    let mut col_b = 0.0f32;
-    if UNIT_POS_PLANE == 0u32 {
-        gi = gaussian_ids[entry];
-        let g = gi as usize;
-        mx = means2d[2 * g];
-        my = means2d[2 * g + 1];
-        ca = conics[3 * g];
-        cb = conics[3 * g + 1];
-        cc = conics[3 * g + 2];
-        opacity = opacities[g];
-        col_r = colors[3 * g];
-        col_g = colors[3 * g + 1];
-        col_b = colors[3 * g + 2];
-    }
-    let splat = ScreenSplat {
-        mx: plane_broadcast(mx, 0u32),
-        my: plane_broadcast(my, 0u32),
-        ca: plane_broadcast(ca, 0u32),
-        cb: plane_broadcast(cb, 0u32),
-        cc: plane_broadcast(cc, 0u32),
-        opacity: plane_broadcast(opacity, 0u32),
-        col_r: plane_broadcast(col_r, 0u32),
-        col_g: plane_broadcast(col_g, 0u32),
-        col_b: plane_broadcast(col_b, 0u32),
-    };
-    (plane_broadcast(gi, 0u32) as usize, splat)
-}
-
-/// List entry `entry`'s Gaussian id and [`ScreenSplat`]: read by every lane, or with
-/// `broadcast` by plane lane 0 only ([`load_entry_broadcast`]).
+/// List entry `entry`'s Gaussian id and [`ScreenSplat`], read by every lane, or with
+/// `broadcast` by plane lane 0 only and broadcast to the plane. Every lane of a tile's plane
+/// blends the same entry, and on lavapipe a storage-buffer read whose address is not built
+/// from constants is a loop over the SIMD lanes with two trips through the stack per lane and
+/// component; with the other lanes masked off that loop does one read, and the broadcast is a
+/// register operation. With `broadcast`, call in control flow where plane lane 0 is active.
 #[cube]
 fn load_entry(
     gaussian_ids: &[u32],
@@ -330,7 +282,41 @@ fn load_entry(
     #[comptime] broadcast: bool,
 ) -> (usize, ScreenSplat) {
     if comptime![broadcast] {
-        load_entry_broadcast(gaussian_ids, entry, means2d, conics, colors, opacities)
+        let mut gi = 0u32;
+        let mut mx = 0.0f32;
+        let mut my = 0.0f32;
+        let mut ca = 0.0f32;
+        let mut cb = 0.0f32;
+        let mut cc = 0.0f32;
+        let mut opacity = 0.0f32;
+        let mut col_r = 0.0f32;
+        let mut col_g = 0.0f32;
+        let mut col_b = 0.0f32;
+        if UNIT_POS_PLANE == 0u32 {
+            gi = gaussian_ids[entry];
+            let s = load_splat(means2d, conics, colors, opacities, gi as usize);
+            mx = s.mx;
+            my = s.my;
+            ca = s.ca;
+            cb = s.cb;
+            cc = s.cc;
+            opacity = s.opacity;
+            col_r = s.col_r;
+            col_g = s.col_g;
+            col_b = s.col_b;
+        }
+        let splat = ScreenSplat {
+            mx: plane_broadcast(mx, 0u32),
+            my: plane_broadcast(my, 0u32),
+            ca: plane_broadcast(ca, 0u32),
+            cb: plane_broadcast(cb, 0u32),
+            cc: plane_broadcast(cc, 0u32),
+            opacity: plane_broadcast(opacity, 0u32),
+            col_r: plane_broadcast(col_r, 0u32),
+            col_g: plane_broadcast(col_g, 0u32),
+            col_b: plane_broadcast(col_b, 0u32),
+        };
+        (plane_broadcast(gi, 0u32) as usize, splat)
     } else {
         let gi = gaussian_ids[entry] as usize;
         (gi, load_splat(means2d, conics, colors, opacities, gi))
@@ -338,7 +324,7 @@ fn load_entry(
 }
 
 /// `value` read in plane lane 0 only and broadcast, or read by every lane (see
-/// [`load_entry_broadcast`]).
+/// [`load_entry`]).
 #[cube]
 fn load_scalar(buf: &[f32], i: usize, #[comptime] broadcast: bool) -> f32 {
     if comptime![broadcast] {
