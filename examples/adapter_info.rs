@@ -1,4 +1,6 @@
-//! Prints the wgpu adapter and whether it supports float atomic add (used by `.ci/run`).
+//! Prints the wgpu adapter, whether it supports float atomic add, and its fixed plane
+//! (subgroup) size if any, which picks the `DirectPlanes` tile kernels on CPU adapters (used by
+//! `.ci/run`).
 
 fn main() {
     let device = prisplat::device::wgpu_device();
@@ -9,6 +11,13 @@ fn main() {
             "supported (native path)"
         } else {
             "not supported (compare-and-swap path)"
+        }
+    );
+    println!(
+        "plane size: {}",
+        match prisplat::device::fixed_plane_size(&device) {
+            Some(lanes) => format!("{lanes} lanes, fixed"),
+            None => "not fixed (the direct kernels read without plane operations)".into(),
         }
     );
 }
