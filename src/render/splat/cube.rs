@@ -57,8 +57,8 @@ fn rows_per_thread() -> u32 {
 /// direct forward blends two pixel columns per thread, else one), `two_columns_backward` (the
 /// same for the direct backward), `merged_buffer` (the direct backward keeps one running sum
 /// per pixel for the α-gradient instead of three colour buffers), `plane_ops`
-/// (`TileKernel::Auto` picks `DirectPlanes` where the adapter allows, else `Direct`), `ssim_runs` (the fused
-/// SSIM passes compute `SSIM_RUN` outputs per thread, else one).
+/// (`TileKernel::Auto` picks `DirectPlanes` where the adapter allows, else `Direct`),
+/// `ssim_runs` (the fused SSIM passes compute `SSIM_RUN` outputs per thread, else one).
 pub fn kernel_refinement(name: &str) -> bool {
     std::env::var("PRISPLAT_KERNEL_OFF")
         .map(|off| !off.split(',').any(|n| n.trim() == name))
@@ -601,10 +601,7 @@ impl SplatBackend for CubeBackend {
         let aux = alloc.empty(Shape::new([h, w, 2]), DType::F32);
         let pixel_counts = alloc.zeros(Shape::new([n]), DType::F32);
         let weight_sq = alloc.zeros(Shape::new([n]), DType::F32);
-        let direct = matches!(
-            config.tile_kernel,
-            TileKernel::Direct | TileKernel::DirectPlanes
-        );
+        let direct = config.tile_kernel.is_direct();
         let planes = config.tile_kernel == TileKernel::DirectPlanes;
         let cols = direct_cols("two_columns");
         let (count, dim) = grid.tile_launch(direct, cols);
@@ -685,10 +682,7 @@ impl SplatBackend for CubeBackend {
         let v_conics = alloc.zeros(Shape::new([n, 3]), DType::F32);
         let v_colors = alloc.zeros(Shape::new([n, 3]), DType::F32);
         let v_opacities = alloc.zeros(Shape::new([n]), DType::F32);
-        let direct = matches!(
-            config.tile_kernel,
-            TileKernel::Direct | TileKernel::DirectPlanes
-        );
+        let direct = config.tile_kernel.is_direct();
         let planes = config.tile_kernel == TileKernel::DirectPlanes;
         let cols = direct_cols("two_columns_backward");
         let merged = kernel_refinement("merged_buffer");

@@ -63,6 +63,14 @@ pub enum TileKernel {
     DirectPlanes,
 }
 
+impl TileKernel {
+    /// Whether this is one of the CPU-adapter kernel pairs (`Direct`, `DirectPlanes`), whose
+    /// launch shape and arguments differ from `SharedMemory`'s.
+    pub fn is_direct(self) -> bool {
+        matches!(self, Self::Direct | Self::DirectPlanes)
+    }
+}
+
 /// Host parameters of one rasterization (everything but the tensors).
 #[derive(Clone, Debug, PartialEq)]
 pub struct RasterConfig {
