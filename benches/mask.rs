@@ -1,7 +1,9 @@
 //! Mask features: cost and usefulness of each backbone / tap choice on the procedural
-//! distractor benchmark (160×120, medium occlusion), on the wgpu device.
+//! distractor benchmark (160×120, medium occlusion), on the wgpu device, and the default choice
+//! once more with the whole mask on the default feature device (Flex beside lavapipe).
 //!
-//! For each feature choice: seconds per feature extraction at the coarse (12²) and fine (24²)
+//! For each feature choice: seconds of `DistractorMask::new` (the 32 views' cached features,
+//! one run, first calls included), seconds per feature extraction at the coarse (12²) and fine (24²)
 //! grids, seconds for the loss mask and for one supervision step, and a **probe**: the mask MLP
 //! trained directly on ground-truth distractor masks of 24 training views (BCE, Adam 1e-3,
 //! 300 steps) and scored (IoU / precision / recall of the distractor class) on 8 other views —
@@ -86,43 +88,55 @@ fn main() -> Result<()> {
         .collect();
     let mobilenet = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data/mobilenet_v2/mobilenet_v2.safetensors");
-    let choices: Vec<(&str, BackboneKind, Vec<usize>)> = vec![
+    let on_train = FeatureDevice::Train;
+    let choices: Vec<(&str, BackboneKind, Vec<usize>, FeatureDevice)> = vec![
         (
             "MobileNetV2 blocks 6+13 (128 ch, stride 16)",
             BackboneKind::MobilenetV2,
             vec![6, 13],
+            on_train,
         ),
         (
             "MobileNetV2 block 6 (32 ch, stride 8)",
             BackboneKind::MobilenetV2,
             vec![6],
+            on_train,
         ),
         (
             "MobileNetV2 block 13 (96 ch, stride 16)",
             BackboneKind::MobilenetV2,
             vec![13],
+            on_train,
         ),
         (
             "random 3-layer CNN (64 ch, stride 8)",
             BackboneKind::RandomCnn,
             vec![6],
+            on_train,
+        ),
+        (
+            "MobileNetV2 blocks 6+13, the whole mask on the default feature device (Flex beside lavapipe)",
+            BackboneKind::MobilenetV2,
+            vec![6, 13],
+            FeatureDevice::Auto,
         ),
     ];
     let mut table = String::from(
-        "| features | s / extraction 12² | s / extraction 24² | s / loss mask | s / supervision step | probe IoU | probe precision | probe recall |\n|---|---|---|---|---|---|---|---|\n",
+        "| features | s / start-up, 32 views | s / extraction 12² | s / extraction 24² | s / loss mask | s / supervision step | probe IoU | probe precision | probe recall |\n|---|---|---|---|---|---|---|---|---|\n",
     );
-    for (label, kind, taps) in choices {
+    for (label, kind, taps, feature_device) in choices {
         let config = MaskConfig {
             backbone: kind,
             weights: mobilenet.display().to_string(),
             taps,
             fine_grid: 24,
             coarse_grid: 12,
-            // The rows time the backbone on the training device; the NdArray row follows.
-            feature_device: FeatureDevice::Train,
+            feature_device,
             ..MaskConfig::default()
         };
+        let started = Instant::now();
         let mut mask = DistractorMask::new(&config, &images, 0, &device)?;
+        let start_up = started.elapsed().as_secs_f64();
         let sync3 = |t: &Tensor<3>| {
             let _ = t.clone().sum().into_data();
         };
@@ -164,6 +178,18 @@ fn main() -> Result<()> {
                 let _ = t.clone().into_data();
             },
         );
+        if feature_device != on_train {
+            // The same features as the first row (tests/mask: the two devices agree); only the
+            // costs differ.
+            let _ = writeln!(
+                table,
+                "| {label} | {start_up:.2} | {extract_coarse:.3} | {extract_fine:.3} | {loss_mask:.3} | {supervision:.3} | as row 1 | | |"
+            );
+            println!(
+                "{label}: start-up {start_up:.2} s, extraction {extract_coarse:.3}/{extract_fine:.3} s, loss mask {loss_mask:.3} s, supervision {supervision:.3} s"
+            );
+            continue;
+        }
         // Probe: MLP on ground-truth labels (static = 1 − alpha > 0.5), 24 train / 8 held out.
         let channels = mask.backbone.channels();
         let mut probe = MaskMlpParams::init(channels, 16, 1, &device);
@@ -228,7 +254,7 @@ fn main() -> Result<()> {
         let s = counts.scores();
         let _ = writeln!(
             table,
-            "| {label} | {extract_coarse:.3} | {extract_fine:.3} | {loss_mask:.3} | {supervision:.3} | {:.3} | {:.3} | {:.3} |",
+            "| {label} | {start_up:.2} | {extract_coarse:.3} | {extract_fine:.3} | {loss_mask:.3} | {supervision:.3} | {:.3} | {:.3} | {:.3} |",
             s.iou, s.precision, s.recall
         );
         println!(
@@ -247,13 +273,49 @@ fn main() -> Result<()> {
     let cpu_fine = time(reps, || backbone.features(image.clone(), 24), sync3);
     let _ = writeln!(
         table,
-        "| MobileNetV2 block 13 on the Flex CPU backend | {cpu_coarse:.3} | {cpu_fine:.3} | – | – | – | – | – |"
+        "| MobileNetV2 block 13 on the Flex CPU backend | – | {cpu_coarse:.3} | {cpu_fine:.3} | – | – | – | – | – |"
     );
     println!("flex block 13: {cpu_coarse:.3}/{cpu_fine:.3} s");
+    // The start-up's cached features on Flex: the 32 views one pass each against batched
+    // passes, alternating (A/B in one run).
+    let backbone = prisplat::mask::backbone::Backbone::mobilenet_v2(&mobilenet, &[6, 13], &cpu)?;
+    let views: Vec<Tensor<3>> = images
+        .iter()
+        .map(|i| Tensor::<3>::from_data(i.clone().into_data(), &cpu))
+        .collect();
+    let sync_all = |f: &Vec<Tensor<3>>| {
+        let _ = Tensor::cat(f.iter().map(|t| t.clone().sum()).collect(), 0).into_data();
+    };
+    let (mut alone, mut batched) = (Vec::new(), Vec::new());
+    for round in 0..=reps {
+        // Round 0 warms up (first calls of each shape).
+        let t = Instant::now();
+        let f: Vec<_> = views
+            .iter()
+            .map(|v| backbone.features(v.clone(), 24))
+            .collect();
+        sync_all(&f);
+        let a = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let f = backbone.batch_features(&views, 24);
+        sync_all(&f);
+        let b = t.elapsed().as_secs_f64();
+        if round > 0 {
+            alone.push(a);
+            batched.push(b);
+        }
+    }
+    let (alone, batched) = (median(alone), median(batched));
+    let _ = writeln!(
+        table,
+        "\nStart-up features of the 32 views on Flex (blocks 6+13, 24² grid), alternating in one run: one pass per view {alone:.3} s, batched ({} views per pass) {batched:.3} s.",
+        prisplat::mask::backbone::FEATURE_BATCH
+    );
+    println!("flex start-up features: alone {alone:.3} s, batched {batched:.3} s");
     let doc = format!(
         "# Mask features: cost and usefulness\n\nDevice: {adapter}. Command: `cargo bench --bench mask{}`.\n\
          Data: procedural benchmark, 160×120, medium occlusion (seed 0), 32 training views.\n\
-         Timings are medians of {reps} runs. The probe trains the mask MLP (C→16→1) on ground-truth\n\
+         Timings are medians of {reps} runs, but the start-up (one run, first calls included). The probe trains the mask MLP (C→16→1) on ground-truth\n\
          labels of 24 views ({probe_steps} Adam steps, lr 1e-2, BCE) and scores the distractor class\n\
          on the other 8 views at the method's threshold 0.25.\n\n{table}",
         if quick { " -- --quick" } else { "" }

@@ -5,7 +5,14 @@
 //! masks `[H,W]`, feature grids `[C,G,G]`.
 //!
 //! Per training view the features of the ground-truth image are computed once (fine grid for
-//! the MLP input and the fine supervision, coarse grid for the coarse supervision). Each step
+//! the MLP input and the fine supervision, coarse grid for the coarse supervision).
+//!
+//! Everything of the mask — backbone, cached features, the MLP, its loss and its backward —
+//! runs on the *feature device* (`mask.feature_device`: the CPU tensor backend beside a CPU
+//! Vulkan driver, else the training device). Only the render crosses over each step (`[H,W,3]`
+//! read back), and the loss mask comes back (`[H,W]`); the MLP's backward is its own, apart from
+//! the Gaussians'. On lavapipe the MLP's matmuls had cost 8.5 s of autotuning and tens of ms per
+//! step (docs/results.md, "Speed of the mask method"). Each step
 //! [`DistractorMask::supervision_loss`] builds the targets from the detached render:
 //! residual masks L/U from a running residual histogram ([`residual`]) and the feature
 //! agreement `τ_f = clip(2·cos(F_gt, F_render) − 1, 0, 1)`, and returns
@@ -42,9 +49,10 @@ pub enum Supervision {
     Fine,
 }
 
-/// The MLP loss of one step and the leaves it differentiates.
+/// The MLP loss of one step and the leaves it differentiates, all on the mask's feature device.
 pub struct MaskLoss {
-    /// Total, one element, differentiable w.r.t. the MLP leaves.
+    /// Total, one element, differentiable w.r.t. the MLP leaves (its own graph: backward it
+    /// apart from the Gaussians' loss, [`DistractorMask::step`]).
     pub total: Tensor<1>,
     /// The leaves whose gradients [`DistractorMask::step`] applies.
     pub leaves: MaskMlpLeaves,
@@ -64,16 +72,19 @@ pub struct DistractorMask {
     pub backbone_name: String,
     /// Frozen extractor of the feature-agreement target (`supervision_taps`).
     pub supervision_backbone: Backbone,
-    /// `[C,Gf,Gf]` MLP-input features of each training image (fine grid).
+    /// `[C,Gf,Gf]` MLP-input features of each training image (fine grid), feature device.
     fine: Vec<Tensor<3>>,
-    /// `[C',Gf,Gf]` supervision features of each training image (fine grid).
+    /// `[C',Gf,Gf]` supervision features of each training image (fine grid), feature device.
     target_fine: Vec<Tensor<3>>,
-    /// `[C',Gc,Gc]` supervision features of each training image (coarse grid).
+    /// `[C',Gc,Gc]` supervision features of each training image (coarse grid), feature device.
     target_coarse: Vec<Tensor<3>>,
-    /// The MLP with its Adam moments.
+    /// The MLP with its Adam moments, on the feature device.
     pub mlp: MaskMlpParams,
-    /// Device the backbone runs on.
+    /// Device the backbone, the MLP and its loss run on.
     pub feature_device: Device,
+    /// The training device: where the masks handed out ([`Self::probability`],
+    /// [`Self::loss_mask`], [`Self::loss_mask_of`]) live.
+    train_device: Device,
     /// Running residual histogram.
     pub histogram: ResidualHistogram,
     adam: Adam,
@@ -142,19 +153,12 @@ pub fn erode(mask: Tensor<2>, size: usize) -> Tensor<2> {
         .reshape([h, w])
 }
 
-/// Backbone features of `image` computed on `feature_device`, returned on `device`.
-fn features_on(
-    backbone: &Backbone,
-    feature_device: &Device,
-    image: Tensor<3>,
-    grid: usize,
-    device: &Device,
-) -> Tensor<3> {
-    let features = backbone.features(image, grid);
-    if feature_device == device {
-        features
+/// `tensor` on `device` (a copy through the host when it lives elsewhere).
+fn moved<const D: usize>(tensor: Tensor<D>, device: &Device) -> Tensor<D> {
+    if tensor.device() == *device {
+        tensor
     } else {
-        Tensor::from_data(features.into_data(), device)
+        Tensor::from_data(tensor.into_data(), device)
     }
 }
 
@@ -197,23 +201,11 @@ impl DistractorMask {
                 "random_cnn".to_string(),
             ),
         };
-        let extract = |net: &Backbone, image: &Tensor<3>, grid: usize| {
-            features_on(net, fd, image.clone(), grid, device)
-        };
-        let fine = images
-            .iter()
-            .map(|i| extract(&backbone, i, config.fine_grid))
-            .collect();
-        let sup = &supervision_backbone;
-        let target_fine = images
-            .iter()
-            .map(|i| extract(sup, i, config.fine_grid))
-            .collect();
-        let target_coarse = images
-            .iter()
-            .map(|i| extract(sup, i, config.coarse_grid))
-            .collect();
-        let mlp = MaskMlpParams::init(backbone.channels(), config.hidden, seed, device);
+        // Batched passes over the views (docs/results.md, "Speed of the mask method").
+        let fine = backbone.batch_features(images, config.fine_grid);
+        let target_fine = supervision_backbone.batch_features(images, config.fine_grid);
+        let target_coarse = supervision_backbone.batch_features(images, config.coarse_grid);
+        let mlp = MaskMlpParams::init(backbone.channels(), config.hidden, seed, fd);
         Ok(Self {
             config: config.clone(),
             histogram: ResidualHistogram::new(config.histogram_bins, config.histogram_decay),
@@ -225,6 +217,7 @@ impl DistractorMask {
                 format!("{backbone_name} on the CPU backend")
             },
             feature_device,
+            train_device: device.clone(),
             supervision_backbone,
             fine,
             target_fine,
@@ -236,13 +229,12 @@ impl DistractorMask {
     /// Replaces the cached features of training view `view` (MLP input and supervision
     /// targets) by those of `image` `[H,W,3]` — a harmonised view's Ĥ (docs/method.md §5 step 4).
     pub fn replace_features(&mut self, view: usize, image: &Tensor<3>) {
-        let device = image.device();
-        let fd = &self.feature_device;
+        let image = moved(image.clone(), &self.feature_device);
         let g = (self.config.fine_grid, self.config.coarse_grid);
-        self.fine[view] = features_on(&self.backbone, fd, image.clone(), g.0, &device);
+        self.fine[view] = self.backbone.features(image.clone(), g.0);
         let sup = &self.supervision_backbone;
-        self.target_fine[view] = features_on(sup, fd, image.clone(), g.0, &device);
-        self.target_coarse[view] = features_on(sup, fd, image.clone(), g.1, &device);
+        self.target_fine[view] = sup.features(image.clone(), g.0);
+        self.target_coarse[view] = sup.features(image, g.1);
     }
 
     /// Empties the residual histogram (right after the harmonisation event, docs/method.md §3).
@@ -251,29 +243,41 @@ impl DistractorMask {
             ResidualHistogram::new(self.config.histogram_bins, self.config.histogram_decay);
     }
 
-    /// Static probability `m` of training view `view` at `[H,W]` (no gradients).
-    pub fn probability(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
+    /// Static probability `m` of training view `view` at `[H,W]` on the feature device.
+    fn probability_here(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
         self.mlp
             .module()
             .forward_grid(self.fine[view].clone(), height, width)
     }
 
-    /// The loss mask `S' = erode(m > threshold)` of view `view`, `[H,W]` in {0,1}.
-    pub fn loss_mask(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
-        self.loss_mask_of(self.probability(view, height, width))
+    /// Static probability `m` of training view `view` at `[H,W]` (no gradients), on the
+    /// training device.
+    pub fn probability(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
+        moved(
+            self.probability_here(view, height, width),
+            &self.train_device,
+        )
     }
 
-    /// The loss mask `S' = erode(m > threshold)` of a static probability `[H,W]` (e.g. the
-    /// detached [`MaskLoss::probability`] of this step).
+    /// The loss mask `S' = erode(m > threshold)` of view `view`, `[H,W]` in {0,1}, on the
+    /// training device.
+    pub fn loss_mask(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
+        self.loss_mask_of(self.probability_here(view, height, width))
+    }
+
+    /// The loss mask `S' = erode(m > threshold)` of a static probability `[H,W]` on any device
+    /// (e.g. the detached [`MaskLoss::probability`] of this step), eroded where it lives and
+    /// returned on the training device.
     pub fn loss_mask_of(&self, probability: Tensor<2>) -> Tensor<2> {
         let binary = probability.greater_elem(self.config.threshold).float();
-        erode(binary, self.config.erosion)
+        moved(erode(binary, self.config.erosion), &self.train_device)
     }
 
     /// The MLP loss of one step for view `view` with ground truth `image` and the detached
-    /// `render` (both `[H,W,3]`), at 1-based iteration `iteration` (drives the prior's decay
-    /// `exp(−t / prior_decay)`). The MLP runs on the view's cached fine features. Updates the
-    /// residual histogram.
+    /// `render` (both `[H,W,3]`, on any device), at 1-based iteration `iteration` (drives the
+    /// prior's decay `exp(−t / prior_decay)`). The MLP runs on the view's cached fine features.
+    /// Everything is computed on the feature device (one read-back of `render` when it lives
+    /// elsewhere). Updates the residual histogram.
     pub fn supervision_loss(
         &mut self,
         view: usize,
@@ -284,7 +288,8 @@ impl DistractorMask {
         supervision: Supervision,
     ) -> MaskLoss {
         let [height, width, _] = image.dims();
-        let device = image.device();
+        let device = self.feature_device.clone();
+        let (render, image) = (moved(render, &device), moved(image, &device));
         let cfg = &self.config;
         // 1. Residual masks L (θ_lo) and U (θ_hi).
         let factor = match supervision {
@@ -325,13 +330,7 @@ impl DistractorMask {
             Supervision::Coarse => (cfg.coarse_grid, &self.target_coarse[view]),
             Supervision::Fine => (cfg.fine_grid, &self.target_fine[view]),
         };
-        let rendered = features_on(
-            &self.supervision_backbone,
-            &self.feature_device,
-            render,
-            grid,
-            &device,
-        );
+        let rendered = self.supervision_backbone.features(render, grid);
         let cosine = (gt.clone() * rendered).sum_dim(0); // [1,G,G]
         let target = cosine.mul_scalar(2.0).sub_scalar(1.0).clamp(0.0, 1.0);
         let target = resize(target.unsqueeze_dim(0), height, width).reshape([height, width]);
@@ -355,7 +354,7 @@ impl DistractorMask {
         }
     }
 
-    /// Applies the MLP's Adam step from `grads`.
+    /// Applies the MLP's Adam step from `grads` (of [`MaskLoss::total`]'s own backward).
     pub fn step(&mut self, leaves: &MaskMlpLeaves, grads: &burn::tensor::Gradients) {
         self.mlp.step(&self.adam, self.config.lr, leaves, grads);
     }

@@ -246,11 +246,13 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
         trainer.exposure.views[i] = get(&map, &meta, &format!("exposure.{i}"), &device, path)?;
     }
     if let Some(mask) = &mut trainer.mask {
+        // The MLP lives on the mask's feature device (the CPU tensor backend beside lavapipe).
+        let fd = mask.feature_device.clone();
         let mlp = &mut mask.mlp;
-        mlp.hidden_weight = get(&map, &meta, "mask.hidden_weight", &device, path)?;
-        mlp.hidden_bias = get(&map, &meta, "mask.hidden_bias", &device, path)?;
-        mlp.output_weight = get(&map, &meta, "mask.output_weight", &device, path)?;
-        mlp.output_bias = get(&map, &meta, "mask.output_bias", &device, path)?;
+        mlp.hidden_weight = get(&map, &meta, "mask.hidden_weight", &fd, path)?;
+        mlp.hidden_bias = get(&map, &meta, "mask.hidden_bias", &fd, path)?;
+        mlp.output_weight = get(&map, &meta, "mask.output_weight", &fd, path)?;
+        mlp.output_bias = get(&map, &meta, "mask.output_bias", &fd, path)?;
         let bins: Vec<f64> = meta
             .get("mask.histogram")
             .and_then(|h| serde_json::from_str(h).ok())

@@ -497,7 +497,18 @@ impl Trainer {
             )),
             _ => None,
         };
-        self.profile.mark("mask: supervision loss", &device);
+        // The MLP's loss is its own graph on the mask's feature device (docs/method.md §3: it
+        // sees only the detached render): backward and step it here.
+        let mask_total = match (&mut self.mask, &mask_loss) {
+            (Some(mask), Some(m)) => {
+                let grads = m.total.backward();
+                mask.step(&m.leaves, &grads);
+                Some(m.total.clone().inner())
+            }
+            _ => None,
+        };
+        self.profile
+            .mark("mask: supervision loss, backward, Adam", &device);
         // The loss mask of this step: from the MLP pass the supervision already made, else one
         // pass without gradients.
         let static_mask = match (&self.mask, masked, &mask_loss) {
@@ -538,13 +549,7 @@ impl Trainer {
         let mse = (rgb.clone().detach().inner() - view.image.clone())
             .powi_scalar(2)
             .mean();
-        // One backward pass: the MLP loss sees only the detached render and the 3DGS loss only
-        // the detached mask, so the two gradients do not mix.
-        let total = match &mask_loss {
-            Some(m) => loss.clone() + m.total.clone(),
-            None => loss.clone(),
-        };
-        let grads = total.backward();
+        let grads = loss.backward();
         self.profile.mark("backward", &device);
 
         let plan = self.density_plan(it);
@@ -562,10 +567,6 @@ impl Trainer {
         self.params
             .step(&self.adam, self.rates_at(it), &leaves, &grads);
         self.profile.mark("Adam (Gaussians)", &device);
-        if let (Some(mask), Some(m)) = (&mut self.mask, &mask_loss) {
-            mask.step(&m.leaves, &grads);
-        }
-        self.profile.mark("mask: MLP Adam", &device);
         if let Some(leaf) = &exposure_leaf
             && let Some(g) = leaf.grad(&grads)
         {
@@ -578,12 +579,19 @@ impl Trainer {
             self.exposure.step(v, lr, g);
         }
         let mut transaction = Transaction::default().register(loss.inner()).register(mse);
-        if let Some(m) = &mask_loss {
-            transaction = transaction.register(m.total.clone().inner());
-        }
         if let Some(s) = &static_mask {
             transaction = transaction.register(s.clone().mean());
         }
+        // The MLP's loss joins the one read-back when it lives on the training device (a GPU);
+        // beside lavapipe it is on the CPU backend, already computed.
+        let mask_total = mask_total.map(|total| {
+            if total.device() == device {
+                transaction = std::mem::take(&mut transaction).register(total);
+                None
+            } else {
+                Some(total.into_scalar::<f32>())
+            }
+        });
         let values = transaction.execute();
         let scalar = |d: &TensorData| {
             d.clone()
@@ -594,12 +602,10 @@ impl Trainer {
                 .unwrap_or(f32::NAN)
         };
         let (loss_value, mse_value) = (scalar(&values[0]), scalar(&values[1]));
-        let mut next = 2;
-        let mask_loss_value = mask_loss.as_ref().map(|_| {
-            next += 1;
-            scalar(&values[next - 1])
-        });
-        let static_fraction = static_mask.as_ref().map_or(1.0, |_| scalar(&values[next]));
+        let static_fraction = static_mask.as_ref().map_or(1.0, |_| scalar(&values[2]));
+        let mask_index = 2 + usize::from(static_mask.is_some());
+        let mask_loss_value =
+            mask_total.map(|read| read.unwrap_or_else(|| scalar(&values[mask_index])));
         self.profile.mark("exposure + read-back", &device);
 
         self.iteration = it;

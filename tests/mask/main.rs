@@ -9,7 +9,7 @@ mod common;
 use burn::tensor::{Device, Tensor, TensorData};
 use common::{assert_similar_gaussian_counts, fit_options, shared, temp_dir};
 use prisplat::fit::{FitOutcome, fit};
-use prisplat::mask::config::{BackboneKind, MaskConfig};
+use prisplat::mask::config::{BackboneKind, FeatureDevice, MaskConfig};
 use prisplat::mask::{DistractorMask, Supervision};
 use prisplat::scene::Split;
 use prisplat::scene::benchmark::{
@@ -195,6 +195,43 @@ fn the_flex_cpu_backend_extracts_the_same_mobilenet_features_as_the_wgpu_device(
     );
 }
 
+/// The start-up's batched passes (`FEATURE_BATCH` views per pass, and a last partial batch)
+/// give each view the features of its own pass.
+#[test]
+fn batched_features_equal_the_features_of_each_view_alone() {
+    use prisplat::mask::backbone::{Backbone, FEATURE_BATCH};
+    let flex = prisplat::device::cpu_device();
+    let mut backbones = vec![("random CNN", Backbone::random_cnn(&flex))];
+    if let Some(weights) = shared("mobilenet_v2/mobilenet_v2.safetensors") {
+        backbones.push((
+            "MobileNetV2",
+            Backbone::mobilenet_v2(&weights, &[6, 13], &flex).unwrap(),
+        ));
+    }
+    let (images, _) = views_of(&small_spec(0.2, 3), &device());
+    let mut images: Vec<Tensor<3>> = images
+        .iter()
+        .map(|i| Tensor::from_data(i.clone().into_data(), &flex))
+        .collect();
+    while images.len() <= FEATURE_BATCH {
+        let again = images[images.len() % 8].clone().flip([1]);
+        images.push(again);
+    }
+    for (name, backbone) in backbones {
+        let batched = backbone.batch_features(&images, 6);
+        assert_eq!(batched.len(), images.len());
+        for (i, (image, features)) in images.iter().zip(batched).enumerate() {
+            let alone = host(backbone.features(image.clone(), 6));
+            let together = host(features);
+            let worst = alone
+                .iter()
+                .zip(&together)
+                .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+            assert!(worst < 1e-5, "{name}, view {i}: batched differs by {worst}");
+        }
+    }
+}
+
 #[test]
 fn the_mlp_learns_only_from_its_own_loss_and_features_stay_frozen() {
     let device = device();
@@ -211,11 +248,13 @@ fn the_mlp_learns_only_from_its_own_loss_and_features_stay_frozen() {
     let (h, w) = (48, 64);
     // The "render": an autodiff leaf standing in for the rasterizer output.
     let render = cleans[0].clone().autodiff().require_grad();
-    let photometric = |render: Tensor<3>, mask: &DistractorMask| {
-        masked_photometric_loss(render, images[0].clone(), mask.loss_mask(0, h, w), 0.2)
-    };
-    let alone = photometric(render.clone(), &mask).backward();
-    let render_grad_alone = host(render.grad(&alone).unwrap());
+    let loss_mask = mask.loss_mask(0, h, w);
+    assert_eq!(
+        loss_mask.device(),
+        device,
+        "the loss mask comes back to the training device"
+    );
+    let photometric = masked_photometric_loss(render.clone(), images[0].clone(), loss_mask, 0.2);
     let mlp_loss = mask.supervision_loss(
         0,
         render.clone().detach().inner(),
@@ -224,20 +263,23 @@ fn the_mlp_learns_only_from_its_own_loss_and_features_stay_frozen() {
         67.0,
         Supervision::Coarse,
     );
-    let total = photometric(render.clone(), &mask) + mlp_loss.total.clone();
-    let grads = total.backward();
-    // The render's gradient is the photometric loss's alone (the MLP saw a detached render).
-    let render_grad = host(render.grad(&grads).unwrap());
-    let largest = render_grad_alone.iter().fold(0f32, |m, v| m.max(v.abs()));
-    for (a, b) in render_grad.iter().zip(&render_grad_alone) {
-        assert!(
-            (a - b).abs() <= 1e-6 * largest.max(1e-12) + 1e-12,
-            "{a} vs {b}"
-        );
-    }
-    // The MLP's step equals a step from its own loss alone (the loss mask is a constant for
-    // 3DGS): checked against a fresh mask below.
+    // The MLP's loss is its own graph on the feature device: its backward reaches the MLP and
+    // not the render, and the photometric loss's reaches the render and not the MLP.
+    assert_eq!(mlp_loss.total.device(), mask.feature_device);
+    let grads = mlp_loss.total.backward();
+    assert!(
+        render.grad(&grads).is_none(),
+        "the MLP loss reached the render"
+    );
+    let photometric_grads = photometric.backward();
+    assert!(render.grad(&photometric_grads).is_some());
     let weights_before = host(mask.mlp.hidden_weight.value.clone());
+    mask.step(&mlp_loss.leaves, &photometric_grads);
+    assert_eq!(
+        weights_before,
+        host(mask.mlp.hidden_weight.value.clone()),
+        "the photometric loss moved the MLP"
+    );
     mask.step(&mlp_loss.leaves, &grads);
     let weights_after = host(mask.mlp.hidden_weight.value.clone());
     assert!(weights_before != weights_after, "the MLP was not updated");
@@ -247,6 +289,7 @@ fn the_mlp_learns_only_from_its_own_loss_and_features_stay_frozen() {
         "features changed"
     );
 
+    // The step is the plain Adam step of that loss: a fresh mask, stepped by hand, agrees.
     let mut fresh = DistractorMask::new(&config, &images, 0, &device).unwrap();
     let fresh_loss = fresh.supervision_loss(
         0,
@@ -262,11 +305,75 @@ fn the_mlp_learns_only_from_its_own_loss_and_features_stay_frozen() {
     fresh_stepped.step(&adam, config.lr, &fresh_loss.leaves, &fresh_grads);
     let expected = host(fresh_stepped.hidden_weight.value);
     for (a, b) in weights_after.iter().zip(&expected) {
-        assert!(
-            (a - b).abs() < 1e-6,
-            "combined-backward MLP step {a} vs own-loss step {b}"
-        );
+        assert!((a - b).abs() < 1e-6, "MLP step {a} vs own-loss step {b}");
     }
+}
+
+/// The mask on the CPU tensor backend beside the training device (the default beside lavapipe)
+/// computes what it computes on the training device itself: the supervision loss, the
+/// probability and the loss mask, before and after one MLP step.
+#[test]
+fn the_mask_on_the_cpu_backend_matches_the_mask_on_the_training_device() {
+    let device = device();
+    let (images, cleans) = views_of(&small_spec(0.2, 2), &device);
+    let (h, w) = (48, 64);
+    let on = |feature_device: FeatureDevice| {
+        let config = MaskConfig {
+            backbone: BackboneKind::RandomCnn,
+            fine_grid: 8,
+            coarse_grid: 4,
+            feature_device,
+            ..MaskConfig::default()
+        };
+        let mut mask = DistractorMask::new(&config, &images, 0, &device).unwrap();
+        let mut losses = Vec::new();
+        for (iteration, supervision) in [(10, Supervision::Coarse), (11, Supervision::Fine)] {
+            let loss = mask.supervision_loss(
+                1,
+                cleans[1].clone(),
+                images[1].clone(),
+                iteration,
+                67.0,
+                supervision,
+            );
+            losses.push(loss.total.clone().inner().into_scalar::<f32>());
+            let grads = loss.total.backward();
+            mask.step(&loss.leaves, &grads);
+        }
+        let probability = mask.probability(1, h, w);
+        assert_eq!(probability.device(), device);
+        (
+            mask.feature_device.clone(),
+            losses,
+            host(probability),
+            host(mask.loss_mask(1, h, w)),
+        )
+    };
+    let (cpu, cpu_losses, cpu_probability, cpu_mask) = on(FeatureDevice::Cpu);
+    let (train, train_losses, train_probability, train_mask) = on(FeatureDevice::Train);
+    assert_ne!(cpu, train, "the two runs used one device");
+    for (a, b) in cpu_losses.iter().zip(&train_losses) {
+        assert!((a - b).abs() < 1e-4 * b.abs().max(1.0), "loss {a} vs {b}");
+    }
+    let worst = cpu_probability
+        .iter()
+        .zip(&train_probability)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(worst < 1e-4, "probabilities differ by {worst}");
+    // Both masks are binary; a probability within 1e-4 of the threshold may flip a pixel.
+    let flipped = cpu_mask
+        .iter()
+        .zip(&train_mask)
+        .filter(|(a, b)| a != b)
+        .count();
+    assert!(flipped <= 9, "{flipped} loss-mask pixels differ");
+    let spread = cpu_probability.iter().fold(0f32, |m, v| m.max(*v))
+        - cpu_probability.iter().fold(1f32, |m, v| m.min(*v));
+    assert!(
+        spread > 1e-3,
+        "a constant probability map would pass trivially ({spread})"
+    );
 }
 
 fn bench_config() -> TrainConfig {
