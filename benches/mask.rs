@@ -276,42 +276,6 @@ fn main() -> Result<()> {
         "| MobileNetV2 block 13 on the Flex CPU backend | – | {cpu_coarse:.3} | {cpu_fine:.3} | – | – | – | – | – |"
     );
     println!("flex block 13: {cpu_coarse:.3}/{cpu_fine:.3} s");
-    // The start-up's cached features on Flex: the 32 views one pass each against batched
-    // passes, alternating (A/B in one run).
-    let backbone = prisplat::mask::backbone::Backbone::mobilenet_v2(&mobilenet, &[6, 13], &cpu)?;
-    let views: Vec<Tensor<3>> = images
-        .iter()
-        .map(|i| Tensor::<3>::from_data(i.clone().into_data(), &cpu))
-        .collect();
-    let sync_all = |f: &Vec<Tensor<3>>| {
-        let _ = Tensor::cat(f.iter().map(|t| t.clone().sum()).collect(), 0).into_data();
-    };
-    let (mut alone, mut batched) = (Vec::new(), Vec::new());
-    for round in 0..=reps {
-        // Round 0 warms up (first calls of each shape).
-        let t = Instant::now();
-        let f: Vec<_> = views
-            .iter()
-            .map(|v| backbone.features(v.clone(), 24))
-            .collect();
-        sync_all(&f);
-        let a = t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let f = backbone.batch_features(&views, 24);
-        sync_all(&f);
-        let b = t.elapsed().as_secs_f64();
-        if round > 0 {
-            alone.push(a);
-            batched.push(b);
-        }
-    }
-    let (alone, batched) = (median(alone), median(batched));
-    let _ = writeln!(
-        table,
-        "\nStart-up features of the 32 views on Flex (blocks 6+13, 24² grid), alternating in one run: one pass per view {alone:.3} s, batched ({} views per pass) {batched:.3} s.",
-        prisplat::mask::backbone::FEATURE_BATCH
-    );
-    println!("flex start-up features: alone {alone:.3} s, batched {batched:.3} s");
     let doc = format!(
         "# Mask features: cost and usefulness\n\nDevice: {adapter}. Command: `cargo bench --bench mask{}`.\n\
          Data: procedural benchmark, 160×120, medium occlusion (seed 0), 32 training views.\n\

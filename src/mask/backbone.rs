@@ -27,9 +27,6 @@ const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 const BN_EPS: f32 = 1e-5;
 /// Added to channel norms before normalising features.
 const NORM_EPS: f32 = 1e-6;
-/// Images per batched pass of [`Backbone::batch_features`]: bounds the activations (MobileNetV2
-/// to block 13 at 576² input, DINOv2's 36² grid: ≈ 12 MB per image at stride 4 × 144 channels).
-pub const FEATURE_BATCH: usize = 8;
 /// Seed of the random fallback CNN (fixed so features are reproducible across runs).
 const RANDOM_CNN_SEED: u64 = 0x5eed_cafe;
 
@@ -279,59 +276,34 @@ impl Backbone {
     /// Features of `image` (`[H,W,3]` in [0,1]) on a `grid × grid` lattice: `[C, grid, grid]`,
     /// unit length over channels. The image is resized to `(stride·grid)²` first.
     /// The input is moved to the backbone's device when it lives elsewhere; the output stays on
-    /// the backbone's device.
+    /// the backbone's device. One image per pass: batching the start-up's 32 views 8 per pass
+    /// on Flex took 1.94 s against 1.23 s one by one (docs/results.md, "Speed of the mask
+    /// method").
     pub fn features(&self, image: Tensor<3>, grid: usize) -> Tensor<3> {
-        self.batch_features(std::slice::from_ref(&image), grid)
-            .pop()
-            .expect("one image in, one feature grid out")
-    }
-
-    /// [`Self::features`] of several images (`[H,W,3]` each; sizes may differ) in one batched
-    /// pass of the network: `[C, grid, grid]` each, in order. Used for the cached features of
-    /// all training views at start-up, in batches of [`FEATURE_BATCH`].
-    pub fn batch_features(&self, images: &[Tensor<3>], grid: usize) -> Vec<Tensor<3>> {
         let device = self.device();
-        let side = self.stride() * grid;
-        let resize = |images: &[Tensor<3>]| -> Vec<Tensor<4>> {
-            images
-                .iter()
-                .map(|image| {
-                    let image = if image.device() == device {
-                        image.clone()
-                    } else {
-                        Tensor::from_data(image.clone().into_data(), &device)
-                    };
-                    interpolate(
-                        image.permute([2, 0, 1]).unsqueeze_dim::<4>(0),
-                        InterpolateOptions::new(InterpolateMode::Bilinear)
-                            .with_align_corners(false)
-                            .with_output_size([side, side]),
-                    )
-                })
-                .collect()
+        let image = if image.device() == device {
+            image
+        } else {
+            Tensor::from_data(image.into_data(), &device)
         };
-        let mut out = Vec::with_capacity(images.len());
-        for chunk in images.chunks(FEATURE_BATCH) {
-            let features = self.network(Tensor::cat(resize(chunk), 0), &device);
-            let norm = features
-                .clone()
-                .powi_scalar(2)
-                .sum_dim(1)
-                .sqrt()
-                .add_scalar(NORM_EPS);
-            let features = features / norm;
-            out.extend(
-                features
-                    .split(1, 0)
-                    .into_iter()
-                    .map(|f| f.squeeze_dim::<3>(0)),
-            );
-        }
-        out
+        let side = self.stride() * grid;
+        let x = interpolate(
+            image.permute([2, 0, 1]).unsqueeze_dim::<4>(0),
+            InterpolateOptions::new(InterpolateMode::Bilinear)
+                .with_align_corners(false)
+                .with_output_size([side, side]),
+        );
+        let features = self.network(x, &device).squeeze_dim::<3>(0);
+        let norm = features
+            .clone()
+            .powi_scalar(2)
+            .sum_dim(0)
+            .sqrt()
+            .add_scalar(NORM_EPS);
+        features / norm
     }
 
-    /// The network on a batch `[N,3,S,S]` of resized images: `[N, C, grid, grid]` before
-    /// normalisation.
+    /// The network on a resized image `[1,3,S,S]`: `[1, C, grid, grid]` before normalisation.
     fn network(&self, x: Tensor<4>, device: &Device) -> Tensor<4> {
         match self {
             Self::MobileNetV2 { blocks, taps } => {

@@ -201,10 +201,15 @@ impl DistractorMask {
                 "random_cnn".to_string(),
             ),
         };
-        // Batched passes over the views (docs/results.md, "Speed of the mask method").
-        let fine = backbone.batch_features(images, config.fine_grid);
-        let target_fine = supervision_backbone.batch_features(images, config.fine_grid);
-        let target_coarse = supervision_backbone.batch_features(images, config.coarse_grid);
+        let extract = |net: &Backbone, grid: usize| -> Vec<Tensor<3>> {
+            images
+                .iter()
+                .map(|i| net.features(i.clone(), grid))
+                .collect()
+        };
+        let fine = extract(&backbone, config.fine_grid);
+        let target_fine = extract(&supervision_backbone, config.fine_grid);
+        let target_coarse = extract(&supervision_backbone, config.coarse_grid);
         let mlp = MaskMlpParams::init(backbone.channels(), config.hidden, seed, fd);
         Ok(Self {
             config: config.clone(),

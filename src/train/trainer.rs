@@ -507,8 +507,7 @@ impl Trainer {
             }
             _ => None,
         };
-        self.profile
-            .mark("mask: supervision loss, backward, Adam", &device);
+        self.profile.mark("mask: loss, backward, Adam", &device);
         // The loss mask of this step: from the MLP pass the supervision already made, else one
         // pass without gradients.
         let static_mask = match (&self.mask, masked, &mask_loss) {

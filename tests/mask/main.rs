@@ -195,43 +195,6 @@ fn the_flex_cpu_backend_extracts_the_same_mobilenet_features_as_the_wgpu_device(
     );
 }
 
-/// The start-up's batched passes (`FEATURE_BATCH` views per pass, and a last partial batch)
-/// give each view the features of its own pass.
-#[test]
-fn batched_features_equal_the_features_of_each_view_alone() {
-    use prisplat::mask::backbone::{Backbone, FEATURE_BATCH};
-    let flex = prisplat::device::cpu_device();
-    let mut backbones = vec![("random CNN", Backbone::random_cnn(&flex))];
-    if let Some(weights) = shared("mobilenet_v2/mobilenet_v2.safetensors") {
-        backbones.push((
-            "MobileNetV2",
-            Backbone::mobilenet_v2(&weights, &[6, 13], &flex).unwrap(),
-        ));
-    }
-    let (images, _) = views_of(&small_spec(0.2, 3), &device());
-    let mut images: Vec<Tensor<3>> = images
-        .iter()
-        .map(|i| Tensor::from_data(i.clone().into_data(), &flex))
-        .collect();
-    while images.len() <= FEATURE_BATCH {
-        let again = images[images.len() % 8].clone().flip([1]);
-        images.push(again);
-    }
-    for (name, backbone) in backbones {
-        let batched = backbone.batch_features(&images, 6);
-        assert_eq!(batched.len(), images.len());
-        for (i, (image, features)) in images.iter().zip(batched).enumerate() {
-            let alone = host(backbone.features(image.clone(), 6));
-            let together = host(features);
-            let worst = alone
-                .iter()
-                .zip(&together)
-                .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
-            assert!(worst < 1e-5, "{name}, view {i}: batched differs by {worst}");
-        }
-    }
-}
-
 #[test]
 fn the_mlp_learns_only_from_its_own_loss_and_features_stay_frozen() {
     let device = device();
