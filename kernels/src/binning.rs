@@ -4,6 +4,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use crate::constants::{ALPHA_THRESHOLD, MAX_EXTENT_SIGMA, TILE_SIZE};
+use crate::project::{P_CONIC, P_DEPTH, P_MEAN2D, P_OPACITY, PROJECTED_WIDTH};
 use cubecl::prelude::*;
 
 /// Sort key given to culled Gaussians: after every finite positive depth.
@@ -26,14 +27,12 @@ pub struct ImageGrid {
 /// `[x0, x1) × [y0, y1)` it overlaps (`bounds[4g..4g+4]`), the number of tiles, the pixel radius
 /// (max over both axes, 0 when culled), and the depth sort key (`f32` bits of a positive depth).
 ///
-/// Inputs: `means2d [n,2]` pixels, `conics [n,3]` inverse covariance `(a,b,c)`, `opacities [n]`
-/// in [0,1] (0 marks a Gaussian the projection rejected), `depths [n]` camera z.
+/// Input: the packed projection `projected [n, PROJECTED_WIDTH]` (`crate::project`): centre in
+/// pixels, conic `(a,b,c)` (inverse covariance), opacity in [0,1] (0 marks a Gaussian the
+/// projection rejected), camera-space depth.
 #[cube(launch)]
 pub fn tile_bounds(
-    means2d: &[f32],
-    conics: &[f32],
-    opacities: &[f32],
-    depths: &[f32],
+    projected: &[f32],
     bounds: &mut [u32],
     tile_counts: &mut [u32],
     radii: &mut [f32],
@@ -56,18 +55,21 @@ pub fn tile_bounds(
     radii[gi] = 0.0f32;
     depth_keys[gi] = CULLED_KEY;
 
-    let opacity = opacities[gi];
-    let depth = depths[gi];
-    let a = conics[3 * gi];
-    let b = conics[3 * gi + 1];
-    let c = conics[3 * gi + 2];
+    let row = gi * PROJECTED_WIDTH;
+    let opacity = projected[row + P_OPACITY];
+    let depth = projected[row + P_DEPTH];
+    let a = projected[row + P_CONIC];
+    let b = projected[row + P_CONIC + 1];
+    let c = projected[row + P_CONIC + 2];
+    let mx = projected[row + P_MEAN2D];
+    let my = projected[row + P_MEAN2D + 1];
     let det = a * c - b * b;
     // Finiteness from the exponent bits (compilers may fold NaN comparisons away), then range.
     let finite_inputs = crate::project::finite(opacity)
         && crate::project::finite(depth)
         && crate::project::finite(det)
-        && crate::project::finite(means2d[2 * gi])
-        && crate::project::finite(means2d[2 * gi + 1]);
+        && crate::project::finite(mx)
+        && crate::project::finite(my);
     if !finite_inputs || !(opacity >= ALPHA_THRESHOLD) || !(depth > 0.0f32) || !(det > 0.0f32) {
         terminate!();
     }
@@ -80,8 +82,6 @@ pub fn tile_bounds(
     );
     let radius_x = f32::ceil(extent * f32::sqrt(var_x));
     let radius_y = f32::ceil(extent * f32::sqrt(var_y));
-    let mx = means2d[2 * gi];
-    let my = means2d[2 * gi + 1];
     let w = grid.width as f32;
     let h = grid.height as f32;
     if !(radius_x > 0.0f32 || radius_y > 0.0f32)

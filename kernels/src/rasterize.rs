@@ -12,20 +12,25 @@
 //! [`cas`] with a compare-and-swap loop on the `u32` bits, for adapters without float atomics.
 //!
 //! Buffers (flat, contiguous):
-//! - `means2d [N,2]`, `conics [N,3]`, `colors [N,3]`, `opacities [N]`, `depths [N]`
+//! - `projected [N, PROJECTED_WIDTH]`: the projection's packed rows (centre, conic, colour,
+//!   opacity, depth at the `P_*` columns of `crate::project`), read in place: one Gaussian's
+//!   inputs share one or two cache lines
 //! - `gaussian_ids [M]` tile-sorted intersections, `ranges [T,2]` per-tile `[start, end)`
 //! - `image [H,W,5]`: r, g, b (background composited), alpha, expected depth
 //! - `aux [H,W,2]` (`u32`): final transmittance bits, number of list entries up to and
 //!   including the last contributing Gaussian
 //! - stats `pixel_counts [N]`, `weight_sq [N]` (`Σ mask·(α·T)²`): forward only, when
 //!   `accumulate_stats`
-//! - gradients `v_means2d [N,2]`, `v_conics [N,3]`, `v_colors [N,3]`, `v_opacities [N]`
+//! - gradient `v_projected [N, PROJECTED_WIDTH]` in the same layout (the depth column stays
+//!   0: depth is not differentiated), so a Gaussian's 9 atomics hit one or two cache lines and
+//!   the projection's backward reads it as it is
 
 // Kernel code spells out `(a + b - 1) / b`: the CubeCL frontend expands plain arithmetic.
 #![allow(clippy::manual_div_ceil)]
 
 use crate::binning::ImageGrid;
 use crate::constants::{ALPHA_THRESHOLD, MAX_ALPHA, TILE_PIXELS, TILE_SIZE, TRANSMITTANCE_EPS};
+use crate::project::{P_COLOR, P_CONIC, P_DEPTH, P_MEAN2D, P_OPACITY, PROJECTED_WIDTH};
 use cubecl::prelude::*;
 
 /// `buf[i] += v` with the adapter's float atomic add.
@@ -114,25 +119,20 @@ struct ScreenSplat {
     col_b: f32,
 }
 
-/// Reads Gaussian `gi`'s [`ScreenSplat`] from the flat input buffers.
+/// Reads Gaussian `gi`'s [`ScreenSplat`] from its row of the packed projection.
 #[cube]
-fn load_splat(
-    means2d: &[f32],
-    conics: &[f32],
-    colors: &[f32],
-    opacities: &[f32],
-    gi: usize,
-) -> ScreenSplat {
+fn load_splat(projected: &[f32], gi: usize) -> ScreenSplat {
+    let row = gi * PROJECTED_WIDTH;
     ScreenSplat {
-        mx: means2d[2 * gi],
-        my: means2d[2 * gi + 1],
-        ca: conics[3 * gi],
-        cb: conics[3 * gi + 1],
-        cc: conics[3 * gi + 2],
-        opacity: opacities[gi],
-        col_r: colors[3 * gi],
-        col_g: colors[3 * gi + 1],
-        col_b: colors[3 * gi + 2],
+        mx: projected[row + P_MEAN2D],
+        my: projected[row + P_MEAN2D + 1],
+        ca: projected[row + P_CONIC],
+        cb: projected[row + P_CONIC + 1],
+        cc: projected[row + P_CONIC + 2],
+        opacity: projected[row + P_OPACITY],
+        col_r: projected[row + P_COLOR],
+        col_g: projected[row + P_COLOR + 1],
+        col_b: projected[row + P_COLOR + 2],
     }
 }
 
@@ -275,10 +275,7 @@ fn backward_pixel(
 fn load_entry(
     gaussian_ids: &[u32],
     entry: usize,
-    means2d: &[f32],
-    conics: &[f32],
-    colors: &[f32],
-    opacities: &[f32],
+    projected: &[f32],
     #[comptime] broadcast: bool,
 ) -> (usize, ScreenSplat) {
     if comptime![broadcast] {
@@ -294,7 +291,7 @@ fn load_entry(
         let mut col_b = 0.0f32;
         if UNIT_POS_PLANE == 0u32 {
             gi = gaussian_ids[entry];
-            let s = load_splat(means2d, conics, colors, opacities, gi as usize);
+            let s = load_splat(projected, gi as usize);
             mx = s.mx;
             my = s.my;
             ca = s.ca;
@@ -319,7 +316,7 @@ fn load_entry(
         (plane_broadcast(gi, 0u32) as usize, splat)
     } else {
         let gi = gaussian_ids[entry] as usize;
-        (gi, load_splat(means2d, conics, colors, opacities, gi))
+        (gi, load_splat(projected, gi))
     }
 }
 
@@ -355,34 +352,24 @@ macro_rules! rasterize_kernels {
             /// Adds one Gaussian's [`SplatGradient`] to its rows `gi` of the gradient buffers:
             /// 9 atomics.
             #[cube]
-            fn add_gradient(
-                v_means2d: &[Atomic<$elem>],
-                v_conics: &[Atomic<$elem>],
-                v_colors: &[Atomic<$elem>],
-                v_opacities: &[Atomic<$elem>],
-                gi: usize,
-                grad: &SplatGradient,
-            ) {
-                accumulate(v_colors, 3 * gi, grad.col_r);
-                accumulate(v_colors, 3 * gi + 1, grad.col_g);
-                accumulate(v_colors, 3 * gi + 2, grad.col_b);
-                accumulate(v_conics, 3 * gi, grad.conic_a);
-                accumulate(v_conics, 3 * gi + 1, grad.conic_b);
-                accumulate(v_conics, 3 * gi + 2, grad.conic_c);
-                accumulate(v_means2d, 2 * gi, grad.mean_x);
-                accumulate(v_means2d, 2 * gi + 1, grad.mean_y);
-                accumulate(v_opacities, gi, grad.opacity);
+            fn add_gradient(v_projected: &[Atomic<$elem>], gi: usize, grad: &SplatGradient) {
+                let row = gi * PROJECTED_WIDTH;
+                accumulate(v_projected, row + P_COLOR, grad.col_r);
+                accumulate(v_projected, row + P_COLOR + 1, grad.col_g);
+                accumulate(v_projected, row + P_COLOR + 2, grad.col_b);
+                accumulate(v_projected, row + P_CONIC, grad.conic_a);
+                accumulate(v_projected, row + P_CONIC + 1, grad.conic_b);
+                accumulate(v_projected, row + P_CONIC + 2, grad.conic_c);
+                accumulate(v_projected, row + P_MEAN2D, grad.mean_x);
+                accumulate(v_projected, row + P_MEAN2D + 1, grad.mean_y);
+                accumulate(v_projected, row + P_OPACITY, grad.opacity);
             }
 
             /// Forward tile blending (front to back, early stop at `TRANSMITTANCE_EPS`).
             /// Launch: cube count `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE, TILE_SIZE)`.
             #[cube(launch)]
             pub fn rasterize_forward(
-                means2d: &[f32],
-                conics: &[f32],
-                colors: &[f32],
-                opacities: &[f32],
-                depths: &[f32],
+                projected: &[f32],
                 gaussian_ids: &[u32],
                 ranges: &[u32],
                 image: &mut [f32],
@@ -446,16 +433,17 @@ macro_rules! rasterize_kernels {
                         let gi = g as usize;
                         let s = t as usize;
                         s_id[s] = g;
-                        s_xy[2 * s] = means2d[2 * gi];
-                        s_xy[2 * s + 1] = means2d[2 * gi + 1];
-                        s_conic[3 * s] = conics[3 * gi];
-                        s_conic[3 * s + 1] = conics[3 * gi + 1];
-                        s_conic[3 * s + 2] = conics[3 * gi + 2];
-                        s_color[3 * s] = colors[3 * gi];
-                        s_color[3 * s + 1] = colors[3 * gi + 1];
-                        s_color[3 * s + 2] = colors[3 * gi + 2];
-                        s_opacity[s] = opacities[gi];
-                        s_depth[s] = depths[gi];
+                        let row = gi * PROJECTED_WIDTH;
+                        s_xy[2 * s] = projected[row + P_MEAN2D];
+                        s_xy[2 * s + 1] = projected[row + P_MEAN2D + 1];
+                        s_conic[3 * s] = projected[row + P_CONIC];
+                        s_conic[3 * s + 1] = projected[row + P_CONIC + 1];
+                        s_conic[3 * s + 2] = projected[row + P_CONIC + 2];
+                        s_color[3 * s] = projected[row + P_COLOR];
+                        s_color[3 * s + 1] = projected[row + P_COLOR + 1];
+                        s_color[3 * s + 2] = projected[row + P_COLOR + 2];
+                        s_opacity[s] = projected[row + P_OPACITY];
+                        s_depth[s] = projected[row + P_DEPTH];
                     }
                     sync_cube();
                     let batch_len = u32::min(TILE_PIXELS, end - batch_start);
@@ -530,11 +518,7 @@ macro_rules! rasterize_kernels {
             /// TILE_SIZE / rows_per_thread)`.
             #[cube(launch)]
             pub fn rasterize_forward_direct(
-                means2d: &[f32],
-                conics: &[f32],
-                colors: &[f32],
-                opacities: &[f32],
-                depths: &[f32],
+                projected: &[f32],
                 gaussian_ids: &[u32],
                 ranges: &[u32],
                 image: &mut [f32],
@@ -598,15 +582,7 @@ macro_rules! rasterize_kernels {
                     }
                 }
                 for idx in start..end {
-                    let (gi, splat) = load_entry(
-                        gaussian_ids,
-                        idx as usize,
-                        means2d,
-                        conics,
-                        colors,
-                        opacities,
-                        plane_ops,
-                    );
+                    let (gi, splat) = load_entry(gaussian_ids, idx as usize, projected, plane_ops);
                     let ScreenSplat {
                         mx,
                         my,
@@ -618,7 +594,7 @@ macro_rules! rasterize_kernels {
                         col_g,
                         col_b,
                     } = splat;
-                    let depth = load_scalar(depths, gi, plane_ops);
+                    let depth = load_scalar(projected, gi * PROJECTED_WIDTH + P_DEPTH, plane_ops);
                     // This thread's share of the Gaussian's statistics, one atomic pair per
                     // (thread, Gaussian) instead of one per (pixel, Gaussian).
                     let mut count_sum = 0.0f32;
@@ -729,18 +705,12 @@ macro_rules! rasterize_kernels {
             /// rows_per_thread)`.
             #[cube(launch)]
             pub fn rasterize_backward_direct(
-                means2d: &[f32],
-                conics: &[f32],
-                colors: &[f32],
-                opacities: &[f32],
+                projected: &[f32],
                 gaussian_ids: &[u32],
                 ranges: &[u32],
                 aux: &[u32],
                 v_image: &[f32],
-                v_means2d: &[Atomic<$elem>],
-                v_conics: &[Atomic<$elem>],
-                v_colors: &[Atomic<$elem>],
-                v_opacities: &[Atomic<$elem>],
+                v_projected: &[Atomic<$elem>],
                 grid: ImageGrid,
                 background_r: f32,
                 background_g: f32,
@@ -828,15 +798,8 @@ macro_rules! rasterize_kernels {
                     let mut touched = false;
                     // Read outside any branch on this thread's own state: the entry is uniform
                     // across the tile, so plane lane 0 can read it for all.
-                    let (gi, splat) = load_entry(
-                        gaussian_ids,
-                        (start + rel) as usize,
-                        means2d,
-                        conics,
-                        colors,
-                        opacities,
-                        plane_ops,
-                    );
+                    let (gi, splat) =
+                        load_entry(gaussian_ids, (start + rel) as usize, projected, plane_ops);
                     let sigma_cut = visible_sigma(splat.opacity);
                     if rel_in_range(longest, list_len, offset) {
                         let (row_lo, row_hi) = visible_rows(
@@ -875,12 +838,12 @@ macro_rules! rasterize_kernels {
                         if plane_any(touched) {
                             let sum = plane_sum_gradient(&grad);
                             if UNIT_POS_PLANE == 0u32 {
-                                add_gradient(v_means2d, v_conics, v_colors, v_opacities, gi, &sum);
+                                add_gradient(v_projected, gi, &sum);
                             }
                         }
                     } else if touched {
                         // Threads whose pixels the Gaussian did not blend skip their atomics.
-                        add_gradient(v_means2d, v_conics, v_colors, v_opacities, gi, &grad);
+                        add_gradient(v_projected, gi, &grad);
                     }
                 }
             }
@@ -890,18 +853,12 @@ macro_rules! rasterize_kernels {
             /// accumulates per-Gaussian gradients. Same launch shape as the forward.
             #[cube(launch)]
             pub fn rasterize_backward(
-                means2d: &[f32],
-                conics: &[f32],
-                colors: &[f32],
-                opacities: &[f32],
+                projected: &[f32],
                 gaussian_ids: &[u32],
                 ranges: &[u32],
                 aux: &[u32],
                 v_image: &[f32],
-                v_means2d: &[Atomic<$elem>],
-                v_conics: &[Atomic<$elem>],
-                v_colors: &[Atomic<$elem>],
-                v_opacities: &[Atomic<$elem>],
+                v_projected: &[Atomic<$elem>],
                 grid: ImageGrid,
                 background_r: f32,
                 background_g: f32,
@@ -959,15 +916,16 @@ macro_rules! rasterize_kernels {
                         let gi = g as usize;
                         let s = t as usize;
                         s_id[s] = g;
-                        s_xy[2 * s] = means2d[2 * gi];
-                        s_xy[2 * s + 1] = means2d[2 * gi + 1];
-                        s_conic[3 * s] = conics[3 * gi];
-                        s_conic[3 * s + 1] = conics[3 * gi + 1];
-                        s_conic[3 * s + 2] = conics[3 * gi + 2];
-                        s_color[3 * s] = colors[3 * gi];
-                        s_color[3 * s + 1] = colors[3 * gi + 1];
-                        s_color[3 * s + 2] = colors[3 * gi + 2];
-                        s_opacity[s] = opacities[gi];
+                        let row = gi * PROJECTED_WIDTH;
+                        s_xy[2 * s] = projected[row + P_MEAN2D];
+                        s_xy[2 * s + 1] = projected[row + P_MEAN2D + 1];
+                        s_conic[3 * s] = projected[row + P_CONIC];
+                        s_conic[3 * s + 1] = projected[row + P_CONIC + 1];
+                        s_conic[3 * s + 2] = projected[row + P_CONIC + 2];
+                        s_color[3 * s] = projected[row + P_COLOR];
+                        s_color[3 * s + 1] = projected[row + P_COLOR + 1];
+                        s_color[3 * s + 2] = projected[row + P_COLOR + 2];
+                        s_opacity[s] = projected[row + P_OPACITY];
                     }
                     sync_cube();
                     for k in 0..batch_len {
@@ -998,22 +956,24 @@ macro_rules! rasterize_kernels {
                                 buf_r += col_r * fac;
                                 buf_g += col_g * fac;
                                 buf_b += col_b * fac;
-                                let gi = s_id[s] as usize;
-                                accumulate(v_colors, 3 * gi, fac * v_r);
-                                accumulate(v_colors, 3 * gi + 1, fac * v_g);
-                                accumulate(v_colors, 3 * gi + 2, fac * v_b);
+                                let row = s_id[s] as usize * PROJECTED_WIDTH;
+                                accumulate(v_projected, row + P_COLOR, fac * v_r);
+                                accumulate(v_projected, row + P_COLOR + 1, fac * v_g);
+                                accumulate(v_projected, row + P_COLOR + 2, fac * v_b);
                                 if opacity * vis <= MAX_ALPHA {
                                     let v_sigma = -opacity * vis * v_alpha;
-                                    accumulate(v_conics, 3 * gi, 0.5f32 * v_sigma * dx * dx);
-                                    accumulate(v_conics, 3 * gi + 1, v_sigma * dx * dy);
-                                    accumulate(v_conics, 3 * gi + 2, 0.5f32 * v_sigma * dy * dy);
-                                    accumulate(v_means2d, 2 * gi, v_sigma * (ca * dx + cb * dy));
+                                    let conic = row + P_CONIC;
+                                    let mean = row + P_MEAN2D;
+                                    accumulate(v_projected, conic, 0.5f32 * v_sigma * dx * dx);
+                                    accumulate(v_projected, conic + 1, v_sigma * dx * dy);
+                                    accumulate(v_projected, conic + 2, 0.5f32 * v_sigma * dy * dy);
+                                    accumulate(v_projected, mean, v_sigma * (ca * dx + cb * dy));
                                     accumulate(
-                                        v_means2d,
-                                        2 * gi + 1,
+                                        v_projected,
+                                        mean + 1,
                                         v_sigma * (cb * dx + cc * dy),
                                     );
-                                    accumulate(v_opacities, gi, vis * v_alpha);
+                                    accumulate(v_projected, row + P_OPACITY, vis * v_alpha);
                                 }
                             }
                         }

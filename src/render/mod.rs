@@ -165,8 +165,8 @@ pub fn render_tensors(
             (_, false) => Tensor::zeros([1, 1], &device),
         };
         let packed = splat::project_packed(gaussians, project_config(camera, degree));
-        let mut inputs = splat::SplatInputs::from_packed(packed);
-        inputs.means2d = inputs.means2d + means2d_grad_holder.clone();
+        let inputs =
+            splat::SplatInputs::from_packed(packed).offset_means2d(means2d_grad_holder.clone());
         let binning = splat::bin(
             &inputs,
             splat::TileGrid {

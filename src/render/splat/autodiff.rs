@@ -1,8 +1,7 @@
 //! `SplatBackend` for `Autodiff<B>`: records the forward and registers the custom backward.
 
 use super::{
-    BackwardPrimitives, ForwardPrimitives, ProjectConfig, RasterConfig, SplatBackend, TileCounts,
-    TileGrid, TileLists,
+    ForwardPrimitives, ProjectConfig, RasterConfig, SplatBackend, TileCounts, TileGrid, TileLists,
 };
 use burn::backend::AutodiffBackend;
 use burn::backend::autodiff::Autodiff;
@@ -12,49 +11,30 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::tensor::FloatTensor;
 
-/// What the backward pass needs from the forward: the inputs, the forward's own tile lists and
-/// the per-pixel state.
+/// What the backward pass needs from the forward: the packed inputs, the forward's own tile
+/// lists and the per-pixel state.
 #[derive(Debug, Clone)]
 struct SplatState<B: SplatBackend> {
-    means2d: FloatTensor<B>,
-    conics: FloatTensor<B>,
-    colors: FloatTensor<B>,
-    opacities: FloatTensor<B>,
+    projected: FloatTensor<B>,
     lists: TileLists<B>,
     aux: FloatTensor<B>,
     config: RasterConfig,
 }
 
-/// Backward node of the splat op; parents: means2d, conics, colors, opacities.
+/// Backward node of the splat op; parent: the packed projection `[N, PROJECTED_WIDTH]`.
 #[derive(Debug)]
 struct SplatBackward;
 
-impl<B: SplatBackend> Backward<B, 4> for SplatBackward {
+impl<B: SplatBackend> Backward<B, 1> for SplatBackward {
     type State = SplatState<B>;
 
-    fn backward(self, ops: Ops<Self::State, 4>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [p_means2d, p_conics, p_colors, p_opacities] = ops.parents;
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [parent] = ops.parents;
         let v_image = grads.consume::<B>(&ops.node);
         let s = ops.state;
-        let (v_means2d, v_conics, v_colors, v_opacities) = B::splat_backward(
-            s.means2d,
-            s.conics,
-            s.colors,
-            s.opacities,
-            s.lists,
-            s.aux,
-            v_image,
-            s.config,
-        );
-        for (parent, grad) in [
-            (p_means2d, v_means2d),
-            (p_conics, v_conics),
-            (p_colors, v_colors),
-            (p_opacities, v_opacities),
-        ] {
-            if let Some(node) = parent {
-                grads.register::<B>(node.id, grad);
-            }
+        let v_projected = B::splat_backward(s.projected, s.lists, s.aux, v_image, s.config);
+        if let Some(node) = parent {
+            grads.register::<B>(node.id, v_projected);
         }
     }
 }
@@ -204,21 +184,9 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
         )
     }
 
-    fn splat_count(
-        means2d: FloatTensor<Self>,
-        conics: FloatTensor<Self>,
-        opacities: FloatTensor<Self>,
-        depths: FloatTensor<Self>,
-        grid: TileGrid,
-    ) -> TileCounts<Self> {
+    fn splat_count(projected: FloatTensor<Self>, grid: TileGrid) -> TileCounts<Self> {
         // Binning is not differentiated: the inputs are read as constants.
-        let c = B::splat_count(
-            Self::inner(means2d),
-            Self::inner(conics),
-            Self::inner(opacities),
-            Self::inner(depths),
-            grid,
-        );
+        let c = B::splat_count(Self::inner(projected), grid);
         TileCounts {
             bounds: c.bounds,
             sorted_ids: c.sorted_ids,
@@ -246,45 +214,21 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
     }
 
     fn splat_forward(
-        means2d: FloatTensor<Self>,
-        conics: FloatTensor<Self>,
-        colors: FloatTensor<Self>,
-        opacities: FloatTensor<Self>,
-        depths: FloatTensor<Self>,
+        projected: FloatTensor<Self>,
         lists: TileLists<Self>,
         stats_mask: FloatTensor<Self>,
         config: RasterConfig,
     ) -> ForwardPrimitives<Self> {
-        let nodes = [
-            means2d.node(),
-            conics.node(),
-            colors.node(),
-            opacities.node(),
-        ];
-        let means2d = means2d.into_primitive();
-        let conics = conics.into_primitive();
-        let colors = colors.into_primitive();
-        let opacities = opacities.into_primitive();
-        let depths = depths.into_primitive();
+        let nodes = [projected.node()];
+        let projected = projected.into_primitive();
         let stats_mask = stats_mask.into_primitive();
         let lists = inner_lists::<B, C>(lists);
-        let (image, aux, pixel_counts, weight_sq) = B::splat_forward(
-            means2d.clone(),
-            conics.clone(),
-            colors.clone(),
-            opacities.clone(),
-            depths,
-            lists.clone(),
-            stats_mask,
-            config.clone(),
-        );
+        let (image, aux, pixel_counts, weight_sq) =
+            B::splat_forward(projected.clone(), lists.clone(), stats_mask, config.clone());
         let image = match SplatBackward.prepare::<C>(nodes).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
                 let state = SplatState {
-                    means2d,
-                    conics,
-                    colors,
-                    opacities,
+                    projected,
                     lists,
                     aux: aux.clone(),
                     config,
@@ -302,31 +246,19 @@ impl<B: SplatBackend, C: CheckpointStrategy> SplatBackend for Autodiff<B, C> {
     }
 
     fn splat_backward(
-        means2d: FloatTensor<Self>,
-        conics: FloatTensor<Self>,
-        colors: FloatTensor<Self>,
-        opacities: FloatTensor<Self>,
+        projected: FloatTensor<Self>,
         lists: TileLists<Self>,
         aux: FloatTensor<Self>,
         v_image: FloatTensor<Self>,
         config: RasterConfig,
-    ) -> BackwardPrimitives<Self> {
+    ) -> FloatTensor<Self> {
         // Second-order gradients are not supported: the backward op is recorded as a constant.
-        let (a, b, c, d) = B::splat_backward(
-            Self::inner(means2d),
-            Self::inner(conics),
-            Self::inner(colors),
-            Self::inner(opacities),
+        Self::from_inner(B::splat_backward(
+            Self::inner(projected),
             inner_lists::<B, C>(lists),
             Self::inner(aux),
             Self::inner(v_image),
             config,
-        );
-        (
-            Self::from_inner(a),
-            Self::from_inner(b),
-            Self::from_inner(c),
-            Self::from_inner(d),
-        )
+        ))
     }
 }

@@ -5,8 +5,8 @@
 //! The forward and backward tile kernels read the lists they are given.
 
 use super::{
-    AtomicMode, BackwardPrimitives, ForwardPrimitives, ProjectConfig, RasterConfig, SplatBackend,
-    TileCounts, TileGrid, TileKernel, TileLists,
+    AtomicMode, ForwardPrimitives, ProjectConfig, RasterConfig, SplatBackend, TileCounts, TileGrid,
+    TileKernel, TileLists,
 };
 use burn::backend::TensorMetadata;
 use burn::tensor::{DType, Shape};
@@ -266,40 +266,10 @@ impl Grid {
     }
 }
 
-/// The rasterizer's per-Gaussian inputs, made contiguous for linear indexing.
-struct ScreenGaussians {
-    means2d: CubeTensor,
-    conics: CubeTensor,
-    colors: CubeTensor,
-    opacities: CubeTensor,
-    depths: CubeTensor,
-}
-
-impl ScreenGaussians {
-    /// From `[means2d, conics, colors, opacities, depths]` in any layout.
-    fn contiguous(tensors: [CubeTensor; 5]) -> Self {
-        let [means2d, conics, colors, opacities, depths] = tensors.map(into_contiguous);
-        Self {
-            means2d,
-            conics,
-            colors,
-            opacities,
-            depths,
-        }
-    }
-}
-
 /// Binning stage 1 of `n` projected Gaussians (see [`TileCounts`]).
-fn count_tiles(
-    alloc: &Alloc,
-    means2d: &CubeTensor,
-    conics: &CubeTensor,
-    opacities: &CubeTensor,
-    depths: &CubeTensor,
-    grid: Grid,
-) -> TileCounts<CubeBackend> {
+fn count_tiles(alloc: &Alloc, projected: &CubeTensor, grid: Grid) -> TileCounts<CubeBackend> {
     let client = &alloc.like.client;
-    let n = means2d.shape()[0];
+    let n = projected.shape()[0];
     let bounds = alloc.u32s(4 * n);
     let tile_counts = alloc.u32s(n);
     let radii = alloc.empty(Shape::new([n]), DType::F32);
@@ -312,10 +282,7 @@ fn count_tiles(
         client,
         count.clone(),
         dim,
-        means2d.clone().into_buffer_arg(),
-        conics.clone().into_buffer_arg(),
-        opacities.clone().into_buffer_arg(),
-        depths.clone().into_buffer_arg(),
+        projected.clone().into_buffer_arg(),
         bounds.clone().into_buffer_arg(),
         tile_counts.clone().into_buffer_arg(),
         radii.clone().into_buffer_arg(),
@@ -544,24 +511,10 @@ impl SplatBackend for CubeBackend {
         (v_means, v_log_scales, v_quats, v_sh_dc, v_sh_rest, v_logits)
     }
 
-    fn splat_count(
-        means2d: CubeTensor,
-        conics: CubeTensor,
-        opacities: CubeTensor,
-        depths: CubeTensor,
-        grid: TileGrid,
-    ) -> TileCounts<Self> {
-        let [means2d, conics, opacities, depths] =
-            [means2d, conics, opacities, depths].map(into_contiguous);
-        let alloc = Alloc { like: &means2d };
-        count_tiles(
-            &alloc,
-            &means2d,
-            &conics,
-            &opacities,
-            &depths,
-            Grid::new(grid),
-        )
+    fn splat_count(projected: CubeTensor, grid: TileGrid) -> TileCounts<Self> {
+        let projected = into_contiguous(projected);
+        let alloc = Alloc { like: &projected };
+        count_tiles(&alloc, &projected, Grid::new(grid))
     }
 
     fn splat_emit(
@@ -575,26 +528,16 @@ impl SplatBackend for CubeBackend {
     }
 
     fn splat_forward(
-        means2d: CubeTensor,
-        conics: CubeTensor,
-        colors: CubeTensor,
-        opacities: CubeTensor,
-        depths: CubeTensor,
+        projected: CubeTensor,
         lists: TileLists<Self>,
         stats_mask: CubeTensor,
         config: RasterConfig,
     ) -> ForwardPrimitives<Self> {
-        let ScreenGaussians {
-            means2d,
-            conics,
-            colors,
-            opacities,
-            depths,
-        } = ScreenGaussians::contiguous([means2d, conics, colors, opacities, depths]);
+        let projected = into_contiguous(projected);
         let stats_mask = into_contiguous(stats_mask);
-        let alloc = Alloc { like: &means2d };
-        let client = &means2d.client;
-        let n = means2d.shape()[0];
+        let alloc = Alloc { like: &projected };
+        let client = &projected.client;
+        let n = projected.shape()[0];
         let grid = Grid::of(&config);
         let (h, w) = (config.height as usize, config.width as usize);
         let image = alloc.empty(Shape::new([h, w, 5]), DType::F32);
@@ -612,11 +555,7 @@ impl SplatBackend for CubeBackend {
                     client,
                     count,
                     dim,
-                    means2d.clone().into_buffer_arg(),
-                    conics.into_buffer_arg(),
-                    colors.into_buffer_arg(),
-                    opacities.into_buffer_arg(),
-                    depths.into_buffer_arg(),
+                    projected.clone().into_buffer_arg(),
                     lists.gaussian_ids.into_buffer_arg(),
                     lists.ranges.into_buffer_arg(),
                     image.clone().into_buffer_arg(),
@@ -633,7 +572,7 @@ impl SplatBackend for CubeBackend {
                 )
             };
         }
-        let native = use_native_atomics(config.atomics, &means2d);
+        let native = use_native_atomics(config.atomics, &projected);
         let mut t0 = std::time::Instant::now();
 
         match (native, direct) {
@@ -663,50 +602,38 @@ impl SplatBackend for CubeBackend {
     }
 
     fn splat_backward(
-        means2d: CubeTensor,
-        conics: CubeTensor,
-        colors: CubeTensor,
-        opacities: CubeTensor,
+        projected: CubeTensor,
         lists: TileLists<Self>,
         aux: CubeTensor,
         v_image: CubeTensor,
         config: RasterConfig,
-    ) -> BackwardPrimitives<Self> {
-        let [means2d, conics, colors, opacities, aux, v_image] =
-            [means2d, conics, colors, opacities, aux, v_image].map(into_contiguous);
-        let alloc = Alloc { like: &means2d };
-        let client = &means2d.client;
-        let n = means2d.shape()[0];
+    ) -> CubeTensor {
+        let [projected, aux, v_image] = [projected, aux, v_image].map(into_contiguous);
+        let alloc = Alloc { like: &projected };
+        let client = &projected.client;
+        let n = projected.shape()[0];
         let grid = Grid::of(&config);
-        let v_means2d = alloc.zeros(Shape::new([n, 2]), DType::F32);
-        let v_conics = alloc.zeros(Shape::new([n, 3]), DType::F32);
-        let v_colors = alloc.zeros(Shape::new([n, 3]), DType::F32);
-        let v_opacities = alloc.zeros(Shape::new([n]), DType::F32);
+        // One row per Gaussian in the projection's layout (depth column left 0).
+        let v_projected = alloc.zeros(Shape::new([n, PROJECTED_WIDTH]), DType::F32);
         let direct = config.tile_kernel.is_direct();
         let planes = config.tile_kernel == TileKernel::DirectPlanes;
         let cols = direct_cols("two_columns_backward");
         let merged = kernel_refinement("merged_buffer");
         let (count, dim) = grid.tile_launch(direct, cols);
         let [bg_r, bg_g, bg_b] = config.background;
-        let native = use_native_atomics(config.atomics, &means2d);
+        let native = use_native_atomics(config.atomics, &projected);
         macro_rules! launch_backward {
             ($module:ident, $kernel:ident $(, $extra:expr)*) => {
                 $module::$kernel::launch(
                     client,
                     count,
                     dim,
-                    means2d.clone().into_buffer_arg(),
-                    conics.into_buffer_arg(),
-                    colors.into_buffer_arg(),
-                    opacities.into_buffer_arg(),
+                    projected.clone().into_buffer_arg(),
                     lists.gaussian_ids.into_buffer_arg(),
                     lists.ranges.into_buffer_arg(),
                     aux.into_buffer_arg(),
                     v_image.into_buffer_arg(),
-                    v_means2d.clone().into_buffer_arg(),
-                    v_conics.clone().into_buffer_arg(),
-                    v_colors.clone().into_buffer_arg(),
-                    v_opacities.clone().into_buffer_arg(),
+                    v_projected.clone().into_buffer_arg(),
                     grid.launch_arg(),
                     bg_r,
                     bg_g,
@@ -737,6 +664,6 @@ impl SplatBackend for CubeBackend {
             ),
         }
         stage(client, "rasterize backward", &mut t0);
-        (v_means2d, v_conics, v_colors, v_opacities)
+        v_projected
     }
 }

@@ -202,14 +202,8 @@ fn u32_spec(len: usize) -> TensorSpec {
     TensorSpec::new(Shape::new([len.max(1)]), DType::U32)
 }
 
-fn count_meta(
-    means2d: &TensorSpec,
-    _: &TensorSpec,
-    _: &TensorSpec,
-    _: &TensorSpec,
-    _: &TileGrid,
-) -> TileCountsMetadata {
-    let n = means2d.shape[0];
+fn count_meta(projected: &TensorSpec, _: &TileGrid) -> TileCountsMetadata {
+    let n = projected.shape[0];
     TileCountsMetadata {
         bounds: u32_spec(4 * n),
         sorted_ids: u32_spec(n),
@@ -240,14 +234,6 @@ pub type ForwardPrimitives<B> = (
     FloatTensor<B>,
 );
 
-/// Gradients of [`SplatBackend::splat_backward`], as primitives.
-pub type BackwardPrimitives<B> = (
-    FloatTensor<B>,
-    FloatTensor<B>,
-    FloatTensor<B>,
-    FloatTensor<B>,
-);
-
 /// Output shapes of the forward op, shared by the fusion metadata and the kernels.
 fn forward_specs(num_gaussians: usize, config: &RasterConfig) -> [TensorSpec; 4] {
     let (h, w) = (config.height as usize, config.width as usize);
@@ -259,45 +245,32 @@ fn forward_specs(num_gaussians: usize, config: &RasterConfig) -> [TensorSpec; 4]
     ]
 }
 
-#[allow(clippy::too_many_arguments)]
 fn forward_meta(
-    means2d: &TensorSpec,
-    _conics: &TensorSpec,
-    _colors: &TensorSpec,
-    _opacities: &TensorSpec,
-    _depths: &TensorSpec,
+    projected: &TensorSpec,
     _lists: &TileListsMetadata,
     _stats_mask: &TensorSpec,
     config: &RasterConfig,
 ) -> (TensorSpec, TensorSpec, TensorSpec, TensorSpec) {
-    let [a, b, c, d] = forward_specs(means2d.shape[0], config);
+    let [a, b, c, d] = forward_specs(projected.shape[0], config);
     (a, b, c, d)
 }
 
-#[allow(clippy::too_many_arguments)]
 fn backward_meta(
-    means2d: &TensorSpec,
-    conics: &TensorSpec,
-    colors: &TensorSpec,
-    opacities: &TensorSpec,
+    projected: &TensorSpec,
     _lists: &TileListsMetadata,
     _aux: &TensorSpec,
     _v_image: &TensorSpec,
     _config: &RasterConfig,
-) -> (TensorSpec, TensorSpec, TensorSpec, TensorSpec) {
-    (
-        means2d.clone(),
-        conics.clone(),
-        colors.clone(),
-        opacities.clone(),
-    )
+) -> TensorSpec {
+    projected.clone()
 }
 
 /// Backend extension of the tile rasterizer.
 ///
-/// Shapes: `means2d [N,2]` pixels, `conics [N,3]`, `colors [N,3]`, `opacities [N]`, `depths [N]`
-/// (camera z, not differentiated), `stats_mask [H,W]` (read only when
-/// `config.accumulate_stats`; any shape otherwise).
+/// Shapes: `projected [N, PROJECTED_WIDTH]`, the projection's packed rows (centre in pixels,
+/// conic, colour, opacity, camera depth at the `P_*` columns; the depth is not differentiated),
+/// read in place by every kernel; `stats_mask [H,W]` (read only when `config.accumulate_stats`;
+/// any shape otherwise).
 // The extension macro needs output tuples spelled out (no type aliases).
 #[allow(clippy::type_complexity)]
 #[backend_extension(Cube, Fusion, Autodiff)]
@@ -305,13 +278,7 @@ pub trait SplatBackend: Backend {
     /// Binning stage 1: tile rectangles, radii and depth order of `N` projected Gaussians, and
     /// the scan of their tile counts. Not differentiated.
     #[fusion(meta = count_meta)]
-    fn splat_count(
-        means2d: FloatTensor<Self>,
-        conics: FloatTensor<Self>,
-        opacities: FloatTensor<Self>,
-        depths: FloatTensor<Self>,
-        grid: TileGrid,
-    ) -> TileCounts<Self>;
+    fn splat_count(projected: FloatTensor<Self>, grid: TileGrid) -> TileCounts<Self>;
 
     /// Binning stage 2: the `num_intersections` (the exact sum of the tile counts, read by the
     /// host) tile intersections, sorted by (tile, depth), and the per-tile ranges.
@@ -326,13 +293,8 @@ pub trait SplatBackend: Backend {
     /// background, alpha, expected depth), `aux [H,W,2]` (backward state), `pixel_counts [N]`,
     /// `weight_sq [N]`.
     #[fusion(meta = forward_meta)]
-    #[allow(clippy::too_many_arguments)]
     fn splat_forward(
-        means2d: FloatTensor<Self>,
-        conics: FloatTensor<Self>,
-        colors: FloatTensor<Self>,
-        opacities: FloatTensor<Self>,
-        depths: FloatTensor<Self>,
+        projected: FloatTensor<Self>,
         #[extension_type] lists: TileLists<Self>,
         stats_mask: FloatTensor<Self>,
         config: RasterConfig,
@@ -379,39 +341,28 @@ pub trait SplatBackend: Backend {
         FloatTensor<Self>,
     );
 
-    /// Backward blending over the forward's `lists`: gradients of the loss w.r.t. `means2d`,
-    /// `conics`, `colors`, `opacities`, given `v_image [H,W,5]` (depth channel ignored).
+    /// Backward blending over the forward's `lists`: the gradient of the loss w.r.t.
+    /// `projected`, `[N, PROJECTED_WIDTH]` in its layout (depth column 0), given
+    /// `v_image [H,W,5]` (depth channel ignored).
     #[fusion(meta = backward_meta)]
-    #[allow(clippy::too_many_arguments)]
     fn splat_backward(
-        means2d: FloatTensor<Self>,
-        conics: FloatTensor<Self>,
-        colors: FloatTensor<Self>,
-        opacities: FloatTensor<Self>,
+        projected: FloatTensor<Self>,
         #[extension_type] lists: TileLists<Self>,
         aux: FloatTensor<Self>,
         v_image: FloatTensor<Self>,
         config: RasterConfig,
-    ) -> (
-        FloatTensor<Self>,
-        FloatTensor<Self>,
-        FloatTensor<Self>,
-        FloatTensor<Self>,
-    );
+    ) -> FloatTensor<Self>;
 }
 
-/// Projected Gaussians handed to the rasterizer (see [`super::project::Projected`]).
+/// Projected Gaussians handed to the rasterizer (see [`super::project::Projected`]): the
+/// packed projection the kernels read in place.
 pub struct SplatInputs {
-    /// `[N,2]` pixel positions of the centres.
-    pub means2d: Tensor<2>,
-    /// `[N,3]` upper triangle `(a,b,c)` of the inverse 2D covariance.
-    pub conics: Tensor<2>,
-    /// `[N,3]` view-dependent RGB.
-    pub colors: Tensor<2>,
-    /// `[N]` opacity in [0,1]; 0 for rejected Gaussians.
-    pub opacities: Tensor<1>,
-    /// `[N]` camera-space depth (positive in front of the camera).
-    pub depths: Tensor<1>,
+    /// `[N, PROJECTED_WIDTH]`: per Gaussian the pixel centre (`P_MEAN2D`, 2), the conic's upper
+    /// triangle `(a,b,c)` of the inverse 2D covariance (`P_CONIC`, 3), view-dependent RGB
+    /// (`P_COLOR`, 3), opacity in [0,1], 0 for rejected Gaussians (`P_OPACITY`), and the
+    /// camera-space depth, positive in front of the camera (`P_DEPTH`; not differentiated:
+    /// the rasterizer's gradient leaves it 0).
+    pub projected: Tensor<2>,
 }
 
 /// One render's binning at the tensor level (see the module docs).
@@ -432,14 +383,8 @@ pub struct Binning {
 /// Panics, naming the counts, when the intersections exceed [`MAX_INTERSECTIONS`] (one storage
 /// binding of keys).
 pub fn bin(inputs: &SplatInputs, grid: TileGrid) -> Binning {
-    let n = inputs.means2d.dims()[0];
-    let counts = Dispatch::splat_count(
-        inputs.means2d.clone().detach().into_dispatch(),
-        inputs.conics.clone().detach().into_dispatch(),
-        inputs.opacities.clone().detach().into_dispatch(),
-        inputs.depths.clone().detach().into_dispatch(),
-        grid,
-    );
+    let n = inputs.len();
+    let counts = Dispatch::splat_count(inputs.projected.clone().detach().into_dispatch(), grid);
     let read_u64 = |t: &IntTensor<Dispatch>| -> Vec<u64> {
         Tensor::<1, Int>::from_dispatch(t.clone())
             .into_data()
@@ -506,7 +451,7 @@ pub fn splat(
     );
     assert_eq!(
         binning.radii.dims()[0],
-        inputs.means2d.dims()[0],
+        inputs.len(),
         "splat: the binning is for another number of Gaussians"
     );
     debug_assert_eq!(
@@ -514,11 +459,7 @@ pub fn splat(
         binning.grid.num_tiles() * 2
     );
     let (image, _aux, pixel_counts, weight_sq) = Dispatch::splat_forward(
-        inputs.means2d.into_dispatch(),
-        inputs.conics.into_dispatch(),
-        inputs.colors.into_dispatch(),
-        inputs.opacities.into_dispatch(),
-        inputs.depths.into_dispatch(),
+        inputs.projected.into_dispatch(),
         binning.lists.clone(),
         stats_mask.into_dispatch(),
         config,
@@ -554,16 +495,29 @@ pub fn project_packed(
 }
 
 impl SplatInputs {
-    /// Splits a packed projection (see [`project_packed`]) into the rasterizer inputs.
+    /// The rasterizer inputs of a packed projection (see [`project_packed`]).
     pub fn from_packed(packed: Tensor<2>) -> Self {
-        let n = packed.dims()[0];
-        let cols = |start: usize, len: usize| packed.clone().slice([0..n, start..start + len]);
+        Self { projected: packed }
+    }
+
+    /// Number of Gaussians.
+    pub fn len(&self) -> usize {
+        self.projected.dims()[0]
+    }
+
+    /// Whether there are no Gaussians.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Adds `offset` `[N,2]` (pixels) to the centres: with a zero `offset` that requires a
+    /// gradient, its gradient is `∂L/∂μ_2D` (the densification statistic).
+    pub fn offset_means2d(self, offset: Tensor<2>) -> Self {
+        // The centre is the first pair of columns.
+        const _: () = assert!(P_MEAN2D == 0);
+        let rest = Tensor::<2>::zeros([self.len(), PROJECTED_WIDTH - 2], &offset.device());
         Self {
-            means2d: cols(P_MEAN2D, 2),
-            conics: cols(P_CONIC, 3),
-            colors: cols(P_COLOR, 3),
-            opacities: cols(P_OPACITY, 1).reshape([n]),
-            depths: cols(P_DEPTH, 1).reshape([n]).detach(),
+            projected: self.projected + Tensor::cat(vec![offset, rest], 1),
         }
     }
 }
