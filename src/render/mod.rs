@@ -165,8 +165,13 @@ pub fn render_tensors(
             (_, false) => Tensor::zeros([1, 1], &device),
         };
         let packed = splat::project_packed(gaussians, project_config(camera, degree));
-        let inputs =
-            splat::SplatInputs::from_packed(packed).offset_means2d(means2d_grad_holder.clone());
+        let inputs = splat::SplatInputs::from_packed(packed);
+        // The zero offset only carries a gradient: without autodiff it is left out.
+        let inputs = if device.is_autodiff() {
+            inputs.offset_means2d(means2d_grad_holder.clone())
+        } else {
+            inputs
+        };
         let binning = splat::bin(
             &inputs,
             splat::TileGrid {
