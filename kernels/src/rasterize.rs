@@ -136,6 +136,30 @@ fn load_splat(projected: &[f32], gi: usize) -> ScreenSplat {
     }
 }
 
+/// Copies Gaussian `gi`'s screen-space values (centre, conic, colour, opacity) from its row of
+/// the packed projection into slot `s` of a `SharedMemory` kernel's batch.
+#[cube]
+fn stage_splat(
+    projected: &[f32],
+    gi: usize,
+    s: usize,
+    s_xy: &mut Shared<[f32]>,
+    s_conic: &mut Shared<[f32]>,
+    s_color: &mut Shared<[f32]>,
+    s_opacity: &mut Shared<[f32]>,
+) {
+    let row = gi * PROJECTED_WIDTH;
+    s_xy[2 * s] = projected[row + P_MEAN2D];
+    s_xy[2 * s + 1] = projected[row + P_MEAN2D + 1];
+    s_conic[3 * s] = projected[row + P_CONIC];
+    s_conic[3 * s + 1] = projected[row + P_CONIC + 1];
+    s_conic[3 * s + 2] = projected[row + P_CONIC + 2];
+    s_color[3 * s] = projected[row + P_COLOR];
+    s_color[3 * s + 1] = projected[row + P_COLOR + 1];
+    s_color[3 * s + 2] = projected[row + P_COLOR + 2];
+    s_opacity[s] = projected[row + P_OPACITY];
+}
+
 /// One Gaussian's gradient summed over one thread's pixels by the direct backward: colour,
 /// conic `[a, b, c]`, 2D mean and opacity (the 9 values of its atomics).
 #[derive(CubeType)]
@@ -433,17 +457,16 @@ macro_rules! rasterize_kernels {
                         let gi = g as usize;
                         let s = t as usize;
                         s_id[s] = g;
-                        let row = gi * PROJECTED_WIDTH;
-                        s_xy[2 * s] = projected[row + P_MEAN2D];
-                        s_xy[2 * s + 1] = projected[row + P_MEAN2D + 1];
-                        s_conic[3 * s] = projected[row + P_CONIC];
-                        s_conic[3 * s + 1] = projected[row + P_CONIC + 1];
-                        s_conic[3 * s + 2] = projected[row + P_CONIC + 2];
-                        s_color[3 * s] = projected[row + P_COLOR];
-                        s_color[3 * s + 1] = projected[row + P_COLOR + 1];
-                        s_color[3 * s + 2] = projected[row + P_COLOR + 2];
-                        s_opacity[s] = projected[row + P_OPACITY];
-                        s_depth[s] = projected[row + P_DEPTH];
+                        stage_splat(
+                            projected,
+                            gi,
+                            s,
+                            &mut s_xy,
+                            &mut s_conic,
+                            &mut s_color,
+                            &mut s_opacity,
+                        );
+                        s_depth[s] = projected[gi * PROJECTED_WIDTH + P_DEPTH];
                     }
                     sync_cube();
                     let batch_len = u32::min(TILE_PIXELS, end - batch_start);
@@ -916,16 +939,15 @@ macro_rules! rasterize_kernels {
                         let gi = g as usize;
                         let s = t as usize;
                         s_id[s] = g;
-                        let row = gi * PROJECTED_WIDTH;
-                        s_xy[2 * s] = projected[row + P_MEAN2D];
-                        s_xy[2 * s + 1] = projected[row + P_MEAN2D + 1];
-                        s_conic[3 * s] = projected[row + P_CONIC];
-                        s_conic[3 * s + 1] = projected[row + P_CONIC + 1];
-                        s_conic[3 * s + 2] = projected[row + P_CONIC + 2];
-                        s_color[3 * s] = projected[row + P_COLOR];
-                        s_color[3 * s + 1] = projected[row + P_COLOR + 1];
-                        s_color[3 * s + 2] = projected[row + P_COLOR + 2];
-                        s_opacity[s] = projected[row + P_OPACITY];
+                        stage_splat(
+                            projected,
+                            gi,
+                            s,
+                            &mut s_xy,
+                            &mut s_conic,
+                            &mut s_color,
+                            &mut s_opacity,
+                        );
                     }
                     sync_cube();
                     for k in 0..batch_len {
