@@ -13,7 +13,7 @@ pub enum BackboneKind {
     RandomCnn,
 }
 
-/// Where the frozen backbone runs.
+/// Where the mask (frozen backbone, MLP and its training) runs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FeatureDevice {
@@ -48,7 +48,8 @@ pub struct MaskConfig {
     pub backbone: BackboneKind,
     /// MobileNetV2 safetensors file.
     pub weights: String,
-    /// Where the backbone runs (features are moved to the training device).
+    /// Where the mask runs: backbone, cached features, MLP, its loss, backward and Adam (the
+    /// loss masks are moved to the training device).
     pub feature_device: FeatureDevice,
     /// MobileNetV2 blocks whose outputs are concatenated (6: 32 ch stride 8, 13: 96 ch stride
     /// 16); shallower taps are average-pooled to the deepest tap's grid.
