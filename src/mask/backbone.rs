@@ -277,8 +277,8 @@ impl Backbone {
     /// unit length over channels. The image is resized to `(stride·grid)²` first.
     /// The input is moved to the backbone's device when it lives elsewhere; the output stays on
     /// the backbone's device. One image per pass: batching the start-up's 32 views 8 per pass
-    /// on Flex took 1.94 s against 1.23 s one by one (docs/results.md, "Speed of the mask
-    /// method").
+    /// on Flex took 1.94 s against 1.23 s one by one (docs/results.md, "The mask on the CPU
+    /// tensor backend").
     pub fn features(&self, image: Tensor<3>, grid: usize) -> Tensor<3> {
         let device = self.device();
         let image = if image.device() == device {

@@ -11,8 +11,9 @@
 //! runs on the *feature device* (`mask.feature_device`: the CPU tensor backend beside a CPU
 //! Vulkan driver, else the training device). Only the render crosses over each step (`[H,W,3]`
 //! read back), and the loss mask comes back (`[H,W]`); the MLP's backward is its own, apart from
-//! the Gaussians'. On lavapipe the MLP's matmuls had cost 8.5 s of autotuning and tens of ms per
-//! step (docs/results.md, "Speed of the mask method"). Each step
+//! the Gaussians'. Beside lavapipe that cut the mask-method fit of the procedural benchmark
+//! from 1.58× to 0.93× vanilla's wall time (docs/results.md, "The mask on the CPU tensor
+//! backend"). Each step
 //! [`DistractorMask::supervision_loss`] builds the targets from the detached render:
 //! residual masks L/U from a running residual histogram ([`residual`]) and the feature
 //! agreement `τ_f = clip(2·cos(F_gt, F_render) − 1, 0, 1)`, and returns
