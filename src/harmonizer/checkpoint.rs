@@ -91,11 +91,26 @@ impl ModuleMapper for CastFloats {
         let dtype = self.0;
         param.map(|value| {
             if value.dtype() == dtype.into() {
-                return value;
+                value
+            } else {
+                replaced_value(value, |v| v.cast(dtype))
             }
-            let tracked = value.is_require_grad();
-            let cast = value.cast(dtype).detach();
-            if tracked { cast.require_grad() } else { cast }
         })
+    }
+}
+
+/// `f(value)` as a fresh leaf that requires a gradient exactly when `value` did: how the
+/// module mappers that rewrite parameter values (this dtype cast, the trainer's weight decay)
+/// keep a trainable parameter trainable without recording `f` in its graph.
+pub(crate) fn replaced_value<const D: usize>(
+    value: Tensor<D>,
+    f: impl FnOnce(Tensor<D>) -> Tensor<D>,
+) -> Tensor<D> {
+    let tracked = value.is_require_grad();
+    let replaced = f(value).detach();
+    if tracked {
+        replaced.require_grad()
+    } else {
+        replaced
     }
 }

@@ -180,15 +180,7 @@ impl ModuleMapper for DecayMatrices {
             return param;
         }
         let keep = self.keep;
-        param.map(|value| {
-            let tracked = value.is_require_grad();
-            let decayed = value.mul_scalar(keep).detach();
-            if tracked {
-                decayed.require_grad()
-            } else {
-                decayed
-            }
-        })
+        param.map(|value| checkpoint::replaced_value(value, |v| v.mul_scalar(keep)))
     }
 }
 
