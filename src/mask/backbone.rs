@@ -281,34 +281,19 @@ impl Backbone {
     /// tensor backend").
     pub fn features(&self, image: Tensor<3>, grid: usize) -> Tensor<3> {
         let device = self.device();
-        let image = if image.device() == device {
-            image
-        } else {
-            Tensor::from_data(image.into_data(), &device)
-        };
+        let image = super::moved(image, &device);
         let side = self.stride() * grid;
+        let x = image.permute([2, 0, 1]).unsqueeze_dim::<4>(0);
         let x = interpolate(
-            image.permute([2, 0, 1]).unsqueeze_dim::<4>(0),
+            x,
             InterpolateOptions::new(InterpolateMode::Bilinear)
                 .with_align_corners(false)
                 .with_output_size([side, side]),
         );
-        let features = self.network(x, &device).squeeze_dim::<3>(0);
-        let norm = features
-            .clone()
-            .powi_scalar(2)
-            .sum_dim(0)
-            .sqrt()
-            .add_scalar(NORM_EPS);
-        features / norm
-    }
-
-    /// The network on a resized image `[1,3,S,S]`: `[1, C, grid, grid]` before normalisation.
-    fn network(&self, x: Tensor<4>, device: &Device) -> Tensor<4> {
-        match self {
+        let features = match self {
             Self::MobileNetV2 { blocks, taps } => {
-                let mean = Tensor::<1>::from_floats(IMAGENET_MEAN, device).reshape([1, 3, 1, 1]);
-                let std = Tensor::<1>::from_floats(IMAGENET_STD, device).reshape([1, 3, 1, 1]);
+                let mean = Tensor::<1>::from_floats(IMAGENET_MEAN, &device).reshape([1, 3, 1, 1]);
+                let std = Tensor::<1>::from_floats(IMAGENET_STD, &device).reshape([1, 3, 1, 1]);
                 let mut x = (x - mean) / std;
                 let mut outputs = Vec::new();
                 for (i, block) in blocks.iter().enumerate() {
@@ -340,6 +325,14 @@ impl Backbone {
                 }
                 x
             }
-        }
+        };
+        let features = features.squeeze_dim::<3>(0);
+        let norm = features
+            .clone()
+            .powi_scalar(2)
+            .sum_dim(0)
+            .sqrt()
+            .add_scalar(NORM_EPS);
+        features / norm
     }
 }

@@ -282,8 +282,9 @@ impl DistractorMask {
     /// The MLP loss of one step for view `view` with ground truth `image` and the detached
     /// `render` (both `[H,W,3]`, on any device), at 1-based iteration `iteration` (drives the
     /// prior's decay `exp(−t / prior_decay)`). The MLP runs on the view's cached fine features.
-    /// Everything is computed on the feature device (one read-back of `render` when it lives
-    /// elsewhere). Updates the residual histogram.
+    /// The residual map is computed where `image` and `render` live; everything after it on
+    /// the feature device (one read-back of `render` when it lives elsewhere). Updates the
+    /// residual histogram.
     pub fn supervision_loss(
         &mut self,
         view: usize,
@@ -295,9 +296,9 @@ impl DistractorMask {
     ) -> MaskLoss {
         let [height, width, _] = image.dims();
         let device = self.feature_device.clone();
-        let (render, image) = (moved(render, &device), moved(image, &device));
         let cfg = &self.config;
-        // 1. Residual masks L (θ_lo) and U (θ_hi).
+        // 1. Residual masks L (θ_lo) and U (θ_hi), from a residual map computed where the photo
+        //    and the render live (the map is read back for the histogram either way).
         let factor = match supervision {
             Supervision::Coarse => cfg.coarse_factor.min(height).min(width).max(1),
             Supervision::Fine => 1,
@@ -312,7 +313,7 @@ impl DistractorMask {
                 x
             }
         };
-        let residual = (pool(channels_first(image.clone())) - pool(channels_first(render.clone())))
+        let residual = (pool(channels_first(image)) - pool(channels_first(render.clone())))
             .abs()
             .mean_dim(1);
         let [_, _, h, w] = residual.dims();
@@ -336,6 +337,7 @@ impl DistractorMask {
             Supervision::Coarse => (cfg.coarse_grid, &self.target_coarse[view]),
             Supervision::Fine => (cfg.fine_grid, &self.target_fine[view]),
         };
+        // The backbone moves the render to the feature device.
         let rendered = self.supervision_backbone.features(render, grid);
         let cosine = (gt.clone() * rendered).sum_dim(0); // [1,G,G]
         let target = cosine.mul_scalar(2.0).sub_scalar(1.0).clamp(0.0, 1.0);
