@@ -278,6 +278,7 @@ fn garden_case(
         name: "garden".into(),
         camera: camera.clone(),
         image,
+        user_mask: None,
     };
     (data, view)
 }

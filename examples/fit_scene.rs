@@ -59,10 +59,12 @@ struct Args {
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     overrides: Vec<String>,
     /// Harmonizer weights for `--method prisplat` (overrides `harmonize.checkpoint`): a
-    /// `train_harmonizer` folder's `harmonizer.safetensors`.
+    /// `train_harmonizer` folder's `harmonizer.safetensors`; default: the harmonizer shipped
+    /// with the tool.
     #[arg(long)]
     harmonizer: Option<PathBuf>,
-    /// Override `schedule.iterations`.
+    /// Override `schedule.iterations`: the preset's recipe over this many steps, every stage
+    /// boundary (growth, resets, mask start, the harmonisation event) moved in proportion.
     #[arg(long)]
     iterations: Option<usize>,
     /// Image cache folder.
@@ -101,7 +103,8 @@ fn main() -> Result<()> {
         config.harmonize.checkpoint = h.display().to_string();
     }
     if let Some(n) = args.iterations {
-        config.schedule.iterations = n.into();
+        // The same recipe over n steps: every stage boundary moves with the run's end.
+        config = config.with_iterations(n.into());
     }
     for assignment in &args.overrides {
         config = config.with_override(assignment)?;

@@ -30,4 +30,5 @@ pub mod render;
 pub mod scene;
 pub mod synthetic;
 pub mod train;
+pub mod viewer;
 pub mod weights;

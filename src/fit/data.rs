@@ -42,7 +42,8 @@ pub struct PreparedData {
     /// Scene extent E.
     pub extent: f32,
     /// Ground-truth distractor alpha `[H·W]` of each training view (1 = distractor), from the
-    /// benchmark layout's `masks/NAME.png`; `None` where the data has no mask.
+    /// benchmark layout's `distractor_masks/NAME.png`, for scoring only; `None` where the data
+    /// has none.
     pub train_masks: Vec<Option<Vec<f32>>>,
 }
 
@@ -124,6 +125,7 @@ fn builtin(request: &DataRequest, device: &Device) -> PreparedData {
             name: format!("view_{i:02}"),
             camera,
             image,
+            user_mask: None,
         };
         if i % crate::scene::split::DEFAULT_TEST_EVERY == 0 {
             test.push(view)
@@ -159,6 +161,7 @@ fn builtin(request: &DataRequest, device: &Device) -> PreparedData {
 
 fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<PreparedData> {
     let scene = load_scene(folder, &request.split)?;
+    refuse_old_benchmark_masks(folder)?;
     anyhow::ensure!(
         scene.train_views().next().is_some(),
         "{}: the split leaves no training views",
@@ -179,11 +182,14 @@ fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<
     for view in &scene.views {
         let loaded = load_view(view, request.resolution, request.cache_dir)
             .with_context(|| format!("loading view {}", view.name))?;
-        let mask_file = folder.join("masks").join(format!("{}.png", view.stem()));
+        let mask_file = folder
+            .join(crate::scene::benchmark::GROUND_TRUTH_MASKS)
+            .join(format!("{}.png", view.stem()));
         let tv = TrainView::new(&loaded.name, loaded.camera.clone(), &loaded.rgb, device);
         match loaded.split {
             Split::Train => {
-                train.push(tv);
+                let user_mask = crate::scene::user_masks::load(folder, view, &loaded.camera)?;
+                train.push(tv.with_user_mask(user_mask.as_deref(), device));
                 train_masks.push(if mask_file.is_file() {
                     Some(crate::scene::benchmark::read_mask(
                         &mask_file,
@@ -235,6 +241,29 @@ fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<
         random_init,
         extent,
     })
+}
+
+/// A benchmark written before its ground-truth masks moved to
+/// [`crate::scene::benchmark::GROUND_TRUTH_MASKS`] keeps them in `masks/`, where they would be
+/// read as the user's masks with the opposite meaning (255 = distractor, not 255 = fit).
+fn refuse_old_benchmark_masks(folder: &Path) -> Result<()> {
+    let summary = folder.join("benchmark.json");
+    let Ok(text) = std::fs::read_to_string(&summary) else {
+        return Ok(());
+    };
+    let convention: Option<String> = serde_json::from_str::<serde_json::Value>(&text)
+        .ok()
+        .and_then(|v| v["mask_convention"].as_str().map(str::to_string));
+    if convention.is_some_and(|c| c.starts_with("masks/")) {
+        anyhow::bail!(
+            "{}: this benchmark keeps its ground-truth distractor masks in masks/ (255 = \
+             distractor), where they would be read as your own masks (0 = ignore); regenerate \
+             it with make_benchmark, which writes them to {}/",
+            summary.display(),
+            crate::scene::benchmark::GROUND_TRUTH_MASKS
+        );
+    }
+    Ok(())
 }
 
 #[cfg(test)]

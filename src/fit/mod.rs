@@ -8,6 +8,7 @@
 //! OUT/renders/NAME.png       test renders;  OUT/compare/NAME.png  render | ground truth
 //! OUT/metrics.json           {"mean": {psnr, ssim, lpips}, "views": [...], "wall_time_s", ...}
 //! OUT/curve.svg              training curve;  OUT/report.md  everything together
+//! OUT/viewer.html            the scene in the browser;  OUT/report.html  the report + viewer
 //! ```
 
 pub mod bootstrap;
@@ -587,7 +588,9 @@ fn finish(
         // The PLY records the degree the sizing kept (its f_rest count).
         data = crate::train::trainer::with_sh_degree(&data, sizing.sh.written);
     }
-    crate::ply::write_ply(&out.join("scene.ply"), &data)?;
+    let ply = crate::ply::to_ply_bytes(&data);
+    crate::image_io::write_atomic(&out.join("scene.ply"), &ply)?;
+    write_viewer(out, &ply, trainer, prepared)?;
     let wall_time_s = totals.wall_time_s;
     let metrics = RunMetrics {
         mean: mean(&views),
@@ -637,6 +640,29 @@ fn finish(
         rest_started.elapsed().as_secs_f64()
     );
     Ok(metrics)
+}
+
+/// Writes `viewer.html` (the scene in the browser, every training and test camera a frustum).
+fn write_viewer(
+    out: &Path,
+    ply: &[u8],
+    trainer: &Trainer,
+    prepared: &data::PreparedData,
+) -> Result<()> {
+    use crate::scene::Split;
+    use crate::viewer::ViewerCamera;
+    let cameras: Vec<ViewerCamera> = (trainer.views.iter().map(|v| (v, Split::Train)))
+        .chain(prepared.test.iter().map(|v| (v, Split::Test)))
+        .map(|(v, split)| ViewerCamera {
+            name: &v.name,
+            split,
+            camera: &v.camera,
+        })
+        .collect();
+    let title = out
+        .file_name()
+        .map_or("scene".to_string(), |n| n.to_string_lossy().into_owned());
+    crate::viewer::write_viewer(out, ply, &cameras, &title)
 }
 
 /// Checkpoint metadata key of [`data_identity`].

@@ -411,7 +411,8 @@ pub fn write_curves(dir: &Path, history: &History) -> Result<()> {
     crate::image_io::write_atomic(&dir.join("curve.svg"), svg.as_bytes())
 }
 
-/// Writes `report.md`: summary, per-view table with render-vs-truth pictures, the curve.
+/// Writes `report.md`: summary, per-view table with render-vs-truth pictures, the curve; and
+/// `report.html`, the same with the scene viewer.
 pub fn write_report(
     dir: &Path,
     metrics: &RunMetrics,
@@ -518,5 +519,6 @@ pub fn write_report(
             let _ = writeln!(md, "**{name}**\n\n![{name}]({file})\n");
         }
     }
-    crate::image_io::write_atomic(&dir.join("report.md"), md.as_bytes())
+    crate::image_io::write_atomic(&dir.join("report.md"), md.as_bytes())?;
+    crate::viewer::write_report_html(dir, &md)
 }

@@ -43,38 +43,44 @@ pub fn save(model: &Harmonizer, config: &HarmonizerConfig, path: &Path) -> Resul
 pub fn metadata(path: &Path) -> Result<std::collections::HashMap<String, String>> {
     let bytes = std::fs::read(path)
         .with_context(|| format!("reading harmonizer checkpoint {}", path.display()))?;
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
-        .map_err(|e| anyhow::anyhow!("{}: not a safetensors file: {e}", path.display()))?;
+    metadata_of(&bytes, &path.display().to_string())
+}
+
+/// [`metadata`] of a checkpoint's bytes; `name` names it in errors.
+pub fn metadata_of(bytes: &[u8], name: &str) -> Result<std::collections::HashMap<String, String>> {
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
+        .map_err(|e| anyhow::anyhow!("{name}: not a safetensors file: {e}"))?;
     Ok(header.metadata().clone().unwrap_or_default())
 }
 
 /// Loads a checkpoint: builds the model from the stored configuration and applies the weights,
 /// cast to `device`'s default float dtype.
 pub fn load(path: &Path, device: &Device) -> Result<(Harmonizer, HarmonizerConfig)> {
-    let meta = metadata(path)?;
+    let bytes = std::fs::read(path)
+        .with_context(|| format!("reading harmonizer checkpoint {}", path.display()))?;
+    load_bytes(bytes, &path.display().to_string(), device)
+}
+
+/// [`load`] of a checkpoint's bytes (the shipped model is compiled in); `name` names it in
+/// errors.
+pub fn load_bytes(
+    bytes: Vec<u8>,
+    name: &str,
+    device: &Device,
+) -> Result<(Harmonizer, HarmonizerConfig)> {
+    let meta = metadata_of(&bytes, name)?;
     let config: HarmonizerConfig =
         serde_json::from_str(meta.get(CONFIG_KEY).with_context(|| {
-            format!(
-                "{}: no `{CONFIG_KEY}` metadata (not a harmonizer checkpoint)",
-                path.display()
-            )
+            format!("{name}: no `{CONFIG_KEY}` metadata (not a harmonizer checkpoint)")
         })?)
-        .with_context(|| {
-            format!(
-                "{}: `{CONFIG_KEY}` is not a valid configuration",
-                path.display()
-            )
-        })?;
+        .with_context(|| format!("{name}: `{CONFIG_KEY}` is not a valid configuration"))?;
     let mut model = Harmonizer::new(&config, device)?;
-    let mut store = SafetensorsStore::from_file(path);
+    let mut store = SafetensorsStore::from_bytes(Some(bytes));
     let result = model
         .load_from(&mut store)
-        .map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))?;
+        .map_err(|e| anyhow::anyhow!("{name}: {e:?}"))?;
     if !result.is_success() || !result.missing.is_empty() {
-        bail!(
-            "{}: weights do not fit the configuration: {result:?}",
-            path.display()
-        );
+        bail!("{name}: weights do not fit the configuration: {result:?}");
     }
     // The store keeps the file's dtype; the device computes in its own default.
     let model = model.map(&mut CastFloats(device.settings().float_dtype));

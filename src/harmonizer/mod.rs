@@ -28,6 +28,7 @@ pub mod masks;
 pub mod model;
 pub mod rays;
 pub mod session;
+pub mod shipped;
 pub mod train;
 pub mod ttt;
 pub mod warp;

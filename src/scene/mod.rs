@@ -11,6 +11,7 @@ pub mod distortion;
 pub mod images;
 pub mod nerf;
 pub mod split;
+pub mod user_masks;
 
 use crate::camera::Camera;
 pub use distortion::Distortion;

@@ -327,13 +327,41 @@ impl TrainConfig {
     }
 
     /// Parses and validates TOML text; `source` names it in errors.
+    /// Stage boundaries the text leaves out take their CPU-schedule default at the same fraction
+    /// of the text's run ([`super::run_length`]).
     pub fn from_toml(text: &str, source: &str) -> Result<Self, ConfigError> {
-        let config: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            path: source.to_string(),
-            message: e.to_string(),
-        })?;
+        let config = Self::parse(text, source)?;
         config.validate(source)?;
         Ok(config)
+    }
+
+    /// [`Self::from_toml`] without the range checks.
+    fn parse(text: &str, source: &str) -> Result<Self, ConfigError> {
+        let parse_error = |e: toml::de::Error| ConfigError::Parse {
+            path: source.to_string(),
+            message: e.to_string(),
+        };
+        let table: toml::Table = toml::from_str(text).map_err(parse_error)?;
+        let mut config: Self = toml::from_str(text).map_err(parse_error)?;
+        super::run_length::fill_unset(&mut config, |key| {
+            let (section, field) = key.split_once('.').expect("dotted key");
+            table
+                .get(section)
+                .and_then(toml::Value::as_table)
+                .is_some_and(|t| t.contains_key(field))
+        });
+        Ok(config)
+    }
+
+    /// This configuration over a run of `iterations` steps with every stage boundary moved in
+    /// proportion (the same recipe, shorter or longer: [`super::run_length::rescale`]).
+    pub fn with_iterations(&self, iterations: super::sizing::Count) -> Self {
+        let mut config = self.clone();
+        let from = super::run_length::nominal_length(self);
+        config.schedule.iterations = iterations;
+        let to = super::run_length::nominal_length(&config);
+        super::run_length::rescale(&mut config, from, to);
+        config
     }
 
     /// This configuration with one `section.key=value` assignment applied (`value` in TOML
@@ -366,7 +394,15 @@ impl TrainConfig {
         };
         section_table.insert(field.to_string(), parsed);
         let text = toml::to_string(&table).expect("table serialises");
-        Self::from_toml(&text, &source)
+        let mut config = Self::parse(&text, &source)?;
+        // A new run length moves the stage boundaries with it, as `--iterations` does.
+        let (from, to) = (
+            super::run_length::nominal_length(self),
+            super::run_length::nominal_length(&config),
+        );
+        super::run_length::rescale(&mut config, from, to);
+        config.validate(&source)?;
+        Ok(config)
     }
 
     /// The configuration as TOML (written into every run folder).
@@ -603,6 +639,7 @@ impl TrainConfig {
                 rd.fine_window
             )));
         }
+        super::run_length::check(self).map_err(invalid)?;
         Ok(())
     }
 

@@ -36,7 +36,9 @@ const FILL_MIN_ALPHA: f32 = 0.5;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HarmonizeConfig {
-    /// Harmonizer weights (`harmonizer.safetensors` of a `train_harmonizer` folder).
+    /// Harmonizer weights: `"shipped"` (the model compiled into the tool,
+    /// [`crate::harmonizer::shipped`]) or the `harmonizer.safetensors` of a `train_harmonizer`
+    /// folder.
     pub checkpoint: String,
     /// Views per group including the target (K_min = 8 in the paper; the CPU harmonizers were
     /// trained with 4).
@@ -44,7 +46,8 @@ pub struct HarmonizeConfig {
     /// Keep the real pixels where the frozen mask is static (docs/method.md D5 option); `false`
     /// replaces the whole image as the reference code does.
     pub composite: bool,
-    /// Iterations over which the harmonised views' loss weight ramps 0.2 → 1 (2 000; D4).
+    /// Iterations over which the harmonised views' loss weight ramps 0.2 → 1 (paper 2 000, CPU
+    /// schedule 200; D4).
     pub warmup: usize,
     /// Support selection: τ (ρ must exceed it; 0.3). Sparse captures need less: ρ decays with
     /// exp(−distance / (0.2·E)), so cameras 0.25·E apart already score below 0.3.
@@ -92,10 +95,11 @@ impl Default for HarmonizeConfig {
     fn default() -> Self {
         let selection = SupportConfig::default();
         Self {
-            checkpoint: "runs/harmonizer_small/harmonizer.safetensors".into(),
+            checkpoint: crate::harmonizer::shipped::SHIPPED.into(),
             views: selection.supports + 1,
             composite: false,
-            warmup: 2000,
+            // Paper 2 000 of 30 000 steps; the CPU schedule's × 0.1 (docs/method.md §1.1).
+            warmup: 200,
             min_score: selection.min_score,
             relative_score: selection.relative_score,
             min_distractor_fisher: selection.min_distractor_fisher,
@@ -144,17 +148,24 @@ pub struct HarmonizerRunner {
 impl HarmonizerRunner {
     /// Loads `config.checkpoint` for a fit on `train_device`.
     pub fn load(config: &HarmonizeConfig, train_device: &Device) -> Result<Self> {
-        let path = Path::new(&config.checkpoint);
-        anyhow::ensure!(
-            path.is_file(),
-            "method prisplat needs a trained harmonizer: harmonize.checkpoint = {} does not exist \
-             (train one with `cargo run --release --example train_harmonizer -- --config \
-             configs/harmonizer-small.toml --out DIR` and pass DIR/harmonizer.safetensors)",
-            path.display()
-        );
         let device = config.device.resolve(train_device);
-        let (model, _) = crate::harmonizer::checkpoint::load(path, &device)
-            .with_context(|| format!("loading harmonize.checkpoint {}", path.display()))?;
+        let (model, _) = if config.checkpoint == crate::harmonizer::shipped::SHIPPED {
+            crate::harmonizer::shipped::load(&device)?
+        } else {
+            let path = Path::new(&config.checkpoint);
+            anyhow::ensure!(
+                path.is_file(),
+                "harmonize.checkpoint = {} does not exist (leave it at \"{}\" for the shipped \
+                 harmonizer, or train one with `cargo run --release --example train_harmonizer \
+                 -- --config configs/harmonizer-tiny.toml --out DIR` and pass \
+                 DIR/harmonizer.safetensors)",
+                path.display(),
+                crate::harmonizer::shipped::SHIPPED
+            );
+            crate::harmonizer::checkpoint::load(path, &device)
+                .with_context(|| format!("loading harmonize.checkpoint {}", path.display()))?
+        };
+        let path = Path::new(&config.checkpoint);
         let kind = |geometry: bool| {
             if geometry {
                 "geometry-conditioned (geometry = true)"

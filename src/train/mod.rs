@@ -10,6 +10,7 @@ pub mod harmonize;
 pub mod loss;
 pub mod params;
 pub mod profile;
+pub mod run_length;
 pub mod schedule;
 pub mod shrink_trial;
 pub mod sizing;

@@ -37,6 +37,9 @@ pub struct TrainView {
     pub camera: Camera,
     /// `[H,W,3]` ground truth in [0,1].
     pub image: Tensor<3>,
+    /// `[H,W]` in {0, 1}: the pixels the user's own mask lets this view supervise (1 = fit;
+    /// [`crate::scene::user_masks`]); `None`: every pixel. Masked methods never un-mask them.
+    pub user_mask: Option<Tensor<2>>,
 }
 
 impl TrainView {
@@ -52,6 +55,31 @@ impl TrainView {
             name: name.to_string(),
             image: crate::gaussians::float_tensor(rgb.to_vec(), [h, w, 3], device),
             camera,
+            user_mask: None,
+        }
+    }
+
+    /// This view with the user's mask `[H·W]` (1 = fit, 0 = ignore) uploaded, or without one.
+    pub fn with_user_mask(mut self, mask: Option<&[f32]>, device: &Device) -> Self {
+        let (w, h) = (self.camera.width as usize, self.camera.height as usize);
+        self.user_mask = mask.map(|m| {
+            assert_eq!(
+                m.len(),
+                w * h,
+                "mask of {} does not match its camera",
+                self.name
+            );
+            crate::gaussians::float_tensor(m.to_vec(), [h, w], device)
+        });
+        self
+    }
+
+    /// `mask` (`[H,W]`, or every pixel when `None`) with the user's ignored pixels removed.
+    pub fn and_user_mask(&self, mask: Option<Tensor<2>>) -> Option<Tensor<2>> {
+        match (mask, &self.user_mask) {
+            (Some(m), Some(u)) => Some(m * u.clone()),
+            (None, Some(u)) => Some(u.clone()),
+            (m, None) => m,
         }
     }
 }
@@ -528,10 +556,11 @@ impl Trainer {
                 }),
                 harmonize::loss_weight(it, cfg.stages.harmonize_at, cfg.harmonize.warmup),
             ),
+            // The frozen mask already holds the user's mask (the event froze `S'·user`).
             (Some(h), Stage::Refinement, Some(s)) => {
                 (view.image.clone(), Some(s * h.frozen_mask.clone()), 1.0)
             }
-            (_, _, s) => (view.image.clone(), s, 1.0),
+            (_, _, s) => (view.image.clone(), view.and_user_mask(s), 1.0),
         };
         let loss = match &static_mask {
             Some(s) => {
@@ -814,15 +843,22 @@ impl Trainer {
     /// while the test views rose from 27.8 to 31.9 dB, so growth scored −0.009 dB per 1 000
     /// and stopped at the initial 3 462 points; docs/sizing.md).
     pub fn fitted_pixels(&self, view: usize) -> Option<Tensor<2>> {
-        let mask = self.mask.as_ref()?;
-        let c = &self.views[view].camera;
+        let v = &self.views[view];
+        let Some(mask) = self.mask.as_ref() else {
+            return v.and_user_mask(None);
+        };
+        let c = &v.camera;
         let loss_mask = mask.loss_mask(view, c.height as usize, c.width as usize);
         Some(self.with_frozen_mask(view, loss_mask))
     }
 
-    /// `loss_mask` (`[H,W]`) of training view `view` times its frozen mask when the view was
-    /// harmonised: after the window the loss mask is `S'·S^{10k}` (docs/method.md §5).
+    /// `loss_mask` (`[H,W]`) of training view `view` without the user's ignored pixels, times
+    /// its frozen mask when the view was harmonised: after the window the loss mask is
+    /// `S'·S^{10k}` (docs/method.md §5).
     fn with_frozen_mask(&self, view: usize, loss_mask: Tensor<2>) -> Tensor<2> {
+        let loss_mask = self.views[view]
+            .and_user_mask(Some(loss_mask))
+            .expect("a mask stays a mask");
         match self.harmonized.as_ref().and_then(|all| all[view].as_ref()) {
             Some(hv) => loss_mask * hv.frozen_mask.clone(),
             None => loss_mask,
@@ -1083,7 +1119,10 @@ impl Trainer {
                     name: &v.name,
                     camera: &v.camera,
                     image: &v.image,
-                    static_mask: mask.loss_mask(i, h, w),
+                    // The user's ignored pixels are filled like distractors.
+                    static_mask: v
+                        .and_user_mask(Some(mask.loss_mask(i, h, w)))
+                        .expect("a mask stays a mask"),
                 }
             })
             .collect();

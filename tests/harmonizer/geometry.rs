@@ -391,3 +391,87 @@ fn the_wgpu_device_runs_the_harmonizer_as_the_f64_cpu_oracle_does() {
         "wgpu differs from the f64 oracle by {largest}"
     );
 }
+
+#[test]
+fn the_shipped_harmonizer_loads_is_trained_and_its_evaluation_passes_the_bar() {
+    use prisplat::harmonizer::shipped;
+    let device = cpu64();
+    let (model, config) = shipped::load(&device).unwrap();
+    assert!(config.geometry, "the shipped model is the geometry form");
+    let eval: serde_json::Value = serde_json::from_str(shipped::EVAL_JSON).unwrap();
+    assert_eq!(eval["passes_bar"], true, "eval.json: the bar is not passed");
+    assert_eq!(eval["image_size"].as_u64(), Some(config.image_size as u64));
+    assert_eq!(
+        eval["params"].as_u64(),
+        Some(config.parameter_count() as u64)
+    );
+    let bar = eval["bar"].as_object().expect("eval.json: bar per scene");
+    assert!(
+        bar.len() >= 2,
+        "eval.json: the bar covers {} scenes",
+        bar.len()
+    );
+    for (scene, b) in bar {
+        let margin = b["margin_db"].as_f64().unwrap();
+        assert!(
+            margin >= 1.0,
+            "{scene}: {margin} dB over the better baseline"
+        );
+        assert_eq!(b["passes"], true, "{scene}");
+    }
+    // The weights are trained: on a hand-made input at the model's size with its number of
+    // supports, the output differs from the geometric prior (the untrained model's output,
+    // `an_untrained_geometry_model_returns_the_prior_inside_the_mask_and_real_pixels_outside`).
+    let s = config.image_size;
+    let n = s * s;
+    let colour = |seed: u64| -> Vec<f32> {
+        super::pseudo_random(n * 3, seed)
+            .into_iter()
+            .map(|v| (0.5 + 0.4 * v) as f32)
+            .collect()
+    };
+    let cam = |x: f32| {
+        look_at(
+            Vec3::new(x, 0.0, -2.0),
+            Vec3::new(x, 0.0, 0.0),
+            s as u32,
+            s as u32,
+            s as f32,
+        )
+    };
+    let target_static: Vec<f32> = (0..n)
+        .map(|p| if p % s < s / 2 { 1.0 } else { 0.0 })
+        .collect();
+    let target_rgb = colour(1)
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| c * target_static[i / 3])
+        .collect();
+    let supports = config.mixing_supports.max(1);
+    let input = GeometryInput::from_warps(
+        cam(0.0),
+        (0..supports).map(|i| cam(0.1 * (i as f32 + 1.0))).collect(),
+        target_rgb,
+        target_static,
+        colour(2),
+        (0..supports)
+            .map(|i| Warp {
+                rgb: colour(3 + i as u64),
+                valid: vec![1.0; n],
+            })
+            .collect(),
+    );
+    let out = values(model.forward_geometry(&input, &device).unwrap());
+    let prior = input.prior_composited();
+    assert!(out.iter().all(|v| v.is_finite()));
+    let moved = out
+        .iter()
+        .zip(&prior)
+        .map(|(o, p)| (o - *p as f64).abs())
+        .sum::<f64>()
+        / out.len() as f64;
+    assert!(
+        moved > 1e-4,
+        "the shipped model returns its prior ({moved}): untrained weights"
+    );
+}

@@ -13,7 +13,8 @@ use prisplat::mask::config::{BackboneKind, FeatureDevice, MaskConfig};
 use prisplat::mask::{DistractorMask, Supervision};
 use prisplat::scene::Split;
 use prisplat::scene::benchmark::{
-    BenchmarkSource, BenchmarkSpec, MASK_ALPHA_THRESHOLD, generate, read_mask, write,
+    BenchmarkSource, BenchmarkSpec, GROUND_TRUTH_MASKS, MASK_ALPHA_THRESHOLD, generate, read_mask,
+    write,
 };
 use prisplat::train::TrainConfig;
 use prisplat::train::loss::masked_photometric_loss;
@@ -105,7 +106,13 @@ fn the_benchmark_is_deterministic_and_its_files_align() {
     let err = write(&a, &dir, false).unwrap_err().to_string();
     assert!(err.contains("--overwrite"), "{err}");
     let train = a.views.iter().find(|v| v.split == Split::Train).unwrap();
-    let mask = read_mask(&dir.join(format!("masks/{}.png", train.name)), 64, 48).unwrap();
+    let mask = read_mask(
+        &dir.join(GROUND_TRUTH_MASKS)
+            .join(format!("{}.png", train.name)),
+        64,
+        48,
+    )
+    .unwrap();
     assert_eq!(mask, train.distractor_alpha);
     let scene = prisplat::scene::load_scene(&dir, &Default::default()).unwrap();
     assert_eq!(scene.train_views().count(), 8);
@@ -1020,4 +1027,125 @@ fn the_mlp_learns_the_distractors_from_residuals_of_a_good_render() {
     let s = counts.scores();
     println!("MLP from residuals of the clean render: {s:?}");
     assert!(s.recall > 0.5 && s.precision > 0.3, "{s:?}");
+}
+
+/// `configs/fast.toml` loaded as `fit_scene --config configs/fast.toml [--iterations N]` does.
+fn fast_preset(iterations: Option<usize>) -> TrainConfig {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/fast.toml");
+    let config = TrainConfig::load(&path).unwrap();
+    match iterations {
+        Some(n) => config.with_iterations(n.into()),
+        None => config,
+    }
+}
+
+#[test]
+fn shortened_presets_keep_every_stage_inside_the_run() {
+    for method in [Method::Vanilla, Method::Mask, Method::Prisplat] {
+        for iterations in [None, Some(300)] {
+            let mut config = fast_preset(iterations);
+            config.stages.method = method;
+            config.validate("fast.toml").unwrap();
+            let end = config.iteration_cap();
+            let (grow_from, grow_to) = if method == Method::Vanilla {
+                (config.densify.start, config.densify.stop)
+            } else {
+                (config.robust_densify.start, config.robust_densify.stop)
+            };
+            assert!(
+                grow_from + config.densify.interval < grow_to.min(end),
+                "{method:?} {iterations:?}: growth window {grow_from}–{grow_to} in {end} steps"
+            );
+            if method == Method::Prisplat {
+                let st = &config.stages;
+                assert!(
+                    st.mask_start < st.harmonize_at && st.harmonize_at < end,
+                    "{method:?} {iterations:?}: event at {} in {end} steps",
+                    st.harmonize_at
+                );
+            }
+        }
+    }
+    // fast.toml fixes its vanilla window (50–600 of 1 000); `--iterations 300` moves it.
+    let short = fast_preset(Some(300));
+    assert_eq!((short.densify.start, short.densify.stop), (15, 180));
+    assert_eq!(short.stages.harmonize_at, 100);
+    // A boundary set past the run's end is an error naming its key, not a skipped stage.
+    let error = fast_preset(None)
+        .with_override("stages.method=prisplat")
+        .unwrap()
+        .with_override("stages.harmonize_at=1000")
+        .unwrap_err()
+        .to_string();
+    assert!(error.contains("`stages.harmonize_at` = 1000"), "{error}");
+    // `--set schedule.iterations` moves the boundaries like `--iterations`.
+    let set = fast_preset(None)
+        .with_override("schedule.iterations=300")
+        .unwrap();
+    assert_eq!(set, short);
+}
+
+#[test]
+fn every_method_grows_and_prisplat_harmonises_in_a_300_step_fast_run() {
+    if shared("mobilenet_v2").is_none() {
+        return;
+    }
+    let device = device();
+    let data = temp_dir("short_data");
+    write(
+        &generate(&small_spec(0.2, 7), &device).unwrap(),
+        &data,
+        false,
+    )
+    .unwrap();
+    let weights = untrained_harmonizer(&data);
+    for method in [Method::Vanilla, Method::Mask, Method::Prisplat] {
+        let mut config = fast_preset(Some(300));
+        config.stages.method = method;
+        config.data.downscale = 1.0;
+        config.schedule.eval_every = 0;
+        config.schedule.checkpoint_every = 0;
+        config.model.sh_degree = 0;
+        config.mask.fine_grid = 8;
+        config.mask.coarse_grid = 4;
+        config.mask.lr = 1e-2;
+        config.mask.weights = shared("mobilenet_v2/mobilenet_v2.safetensors")
+            .unwrap()
+            .display()
+            .to_string();
+        config.harmonize.checkpoint = weights.display().to_string();
+        config.harmonize.views = 3;
+        config.harmonize.min_score = 0.0;
+        config.harmonize.min_distractor_fisher = 0.0;
+        let out = temp_dir(&format!("short_{method:?}"));
+        let FitOutcome::Finished(metrics) =
+            fit(&fit_options(Some(&data), &out, config), &device).unwrap()
+        else {
+            panic!("the {method:?} fit did not finish")
+        };
+        assert_eq!(metrics.iterations, 300);
+        let meta =
+            prisplat::train::checkpoint::read_metadata(&out.join(prisplat::fit::CHECKPOINT_FILE))
+                .unwrap();
+        let history: prisplat::fit::report::History =
+            serde_json::from_str(&meta["history"]).unwrap();
+        let grew = history
+            .steps
+            .windows(2)
+            .filter(|w| w[1].num_gaussians > w[0].num_gaussians)
+            .count();
+        println!(
+            "{method:?}: {} Gaussians, {grew} growth steps, harmonised {:?}",
+            metrics.num_gaussians, metrics.harmonized_views
+        );
+        assert!(
+            grew > 0,
+            "{method:?}: density control never added a Gaussian"
+        );
+        if method == Method::Prisplat {
+            assert!(metrics.harmonized_views.is_some(), "the event did not run");
+        }
+        std::fs::remove_dir_all(&out).ok();
+    }
+    std::fs::remove_dir_all(&data).ok();
 }

@@ -695,3 +695,113 @@ fn a_checkpoint_restores_the_trainer_bit_for_bit_and_the_next_loss_repeats() {
     let (l1, l2) = (straight.step().loss, restored.step().loss);
     assert_eq!(l1.to_bits(), l2.to_bits(), "next loss {l1} vs {l2}");
 }
+
+/// A procedural benchmark scene (64×48, 8 training views) whose training photos all carry a
+/// magenta square at pixels `SQUARE` (the same place in every photo, so a fit learns it as
+/// floaters before each camera); with `masked`, a `masks/` folder marks the square "ignore".
+fn scene_with_a_square(dir: &Path, masked: bool, device: &Device) -> Vec<prisplat::camera::Camera> {
+    use prisplat::scene::Split;
+    use prisplat::scene::benchmark::{BenchmarkSource, BenchmarkSpec, generate, write};
+    let spec = BenchmarkSpec {
+        source: BenchmarkSource::Procedural {
+            width: 64,
+            height: 48,
+            train_views: 8,
+            test_views: 2,
+        },
+        occlusion: 0.05,
+        exposure_jitter: 0.0,
+        seed: 11,
+        texture_photos: None,
+    };
+    let bench = generate(&spec, device).unwrap();
+    write(&bench, dir, false).unwrap();
+    let mut cameras = Vec::new();
+    for view in bench.views.iter().filter(|v| v.split == Split::Train) {
+        let (w, h) = (view.image.width, view.image.height);
+        let mut rgb = view.image.rgb.clone();
+        let mut keep = vec![1.0f32; w * h];
+        for y in SQUARE.1..SQUARE.1 + SQUARE.2 {
+            for x in SQUARE.0..SQUARE.0 + SQUARE.2 {
+                rgb[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&MAGENTA);
+                keep[y * w + x] = 0.0;
+            }
+        }
+        let bytes: Vec<u8> = rgb.iter().map(|v| (v * 255.0).round() as u8).collect();
+        image::RgbImage::from_raw(w as u32, h as u32, bytes)
+            .unwrap()
+            .save(dir.join(format!("images/{}.png", view.name)))
+            .unwrap();
+        if masked {
+            std::fs::create_dir_all(dir.join("masks")).unwrap();
+            prisplat::scene::benchmark::save_gray(
+                &keep,
+                w,
+                h,
+                &dir.join(format!("masks/{}.png", view.name)),
+            )
+            .unwrap();
+        }
+        cameras.push(view.camera.clone());
+    }
+    cameras
+}
+
+/// `(x, y, side)` of the square, pixels.
+const SQUARE: (usize, usize, usize) = (20, 14, 14);
+const MAGENTA: [f32; 3] = [1.0, 0.0, 1.0];
+
+#[test]
+fn a_users_masks_folder_keeps_a_masked_square_out_of_the_fit() {
+    use prisplat::gaussians::Gaussians;
+    use prisplat::render::{RenderOptions, render};
+    let device = device();
+    let mut magenta_share = Vec::new();
+    for masked in [false, true] {
+        let data = temp_dir(&format!("square_data_{masked}"));
+        let cameras = scene_with_a_square(&data, masked, &device);
+        let mut config = tiny_config();
+        config.schedule.iterations = 200.into();
+        config.schedule.eval_every = 0;
+        config.data.downscale = 1.0;
+        let out = temp_dir(&format!("square_fit_{masked}"));
+        let FitOutcome::Finished(_) =
+            fit(&fit_options(Some(&data), &out, config), &device).unwrap()
+        else {
+            panic!("the fit did not finish")
+        };
+        let scene = prisplat::ply::read_ply(&out.join("scene.ply")).unwrap();
+        let gaussians = Gaussians::from_data(&scene, &device);
+        // How magenta the square renders in the training views: the mean over its pixels of
+        // min(r, b) − g, 1 for the pasted colour and about 0 for the scene's own surfaces.
+        let mut sum = 0.0;
+        let mut count = 0.0;
+        for camera in &cameras {
+            let rgb = host(render(&gaussians, camera, &RenderOptions::default()).rgb);
+            let w = camera.width as usize;
+            for y in SQUARE.1 + 2..SQUARE.1 + SQUARE.2 - 2 {
+                for x in SQUARE.0 + 2..SQUARE.0 + SQUARE.2 - 2 {
+                    let p = &rgb[(y * w + x) * 3..(y * w + x) * 3 + 3];
+                    sum += (p[0].min(p[2]) - p[1]) as f64;
+                    count += 1.0;
+                }
+            }
+        }
+        magenta_share.push(sum / count);
+        for d in [data, out] {
+            std::fs::remove_dir_all(d).ok();
+        }
+    }
+    println!(
+        "magenta in the square: without masks {:.3}, with {:.3}",
+        magenta_share[0], magenta_share[1]
+    );
+    assert!(
+        magenta_share[0] > 0.5,
+        "the unmasked fit should learn the square: {magenta_share:?}"
+    );
+    assert!(
+        magenta_share[1] < 0.15,
+        "the masked fit learned the square: {magenta_share:?}"
+    );
+}

@@ -16,7 +16,8 @@
 //! DIR/sparse/0/*.txt       procedural: the same cameras as a COLMAP text model with sparse
 //!                          points (jittered surface samples; fox has no points)
 //! DIR/images/NAME.png      training views with distractors; test views clean
-//! DIR/masks/NAME.png       training views: ground-truth distractor alpha (255 = distractor)
+//! DIR/distractor_masks/NAME.png  training views: ground-truth distractor alpha (255 =
+//!                          distractor), for scoring only: never read as the user's `masks/`
 //! DIR/clean/NAME.png       training views without distractors (reference only)
 //! DIR/train_list.txt       names of the training views   (RobustSplat's On-the-go lists)
 //! DIR/test_list.txt        names of the clean test views
@@ -26,6 +27,10 @@
 pub mod distractors;
 pub mod procedural;
 
+/// Folder of a benchmark's ground-truth distractor masks (255 = distractor), read only to score
+/// predicted masks. Named apart from `masks/`, which holds a user's own masks with the opposite
+/// meaning (nerfstudio: 0 = ignore; [`crate::scene::user_masks`]).
+pub const GROUND_TRUTH_MASKS: &str = "distractor_masks";
 use crate::camera::Camera;
 use crate::gaussians::Gaussians;
 use crate::render::{RenderOptions, render};
@@ -408,7 +413,7 @@ pub fn write(benchmark: &Benchmark, out: &Path, overwrite: bool) -> Result<()> {
             out.display()
         );
     }
-    for dir in ["images", "masks", "clean"] {
+    for dir in ["images", GROUND_TRUTH_MASKS, "clean"] {
         std::fs::create_dir_all(out.join(dir))
             .with_context(|| format!("creating {}", out.join(dir).display()))?;
     }
@@ -426,7 +431,8 @@ pub fn write(benchmark: &Benchmark, out: &Path, overwrite: bool) -> Result<()> {
                     &view.distractor_alpha,
                     view.image.width,
                     view.image.height,
-                    &out.join(format!("masks/{}.png", view.name)),
+                    &out.join(GROUND_TRUTH_MASKS)
+                        .join(format!("{}.png", view.name)),
                 )?;
                 save_rgb(&view.clean, &out.join(format!("clean/{}.png", view.name)))?;
                 train_list.push_str(&format!("{}\n", view.name));
@@ -456,7 +462,7 @@ pub fn write(benchmark: &Benchmark, out: &Path, overwrite: bool) -> Result<()> {
         "occlusion_mean": benchmark.mean_coverage(),
         "exposure_jitter": benchmark.spec.exposure_jitter,
         "seed": benchmark.spec.seed,
-        "mask_convention": "masks/NAME.png: 255 = distractor (alpha), 0 = static",
+        "mask_convention": format!("{GROUND_TRUTH_MASKS}/NAME.png: 255 = distractor (alpha), 0 = static"),
         "views": records,
     });
     crate::image_io::write_atomic(
