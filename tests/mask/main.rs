@@ -1074,6 +1074,8 @@ fn shortened_presets_keep_every_stage_inside_the_run() {
     let error = fast_preset(None)
         .with_override("stages.method=prisplat")
         .unwrap()
+        .with_override("stages.harmonize_end=1000")
+        .unwrap()
         .with_override("stages.harmonize_at=1000")
         .unwrap_err()
         .to_string();
@@ -1106,6 +1108,8 @@ fn every_method_grows_and_prisplat_harmonises_in_a_300_step_fast_run() {
         config.schedule.eval_every = 0;
         config.schedule.checkpoint_every = 0;
         config.model.sh_degree = 0;
+        // fast.toml's 100 000 would let vanilla grow to 83 000 on these 64×48 views.
+        config.model.max_gaussians = 20000.into();
         config.mask.fine_grid = 8;
         config.mask.coarse_grid = 4;
         config.mask.lr = 1e-2;

@@ -527,3 +527,76 @@ fn starting_the_device_without_a_runtime_dir_prints_no_mesa_error() {
     assert!(out.status.success(), "{stderr}");
     assert!(!stderr.contains("XDG_RUNTIME_DIR is invalid"), "{stderr}");
 }
+
+#[test]
+fn user_masks_come_from_masks_or_alpha_and_bad_ones_name_the_file() {
+    use prisplat::scene::images::scale_camera;
+    use prisplat::scene::user_masks;
+    let dir = temp_dir("user_masks");
+    build_layout(&dir, &["a.jpg", "b.png", "c.png"]);
+    // a: a masks/ file ignoring the left half (0 = ignore).
+    let mut left = image::GrayImage::from_pixel(8, 6, image::Luma([255]));
+    for y in 0..6 {
+        for x in 0..4 {
+            left.put_pixel(x, y, image::Luma([0]));
+        }
+    }
+    std::fs::create_dir_all(dir.join("masks")).unwrap();
+    left.save(dir.join("masks/a.png")).unwrap();
+    // b: an RGBA photo, its alpha 0 on the top row.
+    let mut rgba = image::RgbaImage::from_pixel(8, 6, image::Rgba([200, 100, 50, 255]));
+    for x in 0..8 {
+        rgba.put_pixel(x, 0, image::Rgba([200, 100, 50, 0]));
+    }
+    rgba.save(dir.join("images/b.png")).unwrap();
+    let scene = load_scene(&dir, &SplitRule::EveryNth(100)).unwrap();
+    let view = |name: &str| scene.views.iter().find(|v| v.name == name).unwrap();
+    let full = |name: &str| view(name).camera.clone();
+
+    let a = user_masks::load(&dir, view("a.jpg"), &full("a.jpg"))
+        .unwrap()
+        .unwrap();
+    assert_eq!(a.iter().filter(|&&v| v == 0.0).count(), 24, "{a:?}");
+    assert!((0..6).all(|y| a[y * 8] == 0.0 && a[y * 8 + 7] == 1.0));
+    let b = user_masks::load(&dir, view("b.png"), &full("b.png"))
+        .unwrap()
+        .unwrap();
+    assert!(b[..8].iter().all(|&v| v == 0.0) && b[8..].iter().all(|&v| v == 1.0));
+    assert!(
+        user_masks::load(&dir, view("c.png"), &full("c.png"))
+            .unwrap()
+            .is_none()
+    );
+    // At half resolution a pixel is fitted only where every photo pixel under it is.
+    let half = scale_camera(&full("a.jpg"), 4, 3);
+    let a_half = user_masks::load(&dir, view("a.jpg"), &half)
+        .unwrap()
+        .unwrap();
+    assert!((0..3).all(|y| a_half[y * 4] == 0.0 && a_half[y * 4 + 1] == 0.0));
+    assert!((0..3).all(|y| a_half[y * 4 + 3] == 1.0));
+
+    // A wrong-size mask, an undecodable one and one that ignores everything name the file.
+    image::GrayImage::from_pixel(7, 6, image::Luma([255]))
+        .save(dir.join("masks/c.png"))
+        .unwrap();
+    let e = user_masks::load(&dir, view("c.png"), &full("c.png"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("masks/c.png") && e.contains("7x6"), "{e}");
+    std::fs::write(dir.join("masks/c.png"), b"not a png").unwrap();
+    let e = user_masks::load(&dir, view("c.png"), &full("c.png"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("masks/c.png") && e.contains("decode"), "{e}");
+    image::GrayImage::from_pixel(8, 6, image::Luma([0]))
+        .save(dir.join("masks/c.png"))
+        .unwrap();
+    let e = user_masks::load(&dir, view("c.png"), &full("c.png"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("masks/c.png") && e.contains("every pixel"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

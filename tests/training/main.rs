@@ -699,7 +699,12 @@ fn a_checkpoint_restores_the_trainer_bit_for_bit_and_the_next_loss_repeats() {
 /// A procedural benchmark scene (64×48, 8 training views) whose training photos all carry a
 /// magenta square at pixels `SQUARE` (the same place in every photo, so a fit learns it as
 /// floaters before each camera); with `masked`, a `masks/` folder marks the square "ignore".
-fn scene_with_a_square(dir: &Path, masked: bool, device: &Device) -> Vec<prisplat::camera::Camera> {
+/// Returns each training view's camera and clean image.
+fn scene_with_a_square(
+    dir: &Path,
+    masked: bool,
+    device: &Device,
+) -> Vec<(prisplat::camera::Camera, Vec<f32>)> {
     use prisplat::scene::Split;
     use prisplat::scene::benchmark::{BenchmarkSource, BenchmarkSpec, generate, write};
     let spec = BenchmarkSpec {
@@ -709,17 +714,18 @@ fn scene_with_a_square(dir: &Path, masked: bool, device: &Device) -> Vec<prispla
             train_views: 8,
             test_views: 2,
         },
-        occlusion: 0.05,
+        occlusion: 0.01,
         exposure_jitter: 0.0,
         seed: 11,
         texture_photos: None,
     };
     let bench = generate(&spec, device).unwrap();
     write(&bench, dir, false).unwrap();
-    let mut cameras = Vec::new();
+    let mut views = Vec::new();
     for view in bench.views.iter().filter(|v| v.split == Split::Train) {
         let (w, h) = (view.image.width, view.image.height);
-        let mut rgb = view.image.rgb.clone();
+        // The clean image with the square: no other distractor.
+        let mut rgb = view.clean.rgb.clone();
         let mut keep = vec![1.0f32; w * h];
         for y in SQUARE.1..SQUARE.1 + SQUARE.2 {
             for x in SQUARE.0..SQUARE.0 + SQUARE.2 {
@@ -742,9 +748,9 @@ fn scene_with_a_square(dir: &Path, masked: bool, device: &Device) -> Vec<prispla
             )
             .unwrap();
         }
-        cameras.push(view.camera.clone());
+        views.push((view.camera.clone(), view.clean.rgb.clone()));
     }
-    cameras
+    views
 }
 
 /// `(x, y, side)` of the square, pixels.
@@ -756,12 +762,13 @@ fn a_users_masks_folder_keeps_a_masked_square_out_of_the_fit() {
     use prisplat::gaussians::Gaussians;
     use prisplat::render::{RenderOptions, render};
     let device = device();
-    let mut magenta_share = Vec::new();
+    // Per run: mean distance inside the square (its 2-pixel border left out) of the training
+    // views' renders to the pasted magenta and to the clean scene.
+    let mut distances = Vec::new();
     for masked in [false, true] {
         let data = temp_dir(&format!("square_data_{masked}"));
-        let cameras = scene_with_a_square(&data, masked, &device);
+        let views = scene_with_a_square(&data, masked, &device);
         let mut config = tiny_config();
-        config.schedule.iterations = 200.into();
         config.schedule.eval_every = 0;
         config.data.downscale = 1.0;
         let out = temp_dir(&format!("square_fit_{masked}"));
@@ -772,36 +779,38 @@ fn a_users_masks_folder_keeps_a_masked_square_out_of_the_fit() {
         };
         let scene = prisplat::ply::read_ply(&out.join("scene.ply")).unwrap();
         let gaussians = Gaussians::from_data(&scene, &device);
-        // How magenta the square renders in the training views: the mean over its pixels of
-        // min(r, b) − g, 1 for the pasted colour and about 0 for the scene's own surfaces.
-        let mut sum = 0.0;
-        let mut count = 0.0;
-        for camera in &cameras {
+        let (mut to_magenta, mut to_clean, mut count) = (0.0f64, 0.0f64, 0.0f64);
+        for (camera, clean) in &views {
             let rgb = host(render(&gaussians, camera, &RenderOptions::default()).rgb);
             let w = camera.width as usize;
             for y in SQUARE.1 + 2..SQUARE.1 + SQUARE.2 - 2 {
                 for x in SQUARE.0 + 2..SQUARE.0 + SQUARE.2 - 2 {
-                    let p = &rgb[(y * w + x) * 3..(y * w + x) * 3 + 3];
-                    sum += (p[0].min(p[2]) - p[1]) as f64;
-                    count += 1.0;
+                    for c in 0..3 {
+                        let v = rgb[(y * w + x) * 3 + c].clamp(0.0, 1.0) as f64;
+                        to_magenta += (v - MAGENTA[c] as f64).abs();
+                        to_clean += (v - clean[(y * w + x) * 3 + c] as f64).abs();
+                    }
+                    count += 3.0;
                 }
             }
         }
-        magenta_share.push(sum / count);
+        distances.push((to_magenta / count, to_clean / count));
         for d in [data, out] {
             std::fs::remove_dir_all(d).ok();
         }
     }
     println!(
-        "magenta in the square: without masks {:.3}, with {:.3}",
-        magenta_share[0], magenta_share[1]
+        "square, mean |render − magenta|, |render − clean|: without masks {:?}, with {:?}",
+        distances[0], distances[1]
+    );
+    // Measured 2026-12-24: without masks (0.369, 0.202), with (0.568, 0.042).
+    let ((magenta_a, clean_a), (magenta_b, clean_b)) = (distances[0], distances[1]);
+    assert!(
+        magenta_a < magenta_b - 0.1,
+        "without masks the fit should learn the square: {distances:?}"
     );
     assert!(
-        magenta_share[0] > 0.5,
-        "the unmasked fit should learn the square: {magenta_share:?}"
-    );
-    assert!(
-        magenta_share[1] < 0.15,
-        "the masked fit learned the square: {magenta_share:?}"
+        clean_b < 0.08 && clean_b < 0.5 * clean_a,
+        "with masks the square should show the scene behind it: {distances:?}"
     );
 }

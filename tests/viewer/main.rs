@@ -14,8 +14,10 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 /// Required agreement between the viewer's screenshot and the rasterizer's render of the same
-/// camera (issue 41: ≥ 25 dB on the built-in scene).
-const MIN_VIEWER_PSNR_DB: f64 = 25.0;
+/// camera: issue 41 asks ≥ 25 dB on the built-in scene; the float target gives 73.6 dB (8-bit
+/// rounding only; measured 2026-12-24, SwiftShader), so 40 dB still catches any drift in the
+/// projection, the sort or the blending.
+const MIN_VIEWER_PSNR_DB: f64 = 40.0;
 
 /// The Chromium binary: `PRISPLAT_CHROMIUM`, or `chromium` / `chromium-browser` on the PATH.
 /// Absent: a failure under `CI=true` (`.ci/run` installs Debian's `chromium`), else a skip.
@@ -35,14 +37,20 @@ fn chromium() -> Option<PathBuf> {
     found
 }
 
-/// Runs headless Chromium on `url` with a `width × height` window and `extra` arguments;
-/// returns its stdout.
+/// Room around the page's canvas: headless Chromium lays a window smaller than about 500 px
+/// out wrongly (a 160×120 window showed only the canvas's top rows), so the window is larger
+/// than the canvas and the screenshot is cropped to it.
+const WINDOW_MARGIN: u32 = 400;
+
+/// Runs headless Chromium on `url` with a window `WINDOW_MARGIN` larger than `width × height`
+/// and `extra` arguments; returns its stdout.
 fn run_chromium(
     chromium: &Path,
     url: &str,
     (width, height): (u32, u32),
     extra: &[String],
 ) -> String {
+    let (width, height) = (width + WINDOW_MARGIN, height + WINDOW_MARGIN);
     let profile = temp_dir("chromium_profile");
     let output = Command::new(chromium)
         .args([
