@@ -138,6 +138,22 @@ impl HarmonizerPreset {
                 path.display()
             );
         }
+        for (key, value) in [
+            ("training.weight_decay", t.weight_decay as f64),
+            ("training.masked_weight", t.masked_weight as f64),
+        ] {
+            anyhow::ensure!(
+                value.is_finite() && value >= 0.0,
+                "{}: {key} = {value} must be finite and ≥ 0",
+                path.display()
+            );
+        }
+        anyhow::ensure!(
+            t.grad_clip.is_finite() && t.grad_clip > 0.0,
+            "{}: training.grad_clip = {} must be positive (the gradient norm is clipped to it)",
+            path.display(),
+            t.grad_clip
+        );
         anyhow::ensure!(
             t.lr.is_finite() && t.lr > 0.0,
             "{}: training.lr = {} must be positive",
@@ -552,6 +568,37 @@ mod tests {
 
     fn values<const D: usize>(tensor: Tensor<D>) -> Vec<f32> {
         tensor.into_data().convert::<f32>().into_vec().expect("f32")
+    }
+
+    #[test]
+    fn non_finite_training_weights_are_errors_naming_the_key() {
+        let preset = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/harmonizer-tiny.toml");
+        let text = std::fs::read_to_string(&preset).unwrap();
+        let dir = std::env::temp_dir().join(format!("prisplat_preset_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for (line, key) in [
+            ("weight_decay = nan", "training.weight_decay"),
+            ("grad_clip = 0.0", "training.grad_clip"),
+            ("masked_weight = -1.0", "training.masked_weight"),
+        ] {
+            let field = line.split(' ').next().unwrap();
+            let edited: String = text
+                .lines()
+                .map(|l| {
+                    if l.starts_with(&format!("{field} ")) {
+                        line.to_string()
+                    } else {
+                        l.to_string()
+                    }
+                })
+                .collect::<Vec<_>>()
+                .join("\n");
+            let file = dir.join(format!("{field}.toml"));
+            std::fs::write(&file, edited).unwrap();
+            let err = HarmonizerPreset::load(&file).unwrap_err().to_string();
+            assert!(err.contains(key), "{line}: {err}");
+        }
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

@@ -171,6 +171,18 @@ impl MaskConfig {
             self.coarse_factor >= 1,
             "coarse_factor",
             "must be at least 1",
-        )
+        )?;
+        for (field, weight) in [
+            ("feature_weight", self.feature_weight),
+            ("residual_weight", self.residual_weight),
+            ("prior_weight", self.prior_weight),
+        ] {
+            check(
+                weight.is_finite() && weight >= 0.0,
+                field,
+                "must be finite and ≥ 0",
+            )?;
+        }
+        Ok(())
     }
 }

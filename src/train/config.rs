@@ -700,6 +700,9 @@ mod tests {
                 "harmonize.min_distractor_fisher=nan",
                 "harmonize.min_distractor_fisher",
             ),
+            ("mask.feature_weight=nan", "mask.feature_weight"),
+            ("mask.residual_weight=-1", "mask.residual_weight"),
+            ("mask.prior_weight=inf", "mask.prior_weight"),
         ] {
             let err = base
                 .with_override(assignment)
