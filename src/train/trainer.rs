@@ -82,6 +82,14 @@ impl TrainView {
             (m, None) => m,
         }
     }
+
+    /// [`Self::and_user_mask`] of a mask that exists.
+    pub fn masked_by_user(&self, mask: Tensor<2>) -> Tensor<2> {
+        match &self.user_mask {
+            Some(u) => mask * u.clone(),
+            None => mask,
+        }
+    }
 }
 
 /// What one step measured (read back once per step).
@@ -856,9 +864,7 @@ impl Trainer {
     /// its frozen mask when the view was harmonised: after the window the loss mask is
     /// `S'·S^{10k}` (docs/method.md §5).
     fn with_frozen_mask(&self, view: usize, loss_mask: Tensor<2>) -> Tensor<2> {
-        let loss_mask = self.views[view]
-            .and_user_mask(Some(loss_mask))
-            .expect("a mask stays a mask");
+        let loss_mask = self.views[view].masked_by_user(loss_mask);
         match self.harmonized.as_ref().and_then(|all| all[view].as_ref()) {
             Some(hv) => loss_mask * hv.frozen_mask.clone(),
             None => loss_mask,
@@ -1120,9 +1126,7 @@ impl Trainer {
                     camera: &v.camera,
                     image: &v.image,
                     // The user's ignored pixels are filled like distractors.
-                    static_mask: v
-                        .and_user_mask(Some(mask.loss_mask(i, h, w)))
-                        .expect("a mask stays a mask"),
+                    static_mask: v.masked_by_user(mask.loss_mask(i, h, w)),
                 }
             })
             .collect();
