@@ -37,7 +37,22 @@ fn camera(x: f32) -> Camera {
 /// A hand-made input at 16²: target hidden on its right half, two warps, prior and render of
 /// pseudo-random colours.
 fn hand_made_input() -> GeometryInput {
-    let n = SIZE * SIZE;
+    hand_made_input_of(SIZE, 2)
+}
+
+/// [`hand_made_input`] at `size`² with `supports` warps (cameras 0.2, −0.2, 0.4, −0.4, … to the
+/// side of the target's, focal length `size` pixels).
+fn hand_made_input_of(size: usize, supports: usize) -> GeometryInput {
+    let n = size * size;
+    let camera = |x: f32| {
+        look_at(
+            Vec3::new(x, 0.0, -2.0),
+            Vec3::new(x, 0.0, 0.0),
+            size as u32,
+            size as u32,
+            size as f32,
+        )
+    };
     let colour = |seed: u64| -> Vec<f32> {
         super::pseudo_random(n * 3, seed)
             .into_iter()
@@ -45,24 +60,26 @@ fn hand_made_input() -> GeometryInput {
             .collect()
     };
     let target_static: Vec<f32> = (0..n)
-        .map(|p| if p % SIZE < SIZE / 2 { 1.0 } else { 0.0 })
+        .map(|p| if p % size < size / 2 { 1.0 } else { 0.0 })
         .collect();
     let target_rgb = colour(1)
         .iter()
         .enumerate()
         .map(|(i, &c)| c * target_static[i / 3])
         .collect();
-    let warp = |seed: u64| Warp {
-        rgb: colour(seed),
-        valid: vec![1.0; n],
-    };
+    let side = |i: usize| 0.2 * (i / 2 + 1) as f32 * if i % 2 == 0 { 1.0 } else { -1.0 };
     GeometryInput::from_warps(
         camera(0.0),
-        vec![camera(0.2), camera(-0.2)],
+        (0..supports).map(|i| camera(side(i))).collect(),
         target_rgb,
         target_static,
         colour(2),
-        vec![warp(3), warp(4)],
+        (0..supports)
+            .map(|i| Warp {
+                rgb: colour(3 + i as u64),
+                valid: vec![1.0; n],
+            })
+            .collect(),
     )
 }
 
@@ -422,45 +439,7 @@ fn the_shipped_harmonizer_loads_is_trained_and_its_evaluation_passes_the_bar() {
     // The weights are trained: on a hand-made input at the model's size with its number of
     // supports, the output differs from the geometric prior (the untrained model's output,
     // `an_untrained_geometry_model_returns_the_prior_inside_the_mask_and_real_pixels_outside`).
-    let s = config.image_size;
-    let n = s * s;
-    let colour = |seed: u64| -> Vec<f32> {
-        super::pseudo_random(n * 3, seed)
-            .into_iter()
-            .map(|v| (0.5 + 0.4 * v) as f32)
-            .collect()
-    };
-    let cam = |x: f32| {
-        look_at(
-            Vec3::new(x, 0.0, -2.0),
-            Vec3::new(x, 0.0, 0.0),
-            s as u32,
-            s as u32,
-            s as f32,
-        )
-    };
-    let target_static: Vec<f32> = (0..n)
-        .map(|p| if p % s < s / 2 { 1.0 } else { 0.0 })
-        .collect();
-    let target_rgb = colour(1)
-        .iter()
-        .enumerate()
-        .map(|(i, &c)| c * target_static[i / 3])
-        .collect();
-    let supports = config.mixing_supports.max(1);
-    let input = GeometryInput::from_warps(
-        cam(0.0),
-        (0..supports).map(|i| cam(0.1 * (i as f32 + 1.0))).collect(),
-        target_rgb,
-        target_static,
-        colour(2),
-        (0..supports)
-            .map(|i| Warp {
-                rgb: colour(3 + i as u64),
-                valid: vec![1.0; n],
-            })
-            .collect(),
-    );
+    let input = hand_made_input_of(config.image_size, config.mixing_supports.max(1));
     let out = values(model.forward_geometry(&input, &device).unwrap());
     let prior = input.prior_composited();
     assert!(out.iter().all(|v| v.is_finite()));
