@@ -67,7 +67,7 @@ fn hand_made_input_of(size: usize, supports: usize) -> GeometryInput {
         .enumerate()
         .map(|(i, &c)| c * target_static[i / 3])
         .collect();
-    let side = |i: usize| 0.2 * (i / 2 + 1) as f32 * if i % 2 == 0 { 1.0 } else { -1.0 };
+    let side = |i: usize| 0.2 * (i / 2 + 1) as f32 * if i.is_multiple_of(2) { 1.0 } else { -1.0 };
     GeometryInput::from_warps(
         camera(0.0),
         (0..supports).map(|i| camera(side(i))).collect(),
