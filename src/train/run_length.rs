@@ -197,14 +197,34 @@ fn scale_slot(slot: &mut Slot<'_>, from: usize, to: usize) {
     }
 }
 
+/// Drops the extra opacity resets that would come sooner than `spacing` steps after the one
+/// before (kept in order). An opacity reset needs a number of steps to recover that is set by
+/// the opacity learning rate, not by the run's length: compressed with a short run, the CPU
+/// schedule's resets 100 steps apart (1 000 … 1 400) came 33 steps apart in a 1 000-step run,
+/// the renders never recovered (training PSNR 6–10 dB from step 350 on, Sacre Coeur,
+/// `fast.toml`, mask), and the mask MLP, trained on those dark renders, marked half of every
+/// view a distractor (docs/results.md, "Stage boundaries that follow the run").
+fn thin_resets(resets: &mut Vec<usize>, spacing: usize) {
+    let mut last: Option<usize> = None;
+    resets.retain(|&r| {
+        let keep = last.is_none_or(|l| r >= l + spacing);
+        if keep {
+            last = Some(r);
+        }
+        keep
+    });
+}
+
 /// Sets every boundary whose key `given` does not name to its built-in default at the same
 /// fraction of this run ([`nominal_length`] / [`REFERENCE_RUN`]); `given(key)` says whether the
-/// preset set `section.key`.
+/// preset set `section.key`. Scaled extra resets closer than `densify.opacity_reset_interval`
+/// are dropped ([`thin_resets`]).
 pub fn fill_unset(c: &mut TrainConfig, given: impl Fn(&str) -> bool) {
     let run = nominal_length(c);
     if run == REFERENCE_RUN {
         return;
     }
+    let thin = !given("robust_densify.extra_resets");
     let mut defaults = TrainConfig::default();
     let mut from_defaults = boundaries(&mut defaults);
     for (target, default) in boundaries(c).iter_mut().zip(from_defaults.iter_mut()) {
@@ -220,16 +240,25 @@ pub fn fill_unset(c: &mut TrainConfig, given: impl Fn(&str) -> bool) {
             _ => unreachable!("boundaries() lists the same slots in the same order"),
         }
     }
+    if thin {
+        let spacing = c.densify.opacity_reset_interval;
+        thin_resets(&mut c.robust_densify.extra_resets, spacing);
+    }
 }
 
 /// Moves every boundary by `to / from`: the same recipe over a run of `to` steps instead of
-/// `from` (`--iterations`, `--set schedule.iterations=…`).
+/// `from` (`--iterations`, `--set schedule.iterations=…`). When the run gets shorter, extra
+/// resets that come closer than `densify.opacity_reset_interval` are dropped ([`thin_resets`]).
 pub fn rescale(c: &mut TrainConfig, from: usize, to: usize) {
     if from == to {
         return;
     }
     for mut boundary in boundaries(c) {
         scale_slot(&mut boundary.slot, from, to);
+    }
+    if to < from {
+        let spacing = c.densify.opacity_reset_interval;
+        thin_resets(&mut c.robust_densify.extra_resets, spacing);
     }
 }
 
@@ -299,12 +328,31 @@ mod tests {
         assert_eq!(c.robust_densify.start, 333);
         assert_eq!(c.robust_densify.stop, 667);
         assert_eq!(c.robust_densify.fine_window, [333, 500]);
-        assert_eq!(
-            c.robust_densify.extra_resets,
-            vec![333, 367, 400, 433, 467, 900]
-        );
+        // [333, 367, 400, 433, 467, 900] scaled, thinned to the reset interval (300 → 100).
+        assert_eq!(c.robust_densify.extra_resets, vec![333, 433, 900]);
         assert!((c.stages.prior_decay - 66.666_67).abs() < 1e-3);
         assert_eq!(c.densify.stop, 500);
+    }
+
+    #[test]
+    fn compressed_resets_keep_the_reset_interval_apart() {
+        let mut resets = vec![333, 367, 400, 433, 467, 900];
+        thin_resets(&mut resets, 300);
+        assert_eq!(resets, vec![333, 900]);
+        let mut c = TrainConfig::default();
+        c.schedule.iterations = 1000.into();
+        c.densify.opacity_reset_interval = 300;
+        fill_unset(&mut c, |key| key == "densify.opacity_reset_interval");
+        assert_eq!(c.robust_densify.extra_resets, vec![333, 900]);
+        let mut given = TrainConfig::default();
+        given.schedule.iterations = 1000.into();
+        given.robust_densify.extra_resets = vec![10, 20];
+        fill_unset(&mut given, |key| key == "robust_densify.extra_resets");
+        assert_eq!(
+            given.robust_densify.extra_resets,
+            vec![10, 20],
+            "a preset's own list is kept"
+        );
     }
 
     #[test]
