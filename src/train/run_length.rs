@@ -217,14 +217,14 @@ fn thin_resets(resets: &mut Vec<usize>, spacing: usize) {
 
 /// Sets every boundary whose key `given` does not name to its built-in default at the same
 /// fraction of this run ([`nominal_length`] / [`REFERENCE_RUN`]); `given(key)` says whether the
-/// preset set `section.key`. Scaled extra resets closer than `densify.opacity_reset_interval`
-/// are dropped ([`thin_resets`]).
+/// preset set `section.key`. In a run shorter than the CPU schedule, scaled extra resets closer
+/// than the reset interval (at least [`MIN_RESET_SPACING`]) are dropped ([`thin_resets`]).
 pub fn fill_unset(c: &mut TrainConfig, given: impl Fn(&str) -> bool) {
     let run = nominal_length(c);
     if run == REFERENCE_RUN {
         return;
     }
-    let thin = !given("robust_densify.extra_resets");
+    let thin = run < REFERENCE_RUN && !given("robust_densify.extra_resets");
     let mut defaults = TrainConfig::default();
     let mut from_defaults = boundaries(&mut defaults);
     for (target, default) in boundaries(c).iter_mut().zip(from_defaults.iter_mut()) {
@@ -241,14 +241,25 @@ pub fn fill_unset(c: &mut TrainConfig, given: impl Fn(&str) -> bool) {
         }
     }
     if thin {
-        let spacing = c.densify.opacity_reset_interval;
+        let spacing = reset_spacing(c);
         thin_resets(&mut c.robust_densify.extra_resets, spacing);
     }
 }
 
+/// The CPU schedule's spacing of its extra resets (the reference code's 1 000 steps × 0.1): a
+/// compressed schedule keeps its extra resets at least this far apart.
+const MIN_RESET_SPACING: usize = 100;
+
+/// How far apart a compressed schedule keeps its extra resets: the reset interval, and never
+/// less than [`MIN_RESET_SPACING`].
+fn reset_spacing(c: &TrainConfig) -> usize {
+    c.densify.opacity_reset_interval.max(MIN_RESET_SPACING)
+}
+
 /// Moves every boundary by `to / from`: the same recipe over a run of `to` steps instead of
 /// `from` (`--iterations`, `--set schedule.iterations=…`). When the run gets shorter, extra
-/// resets that come closer than `densify.opacity_reset_interval` are dropped ([`thin_resets`]).
+/// resets that come closer than the reset interval (at least [`MIN_RESET_SPACING`]) are
+/// dropped ([`thin_resets`]).
 pub fn rescale(c: &mut TrainConfig, from: usize, to: usize) {
     if from == to {
         return;
@@ -257,7 +268,7 @@ pub fn rescale(c: &mut TrainConfig, from: usize, to: usize) {
         scale_slot(&mut boundary.slot, from, to);
     }
     if to < from {
-        let spacing = c.densify.opacity_reset_interval;
+        let spacing = reset_spacing(c);
         thin_resets(&mut c.robust_densify.extra_resets, spacing);
     }
 }
@@ -352,6 +363,19 @@ mod tests {
             given.robust_densify.extra_resets,
             vec![10, 20],
             "a preset's own list is kept"
+        );
+    }
+
+    #[test]
+    fn a_longer_run_keeps_every_reset() {
+        let mut c = TrainConfig::default();
+        c.schedule.iterations = 30000.into();
+        c.densify.opacity_reset_interval = 3000;
+        fill_unset(&mut c, |key| key == "densify.opacity_reset_interval");
+        assert_eq!(
+            c.robust_densify.extra_resets,
+            vec![10000, 11000, 12000, 13000, 14000, 27000],
+            "the paper schedule's resets 1 000 apart"
         );
     }
 
