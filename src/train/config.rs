@@ -341,6 +341,8 @@ impl TrainConfig {
             path: source.to_string(),
             message: e.to_string(),
         };
+        // Parsed twice: once as a table (which keys the text sets), once as the struct straight
+        // from the text, so errors keep their line and column (a `Value` has no spans).
         let table: toml::Table = toml::from_str(text).map_err(parse_error)?;
         let mut config: Self = toml::from_str(text).map_err(parse_error)?;
         super::run_length::fill_unset(&mut config, |key| {
