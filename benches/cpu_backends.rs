@@ -9,7 +9,7 @@
 //!
 //! The backends alternate inside one run (A, B, A, B, …) and medians are reported, so both see
 //! the same machine load. `cargo bench --bench cpu_backends` (`-- --quick` for fewer
-//! repetitions). Writes `docs/cpu_backends.md`.
+//! repetitions). Writes `docs/generated/cpu_backends.md`.
 
 use anyhow::Result;
 use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
@@ -27,7 +27,7 @@ burn 0.22). The same bench then compared NdArray with Flex, alternating in one r
 2-core CPU machine beside two fits: harmonizer training step 0.2729 s (NdArray) vs 0.0887 s \
 (Flex), MobileNetV2 block 13 0.2637 s vs 0.1755 s. The CPU side has been Flex since; on \
 2026-12-22 NdArray, until then kept as the tests' f64 oracle, was dropped from the build \
-(the oracle is Flex configured for f64; docs/results.md, \"The cold build\").\n";
+(the oracle is Flex configured for f64; docs/history/notebook-2026-12.md#cold-build).\n";
 
 /// Calls before timing (allocator warm-up, lazy initialisation).
 const WARMUP: usize = 2;
@@ -124,6 +124,6 @@ fn main() -> Result<()> {
         reps,
         preset.model.parameter_count(),
     );
-    prisplat::image_io::write_atomic(&root.join("docs/cpu_backends.md"), doc.as_bytes())?;
+    prisplat::image_io::write_atomic(&root.join("docs/generated/cpu_backends.md"), doc.as_bytes())?;
     Ok(())
 }

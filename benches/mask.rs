@@ -10,7 +10,7 @@
 //! how much the features alone can tell distractors from the scene.
 //!
 //! `cargo bench --bench mask` (add `-- --quick` for fewer repetitions). Writes
-//! `docs/mask_features.md`.
+//! `docs/generated/mask_features.md`.
 
 #![allow(deprecated)]
 
@@ -284,7 +284,8 @@ fn main() -> Result<()> {
          on the other 8 views at the method's threshold 0.25.\n\n{table}",
         if quick { " -- --quick" } else { "" }
     );
-    let out = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("docs/mask_features.md");
+    let out = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("docs/generated/mask_features.md");
     prisplat::image_io::write_atomic(&out, doc.as_bytes())?;
     println!("wrote {}", out.display());
     Ok(())

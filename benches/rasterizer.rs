@@ -3,8 +3,9 @@
 //!
 //! `cargo bench --bench rasterizer` (add `-- --quick` for one repetition per row, `-- --only N`
 //! for the rows with N Gaussians without writing the doc, `-- --ab NAME [--only N]` for an
-//! alternating A/B of one kernel refinement at 648×420, see [`ab_compare`]). Writes
-//! `docs/benchmarks.md`. Gaussians are initialised from `../shared/data/garden_points`
+//! alternating A/B of one kernel refinement at 648×420, see [`ab_compare`]; `--off NAME,…`,
+//! `--rows N` and `--profile-stages` set the kernel switches of every measurement). Writes
+//! `docs/generated/benchmarks.md` (docs/benchmarks.md reads it). Gaussians are initialised from `../shared/data/garden_points`
 //! (replicated with jitter above its 138 766 points); without that folder a random scene is used.
 
 #![allow(deprecated)]
@@ -15,6 +16,7 @@ use common::{garden_gaussians, load_garden, with_size};
 use prisplat::camera::Camera;
 use prisplat::gaussians::GaussianData;
 use prisplat::gaussians::Gaussians;
+use prisplat::render::kernel_tuning::KernelTuning;
 use prisplat::render::{Rasterizer, RenderOptions, render};
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -43,10 +45,12 @@ fn time_render(
     device: &Device,
     rasterizer: Rasterizer,
     reps: usize,
+    kernels: &KernelTuning,
 ) -> Timing {
     device.memory_cleanup();
     let options = RenderOptions {
         rasterizer,
+        kernels: kernels.clone(),
         ..RenderOptions::default()
     };
     let plain = Gaussians::from_data(data, device);
@@ -107,21 +111,26 @@ fn time_render(
     }
 }
 
-/// Heading of the hand-written part of docs/benchmarks.md, kept across reruns.
-const NOTES_HEADING: &str = "## Reading the table";
-
 /// Rounds of an `--ab` comparison; each round times both variants, in alternating order.
 const AB_ROUNDS: usize = 8;
 
 /// `--ab NAME`: times forward and forward+backward of one row with the kernel refinement
-/// `NAME` off and on (`PRISPLAT_KERNEL_OFF`, `prisplat::render::splat::kernel_refinement`),
-/// alternating within this one process (ABBA order) so that the shared machine's drift falls
-/// on both alike. Prints each variant's medians and the median of the per-round ratios.
-fn ab_compare(name: &str, n: usize, camera: &Camera, device: &Device, garden: &common::Garden) {
+/// `NAME` off and on (`prisplat::render::kernel_tuning`), alternating within this one process
+/// (ABBA order) so that the shared machine's drift falls on both alike. Prints each variant's
+/// medians and the median of the per-round ratios.
+fn ab_compare(
+    name: &str,
+    n: usize,
+    camera: &Camera,
+    device: &Device,
+    garden: &common::Garden,
+    base: &KernelTuning,
+) -> Result<()> {
+    let refinement = common::refinement(name)?;
     let data = garden_gaussians(garden, n);
     // One repetition after a warm-up run inside `time_render`.
-    let times = common::ab_rounds(name, AB_ROUNDS, || {
-        let t = time_render(&data, camera, device, Rasterizer::Kernel, 1);
+    let times = common::ab_rounds(base, refinement, AB_ROUNDS, |kernels| {
+        let t = time_render(&data, camera, device, Rasterizer::Kernel, 1, kernels);
         (t.forward_s, t.backward_s)
     });
     let med = |v: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| median(v.iter().map(f).collect());
@@ -146,6 +155,7 @@ fn ab_compare(name: &str, n: usize, camera: &Camera, device: &Device, garden: &c
         med(&times[1], |t| t.1),
         ratio(|t| t.1),
     );
+    Ok(())
 }
 
 fn main() -> Result<()> {
@@ -165,13 +175,20 @@ fn main() -> Result<()> {
         anyhow::anyhow!("../shared/data/garden_points is required for this benchmark")
     })?;
     let base = with_size(&garden.camera, 648, 420);
+    let kernels = common::kernel_tuning_from_args(&args)?;
     if let Some(name) = args
         .iter()
         .position(|a| a == "--ab")
         .and_then(|i| args.get(i + 1))
     {
-        ab_compare(name, only.unwrap_or(100_000), &base, &device, &garden);
-        return Ok(());
+        return ab_compare(
+            name,
+            only.unwrap_or(100_000),
+            &base,
+            &device,
+            &garden,
+            &kernels,
+        );
     }
     let mut table = String::new();
     writeln!(
@@ -204,11 +221,11 @@ fn main() -> Result<()> {
         } else {
             3
         };
-        let t = time_render(&data, &camera, &device, Rasterizer::Kernel, reps);
+        let t = time_render(&data, &camera, &device, Rasterizer::Kernel, reps, &kernels);
         let blends = t.intersections as f64 * 256.0;
         let pixels = (w * h) as f64;
         let (ref_f, ref_b, speedup) = if only.is_none() && pixels * n as f64 <= REFERENCE_LIMIT {
-            let r = time_render(&data, &camera, &cpu, Rasterizer::Reference, 1);
+            let r = time_render(&data, &camera, &cpu, Rasterizer::Reference, 1, &kernels);
             (
                 format!("{:.3}", r.forward_s),
                 format!("{:.3}", r.backward_s),
@@ -249,8 +266,8 @@ fn main() -> Result<()> {
     if only.is_some() {
         return Ok(());
     }
-    let out = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("docs/benchmarks.md");
-    common::write_keeping_notes(&out, &doc, NOTES_HEADING)?;
+    let out = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("docs/generated/benchmarks.md");
+    common::write_generated(&out, &doc)?;
     println!("wrote {}", out.display());
     Ok(())
 }

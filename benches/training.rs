@@ -2,10 +2,10 @@
 //! at 1/4 resolution) with 100k Gaussians from ../shared/data/garden_points, on the wgpu device.
 //!
 //! `cargo bench --bench training` (add `-- --quick` for fewer steps). Writes
-//! `docs/training_benchmark.md`. Target on this 2-core lavapipe machine: ≤ 0.5 s per iteration.
+//! `docs/generated/training_benchmark.md` (docs/training_benchmark.md reads it). Target on this 2-core lavapipe machine: ≤ 0.5 s per iteration.
 //! `-- --ab NAME` times the fused SSIM term alone with the kernel refinement `NAME` off and on
-//! (`PRISPLAT_KERNEL_OFF`), alternating in one process, and writes nothing; `-- --ab-step NAME`
-//! does the same for the whole 100k-Gaussian step.
+//! (`prisplat::render::kernel_tuning`), alternating in one process, and writes nothing;
+//! `-- --ab-step NAME` does the same for the whole 100k-Gaussian step.
 
 #![allow(deprecated)]
 mod common;
@@ -15,6 +15,7 @@ use burn::tensor::{Distribution, Tensor};
 use common::{garden_gaussians, load_garden, with_size};
 use prisplat::gaussians::Gaussians;
 use prisplat::metrics::SsimPadding;
+use prisplat::render::kernel_tuning::KernelTuning;
 use prisplat::render::{RenderOptions, render};
 use prisplat::train::loss::photometric_loss;
 use prisplat::train::params::{GaussianParams, StepRates, gaussian_adam};
@@ -62,7 +63,12 @@ fn phase_breakdown(
         let out = prisplat::render::render_tensors(&leaves, &view.camera, &options);
         sync();
         let t_render = start.elapsed().as_secs_f64();
-        let loss = photometric_loss(out.rgb.clone(), view.image.clone(), 0.2);
+        let loss = photometric_loss(
+            out.rgb.clone(),
+            view.image.clone(),
+            0.2,
+            &KernelTuning::default(),
+        );
         sync();
         let t_loss = start.elapsed().as_secs_f64();
         let grads = loss.backward();
@@ -139,9 +145,6 @@ fn time_steps(trainer: &mut Trainer, warmup: usize, steps: usize) -> StepTimes {
     }
 }
 
-/// Heading of the hand-written part of docs/training_benchmark.md, kept across reruns.
-const NOTES_HEADING: &str = "## Reading the figures";
-
 /// The fit path on real data: `fit_scene --data ../shared/data/fox --config configs/cpu.toml
 /// --set model.random_init_count=10000 --set densify.stop=0` without its outputs — the same
 /// `Trainer` on fox's 480×270 training views from a random init. Returns the table rows: step
@@ -205,11 +208,11 @@ fn fox_rows(device: &burn::tensor::Device, quick: bool) -> Result<(String, Strin
 }
 
 /// One forward + backward of the SSIM term at 480×270 (fused kernels or tensor ops), seconds.
-fn time_ssim(a: &Tensor<3>, b: &Tensor<3>, fused: bool) -> f64 {
+fn time_ssim(a: &Tensor<3>, b: &Tensor<3>, fused: bool, kernels: &KernelTuning) -> f64 {
     let start = Instant::now();
     let leaf = a.clone().autodiff().require_grad();
     let value = if fused {
-        prisplat::fused_ssim::ssim_zero_padded(leaf.clone(), b.clone())
+        prisplat::fused_ssim::ssim_zero_padded(leaf.clone(), b.clone(), kernels)
     } else {
         prisplat::metrics::ssim(leaf.clone(), b.clone(), SsimPadding::Zero)
     };
@@ -227,13 +230,17 @@ const AB_ROUNDS: usize = 12;
 
 /// `--ab NAME`: the fused SSIM term alone with `NAME` off and on, alternating; prints medians
 /// and the median of the per-round on/off ratios.
-fn ssim_ab(name: &str, a: &Tensor<3>, b: &Tensor<3>) {
-    let times = common::ab_rounds(name, AB_ROUNDS, || time_ssim(a, b, true));
+fn ssim_ab(name: &str, a: &Tensor<3>, b: &Tensor<3>) -> Result<()> {
+    let refinement = common::refinement(name)?;
+    let times = common::ab_rounds(&KernelTuning::default(), refinement, AB_ROUNDS, |k| {
+        time_ssim(a, b, true, k)
+    });
     print_ab(
         name,
         &format!("fused SSIM fwd+bwd 480×270, {AB_ROUNDS} alternating rounds"),
         &times,
     );
+    Ok(())
 }
 
 /// Prints an `--ab` result: each variant's median seconds and the median of the per-round
@@ -274,12 +281,7 @@ fn garden_case(
         &RenderOptions::default(),
     )
     .rgb;
-    let view = TrainView {
-        name: "garden".into(),
-        camera: camera.clone(),
-        image,
-        user_mask: None,
-    };
+    let view = TrainView::from_device_image("garden", camera.clone(), image);
     (data, view)
 }
 
@@ -302,17 +304,22 @@ fn garden_trainer(
 /// `--ab-step NAME`: the 100k-Gaussian garden training step (median of 3 steps per variant and
 /// round) with the kernel refinement `NAME` off and on, alternating; prints medians and the
 /// median of the per-round on/off ratios.
-fn step_ab(name: &str, garden: &common::Garden, device: &burn::tensor::Device) {
+fn step_ab(name: &str, garden: &common::Garden, device: &burn::tensor::Device) -> Result<()> {
+    let refinement = common::refinement(name)?;
     let camera = with_size(&garden.camera, 480, 270);
     let (data, view) = garden_case(garden, &camera, 100_000, 3, device);
     let mut trainer = garden_trainer(&data, view, 3, device);
     const ROUNDS: usize = 6;
-    let times = common::ab_rounds(name, ROUNDS, || time_steps(&mut trainer, 1, 3).median);
+    let times = common::ab_rounds(&KernelTuning::default(), refinement, ROUNDS, |kernels| {
+        trainer.config.kernels = kernels.clone();
+        time_steps(&mut trainer, 1, 3).median
+    });
     print_ab(
         name,
         &format!("training step 100k garden Gaussians 480×270, {ROUNDS} alternating rounds"),
         &times,
     );
+    Ok(())
 }
 
 fn main() -> Result<()> {
@@ -328,8 +335,7 @@ fn main() -> Result<()> {
     {
         let a = Tensor::<3>::random([270, 480, 3], Distribution::Default, &device);
         let b = Tensor::<3>::random([270, 480, 3], Distribution::Default, &device);
-        ssim_ab(name, &a, &b);
-        return Ok(());
+        return ssim_ab(name, &a, &b);
     }
     let garden =
         load_garden().ok_or_else(|| anyhow::anyhow!("../shared/data/garden_points is required"))?;
@@ -338,8 +344,7 @@ fn main() -> Result<()> {
         .position(|a| a == "--ab-step")
         .and_then(|i| args.get(i + 1))
     {
-        step_ab(name, &garden, &device);
-        return Ok(());
+        return step_ab(name, &garden, &device);
     }
     let camera = with_size(&garden.camera, 480, 270);
     let mut phase_table = String::from(
@@ -377,9 +382,11 @@ fn main() -> Result<()> {
     let a = Tensor::<3>::random([270, 480, 3], Distribution::Default, &device);
     let b = Tensor::<3>::random([270, 480, 3], Distribution::Default, &device);
     for fused in [true, false] {
-        time_ssim(&a, &b, fused);
+        time_ssim(&a, &b, fused, &KernelTuning::default());
         let reps = if quick { 2 } else { 5 };
-        let times: Vec<f64> = (0..reps).map(|_| time_ssim(&a, &b, fused)).collect();
+        let times: Vec<f64> = (0..reps)
+            .map(|_| time_ssim(&a, &b, fused, &KernelTuning::default()))
+            .collect();
         let name = if fused {
             "fused CubeCL kernels"
         } else {
@@ -392,12 +399,13 @@ fn main() -> Result<()> {
     let (fox_row, fox_split) = fox_rows(&device, quick)?;
     let conditions = common::run_conditions(start_load);
     let doc = format!(
-        "# Training-iteration benchmark\n\nOne step of `Trainer::step` (render, (1−λ)·L1 + λ·D-SSIM, backward, Adam on six parameter groups, densification statistics, loss read-back) at 480×270 pixels.\nCommand: `cargo bench --bench training{}`. Adapter: {adapter}. {conditions} Gaussians from `garden_points` (opacity 0.5), full SH degree, no density control.\nTarget: ≤ 0.5 s per iteration at 100k Gaussians on this 2-core machine.\n\n{table}\nThese machines are shared and noisy: medians over the steps, min and max shown.\n\n## Where a step goes\n\nThe same Gaussians and view, phases timed cumulatively with a device sync after each (render forward; + (1−λ)·L1 + λ·D-SSIM forward; + backward through loss and rasterizer; + Adam on the six groups). Syncs cost a little, so the sum can exceed the step above.\n\n{phase_table}\n## The fit's step on real data\n\nThe same `Trainer` on fox's training views (`configs/cpu.toml`, 10 000 random-init Gaussians, no density control: the step of `fit_scene --data ../shared/data/fox --config configs/cpu.toml --set model.random_init_count=10000 --set densify.stop=0`). Blends per pixel = 256 × tile intersections / pixels (an upper bound of the per-pixel work).\n\n| Gaussians | data | resolution | median s/iteration | min s | max s | blends/px | steps |\n|---|---|---|---|---|---|---|---|\n{fox_row}\nWhere it goes (`PRISPLAT_PROFILE_STEP` stages, a device sync after each, medians of {} profiled steps):\n\n{fox_split}\n## The SSIM term alone\n\n{ssim_table}",
+        "# Training-iteration benchmark\n\nOne step of `Trainer::step` (render, (1−λ)·L1 + λ·D-SSIM, backward, Adam on six parameter groups, densification statistics, loss read-back) at 480×270 pixels.\nCommand: `cargo bench --bench training{}`. Adapter: {adapter}. {conditions} Gaussians from `garden_points` (opacity 0.5), full SH degree, no density control.\nTarget: ≤ 0.5 s per iteration at 100k Gaussians on this 2-core machine.\n\n{table}\nThese machines are shared and noisy: medians over the steps, min and max shown.\n\n## Where a step goes\n\nThe same Gaussians and view, phases timed cumulatively with a device sync after each (render forward; + (1−λ)·L1 + λ·D-SSIM forward; + backward through loss and rasterizer; + Adam on the six groups). Syncs cost a little, so the sum can exceed the step above.\n\n{phase_table}\n## The fit's step on real data\n\nThe same `Trainer` on fox's training views (`configs/cpu.toml`, 10 000 random-init Gaussians, no density control: the step of `fit_scene --data ../shared/data/fox --config configs/cpu.toml --set model.random_init_count=10000 --set densify.stop=0`). Blends per pixel = 256 × tile intersections / pixels (an upper bound of the per-pixel work).\n\n| Gaussians | data | resolution | median s/iteration | min s | max s | blends/px | steps |\n|---|---|---|---|---|---|---|---|\n{fox_row}\nWhere it goes (`schedule.profile_steps` stages, a device sync after each, medians of {} profiled steps):\n\n{fox_split}\n## The SSIM term alone\n\n{ssim_table}",
         if quick { " -- --quick" } else { "" },
         if quick { 3 } else { 8 },
     );
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/training_benchmark.md");
-    common::write_keeping_notes(&path, &doc, NOTES_HEADING)?;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("docs/generated/training_benchmark.md");
+    common::write_generated(&path, &doc)?;
     println!("wrote {}", path.display());
     Ok(())
 }

@@ -7,6 +7,7 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use prisplat::fit::default_method::default_method;
 use prisplat::fit::{FitOptions, FitOutcome, fit};
 use prisplat::scene::SplitRule;
 use prisplat::train::TrainConfig;
@@ -51,7 +52,9 @@ struct Args {
     #[arg(long)]
     max_side: Option<u32>,
     /// Method (overrides `stages.method`): vanilla 3DGS, mask (mask MLP + delayed growth, no
-    /// harmonizer), or prisplat (mask + the harmonisation window).
+    /// harmonizer), or prisplat (mask + the harmonisation window). Default with `--data`:
+    /// prisplat with the shipped harmonizer, unless the preset names `stages.method` (the
+    /// benchmark presets say vanilla); the built-in scene: its preset's (vanilla).
     #[arg(long, value_enum)]
     method: Option<prisplat::train::stages::Method>,
     /// Override one configuration value, `section.key=value` (repeatable), e.g.
@@ -77,6 +80,13 @@ struct Args {
 
 fn main() -> Result<()> {
     let args = Args::parse();
+    let preset_text = match &args.config {
+        Some(path) => Some(
+            std::fs::read_to_string(path)
+                .with_context(|| format!("reading the preset {}", path.display()))?,
+        ),
+        None => None,
+    };
     let (mut config, config_name) = match (&args.config, &args.data) {
         (Some(path), _) => (TrainConfig::load(path)?, path.display().to_string()),
         // The built-in scene gets a preset sized for it (configs/demo.toml, compiled in).
@@ -96,7 +106,8 @@ fn main() -> Result<()> {
     if let Some(m) = args.max_side {
         config.data.max_side = m;
     }
-    if let Some(m) = args.method {
+    let default = default_method(args.data.is_some(), preset_text.as_deref());
+    if let Some(m) = args.method.or(default) {
         config.stages.method = m;
     }
     if let Some(h) = &args.harmonizer {

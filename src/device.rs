@@ -67,13 +67,17 @@ pub fn adapter_name(device: &Device) -> String {
 /// kernels fall back to compare-and-swap when it does not). `false` off CubeCL devices.
 pub fn float_atomic_add_supported(device: &Device) -> bool {
     match device.clone().inner().as_dispatch() {
-        DispatchDevice::Cube(cube) => cube
-            .client()
-            .properties()
-            .atomic_type_usage(Type::atomic(f32::elem_type_native()))
-            .contains(AtomicUsage::Add),
+        DispatchDevice::Cube(cube) => has_float_atomic_add(cube.client().properties()),
         _ => false,
     }
+}
+
+/// The one rule for native float atomics: the adapter's properties list `Add` among the uses
+/// of atomic `f32` (the kernels' launches and [`float_atomic_add_supported`] both ask this).
+pub fn has_float_atomic_add(properties: &cubecl_ir::DeviceProperties) -> bool {
+    properties
+        .atomic_type_usage(Type::atomic(f32::elem_type_native()))
+        .contains(AtomicUsage::Add)
 }
 
 /// The plane (subgroup) size of `device`'s adapter when it is fixed (lavapipe: 8 lanes, one
@@ -96,26 +100,30 @@ pub fn fixed_plane_size(device: &Device) -> Option<u32> {
 
 /// The CPU tensor backend for the work that runs beside a CPU Vulkan driver (the mask
 /// backbone, the harmonizer): burn's Flex (pure Rust, gemm + SIMD). Measured against the
-/// deprecated NdArray in one alternating run (docs/cpu_backends.md, 2026-12-16): 3.1× faster
+/// deprecated NdArray in one alternating run (docs/generated/cpu_backends.md, 2026-12-16): 3.1× faster
 /// on a harmonizer training step and 1.5× on a MobileNetV2 feature pass; NdArray is no longer
 /// built. The tests' f64 oracle is this device configured to `F64` in its own test binary.
 pub fn cpu_device() -> Device {
     Device::flex()
 }
 
-/// Whether `device` is a CPU implementation of Vulkan (Mesa lavapipe "llvmpipe", SwiftShader):
-/// there, some work is faster on the CPU tensor backend.
+/// Whether `device` is a CPU implementation of Vulkan (Mesa lavapipe "llvmpipe", SwiftShader,
+/// or any adapter without a physical card): there, some work is faster on the CPU tensor
+/// backend and the direct tile kernels beat the shared-memory ones. The one adapter-kind rule
+/// of the crate.
 pub fn is_cpu_adapter(device: &Device) -> bool {
+    let no_card = device.identity().is_some_and(|id| id.physical.is_none());
     let name = adapter_name(device).to_ascii_lowercase();
-    ["llvmpipe", "lavapipe", "swiftshader"]
-        .iter()
-        .any(|cpu| name.contains(cpu))
+    no_card
+        || ["llvmpipe", "lavapipe", "swiftshader"]
+            .iter()
+            .any(|cpu| name.contains(cpu))
 }
 
 /// Where the frozen networks beside a fit run — the mask backbone, LPIPS, the harmonizer:
 /// the CPU tensor backend ([`cpu_device`]) when `train` is a CPU Vulkan driver (there,
-/// convolutions are several times faster on Flex: docs/cpu_backends.md; LPIPS(AlexNet) of one
-/// 480×270 view took about 30 s on lavapipe, docs/results.md "Speed of a fit's end"), else
+/// convolutions are several times faster on Flex: docs/generated/cpu_backends.md; LPIPS(AlexNet) of one
+/// 480×270 view took about 30 s on lavapipe, docs/history/notebook-2026-12.md#speed-of-a-fits-end), else
 /// `train` itself.
 pub fn auxiliary_device(train: &Device) -> Device {
     if is_cpu_adapter(train) {

@@ -187,8 +187,12 @@ impl Gaussians {
 
     /// Downloads the parameters to the host.
     pub fn to_data(&self) -> GaussianData {
-        let read =
-            |d: burn::tensor::TensorData| d.convert::<f32>().into_vec::<f32>().unwrap_or_default();
+        // A failed read-back is a bug, never an empty scene to write out.
+        let read = |d: burn::tensor::TensorData| {
+            d.convert::<f32>()
+                .try_into_vec::<f32>()
+                .expect("Gaussian parameters read back as f32")
+        };
         GaussianData {
             means: read(self.means.val().into_data()),
             log_scales: read(self.log_scales.val().into_data()),
@@ -274,7 +278,7 @@ fn join_sh(dc: &[f32], rest: &[f32], n: usize) -> Vec<f32> {
 /// different learning rates, so handing them over separately avoids a concatenation in every
 /// forward pass, a split of its gradient in every backward pass and a strided gradient in the
 /// optimiser (together ~1 s of a 3 s step at 100k Gaussians on lavapipe;
-/// docs/training_benchmark.md). Shapes as in [`Gaussians`]; `sh_dc [N,1,3]`,
+/// docs/generated/training_benchmark.md). Shapes as in [`Gaussians`]; `sh_dc [N,1,3]`,
 /// `sh_rest [N,(d+1)²−1,3]` (`None` at degree 0).
 #[derive(Clone, Debug)]
 pub struct GaussianTensors {
@@ -398,7 +402,7 @@ mod tests {
                 .sh_coeffs()
                 .into_data()
                 .convert::<f32>()
-                .to_vec()
+                .try_to_vec()
                 .unwrap();
             assert_eq!(packed, data.sh_coeffs, "degree {degree}");
         }

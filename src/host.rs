@@ -12,7 +12,7 @@ pub fn to_host<const D: usize>(tensor: Tensor<D>, what: &str) -> Result<Vec<f32>
         .map_err(|e| anyhow!("reading {what} from the device: {e:?}"))?;
     let values: Vec<f32> = data
         .convert::<f32>()
-        .into_vec()
+        .try_into_vec()
         .map_err(|e| anyhow!("reading {what}: {e:?}"))?;
     if values.len() != expected {
         return Err(anyhow!(

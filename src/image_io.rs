@@ -42,7 +42,7 @@ pub fn tensor_to_rgba8(image: Tensor<3>) -> Result<image::RgbaImage> {
     let data: Vec<f32> = image
         .into_data()
         .convert::<f32>()
-        .into_vec()
+        .try_into_vec()
         .map_err(|e| anyhow::anyhow!("reading image tensor: {e:?}"))?;
     let mut out = image::RgbaImage::new(w as u32, h as u32);
     for (i, px) in out.pixels_mut().enumerate() {

@@ -7,7 +7,6 @@
 //! let rgb = out.rgb; // [H, W, 3], differentiable w.r.t. every Gaussian parameter
 //! # }
 //! ```
-#![allow(deprecated)] // burn 0.22 deprecates `TensorData::into_vec`/`as_slice`, which the host side reads with.
 
 pub mod camera;
 pub mod device;
@@ -16,16 +15,17 @@ pub mod fixture;
 pub mod fused_ssim;
 pub mod gaussians;
 pub mod harmonizer;
+pub mod hash;
 pub mod host;
 pub mod image_io;
 pub mod init;
 pub mod lpips;
 pub mod mask;
 pub mod metrics;
-pub mod npz;
 pub mod optim;
 pub mod plot;
 pub mod ply;
+pub mod random;
 pub mod render;
 pub mod scene;
 pub mod synthetic;

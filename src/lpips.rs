@@ -122,8 +122,12 @@ impl Lpips {
             Ok((t.values.clone(), t.shape.clone()))
         };
         let mut convs = Vec::new();
+        // Channels flowing into the next conv (RGB in) and out of each tap, to check the chain
+        // here rather than inside conv2d at the final evaluation.
+        let mut channels = 3;
+        let mut tap_channels = Vec::new();
         for layer in layers {
-            if let Layer::Conv { index, .. } = *layer {
+            if let Layer::Conv { index, tap, .. } = *layer {
                 let (w, ws) = fetch(&format!("features.{index}.weight"), 4)?;
                 let (b, bs) = fetch(&format!("features.{index}.bias"), 1)?;
                 if bs[0] != ws[0] {
@@ -133,6 +137,17 @@ impl Lpips {
                         bs[0],
                         ws[0]
                     );
+                }
+                if ws[1] != channels || ws[2] != ws[3] || ws[2] == 0 {
+                    bail!(
+                        "{}: features.{index}.weight has shape {ws:?}, expected [_, {channels}, k, k] \
+                         ({channels} channels come out of the layer before it)",
+                        path.display()
+                    );
+                }
+                channels = ws[0];
+                if tap {
+                    tap_channels.push(channels);
                 }
                 convs.push((
                     index,
@@ -146,8 +161,14 @@ impl Lpips {
             .filter(|l| matches!(l, Layer::Conv { tap: true, .. }))
             .count();
         let mut heads = Vec::new();
-        for l in 0..taps {
+        for (l, &c) in tap_channels.iter().enumerate().take(taps) {
             let (w, s) = fetch(&format!("lin{l}.weight"), 4)?;
+            if s != [1, c, 1, 1] {
+                bail!(
+                    "{}: lin{l}.weight has shape {s:?}, expected [1, {c}, 1, 1] (tap {l} has {c} channels)",
+                    path.display()
+                );
+            }
             heads.push(Tensor::from_data(
                 TensorData::new(w, [s[0], s[1], s[2], s[3]]),
                 device,

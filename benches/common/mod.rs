@@ -4,7 +4,10 @@
 use prisplat::camera::Camera;
 use prisplat::gaussians::GaussianData;
 use prisplat::init::gaussians_from_points;
+use prisplat::render::kernel_tuning::{KernelTuning, Refinement};
 use std::path::PathBuf;
+
+pub mod npz;
 
 /// The garden point cloud and its first camera.
 pub struct Garden {
@@ -17,7 +20,7 @@ pub struct Garden {
 pub fn load_garden() -> Option<Garden> {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data/garden_points/assets/test_garden.npz");
-    let arrays = prisplat::npz::read_npz(&path).ok()?;
+    let arrays = npz::read_npz(&path).ok()?;
     let means = &arrays["means3d"].values;
     let colors = &arrays["colors"].values;
     let view = &arrays["viewmats"].values[0..16];
@@ -99,25 +102,51 @@ pub fn with_size(camera: &Camera, width: u32, height: u32) -> Camera {
     prisplat::scene::images::scale_camera(camera, width, height)
 }
 
-/// Times `measure` with the kernel refinement `name` off and on (`PRISPLAT_KERNEL_OFF`,
-/// `prisplat::render::splat::kernel_refinement`) for `rounds` rounds after one warm-up round,
-/// alternating the order within each round (ABBA), so that a shared machine's drift falls on
-/// both alike. Refinements already listed in `PRISPLAT_KERNEL_OFF` when it starts stay off in
-/// both variants. Returns `[off, on]` in round order.
-pub fn ab_rounds<T>(name: &str, rounds: usize, mut measure: impl FnMut() -> T) -> [Vec<T>; 2] {
-    let base = std::env::var("PRISPLAT_KERNEL_OFF").unwrap_or_default();
-    let with_name = if base.is_empty() {
-        name.to_string()
-    } else {
-        format!("{base},{name}")
+/// The kernel switches of a benchmark's command line: `--off NAME[,NAME…]` (refinements
+/// off in every measurement), `--rows N` (direct kernels' rows per thread) and
+/// `--profile-stages` (print each binning and blending stage's time). The library reads no
+/// environment; this is the benchmarks' one place for these switches.
+pub fn kernel_tuning_from_args(args: &[String]) -> anyhow::Result<KernelTuning> {
+    let value = |flag: &str| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|i| args.get(i + 1))
     };
-    let set = |on: bool| {
-        // SAFETY: the benchmark is single-threaded at this point; no other thread reads the
-        // environment while it changes.
-        unsafe {
-            std::env::set_var("PRISPLAT_KERNEL_OFF", if on { &base } else { &with_name });
+    let mut tuning = KernelTuning {
+        profile_stages: args.iter().any(|a| a == "--profile-stages"),
+        ..KernelTuning::default()
+    };
+    if let Some(list) = value("--off") {
+        for name in list.split(',') {
+            tuning = tuning.without(refinement(name)?);
         }
-    };
+    }
+    if let Some(rows) = value("--rows") {
+        tuning.rows_per_thread = rows
+            .parse()
+            .map_err(|e| anyhow::anyhow!("--rows {rows}: {e}"))?;
+    }
+    tuning.validate().map_err(anyhow::Error::msg)?;
+    Ok(tuning)
+}
+
+/// The kernel refinement named on the command line (`--ab NAME`), or an error listing the
+/// names (`prisplat::render::kernel_tuning::Refinement`).
+pub fn refinement(name: &str) -> anyhow::Result<Refinement> {
+    Refinement::parse(name).map_err(anyhow::Error::msg)
+}
+
+/// Times `measure` with `refinement` off and on (the [`KernelTuning`] it is handed; `base`'s
+/// other switches stay as they are in both) for `rounds` rounds after one warm-up round,
+/// alternating the order within each round (ABBA), so that a shared machine's drift falls on
+/// both alike. Returns `[off, on]` in round order.
+pub fn ab_rounds<T>(
+    base: &KernelTuning,
+    refinement: Refinement,
+    rounds: usize,
+    mut measure: impl FnMut(&KernelTuning) -> T,
+) -> [Vec<T>; 2] {
+    let off = base.without(refinement);
     let mut times: [Vec<T>; 2] = [Vec::new(), Vec::new()];
     for round in 0..rounds + 1 {
         let order = if round % 2 == 0 {
@@ -126,14 +155,12 @@ pub fn ab_rounds<T>(name: &str, rounds: usize, mut measure: impl FnMut() -> T) -
             [true, false]
         };
         for on in order {
-            set(on);
-            let t = measure();
+            let t = measure(if on { base } else { &off });
             if round > 0 {
                 times[on as usize].push(t);
             }
         }
     }
-    set(true);
     times
 }
 
@@ -168,27 +195,13 @@ pub fn run_conditions(start_load: Option<f32>) -> String {
     )
 }
 
-/// Writes a benchmark document: the freshly `generated` part, then whatever the existing file
-/// at `path` holds from the line `notes_heading` on (hand-written reading of the figures), so
-/// a rerun replaces the numbers and keeps the notes. Written atomically.
-pub fn write_keeping_notes(
-    path: &std::path::Path,
-    generated: &str,
-    notes_heading: &str,
-) -> anyhow::Result<()> {
-    let notes = std::fs::read_to_string(path)
-        .ok()
-        .and_then(|old| {
-            old.lines()
-                .position(|l| l.trim_end() == notes_heading)
-                .map(|at| old.lines().skip(at).collect::<Vec<_>>().join("\n"))
-        })
-        .unwrap_or_default();
-    let mut doc = generated.trim_end().to_string();
-    if !notes.is_empty() {
-        doc.push_str("\n\n");
-        doc.push_str(&notes);
+/// Writes a benchmark's generated document to `path` (under `docs/generated/`, which holds
+/// nothing written by hand), creating the folder.
+pub fn write_generated(path: &std::path::Path, generated: &str) -> anyhow::Result<()> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
     }
+    let mut doc = generated.trim_end().to_string();
     doc.push('\n');
     prisplat::image_io::write_atomic(path, doc.as_bytes())
 }

@@ -12,6 +12,7 @@ use super::data::PreparedData;
 use crate::gaussians::GaussianData;
 use crate::init::gaussians_from_points;
 use crate::render::sh::SH_C0;
+use crate::train::sizing::Count;
 use crate::train::stages::Method;
 use crate::train::{TrainConfig, Trainer};
 use anyhow::Result;
@@ -38,7 +39,37 @@ pub fn bootstrap_config(config: &TrainConfig, iterations: usize) -> TrainConfig 
     c.stages.method = Method::Vanilla;
     c.schedule.iterations = iterations.into();
     c.densify.opacity_reset_interval = iterations + 1;
+    let budget = config.model.point_bootstrap_max_gaussians;
+    if budget > 0 && budget < config.gaussian_cap() {
+        c.model.max_gaussians = Count::Fixed(budget);
+    }
     c
+}
+
+/// Whether a fit of `config` on data with (`random_init = false`) or without SfM points runs
+/// the point bootstrap first: a masked method, no points, `model.point_bootstrap_iterations > 0`.
+pub fn runs_first(config: &TrainConfig, random_init: bool) -> bool {
+    config.stages.uses_mask() && random_init && config.model.point_bootstrap_iterations > 0
+}
+
+/// The masked fit's configuration after a bootstrap: the bootstrap's steps count inside the
+/// run, so a fixed `schedule.iterations = N` leaves `N − point_bootstrap_iterations` steps to the
+/// masked fit, every stage boundary moved with it (`run_length`), and the whole fit costs about
+/// what a vanilla fit of `N` steps does (issue 41: the robust default may cost at most 1.2× the
+/// vanilla time on clean captures; a bootstrap before a full-length fit cost 1.38× on fox). An
+/// automatic run length (`"auto"`) decides its own end, and `model.point_bootstrap_in_run =
+/// false` asks for a full-length masked fit after the bootstrap: both are returned unchanged.
+pub fn masked_fit_config(config: &TrainConfig) -> TrainConfig {
+    match config.schedule.iterations {
+        Count::Fixed(_) if !config.model.point_bootstrap_in_run => config.clone(),
+        Count::Fixed(n) => {
+            let rest = n
+                .saturating_sub(config.model.point_bootstrap_iterations)
+                .max(1);
+            config.with_iterations(Count::Fixed(rest))
+        }
+        Count::Auto => config.clone(),
+    }
 }
 
 /// Points (positions `[N][3]`, colours `[N][3]` in [0,1]) of the Gaussians of `data` with
@@ -90,7 +121,7 @@ pub fn bootstrap_points(
     );
     if progress {
         eprintln!(
-            "the data has no SfM points: a {iterations}-iteration vanilla fit makes stand-in points for the masked fit"
+            "the data has no SfM points: the run's first {iterations} iterations are a vanilla fit that makes stand-in points; the masked fit takes the rest"
         );
     }
     let log_is_terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
@@ -125,7 +156,7 @@ pub fn bootstrap_points(
     Ok(Some(Bootstrap {
         init: gaussians_from_points(&positions, &colors, config.model.sh_degree),
         description: format!(
-            "{} points from a {iterations}-iteration vanilla bootstrap (the scene has no SfM points; {})",
+            "{} points from a {iterations}-iteration vanilla bootstrap, the first steps of the run (the scene has no SfM points; {})",
             positions.len(),
             prepared.init_kind
         ),
@@ -153,6 +184,40 @@ mod tests {
     }
 
     #[test]
+    fn the_masked_fit_takes_the_steps_the_bootstrap_left() {
+        let mut config = TrainConfig::default();
+        config.stages.method = Method::Prisplat;
+        config.model.point_bootstrap_iterations = 900;
+        assert!(runs_first(&config, true));
+        assert!(!runs_first(&config, false), "SfM points: no bootstrap");
+        let rest = masked_fit_config(&config);
+        assert_eq!(rest.schedule.iterations, 2100.into());
+        // Every boundary moves with the run: 2 100 / 3 000 = 0.7 of the defaults.
+        assert_eq!(rest.stages.harmonize_at, 700);
+        assert_eq!(rest.robust_densify.start, 700);
+        assert_eq!(rest.stages.mask_start, 35);
+        let mut before = config.clone();
+        before.model.point_bootstrap_in_run = false;
+        assert_eq!(
+            masked_fit_config(&before),
+            before,
+            "a full-length fit after it"
+        );
+        config.stages.method = Method::Vanilla;
+        assert!(
+            !runs_first(&config, true),
+            "vanilla needs no stand-in points"
+        );
+        config.stages.method = Method::Mask;
+        config.schedule.iterations = Count::Auto;
+        assert_eq!(
+            masked_fit_config(&config),
+            config,
+            "an automatic length decides its end"
+        );
+    }
+
+    #[test]
     fn bootstrap_config_is_vanilla_without_resets() {
         let mut config = TrainConfig::default();
         config.stages.method = Method::Mask;
@@ -160,5 +225,18 @@ mod tests {
         assert_eq!(c.stages.method, Method::Vanilla);
         assert_eq!(c.schedule.iterations, 300.into());
         assert!(c.densify.opacity_reset_interval > 300);
+        assert_eq!(
+            c.model.max_gaussians, config.model.max_gaussians,
+            "0: the fit's budget"
+        );
+        config.model.point_bootstrap_max_gaussians = 30_000;
+        let small = bootstrap_config(&config, 300);
+        assert_eq!(small.model.max_gaussians, Count::Fixed(30_000));
+        config.model.point_bootstrap_max_gaussians = 1_000_000;
+        let capped = bootstrap_config(&config, 300);
+        assert_eq!(
+            capped.model.max_gaussians, config.model.max_gaussians,
+            "never above the fit's"
+        );
     }
 }

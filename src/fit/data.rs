@@ -121,12 +121,7 @@ fn builtin(request: &DataRequest, device: &Device) -> PreparedData {
     for (i, camera) in cameras.into_iter().enumerate() {
         let image = render(&gaussians, &camera, &options).rgb;
         let image = crate::train::eval::quantise(image);
-        let view = TrainView {
-            name: format!("view_{i:02}"),
-            camera,
-            image,
-            user_mask: None,
-        };
+        let view = TrainView::from_device_image(&format!("view_{i:02}"), camera, image);
         if i % crate::scene::split::DEFAULT_TEST_EVERY == 0 {
             test.push(view)
         } else {

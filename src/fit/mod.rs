@@ -13,6 +13,7 @@
 
 pub mod bootstrap;
 pub mod data;
+pub mod default_method;
 pub mod report;
 
 use crate::lpips::{Lpips, LpipsNet};
@@ -88,17 +89,14 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     let mut history = History::default();
     let mut elapsed_before = 0.0;
     let mut peak_before: u64 = 0;
+    let mut saved_config = None;
     if options.resume {
         let meta = checkpoint::read_metadata(&checkpoint_path)?;
         let saved = meta.get("config").context("checkpoint has no config")?;
-        let saved = TrainConfig::from_toml(saved, &checkpoint_path.display().to_string())?;
-        if &saved != config {
-            bail!(
-                "{}: the run was started with a different configuration; resume with the same --config (its copy is {})",
-                checkpoint_path.display(),
-                out.join("config.toml").display()
-            );
-        }
+        saved_config = Some(TrainConfig::from_toml(
+            saved,
+            &checkpoint_path.display().to_string(),
+        )?);
         if let Some(h) = meta.get("history") {
             history = serde_json::from_str(h).context("checkpoint history is not valid JSON")?;
         }
@@ -127,11 +125,26 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     };
     let mut prepared = prepare(&request, device)?;
     let identity = data_identity(&prepared);
-    let bootstrap_iterations = config.model.point_bootstrap_iterations;
+    let bootstraps = bootstrap::runs_first(config, prepared.random_init);
+    // The configuration the trainer runs: the bootstrap's steps come out of the masked fit's.
+    let fit_config = if bootstraps {
+        bootstrap::masked_fit_config(config)
+    } else {
+        config.clone()
+    };
+    if let Some(saved) = &saved_config
+        && *saved != fit_config
+    {
+        bail!(
+            "{}: the run was started with a different configuration; resume with the same --config (its copy is {})",
+            checkpoint_path.display(),
+            out.join("config.toml").display()
+        );
+    }
     if options.resume {
         let meta = checkpoint::read_metadata(&checkpoint_path)?;
         match meta.get(DATA_IDENTITY_KEY) {
-            Some(saved) if *saved != identity => bail!(
+            Some(saved) if !identities_agree(saved, &identity) => bail!(
                 "{}: the run was fitted to other data than {} ({}): resume it with the data it \
                  was started with, or start a new run in another --out",
                 checkpoint_path.display(),
@@ -149,12 +162,12 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         if let Some(kind) = checkpoint::read_metadata(&checkpoint_path)?.get("init_kind") {
             prepared.init_kind = kind.clone();
         }
-    } else if config.stages.uses_mask() && prepared.random_init && bootstrap_iterations > 0 {
+    } else if bootstraps {
         let started = Instant::now();
         if let Some(b) = bootstrap::bootstrap_points(
             config,
             &prepared,
-            bootstrap_iterations,
+            config.model.point_bootstrap_iterations,
             options.progress,
             device,
         )? {
@@ -164,6 +177,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
         // The bootstrap is part of this fit's cost.
         elapsed_before += started.elapsed().as_secs_f64();
     }
+    let config = &fit_config;
     let mut trainer = Trainer::new(
         config.clone(),
         &prepared.init,
@@ -552,7 +566,7 @@ fn finish(
     let weights = Path::new(&options.config.eval.lpips_weights);
     let lpips = if weights.is_file() {
         // On a CPU Vulkan driver AlexNet runs on the CPU tensor backend (30 s → about 1 s
-        // per 480×270 view, docs/results.md "Speed of a fit's end").
+        // per 480×270 view, docs/history/notebook-2026-12.md#speed-of-a-fits-end).
         let lpips_device = crate::device::auxiliary_device(device);
         Some(Lpips::load(weights, LpipsNet::Alex, &lpips_device)?)
     } else {
@@ -678,25 +692,43 @@ fn data_identity(prepared: &data::PreparedData) -> String {
             .map(|v| format!("{} {}x{}", v.name, v.camera.width, v.camera.height))
             .collect()
     };
-    let mut hash = 0xcbf2_9ce4_8422_2325u64;
+    let mut cameras = crate::hash::Fnv1a::default();
+    let mut pixels = crate::hash::Fnv1a::default();
     for v in prepared.train.iter().chain(&prepared.test) {
         let c = &v.camera;
-        let numbers = [c.fx, c.fy, c.cx, c.cy]
-            .into_iter()
-            .chain(c.rotation.to_cols_array())
-            .chain(c.translation.to_array());
-        for x in numbers {
-            for b in x.to_bits().to_le_bytes() {
-                hash = (hash ^ b as u64).wrapping_mul(0x0100_0000_01b3);
-            }
-        }
+        cameras.write_f32s(&[c.fx, c.fy, c.cx, c.cy]);
+        cameras.write_f32s(&c.rotation.to_cols_array());
+        cameras.write_f32s(&c.translation.to_array());
+        pixels.write(&v.content_hash.to_le_bytes());
     }
     serde_json::json!({
         "train": describe(&prepared.train),
         "test": describe(&prepared.test),
-        "camera_hash": format!("{hash:016x}"),
+        "camera_hash": format!("{:016x}", cameras.finish()),
+        PIXELS_KEY: format!("{:016x}", pixels.finish()),
     })
     .to_string()
+}
+
+/// Key of the images' (and user masks') hash in [`data_identity`]; checkpoints from before it
+/// lack it and are compared without it.
+const PIXELS_KEY: &str = "pixel_hash";
+
+/// Whether a checkpoint's saved [`data_identity`] and the data's agree (the pixel hash only
+/// where the checkpoint recorded one).
+fn identities_agree(saved: &str, now: &str) -> bool {
+    let parse = |s: &str| serde_json::from_str::<serde_json::Value>(s).ok();
+    match (parse(saved), parse(now)) {
+        (Some(a), Some(mut b)) => {
+            if a.get(PIXELS_KEY).is_none()
+                && let Some(object) = b.as_object_mut()
+            {
+                object.remove(PIXELS_KEY);
+            }
+            a == b
+        }
+        _ => saved == now,
+    }
 }
 
 /// A short description of how two [`data_identity`] values differ.
@@ -719,7 +751,10 @@ fn identity_difference(saved: &str, now: &str) -> String {
             );
         }
     }
-    "same views, other camera poses or intrinsics".into()
+    if a["camera_hash"] != b["camera_hash"] {
+        return "same views, other camera poses or intrinsics".into();
+    }
+    "same views and cameras, other pixels (images or masks/ changed)".into()
 }
 
 /// Writes `harmonized/NAME.png` for every harmonised view — the event's own panel when it made
@@ -904,6 +939,11 @@ mod tests {
     use crate::train::TrainView;
 
     fn prepared(names: &[&str], shift: f32) -> data::PreparedData {
+        prepared_with(names, shift, 0.5)
+    }
+
+    /// [`prepared`] with every pixel of every image at `grey`.
+    fn prepared_with(names: &[&str], shift: f32, grey: f32) -> data::PreparedData {
         let device = crate::device::cpu_device();
         let view = |i: usize, name: &str| {
             let camera = crate::synthetic::look_at(
@@ -913,7 +953,7 @@ mod tests {
                 3,
                 4.0,
             );
-            TrainView::new(name, camera, &[0.5; 36], &device)
+            TrainView::new(name, camera, &[grey; 36], &device)
         };
         data::PreparedData {
             source: "test".into(),
@@ -937,5 +977,31 @@ mod tests {
         let moved = data_identity(&prepared(&["a", "b"], 0.01));
         assert_ne!(a, moved, "same names, other poses");
         assert!(identity_difference(&a, &moved).contains("poses"));
+        assert!(identities_agree(&a, &a));
+        assert!(!identities_agree(&a, &moved));
+    }
+
+    #[test]
+    fn the_data_identity_tells_other_pixels_apart_and_reads_old_checkpoints() {
+        let a = data_identity(&prepared(&["a", "b"], 0.0));
+        let repainted = data_identity(&prepared_with(&["a", "b"], 0.0, 0.25));
+        assert!(!identities_agree(&a, &repainted), "same names and cameras");
+        assert!(identity_difference(&a, &repainted).contains("other pixels"));
+        // A user mask changes what is fitted: another identity.
+        let mut masked = prepared(&["a", "b"], 0.0);
+        let device = crate::device::cpu_device();
+        masked.train[0] = masked.train[0]
+            .clone()
+            .with_user_mask(Some(&[1.0; 12]), &device);
+        assert!(!identities_agree(&a, &data_identity(&masked)));
+        // A checkpoint from before the pixel hash is compared on names and cameras only.
+        let mut old: serde_json::Value = serde_json::from_str(&a).unwrap();
+        old.as_object_mut().unwrap().remove(PIXELS_KEY);
+        let old = old.to_string();
+        assert!(identities_agree(&old, &repainted));
+        assert!(!identities_agree(
+            &old,
+            &data_identity(&prepared(&["a", "b"], 0.01))
+        ));
     }
 }

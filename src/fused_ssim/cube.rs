@@ -10,7 +10,7 @@ use burn_cubecl::tensor::CubeTensor;
 use cubecl::prelude::*;
 use prisplat_kernels::constants::WORKGROUP;
 use prisplat_kernels::ssim::{
-    SSIM_RUN, run_threads, ssim_columns, ssim_grad_columns, ssim_grad_rows, ssim_rows,
+    run_threads, ssim_columns, ssim_grad_columns, ssim_grad_rows, ssim_rows,
 };
 
 fn empty(like: &CubeTensor, len: usize) -> CubeTensor {
@@ -28,16 +28,6 @@ fn launch_dims(like: &CubeTensor, threads: u32) -> (CubeCount, CubeDim) {
         cubecl::calculate_cube_count_elemwise(&like.client, (threads as usize).max(1), dim),
         dim,
     )
-}
-
-/// Outputs per thread of the four passes: [`SSIM_RUN`], or 1 with `PRISPLAT_KERNEL_OFF=ssim_runs`
-/// (A/B runs, `crate::render::splat::kernel_refinement`).
-fn run_length() -> u32 {
-    if crate::render::splat::kernel_refinement("ssim_runs") {
-        SSIM_RUN
-    } else {
-        1
-    }
 }
 
 /// Launch shapes of the row passes and the column passes for `shape` and runs of `run`.
@@ -67,7 +57,7 @@ impl SsimBackend for CubeBackend {
         );
         let rows = empty(&a, 5 * n);
         let out = empty(&a, 4 * n);
-        let run = run_length();
+        let run = shape.run;
         let [(row_count, row_dim), (column_count, column_dim)] = pass_dims(&a, &shape, run);
         ssim_rows::launch(
             &a.client,
@@ -114,7 +104,7 @@ impl SsimBackend for CubeBackend {
         let n = shape.len();
         let rows = empty(&a, 3 * n);
         let v_a = empty(&a, n);
-        let run = run_length();
+        let run = shape.run;
         let [(row_count, row_dim), (column_count, column_dim)] = pass_dims(&a, &shape, run);
         ssim_grad_rows::launch(
             &a.client,

@@ -1,7 +1,7 @@
 //! Fused SSIM as a burn backend extension: two CubeCL kernels forward, two backward (see
 //! `prisplat_kernels::ssim`), instead of ~30 tensor ops and ten depthwise convolutions
 //! (forward+backward at 480×270 on lavapipe: 0.178 s fused, 1.137 s as tensor ops;
-//! docs/training_benchmark.md). Zero-padded 11-tap Gaussian window (σ 1.5): the 3DGS loss.
+//! docs/generated/training_benchmark.md). Zero-padded 11-tap Gaussian window (σ 1.5): the 3DGS loss.
 //!
 //! Differentiable w.r.t. the first image only (the render); the second (the photo) is a
 //! constant. On devices that are not CubeCL devices, [`ssim_zero_padded`] falls back to the
@@ -11,6 +11,7 @@ mod autodiff;
 mod cube;
 
 use crate::metrics::{SSIM_WINDOW, SsimPadding};
+use crate::render::kernel_tuning::{KernelTuning, Refinement};
 use burn::backend::fusion::custom::TensorSpec;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, Dispatch, backend_extension};
@@ -25,6 +26,9 @@ pub struct SsimShape {
     pub height: u32,
     /// Channels C.
     pub channels: u32,
+    /// Outputs per thread of the four passes (`SSIM_RUN`, or 1 with the `ssim_runs`
+    /// refinement off: `crate::render::kernel_tuning`).
+    pub run: u32,
 }
 
 impl SsimShape {
@@ -82,8 +86,13 @@ pub trait SsimBackend: Backend {
 }
 
 /// The zero-padded SSIM map `[H,W,C]` of `render` against `target` (both `[H,W,C]`), fused on
-/// CubeCL devices, tensor ops elsewhere. Gradients flow to `render` only.
-pub fn ssim_map_zero_padded(render: Tensor<3>, target: Tensor<3>) -> Tensor<3> {
+/// CubeCL devices (launched as `kernels` says), tensor ops elsewhere. Gradients flow to
+/// `render` only.
+pub fn ssim_map_zero_padded(
+    render: Tensor<3>,
+    target: Tensor<3>,
+    kernels: &KernelTuning,
+) -> Tensor<3> {
     let device = render.device();
     let [h, w, c] = render.dims();
     if !crate::render::is_cube_device(&device) || render.dtype() != DType::F32 {
@@ -95,6 +104,11 @@ pub fn ssim_map_zero_padded(render: Tensor<3>, target: Tensor<3>) -> Tensor<3> {
         width: w as u32,
         height: h as u32,
         channels: c as u32,
+        run: if kernels.is_on(Refinement::SsimRuns) {
+            prisplat_kernels::ssim::SSIM_RUN
+        } else {
+            1
+        },
     };
     let n = shape.len();
     let window = Tensor::<1>::from_data(
@@ -127,7 +141,7 @@ pub fn ssim_value(a: Tensor<3>, b: Tensor<3>, padding: SsimPadding) -> f64 {
     };
     let device = a.device();
     if crate::render::is_cube_device(&device) && a.dtype() == DType::F32 {
-        let map = ssim_map_zero_padded(a.inner(), b.inner());
+        let map = ssim_map_zero_padded(a.inner(), b.inner(), &KernelTuning::default());
         let map = match padding {
             SsimPadding::Zero => map,
             SsimPadding::Valid => {
@@ -141,6 +155,6 @@ pub fn ssim_value(a: Tensor<3>, b: Tensor<3>, padding: SsimPadding) -> f64 {
 }
 
 /// Mean zero-padded SSIM (one-element tensor), see [`ssim_map_zero_padded`].
-pub fn ssim_zero_padded(render: Tensor<3>, target: Tensor<3>) -> Tensor<1> {
-    ssim_map_zero_padded(render, target).mean()
+pub fn ssim_zero_padded(render: Tensor<3>, target: Tensor<3>, kernels: &KernelTuning) -> Tensor<1> {
+    ssim_map_zero_padded(render, target, kernels).mean()
 }

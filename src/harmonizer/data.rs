@@ -86,7 +86,8 @@ pub fn procedural_scene(
             let s = size as u32;
             let camera = crate::synthetic::look_at(eye, target, s, s, 0.65 * size as f32);
             let output = render(&gaussians, &camera, &RenderOptions::default());
-            let host = |t: burn::tensor::TensorData| t.convert::<f32>().into_vec().expect("f32");
+            let host =
+                |t: burn::tensor::TensorData| t.convert::<f32>().try_into_vec().expect("f32");
             let rgb = host(output.rgb.into_data());
             let depth = host(output.depth.into_data());
             PosedImage {

@@ -150,7 +150,7 @@ pub fn attach_renders(
         let out = render(&module, &view.camera, &options);
         let host = |t: burn::tensor::TensorData| -> Result<Vec<f32>> {
             t.convert::<f32>()
-                .into_vec()
+                .try_into_vec()
                 .map_err(|e| anyhow::anyhow!("reading a render of {}: {e:?}", view.name))
         };
         let rgb = host(out.rgb.into_data())?;

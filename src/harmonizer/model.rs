@@ -418,7 +418,7 @@ impl GeometryInput {
     /// warp — whose spread (RMS over channels of their standard deviation) is ≤ `max_spread`.
     /// Where the fitted scene is immature (floaters and holes behind the masks, warps through
     /// wrong depths), its pieces of evidence disagree, and a fill there is worse than leaving
-    /// the pixel out of the loss (docs/results.md, "What limits prisplat").
+    /// the pixel out of the loss (docs/history/notebook-2026-12.md#what-limits-prisplat).
     pub fn confident_pixels(
         &self,
         render_alpha: &[f32],

@@ -10,8 +10,6 @@
 //! OUT/geometry/               cached geometry fits (or `SessionOptions::geometry`)
 //! ```
 
-#![allow(deprecated)] // TensorData::into_vec
-
 use super::data::{
     Example, GeometryExample, ViewSet, group_for, make_example, make_geometry_example, photo_scene,
     procedural_scene,
@@ -210,7 +208,7 @@ fn validate(model: &Harmonizer, validation: &Validation, device: &Device) -> Res
     };
     let host = |t: burn::tensor::TensorData| -> Result<Vec<f32>> {
         t.convert::<f32>()
-            .into_vec()
+            .try_into_vec()
             .map_err(|e| anyhow::anyhow!("reading a harmonizer output: {e:?}"))
     };
     match validation {

@@ -381,7 +381,7 @@ impl HarmonizerTrainer {
             .clone()
             .into_data()
             .convert::<f32>()
-            .into_vec::<f32>()
+            .try_into_vec::<f32>()
             .map_err(|e| anyhow::anyhow!("{e:?}"))?[0];
         let grads = GradientsParams::from_grads(loss.backward(), &self.model);
         let lr = learning_rate(&self.preset.training, self.step);
@@ -393,8 +393,10 @@ impl HarmonizerTrainer {
         Ok(value)
     }
 
-    /// Writes the model (`DIR/harmonizer.safetensors`, with the step and `extra` metadata) and
-    /// the optimiser state (`DIR/optimizer.bin`), both atomically.
+    /// Writes the optimiser state (`DIR/optimizer.HASH.bin`) and then the model
+    /// (`DIR/harmonizer.safetensors`, with the step, `extra` metadata and the optimiser file's
+    /// name and stamp), each atomically, then removes older optimiser files. A crash at any
+    /// point leaves a model whose optimiser file exists: the last complete pair resumes.
     pub fn save(
         &self,
         dir: &Path,
@@ -408,16 +410,20 @@ impl HarmonizerTrainer {
             .to_record()
             .into_bytes()
             .map_err(|e| anyhow::anyhow!("serialising the optimiser: {e:?}"))?;
-        // The pair is written one file after the other: the model records the optimiser file's
-        // length and checksum, so a pair torn by a crash between the two writes is refused.
+        // The model records the optimiser file's name, length and checksum; the optimiser goes
+        // first under a name of its own, so the previous model's file survives until the new
+        // model replaces it (a pair edited by hand is still refused by the stamp).
+        let optimizer_file = optimizer_file_name(&record);
         meta.insert("optimizer_stamp".into(), stamp(&record));
-        crate::image_io::write_atomic(&dir.join(OPTIMIZER_FILE), &record)?;
+        meta.insert(OPTIMIZER_FILE_KEY.into(), optimizer_file.clone());
+        crate::image_io::write_atomic(&dir.join(&optimizer_file), &record)?;
         checkpoint::save_with(
             &self.model.valid(),
             &self.preset.model,
             &meta,
             &dir.join(MODEL_FILE),
-        )
+        )?;
+        remove_other_optimizer_files(dir, &optimizer_file)
     }
 
     /// Restores the state written by [`Self::save`] (same preset).
@@ -444,21 +450,31 @@ impl HarmonizerTrainer {
             result.missing
         );
         self.model = model;
-        let bytes = std::fs::read(dir.join(OPTIMIZER_FILE))
-            .with_context(|| format!("reading {}", dir.join(OPTIMIZER_FILE).display()))?;
+        // Older runs wrote one `optimizer.bin`.
+        let optimizer_path = dir.join(
+            meta.get(OPTIMIZER_FILE_KEY)
+                .map_or(OPTIMIZER_FILE, |s| s.as_str()),
+        );
+        let step = meta.get("step").map_or("?", |s| s.as_str());
+        let bytes = std::fs::read(&optimizer_path).with_context(|| {
+            format!(
+                "reading {}, the optimiser state of {} (step {step}): the pair was torn (the file was removed or never written); resume from a consistent copy",
+                optimizer_path.display(),
+                path.display()
+            )
+        })?;
         let expected = meta
             .get("optimizer_stamp")
             .context("checkpoint has no optimizer_stamp (written by an older version)")?;
         anyhow::ensure!(
             *expected == stamp(&bytes),
-            "{} does not belong to {} (step {}): the pair was torn, e.g. by a crash between the two writes; resume from a consistent copy",
-            dir.join(OPTIMIZER_FILE).display(),
+            "{} does not belong to {} (step {step}): the pair was torn; resume from a consistent copy",
+            optimizer_path.display(),
             path.display(),
-            meta.get("step").map_or("?", |s| s.as_str())
         );
         let record =
             burn::optim::OptimizerRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
-                .map_err(|e| anyhow::anyhow!("{}: {e:?}", dir.join(OPTIMIZER_FILE).display()))?;
+                .map_err(|e| anyhow::anyhow!("{}: {e:?}", optimizer_path.display()))?;
         self.optimizer = self.optimizer.clone().load_record(record);
         self.step = meta
             .get("step")
@@ -470,16 +486,38 @@ impl HarmonizerTrainer {
 
 /// `LEN:FNV-1a-64` of `bytes`: identifies the optimiser file a model file was saved with.
 fn stamp(bytes: &[u8]) -> String {
-    let hash = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
-        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
-    });
+    let hash = crate::hash::fnv1a(bytes);
     format!("{}:{hash:016x}", bytes.len())
 }
 
 /// Model file in a training folder (what `fit_scene` loads).
 pub const MODEL_FILE: &str = "harmonizer.safetensors";
-/// Optimiser state file in a training folder.
+/// Optimiser state file of runs written before the files were named by their content (the
+/// model's `optimizer_file` metadata names today's, `optimizer.HASH.bin`).
 pub const OPTIMIZER_FILE: &str = "optimizer.bin";
+/// Model metadata key naming its optimiser file.
+const OPTIMIZER_FILE_KEY: &str = "optimizer_file";
+
+/// `optimizer.HASH.bin`: the optimiser file of `record`, named by its content.
+fn optimizer_file_name(record: &[u8]) -> String {
+    format!("optimizer.{:016x}.bin", crate::hash::fnv1a(record))
+}
+
+/// Removes the optimiser files in `dir` other than `keep` (the pairs that are no longer the
+/// model's).
+fn remove_other_optimizer_files(dir: &Path, keep: &str) -> Result<()> {
+    let entries = std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))?;
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().to_string();
+        let is_optimizer =
+            name == OPTIMIZER_FILE || (name.starts_with("optimizer.") && name.ends_with(".bin"));
+        if is_optimizer && name != keep {
+            std::fs::remove_file(entry.path())
+                .with_context(|| format!("removing {}", entry.path().display()))?;
+        }
+    }
+    Ok(())
+}
 
 /// PSNR of `prediction` vs `truth` over the pixels where `weights` is 1 (`[S·S]`), dB.
 pub fn weighted_psnr(prediction: &[f32], truth: &[f32], weights: Option<&[f32]>) -> f64 {
@@ -567,7 +605,11 @@ mod tests {
     use crate::harmonizer::config::HarmonizerConfig;
 
     fn values<const D: usize>(tensor: Tensor<D>) -> Vec<f32> {
-        tensor.into_data().convert::<f32>().into_vec().expect("f32")
+        tensor
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec()
+            .expect("f32")
     }
 
     #[test]
@@ -701,8 +743,17 @@ mod tests {
             values(straight.model.embed.weight.val()),
             "weights after resume"
         );
+        // A crash after the optimiser file but before the model: the last pair still resumes.
+        std::fs::write(dir.join("optimizer.00000000deadbeef.bin"), b"half a save").unwrap();
+        let mut after_crash = trainer();
+        after_crash.resume(&dir).expect("the previous pair resumes");
+        assert_eq!(after_crash.step, 1);
         // A torn pair (the optimiser file of another step) is refused.
         straight.save(&dir, &Default::default()).expect("save");
+        assert!(
+            !dir.join("optimizer.00000000deadbeef.bin").exists(),
+            "a save removes the optimiser files no model names"
+        );
         let model_of_step_3 = std::fs::read(dir.join(MODEL_FILE)).unwrap();
         let mut other = trainer();
         other.train_step().expect("step");

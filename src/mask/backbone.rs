@@ -147,6 +147,26 @@ impl Backbone {
                     path.display()
                 );
             }
+            for (name, values) in [
+                ("bias", &beta),
+                ("running_mean", &mean),
+                ("running_var", &var),
+            ] {
+                if values.len() != shape[0] {
+                    bail!(
+                        "{}: `{bn}.{name}` has {} entries for the {} filters of `{conv}.weight`",
+                        path.display(),
+                        values.len(),
+                        shape[0]
+                    );
+                }
+            }
+            if var.iter().any(|v| !v.is_finite() || *v < 0.0) {
+                bail!(
+                    "{}: `{bn}.running_var` holds a negative or non-finite variance",
+                    path.display()
+                );
+            }
             let per_out = w.len() / shape[0];
             let mut weight = w;
             let mut bias = vec![0.0f32; shape[0]];
@@ -277,8 +297,7 @@ impl Backbone {
     /// unit length over channels. The image is resized to `(stride·grid)²` first.
     /// The input is moved to the backbone's device when it lives elsewhere; the output stays on
     /// the backbone's device. One image per pass: batching the start-up's 32 views 8 per pass
-    /// on Flex took 1.94 s against 1.23 s one by one (docs/results.md, "The mask on the CPU
-    /// tensor backend").
+    /// on Flex took 1.94 s against 1.23 s one by one (docs/history/notebook-2026-12.md#mask-on-flex).
     pub fn features(&self, image: Tensor<3>, grid: usize) -> Tensor<3> {
         let device = self.device();
         let image = super::moved(image, &device);

@@ -18,7 +18,7 @@ pub enum BackboneKind {
 #[serde(rename_all = "snake_case")]
 pub enum FeatureDevice {
     /// The CPU tensor backend when training runs on a CPU Vulkan driver (lavapipe, where
-    /// convolutions are ~10× slower than on a CPU tensor backend: docs/mask_features.md; Flex, docs/cpu_backends.md), else the training
+    /// convolutions are ~10× slower than on a CPU tensor backend: docs/generated/mask_features.md; Flex, docs/generated/cpu_backends.md), else the training
     /// device.
     #[default]
     Auto,
@@ -76,6 +76,12 @@ pub struct MaskConfig {
     pub lower_percentile: f64,
     /// Residual percentile above which pixels may not be static (0.8).
     pub upper_percentile: f64,
+    /// 0 (default, the reference code): the upper residual threshold is `upper_percentile`.
+    /// > 0: it is `median + factor · 1.4826 · MAD` of the running residual histogram instead
+    /// (never below the lower threshold), which marks only outliers rather than a fixed share
+    /// of every view (`mask::residual::ResidualHistogram::robust_threshold`; an experiment of
+    /// issue 42).
+    pub upper_mad_factor: f64,
     /// Histogram bins on [0,1] (10 000).
     pub histogram_bins: usize,
     /// Histogram decay per step (0.95).
@@ -106,6 +112,7 @@ impl Default for MaskConfig {
             erosion: 7,
             lower_percentile: 0.6,
             upper_percentile: 0.8,
+            upper_mad_factor: 0.0,
             histogram_bins: 10_000,
             histogram_decay: 0.95,
             coarse_factor: 4,
@@ -156,6 +163,11 @@ impl MaskConfig {
                 && self.upper_percentile < 1.0,
             "lower_percentile/upper_percentile",
             "must satisfy 0 < lower < upper < 1",
+        )?;
+        check(
+            self.upper_mad_factor.is_finite() && self.upper_mad_factor >= 0.0,
+            "upper_mad_factor",
+            "must be finite and ≥ 0 (0 = the upper percentile)",
         )?;
         check(
             self.histogram_bins >= 2,

@@ -45,7 +45,7 @@ impl MaskMlp {
     /// upsampling is linear and its weights sum to 1, so it commutes with the first layer
     /// (`up(F)·W₁ = up(F·W₁)`), and only the `hidden` pre-activations (16 channels, not
     /// `C` = 128) are upsampled. This took the mask method's per-step loss mask from 0.33 s to
-    /// 0.014 s at 160×120 (docs/results.md, "Speed of the mask method").
+    /// 0.014 s at 160×120 (docs/history/notebook-2026-12.md#speed-of-the-mask-method).
     pub fn forward_grid(&self, features: Tensor<3>, height: usize, width: usize) -> Tensor<2> {
         let [c, gh, gw] = features.dims();
         let hidden = self.hidden_weight.dims()[1];
@@ -190,7 +190,7 @@ mod tests {
     use burn::tensor::Distribution;
 
     fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().convert::<f32>().into_vec().unwrap()
+        t.into_data().convert::<f32>().try_into_vec().unwrap()
     }
 
     /// Upsampling after the first layer gives what the MLP gives on upsampled features, at

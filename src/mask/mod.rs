@@ -12,8 +12,7 @@
 //! Vulkan driver, else the training device). Only the render crosses over each step (`[H,W,3]`
 //! read back), and the loss mask comes back (`[H,W]`); the MLP's backward is its own, apart from
 //! the Gaussians'. Beside lavapipe that cut the mask-method fit of the procedural benchmark
-//! from 1.58× to 0.93× vanilla's wall time (docs/results.md, "The mask on the CPU tensor
-//! backend"). Each step
+//! from 1.58× to 0.93× vanilla's wall time (docs/history/notebook-2026-12.md#mask-on-flex). Each step
 //! [`DistractorMask::supervision_loss`] builds the targets from the detached render:
 //! residual masks L/U from a running residual histogram ([`residual`]) and the feature
 //! agreement `τ_f = clip(2·cos(F_gt, F_render) − 1, 0, 1)`, and returns
@@ -22,6 +21,7 @@
 pub mod backbone;
 pub mod config;
 pub mod mlp;
+pub mod reset_recovery;
 pub mod residual;
 pub mod scores;
 
@@ -88,6 +88,8 @@ pub struct DistractorMask {
     train_device: Device,
     /// Running residual histogram.
     pub histogram: ResidualHistogram,
+    /// When the MLP may learn again after an opacity reset (training state, checkpointed).
+    pub recovery: reset_recovery::ResetRecovery,
     adam: Adam,
 }
 
@@ -215,6 +217,7 @@ impl DistractorMask {
         Ok(Self {
             config: config.clone(),
             histogram: ResidualHistogram::new(config.histogram_bins, config.histogram_decay),
+            recovery: reset_recovery::ResetRecovery::default(),
             adam: AdamConfig::new().with_epsilon(MLP_ADAM_EPSILON).build(),
             backbone,
             backbone_name: if feature_device == *device {
@@ -320,16 +323,14 @@ impl DistractorMask {
         let residual: Vec<f32> = residual
             .into_data()
             .convert::<f32>()
-            .into_vec()
+            .try_into_vec()
             .expect("f32 residuals");
-        let (lower, upper) = residual_masks(
-            &mut self.histogram,
-            &residual,
-            w,
-            h,
-            cfg.lower_percentile,
-            cfg.upper_percentile,
-        );
+        let rule = residual::ThresholdRule {
+            lower: cfg.lower_percentile,
+            upper: cfg.upper_percentile,
+            upper_mad_factor: cfg.upper_mad_factor,
+        };
+        let (lower, upper) = residual_masks(&mut self.histogram, &residual, w, h, &rule);
         let lower = upload_map(lower, h, w, height, width, &device);
         let upper = upload_map(upper, h, w, height, width, &device);
         // 2. Feature agreement on the supervision grid.

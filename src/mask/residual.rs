@@ -49,6 +49,54 @@ impl ResidualHistogram {
         self.bins.iter_mut().for_each(|b| *b = 0.0);
     }
 
+    /// A robust outlier threshold, `median + factor · 1.4826 · MAD` of the histogram's
+    /// residuals (1.4826·MAD estimates the standard deviation of the static residuals, which
+    /// dominate the median whatever share distractors take), from bin centres; 1.0 for an empty
+    /// histogram. Unlike a fixed quantile it does not mark a share of every view as outliers
+    /// when a view holds fewer distractors than that share.
+    pub fn robust_threshold(&self, factor: f64) -> f32 {
+        let total: f64 = self.bins.iter().sum();
+        if total <= 0.0 {
+            return 1.0;
+        }
+        let n = self.bins.len();
+        let centre = |i: usize| (i as f64 + 0.5) / n as f64;
+        // The median bin.
+        let mut cumulative = 0.0;
+        let mut m = n - 1;
+        for (i, b) in self.bins.iter().enumerate() {
+            cumulative += b;
+            if cumulative >= 0.5 * total {
+                m = i;
+                break;
+            }
+        }
+        let median = centre(m);
+        // The MAD: grow outwards from the median bin, nearest bin first, until half the mass.
+        let (mut lo, mut hi) = (m as isize, m as isize + 1);
+        let mut mass = 0.0;
+        let mut mad = 0.0;
+        while mass < 0.5 * total && (lo >= 0 || (hi as usize) < n) {
+            let d_lo = (lo >= 0).then(|| median - centre(lo as usize));
+            let d_hi = ((hi as usize) < n).then(|| centre(hi as usize) - median);
+            let take_lo = match (d_lo, d_hi) {
+                (Some(a), Some(b)) => a <= b,
+                (Some(_), None) => true,
+                _ => false,
+            };
+            if take_lo {
+                mass += self.bins[lo as usize];
+                mad = d_lo.unwrap_or(0.0);
+                lo -= 1;
+            } else {
+                mass += self.bins[hi as usize];
+                mad = d_hi.unwrap_or(0.0);
+                hi += 1;
+            }
+        }
+        (median + factor * 1.4826 * mad).min(1.0) as f32
+    }
+
     /// The upper edge of the first bin at which the cumulative mass reaches `fraction` of the
     /// total (1.0 for an empty histogram: everything is an inlier).
     pub fn threshold(&self, fraction: f64) -> f32 {
@@ -103,19 +151,37 @@ pub fn inlier_mask(residuals: &[f32], width: usize, height: usize, threshold: f3
     out
 }
 
+/// How the two residual thresholds are taken from the running histogram.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ThresholdRule {
+    /// Percentile below which pixels must be static (`mask.lower_percentile`).
+    pub lower: f64,
+    /// Percentile above which pixels may not be static (`mask.upper_percentile`).
+    pub upper: f64,
+    /// 0: the upper threshold is the `upper` percentile (the reference code). > 0: it is
+    /// [`ResidualHistogram::robust_threshold`] with this factor, never below the lower one
+    /// (`mask.upper_mad_factor`).
+    pub upper_mad_factor: f64,
+}
+
 /// One supervision step's residual masks: adds `residuals` (`[h][w]`) to `histogram`, then
-/// returns `(L, U)` — the inlier masks at the `lower` and `upper` percentile thresholds.
+/// returns `(L, U)` — the inlier masks at the lower and upper thresholds of `rule`.
 pub fn residual_masks(
     histogram: &mut ResidualHistogram,
     residuals: &[f32],
     width: usize,
     height: usize,
-    lower: f64,
-    upper: f64,
+    rule: &ThresholdRule,
 ) -> (Vec<f32>, Vec<f32>) {
     histogram.update(residuals);
-    let lower_t = histogram.threshold(lower);
-    let upper_t = histogram.threshold(upper);
+    let lower_t = histogram.threshold(rule.lower);
+    let upper_t = if rule.upper_mad_factor > 0.0 {
+        histogram
+            .robust_threshold(rule.upper_mad_factor)
+            .max(lower_t)
+    } else {
+        histogram.threshold(rule.upper)
+    };
     (
         inlier_mask(residuals, width, height, lower_t),
         inlier_mask(residuals, width, height, upper_t),
@@ -134,6 +200,36 @@ mod tests {
         assert!((h.threshold(0.6) - 0.60).abs() < 1e-6);
         assert!((h.threshold(0.8) - 0.80).abs() < 1e-6);
         assert_eq!(ResidualHistogram::new(10, 0.9).threshold(0.6), 1.0);
+    }
+
+    #[test]
+    fn the_robust_threshold_flags_only_outliers_whatever_their_share() {
+        // Static residuals spread evenly over 0.00–0.04 (median 0.02, MAD 0.01), plus a
+        // distractor share at 0.6: the robust threshold stays among the static tail (≈ 0.07 for 5 %,
+        // ≈ 0.10 for 30 % distractors: the median moves up with them), while the 80th percentile jumps from the static
+        // residuals into the distractors.
+        for share in [0.05, 0.3] {
+            let mut h = ResidualHistogram::new(1000, 0.95);
+            let n = 10_000;
+            let distractors = (share * n as f64) as usize;
+            let mut r: Vec<f32> = (0..n - distractors)
+                .map(|i| 0.04 * i as f32 / (n - distractors) as f32)
+                .collect();
+            r.extend(std::iter::repeat_n(0.6, distractors));
+            h.update(&r);
+            let t = h.robust_threshold(3.0);
+            assert!(t > 0.04 && t < 0.15, "share {share}: robust threshold {t}");
+            let q = h.threshold(0.8);
+            if share > 0.2 {
+                assert!(q > 0.5, "the 80th percentile {q} lies in the distractors");
+            } else {
+                assert!(
+                    q < 0.04,
+                    "the 80th percentile {q} cuts the static residuals"
+                );
+            }
+        }
+        assert_eq!(ResidualHistogram::new(10, 0.9).robust_threshold(3.0), 1.0);
     }
 
     #[test]
@@ -181,7 +277,12 @@ mod tests {
             }
         }
         let mut hist = ResidualHistogram::new(10_000, 0.95);
-        let (lower, upper) = residual_masks(&mut hist, &r, w, h, 0.6, 0.8);
+        let rule = ThresholdRule {
+            lower: 0.6,
+            upper: 0.8,
+            upper_mad_factor: 0.0,
+        };
+        let (lower, upper) = residual_masks(&mut hist, &r, w, h, &rule);
         // Inside the block (away from its rim): distractor in both masks.
         for y in 6..10 {
             for x in 9..13 {

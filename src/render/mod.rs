@@ -4,6 +4,7 @@
 //! the blending runs either in the custom tile kernels ([`splat`], CubeCL devices) or in the
 //! dense [`reference`] rasterizer (any device; the test oracle).
 
+pub mod kernel_tuning;
 pub mod project;
 pub mod reference;
 pub mod sh;
@@ -44,6 +45,8 @@ pub struct RenderOptions {
     pub accumulate_stats: bool,
     /// `[H,W]` pixel weights for `weight_sq` (all ones when `None`); used with stats only.
     pub stats_mask: Option<Tensor<2>>,
+    /// Kernel refinements, rows per thread and the stage timer (A/B runs; all on by default).
+    pub kernels: kernel_tuning::KernelTuning,
 }
 
 impl Default for RenderOptions {
@@ -56,6 +59,7 @@ impl Default for RenderOptions {
             tile_kernel: TileKernel::Auto,
             accumulate_stats: false,
             stats_mask: None,
+            kernels: kernel_tuning::KernelTuning::default(),
         }
     }
 }
@@ -103,11 +107,6 @@ pub fn is_cube_device(device: &Device) -> bool {
     )
 }
 
-/// True for adapters without a physical card (CPU / software rasterizers such as lavapipe).
-pub fn is_software_adapter(device: &Device) -> bool {
-    device.identity().is_some_and(|id| id.physical.is_none())
-}
-
 /// Renders `gaussians` from `camera`.
 ///
 /// Differentiable w.r.t. every Gaussian parameter through rgb and alpha (depth is not). Works
@@ -146,9 +145,9 @@ pub fn render_tensors(
             accumulate_stats: options.accumulate_stats,
             atomics: options.atomics,
             tile_kernel: match options.tile_kernel {
-                TileKernel::Auto if is_software_adapter(&device) => {
+                TileKernel::Auto if crate::device::is_cpu_adapter(&device) => {
                     if crate::device::fixed_plane_size(&device).is_some()
-                        && splat::kernel_refinement("plane_ops")
+                        && options.kernels.is_on(kernel_tuning::Refinement::PlaneOps)
                     {
                         TileKernel::DirectPlanes
                     } else {
@@ -158,6 +157,7 @@ pub fn render_tensors(
                 TileKernel::Auto => TileKernel::SharedMemory,
                 chosen => chosen,
             },
+            kernels: options.kernels.clone(),
         };
         let mask = match (&options.stats_mask, options.accumulate_stats) {
             (Some(mask), true) => mask.clone(),
@@ -177,6 +177,7 @@ pub fn render_tensors(
             splat::TileGrid {
                 width: camera.width,
                 height: camera.height,
+                profile_stages: options.kernels.profile_stages,
             },
         );
         let out = splat::splat(inputs, &binning, mask, config);

@@ -79,13 +79,6 @@ pub fn read_rgb(path: &Path) -> Result<(Vec<f32>, u32, u32), SceneError> {
     ))
 }
 
-/// 64-bit FNV-1a, stable across Rust versions (cache keys live on disk).
-fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
-        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
-    })
-}
-
 fn cache_path(view: &SceneView, width: u32, height: u32, cache_dir: &Path) -> Option<PathBuf> {
     let meta = std::fs::metadata(&view.image_path).ok()?;
     let modified = meta
@@ -111,7 +104,10 @@ fn cache_path(view: &SceneView, width: u32, height: u32, cache_dir: &Path) -> Op
         .chars()
         .filter(|c| c.is_ascii_alphanumeric() || *c == '_' || *c == '-')
         .collect();
-    Some(cache_dir.join(format!("{stem}_{:016x}.png", fnv1a(key.as_bytes()))))
+    Some(cache_dir.join(format!(
+        "{stem}_{:016x}.png",
+        crate::hash::fnv1a(key.as_bytes())
+    )))
 }
 
 /// Loads `view` at `resolution`: decodes the photo, checks it matches the camera's size,

@@ -274,6 +274,19 @@ pub fn load_scene(folder: &Path, rule: &SplitRule) -> Result<Scene, SceneError> 
         });
     };
     scene.views.sort_by(|a, b| a.name.cmp(&b.name));
+    // Two views of one name would share a cache entry, a mask file, an output panel and a
+    // test-list line: refuse the model instead of fitting one view twice.
+    if let Some(pair) = scene.views.windows(2).find(|p| p[0].name == p[1].name) {
+        return Err(SceneError::invalid(
+            folder,
+            format!("image {}", pair[0].name),
+            format!(
+                "two views of the model have this name ({} and {}); give each view its own image name",
+                pair[0].image_path.display(),
+                pair[1].image_path.display()
+            ),
+        ));
+    }
     split::apply(&mut scene, rule)?;
     for view in &scene.views {
         if !view.image_path.is_file() {

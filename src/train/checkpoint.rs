@@ -14,15 +14,13 @@ use std::path::Path;
 /// Host tensors by name: `(shape, values)`.
 type HostMap = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 
-fn host<const D: usize>(t: &Tensor<D>) -> (Vec<usize>, Vec<f32>) {
-    (
+/// Shape and values of `t` for the file; a failed read-back is an error (an empty tensor
+/// written in its place would load as a corrupt run).
+fn host<const D: usize>(t: &Tensor<D>) -> Result<(Vec<usize>, Vec<f32>)> {
+    Ok((
         t.dims().to_vec(),
-        t.clone()
-            .into_data()
-            .convert::<f32>()
-            .into_vec()
-            .unwrap_or_default(),
-    )
+        crate::host::to_host(t.clone(), "a checkpoint tensor")?,
+    ))
 }
 
 fn put<const D: usize>(
@@ -30,14 +28,15 @@ fn put<const D: usize>(
     meta: &mut HashMap<String, String>,
     name: &str,
     p: &ParamTensor<D>,
-) {
-    map.insert(format!("{name}.value"), host(&p.value));
+) -> Result<()> {
+    map.insert(format!("{name}.value"), host(&p.value)?);
     if let Some(state) = &p.state {
         let m = &state.momentum;
-        map.insert(format!("{name}.moment_1"), host(&m.moment_1));
-        map.insert(format!("{name}.moment_2"), host(&m.moment_2));
+        map.insert(format!("{name}.moment_1"), host(&m.moment_1)?);
+        map.insert(format!("{name}.moment_2"), host(&m.moment_2)?);
         meta.insert(format!("{name}.time"), m.time.to_string());
     }
+    Ok(())
 }
 
 /// The rank-`D` tensor `key` of `map` on `device` (errors name `path` and the key).
@@ -56,8 +55,37 @@ fn tensor_at<const D: usize>(
         path.display(),
         shape.len()
     );
+    ensure!(
+        values.len() == shape.iter().product::<usize>(),
+        "{}: tensor `{key}` holds {} values for shape {shape:?}",
+        path.display(),
+        values.len()
+    );
     let dims: [usize; D] = std::array::from_fn(|i| shape[i]);
     Ok(crate::gaussians::float_tensor(values.clone(), dims, device))
+}
+
+/// Checks that a loaded tensor `key` has the shape of the one it replaces, `expected` (the
+/// trainer built from this run's config), apart from the leading row count when `rows` gives
+/// it instead: a checkpoint of another model size fails here, naming the tensor, not later
+/// inside a kernel or a matmul.
+fn ensure_shape(
+    key: &str,
+    loaded: &[usize],
+    expected: &[usize],
+    rows: Option<usize>,
+    path: &Path,
+) -> Result<()> {
+    let mut want = expected.to_vec();
+    if let (Some(n), Some(first)) = (rows, want.first_mut()) {
+        *first = n;
+    }
+    ensure!(
+        loaded == want.as_slice(),
+        "{}: tensor `{key}` has shape {loaded:?}, this run expects {want:?}",
+        path.display()
+    );
+    Ok(())
 }
 
 fn get<const D: usize>(
@@ -94,22 +122,22 @@ pub fn save(path: &Path, trainer: &Trainer, extra: &BTreeMap<String, String>) ->
     let mut meta: HashMap<String, String> =
         extra.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     let p = &trainer.params;
-    put(&mut map, &mut meta, "means", &p.means);
-    put(&mut map, &mut meta, "log_scales", &p.log_scales);
-    put(&mut map, &mut meta, "quats", &p.quats);
-    put(&mut map, &mut meta, "sh_dc", &p.sh_dc);
+    put(&mut map, &mut meta, "means", &p.means)?;
+    put(&mut map, &mut meta, "log_scales", &p.log_scales)?;
+    put(&mut map, &mut meta, "quats", &p.quats)?;
+    put(&mut map, &mut meta, "sh_dc", &p.sh_dc)?;
     if let Some(rest) = &p.sh_rest {
-        put(&mut map, &mut meta, "sh_rest", rest);
+        put(&mut map, &mut meta, "sh_rest", rest)?;
     }
-    put(&mut map, &mut meta, "opacity_logits", &p.opacity_logits);
-    map.insert("stats.grad_sum".into(), host(&trainer.stats.grad_sum));
+    put(&mut map, &mut meta, "opacity_logits", &p.opacity_logits)?;
+    map.insert("stats.grad_sum".into(), host(&trainer.stats.grad_sum)?);
     map.insert(
         "stats.visible_count".into(),
-        host(&trainer.stats.visible_count),
+        host(&trainer.stats.visible_count)?,
     );
-    map.insert("stats.max_radius".into(), host(&trainer.stats.max_radius));
+    map.insert("stats.max_radius".into(), host(&trainer.stats.max_radius)?);
     for (i, view) in trainer.exposure.views.iter().enumerate() {
-        put(&mut map, &mut meta, &format!("exposure.{i}"), view);
+        put(&mut map, &mut meta, &format!("exposure.{i}"), view)?;
     }
     if let Some(mask) = &trainer.mask {
         let mlp = &mask.mlp;
@@ -118,19 +146,23 @@ pub fn save(path: &Path, trainer: &Trainer, extra: &BTreeMap<String, String>) ->
             &mut meta,
             "mask.hidden_weight",
             &mlp.hidden_weight,
-        );
-        put(&mut map, &mut meta, "mask.hidden_bias", &mlp.hidden_bias);
+        )?;
+        put(&mut map, &mut meta, "mask.hidden_bias", &mlp.hidden_bias)?;
         put(
             &mut map,
             &mut meta,
             "mask.output_weight",
             &mlp.output_weight,
-        );
-        put(&mut map, &mut meta, "mask.output_bias", &mlp.output_bias);
+        )?;
+        put(&mut map, &mut meta, "mask.output_bias", &mlp.output_bias)?;
         // f64 bins as JSON metadata: exact, so a resumed run repeats the uninterrupted one.
         meta.insert(
             "mask.histogram".into(),
             serde_json::to_string(&mask.histogram.bins).expect("numbers serialise"),
+        );
+        meta.insert(
+            "mask.reset_recovery".into(),
+            serde_json::to_string(&mask.recovery).expect("the gate's state serialises"),
         );
     }
     if let Some(all) = &trainer.harmonized {
@@ -145,10 +177,10 @@ pub fn save(path: &Path, trainer: &Trainer, extra: &BTreeMap<String, String>) ->
         );
         for (i, h) in all.iter().enumerate() {
             if let Some(h) = h {
-                map.insert(format!("harmonized.{i}.image"), host(&h.image));
-                map.insert(format!("harmonized.{i}.mask"), host(&h.frozen_mask));
+                map.insert(format!("harmonized.{i}.image"), host(&h.image)?);
+                map.insert(format!("harmonized.{i}.mask"), host(&h.frozen_mask)?);
                 if let Some(fill) = &h.fill {
-                    map.insert(format!("harmonized.{i}.fill"), host(fill));
+                    map.insert(format!("harmonized.{i}.fill"), host(fill)?);
                 }
             }
         }
@@ -238,21 +270,82 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
         params.sh_degree(),
         trainer.config.model.sh_degree
     );
-    let stat = |key: &str| tensor_at::<1>(&map, key, &device, path);
+    // Every Gaussian tensor has the same row count and the widths this config gives.
+    let rows = params.means.value.dims()[0];
+    let old = &trainer.params;
+    let mut shapes: Vec<(&str, Vec<usize>, Vec<usize>)> = vec![
+        (
+            "means",
+            params.means.value.dims().to_vec(),
+            old.means.value.dims().to_vec(),
+        ),
+        (
+            "log_scales",
+            params.log_scales.value.dims().to_vec(),
+            old.log_scales.value.dims().to_vec(),
+        ),
+        (
+            "quats",
+            params.quats.value.dims().to_vec(),
+            old.quats.value.dims().to_vec(),
+        ),
+        (
+            "sh_dc",
+            params.sh_dc.value.dims().to_vec(),
+            old.sh_dc.value.dims().to_vec(),
+        ),
+        (
+            "opacity_logits",
+            params.opacity_logits.value.dims().to_vec(),
+            old.opacity_logits.value.dims().to_vec(),
+        ),
+    ];
+    if let (Some(new), Some(old)) = (&params.sh_rest, &old.sh_rest) {
+        shapes.push((
+            "sh_rest",
+            new.value.dims().to_vec(),
+            old.value.dims().to_vec(),
+        ));
+    }
+    for (key, loaded, expected) in &shapes {
+        ensure_shape(key, loaded, expected, Some(rows), path)?;
+    }
+    let stat = |key: &str| -> Result<Tensor<1>> {
+        let t = tensor_at::<1>(&map, key, &device, path)?;
+        ensure_shape(key, &t.dims(), &[rows], None, path)?;
+        Ok(t)
+    };
     trainer.stats.grad_sum = stat("stats.grad_sum")?;
     trainer.stats.visible_count = stat("stats.visible_count")?;
     trainer.stats.max_radius = stat("stats.max_radius")?;
     for i in 0..trainer.exposure.views.len() {
-        trainer.exposure.views[i] = get(&map, &meta, &format!("exposure.{i}"), &device, path)?;
+        let key = format!("exposure.{i}");
+        let loaded = get(&map, &meta, &key, &device, path)?;
+        let expected = trainer.exposure.views[i].value.dims();
+        ensure_shape(&key, &loaded.value.dims(), &expected, None, path)?;
+        trainer.exposure.views[i] = loaded;
     }
     if let Some(mask) = &mut trainer.mask {
         // The MLP lives on the mask's feature device (the CPU tensor backend beside lavapipe).
         let fd = mask.feature_device.clone();
         let mlp = &mut mask.mlp;
-        mlp.hidden_weight = get(&map, &meta, "mask.hidden_weight", &fd, path)?;
-        mlp.hidden_bias = get(&map, &meta, "mask.hidden_bias", &fd, path)?;
-        mlp.output_weight = get(&map, &meta, "mask.output_weight", &fd, path)?;
-        mlp.output_bias = get(&map, &meta, "mask.output_bias", &fd, path)?;
+        macro_rules! load_same_shape {
+            ($field:ident, $key:literal) => {{
+                let loaded = get(&map, &meta, $key, &fd, path)?;
+                ensure_shape(
+                    $key,
+                    &loaded.value.dims(),
+                    &mlp.$field.value.dims(),
+                    None,
+                    path,
+                )?;
+                mlp.$field = loaded;
+            }};
+        }
+        load_same_shape!(hidden_weight, "mask.hidden_weight");
+        load_same_shape!(hidden_bias, "mask.hidden_bias");
+        load_same_shape!(output_weight, "mask.output_weight");
+        load_same_shape!(output_bias, "mask.output_bias");
         let bins: Vec<f64> = meta
             .get("mask.histogram")
             .and_then(|h| serde_json::from_str(h).ok())
@@ -267,6 +360,12 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
             mask.histogram.bins.len()
         );
         mask.histogram.bins = bins;
+        // Absent in checkpoints from before the gate: not recovering from a reset.
+        if let Some(text) = meta.get("mask.reset_recovery") {
+            mask.recovery = serde_json::from_str(text).with_context(|| {
+                format!("{}: `mask.reset_recovery` is not valid", path.display())
+            })?;
+        }
     }
     if let Some(text) = meta.get("harmonized") {
         let supports: Vec<Option<Vec<usize>>> = serde_json::from_str(text)

@@ -23,6 +23,9 @@ pub struct ScheduleConfig {
     pub checkpoint_every: usize,
     /// Seed of view order, random initialisation and split sampling.
     pub seed: u64,
+    /// Time each stage of every step (a device sync after each) and print the medians at the
+    /// end (`train::profile`; slower, for finding where a step goes).
+    pub profile_steps: bool,
 }
 
 impl Default for ScheduleConfig {
@@ -33,6 +36,7 @@ impl Default for ScheduleConfig {
             eval_every: 250,
             checkpoint_every: 500,
             seed: 0,
+            profile_steps: false,
         }
     }
 }
@@ -51,17 +55,27 @@ pub struct ModelConfig {
     /// Factor on the random initialisation's scales (Inria: 1, the RMS distance to the 3
     /// nearest neighbours). In a uniform cloud those scales make every pixel's ray cross
     /// hundreds of splats — 405 blends per pixel on fox at 10 000 Gaussians, against 148 for
-    /// SfM-initialised garden Gaussians (docs/training_benchmark.md) — and the overlap grows as
+    /// SfM-initialised garden Gaussians (docs/generated/training_benchmark.md) — and the overlap grows as
     /// `count^(1/3)`; a factor below 1 cuts the early steps' cost by about its square. Measured
     /// on a whole fit (fox medium, `bench.toml`): 0.5 lost 0.38 dB and was not faster, because
-    /// growth fills the budget early (docs/results.md, "Why a fit's step costs more than the
-    /// bench's"). Points from SfM or the bootstrap are not affected. In (0, 1].
+    /// growth fills the budget early (docs/history/notebook-2026-12.md#fit-step-vs-bench).
+    /// Points from SfM or the bootstrap are not affected. In (0, 1].
     pub random_init_scale: f32,
     /// Masked methods on data without SfM points: iterations of a vanilla fit from the random
     /// cloud whose opaque Gaussians then stand in for SfM points (0 = start the masked fit from
     /// the random cloud). The mask's feature target needs renders that already resemble the
     /// images; from random Gaussians it is ≈ 0 everywhere and the mask collapses (docs/masks.md).
     pub point_bootstrap_iterations: usize,
+    /// Whether the bootstrap's steps count inside `schedule.iterations` (the masked fit then
+    /// takes the rest, every stage boundary moved with it; a fit costs about a vanilla fit's
+    /// time) or come before a masked fit of the full length (better on fox at `bench.toml`,
+    /// 1.38× the vanilla time; docs/results.md, "The robust default on clean captures").
+    pub point_bootstrap_in_run: bool,
+    /// Gaussian budget of the bootstrap (0 = the fit's own `max_gaussians`). It only makes
+    /// stand-in points, so it needs about as many as SfM would give, not the fit's budget; on
+    /// fox at `cpu.toml` the full 100 000 made the bootstrap's 900 steps 42 % of a vanilla
+    /// fit's time (docs/results.md, "The robust default on clean captures").
+    pub point_bootstrap_max_gaussians: usize,
     /// Background colour composited behind the Gaussians (method: black).
     pub background: [f32; 3],
 }
@@ -74,6 +88,8 @@ impl Default for ModelConfig {
             random_init_count: 20_000,
             random_init_scale: 1.0,
             point_bootstrap_iterations: 0,
+            point_bootstrap_in_run: true,
+            point_bootstrap_max_gaussians: 0,
             background: [0.0; 3],
         }
     }
@@ -272,6 +288,9 @@ pub struct TrainConfig {
     pub harmonize: super::harmonize::HarmonizeConfig,
     /// Thresholds and caps of the automatic sizing (`"auto"` counts, `sizing.auto_sh`).
     pub sizing: SizingConfig,
+    /// Kernel refinements, rows per thread and the stage timer of the renders the steps make
+    /// (A/B runs of one binary; everything on by default).
+    pub kernels: crate::render::kernel_tuning::KernelTuning,
 }
 
 /// Why a configuration was rejected.
@@ -545,7 +564,7 @@ impl TrainConfig {
         // densification or pruning off; a zero Adam epsilon divides by zero on the first step).
         let d = &self.densify;
         let rd = &self.robust_densify;
-        let floats: [(&'static str, f64, f64, f64, &'static str); 8] = [
+        let floats: [(&'static str, f64, f64, f64, &'static str); 9] = [
             (
                 "lr.adam_epsilon",
                 self.lr.adam_epsilon as f64,
@@ -602,6 +621,13 @@ impl TrainConfig {
                 f64::MAX,
                 "must be finite and ≥ 0",
             ),
+            (
+                "stages.mlp_resume_tolerance",
+                self.stages.mlp_resume_tolerance as f64,
+                0.0,
+                f64::MAX,
+                "must be finite and ≥ 0",
+            ),
         ];
         for (key, value, low, high, reason) in floats {
             if !(value.is_finite() && value >= low && value <= high) {
@@ -621,6 +647,7 @@ impl TrainConfig {
         };
         self.mask.validate().map_err(invalid)?;
         self.sizing.validate().map_err(invalid)?;
+        self.kernels.validate().map_err(invalid)?;
         let st = &self.stages;
         if st.harmonize_end < st.harmonize_at {
             return Err(invalid(format!(
@@ -740,6 +767,8 @@ mod tests {
         let mut preset = TrainConfig::from_toml(&text, path).unwrap();
         assert_eq!(preset.model.point_bootstrap_iterations, 900);
         preset.model.point_bootstrap_iterations = 0;
+        assert_eq!(preset.model.point_bootstrap_max_gaussians, 30_000);
+        preset.model.point_bootstrap_max_gaussians = 0;
         assert_eq!(preset, TrainConfig::default());
     }
 

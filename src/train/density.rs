@@ -4,11 +4,11 @@
 use super::config::DensifyConfig;
 use super::params::GaussianParams;
 use crate::gaussians::{GaussianData, sh_coeff_count};
+use crate::random::standard_normal;
 use burn::tensor::{Tensor, TensorData};
 use glam::{Quat, Vec3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
-use rand_distr_normal::standard_normal;
 
 /// Children per split Gaussian (Inria `N = 2`).
 pub const SPLIT_CHILDREN: usize = 2;
@@ -96,11 +96,10 @@ pub struct DensifyStep<'a> {
     pub seed: u64,
 }
 
+/// Host copy of a densification statistic; a failed read-back is a bug, not "no statistics".
 fn host(t: Tensor<1>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .into_vec()
-        .unwrap_or_default()
+    crate::host::to_host(t, "densification statistics")
+        .expect("densification statistics read back from the device")
 }
 
 /// Clones, splits and prunes `params` from `stats` (Inria `densify_and_prune`), keeping the Adam
@@ -268,17 +267,4 @@ pub fn reset_opacity(params: &mut GaussianParams) {
     let cap = (RESET_OPACITY / (1.0 - RESET_OPACITY)).ln();
     params.opacity_logits.value = params.opacity_logits.value.clone().clamp_max(cap);
     params.opacity_logits.reset_moments();
-}
-
-/// Standard normal samples by Box–Muller (rand 0.9 has no normal distribution without
-/// `rand_distr`).
-mod rand_distr_normal {
-    use rand::Rng;
-
-    /// One N(0,1) sample.
-    pub fn standard_normal(rng: &mut impl Rng) -> f32 {
-        let u1: f32 = rng.random_range(f32::EPSILON..1.0);
-        let u2: f32 = rng.random_range(0.0..1.0);
-        (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
-    }
 }

@@ -72,12 +72,7 @@ impl Exposure {
 
     /// Host copy of view `view`'s parameters.
     pub fn values(&self, view: usize) -> Vec<f32> {
-        self.views[view]
-            .value
-            .clone()
-            .into_data()
-            .convert::<f32>()
-            .into_vec()
-            .unwrap_or_default()
+        crate::host::to_host(self.views[view].value.clone(), "exposure parameters")
+            .expect("the exposure parameters read back from the device")
     }
 }

@@ -28,7 +28,7 @@ const EROSION_AT_512: usize = 15;
 const REFERENCE_SIZE: usize = 512;
 /// Rendered opacity above which the geometry counts as present at a pixel: where a masked
 /// pixel has neither a valid warp nor this much opacity, the fitted scene has a hole there and
-/// Ĥ (the black background of the render) is not trusted (measured: docs/results.md, the first
+/// Ĥ (the black background of the render) is not trusted (measured: docs/history/notebook-2026-12.md#first-geometry-prisplat, the first
 /// prisplat run with the geometry harmonizer fitted such holes to black).
 const FILL_MIN_ALPHA: f32 = 0.5;
 
@@ -64,7 +64,7 @@ pub struct HarmonizeConfig {
     /// over the warp prior; real pixels outside the mask). `false` = a pure LaCT checkpoint.
     /// A checkpoint of the other kind is refused before training starts.
     pub geometry: bool,
-    /// Diagnostic (docs/results.md, "what limits prisplat"): a folder of clean training images
+    /// Diagnostic (docs/history/notebook-2026-12.md#what-limits-prisplat): a folder of clean training images
     /// under the views' file names at training resolution (a benchmark's `clean/`). When set, the event skips the
     /// harmonizer and fills every selected view's mask with its clean image — a perfect
     /// harmonizer — so the schedule's share of a result can be told from the harmonizer's.
@@ -107,7 +107,7 @@ impl Default for HarmonizeConfig {
             geometry: true,
             oracle_dir: String::new(),
             // Measured over the procedural table with the event before the opacity reset
-            // (docs/results.md, "The agreement gate"): 2 / 0.05 against 3 / 0.02 gave +0.29 dB
+            // (docs/history/notebook-2026-12.md#agreement-gate): 2 / 0.05 against 3 / 0.02 gave +0.29 dB
             // at high, +0.40 dB with exposure jitter, −0.09 dB at medium. (Before that fix,
             // with the event rendering a reset scene, 3 / 0.02 had measured best.)
             fill_min_agreeing: 2,
@@ -551,7 +551,7 @@ fn event_panel(
 fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data()
         .convert::<f32>()
-        .into_vec()
+        .try_into_vec()
         .expect("f32 tensor")
 }
 

@@ -35,7 +35,7 @@ pub type Leaves = GaussianTensors;
 /// `[N,3]`, `[N,4]`, `[N,1,3]`, `[N,15,3]`, `[N]` broadcast together) into one kernel that
 /// indexes every operand through the general strided path; on lavapipe that kernel took
 /// 0.81 s at 100k Gaussians against 0.06 s for the six updates run one by one, and the whole
-/// step went from 2.80 s to 1.23 s (docs/training_benchmark.md). A sync per group costs well
+/// step went from 2.80 s to 1.23 s (docs/generated/training_benchmark.md). A sync per group costs well
 /// under a millisecond.
 fn flush_group<const D: usize>(value: &Tensor<D>) {
     // A failed sync surfaces again, with its cause, at the step's loss read-back.

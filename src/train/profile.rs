@@ -2,7 +2,7 @@
 //! [`super::Trainer::step`] (render, mask features, losses, backward, Adam, read-back, density
 //! control, …).
 //!
-//! Enabled by the environment variable [`PROFILE_ENV`] (any value). Each mark then waits for
+//! Enabled by `schedule.profile_steps = true`. Each mark then waits for
 //! the device (`Device::sync`), so a stage is charged for the kernels it queued, not for the
 //! ones a later read-back happens to wait on. The syncs cost a little and stop CubeCL from
 //! overlapping stages, so a profiled step is slightly slower than a plain one: read the shares,
@@ -15,9 +15,6 @@
 use burn::tensor::Device;
 use std::time::Instant;
 
-/// Environment variable that turns the step profile on (`PRISPLAT_PROFILE_STEP=1`).
-pub const PROFILE_ENV: &str = "PRISPLAT_PROFILE_STEP";
-
 /// Seconds of every profiled step per stage, stages in first-seen order.
 #[derive(Debug, Clone, Default)]
 pub struct StepProfile {
@@ -28,11 +25,6 @@ pub struct StepProfile {
 }
 
 impl StepProfile {
-    /// A profile that records only when [`PROFILE_ENV`] is set.
-    pub fn from_env() -> Self {
-        Self::new(std::env::var_os(PROFILE_ENV).is_some())
-    }
-
     /// A profile that records when `enabled`.
     pub fn new(enabled: bool) -> Self {
         Self {

@@ -94,7 +94,8 @@ fn boundaries(c: &mut TrainConfig) -> Vec<Boundary<'_>> {
         b(
             "model.point_bootstrap_iterations",
             Step(&mut c.model.point_bootstrap_iterations),
-            Length,
+            // The bootstrap's steps count inside the run (fit::bootstrap::masked_fit_config).
+            Start,
             Masked,
         ),
         b(
@@ -203,7 +204,7 @@ fn scale_slot(slot: &mut Slot<'_>, from: usize, to: usize) {
 /// schedule's resets 100 steps apart (1 000 … 1 400) came 33 steps apart in a 1 000-step run,
 /// the renders never recovered (training PSNR 6–10 dB from step 350 on, Sacre Coeur,
 /// `fast.toml`, mask), and the mask MLP, trained on those dark renders, marked half of every
-/// view a distractor (docs/results.md, "Stage boundaries that follow the run").
+/// view a distractor (docs/history/notebook-2026-12.md#stage-boundaries).
 fn thin_resets(resets: &mut Vec<usize>, spacing: usize) {
     let mut last: Option<usize> = None;
     resets.retain(|&r| {

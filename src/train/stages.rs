@@ -57,6 +57,11 @@ pub struct StagesConfig {
     /// The MLP is not trained for this many steps after each regular opacity reset at or after
     /// `robust_densify.reset_start` (300; CPU 30).
     pub mlp_pause_after_reset: usize,
+    /// After that minimum the MLP stays paused until the running mean of the training MSE is
+    /// within this share of its level before the reset (or `densify.opacity_reset_interval`
+    /// steps have passed): the renders, not a step count, say when a reset's dark renders are
+    /// over (`mask::reset_recovery`; not in the reference code). 0.1 = within 10 %.
+    pub mlp_resume_tolerance: f32,
 }
 
 impl Default for StagesConfig {
@@ -69,6 +74,7 @@ impl Default for StagesConfig {
             harmonize_at: 1000,
             harmonize_end: 2000,
             mlp_pause_after_reset: 30,
+            mlp_resume_tolerance: 0.1,
         }
     }
 }

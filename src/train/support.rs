@@ -87,14 +87,14 @@ pub fn view_fisher(
             .mul_scalar(factor)
             .into_data()
             .convert::<f32>()
-            .into_vec()
+            .try_into_vec()
             .expect("f32 statistics")
     };
     let mask_host: Vec<f32> = static_mask
         .clone()
         .into_data()
         .convert::<f32>()
-        .into_vec()
+        .try_into_vec()
         .expect("f32 mask");
     let clean = density(static_mask.clone());
     let distractor = density(static_mask.neg().add_scalar(1.0));
@@ -103,7 +103,7 @@ pub fn view_fisher(
         .val()
         .into_data()
         .convert::<f32>()
-        .into_vec()
+        .try_into_vec()
         .expect("f32 means");
     let centre_on_distractor = means
         .chunks_exact(3)
@@ -242,7 +242,7 @@ pub fn supports_by_strategy(
 /// the mask forms every pixel is static, so the Gaussians fit each view's distractors as
 /// floaters, seen large in their own view and small or not at all elsewhere; at the
 /// harmonisation event they still stand in front of the surfaces the masks hide, and the
-/// event's renders and warps go through them (docs/results.md, "What limits prisplat"). A
+/// event's renders and warps go through them (docs/history/notebook-2026-12.md#what-limits-prisplat). A
 /// surface hidden by distractors in many views spreads its weight over them and is kept.
 /// `share ≥ 1` flags none.
 pub fn distractor_gaussians(fishers: &[ViewFisher], share: f32) -> Vec<bool> {

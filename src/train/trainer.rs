@@ -17,6 +17,7 @@ use super::stages::{Method, Stage};
 use crate::camera::Camera;
 use crate::gaussians::GaussianData;
 use crate::mask::mlp::MaskMlpParams;
+use crate::mask::reset_recovery::{RecoveryRule, ResetRecovery};
 use crate::mask::residual::ResidualHistogram;
 use crate::mask::{DistractorMask, Supervision};
 use crate::render::{RenderOptions, render_tensors};
@@ -40,6 +41,9 @@ pub struct TrainView {
     /// `[H,W]` in {0, 1}: the pixels the user's own mask lets this view supervise (1 = fit;
     /// [`crate::scene::user_masks`]); `None`: every pixel. Masked methods never un-mask them.
     pub user_mask: Option<Tensor<2>>,
+    /// FNV-1a of the image's and the user mask's values (`crate::hash`): what `--resume`
+    /// compares so a run never continues on other pixels with the same names and cameras.
+    pub content_hash: u64,
 }
 
 impl TrainView {
@@ -51,11 +55,30 @@ impl TrainView {
             w * h * 3,
             "image of {name} does not match its camera"
         );
+        let mut hash = crate::hash::Fnv1a::default();
+        hash.write_f32s(rgb);
         Self {
             name: name.to_string(),
             image: crate::gaussians::float_tensor(rgb.to_vec(), [h, w, 3], device),
             camera,
             user_mask: None,
+            content_hash: hash.finish(),
+        }
+    }
+
+    /// A view of an image already on the device (`[H,W,3]` in [0,1]; rendered scenes), read
+    /// back once for its [`Self::content_hash`].
+    pub fn from_device_image(name: &str, camera: Camera, image: Tensor<3>) -> Self {
+        let values = crate::host::to_host(image.clone(), "a view's image")
+            .expect("a rendered image reads back");
+        let mut hash = crate::hash::Fnv1a::default();
+        hash.write_f32s(&values);
+        Self {
+            name: name.to_string(),
+            camera,
+            image,
+            user_mask: None,
+            content_hash: hash.finish(),
         }
     }
 
@@ -71,6 +94,12 @@ impl TrainView {
             );
             crate::gaussians::float_tensor(m.to_vec(), [h, w], device)
         });
+        if let Some(m) = mask {
+            let mut hash = crate::hash::Fnv1a::default();
+            hash.write(&self.content_hash.to_le_bytes());
+            hash.write_f32s(m);
+            self.content_hash = hash.finish();
+        }
         self
     }
 
@@ -172,8 +201,9 @@ pub(super) struct KeptState {
     pub(super) stats: DensityStats,
     /// Per-view exposure with its Adam state.
     pub(super) exposure: Exposure,
-    /// The mask MLP with its Adam state, and the residual histogram (masked methods).
-    pub(super) mask: Option<(MaskMlpParams, ResidualHistogram)>,
+    /// The mask MLP with its Adam state, the residual histogram and the reset-recovery gate
+    /// (masked methods).
+    pub(super) mask: Option<(MaskMlpParams, ResidualHistogram, ResetRecovery)>,
     /// Harmonised views.
     pub(super) harmonized: Option<Vec<Option<HarmonizedView>>>,
     /// The sizing decisions up to and including the measurement.
@@ -213,7 +243,7 @@ pub struct Trainer {
     pub sizing: SizingState,
     /// The harmonizer (method `prisplat`).
     harmonizer: Option<HarmonizerRunner>,
-    /// Per-stage time of the steps ([`StepProfile`]; records only under `PRISPLAT_PROFILE_STEP`).
+    /// Per-stage time of the steps ([`StepProfile`]; records only with `schedule.profile_steps`).
     pub profile: StepProfile,
     /// The sizing's check-view renders `[H,W,3]` of its last measurement and that
     /// measurement's iteration: the next measurement scores them and its own renders on the
@@ -272,6 +302,7 @@ impl Trainer {
                 .is_auto()
                 .then_some((init.len(), config.gaussian_cap())),
         );
+        let profile = StepProfile::new(config.schedule.profile_steps);
         let validation = validation_views(&config.sizing, views.len());
         let training = (0..views.len())
             .filter(|v| !validation.contains(v))
@@ -291,7 +322,7 @@ impl Trainer {
             mask,
             harmonized: None,
             harmonizer,
-            profile: StepProfile::from_env(),
+            profile,
             check_renders: None,
             growth_starts: Vec::new(),
             trial: None,
@@ -351,11 +382,6 @@ impl Trainer {
         }
     }
 
-    /// Whether the mask MLP is trained at `it`: from `mask_start` on, except for the
-    /// `mlp_pause_after_reset` steps after an opacity reset (the reference code pauses after
-    /// its regular resets; here every reset pauses it, extra ones included, because on short
-    /// CPU schedules a reset's dark renders would otherwise teach the MLP that everything is a
-    /// distractor).
     /// Whether density control could add Gaussians in the `sizing.window` steps that end at
     /// 1-based iteration `it`: they overlap the method's densification steps
     /// (`densify.start < step < densify.stop` for `vanilla`, `robust_densify` for the masked
@@ -371,13 +397,25 @@ impl Trainer {
         start < it && it.saturating_sub(cfg.sizing.window) + 1 < stop
     }
 
+    /// Whether the mask MLP is trained at `it`: from `mask_start` on, except while the renders
+    /// recover from an opacity reset (`mask::reset_recovery`: at least `mlp_pause_after_reset`
+    /// steps, then until the training MSE is back to its level before the reset). The
+    /// reference code pauses a fixed count after its regular resets; here every reset pauses
+    /// it, extra ones included, because a reset's dark renders would otherwise teach the MLP
+    /// that everything is a distractor.
     fn mlp_trains_at(&self, it: usize) -> bool {
-        let st = &self.config.stages;
-        if it < st.mask_start {
-            return false;
+        it >= self.config.stages.mask_start
+            && self.mask.as_ref().is_some_and(|m| m.recovery.recovered())
+    }
+
+    /// The reset-recovery gate's rule from the config.
+    fn recovery_rule(&self) -> RecoveryRule {
+        let c = &self.config;
+        RecoveryRule {
+            min_pause: c.stages.mlp_pause_after_reset,
+            max_pause: c.densify.opacity_reset_interval,
+            tolerance: f64::from(c.stages.mlp_resume_tolerance),
         }
-        let pause = st.mlp_pause_after_reset;
-        !(it.saturating_sub(pause) + 1..it).any(|r| self.density_plan(r).reset_opacity)
     }
 
     /// The device the trainer runs on.
@@ -485,6 +523,7 @@ impl Trainer {
         let options = RenderOptions {
             background: cfg.model.background,
             sh_degree: self.training_sh_degree(v, it),
+            kernels: cfg.kernels.clone(),
             ..RenderOptions::default()
         };
         let out = if self.sh_held_out(v) {
@@ -571,10 +610,14 @@ impl Trainer {
             (_, _, s) => (view.image.clone(), view.and_user_mask(s), 1.0),
         };
         let loss = match &static_mask {
-            Some(s) => {
-                masked_photometric_loss(rgb.clone(), target, s.clone(), cfg.loss.ssim_weight)
-            }
-            None => photometric_loss(rgb.clone(), target, cfg.loss.ssim_weight),
+            Some(s) => masked_photometric_loss(
+                rgb.clone(),
+                target,
+                s.clone(),
+                cfg.loss.ssim_weight,
+                &cfg.kernels,
+            ),
+            None => photometric_loss(rgb.clone(), target, cfg.loss.ssim_weight, &cfg.kernels),
         };
         let loss = if weight == 1.0 {
             loss
@@ -632,7 +675,7 @@ impl Trainer {
         let scalar = |d: &TensorData| {
             d.clone()
                 .convert::<f32>()
-                .into_vec::<f32>()
+                .try_into_vec::<f32>()
                 .ok()
                 .and_then(|v| v.first().copied())
                 .unwrap_or(f32::NAN)
@@ -643,13 +686,17 @@ impl Trainer {
         let mask_loss_value =
             mask_total.map(|read| read.unwrap_or_else(|| scalar(&values[mask_index])));
         self.profile.mark("exposure + read-back", &device);
+        let rule = self.recovery_rule();
+        if let Some(mask) = &mut self.mask {
+            mask.recovery.observe(it, mse_value, &rule);
+        }
 
         self.iteration = it;
         before_density_control(self);
         // The event sees the model after this step's update and before its density control:
         // when an opacity reset falls on `harmonize_at` (bench.toml: `reset_start` 500), an
         // event after it rendered a transparent scene — blurred depths, dark renders, Ĥ at
-        // 15 dB inside the masks (docs/results.md, "The event after an opacity reset").
+        // 15 dB inside the masks (docs/history/notebook-2026-12.md#event-after-reset).
         let event = self.harmonization_due().then(|| {
             let started = std::time::Instant::now();
             self.harmonize()
@@ -690,6 +737,9 @@ impl Trainer {
         }
         if plan.reset_opacity {
             reset_opacity(&mut self.params);
+            if let Some(mask) = &mut self.mask {
+                mask.recovery.reset(control_it);
+            }
         }
         let band_check = self.check_band();
         self.profile.mark("sizing + density control", &device);
@@ -891,7 +941,7 @@ impl Trainer {
             mask: self
                 .mask
                 .as_ref()
-                .map(|m| (m.mlp.clone(), m.histogram.clone())),
+                .map(|m| (m.mlp.clone(), m.histogram.clone(), m.recovery.clone())),
             harmonized: self.harmonized.clone(),
             sizing: self.sizing.clone(),
         }
@@ -904,9 +954,10 @@ impl Trainer {
         self.params = kept.params;
         self.stats = kept.stats;
         self.exposure = kept.exposure;
-        if let (Some(mask), Some((mlp, histogram))) = (self.mask.as_mut(), kept.mask) {
+        if let (Some(mask), Some((mlp, histogram, recovery))) = (self.mask.as_mut(), kept.mask) {
             mask.mlp = mlp;
             mask.histogram = histogram;
+            mask.recovery = recovery;
         }
         self.harmonized = kept.harmonized;
         self.sizing = kept.sizing;

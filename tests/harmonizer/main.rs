@@ -4,7 +4,7 @@
 
 #![allow(deprecated)] // TensorData::into_vec, as in the library
 
-use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 use prisplat::harmonizer::ttt::{FastWeights, UpdateInputs, fast_weight_update, newton_schulz};
 use prisplat::harmonizer::{ContextView, Harmonizer, HarmonizerConfig, HarmonizerInput};
 use prisplat::synthetic::look_at;
@@ -224,7 +224,11 @@ fn a_token_with_weight_zero_leaves_the_fast_weights_unchanged() {
     }
     // Only zero-weight tokens: the weights stay at their initial values.
     let none = fast_weight_update(&initial, &inputs(5, vec![0.0; 5]), 5);
-    for (a, b) in [(none.w0, initial.w0.clone()), (none.w1, initial.w1.clone())] {
+    for (a, b) in [
+        (none.w0, initial.w0.clone()),
+        (none.w1, initial.w1.clone()),
+        (none.w2, initial.w2.clone()),
+    ] {
         for (x, y) in host(a).iter().zip(host(b)) {
             assert!((x - y).abs() < 1e-4 * y.abs().max(1.0), "{x} vs {y}");
         }
@@ -344,7 +348,6 @@ fn checkpoint_save_then_load_gives_bit_identical_outputs() {
     // A random model differs (the load really replaced the weights).
     let other = Harmonizer::new(&HarmonizerConfig::test_size(), &device).unwrap();
     assert_ne!(a, host(other.forward(&input(16, 0.0), &device).unwrap()));
-    let _ = Tensor::<1>::random([1], Distribution::Default, &device);
     std::fs::remove_dir_all(dir).ok();
 }
 

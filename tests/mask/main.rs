@@ -203,6 +203,41 @@ fn the_flex_cpu_backend_extracts_the_same_mobilenet_features_as_the_wgpu_device(
 }
 
 #[test]
+fn mobilenet_weights_with_short_batch_norm_tensors_are_errors_naming_the_tensor() {
+    use prisplat::mask::backbone::Backbone;
+    use prisplat::weights::{HostTensor, read_safetensors, write_safetensors};
+    let Some(weights) = shared("mobilenet_v2/mobilenet_v2.safetensors") else {
+        return;
+    };
+    let good = read_safetensors(&weights).unwrap();
+    let dir = temp_dir("short_bn");
+    std::fs::create_dir_all(&dir).unwrap();
+    for name in [
+        "features.0.1.bias",
+        "features.0.1.running_mean",
+        "features.0.1.running_var",
+    ] {
+        let mut tensors = good.clone();
+        let short = tensors[name].values[..3].to_vec();
+        tensors.insert(
+            name.to_string(),
+            HostTensor {
+                shape: vec![3],
+                values: short,
+            },
+        );
+        let path = dir.join("mobilenet_v2.safetensors");
+        write_safetensors(&path, &tensors).unwrap();
+        let err = match Backbone::mobilenet_v2(&path, &[6], &prisplat::device::cpu_device()) {
+            Ok(_) => panic!("{name}: loaded"),
+            Err(e) => format!("{e:#}"),
+        };
+        assert!(err.contains(name) && err.contains("entries"), "{err}");
+    }
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
 fn the_mlp_learns_only_from_its_own_loss_and_features_stay_frozen() {
     let device = device();
     let (images, cleans) = views_of(&small_spec(0.2, 1), &device);
@@ -224,7 +259,13 @@ fn the_mlp_learns_only_from_its_own_loss_and_features_stay_frozen() {
         device,
         "the loss mask comes back to the training device"
     );
-    let photometric = masked_photometric_loss(render.clone(), images[0].clone(), loss_mask, 0.2);
+    let photometric = masked_photometric_loss(
+        render.clone(),
+        images[0].clone(),
+        loss_mask,
+        0.2,
+        &Default::default(),
+    );
     let mlp_loss = mask.supervision_loss(
         0,
         render.clone().detach().inner(),
@@ -503,6 +544,8 @@ fn a_masked_fit_without_points_starts_from_bootstrap_points() {
         "{}",
         metrics.init
     );
+    // The bootstrap's 20 steps count inside the run's 30: the masked fit takes the other 10.
+    assert_eq!(metrics.iterations, 10);
     assert!(metrics.mean.psnr.is_finite());
     for d in [data, out] {
         std::fs::remove_dir_all(d).ok();

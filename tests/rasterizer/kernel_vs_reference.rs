@@ -112,10 +112,9 @@ fn compare_gradients(
 #[test]
 fn gradients_match_reference_float_atomics() {
     if !prisplat::device::float_atomic_add_supported(&wgpu()) {
-        use std::io::Write;
-        let _ = writeln!(
-            std::io::stderr().lock(),
-            "SKIPPED: this adapter has no float atomic add; only the compare-and-swap path ran"
+        skip_outside_ci(
+            "CI runs on lavapipe, which has float atomic add: the native path must be tested",
+            "this adapter has no float atomic add; only the compare-and-swap path ran",
         );
         return;
     }
@@ -175,24 +174,35 @@ fn gradients_match_reference_compare_and_swap() {
 fn plane_ops_available() -> bool {
     let available = prisplat::device::fixed_plane_size(&wgpu()).is_some();
     if !available {
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "CI runs on lavapipe, whose 8-lane planes the DirectPlanes kernels use"
-        );
-        use std::io::Write;
-        let _ = writeln!(
-            std::io::stderr().lock(),
-            "SKIPPED: this adapter has no fixed plane size; the DirectPlanes kernels did not run"
+        skip_outside_ci(
+            "CI runs on lavapipe, whose 8-lane planes the DirectPlanes kernels use",
+            "this adapter has no fixed plane size; the DirectPlanes kernels did not run",
         );
     }
     available
+}
+
+/// A check this adapter cannot run: under `CI=true` (lavapipe, which can) a failure saying
+/// `in_ci`, elsewhere a `SKIPPED: skipped` line straight to stderr (past the harness's
+/// capture).
+fn skip_outside_ci(in_ci: &str, skipped: &str) {
+    assert!(std::env::var("CI").as_deref() != Ok("true"), "{in_ci}");
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr().lock(), "SKIPPED: {skipped}");
 }
 
 /// On a CPU adapter with fixed-size planes, `TileKernel::Auto` renders with the plane kernels:
 /// the same image as `DirectPlanes` named explicitly, and within float rounding of `Direct`.
 #[test]
 fn auto_picks_the_plane_kernels_where_the_adapter_has_them() {
-    if !plane_ops_available() || !prisplat::device::is_cpu_adapter(&wgpu()) {
+    if !plane_ops_available() {
+        return;
+    }
+    if !prisplat::device::is_cpu_adapter(&wgpu()) {
+        skip_outside_ci(
+            "CI runs on lavapipe, a CPU adapter",
+            "not a CPU adapter; Auto's choice there is measured, not fixed",
+        );
         return;
     }
     let data = random_gaussians(800, 3, 31);
@@ -322,10 +332,12 @@ fn a_binning_for_other_inputs_is_refused() {
         accumulate_stats: false,
         atomics: Default::default(),
         tile_kernel: splat::TileKernel::Direct,
+        kernels: Default::default(),
     };
     let grid = TileGrid {
         width: cam.width,
         height: cam.height,
+        profile_stages: false,
     };
     let binning = splat::bin(&inputs_of(100, 1), grid);
     let mask = Tensor::<2>::zeros([1, 1], &device);

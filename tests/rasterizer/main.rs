@@ -7,6 +7,9 @@ mod common;
 mod extremes;
 mod finite_difference;
 mod kernel_vs_reference;
+#[path = "../../benches/common/npz.rs"]
+#[allow(dead_code)]
+mod npz;
 mod parity;
 #[path = "../common/mod.rs"]
 mod test_data;

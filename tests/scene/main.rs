@@ -384,6 +384,15 @@ fn bad_input_gets_errors_naming_file_and_entry() {
     )
     .unwrap();
     expect_error(&dir, &["transforms.json", "frames[0].transform_matrix"]);
+    // Two frames of one image name: refused, naming the image.
+    std::fs::write(
+        dir.join("transforms.json"),
+        r#"{"fl_x": 5, "w": 8, "h": 6, "frames": [
+        {"file_path": "images/n0.png", "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]},
+        {"file_path": "images/n0.png", "transform_matrix": [[1,0,0,1],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}]}"#,
+    )
+    .unwrap();
+    expect_error(&dir, &["n0.png", "two views"]);
 
     // Truncated binary model.
     if let Some(root) = shared("sacre_coeur") {

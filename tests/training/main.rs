@@ -62,6 +62,45 @@ fn lpips_on_the_cpu_backend_scores_images_from_the_wgpu_device() {
 }
 
 #[test]
+fn lpips_weights_of_the_wrong_shape_are_errors_naming_the_tensor() {
+    use prisplat::weights::{HostTensor, read_safetensors, write_safetensors};
+    let Some(dir) = shared("lpips") else { return };
+    let good = read_safetensors(&dir.join("alex.safetensors")).unwrap();
+    let out = common::temp_dir("lpips_shapes");
+    std::fs::create_dir_all(&out).unwrap();
+    // A head of the wrong width, a conv fed the wrong number of channels, a missing tensor.
+    let narrowed = |name: &str, shape: Vec<usize>| {
+        let mut t = good.clone();
+        let n = shape.iter().product();
+        let values = t[name].values[..n].to_vec();
+        t.insert(name.to_string(), HostTensor { shape, values });
+        t
+    };
+    let mut missing = good.clone();
+    missing.remove("lin4.weight");
+    for (tensors, needle) in [
+        (narrowed("lin2.weight", vec![1, 100, 1, 1]), "lin2.weight"),
+        (
+            narrowed("features.3.weight", vec![192, 32, 5, 5]),
+            "features.3.weight",
+        ),
+        (missing, "lin4.weight"),
+    ] {
+        let path = out.join("alex.safetensors");
+        write_safetensors(&path, &tensors).unwrap();
+        let err = match Lpips::load(&path, LpipsNet::Alex, &device()) {
+            Ok(_) => panic!("{needle}: loaded"),
+            Err(e) => format!("{e:#}"),
+        };
+        assert!(
+            err.contains(needle) && err.contains("alex.safetensors"),
+            "{err}"
+        );
+    }
+    std::fs::remove_dir_all(out).ok();
+}
+
+#[test]
 fn lpips_reproduces_the_reference_distances() {
     let Some(dir) = shared("lpips") else { return };
     let device = device();
@@ -109,7 +148,7 @@ fn ssim_and_psnr_match_a_numpy_reference() {
     let device = device();
     let a = png(&dir.join("ex_ref.png"), &device);
     let b = png(&dir.join("ex_p0.png"), &device);
-    // Values from a float64 numpy implementation of the same definitions (see docs/results.md).
+    // Values from a float64 numpy implementation of the same definitions (see docs/history/notebook-2026-12.md#tests-that-pin-numbers).
     let valid = ssim_value(a.clone(), b.clone(), SsimPadding::Valid);
     let zero = ssim_value(a.clone(), b.clone(), SsimPadding::Zero);
     let p = psnr(a.clone(), b);
@@ -147,7 +186,11 @@ fn fused_ssim_matches_the_tensor_op_ssim_and_its_gradient() {
         let run = |fused: bool| {
             let leaf = a.clone().autodiff().require_grad();
             let map = if fused {
-                prisplat::fused_ssim::ssim_map_zero_padded(leaf.clone(), b.clone())
+                prisplat::fused_ssim::ssim_map_zero_padded(
+                    leaf.clone(),
+                    b.clone(),
+                    &Default::default(),
+                )
             } else {
                 let m = prisplat::metrics::ssim_map(leaf.clone(), b.clone(), SsimPadding::Zero);
                 m.reshape([3, h, w]).permute([1, 2, 0])
@@ -591,6 +634,67 @@ fn in_run_evaluations_see_the_model_before_an_opacity_reset() {
         max_opacity(&trainer) <= 0.0101,
         "the reset ran after the hook"
     );
+}
+
+#[test]
+fn a_checkpoint_whose_tensors_disagree_in_shape_is_refused_naming_the_tensor() {
+    use prisplat::train::Trainer;
+    use prisplat::train::checkpoint;
+    use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+    let device = device();
+    let config = tiny_config();
+    let (_, views) = small_builtin_views(&device);
+    let init = prisplat::synthetic::random_gaussians(300, 1, 4);
+    let mut trainer = Trainer::new(config.clone(), &init, views.clone(), 1.0, &device).unwrap();
+    trainer.step();
+    let dir = temp_dir("bad_shapes");
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("ckpt.safetensors");
+    checkpoint::save(&file, &trainer, &Default::default()).unwrap();
+    let bytes = std::fs::read(&file).unwrap();
+    // `key` rewritten with `shape` (its first values kept).
+    let tampered = |key: &str, shape: Vec<usize>| -> Vec<u8> {
+        let file = SafeTensors::deserialize(&bytes).unwrap();
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        let n: usize = shape.iter().product();
+        let owned: Vec<(String, Vec<usize>, Vec<u8>)> = file
+            .tensors()
+            .into_iter()
+            .map(|(name, view)| {
+                if name == key {
+                    (name, shape.clone(), view.data()[..4 * n].to_vec())
+                } else {
+                    (name, view.shape().to_vec(), view.data().to_vec())
+                }
+            })
+            .collect();
+        let views: Vec<(String, TensorView)> = owned
+            .iter()
+            .map(|(k, s, d)| {
+                (
+                    k.clone(),
+                    TensorView::new(Dtype::F32, s.clone(), d).unwrap(),
+                )
+            })
+            .collect();
+        safetensors::serialize(views, header.metadata().clone()).unwrap()
+    };
+    let n = trainer.params.len();
+    for (key, shape, needle) in [
+        ("stats.grad_sum", vec![n - 1], "stats.grad_sum"),
+        ("quats.value", vec![n, 3], "quats"),
+        ("opacity_logits.value", vec![n - 2], "opacity_logits"),
+    ] {
+        std::fs::write(&file, tampered(key, shape)).unwrap();
+        let mut restored =
+            Trainer::new(config.clone(), &init, views.clone(), 1.0, &device).unwrap();
+        let err = format!("{:#}", checkpoint::load(&file, &mut restored).unwrap_err());
+        assert!(
+            err.contains(needle) && err.contains("ckpt.safetensors"),
+            "{key}: {err}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

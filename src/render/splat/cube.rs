@@ -8,6 +8,7 @@ use super::{
     AtomicMode, ForwardPrimitives, ProjectConfig, RasterConfig, SplatBackend, TileCounts, TileGrid,
     TileKernel, TileLists,
 };
+use crate::render::kernel_tuning::{KernelTuning, Refinement};
 use burn::backend::TensorMetadata;
 use burn::tensor::{DType, Shape};
 use burn_cubecl::CubeBackend;
@@ -15,13 +16,12 @@ use burn_cubecl::kernel::into_contiguous;
 use burn_cubecl::ops::numeric::{empty_device_contiguous_dtype, zeros_client};
 use burn_cubecl::tensor::CubeTensor;
 use cubecl::client::Client;
-use cubecl::features::AtomicUsage;
 use cubecl::prelude::*;
 use prisplat_kernels::binning::{
     ImageGridLaunch, emit_intersections, gather_u32, tile_bounds, tile_ranges,
 };
 use prisplat_kernels::constants::{
-    BLOCK, RADIX_BINS, RADIX_BITS, RADIX_BLOCK, ROWS_PER_THREAD, TILE_SIZE, WORKGROUP,
+    BLOCK, RADIX_BINS, RADIX_BITS, RADIX_BLOCK, TILE_SIZE, WORKGROUP,
 };
 use prisplat_kernels::project::{
     PROJECTED_WIDTH, ProjectionCameraLaunch, project_backward, project_forward,
@@ -33,59 +33,28 @@ use prisplat_kernels::scan::{add_block_offsets, scan_blocks};
 /// Largest number of 1024-element blocks one scan / radix launch covers (one cube per block
 /// along x, the dispatch limit of WebGPU/Vulkan).
 const MAX_BLOCKS: usize = 65_535;
-fn stage(client: &Client, label: &str, start: &mut std::time::Instant) {
-    if std::env::var_os("PRISPLAT_PROFILE").is_some() {
+/// With `enabled` (`KernelTuning::profile_stages`): waits for the device, prints the time
+/// since `start` under `label` and restarts the clock.
+fn stage(client: &Client, enabled: bool, label: &str, start: &mut std::time::Instant) {
+    if enabled {
         cubecl::future::block_on(client.sync()).expect("sync");
         eprintln!("  {label}: {:.1} ms", start.elapsed().as_secs_f64() * 1e3);
         *start = std::time::Instant::now();
     }
 }
 
-/// Pixels per thread of the direct kernels: `ROWS_PER_THREAD`, or `PRISPLAT_ROWS_PER_THREAD`
-/// (1, 2, 4, 8 or 16) for experiments.
-fn rows_per_thread() -> u32 {
-    std::env::var("PRISPLAT_ROWS_PER_THREAD")
-        .ok()
-        .and_then(|v| v.parse::<u32>().ok())
-        .filter(|r| [1, 2, 4, 8, 16].contains(r))
-        .unwrap_or(ROWS_PER_THREAD)
-}
-
-/// Whether the kernel refinement `name` is on: all are, unless `PRISPLAT_KERNEL_OFF` lists it
-/// (comma-separated). For A/B runs of one binary (`cargo bench --bench rasterizer -- --ab
-/// NAME`); results are the same up to float summation order. Names: `two_columns` (the
-/// direct forward blends two pixel columns per thread, else one), `two_columns_backward` (the
-/// same for the direct backward), `merged_buffer` (the direct backward keeps one running sum
-/// per pixel for the α-gradient instead of three colour buffers), `plane_ops`
-/// (`TileKernel::Auto` picks `DirectPlanes` where the adapter allows, else `Direct`),
-/// `ssim_runs` (the fused SSIM passes compute `SSIM_RUN` outputs per thread, else one).
-pub fn kernel_refinement(name: &str) -> bool {
-    std::env::var("PRISPLAT_KERNEL_OFF")
-        .map(|off| !off.split(',').any(|n| n.trim() == name))
-        .unwrap_or(true)
-}
-
 /// Pixel columns per thread of a direct tile kernel: 2 (one Gaussian load serves 32 pixels;
-/// measured in docs/rasterizer.md), 1 when the kernel `refinement` (`two_columns` for the
-/// forward, `two_columns_backward` for the backward) is off. Read once per launch, so the launch
-/// shape and the kernel's comptime argument agree.
-fn direct_cols(refinement: &str) -> u32 {
-    if kernel_refinement(refinement) { 2 } else { 1 }
-}
-
-/// Whether the adapter behind `tensor` supports float atomic add on storage buffers.
-pub fn supports_float_atomic_add(tensor: &CubeTensor) -> bool {
-    tensor
-        .client
-        .properties()
-        .atomic_type_usage(Type::atomic(f32::elem_type_native()))
-        .contains(AtomicUsage::Add)
+/// measured in docs/rasterizer.md), 1 when `refinement` (`TwoColumns` for the forward,
+/// `TwoColumnsBackward` for the backward) is off in `kernels`. Read once per launch, so the
+/// launch shape and the kernel's comptime argument agree.
+fn direct_cols(kernels: &KernelTuning, refinement: Refinement) -> u32 {
+    if kernels.is_on(refinement) { 2 } else { 1 }
 }
 
 /// Resolves [`AtomicMode::Auto`] for this adapter: `true` means native float atomics.
 fn use_native_atomics(mode: AtomicMode, tensor: &CubeTensor) -> bool {
     match mode {
-        AtomicMode::Auto => supports_float_atomic_add(tensor),
+        AtomicMode::Auto => crate::device::has_float_atomic_add(tensor.client.properties()),
         AtomicMode::FloatAdd => true,
         AtomicMode::CompareExchange => false,
     }
@@ -226,6 +195,7 @@ fn radix_sort(
 struct Grid {
     width: u32,
     height: u32,
+    profile: bool,
     tiles_x: u32,
     tiles_y: u32,
 }
@@ -237,12 +207,14 @@ impl Grid {
             height: grid.height,
             tiles_x: grid.width.div_ceil(TILE_SIZE),
             tiles_y: grid.height.div_ceil(TILE_SIZE),
+            profile: grid.profile_stages,
         }
     }
     fn of(config: &RasterConfig) -> Self {
         Self::new(TileGrid {
             width: config.width,
             height: config.height,
+            profile_stages: config.kernels.profile_stages,
         })
     }
     fn num_tiles(&self) -> usize {
@@ -252,13 +224,9 @@ impl Grid {
         ImageGridLaunch::new(self.width, self.height, self.tiles_x, self.tiles_y)
     }
     /// Launch shape of the tile kernels: one cube per tile, one thread per pixel (shared-memory
-    /// kernels) or per `ROWS_PER_THREAD` rows of `cols` columns (direct kernels).
-    fn tile_launch(&self, direct: bool, cols: u32) -> (CubeCount, CubeDim) {
-        let (rows, cols) = if direct {
-            (rows_per_thread(), cols)
-        } else {
-            (1, 1)
-        };
+    /// kernels) or per `rows` rows of `cols` columns (direct kernels).
+    fn tile_launch(&self, direct: bool, rows: u32, cols: u32) -> (CubeCount, CubeDim) {
+        let (rows, cols) = if direct { (rows, cols) } else { (1, 1) };
         (
             CubeCount::Static(self.tiles_x, self.tiles_y, 1),
             CubeDim::new_2d(TILE_SIZE / cols, TILE_SIZE / rows),
@@ -276,7 +244,7 @@ fn count_tiles(alloc: &Alloc, projected: &CubeTensor, grid: Grid) -> TileCounts<
     let depth_keys = alloc.u32s(n);
     let ids = alloc.u32s(n);
     let mut t0 = std::time::Instant::now();
-    stage(client, "inputs", &mut t0);
+    stage(client, grid.profile, "inputs", &mut t0);
     let (count, dim) = elementwise(client, n);
     tile_bounds::launch(
         client,
@@ -291,9 +259,9 @@ fn count_tiles(alloc: &Alloc, projected: &CubeTensor, grid: Grid) -> TileCounts<
         grid.launch_arg(),
         n as u32,
     );
-    stage(client, "bounds", &mut t0);
+    stage(client, grid.profile, "bounds", &mut t0);
     let (_, sorted_ids) = radix_sort(alloc, depth_keys, ids, n, 32);
-    stage(client, "depth sort", &mut t0);
+    stage(client, grid.profile, "depth sort", &mut t0);
     let sorted_counts = alloc.u32s(n);
     gather_u32::launch(
         client,
@@ -305,7 +273,7 @@ fn count_tiles(alloc: &Alloc, projected: &CubeTensor, grid: Grid) -> TileCounts<
         n as u32,
     );
     let (offsets, total) = scan_exclusive(alloc, &sorted_counts, n);
-    stage(client, "offsets", &mut t0);
+    stage(client, grid.profile, "offsets", &mut t0);
     TileCounts {
         bounds,
         sorted_ids,
@@ -348,11 +316,11 @@ fn emit_tiles(
         grid.launch_arg(),
         n as u32,
     );
-    stage(client, "emit", &mut t0);
+    stage(client, grid.profile, "emit", &mut t0);
     let tile_bits = u32::BITS - (grid.num_tiles().max(2) as u32 - 1).leading_zeros();
     let (tile_keys, gaussian_ids) =
         radix_sort(alloc, tile_keys, gaussian_ids, num_intersections, tile_bits);
-    stage(client, "tile sort", &mut t0);
+    stage(client, grid.profile, "tile sort", &mut t0);
     let (count, dim) = elementwise(client, num_intersections);
     tile_ranges::launch(
         client,
@@ -546,8 +514,9 @@ impl SplatBackend for CubeBackend {
         let weight_sq = alloc.zeros(Shape::new([n]), DType::F32);
         let direct = config.tile_kernel.is_direct();
         let planes = config.tile_kernel == TileKernel::DirectPlanes;
-        let cols = direct_cols("two_columns");
-        let (count, dim) = grid.tile_launch(direct, cols);
+        let cols = direct_cols(&config.kernels, Refinement::TwoColumns);
+        let rows = config.kernels.rows_per_thread();
+        let (count, dim) = grid.tile_launch(direct, rows, cols);
         let [bg_r, bg_g, bg_b] = config.background;
         macro_rules! launch_forward {
             ($module:ident, $kernel:ident $(, $extra:expr)*) => {
@@ -578,26 +547,19 @@ impl SplatBackend for CubeBackend {
         match (native, direct) {
             (true, false) => launch_forward!(native, rasterize_forward),
             (true, true) => {
-                launch_forward!(
-                    native,
-                    rasterize_forward_direct,
-                    rows_per_thread(),
-                    cols,
-                    planes
-                )
+                launch_forward!(native, rasterize_forward_direct, rows, cols, planes)
             }
             (false, false) => launch_forward!(cas, rasterize_forward),
             (false, true) => {
-                launch_forward!(
-                    cas,
-                    rasterize_forward_direct,
-                    rows_per_thread(),
-                    cols,
-                    planes
-                )
+                launch_forward!(cas, rasterize_forward_direct, rows, cols, planes)
             }
         }
-        stage(client, "rasterize forward", &mut t0);
+        stage(
+            client,
+            config.kernels.profile_stages,
+            "rasterize forward",
+            &mut t0,
+        );
         (image, aux, pixel_counts, weight_sq)
     }
 
@@ -617,9 +579,10 @@ impl SplatBackend for CubeBackend {
         let v_projected = alloc.zeros(Shape::new([n, PROJECTED_WIDTH]), DType::F32);
         let direct = config.tile_kernel.is_direct();
         let planes = config.tile_kernel == TileKernel::DirectPlanes;
-        let cols = direct_cols("two_columns_backward");
-        let merged = kernel_refinement("merged_buffer");
-        let (count, dim) = grid.tile_launch(direct, cols);
+        let cols = direct_cols(&config.kernels, Refinement::TwoColumnsBackward);
+        let merged = config.kernels.is_on(Refinement::MergedBuffer);
+        let rows = config.kernels.rows_per_thread();
+        let (count, dim) = grid.tile_launch(direct, rows, cols);
         let [bg_r, bg_g, bg_b] = config.background;
         let native = use_native_atomics(config.atomics, &projected);
         macro_rules! launch_backward {
@@ -648,22 +611,22 @@ impl SplatBackend for CubeBackend {
             (true, true) => launch_backward!(
                 native,
                 rasterize_backward_direct,
-                rows_per_thread(),
+                rows,
                 cols,
                 merged,
                 planes
             ),
             (false, false) => launch_backward!(cas, rasterize_backward),
-            (false, true) => launch_backward!(
-                cas,
-                rasterize_backward_direct,
-                rows_per_thread(),
-                cols,
-                merged,
-                planes
-            ),
+            (false, true) => {
+                launch_backward!(cas, rasterize_backward_direct, rows, cols, merged, planes)
+            }
         }
-        stage(client, "rasterize backward", &mut t0);
+        stage(
+            client,
+            config.kernels.profile_stages,
+            "rasterize backward",
+            &mut t0,
+        );
         v_projected
     }
 }

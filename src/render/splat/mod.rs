@@ -19,8 +19,6 @@
 mod autodiff;
 mod cube;
 
-pub use cube::kernel_refinement;
-
 use burn::backend::fusion::custom::TensorSpec;
 use burn::backend::tensor::{FloatTensor, IntTensor};
 use burn::backend::{Backend, Dispatch, ExtensionType, TensorMetadata, backend_extension};
@@ -86,6 +84,8 @@ pub struct RasterConfig {
     pub atomics: AtomicMode,
     /// Tile kernel variant (resolved: `Auto` is treated as `SharedMemory`).
     pub tile_kernel: TileKernel,
+    /// Refinements, rows per thread and the stage timer of the blending kernels.
+    pub kernels: crate::render::kernel_tuning::KernelTuning,
 }
 
 /// Camera and SH layout of one projection (host values, see `prisplat_kernels::project`).
@@ -160,6 +160,8 @@ pub struct TileGrid {
     pub width: u32,
     /// Image height in pixels.
     pub height: u32,
+    /// Sync after each binning stage and print its time (`KernelTuning::profile_stages`).
+    pub profile_stages: bool,
 }
 
 impl TileGrid {
@@ -442,11 +444,8 @@ pub fn splat(
     config: RasterConfig,
 ) -> SplatOutput {
     assert_eq!(
-        binning.grid,
-        TileGrid {
-            width: config.width,
-            height: config.height
-        },
+        (binning.grid.width, binning.grid.height),
+        (config.width, config.height),
         "splat: the binning is for another image size"
     );
     assert_eq!(

@@ -322,7 +322,7 @@ fn render_procedural(
             .rgb
             .into_data()
             .convert::<f32>()
-            .into_vec()
+            .try_into_vec()
             .expect("f32 render");
         let image = HostImage {
             width: width as usize,

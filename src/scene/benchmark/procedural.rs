@@ -227,11 +227,7 @@ pub fn cameras(train: usize, test: usize, width: u32, height: u32) -> (Vec<Camer
 pub fn sparse_points(seed: u64) -> crate::scene::PointCloud {
     let data = scene_gaussians(seed);
     let mut rng = StdRng::seed_from_u64(seed ^ 0x5FA_C0DE);
-    let mut normal = || {
-        // Box–Muller.
-        let (u, v): (f32, f32) = (rng.random_range(1e-7..1.0), rng.random_range(0.0..1.0));
-        (-2.0 * u.ln()).sqrt() * (std::f32::consts::TAU * v).cos()
-    };
+    let mut normal = || crate::random::standard_normal(&mut rng);
     let k = sh_coeff_count(data.sh_degree) * 3;
     let mut cloud = crate::scene::PointCloud::default();
     for i in (0..data.len()).step_by(SPARSE_POINT_STRIDE) {

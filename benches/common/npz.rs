@@ -1,5 +1,7 @@
 //! Minimal reader of uncompressed or deflated NumPy `.npz` archives (little-endian `f4`, `u1`,
-//! `i8`/`i4` arrays, C order), enough for the gsplat test assets.
+//! `i8`/`i4` arrays, C order), enough for the gsplat test assets the benchmarks read. Only the
+//! benchmarks need it (so `zip` is a dev-dependency); its unit tests run in the rasterizer test
+//! binary (`tests/rasterizer/main.rs`).
 
 use anyhow::{Context, Result, anyhow, bail};
 use std::collections::BTreeMap;
@@ -49,8 +51,15 @@ pub fn parse_npy(bytes: &[u8], name: &str) -> Result<NpyArray> {
         bail!("{name}: Fortran-order arrays are not supported");
     }
     let shape_text = field("'shape':")?;
-    let shape_text = &shape_text
-        [shape_text.find('(').context("shape")? + 1..shape_text.find(')').context("shape")?];
+    // The tuple after the key: its `)` searched after its `(` (a header with `)` first is an
+    // error, not a slice out of order).
+    let open = shape_text
+        .find('(')
+        .with_context(|| format!("{name}: header's shape has no `(`"))?;
+    let inner = &shape_text[open + 1..];
+    let shape_text = &inner[..inner
+        .find(')')
+        .with_context(|| format!("{name}: header's shape has no `)`"))?];
     let shape: Vec<usize> = shape_text
         .split(',')
         .map(str::trim)
@@ -159,6 +168,15 @@ mod tests {
             .replace("(2, 3)", "(99999999999, 99999999999)")
             .into_bytes();
         assert!(parse_npy(&huge, "huge").is_err());
+        let reversed = String::from_utf8_lossy(&good)
+            .replace("(2, 3)", ")2, 3(")
+            .into_bytes();
+        assert!(
+            parse_npy(&reversed, "rev")
+                .unwrap_err()
+                .to_string()
+                .contains("rev")
+        );
         let mut state = 0x1234_5678_9abc_def0u64;
         for len in [0usize, 5, 11, 64, 300] {
             for _ in 0..50 {
