@@ -128,6 +128,8 @@ pub fn read_npz(path: &Path) -> Result<BTreeMap<String, NpyArray>> {
 
 #[cfg(test)]
 mod tests {
+    // The benchmarks compile this module too, where no test runs.
+    #[allow(unused_imports)]
     use super::*;
 
     /// A valid version-1 `.npy` of `[2, 3]` little-endian f32 values 0..6.

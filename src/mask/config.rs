@@ -77,10 +77,10 @@ pub struct MaskConfig {
     /// Residual percentile above which pixels may not be static (0.8).
     pub upper_percentile: f64,
     /// 0 (default, the reference code): the upper residual threshold is `upper_percentile`.
-    /// > 0: it is `median + factor · 1.4826 · MAD` of the running residual histogram instead
-    /// (never below the lower threshold), which marks only outliers rather than a fixed share
-    /// of every view (`mask::residual::ResidualHistogram::robust_threshold`; an experiment of
-    /// issue 42).
+    /// A positive factor: it is `median + factor · 1.4826 · MAD` of the running residual
+    /// histogram instead (never below the lower threshold), which marks only outliers rather
+    /// than a fixed share of every view (`mask::residual::ResidualHistogram::robust_threshold`;
+    /// an experiment of issue 42).
     pub upper_mad_factor: f64,
     /// Histogram bins on [0,1] (10 000).
     pub histogram_bins: usize,
