@@ -81,11 +81,6 @@ impl ResetRecovery {
     pub fn recovered(&self) -> bool {
         self.reset_at.is_none()
     }
-
-    /// Iteration of the reset being recovered from, if any (for logs).
-    pub fn recovering_from(&self) -> Option<usize> {
-        self.reset_at
-    }
 }
 
 #[cfg(test)]
