@@ -3,6 +3,8 @@
 //! `.ci/run`).
 
 fn main() {
+    // SAFETY: the first statement of `main`, before any thread exists.
+    unsafe { prisplat::device::use_private_runtime_dir_if_unset() };
     let device = prisplat::device::wgpu_device();
     println!("adapter: {}", prisplat::device::adapter_name(&device));
     println!(

@@ -79,6 +79,8 @@ struct Args {
 }
 
 fn main() -> Result<()> {
+    // SAFETY: the first statement of `main`, before any thread exists.
+    unsafe { prisplat::device::use_private_runtime_dir_if_unset() };
     let args = Args::parse();
     let preset_text = match &args.config {
         Some(path) => Some(

@@ -71,6 +71,8 @@ struct Args {
 }
 
 fn main() -> Result<()> {
+    // SAFETY: the first statement of `main`, before any thread exists.
+    unsafe { prisplat::device::use_private_runtime_dir_if_unset() };
     let args = Args::parse();
     let source = match args.scene {
         SceneKind::Procedural => BenchmarkSource::Procedural {

@@ -73,6 +73,8 @@ fn host<const D: usize>(t: Tensor<D>) -> Result<HostTensor> {
 }
 
 fn main() -> Result<()> {
+    // SAFETY: the first statement of `main`, before any thread exists.
+    unsafe { prisplat::device::use_private_runtime_dir_if_unset() };
     let args = Args::parse();
     let camera = Camera::from_camera_to_world(
         [args.fx, args.fy, args.cx, args.cy],

@@ -32,6 +32,8 @@ struct Args {
 }
 
 fn main() -> Result<()> {
+    // SAFETY: the first statement of `main`, before any thread exists.
+    unsafe { prisplat::device::use_private_runtime_dir_if_unset() };
     let args = Args::parse();
     anyhow::ensure!(args.views > 0, "--views must be at least 1");
     anyhow::ensure!(

@@ -39,6 +39,8 @@ struct Args {
 }
 
 fn main() -> Result<()> {
+    // SAFETY: the first statement of `main`, before any thread exists.
+    unsafe { prisplat::device::use_private_runtime_dir_if_unset() };
     let args = Args::parse();
     run(&SessionOptions {
         config: args.config,

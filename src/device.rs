@@ -5,49 +5,53 @@ use burn::tensor::Device;
 use cubecl::features::AtomicUsage;
 use cubecl::prelude::*;
 
-/// The default wgpu device (a real GPU when present, lavapipe on CPU-only machines). Calls
-/// [`prepare_runtime_dir`] first.
+/// The default wgpu device (a real GPU when present, lavapipe on CPU-only machines). The
+/// binaries call [`use_private_runtime_dir_if_unset`] first.
 pub fn wgpu_device() -> Device {
-    prepare_runtime_dir();
     Device::wgpu(Default::default())
 }
 
 /// On a machine without a desktop session `XDG_RUNTIME_DIR` is unset, and Mesa's Vulkan
 /// loader prints "error: XDG_RUNTIME_DIR is invalid or not set" several times at start-up,
 /// which new users read as a failure. When it is unset (or not a directory), this points it at
-/// a private folder (`$TMPDIR/prisplat-runtime-UID`, mode 0700), once per process, before the
-/// driver is loaded. Returns the folder it set, if any.
-pub fn prepare_runtime_dir() -> Option<std::path::PathBuf> {
-    static SET: std::sync::OnceLock<Option<std::path::PathBuf>> = std::sync::OnceLock::new();
-    SET.get_or_init(|| {
-        let current = std::env::var_os("XDG_RUNTIME_DIR");
-        if current
-            .as_ref()
-            .is_some_and(|d| std::path::Path::new(d).is_dir())
-        {
-            return None;
-        }
-        #[cfg(unix)]
-        let uid = std::fs::metadata("/proc/self").map_or(0, |m| {
-            use std::os::unix::fs::MetadataExt;
-            m.uid()
-        });
-        #[cfg(not(unix))]
-        let uid = 0;
-        let dir = std::env::temp_dir().join(format!("prisplat-runtime-{uid}"));
-        std::fs::create_dir_all(&dir).ok()?;
-        #[cfg(unix)]
-        {
-            use std::os::unix::fs::PermissionsExt;
-            std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).ok()?;
-        }
-        // SAFETY: called before the graphics driver (the only other reader here) is loaded,
-        // from the thread that creates the first device; no other thread of this crate reads
-        // the environment at that point.
-        unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
-        Some(dir)
-    })
-    .clone()
+/// a private folder (`$TMPDIR/prisplat-runtime-UID`, mode 0700). Returns the folder it set, if
+/// any. The library never calls it: the binaries do, first thing in `main`.
+///
+/// # Safety
+/// Writes the process environment: call it before any other thread exists (the first
+/// statement of `main`), never from a library or a test thread.
+pub unsafe fn use_private_runtime_dir_if_unset() -> Option<std::path::PathBuf> {
+    let dir = private_runtime_dir()?;
+    // SAFETY: the caller guarantees no other thread reads or writes the environment now.
+    unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
+    Some(dir)
+}
+
+/// The private folder [`use_private_runtime_dir_if_unset`] points `XDG_RUNTIME_DIR` at, created
+/// (mode 0700), when the variable is unset or not a directory; `None` when it is usable.
+fn private_runtime_dir() -> Option<std::path::PathBuf> {
+    let current = std::env::var_os("XDG_RUNTIME_DIR");
+    if current
+        .as_ref()
+        .is_some_and(|d| std::path::Path::new(d).is_dir())
+    {
+        return None;
+    }
+    #[cfg(unix)]
+    let uid = std::fs::metadata("/proc/self").map_or(0, |m| {
+        use std::os::unix::fs::MetadataExt;
+        m.uid()
+    });
+    #[cfg(not(unix))]
+    let uid = 0;
+    let dir = std::env::temp_dir().join(format!("prisplat-runtime-{uid}"));
+    std::fs::create_dir_all(&dir).ok()?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).ok()?;
+    }
+    Some(dir)
 }
 
 /// Adapter name as reported by the driver ("llvmpipe (LLVM …)" under lavapipe); for the CPU

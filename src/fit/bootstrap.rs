@@ -138,7 +138,10 @@ pub fn bootstrap_points(
             step.psnr, step.num_gaussians
         );
         // Without a terminal (logs, CI) the bar is hidden: print a line now and then instead.
-        if progress && !log_is_terminal && step.iteration.is_multiple_of(super::LOG_EVERY) {
+        if progress
+            && !log_is_terminal
+            && step.iteration.is_multiple_of(super::train_loop::LOG_EVERY)
+        {
             eprintln!("[bootstrap {}/{iterations}] {message}", step.iteration);
         }
         bar.set_message(message);

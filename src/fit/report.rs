@@ -121,7 +121,13 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
         md,
         "## Sizing\n\n| choice | mode | result | why |\n|---|---|---|---|"
     );
-    let g = &s.gaussians;
+    write_gaussians_row(md, &s.gaussians);
+    write_sh_row(md, &s.sh);
+    write_steps_row(md, s);
+}
+
+/// The Sizing table's Gaussians row: growth, its scores, shrink trials, the prune.
+fn write_gaussians_row(md: &mut String, g: &crate::train::sizing_final::GaussianSizing) {
     let growth = match &g.growth_stop {
         Some(stop) => format!(
             "growth stopped at {} Gaussians (iteration {}: {:.4} dB per 1 000 added < {}; the \
@@ -164,8 +170,33 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
             at.join(", ")
         )
     };
-    let trials: Vec<String> = g
-        .shrink_trials
+    let trials = shrink_trials_text(&g.shrink_trials);
+    let growth = if trials.is_empty() {
+        growth
+    } else {
+        format!("{growth}; shrink trials {}", trials.join("; "))
+    };
+    let prune = match g.prune_worst_psnr {
+        Some(p) => format!(
+            "; pruned {} (worst training render {p:.1} dB from the unpruned, bound {}; \
+             training PSNR {:.3} dB lost, bound {})",
+            g.pruned,
+            g.prune_min_psnr,
+            g.prune_loss_db.unwrap_or(f64::NAN),
+            g.max_loss_db
+        ),
+        None => String::new(),
+    };
+    let _ = writeln!(
+        md,
+        "| Gaussians | {} | {} written ({} trained) | {growth}{prune} |",
+        g.mode, g.written, g.trained
+    );
+}
+
+/// One line per shrink trial: sizes, steps, what the removed Gaussians paid, the outcome.
+fn shrink_trials_text(trials: &[crate::train::sizing::ShrinkTrial]) -> Vec<String> {
+    trials
         .iter()
         .map(|t| {
             let outcome = match t.outcome {
@@ -188,29 +219,11 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
                 ),
             }
         })
-        .collect();
-    let growth = if trials.is_empty() {
-        growth
-    } else {
-        format!("{growth}; shrink trials {}", trials.join("; "))
-    };
-    let prune = match g.prune_worst_psnr {
-        Some(p) => format!(
-            "; pruned {} (worst training render {p:.1} dB from the unpruned, bound {}; \
-             training PSNR {:.3} dB lost, bound {})",
-            g.pruned,
-            g.prune_min_psnr,
-            g.prune_loss_db.unwrap_or(f64::NAN),
-            g.max_loss_db
-        ),
-        None => String::new(),
-    };
-    let _ = writeln!(
-        md,
-        "| Gaussians | {} | {} written ({} trained) | {growth}{prune} |",
-        g.mode, g.written, g.trained
-    );
-    let sh = &s.sh;
+        .collect()
+}
+
+/// The Sizing table's SH row: band checks in the fit and drops after it.
+fn write_sh_row(md: &mut String, sh: &crate::train::sizing_final::ShSizing) {
     let unseen = if sh.validation_views.is_empty() {
         "held-out views"
     } else {
@@ -255,6 +268,10 @@ fn write_sizing(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
             checks.join("; ")
         }
     );
+}
+
+/// The Sizing table's steps row and the test audit's sentence.
+fn write_steps_row(md: &mut String, s: &crate::train::sizing_final::SizingReport) {
     let it = &s.iterations;
     let rewound = if it.rewound > 0 {
         format!(

@@ -366,20 +366,34 @@ pub fn run(options: &SessionOptions) -> Result<()> {
         "device": crate::device::adapter_name(&device),
     });
     let model = trainer.model.valid();
+    let eval = evaluate_session(&preset, &model, validation, out, &device, &render_device)?;
+    write_eval(out, eval, &facts)
+}
+
+/// The trained model's evaluation on the held-out examples, with the baselines, as
+/// `eval.json`'s body; example panels go to `OUT/examples`.
+fn evaluate_session(
+    preset: &HarmonizerPreset,
+    model: &Harmonizer,
+    validation: Validation,
+    out: &Path,
+    device: &Device,
+    render_device: &Device,
+) -> Result<serde_json::Value> {
     let lpips_path = Path::new("../shared/data/lpips/alex.safetensors");
     // AlexNet beside lavapipe runs on the CPU tensor backend (`device::auxiliary_device`).
-    let lpips_device = crate::device::auxiliary_device(&render_device);
+    let lpips_device = crate::device::auxiliary_device(render_device);
     let lpips = lpips_path
         .is_file()
         .then(|| crate::lpips::Lpips::load(lpips_path, crate::lpips::LpipsNet::Alex, &lpips_device))
         .transpose()?;
     let lpips = lpips.as_ref().map(|l| (l, &lpips_device));
-    let eval = match validation {
+    Ok(match validation {
         Validation::Geometry(examples) => {
             let evaluation = evaluate_geometry(
-                &model,
+                model,
                 &examples,
-                &device,
+                device,
                 lpips,
                 Some((&out.join("examples"), 6)),
             )?;
@@ -390,16 +404,16 @@ pub fn run(options: &SessionOptions) -> Result<()> {
                 "bar": evaluation.bar,
                 "passes_bar": evaluation.passes(),
                 "seconds_per_target_view": evaluation.seconds_per_target_view,
-                "seconds_per_target_view_256": geometry_seconds_at(&preset, 256, &device)?,
+                "seconds_per_target_view_256": geometry_seconds_at(preset, 256, device)?,
                 "preset": preset,
                 "nearest_view_note": "perfect-depth oracle: each hidden pixel from the first support that sees it through the true depth (rendered scenes only)",
             })
         }
         Validation::Lact(examples) => {
             let evaluation = evaluate_lact(
-                &model,
+                model,
                 &examples,
-                &device,
+                device,
                 lpips,
                 Some((&out.join("examples"), 4)),
             )?;
@@ -409,13 +423,12 @@ pub fn run(options: &SessionOptions) -> Result<()> {
                 "model_composited": evaluation.overall.get("model_composited"),
                 "baselines": evaluation.overall.iter().filter(|(k, _)| !k.starts_with("model")).collect::<BTreeMap<_, _>>(),
                 "seconds_per_target_view": evaluation.seconds_per_target_view,
-                "seconds_per_target_view_256": lact_seconds_at(&preset, 256, &render_device, &device)?,
+                "seconds_per_target_view_256": lact_seconds_at(preset, 256, render_device, device)?,
                 "by_scene": evaluation.by_scene,
                 "nearest_view_note": format!("copies each hidden pixel from the nearest support that sees it: by depth reprojection in the {with_depth} examples with depth (rendered scenes), from the same image position in the other {} (photos)", examples.len() - with_depth),
             })
         }
-    };
-    write_eval(out, eval, &facts)
+    })
 }
 
 /// Seconds of one pure-LaCT forward pass at `size`² with the preset's architecture (the cost

@@ -246,6 +246,16 @@ impl DistractorMask {
         self.target_coarse[view] = sup.features(image, g.1);
     }
 
+    /// Number of training views whose features are cached.
+    pub fn view_count(&self) -> usize {
+        self.fine.len()
+    }
+
+    /// The training device, where the masks handed out live.
+    pub fn train_device(&self) -> &Device {
+        &self.train_device
+    }
+
     /// Empties the residual histogram (right after the harmonisation event, docs/method.md §3).
     pub fn reset_histogram(&mut self) {
         self.histogram =

@@ -102,6 +102,84 @@ fn rotation_from_quats(quats: &Tensor<2>) -> Mat3T {
     ]
 }
 
+/// The camera-space covariance Σc = M'M'ᵀ of each Gaussian, `M' = W·R·S` (`r`: the
+/// camera's rotation W as columns), as its six entries `[c00, c01, c02, c11, c12, c22]`, each
+/// `[N]`.
+fn camera_covariance(
+    quats: &Tensor<2>,
+    log_scales: Tensor<2>,
+    r: &[[f32; 3]; 3],
+) -> [Tensor<1>; 6] {
+    // Camera-space factor M' = W·R·S of the covariance Σc = M' M'ᵀ.
+    let rot = rotation_from_quats(quats);
+    let scales = log_scales.clamp(-LOG_SCALE_LIMIT, LOG_SCALE_LIMIT).exp();
+    let s = [column(&scales, 0), column(&scales, 1), column(&scales, 2)];
+    let m: Mat3T = std::array::from_fn(|i| {
+        std::array::from_fn(|j| {
+            (rot[0][j].clone().mul_scalar(r[0][i])
+                + rot[1][j].clone().mul_scalar(r[1][i])
+                + rot[2][j].clone().mul_scalar(r[2][i]))
+                * s[j].clone()
+        })
+    });
+    let cov = |i: usize, j: usize| {
+        m[i][0].clone() * m[j][0].clone()
+            + m[i][1].clone() * m[j][1].clone()
+            + m[i][2].clone() * m[j][2].clone()
+    };
+    [
+        cov(0, 0),
+        cov(0, 1),
+        cov(0, 2),
+        cov(1, 1),
+        cov(1, 2),
+        cov(2, 2),
+    ]
+}
+
+/// The screen-space covariance `J Σc Jᵀ` `(a, b, c)` (each `[N]`, before the blur) from the
+/// camera-space centres `xc`, `yc`, depth `z` (clamped to the valid range) and `cov`
+/// ([`camera_covariance`]), with the perspective Jacobian under gsplat's frustum clamp.
+fn screen_covariance(
+    camera: &Camera,
+    xc: &Tensor<1>,
+    yc: &Tensor<1>,
+    z: &Tensor<1>,
+    cov: [Tensor<1>; 6],
+) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+    let [c00, c01, c02, c11, c12, c22] = cov;
+    // Perspective Jacobian with gsplat's frustum clamp.
+    let (w, h) = (camera.width as f32, camera.height as f32);
+    let tan_x = 0.5 * w / camera.fx;
+    let tan_y = 0.5 * h / camera.fy;
+    let lim_x_pos = (w - camera.cx) / camera.fx + FRUSTUM_MARGIN * tan_x;
+    let lim_x_neg = camera.cx / camera.fx + FRUSTUM_MARGIN * tan_x;
+    let lim_y_pos = (h - camera.cy) / camera.fy + FRUSTUM_MARGIN * tan_y;
+    let lim_y_neg = camera.cy / camera.fy + FRUSTUM_MARGIN * tan_y;
+    let x_over_z = xc.clone() / z.clone();
+    let y_over_z = yc.clone() / z.clone();
+    let tx = x_over_z.clone().clamp(-lim_x_neg, lim_x_pos) * z.clone();
+    let ty = y_over_z.clone().clamp(-lim_y_neg, lim_y_pos) * z.clone();
+    let inv_z = z.clone().recip();
+    let inv_z2 = inv_z.clone() * inv_z.clone();
+    let j00 = inv_z.clone().mul_scalar(camera.fx);
+    let j11 = inv_z.mul_scalar(camera.fy);
+    let j02 = (tx * inv_z2.clone()).mul_scalar(-camera.fx);
+    let j12 = (ty * inv_z2).mul_scalar(-camera.fy);
+
+    let a = j00.clone() * j00.clone() * c00
+        + (j00.clone() * j02.clone() * c02.clone()).mul_scalar(2.0)
+        + j02.clone() * j02.clone() * c22.clone();
+    let b = j00.clone() * j11.clone() * c01
+        + j00 * j12.clone() * c02
+        + j02.clone() * j11.clone() * c12.clone()
+        + j02 * j12.clone() * c22.clone();
+    let c = j11.clone() * j11.clone() * c11
+        + (j11.clone() * j12.clone() * c12).mul_scalar(2.0)
+        + j12.clone() * j12 * c22;
+    (a, b, c)
+}
+
 /// Projects Gaussians into `camera` with SH evaluated up to `sh_degree` (clamped to the stored
 /// degree).
 pub fn project(gaussians: &Gaussians, camera: &Camera, sh_degree: u32) -> Projected {
@@ -140,61 +218,10 @@ pub fn project(gaussians: &Gaussians, camera: &Camera, sh_degree: u32) -> Projec
         .bool_and(zc.clone().lower_elem(FAR_PLANE));
     let z = zc.clone().mask_fill(depth_ok.clone().bool_not(), 1.0);
 
-    // Camera-space factor M' = W·R·S of the covariance Σc = M' M'ᵀ.
-    let rot = rotation_from_quats(&quats);
-    let scales = log_scales.clamp(-LOG_SCALE_LIMIT, LOG_SCALE_LIMIT).exp();
-    let s = [column(&scales, 0), column(&scales, 1), column(&scales, 2)];
-    let m: Mat3T = std::array::from_fn(|i| {
-        std::array::from_fn(|j| {
-            (rot[0][j].clone().mul_scalar(r[0][i])
-                + rot[1][j].clone().mul_scalar(r[1][i])
-                + rot[2][j].clone().mul_scalar(r[2][i]))
-                * s[j].clone()
-        })
-    });
-    let cov = |i: usize, j: usize| {
-        m[i][0].clone() * m[j][0].clone()
-            + m[i][1].clone() * m[j][1].clone()
-            + m[i][2].clone() * m[j][2].clone()
-    };
-    let (c00, c01, c02, c11, c12, c22) = (
-        cov(0, 0),
-        cov(0, 1),
-        cov(0, 2),
-        cov(1, 1),
-        cov(1, 2),
-        cov(2, 2),
-    );
-
-    // Perspective Jacobian with gsplat's frustum clamp.
-    let (w, h) = (camera.width as f32, camera.height as f32);
-    let tan_x = 0.5 * w / camera.fx;
-    let tan_y = 0.5 * h / camera.fy;
-    let lim_x_pos = (w - camera.cx) / camera.fx + FRUSTUM_MARGIN * tan_x;
-    let lim_x_neg = camera.cx / camera.fx + FRUSTUM_MARGIN * tan_x;
-    let lim_y_pos = (h - camera.cy) / camera.fy + FRUSTUM_MARGIN * tan_y;
-    let lim_y_neg = camera.cy / camera.fy + FRUSTUM_MARGIN * tan_y;
+    let cov = camera_covariance(&quats, log_scales, &r);
+    let (a, b, c) = screen_covariance(camera, &xc, &yc, &z, cov);
     let x_over_z = xc.clone() / z.clone();
     let y_over_z = yc.clone() / z.clone();
-    let tx = x_over_z.clone().clamp(-lim_x_neg, lim_x_pos) * z.clone();
-    let ty = y_over_z.clone().clamp(-lim_y_neg, lim_y_pos) * z.clone();
-    let inv_z = z.clone().recip();
-    let inv_z2 = inv_z.clone() * inv_z.clone();
-    let j00 = inv_z.clone().mul_scalar(camera.fx);
-    let j11 = inv_z.mul_scalar(camera.fy);
-    let j02 = (tx * inv_z2.clone()).mul_scalar(-camera.fx);
-    let j12 = (ty * inv_z2).mul_scalar(-camera.fy);
-
-    let a = j00.clone() * j00.clone() * c00
-        + (j00.clone() * j02.clone() * c02.clone()).mul_scalar(2.0)
-        + j02.clone() * j02.clone() * c22.clone();
-    let b = j00.clone() * j11.clone() * c01
-        + j00 * j12.clone() * c02
-        + j02.clone() * j11.clone() * c12.clone()
-        + j02 * j12.clone() * c22.clone();
-    let c = j11.clone() * j11.clone() * c11
-        + (j11.clone() * j12.clone() * c12).mul_scalar(2.0)
-        + j12.clone() * j12 * c22;
     let a = a.add_scalar(BLUR_2D);
     let c = c.add_scalar(BLUR_2D);
     // Uniform shrink of huge covariances (keeps the shape, keeps det in range).

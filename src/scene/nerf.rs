@@ -65,37 +65,7 @@ pub fn load(path: &Path) -> Result<Scene, SceneError> {
             p1: number("p1")?.unwrap_or(0.0) as f32,
             p2: number("p2")?.unwrap_or(0.0) as f32,
         };
-        let matrix = frame
-            .get("transform_matrix")
-            .and_then(Value::as_array)
-            .ok_or_else(|| SceneError::invalid(path, entry("transform_matrix"), "missing"))?;
-        let mut m = [[0.0f64; 4]; 4];
-        let bad = || {
-            SceneError::invalid(
-                path,
-                entry("transform_matrix"),
-                "must be a 4×4 (or 3×4) list of numbers",
-            )
-        };
-        if matrix.len() < 3 {
-            return Err(bad());
-        }
-        for (r, row) in matrix.iter().take(4).enumerate() {
-            let row = row
-                .as_array()
-                .filter(|row| row.len() == 4)
-                .ok_or_else(bad)?;
-            for (c, v) in row.iter().enumerate() {
-                m[r][c] = v.as_f64().ok_or_else(bad)?;
-            }
-        }
-        if !m.iter().flatten().all(|v| v.is_finite()) {
-            return Err(SceneError::invalid(
-                path,
-                entry("transform_matrix"),
-                "holds NaN or infinite values",
-            ));
-        }
+        let m = transform_matrix(path, frame, &entry("transform_matrix"))?;
         // OpenGL → OpenCV camera axes: negate the camera y and z columns.
         let col =
             |c: usize, sign: f32| Vec3::new(m[0][c] as f32, m[1][c] as f32, m[2][c] as f32) * sign;
@@ -131,6 +101,37 @@ pub fn load(path: &Path) -> Result<Scene, SceneError> {
     };
     scene.validate(path)?;
     Ok(scene)
+}
+
+/// The 4×4 (or 3×4: only the top three rows are read) `transform_matrix` of `frame`, finite;
+/// errors name `path` and `entry`.
+fn transform_matrix(path: &Path, frame: &Value, entry: &str) -> Result<[[f64; 4]; 4], SceneError> {
+    let matrix = frame
+        .get("transform_matrix")
+        .and_then(Value::as_array)
+        .ok_or_else(|| SceneError::invalid(path, entry, "missing"))?;
+    let mut m = [[0.0f64; 4]; 4];
+    let bad = || SceneError::invalid(path, entry, "must be a 4×4 (or 3×4) list of numbers");
+    if matrix.len() < 3 {
+        return Err(bad());
+    }
+    for (r, row) in matrix.iter().take(4).enumerate() {
+        let row = row
+            .as_array()
+            .filter(|row| row.len() == 4)
+            .ok_or_else(bad)?;
+        for (c, v) in row.iter().enumerate() {
+            m[r][c] = v.as_f64().ok_or_else(bad)?;
+        }
+    }
+    if !m.iter().flatten().all(|v| v.is_finite()) {
+        return Err(SceneError::invalid(
+            path,
+            entry,
+            "holds NaN or infinite values",
+        ));
+    }
+    Ok(m)
 }
 
 /// Writes a `transforms.json` for pinhole `views` (names relative to the file's folder), the

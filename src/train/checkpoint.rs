@@ -23,191 +23,237 @@ fn host<const D: usize>(t: &Tensor<D>) -> Result<(Vec<usize>, Vec<f32>)> {
     ))
 }
 
-fn put<const D: usize>(
-    map: &mut HostMap,
-    meta: &mut HashMap<String, String>,
-    name: &str,
-    p: &ParamTensor<D>,
-) -> Result<()> {
-    map.insert(format!("{name}.value"), host(&p.value)?);
-    if let Some(state) = &p.state {
-        let m = &state.momentum;
-        map.insert(format!("{name}.moment_1"), host(&m.moment_1)?);
-        map.insert(format!("{name}.moment_2"), host(&m.moment_2)?);
-        meta.insert(format!("{name}.time"), m.time.to_string());
+/// The tensors and metadata of a checkpoint on their way to the file: the trainer writes its
+/// own, each strategy its state ([`super::strategy::MethodStrategy::save`]).
+#[derive(Default)]
+pub struct CheckpointWriter {
+    /// Tensors read back to the host.
+    map: HostMap,
+    /// String metadata (JSON for structured values).
+    meta: HashMap<String, String>,
+}
+
+impl CheckpointWriter {
+    /// Writes `t` as tensor `key`.
+    pub fn tensor<const D: usize>(&mut self, key: &str, t: &Tensor<D>) -> Result<()> {
+        self.map.insert(key.to_string(), host(t)?);
+        Ok(())
     }
-    Ok(())
-}
 
-/// The rank-`D` tensor `key` of `map` on `device` (errors name `path` and the key).
-fn tensor_at<const D: usize>(
-    map: &HostMap,
-    key: &str,
-    device: &Device,
-    path: &Path,
-) -> Result<Tensor<D>> {
-    let (shape, values) = map
-        .get(key)
-        .with_context(|| format!("{}: tensor `{key}` is missing", path.display()))?;
-    ensure!(
-        shape.len() == D,
-        "{}: tensor `{key}` has rank {}, expected {D}",
-        path.display(),
-        shape.len()
-    );
-    ensure!(
-        values.len() == shape.iter().product::<usize>(),
-        "{}: tensor `{key}` holds {} values for shape {shape:?}",
-        path.display(),
-        values.len()
-    );
-    let dims: [usize; D] = std::array::from_fn(|i| shape[i]);
-    Ok(crate::gaussians::float_tensor(values.clone(), dims, device))
-}
-
-/// Checks that a loaded tensor `key` has the shape of the one it replaces, `expected` (the
-/// trainer built from this run's config), apart from the leading row count when `rows` gives
-/// it instead: a checkpoint of another model size fails here, naming the tensor, not later
-/// inside a kernel or a matmul.
-fn ensure_shape(
-    key: &str,
-    loaded: &[usize],
-    expected: &[usize],
-    rows: Option<usize>,
-    path: &Path,
-) -> Result<()> {
-    let mut want = expected.to_vec();
-    if let (Some(n), Some(first)) = (rows, want.first_mut()) {
-        *first = n;
-    }
-    ensure!(
-        loaded == want.as_slice(),
-        "{}: tensor `{key}` has shape {loaded:?}, this run expects {want:?}",
-        path.display()
-    );
-    Ok(())
-}
-
-fn get<const D: usize>(
-    map: &HostMap,
-    meta: &HashMap<String, String>,
-    name: &str,
-    device: &Device,
-    path: &Path,
-) -> Result<ParamTensor<D>> {
-    let tensor = |key: &str| tensor_at::<D>(map, key, device, path);
-    let value = tensor(&format!("{name}.value"))?;
-    let state = match meta.get(&format!("{name}.time")) {
-        Some(time) => {
-            let time: usize = time
-                .parse()
-                .with_context(|| format!("{}: `{name}.time` is not a count", path.display()))?;
-            let m1 = tensor(&format!("{name}.moment_1"))?;
-            let m2 = tensor(&format!("{name}.moment_2"))?;
-            ensure!(
-                m1.dims() == value.dims() && m2.dims() == value.dims(),
-                "{}: moments of `{name}` do not match its shape",
-                path.display()
-            );
-            Some(AdamState::new(AdaptiveMomentumState::new(time, m1, m2)))
+    /// Writes the optimised tensor `name`: `NAME.value`, and with Adam state
+    /// `NAME.moment_1`, `NAME.moment_2` and the step count as metadata `NAME.time`.
+    pub fn param<const D: usize>(&mut self, name: &str, p: &ParamTensor<D>) -> Result<()> {
+        self.tensor(&format!("{name}.value"), &p.value)?;
+        if let Some(state) = &p.state {
+            let m = &state.momentum;
+            self.tensor(&format!("{name}.moment_1"), &m.moment_1)?;
+            self.tensor(&format!("{name}.moment_2"), &m.moment_2)?;
+            self.meta(&format!("{name}.time"), m.time.to_string());
         }
-        None => None,
-    };
-    Ok(ParamTensor { value, state })
+        Ok(())
+    }
+
+    /// Writes metadata `key`.
+    pub fn meta(&mut self, key: &str, value: String) {
+        self.meta.insert(key.to_string(), value);
+    }
+
+    /// Writes the file at `path` atomically.
+    fn write(self, path: &Path) -> Result<()> {
+        let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = self
+            .map
+            .into_iter()
+            .map(|(k, (shape, values))| {
+                (
+                    k,
+                    values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+                    shape,
+                )
+            })
+            .collect();
+        let views: Vec<(String, TensorView)> = bytes
+            .iter()
+            .map(|(k, b, s)| Ok((k.clone(), TensorView::new(Dtype::F32, s.clone(), b)?)))
+            .collect::<Result<_, safetensors::SafeTensorError>>()?;
+        let data = safetensors::serialize(views, Some(self.meta))?;
+        crate::image_io::write_atomic(path, &data)
+    }
+}
+
+/// A checkpoint file's tensors and metadata, read for loading; every error names the file and
+/// the tensor or key.
+pub struct CheckpointReader<'a> {
+    /// Tensors on the host.
+    map: HostMap,
+    /// String metadata.
+    meta: HashMap<String, String>,
+    /// The file, for errors.
+    path: &'a Path,
+}
+
+impl<'a> CheckpointReader<'a> {
+    /// Reads the file at `path`.
+    pub fn open(path: &'a Path) -> Result<Self> {
+        let bytes = std::fs::read(path)
+            .with_context(|| format!("reading checkpoint {}", path.display()))?;
+        let file = SafeTensors::deserialize(&bytes)
+            .map_err(|e| anyhow::anyhow!("{}: not a checkpoint: {e}", path.display()))?;
+        let (_, header) = SafeTensors::read_metadata(&bytes)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let meta = header.metadata().clone().unwrap_or_default();
+        let mut map = HostMap::new();
+        for (name, view) in file.tensors() {
+            if view.dtype() != Dtype::F32 {
+                bail!("{}: tensor `{name}` is not F32", path.display());
+            }
+            let values = view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
+            map.insert(name, (view.shape().to_vec(), values));
+        }
+        Ok(Self { map, meta, path })
+    }
+
+    /// The file read.
+    pub fn path(&self) -> &Path {
+        self.path
+    }
+
+    /// Metadata `key`, if present.
+    pub fn meta(&self, key: &str) -> Option<&String> {
+        self.meta.get(key)
+    }
+
+    /// Metadata `key` parsed as JSON; `None` when absent (errors: present but invalid).
+    pub fn meta_json<T: serde::de::DeserializeOwned>(&self, key: &str) -> Result<Option<T>> {
+        self.meta
+            .get(key)
+            .map(|text| {
+                serde_json::from_str(text)
+                    .with_context(|| format!("{}: `{key}` is not valid", self.path.display()))
+            })
+            .transpose()
+    }
+
+    /// Whether tensor `key` is present.
+    pub fn has(&self, key: &str) -> bool {
+        self.map.contains_key(key)
+    }
+
+    /// The rank-`D` tensor `key` on `device`.
+    pub fn tensor<const D: usize>(&self, key: &str, device: &Device) -> Result<Tensor<D>> {
+        let path = self.path;
+        let (shape, values) = self
+            .map
+            .get(key)
+            .with_context(|| format!("{}: tensor `{key}` is missing", path.display()))?;
+        ensure!(
+            shape.len() == D,
+            "{}: tensor `{key}` has rank {}, expected {D}",
+            path.display(),
+            shape.len()
+        );
+        ensure!(
+            values.len() == shape.iter().product::<usize>(),
+            "{}: tensor `{key}` holds {} values for shape {shape:?}",
+            path.display(),
+            values.len()
+        );
+        let dims: [usize; D] = std::array::from_fn(|i| shape[i]);
+        Ok(crate::gaussians::float_tensor(values.clone(), dims, device))
+    }
+
+    /// The optimised tensor `name` ([`CheckpointWriter::param`]) on `device`.
+    pub fn param<const D: usize>(&self, name: &str, device: &Device) -> Result<ParamTensor<D>> {
+        let path = self.path;
+        let value = self.tensor::<D>(&format!("{name}.value"), device)?;
+        let state = match self.meta.get(&format!("{name}.time")) {
+            Some(time) => {
+                let time: usize = time
+                    .parse()
+                    .with_context(|| format!("{}: `{name}.time` is not a count", path.display()))?;
+                let m1 = self.tensor::<D>(&format!("{name}.moment_1"), device)?;
+                let m2 = self.tensor::<D>(&format!("{name}.moment_2"), device)?;
+                ensure!(
+                    m1.dims() == value.dims() && m2.dims() == value.dims(),
+                    "{}: moments of `{name}` do not match its shape",
+                    path.display()
+                );
+                Some(AdamState::new(AdaptiveMomentumState::new(time, m1, m2)))
+            }
+            None => None,
+        };
+        Ok(ParamTensor { value, state })
+    }
+
+    /// [`Self::param`] that must have the shape of `like` (the tensor it replaces).
+    pub fn param_like<const D: usize>(
+        &self,
+        name: &str,
+        like: &ParamTensor<D>,
+        device: &Device,
+    ) -> Result<ParamTensor<D>> {
+        let loaded = self.param::<D>(name, device)?;
+        self.ensure_shape(name, &loaded.value.dims(), &like.value.dims(), None)?;
+        Ok(loaded)
+    }
+
+    /// Checks that a loaded tensor `key` has the shape of the one it replaces, `expected` (the
+    /// trainer built from this run's config), apart from the leading row count when `rows`
+    /// gives it instead: a checkpoint of another model size fails here, naming the tensor,
+    /// not later inside a kernel or a matmul.
+    pub fn ensure_shape(
+        &self,
+        key: &str,
+        loaded: &[usize],
+        expected: &[usize],
+        rows: Option<usize>,
+    ) -> Result<()> {
+        let mut want = expected.to_vec();
+        if let (Some(n), Some(first)) = (rows, want.first_mut()) {
+            *first = n;
+        }
+        ensure!(
+            loaded == want.as_slice(),
+            "{}: tensor `{key}` has shape {loaded:?}, this run expects {want:?}",
+            self.path.display()
+        );
+        Ok(())
+    }
 }
 
 /// Writes `trainer` and `extra` metadata (e.g. the loss history as JSON) to `path`.
 pub fn save(path: &Path, trainer: &Trainer, extra: &BTreeMap<String, String>) -> Result<()> {
-    let mut map = HostMap::new();
-    let mut meta: HashMap<String, String> =
-        extra.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    let mut w = CheckpointWriter::default();
+    for (k, v) in extra {
+        w.meta(k, v.clone());
+    }
     let p = &trainer.params;
-    put(&mut map, &mut meta, "means", &p.means)?;
-    put(&mut map, &mut meta, "log_scales", &p.log_scales)?;
-    put(&mut map, &mut meta, "quats", &p.quats)?;
-    put(&mut map, &mut meta, "sh_dc", &p.sh_dc)?;
+    w.param("means", &p.means)?;
+    w.param("log_scales", &p.log_scales)?;
+    w.param("quats", &p.quats)?;
+    w.param("sh_dc", &p.sh_dc)?;
     if let Some(rest) = &p.sh_rest {
-        put(&mut map, &mut meta, "sh_rest", rest)?;
+        w.param("sh_rest", rest)?;
     }
-    put(&mut map, &mut meta, "opacity_logits", &p.opacity_logits)?;
-    map.insert("stats.grad_sum".into(), host(&trainer.stats.grad_sum)?);
-    map.insert(
-        "stats.visible_count".into(),
-        host(&trainer.stats.visible_count)?,
-    );
-    map.insert("stats.max_radius".into(), host(&trainer.stats.max_radius)?);
+    w.param("opacity_logits", &p.opacity_logits)?;
+    w.tensor("stats.grad_sum", &trainer.stats.grad_sum)?;
+    w.tensor("stats.visible_count", &trainer.stats.visible_count)?;
+    w.tensor("stats.max_radius", &trainer.stats.max_radius)?;
     for (i, view) in trainer.exposure.views.iter().enumerate() {
-        put(&mut map, &mut meta, &format!("exposure.{i}"), view)?;
+        w.param(&format!("exposure.{i}"), view)?;
     }
-    if let Some(mask) = &trainer.mask {
-        let mlp = &mask.mlp;
-        put(
-            &mut map,
-            &mut meta,
-            "mask.hidden_weight",
-            &mlp.hidden_weight,
-        )?;
-        put(&mut map, &mut meta, "mask.hidden_bias", &mlp.hidden_bias)?;
-        put(
-            &mut map,
-            &mut meta,
-            "mask.output_weight",
-            &mlp.output_weight,
-        )?;
-        put(&mut map, &mut meta, "mask.output_bias", &mlp.output_bias)?;
-        // f64 bins as JSON metadata: exact, so a resumed run repeats the uninterrupted one.
-        meta.insert(
-            "mask.histogram".into(),
-            serde_json::to_string(&mask.histogram.bins).expect("numbers serialise"),
-        );
-        meta.insert(
-            "mask.reset_recovery".into(),
-            serde_json::to_string(&mask.recovery).expect("the gate's state serialises"),
-        );
-    }
-    if let Some(all) = &trainer.harmonized {
-        // Supports per view (null = not harmonised); Ĥ and S^{10k} as tensors.
-        let supports: Vec<Option<&Vec<usize>>> = all
-            .iter()
-            .map(|h| h.as_ref().map(|h| &h.supports))
-            .collect();
-        meta.insert(
-            "harmonized".into(),
-            serde_json::to_string(&supports).expect("indices serialise"),
-        );
-        for (i, h) in all.iter().enumerate() {
-            if let Some(h) = h {
-                map.insert(format!("harmonized.{i}.image"), host(&h.image)?);
-                map.insert(format!("harmonized.{i}.mask"), host(&h.frozen_mask)?);
-                if let Some(fill) = &h.fill {
-                    map.insert(format!("harmonized.{i}.fill"), host(fill)?);
-                }
-            }
-        }
-    }
-    meta.insert("iteration".into(), trainer.iteration.to_string());
-    meta.insert(
-        "sizing".into(),
+    trainer.method().save(&mut w)?;
+    w.meta("iteration", trainer.iteration.to_string());
+    w.meta(
+        "sizing",
         serde_json::to_string(&trainer.sizing).expect("sizing state serialises"),
     );
-    meta.insert("config".into(), trainer.config.to_toml());
-    meta.insert("num_views".into(), trainer.views.len().to_string());
-    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = map
-        .into_iter()
-        .map(|(k, (shape, values))| {
-            (
-                k,
-                values.iter().flat_map(|v| v.to_le_bytes()).collect(),
-                shape,
-            )
-        })
-        .collect();
-    let views: Vec<(String, TensorView)> = bytes
-        .iter()
-        .map(|(k, b, s)| Ok((k.clone(), TensorView::new(Dtype::F32, s.clone(), b)?)))
-        .collect::<Result<_, safetensors::SafeTensorError>>()?;
-    let data = safetensors::serialize(views, Some(meta))?;
-    crate::image_io::write_atomic(path, &data)
+    w.meta("config", trainer.config.to_toml());
+    w.meta("num_views", trainer.views.len().to_string());
+    w.write(path)
 }
 
 /// Metadata of a checkpoint file (iteration, config, and what the writer added).
@@ -221,27 +267,9 @@ pub fn read_metadata(path: &Path) -> Result<HashMap<String, String>> {
 
 /// Restores `trainer` (built with the same views and config) from `path`.
 pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
-    let bytes =
-        std::fs::read(path).with_context(|| format!("reading checkpoint {}", path.display()))?;
-    let file = SafeTensors::deserialize(&bytes)
-        .map_err(|e| anyhow::anyhow!("{}: not a checkpoint: {e}", path.display()))?;
-    let (_, header) = SafeTensors::read_metadata(&bytes)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let meta = header.metadata().clone().unwrap_or_default();
-    let mut map = HostMap::new();
-    for (name, view) in file.tensors() {
-        if view.dtype() != Dtype::F32 {
-            bail!("{}: tensor `{name}` is not F32", path.display());
-        }
-        let values = view
-            .data()
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect();
-        map.insert(name, (view.shape().to_vec(), values));
-    }
-    let views: usize = meta
-        .get("num_views")
+    let r = CheckpointReader::open(path)?;
+    let views: usize = r
+        .meta("num_views")
         .and_then(|v| v.parse().ok())
         .context("checkpoint has no `num_views`")?;
     ensure!(
@@ -251,68 +279,11 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
         trainer.views.len()
     );
     let device = trainer.device().clone();
-    let params = GaussianParams {
-        means: get(&map, &meta, "means", &device, path)?,
-        log_scales: get(&map, &meta, "log_scales", &device, path)?,
-        quats: get(&map, &meta, "quats", &device, path)?,
-        sh_dc: get(&map, &meta, "sh_dc", &device, path)?,
-        sh_rest: if map.contains_key("sh_rest.value") {
-            Some(get(&map, &meta, "sh_rest", &device, path)?)
-        } else {
-            None
-        },
-        opacity_logits: get(&map, &meta, "opacity_logits", &device, path)?,
-    };
-    ensure!(
-        params.sh_degree() == trainer.config.model.sh_degree,
-        "{}: checkpoint has SH degree {}, the config asks for {}",
-        path.display(),
-        params.sh_degree(),
-        trainer.config.model.sh_degree
-    );
-    // Every Gaussian tensor has the same row count and the widths this config gives.
+    let params = load_params(&r, &trainer.params, trainer.config.model.sh_degree, &device)?;
     let rows = params.means.value.dims()[0];
-    let old = &trainer.params;
-    let mut shapes: Vec<(&str, Vec<usize>, Vec<usize>)> = vec![
-        (
-            "means",
-            params.means.value.dims().to_vec(),
-            old.means.value.dims().to_vec(),
-        ),
-        (
-            "log_scales",
-            params.log_scales.value.dims().to_vec(),
-            old.log_scales.value.dims().to_vec(),
-        ),
-        (
-            "quats",
-            params.quats.value.dims().to_vec(),
-            old.quats.value.dims().to_vec(),
-        ),
-        (
-            "sh_dc",
-            params.sh_dc.value.dims().to_vec(),
-            old.sh_dc.value.dims().to_vec(),
-        ),
-        (
-            "opacity_logits",
-            params.opacity_logits.value.dims().to_vec(),
-            old.opacity_logits.value.dims().to_vec(),
-        ),
-    ];
-    if let (Some(new), Some(old)) = (&params.sh_rest, &old.sh_rest) {
-        shapes.push((
-            "sh_rest",
-            new.value.dims().to_vec(),
-            old.value.dims().to_vec(),
-        ));
-    }
-    for (key, loaded, expected) in &shapes {
-        ensure_shape(key, loaded, expected, Some(rows), path)?;
-    }
     let stat = |key: &str| -> Result<Tensor<1>> {
-        let t = tensor_at::<1>(&map, key, &device, path)?;
-        ensure_shape(key, &t.dims(), &[rows], None, path)?;
+        let t = r.tensor::<1>(key, &device)?;
+        r.ensure_shape(key, &t.dims(), &[rows], None)?;
         Ok(t)
     };
     trainer.stats.grad_sum = stat("stats.grad_sum")?;
@@ -320,98 +291,63 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<()> {
     trainer.stats.max_radius = stat("stats.max_radius")?;
     for i in 0..trainer.exposure.views.len() {
         let key = format!("exposure.{i}");
-        let loaded = get(&map, &meta, &key, &device, path)?;
-        let expected = trainer.exposure.views[i].value.dims();
-        ensure_shape(&key, &loaded.value.dims(), &expected, None, path)?;
-        trainer.exposure.views[i] = loaded;
+        trainer.exposure.views[i] = r.param_like(&key, &trainer.exposure.views[i], &device)?;
     }
-    if let Some(mask) = &mut trainer.mask {
-        // The MLP lives on the mask's feature device (the CPU tensor backend beside lavapipe).
-        let fd = mask.feature_device.clone();
-        let mlp = &mut mask.mlp;
-        macro_rules! load_same_shape {
-            ($field:ident, $key:literal) => {{
-                let loaded = get(&map, &meta, $key, &fd, path)?;
-                ensure_shape(
-                    $key,
-                    &loaded.value.dims(),
-                    &mlp.$field.value.dims(),
-                    None,
-                    path,
-                )?;
-                mlp.$field = loaded;
-            }};
-        }
-        load_same_shape!(hidden_weight, "mask.hidden_weight");
-        load_same_shape!(hidden_bias, "mask.hidden_bias");
-        load_same_shape!(output_weight, "mask.output_weight");
-        load_same_shape!(output_bias, "mask.output_bias");
-        let bins: Vec<f64> = meta
-            .get("mask.histogram")
-            .and_then(|h| serde_json::from_str(h).ok())
-            .with_context(|| {
-                format!("{}: `mask.histogram` is missing or invalid", path.display())
-            })?;
-        ensure!(
-            bins.len() == mask.histogram.bins.len(),
-            "{}: `mask.histogram` has {} bins, the config asks for {}",
-            path.display(),
-            bins.len(),
-            mask.histogram.bins.len()
-        );
-        mask.histogram.bins = bins;
-        // Absent in checkpoints from before the gate: not recovering from a reset.
-        if let Some(text) = meta.get("mask.reset_recovery") {
-            mask.recovery = serde_json::from_str(text).with_context(|| {
-                format!("{}: `mask.reset_recovery` is not valid", path.display())
-            })?;
-        }
-    }
-    if let Some(text) = meta.get("harmonized") {
-        let supports: Vec<Option<Vec<usize>>> = serde_json::from_str(text)
-            .with_context(|| format!("{}: `harmonized` is not valid JSON", path.display()))?;
-        ensure!(
-            supports.len() == trainer.views.len(),
-            "{}: `harmonized` lists {} views, this run has {}",
-            path.display(),
-            supports.len(),
-            trainer.views.len()
-        );
-        let mut views = Vec::with_capacity(supports.len());
-        for (i, s) in supports.into_iter().enumerate() {
-            views.push(match s {
-                None => None,
-                Some(supports) => {
-                    let image =
-                        tensor_at::<3>(&map, &format!("harmonized.{i}.image"), &device, path)?;
-                    let frozen_mask =
-                        tensor_at::<2>(&map, &format!("harmonized.{i}.mask"), &device, path)?;
-                    let fill_key = format!("harmonized.{i}.fill");
-                    let fill = map
-                        .contains_key(&fill_key)
-                        .then(|| tensor_at::<2>(&map, &fill_key, &device, path))
-                        .transpose()?;
-                    Some(super::harmonize::HarmonizedView {
-                        image,
-                        frozen_mask,
-                        supports,
-                        fill,
-                        panel: None,
-                    })
-                }
-            });
-        }
-        trainer.set_harmonized(views);
-    }
+    trainer.method_mut().load(&r)?;
     trainer.params = params;
     // Checkpoints from before automatic sizing hold no decisions: a fixed run has none.
-    if let Some(text) = meta.get("sizing") {
-        trainer.sizing = serde_json::from_str(text)
-            .with_context(|| format!("{}: `sizing` is not valid JSON", path.display()))?;
+    if let Some(sizing) = r.meta_json("sizing")? {
+        trainer.sizing = sizing;
     }
-    trainer.iteration = meta
-        .get("iteration")
+    trainer.iteration = r
+        .meta("iteration")
         .and_then(|v| v.parse().ok())
         .context("checkpoint has no `iteration`")?;
     Ok(())
+}
+
+/// The Gaussians of checkpoint `r`, checked against `old` (the trainer's, built from this
+/// run's config): every tensor has one row count and the widths of `degree`.
+fn load_params(
+    r: &CheckpointReader,
+    old: &GaussianParams,
+    degree: u32,
+    device: &Device,
+) -> Result<GaussianParams> {
+    let params = GaussianParams {
+        means: r.param("means", device)?,
+        log_scales: r.param("log_scales", device)?,
+        quats: r.param("quats", device)?,
+        sh_dc: r.param("sh_dc", device)?,
+        sh_rest: if r.has("sh_rest.value") {
+            Some(r.param("sh_rest", device)?)
+        } else {
+            None
+        },
+        opacity_logits: r.param("opacity_logits", device)?,
+    };
+    ensure!(
+        params.sh_degree() == degree,
+        "{}: checkpoint has SH degree {}, the config asks for {degree}",
+        r.path().display(),
+        params.sh_degree(),
+    );
+    let rows = params.means.value.dims()[0];
+    let pairs = |new: &GaussianParams| -> Vec<(&'static str, Vec<usize>)> {
+        let mut v = vec![
+            ("means", new.means.value.dims().to_vec()),
+            ("log_scales", new.log_scales.value.dims().to_vec()),
+            ("quats", new.quats.value.dims().to_vec()),
+            ("sh_dc", new.sh_dc.value.dims().to_vec()),
+            ("opacity_logits", new.opacity_logits.value.dims().to_vec()),
+        ];
+        if let Some(rest) = &new.sh_rest {
+            v.push(("sh_rest", rest.value.dims().to_vec()));
+        }
+        v
+    };
+    for ((key, loaded), (_, expected)) in pairs(&params).iter().zip(pairs(old)) {
+        r.ensure_shape(key, loaded, &expected, Some(rows))?;
+    }
+    Ok(params)
 }

@@ -431,14 +431,34 @@ impl TrainConfig {
         toml::to_string_pretty(self).expect("config serialises")
     }
 
-    /// Checks value ranges.
+    /// Checks value ranges; the first value out of range is the error, naming `source` and
+    /// the key.
     pub fn validate(&self, source: &str) -> Result<(), ConfigError> {
-        let range = |key: &'static str, value: String, reason: &'static str| ConfigError::Range {
+        self.check_counts(source)?;
+        self.check_harmonize(source)?;
+        self.check_values(source)?;
+        self.check_sections(source)
+    }
+
+    /// An out-of-range error of `source`.
+    fn range_error(
+        source: &str,
+        key: &'static str,
+        value: String,
+        reason: &'static str,
+    ) -> ConfigError {
+        ConfigError::Range {
             path: source.to_string(),
             key,
             value,
             reason,
-        };
+        }
+    }
+
+    /// Counts and sizes: iterations, SH degree and interval, Gaussian cap, the random
+    /// initialisation's scale, the densification interval.
+    fn check_counts(&self, source: &str) -> Result<(), ConfigError> {
+        let range = |key, value, reason| Self::range_error(source, key, value, reason);
         let s = &self.schedule;
         if s.iterations == Count::Fixed(0) {
             return Err(range(
@@ -479,6 +499,12 @@ impl TrainConfig {
         if self.densify.interval == 0 {
             return Err(range("densify.interval", "0".into(), "must be ≥ 1"));
         }
+        Ok(())
+    }
+
+    /// `[harmonize]`'s counts and shares.
+    fn check_harmonize(&self, source: &str) -> Result<(), ConfigError> {
+        let range = |key, value, reason| Self::range_error(source, key, value, reason);
         let h = &self.harmonize;
         if h.views < 2 {
             return Err(range(
@@ -518,6 +544,13 @@ impl TrainConfig {
                 "must be a number ≥ 0",
             ));
         }
+        Ok(())
+    }
+
+    /// Loss weights, data scale, background, learning rates and every remaining float: finite
+    /// and in range.
+    fn check_values(&self, source: &str) -> Result<(), ConfigError> {
+        let range = |key, value, reason| Self::range_error(source, key, value, reason);
         if !(0.0..=1.0).contains(&self.loss.ssim_weight) {
             return Err(range(
                 "loss.ssim_weight",
@@ -560,8 +593,21 @@ impl TrainConfig {
                 return Err(range(key, value.to_string(), "must be finite and ≥ 0"));
             }
         }
-        // Every remaining float: finite and in range (a NaN threshold would silently switch
-        // densification or pruning off; a zero Adam epsilon divides by zero on the first step).
+        self.check_floats(source)?;
+        if self.lr.means_start > 0.0 && self.lr.means_end <= 0.0 {
+            return Err(range(
+                "lr.means_end",
+                self.lr.means_end.to_string(),
+                "must be > 0 for the log-linear decay",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Thresholds, shares and tolerances: finite and in range (a NaN threshold would silently
+    /// switch densification or pruning off; a zero Adam epsilon divides by zero on the first
+    /// step).
+    fn check_floats(&self, source: &str) -> Result<(), ConfigError> {
         let d = &self.densify;
         let rd = &self.robust_densify;
         let floats: [(&'static str, f64, f64, f64, &'static str); 9] = [
@@ -631,16 +677,15 @@ impl TrainConfig {
         ];
         for (key, value, low, high, reason) in floats {
             if !(value.is_finite() && value >= low && value <= high) {
-                return Err(range(key, value.to_string(), reason));
+                return Err(Self::range_error(source, key, value.to_string(), reason));
             }
         }
-        if self.lr.means_start > 0.0 && self.lr.means_end <= 0.0 {
-            return Err(range(
-                "lr.means_end",
-                self.lr.means_end.to_string(),
-                "must be > 0 for the log-linear decay",
-            ));
-        }
+        Ok(())
+    }
+
+    /// The sections with rules of their own (mask, sizing, kernels), the stage boundaries and
+    /// the run length.
+    fn check_sections(&self, source: &str) -> Result<(), ConfigError> {
         let invalid = |message: String| ConfigError::Invalid {
             path: source.to_string(),
             message,

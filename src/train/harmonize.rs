@@ -261,141 +261,156 @@ pub fn harmonize_views(
     if runner.model.is_geometry() {
         summary.floaters = floaters.iter().filter(|&&f| f).count();
     }
-    let event_scene = if summary.floaters == 0 {
-        gaussians.clone()
-    } else {
-        let keep: Vec<i64> = (0..floaters.len() as i64)
-            .filter(|&k| !floaters[k as usize])
-            .collect();
-        let n = keep.len();
-        let rows = Tensor::<1, burn::tensor::Int>::from_data(
-            TensorData::new(keep, [n]),
-            &gaussians.means.val().device(),
-        );
-        crate::gaussians::GaussianTensors::from_module(gaussians)
-            .select_rows(&rows)
-            .to_module()
-    };
-    let cameras: Vec<Camera> = views.iter().map(|v| v.camera.clone()).collect();
-    let host_masks: Vec<Vec<f32>> = views.iter().map(|v| host(v.static_mask.clone())).collect();
-    let selection = config.selection();
     let s = runner.image_size();
-    let erosion = odd_at_least_1(EROSION_AT_512 * s / REFERENCE_SIZE);
+    let event = Event {
+        runner,
+        views,
+        scene: if summary.floaters == 0 {
+            gaussians.clone()
+        } else {
+            without_floaters(gaussians, &floaters)
+        },
+        cameras: views.iter().map(|v| v.camera.clone()).collect(),
+        host_masks: views.iter().map(|v| host(v.static_mask.clone())).collect(),
+        fishers,
+        size: s,
+        erosion: odd_at_least_1(EROSION_AT_512 * s / REFERENCE_SIZE),
+        sh_degree,
+        extent,
+        config,
+    };
     let mut out = Vec::with_capacity(views.len());
-    for (t, view) in views.iter().enumerate() {
-        if host_masks[t].iter().all(|&m| m >= 0.5) {
-            summary.unmasked += 1;
-            out.push(None);
-            continue;
-        }
-        if relevant_gaussians(&fishers[t], &selection).is_empty() {
-            summary.no_relevant_gaussians += 1;
-            out.push(None);
-            continue;
-        }
-        let supports = select_supports(t, &fishers, &cameras, extent, &selection);
-        let supports =
-            supports_by_strategy(config.selection, t, supports, &cameras, extent, &selection);
-        if supports.is_empty() {
-            summary.too_few_supports += 1;
-            out.push(None);
-            continue;
-        }
-        if !config.oracle_dir.is_empty() {
-            let clean = oracle_image(Path::new(&config.oracle_dir), view)?;
-            let keep = view.static_mask.clone().unsqueeze_dim::<3>(2);
-            out.push(Some(HarmonizedView {
-                image: view.image.clone() * keep.clone() + clean * keep.neg().add_scalar(1.0),
-                frozen_mask: view.static_mask.clone(),
-                supports: supports.iter().map(|s| s.view).collect(),
-                fill: None,
-                panel: None,
-            }));
-            continue;
-        }
-        let group: Vec<usize> = std::iter::once(t)
-            .chain(supports.iter().map(|s| s.view))
-            .collect();
-        let square = |i: usize| -> (Camera, Vec<f32>, Vec<f32>) {
-            let c = &cameras[i];
-            let (w, h) = (c.width, c.height);
-            let mask = resize_nearest(&host_masks[i], w as usize, h as usize, s);
-            let mask = host(crate::mask::erode(
-                Tensor::from_data(TensorData::new(mask, [s, s]), &runner.device),
-                erosion,
-            ));
-            let rgb = resize_rgb(
-                host(views[i].image.clone()),
-                w,
-                h,
-                s as u32,
-                s as u32,
-                image::imageops::FilterType::Lanczos3,
-            );
-            (scale_camera(c, s as u32, s as u32), rgb, mask)
-        };
-        if runner.model.is_geometry() {
-            let squares: Vec<_> = group.iter().map(|&i| square(i)).collect();
-            let options = crate::render::RenderOptions {
-                sh_degree,
-                ..Default::default()
-            };
-            // Colour, depth and opacity of each view of the group (opacity: the target's).
-            let renders: Vec<(Vec<f32>, Vec<f32>, Tensor<2>)> = squares
-                .iter()
-                .map(|(camera, _, _)| {
-                    let out = crate::render::render(&event_scene, camera, &options);
-                    (host(out.rgb), host(out.depth), out.alpha)
-                })
-                .collect();
-            let target_alpha = host(renders[0].2.clone());
-            let names: Vec<String> = group
-                .iter()
-                .map(|&i| format!("training view {i}"))
-                .collect();
-            let gview = |k: usize| crate::harmonizer::warp::GeometryView {
-                name: &names[k],
-                camera: &squares[k].0,
-                rgb: &squares[k].1,
-                depth: &renders[k].1,
-                static_mask: &squares[k].2,
-            };
-            let supports_g: Vec<_> = (1..group.len()).map(gview).collect();
-            let input =
-                crate::harmonizer::GeometryInput::build(&gview(0), &renders[0].0, &supports_g)?;
-            let predicted = host(runner.model.forward_geometry(&input, &runner.device)?);
-            // Real pixels outside the mask (the geometry model's output is a fill, not a view).
-            let image = back_to_training_resolution(predicted.clone(), s, view, true);
-            let panel = event_panel(&input, &squares, predicted, s, &view.image.device());
-            let fillable = input.confident_pixels(
-                &target_alpha,
-                FILL_MIN_ALPHA,
-                config.fill_min_agreeing,
-                config.fill_max_spread,
-            );
-            let (w, h) = (view.camera.width as usize, view.camera.height as usize);
-            let fill = resize_nearest_rect(&fillable, s, s, w, h);
-            if fill_share(&fill, &host_masks[t]) < config.min_fill_share {
-                summary.low_fill += 1;
-                out.push(None);
-                continue;
+    for t in 0..views.len() {
+        out.push(match event.harmonize(t)? {
+            ViewOutcome::Harmonized(h) => Some(*h),
+            ViewOutcome::Unmasked => {
+                summary.unmasked += 1;
+                None
             }
-            // Static pixels of the frozen mask are always trusted (real pixels there).
-            let fill = Tensor::<2>::from_data(TensorData::new(fill, [h, w]), &view.image.device())
-                .max_pair(view.static_mask.clone());
-            out.push(Some(HarmonizedView {
+            ViewOutcome::NoRelevantGaussians => {
+                summary.no_relevant_gaussians += 1;
+                None
+            }
+            ViewOutcome::TooFewSupports => {
+                summary.too_few_supports += 1;
+                None
+            }
+            ViewOutcome::LowFill => {
+                summary.low_fill += 1;
+                None
+            }
+        });
+    }
+    Ok((out, summary))
+}
+
+/// `gaussians` without the rows `floaters` marks.
+fn without_floaters(gaussians: &Gaussians, floaters: &[bool]) -> Gaussians {
+    let keep: Vec<i64> = (0..floaters.len() as i64)
+        .filter(|&k| !floaters[k as usize])
+        .collect();
+    let n = keep.len();
+    let rows = Tensor::<1, burn::tensor::Int>::from_data(
+        TensorData::new(keep, [n]),
+        &gaussians.means.val().device(),
+    );
+    crate::gaussians::GaussianTensors::from_module(gaussians)
+        .select_rows(&rows)
+        .to_module()
+}
+
+/// What the event did with one view.
+enum ViewOutcome {
+    /// Harmonised.
+    Harmonized(Box<HarmonizedView>),
+    /// Its frozen mask has no masked pixel.
+    Unmasked,
+    /// No Gaussian relevant to its masked pixels.
+    NoRelevantGaussians,
+    /// Too few supports passed the selection.
+    TooFewSupports,
+    /// The supervised share of its masked pixels is below `harmonize.min_fill_share`.
+    LowFill,
+}
+
+/// One event's inputs, shared by its views.
+struct Event<'a> {
+    /// The harmonizer.
+    runner: &'a HarmonizerRunner,
+    /// Every training view with its frozen mask.
+    views: &'a [EventView<'a>],
+    /// The scene a geometry event renders (the floaters left out).
+    scene: Gaussians,
+    /// The views' cameras.
+    cameras: Vec<Camera>,
+    /// `[H·W]` frozen masks on the host.
+    host_masks: Vec<Vec<f32>>,
+    /// Per-view Fisher scores of the Gaussians ([`view_fisher`]).
+    fishers: Vec<super::support::ViewFisher>,
+    /// The harmonizer's square input size S.
+    size: usize,
+    /// Erosion of the masks at S (odd, pixels).
+    erosion: usize,
+    /// The active SH degree.
+    sh_degree: u32,
+    /// Scene extent E.
+    extent: f32,
+    /// `[harmonize]`.
+    config: &'a HarmonizeConfig,
+}
+
+impl Event<'_> {
+    /// Harmonises view `t` or says why not.
+    fn harmonize(&self, t: usize) -> Result<ViewOutcome> {
+        let view = &self.views[t];
+        if self.host_masks[t].iter().all(|&m| m >= 0.5) {
+            return Ok(ViewOutcome::Unmasked);
+        }
+        let selection = self.config.selection();
+        if relevant_gaussians(&self.fishers[t], &selection).is_empty() {
+            return Ok(ViewOutcome::NoRelevantGaussians);
+        }
+        let (cameras, extent) = (&self.cameras, self.extent);
+        let supports = select_supports(t, &self.fishers, cameras, extent, &selection);
+        let supports = supports_by_strategy(
+            self.config.selection,
+            t,
+            supports,
+            cameras,
+            extent,
+            &selection,
+        );
+        if supports.is_empty() {
+            return Ok(ViewOutcome::TooFewSupports);
+        }
+        let support_views: Vec<usize> = supports.iter().map(|s| s.view).collect();
+        let harmonized = |image, fill, panel| {
+            Ok(ViewOutcome::Harmonized(Box::new(HarmonizedView {
                 image,
                 frozen_mask: view.static_mask.clone(),
-                supports: supports.iter().map(|s| s.view).collect(),
-                fill: Some(fill),
-                panel: Some(panel),
-            }));
-            continue;
+                supports: support_views.clone(),
+                fill,
+                panel,
+            })))
+        };
+        if !self.config.oracle_dir.is_empty() {
+            let clean = oracle_image(Path::new(&self.config.oracle_dir), view)?;
+            let keep = view.static_mask.clone().unsqueeze_dim::<3>(2);
+            let image = view.image.clone() * keep.clone() + clean * keep.neg().add_scalar(1.0);
+            return harmonized(image, None, None);
         }
+        let group: Vec<usize> = std::iter::once(t).chain(support_views.clone()).collect();
+        if self.runner.model.is_geometry() {
+            return match self.geometry_fill(t, &group)? {
+                Some((image, fill, panel)) => harmonized(image, Some(fill), Some(panel)),
+                None => Ok(ViewOutcome::LowFill),
+            };
+        }
+        let s = self.size;
         let context = group
             .iter()
             .map(|&i| {
-                let (camera, rgb, static_mask) = square(i);
+                let (camera, rgb, static_mask) = self.square(i);
                 ContextView {
                     camera,
                     rgb,
@@ -407,17 +422,91 @@ pub fn harmonize_views(
             context,
             queries: vec![scale_camera(view.camera, s as u32, s as u32)],
         };
-        let predicted = host(runner.model.forward(&input, &runner.device)?);
-        let image = back_to_training_resolution(predicted, s, view, config.composite);
-        out.push(Some(HarmonizedView {
-            image,
-            frozen_mask: view.static_mask.clone(),
-            supports: supports.iter().map(|s| s.view).collect(),
-            fill: None,
-            panel: None,
-        }));
+        let predicted = host(self.runner.model.forward(&input, &self.runner.device)?);
+        let image = back_to_training_resolution(predicted, s, view, self.config.composite);
+        harmonized(image, None, None)
     }
-    Ok((out, summary))
+
+    /// View `i` at the harmonizer's S×S: camera, `[S·S·3]` image, `[S·S]` eroded frozen mask.
+    fn square(&self, i: usize) -> (Camera, Vec<f32>, Vec<f32>) {
+        let (c, s) = (&self.cameras[i], self.size);
+        let (w, h) = (c.width, c.height);
+        let mask = resize_nearest(&self.host_masks[i], w as usize, h as usize, s);
+        let mask = host(crate::mask::erode(
+            Tensor::from_data(TensorData::new(mask, [s, s]), &self.runner.device),
+            self.erosion,
+        ));
+        let rgb = resize_rgb(
+            host(self.views[i].image.clone()),
+            w,
+            h,
+            s as u32,
+            s as u32,
+            image::imageops::FilterType::Lanczos3,
+        );
+        (scale_camera(c, s as u32, s as u32), rgb, mask)
+    }
+
+    /// The geometry harmonizer's fill of view `group[0]` from supports `group[1..]`: Ĥ
+    /// `[H,W,3]`, the trusted pixels `[H,W]` and the event's panel; `None` when the trusted
+    /// share of the masked pixels is below `harmonize.min_fill_share`.
+    fn geometry_fill(
+        &self,
+        t: usize,
+        group: &[usize],
+    ) -> Result<Option<(Tensor<3>, Tensor<2>, Tensor<3>)>> {
+        let (view, s) = (&self.views[t], self.size);
+        let squares: Vec<_> = group.iter().map(|&i| self.square(i)).collect();
+        let options = crate::render::RenderOptions {
+            sh_degree: self.sh_degree,
+            ..Default::default()
+        };
+        // Colour, depth and opacity of each view of the group (opacity: the target's).
+        let renders: Vec<(Vec<f32>, Vec<f32>, Tensor<2>)> = squares
+            .iter()
+            .map(|(camera, _, _)| {
+                let out = crate::render::render(&self.scene, camera, &options);
+                (host(out.rgb), host(out.depth), out.alpha)
+            })
+            .collect();
+        let target_alpha = host(renders[0].2.clone());
+        let names: Vec<String> = group
+            .iter()
+            .map(|&i| format!("training view {i}"))
+            .collect();
+        let gview = |k: usize| crate::harmonizer::warp::GeometryView {
+            name: &names[k],
+            camera: &squares[k].0,
+            rgb: &squares[k].1,
+            depth: &renders[k].1,
+            static_mask: &squares[k].2,
+        };
+        let supports: Vec<_> = (1..group.len()).map(gview).collect();
+        let input = crate::harmonizer::GeometryInput::build(&gview(0), &renders[0].0, &supports)?;
+        let predicted = host(
+            self.runner
+                .model
+                .forward_geometry(&input, &self.runner.device)?,
+        );
+        // Real pixels outside the mask (the geometry model's output is a fill, not a view).
+        let image = back_to_training_resolution(predicted.clone(), s, view, true);
+        let panel = event_panel(&input, &squares, predicted, s, &view.image.device());
+        let fillable = input.confident_pixels(
+            &target_alpha,
+            FILL_MIN_ALPHA,
+            self.config.fill_min_agreeing,
+            self.config.fill_max_spread,
+        );
+        let (w, h) = (view.camera.width as usize, view.camera.height as usize);
+        let fill = resize_nearest_rect(&fillable, s, s, w, h);
+        if fill_share(&fill, &self.host_masks[t]) < self.config.min_fill_share {
+            return Ok(None);
+        }
+        // Static pixels of the frozen mask are always trusted (real pixels there).
+        let fill = Tensor::<2>::from_data(TensorData::new(fill, [h, w]), &view.image.device())
+            .max_pair(view.static_mask.clone());
+        Ok(Some((image, fill, panel)))
+    }
 }
 
 /// Share of the masked pixels of `static_mask` (`< 0.5`) that `fill` (`≥ 0.5`) supervises;

@@ -24,7 +24,8 @@
 //! checkpoint holds and records the trial as abandoned.
 
 use super::sizing::{Measurement, ShrinkTrial, TrialOutcome};
-use super::trainer::{KeptState, Trainer};
+use super::sizing_step::KeptState;
+use super::trainer::Trainer;
 use burn::tensor::Tensor;
 
 /// The branch of a running trial that is not training now.
@@ -50,31 +51,31 @@ impl Trainer {
     /// due, switches branches at the end of the shrunk one, decides at the end of the whole one.
     /// Returns the trial's start when the shrunk branch was put back.
     pub(super) fn shrink_trial_step(&mut self, m: &Measurement) -> Option<usize> {
-        match self.trial.take() {
+        match self.sizing_memory.trial.take() {
             None => {
                 self.start_shrink_trial(m);
                 None
             }
             Some(TrialBranch::WholeAtStart(whole)) => {
                 if m.iteration < self.trial_end()? {
-                    self.trial = Some(TrialBranch::WholeAtStart(whole));
+                    self.sizing_memory.trial = Some(TrialBranch::WholeAtStart(whole));
                     return None;
                 }
                 let shrunk = ShrunkEnd {
                     scored: self.trial_renders(),
-                    check_renders: self.check_renders.clone(),
+                    check_renders: self.sizing_memory.check_renders.clone(),
                     state: self.keep_state(),
                 };
                 let start = whole.iteration;
                 self.restore_state(whole);
                 // The whole branch's next gain is scored against its own renders at the start.
                 self.check_view_scores(start);
-                self.trial = Some(TrialBranch::ShrunkAtEnd(shrunk));
+                self.sizing_memory.trial = Some(TrialBranch::ShrunkAtEnd(shrunk));
                 None
             }
             Some(TrialBranch::ShrunkAtEnd(shrunk)) => {
                 if m.iteration < self.trial_end()? {
-                    self.trial = Some(TrialBranch::ShrunkAtEnd(shrunk));
+                    self.sizing_memory.trial = Some(TrialBranch::ShrunkAtEnd(shrunk));
                     return None;
                 }
                 self.decide_shrink_trial(shrunk)
@@ -98,7 +99,7 @@ impl Trainer {
     /// reused.
     fn trial_renders(&self) -> Vec<Tensor<3>> {
         if self.validation_views().is_empty()
-            && let Some((it, renders)) = &self.check_renders
+            && let Some((it, renders)) = &self.sizing_memory.check_renders
             && *it == self.iteration
         {
             return renders.clone();
@@ -157,7 +158,7 @@ impl Trainer {
         self.sizing.budget = Some(target);
         // The shrunk branch's next gain is scored against the shrunk model, not the removal.
         self.check_view_scores(m.iteration);
-        self.trial = Some(TrialBranch::WholeAtStart(whole));
+        self.sizing_memory.trial = Some(TrialBranch::WholeAtStart(whole));
     }
 
     /// Compares the whole branch (live) with the shrunk one on the same views and pixels and
@@ -182,7 +183,7 @@ impl Trainer {
             if let Some(last) = self.sizing.shrink_trials.last_mut() {
                 *last = record;
             }
-            self.check_renders = shrunk.check_renders;
+            self.sizing_memory.check_renders = shrunk.check_renders;
             // The shrunk model's own measurement here may start the next trial.
             if let Some(m) = self.sizing.measurements.last().cloned() {
                 self.start_shrink_trial(&m);

@@ -1307,26 +1307,73 @@ mod tests {
         assert!(replay(masked, false).unscorable_holds.is_empty());
     }
 
-    #[test]
-    fn a_shrink_trial_is_due_after_paid_or_unscored_growth_and_decides_by_the_removed_gaussians() {
-        let config = SizingConfig {
+    /// The sizing of the shrink-trial tests: two trials of 200 steps, growth steps of 2×.
+    fn trial_config() -> SizingConfig {
+        SizingConfig {
             shrink_trials: 2,
             shrink_steps: 200,
             growth_step: 2.0,
             ..SizingConfig::default()
-        };
-        let facts = run(true, false, 0);
-        let at = |iteration: usize, densifying: bool, recovering: bool| Measurement {
+        }
+    }
+
+    /// A measurement of 99 000 Gaussians at 25 dB.
+    fn trial_measurement(iteration: usize, densifying: bool, recovering: bool) -> Measurement {
+        Measurement {
             recovering,
             densifying,
             ..measured(iteration, 25.0, 99_000)
-        };
-        let mut paid = SizingState {
+        }
+    }
+
+    /// Sizing state whose growth 300–500 (from 44 000) paid 0.02 dB per 1 000.
+    fn paid_growth() -> SizingState {
+        SizingState {
             growth_gains: vec![(500, 0.02)],
             growth_from: vec![44_000],
             growth_from_iteration: vec![300],
             ..SizingState::default()
-        };
+        }
+    }
+
+    /// The masked procedural run: initial windows 300–500 (densification from 333) that end
+    /// at `gaussians`.
+    fn initial_windows_ending_at(gaussians: usize) -> SizingState {
+        SizingState {
+            measurements: [
+                (300, false, 3462),
+                (400, true, 20_000),
+                (500, true, gaussians),
+            ]
+            .into_iter()
+            .map(|(iteration, could_grow, n)| Measurement {
+                could_grow,
+                ..measured(iteration, 25.0, n)
+            })
+            .collect(),
+            ..SizingState::default()
+        }
+    }
+
+    /// A growth stop at 500 that rewound the growth 300–500 to `gaussians`.
+    fn freeze_at(gaussians: usize) -> Option<GrowthStop> {
+        Some(GrowthStop {
+            iteration: 500,
+            gaussians,
+            gain_db_per_1k: -0.01,
+            gaussians_at_decision: 90_000,
+            from_iteration: Some(300),
+            removal: None,
+            rewound_steps: 200,
+            undone_measurements: Vec::new(),
+        })
+    }
+
+    #[test]
+    fn a_shrink_trial_is_due_after_paid_growth_outside_densification_and_resets() {
+        let (config, facts) = (trial_config(), run(true, false, 0));
+        let at = trial_measurement;
+        let paid = paid_growth();
         let due = |s: &SizingState, m: &Measurement| s.shrink_trial_due(&config, &facts, m, 2000);
         assert_eq!(
             due(&paid, &at(600, false, false)),
@@ -1349,50 +1396,39 @@ mod tests {
             None,
             "no growth was scored and no initial windows ended"
         );
-        // The masked procedural run: initial windows 300–500 (densification from 333) end at
-        // 31 158; the growth 600–700 to 75 954 met resets on both sides and was never scored.
-        let initial_end = |gaussians: usize| SizingState {
-            measurements: [
-                (300, false, 3462),
-                (400, true, 20_000),
-                (500, true, gaussians),
-            ]
-            .into_iter()
-            .map(|(iteration, could_grow, n)| Measurement {
-                could_grow,
-                ..measured(iteration, 25.0, n)
-            })
-            .collect(),
-            ..SizingState::default()
+        let off = SizingConfig {
+            shrink_trials: 0,
+            ..config.clone()
         };
+        assert_eq!(
+            paid.shrink_trial_due(&off, &facts, &at(600, false, false), 2000),
+            None
+        );
+    }
+
+    #[test]
+    fn a_shrink_trial_is_due_after_unscored_growth_unless_a_freeze_judged_it() {
+        let (config, facts) = (trial_config(), run(true, false, 0));
+        let at = trial_measurement;
+        let due = |s: &SizingState, m: &Measurement| s.shrink_trial_due(&config, &facts, m, 2000);
+        // The masked procedural run: the initial windows end at 31 158; the growth 600–700
+        // to 75 954 met resets on both sides and was never scored.
         let mut unscored = at(800, false, false);
         unscored.gaussians = 75_954;
         assert_eq!(
-            due(&initial_end(31_158), &unscored),
+            due(&initial_windows_ending_at(31_158), &unscored),
             Some(25_318),
             "unscored growth past the initial windows is tried"
         );
         assert_eq!(
-            due(&initial_end(74_000), &unscored),
+            due(&initial_windows_ending_at(74_000), &unscored),
             None,
             "within min_growth_fraction of the initial windows' end: nothing grew since"
         );
         // The growth 300–500 scored below the threshold at 500 and was rewound to `gaussians`.
-        let freeze = |gaussians: usize| {
-            Some(GrowthStop {
-                iteration: 500,
-                gaussians,
-                gain_db_per_1k: -0.01,
-                gaussians_at_decision: 90_000,
-                from_iteration: Some(300),
-                removal: None,
-                rewound_steps: 200,
-                undone_measurements: Vec::new(),
-            })
-        };
         let unscored_then_frozen = SizingState {
-            growth_stop: freeze(31_158),
-            ..initial_end(31_158)
+            growth_stop: freeze_at(31_158),
+            ..initial_windows_ending_at(31_158)
         };
         assert_eq!(
             due(&unscored_then_frozen, &unscored),
@@ -1400,8 +1436,8 @@ mod tests {
             "a freeze judged the growth"
         );
         let frozen = SizingState {
-            growth_stop: freeze(30_000),
-            ..paid.clone()
+            growth_stop: freeze_at(30_000),
+            ..paid_growth()
         };
         assert_eq!(
             due(&frozen, &at(600, false, false)),
@@ -1421,21 +1457,21 @@ mod tests {
         );
         let unpaid = SizingState {
             growth_gains: vec![(500, 0.005)],
-            ..paid.clone()
+            ..paid_growth()
         };
         assert_eq!(
             due(&unpaid, &at(600, false, false)),
             None,
             "below the threshold"
         );
-        let off = SizingConfig {
-            shrink_trials: 0,
-            ..config.clone()
-        };
-        assert_eq!(
-            paid.shrink_trial_due(&off, &facts, &at(600, false, false), 2000),
-            None
-        );
+    }
+
+    #[test]
+    fn a_shrink_trial_decides_by_what_the_removed_gaussians_paid() {
+        let (config, facts) = (trial_config(), run(true, false, 0));
+        let at = trial_measurement;
+        let mut paid = paid_growth();
+        let due = |s: &SizingState, m: &Measurement| s.shrink_trial_due(&config, &facts, m, 2000);
         // 66 000 removed: they must have paid 0.01 dB per 1 000, i.e. 0.66 dB.
         let trial = |s: &mut SizingState| {
             s.shrink_trials.push(ShrinkTrial {

@@ -278,3 +278,46 @@ fn the_path_reader_resolves_crate_super_and_grouped_paths() {
         "harmonizer"
     );
 }
+
+/// Names in code that belong to one method: the loop and the density-control schedule reach a
+/// method only through its strategy (`train::strategy`).
+const METHOD_NAMES: &[&str] = &[
+    "Method::",
+    "crate::mask",
+    "harmoniz",
+    "Harmoniz",
+    "DistractorMask",
+    "stages.method",
+];
+
+/// `text` without its `//` comments (doc comments included).
+fn code_only(text: &str) -> String {
+    text.lines()
+        .map(|line| line.split("//").next().unwrap_or(""))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+fn the_training_loop_names_no_method() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src/train");
+    for file in ["trainer.rs", "sizing_step.rs", "shrink_trial.rs"] {
+        let path = src.join(file);
+        let text = std::fs::read_to_string(&path).expect("the loop's source reads");
+        let code = code_only(&text);
+        let named: Vec<&str> = METHOD_NAMES
+            .iter()
+            .copied()
+            .filter(|name| code.contains(name))
+            .collect();
+        assert!(
+            named.is_empty(),
+            "{} names {named:?}: a method's part of the step belongs in its strategy \
+             (src/train/strategy/)",
+            path.display()
+        );
+    }
+    // The check itself sees a method's name.
+    assert!(code_only("let m = Method::Mask; // Method::Vanilla").contains("Method::"));
+    assert!(!code_only("/// Method::Mask").contains("Method::"));
+}

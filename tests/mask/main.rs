@@ -19,6 +19,7 @@ use prisplat::scene::benchmark::{
 use prisplat::train::TrainConfig;
 use prisplat::train::loss::masked_photometric_loss;
 use prisplat::train::stages::Method;
+use prisplat::train::strategy::prisplat::PrisplatStrategy;
 use std::path::Path;
 
 fn device() -> Device {
@@ -893,12 +894,20 @@ fn the_event_runs_inside_its_step_before_an_opacity_reset_of_that_step() {
         }
         if it == at {
             // Ĥ is installed within the step, so the next step trains on it.
-            assert!(trainer.harmonized.is_some());
-            assert!(!trainer.harmonization_due());
+            assert!(trainer.method().harmonized().is_some());
+            assert!(!harmonization_due(&trainer));
         }
     }
     assert!(trainer.step().event.is_none(), "the event ran twice");
     std::fs::remove_dir_all(dir).ok();
+}
+
+/// Whether `trainer`'s harmonisation event is due now.
+fn harmonization_due(trainer: &prisplat::train::Trainer) -> bool {
+    trainer
+        .strategy::<PrisplatStrategy>()
+        .expect("a prisplat trainer")
+        .due_at(trainer.iteration)
 }
 
 #[test]
@@ -968,7 +977,10 @@ fn a_prisplat_fit_runs_the_event_and_checkpoints_harmonised_views() {
         ),
         &device,
     );
-    trainer.set_harmonized(vec![
+    let strategy = trainer
+        .strategy_mut::<PrisplatStrategy>()
+        .expect("a prisplat trainer");
+    strategy.set_harmonized(vec![
         None,
         Some(HarmonizedView {
             image: image.clone(),
@@ -982,18 +994,18 @@ fn a_prisplat_fit_runs_the_event_and_checkpoints_harmonised_views() {
     checkpoint::save(&file, &trainer, &Default::default()).unwrap();
     let mut restored = Trainer::new(config, &init, views, 1.0, &device).unwrap();
     let at = restored.config.stages.harmonize_at;
-    assert!(restored.harmonized.is_none());
-    assert!(!restored.harmonization_due(), "not due before harmonize_at");
+    assert!(restored.method().harmonized().is_none());
+    assert!(!harmonization_due(&restored), "not due before harmonize_at");
     restored.iteration = at;
     assert!(
-        restored.harmonization_due(),
+        harmonization_due(&restored),
         "due once harmonize_at steps are done"
     );
     checkpoint::load(&file, &mut restored).unwrap();
     restored.iteration = restored.iteration.max(at);
     let all = restored
-        .harmonized
-        .as_ref()
+        .method()
+        .harmonized()
         .expect("harmonised views restored");
     assert!(all[0].is_none());
     let hv = all[1].as_ref().unwrap();
@@ -1005,7 +1017,7 @@ fn a_prisplat_fit_runs_the_event_and_checkpoints_harmonised_views() {
         host(frozen.neg().add_scalar(1.0))
     );
     assert!(
-        !restored.harmonization_due(),
+        !harmonization_due(&restored),
         "the event must not run twice"
     );
     for d in [data, missing, out] {

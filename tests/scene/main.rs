@@ -516,6 +516,8 @@ fn a_missing_data_file_fails_under_ci_and_skips_visibly_elsewhere() {
 fn starting_the_device_without_a_runtime_dir_prints_no_mesa_error() {
     const CHILD: &str = "PRISPLAT_RUNTIME_DIR_CHILD";
     if std::env::var_os(CHILD).is_some() {
+        // SAFETY: the child runs this one test; no other test thread reads the environment.
+        unsafe { prisplat::device::use_private_runtime_dir_if_unset() };
         let device = prisplat::device::wgpu_device();
         let t = burn::tensor::Tensor::<1>::from_floats([1.0, 2.0], &device);
         assert_eq!(t.sum().into_scalar::<f32>(), 3.0);
