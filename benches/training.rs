@@ -123,13 +123,13 @@ impl StepTimes {
 
 fn time_steps(trainer: &mut Trainer, warmup: usize, steps: usize) -> StepTimes {
     for _ in 0..warmup {
-        trainer.step();
+        trainer.step().unwrap();
     }
     let mut times = Vec::new();
     let mut blends = Vec::new();
     for _ in 0..steps {
         let t = Instant::now();
-        let result = trainer.step();
+        let result = trainer.step().unwrap();
         times.push(t.elapsed().as_secs_f64());
         blends.push(result.blends_per_pixel as f64);
         assert!(result.loss.is_finite());
@@ -185,7 +185,7 @@ fn fox_rows(device: &burn::tensor::Device, quick: bool) -> Result<(String, Strin
     let times = time_steps(&mut trainer, warmup, steps);
     trainer.profile = prisplat::train::profile::StepProfile::new(true);
     for _ in 0..profiled {
-        trainer.step();
+        trainer.step().unwrap();
     }
     println!("fox 10k random: {}", times.summary());
     let row = format!(

@@ -126,7 +126,9 @@ pub fn bootstrap_points(
     }
     let log_is_terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
     while trainer.iteration < iterations {
-        let step = trainer.step();
+        let step = trainer
+            .step()
+            .map_err(|e| anyhow::anyhow!("the point bootstrap: {e}"))?;
         anyhow::ensure!(
             step.loss.is_finite(),
             "the point bootstrap's loss became {} at iteration {}",

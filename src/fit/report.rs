@@ -113,6 +113,10 @@ pub struct FillScores {
     pub supervised_share: f64,
     /// Masked pixels, all harmonised views.
     pub masked_pixels: usize,
+    /// PSNR of the geometric prior's fill inside the same masks, dB (geometry models; the
+    /// baseline a fill must beat, measured at the same event).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prior_psnr_in_mask: Option<f64>,
 }
 
 /// The report's "Sizing" section: what was chosen and why.

@@ -6,6 +6,7 @@ use super::FitOptions;
 use super::report::{EvalPoint, History, HistoryPoint};
 use super::resume::{DATA_IDENTITY_KEY, PEAK_MEMORY_KEY};
 use crate::train::eval::{evaluate, mean};
+use crate::train::trainer::StepError;
 use crate::train::{StepResult, TrainView, Trainer, checkpoint};
 use anyhow::{Result, bail};
 use std::collections::BTreeMap;
@@ -107,11 +108,12 @@ pub(super) fn train(
                 wall_time_s: state.elapsed(),
             });
         }
-        let (step, evaluation) = step_with_evaluation(trainer, test);
-        match &step.event {
-            Some(Err(e)) => break Err(anyhow::anyhow!("{e}")),
-            Some(Ok(event)) => bar.suspend(|| eprintln!("{}", event_log(trainer, &step, event))),
-            None => {}
+        let (step, evaluation) = match step_with_evaluation(trainer, test) {
+            Ok(done) => done,
+            Err(e) => break Err(failed_step(trainer, &state, saver, e)),
+        };
+        if let Some(event) = &step.event {
+            bar.suspend(|| eprintln!("{}", event_log(trainer, &step, event)));
         }
         if let Err(e) = record(&mut state, trainer, &step, evaluation, saver) {
             break Err(e);
@@ -147,11 +149,11 @@ pub(super) fn train(
         }
     };
     *history = state.history;
-    if let Ok(LoopEnd::Finished { wall_time_s }) = &result {
+    if let Ok(LoopEnd::Finished { wall_time_s }) = result {
         if let Some(profile) = trainer.profile.summary() {
             eprint!("{profile}");
         }
-        saver.save(trainer, history, *wall_time_s)?;
+        saver.save(trainer, history, wall_time_s)?;
     }
     result
 }
@@ -179,7 +181,7 @@ fn progress_bar(trainer: &Trainer, progress: bool) -> indicatif::ProgressBar {
 fn step_with_evaluation(
     trainer: &mut Trainer,
     test: &[TrainView],
-) -> (StepResult, Option<EvalPoint>) {
+) -> Result<(StepResult, Option<EvalPoint>), StepError> {
     let every = trainer.config.schedule.eval_every;
     let mut evaluation = None;
     let step = trainer.step_then(|t| {
@@ -190,8 +192,33 @@ fn step_with_evaluation(
                 test_psnr: mean(&views).psnr,
             });
         }
-    });
-    (step, evaluation)
+    })?;
+    Ok((step, evaluation))
+}
+
+/// The fit's error for a failed step: the trainer, back at the state before the step, is
+/// checkpointed so `--resume` runs the step again once the cause is fixed (the last periodic
+/// checkpoint stays when the step could not go back).
+fn failed_step(
+    trainer: &Trainer,
+    state: &LoopState,
+    saver: &RunCheckpoint,
+    error: StepError,
+) -> anyhow::Error {
+    let path = saver.path.display();
+    if !error.restored {
+        return anyhow::anyhow!(
+            "{error}; the last periodic checkpoint ({path}) is where --resume continues"
+        );
+    }
+    match saver.save(trainer, &state.history, state.elapsed()) {
+        Ok(()) => anyhow::anyhow!(
+            "{error}; checkpoint of iteration {} (the state before the step) written to {path}: \
+             fix the cause and continue with --resume",
+            trainer.iteration
+        ),
+        Err(e) => anyhow::anyhow!("{error}; writing the checkpoint {path} failed too: {e:#}"),
+    }
 }
 
 /// The log line of a harmonisation event.
@@ -201,8 +228,14 @@ fn event_log(
     event: &crate::train::trainer::EventOutcome,
 ) -> String {
     let s = &event.summary;
+    let tuning = s.tuning.as_ref().map_or(String::new(), |t| {
+        format!(
+            "; fine-tuned {} steps on {} groups first ({:.1} s, loss {:.5} → {:.5})",
+            t.steps, t.groups, t.seconds, t.first_loss, t.last_loss
+        )
+    });
     format!(
-        "harmonised {} of {} training views at iteration {} ({:.1} s; not harmonised: {} without masked pixels, {} without relevant Gaussians, {} with too few supports, {} with a supervised share of masked pixels below harmonize.min_fill_share; {} floater Gaussians left out of the event's renders)",
+        "harmonised {} of {} training views at iteration {} ({:.1} s; not harmonised: {} without masked pixels, {} without relevant Gaussians, {} with too few supports, {} with a supervised share of masked pixels below harmonize.min_fill_share; {} floater Gaussians left out of the event's renders{tuning})",
         event.harmonized,
         trainer.views.len(),
         step.iteration,

@@ -44,7 +44,9 @@ pub(super) fn harmonized_fill_scores(
     let Some(all) = trainer.method().harmonized() else {
         return Ok(None);
     };
-    let (mut masked, mut supervised, mut se_masked, mut se_supervised) = (0usize, 0usize, 0.0, 0.0);
+    let (mut masked, mut supervised) = (0usize, 0usize);
+    let (mut se_masked, mut se_supervised, mut se_prior) = (0.0, 0.0, 0.0);
+    let mut priors = true;
     for (view, h) in trainer.views.iter().zip(all) {
         let Some(h) = h else { continue };
         // Not every data folder is a benchmark: views without a clean image are not scored.
@@ -57,21 +59,32 @@ pub(super) fn harmonized_fill_scores(
             continue;
         };
         let fill = crate::host::to_host(h.image.clone(), "a harmonised view")?;
+        let prior = match &h.prior {
+            Some(p) => Some(crate::host::to_host(p.clone(), "a prior fill")?),
+            None => None,
+        };
+        priors &= prior.is_some();
         let frozen = crate::host::to_host(h.frozen_mask.clone(), "a frozen mask")?;
         let trusted = match &h.fill {
             Some(f) => crate::host::to_host(f.clone(), "a fill mask")?,
             None => vec![1.0; frozen.len()],
         };
+        let error = |image: &[f32], p: usize| {
+            (0..3)
+                .map(|c| ((image[p * 3 + c] - clean[p * 3 + c]) as f64).powi(2))
+                .sum::<f64>()
+                / 3.0
+        };
         for (p, &m) in frozen.iter().enumerate() {
             if m >= 0.5 {
                 continue;
             }
-            let se = (0..3)
-                .map(|c| ((fill[p * 3 + c] - clean[p * 3 + c]) as f64).powi(2))
-                .sum::<f64>()
-                / 3.0;
+            let se = error(&fill, p);
             masked += 1;
             se_masked += se;
+            if let Some(prior) = &prior {
+                se_prior += error(prior, p);
+            }
             if trusted[p] >= 0.5 {
                 supervised += 1;
                 se_supervised += se;
@@ -87,6 +100,7 @@ pub(super) fn harmonized_fill_scores(
         psnr_supervised: psnr(se_supervised, supervised),
         supervised_share: supervised as f64 / masked as f64,
         masked_pixels: masked,
+        prior_psnr_in_mask: priors.then(|| psnr(se_prior, masked)),
     }))
 }
 

@@ -125,7 +125,9 @@ pub fn fit_views(
     );
     bar.set_message(set.name.clone());
     while !trainer.finished() {
-        trainer.step();
+        trainer
+            .step()
+            .map_err(|e| anyhow::anyhow!("the geometry fit of {}: {e}", set.name))?;
         bar.set_length(trainer.end() as u64);
         bar.inc(1);
     }

@@ -610,7 +610,7 @@ impl TrainConfig {
     fn check_floats(&self, source: &str) -> Result<(), ConfigError> {
         let d = &self.densify;
         let rd = &self.robust_densify;
-        let floats: [(&'static str, f64, f64, f64, &'static str); 9] = [
+        let floats: [(&'static str, f64, f64, f64, &'static str); 11] = [
             (
                 "lr.adam_epsilon",
                 self.lr.adam_epsilon as f64,
@@ -663,6 +663,20 @@ impl TrainConfig {
             (
                 "harmonize.min_distractor_fisher",
                 self.harmonize.min_distractor_fisher as f64,
+                0.0,
+                f64::MAX,
+                "must be finite and ≥ 0",
+            ),
+            (
+                "harmonize.tune_lr",
+                self.harmonize.tune_lr,
+                0.0,
+                1.0,
+                "must be in [0, 1]",
+            ),
+            (
+                "harmonize.tune_masked_weight",
+                self.harmonize.tune_masked_weight as f64,
                 0.0,
                 f64::MAX,
                 "must be finite and ≥ 0",

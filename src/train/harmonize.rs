@@ -9,6 +9,7 @@
 //! output is resized back (bicubic) and clamped; by default it replaces the whole image (code),
 //! `composite` keeps the real pixels where the frozen mask is static (D5's option).
 
+use super::harmonize_tune::{GroupInputs, SquareRender, SquareView};
 use super::support::{
     SupportConfig, SupportStrategy, distractor_gaussians, relevant_gaussians, select_supports,
     supports_by_strategy, view_fisher,
@@ -89,6 +90,14 @@ pub struct HarmonizeConfig {
     /// How supports are chosen for the targets the Fisher selection harmonises: `fisher` (the
     /// method), `distance` (nearest cameras) or `random` — the support-selection ablation.
     pub selection: SupportStrategy,
+    /// Geometry models: steps of fine-tuning on the scene at the event before the fill
+    /// ([`super::harmonize_tune`]: random masks over the frozen masks' static pixels of the
+    /// event's own groups); 0 fills with the offline model as it is.
+    pub tune_steps: usize,
+    /// Learning rate of that fine-tuning (AdamW).
+    pub tune_lr: f64,
+    /// Weight of its loss inside the random mask beside the loss over every static pixel.
+    pub tune_masked_weight: f32,
 }
 
 impl Default for HarmonizeConfig {
@@ -115,6 +124,11 @@ impl Default for HarmonizeConfig {
             floater_share: 0.5,
             min_fill_share: 0.0,
             selection: SupportStrategy::Fisher,
+            tune_steps: 0,
+            // A tenth of the offline presets' peak rate (configs/harmonizer-tiny.toml, 1e-3).
+            tune_lr: 1e-4,
+            // The offline presets' `masked_weight`.
+            tune_masked_weight: 1.0,
         }
     }
 }
@@ -141,30 +155,40 @@ pub fn loss_weight(it: usize, harmonize_at: usize, warmup: usize) -> f32 {
 
 /// A loaded harmonizer and where it runs.
 pub struct HarmonizerRunner {
-    model: Harmonizer,
-    device: Device,
+    /// The model (no gradients).
+    pub(super) model: Harmonizer,
+    /// Where it runs.
+    pub(super) device: Device,
+    /// `harmonize.checkpoint`: what [`Self::trainable_copy`] loads again.
+    checkpoint: String,
+}
+
+/// The harmonizer of `checkpoint` (`"shipped"` or a path) on `device`.
+fn load_model(checkpoint: &str, device: &Device) -> Result<Harmonizer> {
+    let (model, _) = if checkpoint == crate::harmonizer::shipped::SHIPPED {
+        crate::harmonizer::shipped::load(device)?
+    } else {
+        let path = Path::new(checkpoint);
+        anyhow::ensure!(
+            path.is_file(),
+            "harmonize.checkpoint = {} does not exist (leave it at \"{}\" for the shipped \
+             harmonizer, or train one with `cargo run --release --example train_harmonizer \
+             -- --config configs/harmonizer-tiny.toml --out DIR` and pass \
+             DIR/harmonizer.safetensors)",
+            path.display(),
+            crate::harmonizer::shipped::SHIPPED
+        );
+        crate::harmonizer::checkpoint::load(path, device)
+            .with_context(|| format!("loading harmonize.checkpoint {}", path.display()))?
+    };
+    Ok(model)
 }
 
 impl HarmonizerRunner {
     /// Loads `config.checkpoint` for a fit on `train_device`.
     pub fn load(config: &HarmonizeConfig, train_device: &Device) -> Result<Self> {
         let device = config.device.resolve(train_device);
-        let (model, _) = if config.checkpoint == crate::harmonizer::shipped::SHIPPED {
-            crate::harmonizer::shipped::load(&device)?
-        } else {
-            let path = Path::new(&config.checkpoint);
-            anyhow::ensure!(
-                path.is_file(),
-                "harmonize.checkpoint = {} does not exist (leave it at \"{}\" for the shipped \
-                 harmonizer, or train one with `cargo run --release --example train_harmonizer \
-                 -- --config configs/harmonizer-tiny.toml --out DIR` and pass \
-                 DIR/harmonizer.safetensors)",
-                path.display(),
-                crate::harmonizer::shipped::SHIPPED
-            );
-            crate::harmonizer::checkpoint::load(path, &device)
-                .with_context(|| format!("loading harmonize.checkpoint {}", path.display()))?
-        };
+        let model = load_model(&config.checkpoint, &device)?;
         let path = Path::new(&config.checkpoint);
         let kind = |geometry: bool| {
             if geometry {
@@ -183,7 +207,18 @@ impl HarmonizerRunner {
             kind(config.geometry),
             model.is_geometry()
         );
-        Ok(Self { model, device })
+        Ok(Self {
+            model,
+            device,
+            checkpoint: config.checkpoint.clone(),
+        })
+    }
+
+    /// The same weights loaded again on the autodiff form of the runner's device (the
+    /// event's fine-tuning, [`super::harmonize_tune`]).
+    pub(super) fn trainable_copy(&self) -> Result<(Harmonizer, Device)> {
+        let device = self.device.clone().autodiff();
+        Ok((load_model(&self.checkpoint, &device)?, device))
     }
 
     /// The harmonizer's square input size S.
@@ -210,6 +245,10 @@ pub struct HarmonizedView {
     /// target with its mask blacked out | mask (white = distractor) | each support with its
     /// mask blacked out | warp prior | Ĥ. Report only: not checkpointed (`None` after resume).
     pub panel: Option<Tensor<3>>,
+    /// `[H,W,3]` the geometric prior's fill at training resolution, real pixels outside the
+    /// frozen mask (geometry models): what the fill is measured against in reports. Report
+    /// only: not checkpointed.
+    pub prior: Option<Tensor<3>>,
 }
 
 /// One training view as the event sees it.
@@ -225,7 +264,7 @@ pub struct EventView<'a> {
 }
 
 /// What the event did besides Ĥ: why views were not harmonised, and what it left out.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct EventSummary {
     /// Views whose frozen mask has no masked pixel.
     pub unmasked: usize,
@@ -238,11 +277,14 @@ pub struct EventSummary {
     /// Gaussians left out of the event's renders as distractor floaters
     /// (`harmonize.floater_share`).
     pub floaters: usize,
+    /// The fine-tuning before the fill (`harmonize.tune_steps` > 0, geometry models).
+    pub tuning: Option<super::harmonize_tune::TuneReport>,
 }
 
 /// Runs the event over `views`: one entry per view, `None` for views without masked pixels or
 /// with too few supports (they keep masked supervision; counted in [`EventSummary`]). `sh_degree` is
-/// the active degree, `extent` the scene extent E.
+/// the active degree, `extent` the scene extent E, `seed` that of the fine-tuning's random masks
+/// (`harmonize.tune_steps`).
 pub fn harmonize_views(
     runner: &HarmonizerRunner,
     gaussians: &Gaussians,
@@ -250,6 +292,7 @@ pub fn harmonize_views(
     sh_degree: u32,
     extent: f32,
     config: &HarmonizeConfig,
+    seed: u64,
 ) -> Result<(Vec<Option<HarmonizedView>>, EventSummary)> {
     let mut summary = EventSummary::default();
     let fishers: Vec<_> = views
@@ -262,8 +305,9 @@ pub fn harmonize_views(
         summary.floaters = floaters.iter().filter(|&&f| f).count();
     }
     let s = runner.image_size();
-    let event = Event {
-        runner,
+    let mut event = Event {
+        model: runner.model.clone(),
+        device: runner.device.clone(),
         views,
         scene: if summary.floaters == 0 {
             gaussians.clone()
@@ -279,9 +323,31 @@ pub fn harmonize_views(
         extent,
         config,
     };
+    let plans: Vec<Plan> = (0..views.len())
+        .map(|t| event.plan(t))
+        .collect::<Result<_>>()?;
+    if event.model.is_geometry() && config.tune_steps > 0 && config.oracle_dir.is_empty() {
+        let groups: Vec<GroupInputs> = plans
+            .iter()
+            .filter_map(|p| match p {
+                Plan::Fill { inputs, .. } => inputs.clone(),
+                Plan::Skip(_) => None,
+            })
+            .collect();
+        let (trainable, device) = runner.trainable_copy()?;
+        let settings = super::harmonize_tune::TuneSettings {
+            steps: config.tune_steps,
+            lr: config.tune_lr,
+            masked_weight: config.tune_masked_weight,
+            seed,
+        };
+        let (tuned, report) = super::harmonize_tune::tune(trainable, &device, &groups, &settings)?;
+        event.model = tuned;
+        summary.tuning = Some(report);
+    }
     let mut out = Vec::with_capacity(views.len());
-    for t in 0..views.len() {
-        out.push(match event.harmonize(t)? {
+    for (t, plan) in plans.into_iter().enumerate() {
+        out.push(match event.fill(t, plan)? {
             ViewOutcome::Harmonized(h) => Some(*h),
             ViewOutcome::Unmasked => {
                 summary.unmasked += 1;
@@ -333,10 +399,38 @@ enum ViewOutcome {
     LowFill,
 }
 
+/// A geometry model's fill of one view.
+struct GeometryFill {
+    /// `[H,W,3]` Ĥ, real pixels outside the frozen mask.
+    image: Tensor<3>,
+    /// `[H,W]` the pixels Ĥ is trusted on (every static pixel among them).
+    fill: Tensor<2>,
+    /// The event's panel ([`HarmonizedView::panel`]).
+    panel: Tensor<3>,
+    /// `[H,W,3]` the geometric prior's fill, real pixels outside the frozen mask.
+    prior: Tensor<3>,
+}
+
+/// What the event will do with one view once every view is planned.
+enum Plan {
+    /// Nothing: why.
+    Skip(ViewOutcome),
+    /// Fill from these supports (descending score); geometry models carry the group's inputs
+    /// at S (the fine-tuning trains on them, the fill reuses them).
+    Fill {
+        /// Training-view indices of the supports.
+        supports: Vec<usize>,
+        /// The target and supports at S with the event's renders (geometry models).
+        inputs: Option<GroupInputs>,
+    },
+}
+
 /// One event's inputs, shared by its views.
 struct Event<'a> {
-    /// The harmonizer.
-    runner: &'a HarmonizerRunner,
+    /// The harmonizer (fine-tuned on the scene when `harmonize.tune_steps` > 0).
+    model: Harmonizer,
+    /// Where it runs.
+    device: Device,
     /// Every training view with its frozen mask.
     views: &'a [EventView<'a>],
     /// The scene a geometry event renders (the floaters left out).
@@ -360,15 +454,15 @@ struct Event<'a> {
 }
 
 impl Event<'_> {
-    /// Harmonises view `t` or says why not.
-    fn harmonize(&self, t: usize) -> Result<ViewOutcome> {
-        let view = &self.views[t];
+    /// Whether and from which supports view `t` is filled; with a geometry model the group's
+    /// inputs at S.
+    fn plan(&self, t: usize) -> Result<Plan> {
         if self.host_masks[t].iter().all(|&m| m >= 0.5) {
-            return Ok(ViewOutcome::Unmasked);
+            return Ok(Plan::Skip(ViewOutcome::Unmasked));
         }
         let selection = self.config.selection();
         if relevant_gaussians(&self.fishers[t], &selection).is_empty() {
-            return Ok(ViewOutcome::NoRelevantGaussians);
+            return Ok(Plan::Skip(ViewOutcome::NoRelevantGaussians));
         }
         let (cameras, extent) = (&self.cameras, self.extent);
         let supports = select_supports(t, &self.fishers, cameras, extent, &selection);
@@ -381,40 +475,55 @@ impl Event<'_> {
             &selection,
         );
         if supports.is_empty() {
-            return Ok(ViewOutcome::TooFewSupports);
+            return Ok(Plan::Skip(ViewOutcome::TooFewSupports));
         }
-        let support_views: Vec<usize> = supports.iter().map(|s| s.view).collect();
-        let harmonized = |image, fill, panel| {
+        let supports: Vec<usize> = supports.iter().map(|s| s.view).collect();
+        let geometry = self.model.is_geometry() && self.config.oracle_dir.is_empty();
+        let inputs = geometry.then(|| {
+            let group: Vec<usize> = std::iter::once(t).chain(supports.clone()).collect();
+            self.group_inputs(&group)
+        });
+        Ok(Plan::Fill { supports, inputs })
+    }
+
+    /// Fills view `t` as `plan` says.
+    fn fill(&self, t: usize, plan: Plan) -> Result<ViewOutcome> {
+        let (supports, inputs) = match plan {
+            Plan::Skip(outcome) => return Ok(outcome),
+            Plan::Fill { supports, inputs } => (supports, inputs),
+        };
+        let view = &self.views[t];
+        let harmonized = |image, fill, panel, prior| {
             Ok(ViewOutcome::Harmonized(Box::new(HarmonizedView {
                 image,
                 frozen_mask: view.static_mask.clone(),
-                supports: support_views.clone(),
+                supports: supports.clone(),
                 fill,
                 panel,
+                prior,
             })))
         };
         if !self.config.oracle_dir.is_empty() {
             let clean = oracle_image(Path::new(&self.config.oracle_dir), view)?;
             let keep = view.static_mask.clone().unsqueeze_dim::<3>(2);
             let image = view.image.clone() * keep.clone() + clean * keep.neg().add_scalar(1.0);
-            return harmonized(image, None, None);
+            return harmonized(image, None, None, None);
         }
-        let group: Vec<usize> = std::iter::once(t).chain(support_views.clone()).collect();
-        if self.runner.model.is_geometry() {
-            return match self.geometry_fill(t, &group)? {
-                Some((image, fill, panel)) => harmonized(image, Some(fill), Some(panel)),
+        if let Some(inputs) = inputs {
+            return match self.geometry_fill(t, &inputs)? {
+                Some(g) => harmonized(g.image, Some(g.fill), Some(g.panel), Some(g.prior)),
                 None => Ok(ViewOutcome::LowFill),
             };
         }
         let s = self.size;
-        let context = group
-            .iter()
-            .map(|&i| {
-                let (camera, rgb, static_mask) = self.square(i);
+        let context = std::iter::once(t)
+            .chain(supports.iter().copied())
+            .map(|i| {
+                let square = self.square(i);
                 ContextView {
-                    camera,
-                    rgb,
-                    static_mask,
+                    camera: square.camera,
+                    rgb: square.rgb,
+                    static_mask: square.mask,
                 }
             })
             .collect();
@@ -422,18 +531,40 @@ impl Event<'_> {
             context,
             queries: vec![scale_camera(view.camera, s as u32, s as u32)],
         };
-        let predicted = host(self.runner.model.forward(&input, &self.runner.device)?);
+        let predicted = host(self.model.forward(&input, &self.device)?);
         let image = back_to_training_resolution(predicted, s, view, self.config.composite);
-        harmonized(image, None, None)
+        harmonized(image, None, None, None)
+    }
+
+    /// The views of `group` (target first) at S with the event's renders of colour, depth and
+    /// opacity.
+    fn group_inputs(&self, group: &[usize]) -> GroupInputs {
+        let squares: Vec<SquareView> = group.iter().map(|&i| self.square(i)).collect();
+        let options = crate::render::RenderOptions {
+            sh_degree: self.sh_degree,
+            ..Default::default()
+        };
+        let renders = squares
+            .iter()
+            .map(|square| {
+                let out = crate::render::render(&self.scene, &square.camera, &options);
+                SquareRender {
+                    rgb: host(out.rgb),
+                    depth: host(out.depth),
+                    alpha: host(out.alpha),
+                }
+            })
+            .collect();
+        GroupInputs { squares, renders }
     }
 
     /// View `i` at the harmonizer's S×S: camera, `[S·S·3]` image, `[S·S]` eroded frozen mask.
-    fn square(&self, i: usize) -> (Camera, Vec<f32>, Vec<f32>) {
+    fn square(&self, i: usize) -> SquareView {
         let (c, s) = (&self.cameras[i], self.size);
         let (w, h) = (c.width, c.height);
         let mask = resize_nearest(&self.host_masks[i], w as usize, h as usize, s);
         let mask = host(crate::mask::erode(
-            Tensor::from_data(TensorData::new(mask, [s, s]), &self.runner.device),
+            Tensor::from_data(TensorData::new(mask, [s, s]), &self.device),
             self.erosion,
         ));
         let rgb = resize_rgb(
@@ -444,55 +575,26 @@ impl Event<'_> {
             s as u32,
             image::imageops::FilterType::Lanczos3,
         );
-        (scale_camera(c, s as u32, s as u32), rgb, mask)
+        SquareView {
+            camera: scale_camera(c, s as u32, s as u32),
+            rgb,
+            mask,
+        }
     }
 
-    /// The geometry harmonizer's fill of view `group[0]` from supports `group[1..]`: Ĥ
-    /// `[H,W,3]`, the trusted pixels `[H,W]` and the event's panel; `None` when the trusted
-    /// share of the masked pixels is below `harmonize.min_fill_share`.
-    fn geometry_fill(
-        &self,
-        t: usize,
-        group: &[usize],
-    ) -> Result<Option<(Tensor<3>, Tensor<2>, Tensor<3>)>> {
+    /// The geometry harmonizer's fill of view `t` from its group's `inputs`; `None` when the
+    /// trusted share of the masked pixels is below `harmonize.min_fill_share`.
+    fn geometry_fill(&self, t: usize, inputs: &GroupInputs) -> Result<Option<GeometryFill>> {
         let (view, s) = (&self.views[t], self.size);
-        let squares: Vec<_> = group.iter().map(|&i| self.square(i)).collect();
-        let options = crate::render::RenderOptions {
-            sh_degree: self.sh_degree,
-            ..Default::default()
-        };
-        // Colour, depth and opacity of each view of the group (opacity: the target's).
-        let renders: Vec<(Vec<f32>, Vec<f32>, Tensor<2>)> = squares
-            .iter()
-            .map(|(camera, _, _)| {
-                let out = crate::render::render(&self.scene, camera, &options);
-                (host(out.rgb), host(out.depth), out.alpha)
-            })
-            .collect();
-        let target_alpha = host(renders[0].2.clone());
-        let names: Vec<String> = group
-            .iter()
-            .map(|&i| format!("training view {i}"))
-            .collect();
-        let gview = |k: usize| crate::harmonizer::warp::GeometryView {
-            name: &names[k],
-            camera: &squares[k].0,
-            rgb: &squares[k].1,
-            depth: &renders[k].1,
-            static_mask: &squares[k].2,
-        };
-        let supports: Vec<_> = (1..group.len()).map(gview).collect();
-        let input = crate::harmonizer::GeometryInput::build(&gview(0), &renders[0].0, &supports)?;
-        let predicted = host(
-            self.runner
-                .model
-                .forward_geometry(&input, &self.runner.device)?,
-        );
+        let input = inputs.input(&inputs.squares[0].mask)?;
+        let target_alpha = &inputs.renders[0].alpha;
+        let predicted = host(self.model.forward_geometry(&input, &self.device)?);
         // Real pixels outside the mask (the geometry model's output is a fill, not a view).
         let image = back_to_training_resolution(predicted.clone(), s, view, true);
-        let panel = event_panel(&input, &squares, predicted, s, &view.image.device());
+        let prior = back_to_training_resolution(input.prior_composited(), s, view, true);
+        let panel = event_panel(&input, &inputs.squares, predicted, s, &view.image.device());
         let fillable = input.confident_pixels(
-            &target_alpha,
+            target_alpha,
             FILL_MIN_ALPHA,
             self.config.fill_min_agreeing,
             self.config.fill_max_spread,
@@ -505,7 +607,12 @@ impl Event<'_> {
         // Static pixels of the frozen mask are always trusted (real pixels there).
         let fill = Tensor::<2>::from_data(TensorData::new(fill, [h, w]), &view.image.device())
             .max_pair(view.static_mask.clone());
-        Ok(Some((image, fill, panel)))
+        Ok(Some(GeometryFill {
+            image,
+            fill,
+            panel,
+            prior,
+        }))
     }
 }
 
@@ -610,20 +717,20 @@ fn back_to_training_resolution(
 /// mask (white = distractor) | each support with its mask blacked out | warp prior | Ĥ.
 fn event_panel(
     input: &crate::harmonizer::GeometryInput,
-    squares: &[(Camera, Vec<f32>, Vec<f32>)],
+    squares: &[SquareView],
     predicted: Vec<f32>,
     s: usize,
     device: &Device,
 ) -> Tensor<3> {
     let mut strips: Vec<Vec<f32>> = vec![
         input.target_rgb.clone(),
-        squares[0].2.iter().flat_map(|&m| [1.0 - m; 3]).collect(),
+        squares[0].mask.iter().flat_map(|&m| [1.0 - m; 3]).collect(),
     ];
-    for (_, rgb, mask) in &squares[1..] {
+    for square in &squares[1..] {
         strips.push(crate::harmonizer::warp::composite(
-            rgb,
-            mask,
-            &vec![0.0; rgb.len()],
+            &square.rgb,
+            &square.mask,
+            &vec![0.0; square.rgb.len()],
         ));
     }
     strips.push(input.prior_composited());

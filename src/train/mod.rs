@@ -9,6 +9,7 @@ pub mod density_control;
 pub mod eval;
 pub mod exposure;
 pub mod harmonize;
+pub mod harmonize_tune;
 pub mod loss;
 pub mod params;
 pub mod profile;

@@ -26,6 +26,7 @@
 use super::sizing::{Measurement, ShrinkTrial, TrialOutcome};
 use super::sizing_step::KeptState;
 use super::trainer::Trainer;
+use anyhow::{Context, Result};
 use burn::tensor::Tensor;
 
 /// The branch of a running trial that is not training now.
@@ -50,16 +51,19 @@ impl Trainer {
     /// Advances the shrink trial at measurement `m` (already recorded): starts one when it is
     /// due, switches branches at the end of the shrunk one, decides at the end of the whole one.
     /// Returns the trial's start when the shrunk branch was put back.
-    pub(super) fn shrink_trial_step(&mut self, m: &Measurement) -> Option<usize> {
+    pub(super) fn shrink_trial_step(&mut self, m: &Measurement) -> Result<Option<usize>> {
         match self.sizing_memory.trial.take() {
             None => {
-                self.start_shrink_trial(m);
-                None
+                self.start_shrink_trial(m)?;
+                Ok(None)
             }
             Some(TrialBranch::WholeAtStart(whole)) => {
-                if m.iteration < self.trial_end()? {
+                let Some(end) = self.trial_end() else {
+                    return Ok(None);
+                };
+                if m.iteration < end {
                     self.sizing_memory.trial = Some(TrialBranch::WholeAtStart(whole));
-                    return None;
+                    return Ok(None);
                 }
                 let shrunk = ShrunkEnd {
                     scored: self.trial_renders(),
@@ -71,12 +75,15 @@ impl Trainer {
                 // The whole branch's next gain is scored against its own renders at the start.
                 self.check_view_scores(start);
                 self.sizing_memory.trial = Some(TrialBranch::ShrunkAtEnd(shrunk));
-                None
+                Ok(None)
             }
             Some(TrialBranch::ShrunkAtEnd(shrunk)) => {
-                if m.iteration < self.trial_end()? {
+                let Some(end) = self.trial_end() else {
+                    return Ok(None);
+                };
+                if m.iteration < end {
                     self.sizing_memory.trial = Some(TrialBranch::ShrunkAtEnd(shrunk));
-                    return None;
+                    return Ok(None);
                 }
                 self.decide_shrink_trial(shrunk)
             }
@@ -122,7 +129,7 @@ impl Trainer {
 
     /// Starts a trial at `m` when one is due; marks a running trial without branches (the run
     /// resumed during it) abandoned.
-    fn start_shrink_trial(&mut self, m: &Measurement) {
+    fn start_shrink_trial(&mut self, m: &Measurement) -> Result<()> {
         if let Some(t) = self
             .sizing
             .shrink_trials
@@ -131,12 +138,12 @@ impl Trainer {
         {
             t.outcome = TrialOutcome::Abandoned;
             t.abandoned_at = Some(m.iteration);
-            return;
+            return Ok(());
         }
         let config = self.config.sizing.clone();
         let run = self.run_facts();
         let Some(target) = self.sizing.shrink_trial_due(&config, &run, m, self.end()) else {
-            return;
+            return Ok(());
         };
         self.sizing.shrink_trials.push(ShrinkTrial {
             iteration: m.iteration,
@@ -152,18 +159,18 @@ impl Trainer {
             abandoned_at: None,
         });
         let whole = self.keep_state();
-        if let Err(e) = super::sizing_final::trim_to(self, target) {
-            panic!("sizing: shrinking the model for a shrink trial: {e:#}");
-        }
+        super::sizing_final::trim_to(self, target)
+            .context("sizing: shrinking the model for a shrink trial")?;
         self.sizing.budget = Some(target);
         // The shrunk branch's next gain is scored against the shrunk model, not the removal.
         self.check_view_scores(m.iteration);
         self.sizing_memory.trial = Some(TrialBranch::WholeAtStart(whole));
+        Ok(())
     }
 
     /// Compares the whole branch (live) with the shrunk one on the same views and pixels and
     /// goes on with the winner. Returns the trial's start when the shrunk branch was put back.
-    fn decide_shrink_trial(&mut self, shrunk: ShrunkEnd) -> Option<usize> {
+    fn decide_shrink_trial(&mut self, shrunk: ShrunkEnd) -> Result<Option<usize>> {
         let views = self.trial_views();
         let pixels: Vec<_> = views.iter().map(|&v| self.fitted_pixels(v)).collect();
         let full_psnr = self.mean_photo_psnr(&views, &self.trial_renders(), &pixels);
@@ -172,7 +179,9 @@ impl Trainer {
         let shrink = self
             .sizing
             .decide_shrink_trial(&config, full_psnr, shrunk_psnr);
-        let mut record = self.sizing.shrink_trials.last()?.clone();
+        let Some(mut record) = self.sizing.shrink_trials.last().cloned() else {
+            return Ok(None);
+        };
         let start = record.iteration;
         let after_start = |ms: &[Measurement]| -> Vec<Measurement> {
             ms.iter().filter(|m| m.iteration > start).cloned().collect()
@@ -186,15 +195,15 @@ impl Trainer {
             self.sizing_memory.check_renders = shrunk.check_renders;
             // The shrunk model's own measurement here may start the next trial.
             if let Some(m) = self.sizing.measurements.last().cloned() {
-                self.start_shrink_trial(&m);
+                self.start_shrink_trial(&m)?;
             }
-            Some(start)
+            Ok(Some(start))
         } else {
             let undone = after_start(&shrunk.state.sizing.measurements);
             if let Some(last) = self.sizing.shrink_trials.last_mut() {
                 last.undone_measurements = undone;
             }
-            None
+            Ok(None)
         }
     }
 }

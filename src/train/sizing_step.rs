@@ -11,6 +11,7 @@ use super::sizing::{
 };
 use super::strategy::KeptMethodState;
 use super::trainer::Trainer;
+use anyhow::{Context, Result};
 use burn::tensor::Tensor;
 
 /// Under `sizing.sh_holdout` at most one training view in this many is held out of the SH
@@ -71,20 +72,32 @@ impl Trainer {
     /// The sizing's hook after the update of the step of iteration `it` (before density
     /// control): the measurement when one is due (`densifying`: the step accumulated density
     /// statistics), the removal of unpaid growth when decided, the shrink trial's next move.
-    pub(super) fn sizing_after_update(&mut self, it: usize, densifying: bool) -> SizingOutcome {
+    pub(super) fn sizing_after_update(
+        &mut self,
+        it: usize,
+        densifying: bool,
+    ) -> Result<SizingOutcome> {
         let measurement = self.measure(densifying);
         if self.sizing.trim_pending {
-            self.remove_unpaid_growth();
+            self.remove_unpaid_growth()?;
         }
         let restored_branch = match &measurement {
-            Some(m) if self.iteration == it => self.shrink_trial_step(m),
+            Some(m) if self.iteration == it => self.shrink_trial_step(m)?,
             _ => None,
         };
-        SizingOutcome {
+        Ok(SizingOutcome {
             measurement,
             rewound_to: (self.iteration != it).then_some(self.iteration),
             restored_branch,
-        }
+        })
+    }
+
+    /// Whether the sizing may take a decision that can fail after the update of iteration
+    /// `it` (a measurement is due there): the step then keeps its starting state to fall back
+    /// to.
+    pub(super) fn sizing_may_fail_at(&self, it: usize) -> bool {
+        SizingState::measurement_due(&self.config.sizing, &self.run_facts(), it)
+            || self.sizing.trim_pending
     }
 
     /// What the sizing decides within: window length, automatic choices, earliest stop.
@@ -220,7 +233,7 @@ impl Trainer {
     /// [`UnpaidGrowth::Rewind`], it restores the state and the step count only: the density
     /// control of the iteration it went back to, which a step runs after the rewind at the
     /// frozen budget, is left to the caller.
-    pub fn remove_unpaid_growth(&mut self) {
+    pub fn remove_unpaid_growth(&mut self) -> Result<()> {
         let keep = self.gaussian_budget();
         let before = self.params.len();
         let decided_at = self.iteration;
@@ -260,9 +273,8 @@ impl Trainer {
                 )
             }
             (mode, kept) => {
-                if let Err(e) = super::sizing_final::trim_to(self, keep) {
-                    panic!("sizing: removing the growth that did not pay: {e:#}");
-                }
+                super::sizing_final::trim_to(self, keep)
+                    .context("sizing: removing the growth that did not pay")?;
                 let why = match (mode, kept) {
                     (UnpaidGrowth::Trim, _) => String::new(),
                     (_, None) => {
@@ -288,6 +300,7 @@ impl Trainer {
             stop.removal = Some(removal);
         }
         self.sizing.trim_pending = false;
+        Ok(())
     }
 
     /// `sizing.auto_sh`: at the step before a ramp boundary, whether the current band pays

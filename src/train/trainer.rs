@@ -65,9 +65,36 @@ pub struct StepResult {
     /// again, and the ones since are undone.
     pub restored_branch: Option<usize>,
     /// The harmonisation event, when it ran in this step: harmonised views and the event's
-    /// summary, or why it failed (the caller stops the fit).
-    pub event: Option<Result<EventOutcome, String>>,
+    /// summary.
+    pub event: Option<EventOutcome>,
 }
+
+/// A step that failed: which stage, at which iteration, why. When `restored` the trainer is
+/// back at the state before the step (iteration `iteration − 1`, every strategy's state with
+/// it): a checkpoint of it resumes the run exactly there.
+#[derive(Debug)]
+pub struct StepError {
+    /// The stage that failed (`"harmonisation event"`, `"automatic sizing"`).
+    pub stage: &'static str,
+    /// 1-based iteration of the step.
+    pub iteration: usize,
+    /// Whether the trainer was put back to the state before the step.
+    pub restored: bool,
+    /// The cause.
+    pub cause: anyhow::Error,
+}
+
+impl std::fmt::Display for StepError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} failed at iteration {}: {:#}",
+            self.stage, self.iteration, self.cause
+        )
+    }
+}
+
+impl std::error::Error for StepError {}
 
 /// The forward half of a step: what its backward, update and read-back need.
 struct Forward {
@@ -302,7 +329,7 @@ impl Trainer {
     }
 
     /// One optimisation step.
-    pub fn step(&mut self) -> StepResult {
+    pub fn step(&mut self) -> Result<StepResult, StepError> {
         self.step_then(|_| ())
     }
 
@@ -310,11 +337,20 @@ impl Trainer {
     /// densification and the opacity reset of this iteration (with `self.iteration` already
     /// the new iteration): in-run evaluations go there, so one that falls on a reset iteration
     /// measures the model, not the reset's transparent scene.
-    pub fn step_then(&mut self, before_density_control: impl FnOnce(&Trainer)) -> StepResult {
+    ///
+    /// Errors: a fallible stage (the method's event, a sizing decision) failed; the trainer is
+    /// then back at the state before the step ([`StepError::restored`]).
+    pub fn step_then(
+        &mut self,
+        before_density_control: impl FnOnce(&Trainer),
+    ) -> Result<StepResult, StepError> {
         let it = self.iteration + 1;
         let stage = self.config.stages.stage_at(it);
         let seed = self.config.schedule.seed;
         let v = self.training[view_for_iteration(seed, it, self.training.len())];
+        // Only steps with a fallible stage keep their start (tensors shared until replaced).
+        let fallible = self.method.may_fail_after(it) || self.sizing_may_fail_at(it);
+        let mut start = fallible.then(|| self.keep_state());
         self.profile.begin_step(&self.device);
         let forward = self.forward(v, it, stage);
         let plan = self.density_plan(it);
@@ -330,9 +366,15 @@ impl Trainer {
             sh_degree: self.sh_degree_at(it.max(1)),
             extent: self.extent,
         };
-        let event = self.method.after_update(context);
+        let event = match self.method.after_update(context) {
+            Ok(event) => event,
+            Err(cause) => return Err(self.failed(start.take(), "harmonisation event", it, cause)),
+        };
         self.profile.mark("in-run evaluation + event", &self.device);
-        let sizing = self.sizing_after_update(it, plan.accumulate);
+        let sizing = match self.sizing_after_update(it, plan.accumulate) {
+            Ok(sizing) => sizing,
+            Err(cause) => return Err(self.failed(start.take(), "automatic sizing", it, cause)),
+        };
         // After a rewind the density control due is that of the iteration rewound to (its
         // state was kept before it ran), at the frozen budget.
         let (control_it, plan) = match sizing.rewound_to {
@@ -342,7 +384,7 @@ impl Trainer {
         let densified = self.density_control(control_it, &plan);
         let band_check = self.check_band();
         self.profile.mark("sizing + density control", &self.device);
-        StepResult {
+        Ok(StepResult {
             blends_per_pixel,
             measurement: sizing.measurement,
             band_check,
@@ -358,6 +400,27 @@ impl Trainer {
             mask_loss: read.own_loss,
             static_fraction: read.static_fraction,
             event,
+        })
+    }
+
+    /// The error of a step of iteration `it` whose `stage` failed, after putting back the
+    /// state the step kept at its start (when it kept one).
+    fn failed(
+        &mut self,
+        start: Option<super::sizing_step::KeptState>,
+        stage: &'static str,
+        it: usize,
+        cause: anyhow::Error,
+    ) -> StepError {
+        let restored = start.is_some();
+        if let Some(kept) = start {
+            self.restore_state(kept);
+        }
+        StepError {
+            stage,
+            iteration: it,
+            restored,
+            cause,
         }
     }
 

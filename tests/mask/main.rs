@@ -677,7 +677,7 @@ fn the_event_renders_the_scene_without_the_floaters_fitted_to_distractors() {
     let mut at_centre = |share: f32| {
         config.floater_share = share;
         let (out, summary) =
-            harmonize_views(&runner, &gaussians, &views, 0, extent, &config).unwrap();
+            harmonize_views(&runner, &gaussians, &views, 0, extent, &config, 0).unwrap();
         let hv = out[0]
             .as_ref()
             .unwrap_or_else(|| panic!("view 0 not harmonised: {summary:?}"));
@@ -758,7 +758,8 @@ fn the_harmonisation_event_fills_masked_views_from_selected_supports() {
         })
         .collect();
     let extent = prisplat::scene::extent_of(&train.iter().map(|v| &v.camera).collect::<Vec<_>>());
-    let (out, skipped) = harmonize_views(&runner, &gaussians, &views, 0, extent, &config).unwrap();
+    let (out, skipped) =
+        harmonize_views(&runner, &gaussians, &views, 0, extent, &config, 0).unwrap();
     let done: Vec<_> = out.iter().flatten().collect();
     println!("{} harmonised, skipped {skipped:?}", done.len());
     assert!(!done.is_empty(), "no view harmonised: {skipped:?}");
@@ -791,7 +792,7 @@ fn the_harmonisation_event_fills_masked_views_from_selected_supports() {
     let static_pixels_kept = |runner: &HarmonizerRunner,
                               config: &prisplat::train::harmonize::HarmonizeConfig,
                               label: &str| {
-        let (out, _) = harmonize_views(runner, &gaussians, &views, 0, extent, config).unwrap();
+        let (out, _) = harmonize_views(runner, &gaussians, &views, 0, extent, config, 0).unwrap();
         let (t, hv) = out
             .iter()
             .enumerate()
@@ -886,10 +887,10 @@ fn the_event_runs_inside_its_step_before_an_opacity_reset_of_that_step() {
         "the test needs a reset at the event"
     );
     for it in 1..=at {
-        let step = trainer.step();
+        let step = trainer.step().unwrap();
         assert_eq!(step.iteration, it);
         match (it == at, &step.event) {
-            (true, Some(Ok(_))) | (false, None) => {}
+            (true, Some(_)) | (false, None) => {}
             (_, other) => panic!("step {it}: event {other:?}"),
         }
         if it == at {
@@ -898,7 +899,10 @@ fn the_event_runs_inside_its_step_before_an_opacity_reset_of_that_step() {
             assert!(!harmonization_due(&trainer));
         }
     }
-    assert!(trainer.step().event.is_none(), "the event ran twice");
+    assert!(
+        trainer.step().unwrap().event.is_none(),
+        "the event ran twice"
+    );
     std::fs::remove_dir_all(dir).ok();
 }
 
@@ -988,6 +992,7 @@ fn a_prisplat_fit_runs_the_event_and_checkpoints_harmonised_views() {
             supports: vec![0],
             fill: Some(frozen.clone().neg().add_scalar(1.0)),
             panel: None,
+            prior: None,
         }),
     ]);
     let file = out.join("roundtrip.safetensors");

@@ -617,14 +617,16 @@ fn in_run_evaluations_see_the_model_before_an_opacity_reset() {
             .map(|&o| 1.0 / (1.0 + (-o).exp()))
             .fold(0.0f32, f32::max)
     };
-    trainer.step();
-    trainer.step();
+    trainer.step().unwrap();
+    trainer.step().unwrap();
     assert!(trainer.resets_opacity_at(3));
     let mut seen = None;
-    trainer.step_then(|t| {
-        assert_eq!(t.iteration, 3);
-        seen = Some(max_opacity(t));
-    });
+    trainer
+        .step_then(|t| {
+            assert_eq!(t.iteration, 3);
+            seen = Some(max_opacity(t));
+        })
+        .unwrap();
     let before = seen.expect("the hook ran");
     assert!(
         before > 0.5,
@@ -634,6 +636,92 @@ fn in_run_evaluations_see_the_model_before_an_opacity_reset() {
         max_opacity(&trainer) <= 0.0101,
         "the reset ran after the hook"
     );
+}
+
+/// The plain strategy with an event that fails once, after iteration `fail_at`.
+struct FailingOnce {
+    plain: prisplat::train::strategy::plain::PlainTargets,
+    fail_at: usize,
+    failed: bool,
+}
+
+impl prisplat::train::strategy::MethodStrategy for FailingOnce {
+    fn method(&self) -> prisplat::train::stages::Method {
+        self.plain.method()
+    }
+    fn target(
+        &mut self,
+        input: prisplat::train::strategy::TargetInput,
+    ) -> prisplat::train::strategy::StepTarget {
+        self.plain.target(input)
+    }
+    fn after_update(
+        &mut self,
+        context: prisplat::train::strategy::UpdateContext,
+    ) -> anyhow::Result<Option<prisplat::train::strategy::EventOutcome>> {
+        if context.iteration == self.fail_at && !self.failed {
+            self.failed = true;
+            anyhow::bail!("the test's event fails once");
+        }
+        Ok(None)
+    }
+    fn may_fail_after(&self, iteration: usize) -> bool {
+        iteration == self.fail_at
+    }
+    fn fitted_pixels(&self, index: usize, view: &prisplat::train::TrainView) -> Option<Tensor<2>> {
+        self.plain.fitted_pixels(index, view)
+    }
+    fn keep(&self) -> prisplat::train::strategy::KeptMethodState {
+        Box::new(())
+    }
+    fn restore(&mut self, _kept: prisplat::train::strategy::KeptMethodState) {}
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+}
+
+#[test]
+fn a_failed_step_names_its_stage_and_puts_the_state_before_it_back() {
+    use prisplat::train::Trainer;
+    let device = device();
+    let mut config = tiny_config();
+    config.schedule.iterations = 20.into();
+    config.densify.start = 2;
+    config.densify.interval = 3; // densification at 3, 6, …: the failing step 6 densifies too
+    let (_, views) = small_builtin_views(&device);
+    let init = prisplat::synthetic::random_gaussians(300, 1, 4);
+    let strategy = Box::new(FailingOnce {
+        plain: prisplat::train::strategy::plain::PlainTargets,
+        fail_at: 6,
+        failed: false,
+    });
+    let mut trainer = Trainer::with_strategy(config, strategy, &init, views, 1.0, &device).unwrap();
+    for _ in 0..5 {
+        trainer.step().unwrap();
+    }
+    let before = trainer.params.to_data();
+    let error = trainer.step().unwrap_err();
+    assert_eq!((error.stage, error.iteration), ("harmonisation event", 6));
+    assert!(error.restored);
+    assert!(
+        error.to_string().contains("iteration 6") && error.to_string().contains("fails once"),
+        "{error}"
+    );
+    assert_eq!(trainer.iteration, 5, "back before the failed step");
+    let after = trainer.params.to_data();
+    assert_eq!(after.means, before.means, "the update was undone");
+    assert_eq!(after.opacity_logits, before.opacity_logits);
+    // The same step again (the cause gone) runs to the end.
+    let step = trainer.step().unwrap();
+    assert_eq!(step.iteration, 6);
+    assert!(step.densified.is_some(), "the step's density control ran");
+    while !trainer.finished() {
+        trainer.step().unwrap();
+    }
+    assert_eq!(trainer.iteration, 20);
 }
 
 #[test]
@@ -646,7 +734,7 @@ fn a_checkpoint_whose_tensors_disagree_in_shape_is_refused_naming_the_tensor() {
     let (_, views) = small_builtin_views(&device);
     let init = prisplat::synthetic::random_gaussians(300, 1, 4);
     let mut trainer = Trainer::new(config.clone(), &init, views.clone(), 1.0, &device).unwrap();
-    trainer.step();
+    trainer.step().unwrap();
     let dir = temp_dir("bad_shapes");
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("ckpt.safetensors");
@@ -712,7 +800,7 @@ fn a_checkpoint_restores_the_trainer_bit_for_bit_and_the_next_loss_repeats() {
     let init = prisplat::synthetic::random_gaussians(300, 1, 4);
     let mut straight = Trainer::new(config.clone(), &init, views.clone(), 1.0, &device).unwrap();
     for _ in 0..5 {
-        straight.step(); // one densification (step 3) with statistics accumulated after it
+        straight.step().unwrap(); // one densification (step 3) with statistics accumulated after it
     }
     let dir = temp_dir("bitwise");
     std::fs::create_dir_all(&dir).unwrap();
@@ -796,7 +884,7 @@ fn a_checkpoint_restores_the_trainer_bit_for_bit_and_the_next_loss_repeats() {
     // The next step's loss is computed in the forward pass from identical state: the blend
     // is sequential per pixel, so it repeats bit for bit (later steps may differ in the last
     // bits: the backward's float atomics add in no fixed order).
-    let (l1, l2) = (straight.step().loss, restored.step().loss);
+    let (l1, l2) = (straight.step().unwrap().loss, restored.step().unwrap().loss);
     assert_eq!(l1.to_bits(), l2.to_bits(), "next loss {l1} vs {l2}");
 }
 

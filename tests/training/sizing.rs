@@ -193,7 +193,7 @@ fn step_to_a_grow_window_start(
     mut seen: impl FnMut(&StepResult),
 ) -> (usize, GaussianData) {
     loop {
-        let step = trainer.step();
+        let step = trainer.step().unwrap();
         seen(&step);
         let it = trainer.iteration;
         let initial_done = trainer
@@ -249,13 +249,13 @@ fn unpaid_growth_is_rolled_back_to_the_model_kept_at_its_window_start() {
     let mut trainer = windowed_trainer(UnpaidGrowth::Rollback, 7);
     let (start, kept) = step_to_a_grow_window_start(&mut trainer, |_| ());
     for _ in 0..50 {
-        trainer.step();
+        trainer.step().unwrap();
     }
     let grown = trainer.params.len();
     assert_ne!(trainer.params.to_data(), kept, "the model moved on");
     let decided = trainer.iteration;
     decide_unpaid(&mut trainer, start, decided, kept.len());
-    trainer.remove_unpaid_growth();
+    trainer.remove_unpaid_growth().unwrap();
     let how = removal(&trainer);
     eprintln!(
         "kept at {start}: {} Gaussians, grown to {grown}: {how}",
@@ -275,7 +275,7 @@ fn unpaid_growth_is_rolled_back_to_the_model_kept_at_its_window_start() {
     let keep = kept.len() - 10;
     trainer.sizing.budget = Some(keep);
     trainer.sizing.trim_pending = true;
-    trainer.remove_unpaid_growth();
+    trainer.remove_unpaid_growth().unwrap();
     let how = removal(&trainer);
     assert!(how.starts_with("trimmed 10 of"), "{how}");
     assert_eq!(trainer.params.len(), keep);
@@ -296,13 +296,13 @@ fn unpaid_growth_is_rewound_with_the_step_count_and_the_steps_are_spent_again() 
     });
     let kept_measurements = trainer.sizing.measurements.clone();
     for _ in 0..49 {
-        let step = trainer.step();
+        let step = trainer.step().unwrap();
         views_trained.insert(step.iteration, step.view);
     }
     // The decision, as the next measurement would take it: the window did not pay.
     let decided = start + 50;
     decide_unpaid(&mut trainer, start, decided, kept.len());
-    let step = trainer.step();
+    let step = trainer.step().unwrap();
     assert_eq!(step.iteration, decided);
     assert_eq!(
         step.rewound_to,
@@ -332,7 +332,7 @@ fn unpaid_growth_is_rewound_with_the_step_count_and_the_steps_are_spent_again() 
     assert!(!trainer.sizing.trim_pending);
     // The steps since run again on the views they ran on, and the budget stays frozen.
     for _ in 0..60 {
-        let step = trainer.step();
+        let step = trainer.step().unwrap();
         assert_eq!(step.rewound_to, None);
         if let Some(&v) = views_trained.get(&step.iteration) {
             assert_eq!(step.view, v, "iteration {}", step.iteration);
@@ -589,7 +589,7 @@ fn first_band_check(
 ) -> (prisplat::train::sizing::BandCheck, Trainer) {
     let mut trainer = auto_sh_trainer(init, views, holdout, validation);
     loop {
-        if let Some(check) = trainer.step().band_check {
+        if let Some(check) = trainer.step().unwrap().band_check {
             return (check, trainer);
         }
         assert!(trainer.iteration < 300, "no band check");
@@ -656,7 +656,10 @@ fn a_sparse_capture_ramps_its_bands_unchecked_and_drops_only_what_carries_nothin
         "no view is held out"
     );
     while trainer.iteration < 250 {
-        assert!(trainer.step().band_check.is_none(), "no band is checked");
+        assert!(
+            trainer.step().unwrap().band_check.is_none(),
+            "no band is checked"
+        );
     }
     // The ramp reached the sparse degree (1) at step 100 and stopped there, below the model's 2.
     assert_eq!(trainer.sh_degree_at(99), 0);
@@ -697,7 +700,7 @@ fn validation_views_train_with_nothing_and_decide_the_bands() {
     let mut trainer = trainer;
     let mut picked = std::collections::BTreeSet::new();
     for _ in 0..50 {
-        picked.insert(trainer.step().view);
+        picked.insert(trainer.step().unwrap().view);
     }
     assert!(!picked.contains(&4) && !picked.contains(&12), "{picked:?}");
     let drops = drop_bands(&mut trainer);
@@ -728,7 +731,7 @@ fn fit_and_drop(
 ) -> (Vec<prisplat::train::sizing_final::BandDrop>, Trainer) {
     let mut trainer = auto_sh_trainer(init, views, true, validation);
     while trainer.iteration < 400 {
-        trainer.step();
+        trainer.step().unwrap();
     }
     let drops = drop_bands(&mut trainer);
     (drops, trainer)
@@ -810,7 +813,7 @@ fn step_to(
     views: &mut std::collections::BTreeMap<usize, usize>,
 ) -> StepResult {
     loop {
-        let step = trainer.step();
+        let step = trainer.step().unwrap();
         views.insert(step.iteration, step.view);
         if step.iteration == to {
             return step;
@@ -854,7 +857,7 @@ fn a_shrink_trial_trains_both_branches_on_the_same_views_and_goes_on_with_the_wi
     assert_eq!(trainer.params.len(), n, "the whole model trains second");
     assert_eq!(trainer.sizing.measurements, measured_at_start);
     for _ in 0..50 {
-        let step = trainer.step();
+        let step = trainer.step().unwrap();
         assert_eq!(
             step.view, first[&step.iteration],
             "iteration {}",

@@ -103,10 +103,16 @@ pub trait MethodStrategy {
     /// read-back.
     fn observe(&mut self, _iteration: usize, _mse: f32) {}
 
-    /// After the update, before density control: the method's events. `Some(Err)` stops the
-    /// fit (the caller writes what it can).
-    fn after_update(&mut self, _context: UpdateContext) -> Option<Result<EventOutcome, String>> {
-        None
+    /// After the update, before density control: the method's events (`Ok(None)`: none ran).
+    /// An error fails the step; the trainer then goes back to the state before it.
+    fn after_update(&mut self, _context: UpdateContext) -> Result<Option<EventOutcome>> {
+        Ok(None)
+    }
+
+    /// Whether [`Self::after_update`] may do fallible work after iteration `iteration` (the
+    /// trainer keeps the step's starting state to fall back to).
+    fn may_fail_after(&self, _iteration: usize) -> bool {
+        false
     }
 
     /// Density control reset opacities after iteration `iteration`.

@@ -41,6 +41,8 @@ pub struct PrisplatStrategy {
     harmonize_end: usize,
     /// One entry per training view once the event ran (`None` before it).
     harmonized: Option<Vec<Option<HarmonizedView>>>,
+    /// Seed of the event's random choices (`schedule.seed`).
+    seed: u64,
 }
 
 /// What [`PrisplatStrategy::keep`] keeps.
@@ -57,6 +59,7 @@ impl PrisplatStrategy {
             harmonize_at: config.stages.harmonize_at,
             harmonize_end: config.stages.harmonize_end,
             harmonized: None,
+            seed: config.schedule.seed,
         })
     }
 
@@ -124,6 +127,7 @@ impl PrisplatStrategy {
             context.sh_degree,
             context.extent,
             &self.config,
+            self.seed,
         )?;
         self.set_harmonized(result);
         self.masked.mask.reset_histogram();
@@ -175,25 +179,21 @@ impl MethodStrategy for PrisplatStrategy {
     /// when an opacity reset falls on `harmonize_at` (bench.toml: `reset_start` 500), an event
     /// after it rendered a transparent scene — blurred depths, dark renders, Ĥ at 15 dB inside
     /// the masks (docs/history/notebook-2026-12.md#event-after-reset).
-    fn after_update(&mut self, context: UpdateContext) -> Option<Result<EventOutcome, String>> {
+    fn after_update(&mut self, context: UpdateContext) -> Result<Option<EventOutcome>> {
         if !self.due_at(context.iteration) {
-            return None;
+            return Ok(None);
         }
         let started = std::time::Instant::now();
-        Some(
-            self.harmonize(&context)
-                .map(|(harmonized, summary)| EventOutcome {
-                    harmonized,
-                    summary,
-                    seconds: started.elapsed().as_secs_f64(),
-                })
-                .map_err(|e| {
-                    format!(
-                        "harmonisation event at iteration {}: {e:#}",
-                        context.iteration
-                    )
-                }),
-        )
+        let (harmonized, summary) = self.harmonize(&context)?;
+        Ok(Some(EventOutcome {
+            harmonized,
+            summary,
+            seconds: started.elapsed().as_secs_f64(),
+        }))
+    }
+
+    fn may_fail_after(&self, iteration: usize) -> bool {
+        self.due_at(iteration)
     }
 
     fn opacity_reset(&mut self, iteration: usize) {
@@ -291,6 +291,7 @@ impl MethodStrategy for PrisplatStrategy {
                         supports,
                         fill,
                         panel: None,
+                        prior: None,
                     })
                 }
             });
