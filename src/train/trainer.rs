@@ -361,7 +361,7 @@ impl Trainer {
         before_density_control(self);
         let context = UpdateContext {
             iteration: it,
-            gaussians: self.params.module(),
+            params: &self.params,
             views: &self.views,
             sh_degree: self.sh_degree_at(it.max(1)),
             extent: self.extent,

@@ -547,7 +547,13 @@ fn a_masked_fit_without_points_starts_from_bootstrap_points() {
     );
     // The bootstrap's 20 steps count inside the run's 30: the masked fit takes the other 10.
     assert_eq!(metrics.iterations, 10);
-    assert!(metrics.mean.psnr.is_finite());
+    println!("bootstrap fit: {:.2} dB", metrics.mean.psnr);
+    // Measured 9.69 dB after the 30 steps (2026-12-24); 1.7 dB margin.
+    assert!(
+        metrics.mean.psnr > 8.0,
+        "bootstrap fit PSNR {:.2} dB",
+        metrics.mean.psnr
+    );
     for d in [data, out] {
         std::fs::remove_dir_all(d).ok();
     }

@@ -876,7 +876,19 @@ fn a_shrink_trial_trains_both_branches_on_the_same_views_and_goes_on_with_the_wi
     let trial = trainer.sizing.shrink_trials[0].clone();
     eprintln!("trial 1: {trial:?}");
     assert_eq!(trial.outcome, TrialOutcome::Shrunk);
-    assert!(trial.gain_db_per_1k.unwrap() < 1000.0);
+    // The gain is what the removed Gaussians bought on the scored views, per 1 000.
+    let (full, shrunk) = (trial.full_psnr.unwrap(), trial.shrunk_psnr.unwrap());
+    assert!(full.is_finite() && shrunk.is_finite(), "{trial:?}");
+    let removed = (trial.gaussians - trial.shrunk_to) as f64;
+    let gain = trial.gain_db_per_1k.unwrap();
+    assert!(
+        (gain - (full - shrunk) / (removed / 1000.0)).abs() < 1e-9,
+        "{trial:?}"
+    );
+    assert!(
+        gain < 1000.0,
+        "a shrunk branch paid less than the threshold"
+    );
     assert_eq!(trainer.iteration, 100);
     assert_eq!(
         trainer.sizing.rewound_steps(),

@@ -30,10 +30,10 @@ pub mod prisplat;
 use super::checkpoint::{CheckpointReader, CheckpointWriter};
 use super::config::TrainConfig;
 use super::harmonize::HarmonizedView;
+use super::params::GaussianParams;
 use super::profile::StepProfile;
 use super::stages::{Method, Stage};
 use super::trainer::TrainView;
-use crate::gaussians::Gaussians;
 use anyhow::Result;
 use burn::tensor::{Device, Tensor};
 use std::any::Any;
@@ -76,8 +76,8 @@ pub struct StepTarget {
 pub struct UpdateContext<'a> {
     /// 1-based iteration just completed.
     pub iteration: usize,
-    /// The current Gaussians.
-    pub gaussians: Gaussians,
+    /// The current Gaussians with their optimiser state (`.module()` for a render).
+    pub params: &'a GaussianParams,
     /// Every training view (validation views included; indices match the data's).
     pub views: &'a [TrainView],
     /// The active SH degree.

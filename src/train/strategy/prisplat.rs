@@ -122,7 +122,7 @@ impl PrisplatStrategy {
             .collect();
         let (result, skipped) = harmonize_views(
             &self.runner,
-            &context.gaussians,
+            &context.params.module(),
             &views,
             context.sh_degree,
             context.extent,
