@@ -108,17 +108,7 @@ pub fn bootstrap_points(
         prepared.extent,
         device,
     )?;
-    let bar = if progress {
-        indicatif::ProgressBar::new(iterations as u64)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "bootstrap points (vanilla) {bar:30} {pos}/{len} {msg} [{elapsed_precise} < {eta_precise}]",
-        )
-        .expect("valid template"),
-    );
+    let bar = super::progress_bar(iterations as u64, progress, "bootstrap points (vanilla) ");
     if progress {
         eprintln!(
             "the data has no SfM points: the run's first {iterations} iterations are a vanilla fit that makes stand-in points; the masked fit takes the rest"

@@ -62,6 +62,20 @@ pub struct FitOptions {
     pub stop_after: Option<usize>,
 }
 
+/// A progress bar of `len` steps showing `label` before the bar (hidden without `show`).
+pub(crate) fn progress_bar(len: u64, show: bool, label: &str) -> indicatif::ProgressBar {
+    let bar = if show {
+        indicatif::ProgressBar::new(len)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let template = format!(
+        "{label}{{bar:30}} {{pos}}/{{len}} {{msg}} [{{elapsed_precise}} < {{eta_precise}}]"
+    );
+    bar.set_style(indicatif::ProgressStyle::with_template(&template).expect("valid template"));
+    bar
+}
+
 /// How a fit ended.
 #[derive(Debug)]
 pub enum FitOutcome {

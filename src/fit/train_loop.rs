@@ -160,17 +160,7 @@ pub(super) fn train(
 
 /// The loop's progress bar (hidden without `progress`), at the trainer's iteration.
 fn progress_bar(trainer: &Trainer, progress: bool) -> indicatif::ProgressBar {
-    let bar = if progress {
-        indicatif::ProgressBar::new(trainer.end() as u64)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{bar:30} {pos}/{len} {msg} [{elapsed_precise} < {eta_precise}]",
-        )
-        .expect("valid template"),
-    );
+    let bar = super::progress_bar(trainer.end() as u64, progress, "");
     bar.set_position(trainer.iteration as u64);
     bar
 }

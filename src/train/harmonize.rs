@@ -98,6 +98,9 @@ pub struct HarmonizeConfig {
     pub tune_lr: f64,
     /// Weight of its loss inside the random mask beside the loss over every static pixel.
     pub tune_masked_weight: f32,
+    /// Its examples replace the target's render inside each random mask by a flat colour
+    /// ([`super::harmonize_tune::TuneExample::new`]).
+    pub tune_withhold_render: bool,
 }
 
 impl Default for HarmonizeConfig {
@@ -129,6 +132,7 @@ impl Default for HarmonizeConfig {
             tune_lr: 1e-4,
             // The offline presets' `masked_weight`.
             tune_masked_weight: 1.0,
+            tune_withhold_render: true,
         }
     }
 }
@@ -340,6 +344,7 @@ pub fn harmonize_views(
             lr: config.tune_lr,
             masked_weight: config.tune_masked_weight,
             seed,
+            withhold_render: config.tune_withhold_render,
         };
         let (tuned, report) = super::harmonize_tune::tune(trainable, &device, &groups, &settings)?;
         event.model = tuned;

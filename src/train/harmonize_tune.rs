@@ -66,6 +66,15 @@ impl GroupInputs {
     /// The geometry input of member 0 with `target_mask` (`[S·S]`, 1 = visible) as its static
     /// mask; the supports keep their frozen masks.
     pub fn input(&self, target_mask: &[f32]) -> Result<GeometryInput> {
+        self.input_with_render(target_mask, &self.renders[0].rgb)
+    }
+
+    /// [`Self::input`] with `render_rgb` (`[S·S·3]`) as the target's render.
+    pub fn input_with_render(
+        &self,
+        target_mask: &[f32],
+        render_rgb: &[f32],
+    ) -> Result<GeometryInput> {
         let names: Vec<String> = (0..self.squares.len())
             .map(|k| format!("view {k} of the group"))
             .collect();
@@ -73,7 +82,7 @@ impl GroupInputs {
             .map(|k| self.view(k, &names[k], &self.squares[k].mask))
             .collect();
         let target = self.view(0, &names[0], target_mask);
-        GeometryInput::build(&target, &self.renders[0].rgb, &supports)
+        GeometryInput::build(&target, render_rgb, &supports)
     }
 
     /// Member `k` as the warps read it, with `mask` as its static mask.
@@ -99,6 +108,8 @@ pub struct TuneSettings {
     pub masked_weight: f32,
     /// Seed of the random masks.
     pub seed: u64,
+    /// Replace the target's render inside each random mask ([`TuneExample::new`]).
+    pub withhold_render: bool,
 }
 
 /// What a fine-tuning did.
@@ -132,8 +143,12 @@ pub struct TuneExample {
 
 impl TuneExample {
     /// The example of `group` with random static mask `random` (`[S·S]`, 1 = visible);
-    /// `None` when the random mask hides none of the target's static pixels.
-    pub fn new(group: &GroupInputs, random: &[f32]) -> Result<Option<Self>> {
+    /// `None` when the random mask hides none of the target's static pixels. With
+    /// `withhold_render` the target's render inside the random mask is replaced by the mean
+    /// colour of the render's visible pixels: the Gaussians were fitted to the pixels a
+    /// fine-tuning hides, so their render there is nearly the photo, which a real distractor
+    /// region's render is not.
+    pub fn new(group: &GroupInputs, random: &[f32], withhold_render: bool) -> Result<Option<Self>> {
         let target = &group.squares[0];
         let known: Vec<f32> = target
             .mask
@@ -149,8 +164,14 @@ impl TuneExample {
             return Ok(None);
         }
         let visible: Vec<f32> = known.iter().zip(random).map(|(&k, &r)| k * r).collect();
+        let render = &group.renders[0].rgb;
+        let input = if withhold_render {
+            group.input_with_render(&visible, &withheld(render, random))?
+        } else {
+            group.input(&visible)?
+        };
         Ok(Some(Self {
-            input: group.input(&visible)?,
+            input,
             truth: target.rgb.clone(),
             known,
             hidden_known,
@@ -172,6 +193,29 @@ impl TuneExample {
         };
         mean_over(&self.known) + mean_over(&self.hidden_known).mul_scalar(masked_weight)
     }
+}
+
+/// `render` (`[S·S·3]`) with the pixels `random` hides (`< 0.5`) set to the mean colour of the
+/// others.
+fn withheld(render: &[f32], random: &[f32]) -> Vec<f32> {
+    let mut mean = [0.0f64; 3];
+    let mut count = 0usize;
+    for (p, &r) in random.iter().enumerate() {
+        if r >= 0.5 {
+            count += 1;
+            for c in 0..3 {
+                mean[c] += f64::from(render[p * 3 + c]);
+            }
+        }
+    }
+    let mean = mean.map(|m| (m / count.max(1) as f64) as f32);
+    let mut out = render.to_vec();
+    for (p, &r) in random.iter().enumerate() {
+        if r < 0.5 {
+            out[p * 3..p * 3 + 3].copy_from_slice(&mean);
+        }
+    }
+    out
 }
 
 /// Fine-tunes `model` (trainable, on the autodiff `device`) on `groups` for `settings.steps`
@@ -203,7 +247,8 @@ pub fn tune(
         let group = &groups[step % groups.len()];
         let mut example = None;
         for _ in 0..MASK_DRAWS {
-            example = TuneExample::new(group, &random_static_mask(size, &mut rng))?;
+            let random = random_static_mask(size, &mut rng);
+            example = TuneExample::new(group, &random, settings.withhold_render)?;
             if example.is_some() {
                 break;
             }
@@ -305,10 +350,12 @@ mod tests {
                 repainted.squares[0].rgb[p * 3..p * 3 + 3].copy_from_slice(&[1.0, 0.0, 1.0]);
             }
         }
-        let a = TuneExample::new(&plain, &band())
+        let a = TuneExample::new(&plain, &band(), false)
             .unwrap()
             .expect("hides static pixels");
-        let b = TuneExample::new(&repainted, &band()).unwrap().unwrap();
+        let b = TuneExample::new(&repainted, &band(), false)
+            .unwrap()
+            .unwrap();
         for (p, &m) in plain.squares[0].mask.iter().enumerate() {
             if m < 0.5 {
                 assert_eq!(a.known[p], 0.0, "pixel {p} is a distractor");
@@ -336,12 +383,28 @@ mod tests {
         let mut moved = plain.clone();
         let hidden = a.hidden_known.iter().position(|&h| h > 0.0).unwrap();
         moved.squares[0].rgb[hidden * 3] += 0.5;
-        let c = TuneExample::new(&moved, &band()).unwrap().unwrap();
+        let c = TuneExample::new(&moved, &band(), false).unwrap().unwrap();
         assert_ne!(loss(&a), loss(&c));
+        // With the render withheld the model cannot read the render where it must fill.
+        let mut rerendered = plain.clone();
+        for (p, &r) in band().iter().enumerate() {
+            if r < 0.5 {
+                rerendered.renders[0].rgb[p * 3..p * 3 + 3].copy_from_slice(&[0.0, 1.0, 0.0]);
+            }
+        }
+        let w = TuneExample::new(&plain, &band(), true).unwrap().unwrap();
+        let v = TuneExample::new(&rerendered, &band(), true)
+            .unwrap()
+            .unwrap();
+        assert_eq!(w.input.render_rgb, v.input.render_rgb);
+        assert_ne!(
+            w.input.render_rgb, a.input.render_rgb,
+            "the render is withheld"
+        );
         // A random mask over distractor pixels only hides nothing whose truth is known.
         let over_distractor: Vec<f32> = plain.squares[0].mask.clone();
         assert!(
-            TuneExample::new(&plain, &over_distractor)
+            TuneExample::new(&plain, &over_distractor, false)
                 .unwrap()
                 .is_none()
         );
@@ -363,6 +426,7 @@ mod tests {
             lr: 1e-3,
             masked_weight: 1.0,
             seed: 0,
+            withhold_render: true,
         };
         let (same, report) = tune(offline.clone(), &ad, &groups, &settings(0)).unwrap();
         assert_eq!(report.steps, 0);
