@@ -338,17 +338,21 @@ pub fn harmonize_views(
                 Plan::Skip(_) => None,
             })
             .collect();
-        let (trainable, device) = runner.trainable_copy()?;
-        let settings = super::harmonize_tune::TuneSettings {
-            steps: config.tune_steps,
-            lr: config.tune_lr,
-            masked_weight: config.tune_masked_weight,
-            seed,
-            withhold_render: config.tune_withhold_render,
-        };
-        let (tuned, report) = super::harmonize_tune::tune(trainable, &device, &groups, &settings)?;
-        event.model = tuned;
-        summary.tuning = Some(report);
+        // Nothing to tune on when no view has a fill to make (the event harmonises nothing).
+        if !groups.is_empty() {
+            let (trainable, device) = runner.trainable_copy()?;
+            let settings = super::harmonize_tune::TuneSettings {
+                steps: config.tune_steps,
+                lr: config.tune_lr,
+                masked_weight: config.tune_masked_weight,
+                seed,
+                withhold_render: config.tune_withhold_render,
+            };
+            let (tuned, report) =
+                super::harmonize_tune::tune(trainable, &device, &groups, &settings)?;
+            event.model = tuned;
+            summary.tuning = Some(report);
+        }
     }
     let mut out = Vec::with_capacity(views.len());
     for (t, plan) in plans.into_iter().enumerate() {

@@ -263,7 +263,7 @@ pub fn tune(
         model = optimizer.step(settings.lr, model, grads);
     }
     let tenth = (losses.len() / 10).max(1);
-    let mean = |values: &[f32]| values.iter().sum::<f32>() / values.len().max(1) as f32;
+    let mean = |values: &[f32]| values.iter().fold(0.0, |a, b| a + b) / values.len().max(1) as f32;
     let report = TuneReport {
         steps: losses.len(),
         groups: groups.len(),
