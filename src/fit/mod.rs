@@ -109,7 +109,7 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
     earlier.check_resume(&fit_config, &prepared, &checkpoint_path, out)?;
     if options.resume {
         // The checkpoint holds the Gaussians; only the report's description is needed.
-        if let Some(kind) = checkpoint::read_metadata(&checkpoint_path)?.get("init_kind") {
+        if let Some(kind) = earlier.meta.get("init_kind") {
             prepared.init_kind = kind.clone();
         }
     } else if bootstraps {

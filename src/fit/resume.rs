@@ -23,6 +23,8 @@ pub(super) struct Earlier {
     pub(super) peak_bytes: u64,
     /// The configuration the run was started with (`None`: a new run).
     pub(super) config: Option<TrainConfig>,
+    /// The checkpoint's metadata (empty for a new run).
+    pub(super) meta: std::collections::HashMap<String, String>,
 }
 
 impl Earlier {
@@ -49,6 +51,7 @@ impl Earlier {
                 saved,
                 &checkpoint_path.display().to_string(),
             )?),
+            meta: meta.clone(),
             ..Self::default()
         };
         if let Some(h) = meta.get("history") {
@@ -85,9 +88,8 @@ impl Earlier {
                 out.join("config.toml").display()
             );
         }
-        let meta = checkpoint::read_metadata(checkpoint_path)?;
         let identity = data_identity(prepared);
-        match meta.get(DATA_IDENTITY_KEY) {
+        match self.meta.get(DATA_IDENTITY_KEY) {
             Some(saved) if !identities_agree(saved, &identity) => bail!(
                 "{}: the run was fitted to other data than {} ({}): resume it with the data it \
                  was started with, or start a new run in another --out",
