@@ -70,8 +70,15 @@ pub struct MaskConfig {
     pub lr: f64,
     /// Static where `m > threshold` (0.25).
     pub threshold: f32,
-    /// Side of the min-pool that erodes the static mask for the loss (7; grows distractors by 3 px).
+    /// Side of the min-pool that erodes the static mask for the loss (7: grows the MLP's
+    /// distractor region by 3 px; 1 = off). Without the residual gate this alone caps a perfect
+    /// mask's precision at 0.45–0.68 on the 160-px benchmark; with it, a larger region only
+    /// costs the pixels the render does not explain.
     pub erosion: usize,
+    /// The residual gate (`mask::gate`): inside the eroded distractor region a pixel stays
+    /// excluded only where its view's latest residual exceeds `median + gate·1.4826·MAD` of that
+    /// residual map (2: beyond the view's static noise). 0: off, the reference code's mask.
+    pub residual_gate: f64,
     /// Residual percentile below which pixels must be static (0.6).
     pub lower_percentile: f64,
     /// Residual percentile above which pixels may not be static (0.8).
@@ -110,6 +117,7 @@ impl Default for MaskConfig {
             lr: 1e-3,
             threshold: 0.25,
             erosion: 7,
+            residual_gate: 2.0,
             lower_percentile: 0.6,
             upper_percentile: 0.8,
             upper_mad_factor: 0.0,
@@ -157,6 +165,11 @@ impl MaskConfig {
             "must be in (0,1)",
         )?;
         check(self.erosion % 2 == 1, "erosion", "must be odd (1 = off)")?;
+        check(
+            self.residual_gate.is_finite() && self.residual_gate >= 0.0,
+            "residual_gate",
+            "must be finite and ≥ 0 (0 = off)",
+        )?;
         check(
             0.0 < self.lower_percentile
                 && self.lower_percentile < self.upper_percentile

@@ -17,9 +17,13 @@
 //! residual masks L/U from a running residual histogram ([`residual`]) and the feature
 //! agreement `τ_f = clip(2·cos(F_gt, F_render) − 1, 0, 1)`, and returns
 //! `0.5·mean|m − τ_f| + 0.5·mean(relu(m − U) + relu(L − m)) + 2·exp(−t/β)·mean(1 − m)`.
+//! The same residual map, thresholded against the view's own static noise, is the loss mask's
+//! residual gate ([`gate`]): of the MLP's eroded distractor region only the pixels the render
+//! does not explain stay out of the 3DGS loss.
 
 pub mod backbone;
 pub mod config;
+pub mod gate;
 pub mod mlp;
 pub mod reset_recovery;
 pub mod residual;
@@ -90,6 +94,9 @@ pub struct DistractorMask {
     pub histogram: ResidualHistogram,
     /// When the MLP may learn again after an opacity reset (training state, checkpointed).
     pub recovery: reset_recovery::ResetRecovery,
+    /// Each view's latest residual outliers, the loss mask's gate (training state,
+    /// checkpointed; `mask.residual_gate`).
+    pub outliers: gate::OutlierMaps,
     adam: Adam,
 }
 
@@ -218,6 +225,7 @@ impl DistractorMask {
             config: config.clone(),
             histogram: ResidualHistogram::new(config.histogram_bins, config.histogram_decay),
             recovery: reset_recovery::ResetRecovery::default(),
+            outliers: gate::OutlierMaps::new(images.len()),
             adam: AdamConfig::new().with_epsilon(MLP_ADAM_EPSILON).build(),
             backbone,
             backbone_name: if feature_device == *device {
@@ -278,18 +286,43 @@ impl DistractorMask {
         )
     }
 
-    /// The loss mask `S' = erode(m > threshold)` of view `view`, `[H,W]` in {0,1}, on the
-    /// training device.
+    /// The loss mask `S'` of training view `view`, `[H,W]` in {0,1}, on the training device
+    /// ([`Self::loss_mask_of`] of the MLP's probability now).
     pub fn loss_mask(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
-        self.loss_mask_of(self.probability_here(view, height, width))
+        self.loss_mask_of(view, self.probability_here(view, height, width))
     }
 
-    /// The loss mask `S' = erode(m > threshold)` of a static probability `[H,W]` on any device
-    /// (e.g. the detached [`MaskLoss::probability`] of this step), eroded where it lives and
-    /// returned on the training device.
-    pub fn loss_mask_of(&self, probability: Tensor<2>) -> Tensor<2> {
-        let binary = probability.greater_elem(self.config.threshold).float();
-        moved(erode(binary, self.config.erosion), &self.train_device)
+    /// The loss mask `S'` of training view `view` from its static probability `[H,W]` on any
+    /// device (e.g. the detached [`MaskLoss::probability`] of this step):
+    /// `1 − (1 − erode(m > threshold))·outlier` with the view's residual-gate map ([`gate`];
+    /// without one, or with `mask.residual_gate = 0`, `erode(m > threshold)` as in the reference
+    /// code). Computed on the feature device, returned on the training device.
+    pub fn loss_mask_of(&self, view: usize, probability: Tensor<2>) -> Tensor<2> {
+        let cfg = &self.config;
+        let probability = moved(probability, &self.feature_device);
+        let [height, width] = probability.dims();
+        let binary = probability.greater_elem(cfg.threshold);
+        let eroded = erode(binary.float(), cfg.erosion);
+        let gated = match &self.outliers.maps[view] {
+            Some(map) if cfg.residual_gate > 0.0 => {
+                // S' = 1 − (1 − eroded)·outlier: only unexplained pixels stay excluded.
+                let outlier = upload_map(
+                    map.values(),
+                    map.height,
+                    map.width,
+                    height,
+                    width,
+                    &self.feature_device,
+                )
+                .greater_elem(0.5)
+                .float();
+                (eroded.neg().add_scalar(1.0) * outlier)
+                    .neg()
+                    .add_scalar(1.0)
+            }
+            _ => eroded,
+        };
+        moved(gated, &self.train_device)
     }
 
     /// The MLP loss of one step for view `view` with ground truth `image` and the detached
@@ -341,6 +374,10 @@ impl DistractorMask {
             upper_mad_factor: cfg.upper_mad_factor,
         };
         let (lower, upper) = residual_masks(&mut self.histogram, &residual, w, h, &rule);
+        if cfg.residual_gate > 0.0 {
+            let threshold = gate::outlier_threshold(&residual, cfg.residual_gate);
+            self.outliers.maps[view] = Some(gate::OutlierMap::new(&residual, w, h, threshold));
+        }
         let lower = upload_map(lower, h, w, height, width, &device);
         let upper = upload_map(upper, h, w, height, width, &device);
         // 2. Feature agreement on the supervision grid.

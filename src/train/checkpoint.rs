@@ -53,6 +53,12 @@ impl CheckpointWriter {
         Ok(())
     }
 
+    /// Writes host values as the 1-D tensor `key` (state kept on the host, e.g. packed masks).
+    pub fn values(&mut self, key: &str, values: Vec<f32>) {
+        self.map
+            .insert(key.to_string(), (vec![values.len()], values));
+    }
+
     /// Writes metadata `key`.
     pub fn meta(&mut self, key: &str, value: String) {
         self.meta.insert(key.to_string(), value);
@@ -140,6 +146,15 @@ impl<'a> CheckpointReader<'a> {
     /// Whether tensor `key` is present.
     pub fn has(&self, key: &str) -> bool {
         self.map.contains_key(key)
+    }
+
+    /// The values of tensor `key` ([`CheckpointWriter::values`]) on the host, any rank.
+    pub fn values(&self, key: &str) -> Result<&[f32]> {
+        let (_, values) = self
+            .map
+            .get(key)
+            .with_context(|| format!("{}: tensor `{key}` is missing", self.path.display()))?;
+        Ok(values)
     }
 
     /// The rank-`D` tensor `key` on `device`.

@@ -1086,13 +1086,46 @@ fn the_mlp_learns_the_distractors_from_residuals_of_a_good_render() {
         let grads = loss.total.backward();
         mask.step(&loss.leaves, &grads);
     }
-    let mut counts = prisplat::mask::scores::MaskCounts::default();
-    for (v, view) in train.iter().enumerate() {
-        counts.add(&host(mask.loss_mask(v, h, w)), &view.distractor_alpha);
+    // One full-resolution step per view leaves each view's residual-gate map at full resolution.
+    for (v, _) in train.iter().enumerate() {
+        let loss = mask.supervision_loss(
+            v,
+            tensor(&train[v].clean),
+            images[v].clone(),
+            241 + v,
+            10.0,
+            Supervision::Fine,
+        );
+        let grads = loss.total.backward();
+        mask.step(&loss.leaves, &grads);
     }
-    let s = counts.scores();
-    println!("MLP from residuals of the clean render: {s:?}");
-    assert!(s.recall > 0.5 && s.precision > 0.3, "{s:?}");
+    let scores = |mask: &DistractorMask| {
+        let mut counts = prisplat::mask::scores::MaskCounts::default();
+        for (v, view) in train.iter().enumerate() {
+            counts.add(&host(mask.loss_mask(v, h, w)), &view.distractor_alpha);
+        }
+        counts.scores()
+    };
+    let gated = scores(&mask);
+    mask.outliers = prisplat::mask::gate::OutlierMaps::new(train.len());
+    let ungated = scores(&mask);
+    println!("MLP from residuals of the clean render: gated {gated:?}, ungated {ungated:?}");
+    assert!(
+        ungated.recall > 0.5 && ungated.precision > 0.3,
+        "{ungated:?}"
+    );
+    // The render explains every static pixel exactly, so the gate keeps only distractor pixels
+    // of the MLP's region and their blended edges (which the scores count as static below half
+    // alpha): measured precision 0.88 against 0.60 ungated (2026-12-25), no recall lost.
+    assert!(gated.precision > 0.8, "gated {gated:?}");
+    assert!(
+        gated.precision > ungated.precision + 0.1,
+        "{gated:?} vs {ungated:?}"
+    );
+    assert!(
+        gated.recall > ungated.recall - 0.01,
+        "{gated:?} vs {ungated:?}"
+    );
 }
 
 /// `configs/fast.toml` loaded as `fit_scene --config configs/fast.toml [--iterations N]` does.

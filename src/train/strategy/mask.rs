@@ -2,6 +2,7 @@
 //! and its loss mask `S'` hides the distractors from the Gaussians' loss (docs/method.md §3).
 
 use super::{KeptMethodState, MethodStrategy, StepTarget, TargetInput};
+use crate::mask::gate::{OutlierMaps, StoredShape};
 use crate::mask::mlp::MaskMlpParams;
 use crate::mask::reset_recovery::{RecoveryRule, ResetRecovery};
 use crate::mask::residual::ResidualHistogram;
@@ -44,6 +45,11 @@ impl MaskSchedule {
     }
 }
 
+/// Checkpoint metadata key of the residual gate's map shapes (JSON, one entry per view).
+const OUTLIER_SHAPES: &str = "mask.outlier_shapes";
+/// Checkpoint tensor of the residual gate's packed maps (`mask::gate::OutlierMaps::to_stored`).
+const OUTLIER_WORDS: &str = "mask.outlier_words";
+
 /// The mask MLP and its schedule.
 pub struct MaskStrategy {
     /// Backbone, cached features, MLP, histogram and reset gate.
@@ -52,9 +58,9 @@ pub struct MaskStrategy {
     pub schedule: MaskSchedule,
 }
 
-/// What [`MaskStrategy::keep`] keeps: the MLP with its Adam state, the residual histogram and
-/// the reset gate (the cached features are a function of the views).
-type KeptMask = (MaskMlpParams, ResidualHistogram, ResetRecovery);
+/// What [`MaskStrategy::keep`] keeps: the MLP with its Adam state, the residual histogram, the
+/// reset gate and the residual gate's maps (the cached features are a function of the views).
+type KeptMask = (MaskMlpParams, ResidualHistogram, ResetRecovery, OutlierMaps);
 
 impl MaskStrategy {
     /// Loads the mask backbone and caches the features of `views`' images (errors: unreadable
@@ -117,7 +123,7 @@ impl MaskStrategy {
         let loss_mask = match (masked, &loss) {
             (true, Some(m)) => Some(
                 self.mask
-                    .loss_mask_of(m.probability.clone().detach().inner()),
+                    .loss_mask_of(input.view_index, m.probability.clone().detach().inner()),
             ),
             (true, None) => Some(self.mask.loss_mask(
                 input.view_index,
@@ -143,7 +149,7 @@ impl MaskStrategy {
         let probability = self
             .mask
             .probability(index, c.height as usize, c.width as usize);
-        let loss_mask = self.mask.loss_mask_of(probability.clone());
+        let loss_mask = self.mask.loss_mask_of(index, probability.clone());
         (probability, loss_mask)
     }
 }
@@ -187,17 +193,23 @@ impl MethodStrategy for MaskStrategy {
 
     fn keep(&self) -> KeptMethodState {
         let m = &self.mask;
-        let kept: KeptMask = (m.mlp.clone(), m.histogram.clone(), m.recovery.clone());
+        let kept: KeptMask = (
+            m.mlp.clone(),
+            m.histogram.clone(),
+            m.recovery.clone(),
+            m.outliers.clone(),
+        );
         Box::new(kept)
     }
 
     fn restore(&mut self, kept: KeptMethodState) {
-        let (mlp, histogram, recovery) = *kept
+        let (mlp, histogram, recovery, outliers) = *kept
             .downcast::<KeptMask>()
             .expect("a state kept by the mask strategy");
         self.mask.mlp = mlp;
         self.mask.histogram = histogram;
         self.mask.recovery = recovery;
+        self.mask.outliers = outliers;
     }
 
     fn save(&self, out: &mut CheckpointWriter) -> Result<()> {
@@ -215,6 +227,14 @@ impl MethodStrategy for MaskStrategy {
             "mask.reset_recovery",
             serde_json::to_string(&self.mask.recovery).expect("the gate's state serialises"),
         );
+        let (shapes, words) = self.mask.outliers.to_stored();
+        out.meta(
+            OUTLIER_SHAPES,
+            serde_json::to_string(&shapes).expect("shapes serialise"),
+        );
+        if !words.is_empty() {
+            out.values(OUTLIER_WORDS, words);
+        }
         Ok(())
     }
 
@@ -241,6 +261,22 @@ impl MethodStrategy for MaskStrategy {
         // Absent in checkpoints from before the gate: not recovering from a reset.
         if let Some(recovery) = checkpoint.meta_json("mask.reset_recovery")? {
             mask.recovery = recovery;
+        }
+        // Absent in checkpoints from before the residual gate: no view has a map yet.
+        if let Some(shapes) = checkpoint.meta_json::<Vec<StoredShape>>(OUTLIER_SHAPES)? {
+            ensure!(
+                shapes.len() == mask.view_count(),
+                "{path}: `{OUTLIER_SHAPES}` lists {} views, the run has {}",
+                shapes.len(),
+                mask.view_count()
+            );
+            let words = if checkpoint.has(OUTLIER_WORDS) {
+                checkpoint.values(OUTLIER_WORDS)?
+            } else {
+                &[]
+            };
+            mask.outliers = OutlierMaps::from_stored(&shapes, words)
+                .map_err(|e| anyhow::anyhow!("{path}: `{OUTLIER_WORDS}`: {e}"))?;
         }
         Ok(())
     }
