@@ -1118,6 +1118,8 @@ fn the_mlp_learns_the_distractors_from_residuals_of_a_good_render() {
     // of the MLP's region and their blended edges (which the scores count as static below half
     // alpha): measured precision 0.88 against 0.60 ungated (2026-12-25), no recall lost.
     assert!(gated.precision > 0.8, "gated {gated:?}");
+    // The regression floor of the mask pipeline on this scene: IoU measured 0.733 gated.
+    assert!(gated.iou > 0.65, "gated {gated:?}");
     assert!(
         gated.precision > ungated.precision + 0.1,
         "{gated:?} vs {ungated:?}"
