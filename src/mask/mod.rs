@@ -298,14 +298,27 @@ impl DistractorMask {
     /// without one, or with `mask.residual_gate = 0`, `erode(m > threshold)` as in the reference
     /// code). Computed on the feature device, returned on the training device.
     pub fn loss_mask_of(&self, view: usize, probability: Tensor<2>) -> Tensor<2> {
-        let cfg = &self.config;
+        self.gated(view, self.region_of(probability))
+    }
+
+    /// The MLP's static region `erode(m > threshold)` of a static probability `[H,W]` on any
+    /// device, on the feature device: the loss mask without the residual gate.
+    pub fn region_of(&self, probability: Tensor<2>) -> Tensor<2> {
         let probability = moved(probability, &self.feature_device);
-        let [height, width] = probability.dims();
-        let binary = probability.greater_elem(cfg.threshold);
-        let eroded = erode(binary.float(), cfg.erosion);
+        erode(
+            probability.greater_elem(self.config.threshold).float(),
+            self.config.erosion,
+        )
+    }
+
+    /// `region` `[H,W]` (1 static, any device) with view `view`'s residual gate:
+    /// `1 − (1 − region)·O`, only pixels the render does not explain stay excluded (the region
+    /// itself without a map or with `mask.residual_gate = 0`). On the training device.
+    pub fn gated(&self, view: usize, region: Tensor<2>) -> Tensor<2> {
+        let region = moved(region, &self.feature_device);
+        let [height, width] = region.dims();
         let gated = match &self.outliers.maps[view] {
-            Some(map) if cfg.residual_gate > 0.0 => {
-                // S' = 1 − (1 − eroded)·outlier: only unexplained pixels stay excluded.
+            Some(map) if self.config.residual_gate > 0.0 => {
                 let outlier = upload_map(
                     map.values(),
                     map.height,
@@ -316,13 +329,66 @@ impl DistractorMask {
                 )
                 .greater_elem(0.5)
                 .float();
-                (eroded.neg().add_scalar(1.0) * outlier)
+                (region.neg().add_scalar(1.0) * outlier)
                     .neg()
                     .add_scalar(1.0)
             }
-            _ => eroded,
+            _ => region,
         };
         moved(gated, &self.train_device)
+    }
+
+    /// The residual `r = mean_c |I − R|` of `render` against `image` (both `[H,W,3]`, on one
+    /// device) read back as `([h][w] values, w, h)`: full resolution, or average-pooled by
+    /// `mask.coarse_factor` first for [`Supervision::Coarse`].
+    fn residual_map(
+        &self,
+        render: Tensor<3>,
+        image: Tensor<3>,
+        supervision: Supervision,
+    ) -> (Vec<f32>, usize, usize) {
+        let [height, width, _] = image.dims();
+        let factor = match supervision {
+            Supervision::Coarse => self.config.coarse_factor.min(height).min(width).max(1),
+            Supervision::Fine => 1,
+        };
+        let pool = |x: Tensor<4>| {
+            if factor > 1 {
+                avg_pool2d(
+                    x,
+                    AvgPoolOptions::new([factor, factor]).with_stride([factor, factor]),
+                )
+            } else {
+                x
+            }
+        };
+        let residual = (pool(channels_first(image)) - pool(channels_first(render)))
+            .abs()
+            .mean_dim(1);
+        let [_, _, h, w] = residual.dims();
+        let values = residual
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec()
+            .expect("f32 residuals");
+        (values, w, h)
+    }
+
+    /// Renews view `view`'s residual-gate map from `render` against `image` (`[H,W,3]`)
+    /// without training the MLP: harmonised views, whose masks the MLP no longer learns, keep
+    /// a live gate (no-op with `mask.residual_gate = 0`).
+    pub fn update_gate(
+        &mut self,
+        view: usize,
+        render: Tensor<3>,
+        image: Tensor<3>,
+        supervision: Supervision,
+    ) {
+        if self.config.residual_gate > 0.0 {
+            let (residual, w, h) = self.residual_map(render, image, supervision);
+            let threshold = gate::outlier_threshold(&residual, self.config.residual_gate);
+            self.outliers.maps[view] = Some(gate::OutlierMap::new(&residual, w, h, threshold));
+        }
     }
 
     /// The MLP loss of one step for view `view` with ground truth `image` and the detached
@@ -342,32 +408,10 @@ impl DistractorMask {
     ) -> MaskLoss {
         let [height, width, _] = image.dims();
         let device = self.feature_device.clone();
-        let cfg = &self.config;
         // 1. Residual masks L (θ_lo) and U (θ_hi), from a residual map computed where the photo
         //    and the render live (the map is read back for the histogram either way).
-        let factor = match supervision {
-            Supervision::Coarse => cfg.coarse_factor.min(height).min(width).max(1),
-            Supervision::Fine => 1,
-        };
-        let pool = |x: Tensor<4>| {
-            if factor > 1 {
-                avg_pool2d(
-                    x,
-                    AvgPoolOptions::new([factor, factor]).with_stride([factor, factor]),
-                )
-            } else {
-                x
-            }
-        };
-        let residual = (pool(channels_first(image)) - pool(channels_first(render.clone())))
-            .abs()
-            .mean_dim(1);
-        let [_, _, h, w] = residual.dims();
-        let residual: Vec<f32> = residual
-            .into_data()
-            .convert::<f32>()
-            .try_into_vec()
-            .expect("f32 residuals");
+        let (residual, w, h) = self.residual_map(render.clone(), image, supervision);
+        let cfg = &self.config;
         let rule = residual::ThresholdRule {
             lower: cfg.lower_percentile,
             upper: cfg.upper_percentile,

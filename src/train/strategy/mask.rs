@@ -108,6 +108,15 @@ impl MaskStrategy {
                 supervision,
             )
         });
+        // Views the MLP no longer learns from (harmonised ones) keep a live residual gate.
+        if masked && !learn && self.trains_at(it) {
+            self.mask.update_gate(
+                input.view_index,
+                input.render.clone().detach().inner(),
+                input.view.image.clone(),
+                supervision,
+            );
+        }
         // The MLP's loss is its own graph on the mask's feature device (docs/method.md §3: it
         // sees only the detached render): backward and step it here.
         let own_loss = loss.as_ref().map(|m| {
@@ -141,6 +150,17 @@ impl MaskStrategy {
         let c = &view.camera;
         self.mask
             .loss_mask(index, c.height as usize, c.width as usize)
+    }
+
+    /// The MLP's static region of training view `index` now, without the residual gate
+    /// (`erode(m > threshold)`, `[H,W]`, training device): what the harmonisation event freezes.
+    pub fn region(&self, index: usize, view: &TrainView) -> Tensor<2> {
+        let c = &view.camera;
+        let probability = self
+            .mask
+            .probability(index, c.height as usize, c.width as usize);
+        let region = self.mask.region_of(probability);
+        Tensor::from_data(region.into_data(), &view.image.device())
     }
 
     /// The static probability `m` and loss mask `S'` of view `index`, both `[H,W]`.

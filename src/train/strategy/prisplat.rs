@@ -71,12 +71,18 @@ impl PrisplatStrategy {
     /// `loss_mask` (`[H,W]`) of view `index` without the user's ignored pixels, times its
     /// frozen mask when the view was harmonised: after the window the loss mask is
     /// `S'·S^{10k}` (docs/method.md §5).
+    /// `loss_mask` of view `index`, for a harmonised view AND-ed with the MLP region frozen at
+    /// the event under the view's live residual gate (identity without the gate), then the
+    /// user's mask: gating may return explained pixels, never the user's ignored ones.
     fn with_frozen_mask(&self, index: usize, view: &TrainView, loss_mask: Tensor<2>) -> Tensor<2> {
-        let loss_mask = view.masked_by_user(loss_mask);
-        match self.harmonized_view(index) {
-            Some(h) => loss_mask * h.frozen_mask.clone(),
+        let mask = match self.harmonized_view(index) {
+            Some(h) => self
+                .masked
+                .mask
+                .gated(index, loss_mask * h.frozen_mask.clone()),
             None => loss_mask,
-        }
+        };
+        view.masked_by_user(mask)
     }
 
     /// Installs harmonised views (from the event or a checkpoint): the mask's cached features
@@ -103,7 +109,8 @@ impl PrisplatStrategy {
             .map_or(0, |all| all.iter().flatten().count())
     }
 
-    /// The harmonisation event (once): freezes every view's loss mask S^{10k}, selects
+    /// The harmonisation event (once): freezes every view's MLP region S^{10k} (the loss mask
+    /// without the residual gate, which stays live after the event), selects
     /// supports from `context`'s Gaussians, runs the harmonizer and keeps Ĥ for the views that
     /// pass; their cached mask features become Ĥ's and the residual histogram is reset.
     /// Returns the number of harmonised views and why the others were not.
@@ -116,8 +123,11 @@ impl PrisplatStrategy {
                 name: &v.name,
                 camera: &v.camera,
                 image: &v.image,
-                // The user's ignored pixels are filled like distractors.
-                static_mask: v.masked_by_user(self.masked.loss_mask(i, v)),
+                // The MLP's region, not the gated mask: the fill covers every pixel the MLP
+                // doubts (the prior is the render where the scene is static), and after the
+                // event the gate stays live on the frozen region (`with_frozen_mask`). The
+                // user's ignored pixels are filled like distractors.
+                static_mask: v.masked_by_user(self.masked.region(i, v)),
             })
             .collect();
         let (result, skipped) = harmonize_views(
@@ -157,10 +167,11 @@ impl MethodStrategy for PrisplatStrategy {
                 }),
                 harmonize::loss_weight(it, self.harmonize_at, self.config.warmup),
             ),
-            // The frozen mask already holds the user's mask (the event froze `S'·user`).
-            (Some(h), Stage::Refinement, Some(s)) => {
-                (view.image.clone(), Some(s * h.frozen_mask.clone()), 1.0)
-            }
+            (Some(_), Stage::Refinement, Some(s)) => (
+                view.image.clone(),
+                Some(self.with_frozen_mask(input.view_index, view, s)),
+                1.0,
+            ),
             (_, _, s) => (view.image.clone(), view.and_user_mask(s), 1.0),
         };
         StepTarget {
