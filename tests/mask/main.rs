@@ -1254,3 +1254,47 @@ fn every_method_grows_and_prisplat_harmonises_in_a_300_step_fast_run() {
     }
     std::fs::remove_dir_all(&data).ok();
 }
+
+#[test]
+fn the_residual_gate_keeps_only_unexplained_pixels_of_the_region_excluded() {
+    let device = device();
+    let (h, w) = (4, 8);
+    let images = vec![Tensor::<3>::zeros([h, w, 3], &device); 2];
+    let config = MaskConfig {
+        backbone: BackboneKind::RandomCnn,
+        fine_grid: 4,
+        coarse_grid: 2,
+        erosion: 1,
+        ..MaskConfig::default()
+    };
+    let mut mask = DistractorMask::new(&config, &images, 0, &device).unwrap();
+    // The region: left half distractor (0), right half static (1).
+    let region: Vec<f32> = (0..h * w).map(|i| f32::from(i % w >= w / 2)).collect();
+    let region = || Tensor::<2>::from_data(TensorData::new(region.clone(), [h, w]), &device);
+    // View 0 has no map yet: the region as it is.
+    assert_eq!(host(mask.gated(0, region())), host(region()));
+    // A render that explains everything but columns 0 and 5 (residual 0.5 there, 0 elsewhere).
+    let render: Vec<f32> = (0..h * w * 3)
+        .map(|i| {
+            if [0, 5].contains(&((i / 3) % w)) {
+                0.5
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let render = Tensor::<3>::from_data(TensorData::new(render, [h, w, 3]), &device);
+    mask.update_gate(0, render, images[0].clone(), Supervision::Fine);
+    let gated = host(mask.gated(0, region()));
+    for y in 0..h {
+        for x in 0..w {
+            // Excluded only where the region excludes and the render does not explain.
+            let expected = if x == 0 { 0.0 } else { 1.0 };
+            assert_eq!(gated[y * w + x], expected, "pixel ({x},{y})");
+        }
+    }
+    // The other view keeps its own (absent) map; gate 0 turns the gate off.
+    assert_eq!(host(mask.gated(1, region())), host(region()));
+    mask.config.residual_gate = 0.0;
+    assert_eq!(host(mask.gated(0, region())), host(region()));
+}
