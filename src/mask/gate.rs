@@ -10,8 +10,8 @@
 //! rendered from the other views and its residual is the static pixels' noise. So
 //! `distractor = ¬erode(m > threshold) ∧ (r > median + gate·1.4826·MAD)` of the view's residual
 //! map ([`outlier_threshold`]: outliers of the view's static noise whatever share distractors
-//! take, as long as static pixels are the majority). A pixel the render already explains costs the fit nothing
-//! when trained on, so the gate can only return explained pixels to the loss.
+//! take, as long as static pixels are the majority). A pixel the render already explains costs
+//! the fit nothing when trained on, so the gate can only return explained pixels to the loss.
 //!
 //! The map of each view comes from its latest supervised step (`[h,w]`, the residual's own
 //! resolution: ¼ before `stages.bootstrap`) and is kept packed, 16 pixels per word, so that it
@@ -62,12 +62,6 @@ impl OutlierMap {
             width,
             words,
         }
-    }
-
-    /// Whether pixel `(x, y)` is an outlier.
-    pub fn get(&self, x: usize, y: usize) -> bool {
-        let i = y * self.width + x;
-        self.words[i / BITS_PER_WORD] >> (i % BITS_PER_WORD) & 1 == 1
     }
 
     /// The map as 0/1 values, `[h][w]` row-major.
@@ -178,7 +172,7 @@ mod tests {
         let r = [0.0, 0.5, f32::NAN, 0.1, 0.3, 0.9];
         let m = OutlierMap::new(&r, 3, 2, 0.2);
         assert_eq!(m.values(), vec![0.0, 1.0, 1.0, 0.0, 1.0, 1.0]);
-        assert!(m.get(1, 0) && !m.get(0, 1) && m.get(2, 1));
+        assert_eq!((m.height, m.width), (2, 3));
     }
 
     #[test]

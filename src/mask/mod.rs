@@ -301,6 +301,13 @@ impl DistractorMask {
         self.gated(view, self.region_of(probability))
     }
 
+    /// The MLP's static region `erode(m > threshold)` of training view `view` now, `[H,W]`, on
+    /// the training device: the loss mask without the residual gate.
+    pub fn region(&self, view: usize, height: usize, width: usize) -> Tensor<2> {
+        let region = self.region_of(self.probability_here(view, height, width));
+        moved(region, &self.train_device)
+    }
+
     /// The MLP's static region `erode(m > threshold)` of a static probability `[H,W]` on any
     /// device, on the feature device: the loss mask without the residual gate.
     pub fn region_of(&self, probability: Tensor<2>) -> Tensor<2> {
@@ -386,8 +393,16 @@ impl DistractorMask {
     ) {
         if self.config.residual_gate > 0.0 {
             let (residual, w, h) = self.residual_map(render, image, supervision);
-            let threshold = gate::outlier_threshold(&residual, self.config.residual_gate);
-            self.outliers.maps[view] = Some(gate::OutlierMap::new(&residual, w, h, threshold));
+            self.store_gate(view, &residual, w, h);
+        }
+    }
+
+    /// Stores view `view`'s residual-gate map from its `[h][w]` residuals (no-op with
+    /// `mask.residual_gate = 0`).
+    fn store_gate(&mut self, view: usize, residual: &[f32], w: usize, h: usize) {
+        if self.config.residual_gate > 0.0 {
+            let threshold = gate::outlier_threshold(residual, self.config.residual_gate);
+            self.outliers.maps[view] = Some(gate::OutlierMap::new(residual, w, h, threshold));
         }
     }
 
@@ -411,6 +426,7 @@ impl DistractorMask {
         // 1. Residual masks L (θ_lo) and U (θ_hi), from a residual map computed where the photo
         //    and the render live (the map is read back for the histogram either way).
         let (residual, w, h) = self.residual_map(render.clone(), image, supervision);
+        self.store_gate(view, &residual, w, h);
         let cfg = &self.config;
         let rule = residual::ThresholdRule {
             lower: cfg.lower_percentile,
@@ -418,10 +434,6 @@ impl DistractorMask {
             upper_mad_factor: cfg.upper_mad_factor,
         };
         let (lower, upper) = residual_masks(&mut self.histogram, &residual, w, h, &rule);
-        if cfg.residual_gate > 0.0 {
-            let threshold = gate::outlier_threshold(&residual, cfg.residual_gate);
-            self.outliers.maps[view] = Some(gate::OutlierMap::new(&residual, w, h, threshold));
-        }
         let lower = upload_map(lower, h, w, height, width, &device);
         let upper = upload_map(upper, h, w, height, width, &device);
         // 2. Feature agreement on the supervision grid.

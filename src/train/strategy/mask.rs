@@ -156,11 +156,7 @@ impl MaskStrategy {
     /// (`erode(m > threshold)`, `[H,W]`, training device): what the harmonisation event freezes.
     pub fn region(&self, index: usize, view: &TrainView) -> Tensor<2> {
         let c = &view.camera;
-        let probability = self
-            .mask
-            .probability(index, c.height as usize, c.width as usize);
-        let region = self.mask.region_of(probability);
-        Tensor::from_data(region.into_data(), &view.image.device())
+        self.mask.region(index, c.height as usize, c.width as usize)
     }
 
     /// The static probability `m` and loss mask `S'` of view `index`, both `[H,W]`.

@@ -68,12 +68,10 @@ impl PrisplatStrategy {
         self.harmonized.as_ref().and_then(|all| all[index].as_ref())
     }
 
-    /// `loss_mask` (`[H,W]`) of view `index` without the user's ignored pixels, times its
-    /// frozen mask when the view was harmonised: after the window the loss mask is
-    /// `S'·S^{10k}` (docs/method.md §5).
-    /// `loss_mask` of view `index`, for a harmonised view AND-ed with the MLP region frozen at
-    /// the event under the view's live residual gate (identity without the gate), then the
-    /// user's mask: gating may return explained pixels, never the user's ignored ones.
+    /// `loss_mask` (`[H,W]`) of view `index`; for a harmonised view times the MLP region frozen
+    /// at the event (after the window the loss mask is `S'·S^{10k}`, docs/method.md §5) under the
+    /// view's live residual gate (identity without the gate); then without the user's ignored
+    /// pixels: gating may return explained pixels, never the user's ignored ones.
     fn with_frozen_mask(&self, index: usize, view: &TrainView, loss_mask: Tensor<2>) -> Tensor<2> {
         let mask = match self.harmonized_view(index) {
             Some(h) => self
