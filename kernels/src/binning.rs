@@ -113,6 +113,15 @@ pub fn tile_bounds(
     depth_keys[gi] = u32::reinterpret(depth);
 }
 
+/// `dst[i] = i` for `i < n`.
+#[cube(launch)]
+pub fn iota_u32(dst: &mut [u32], n: u32) {
+    let i = ABSOLUTE_POS as u32;
+    if i < n {
+        dst[i as usize] = i;
+    }
+}
+
 /// `dst[i] = src[index[i]]` for `i < n`.
 #[cube(launch)]
 pub fn gather_u32(src: &[u32], index: &[u32], dst: &mut [u32], n: u32) {

@@ -207,6 +207,105 @@ fn plane_sum_gradient(grad: &SplatGradient) -> SplatGradient {
     }
 }
 
+/// Values of one list entry's gradient in the ordered backward's buffers, in
+/// [`SplatGradient`]'s field order: colour (3), conic `[a, b, c]`, 2D mean (2), opacity.
+pub const ENTRY_GRADIENT_WIDTH: u32 = 9;
+
+/// Writes `grad` to `s[base..base + ENTRY_GRADIENT_WIDTH]` in [`ENTRY_GRADIENT_WIDTH`]'s order.
+#[cube]
+fn store_partial(s: &mut Shared<[f32]>, base: usize, grad: &SplatGradient) {
+    s[base] = grad.col_r;
+    s[base + 1] = grad.col_g;
+    s[base + 2] = grad.col_b;
+    s[base + 3] = grad.conic_a;
+    s[base + 4] = grad.conic_b;
+    s[base + 5] = grad.conic_c;
+    s[base + 6] = grad.mean_x;
+    s[base + 7] = grad.mean_y;
+    s[base + 8] = grad.opacity;
+}
+
+/// The ordered backward's per-tile sum: for the `entries` list entries of this round (the
+/// tile's `first_offset`-th to last-to-first), each thread's partial gradient sits in
+/// `partials[(entry · threads + thread) · 9 + c]`; the tile's threads share the
+/// `entries · 9` sums, each adding the `threads` partials in thread order, and write each
+/// entry's sum to its emission slot's row of `v_entries [M, 9]` (one writer per row: an entry
+/// belongs to one tile). No atomics: the sum's order is fixed.
+#[cube]
+fn flush_partials(
+    partials: &Shared<[f32]>,
+    entries: u32,
+    first_offset: u32,
+    list_len: u32,
+    start: u32,
+    emission_slots: &[u32],
+    v_entries: &mut [f32],
+    #[comptime] threads: u32,
+) {
+    let sums = entries * ENTRY_GRADIENT_WIDTH;
+    let mut q = UNIT_POS;
+    loop {
+        if q >= sums {
+            break;
+        }
+        let e = q / ENTRY_GRADIENT_WIDTH;
+        let c = q % ENTRY_GRADIENT_WIDTH;
+        let mut sum = 0.0f32;
+        #[unroll]
+        for k in 0..threads {
+            sum += partials[((e * threads + k) * ENTRY_GRADIENT_WIDTH + c) as usize];
+        }
+        let rel = list_len - 1u32 - (first_offset + e);
+        let slot = emission_slots[(start + rel) as usize];
+        v_entries[(slot * ENTRY_GRADIENT_WIDTH + c) as usize] = sum;
+        q += threads;
+    }
+}
+
+/// The ordered backward's second pass: per Gaussian (one thread per depth rank `j < n`), the
+/// sum of its entry gradients in emission order (its tiles row by row: the `depth_counts[j]`
+/// rows of `v_entries [M, 9]` from `depth_offsets[j]`), written to its row of `v_projected
+/// [N, PROJECTED_WIDTH]` (which must start zeroed: the depth column stays 0). Every Gaussian
+/// appears once in `depth_order`, so each row has one writer and the same inputs give the same
+/// bits on every run.
+#[cube(launch)]
+pub fn reduce_entry_gradients(
+    v_entries: &[f32],
+    depth_order: &[u32],
+    depth_offsets: &[u32],
+    depth_counts: &[u32],
+    v_projected: &mut [f32],
+    n: u32,
+) {
+    let j = ABSOLUTE_POS as u32;
+    if j >= n {
+        terminate!();
+    }
+    let first = depth_offsets[j as usize];
+    let count = depth_counts[j as usize];
+    let mut acc = Array::<f32>::new(comptime![ENTRY_GRADIENT_WIDTH as usize]);
+    #[unroll]
+    for c in 0..ENTRY_GRADIENT_WIDTH {
+        acc[c as usize] = 0.0f32;
+    }
+    for e in first..first + count {
+        #[unroll]
+        for c in 0..ENTRY_GRADIENT_WIDTH {
+            acc[c as usize] += v_entries[(e * ENTRY_GRADIENT_WIDTH + c) as usize];
+        }
+    }
+    let row = depth_order[j as usize] as usize * PROJECTED_WIDTH;
+    v_projected[row + P_COLOR] = acc[0];
+    v_projected[row + P_COLOR + 1] = acc[1];
+    v_projected[row + P_COLOR + 2] = acc[2];
+    v_projected[row + P_CONIC] = acc[3];
+    v_projected[row + P_CONIC + 1] = acc[4];
+    v_projected[row + P_CONIC + 2] = acc[5];
+    v_projected[row + P_MEAN2D] = acc[6];
+    v_projected[row + P_MEAN2D + 1] = acc[7];
+    v_projected[row + P_OPACITY] = acc[8];
+}
+
 /// Per-pixel state of one thread of the direct backward, indexed by its pixel
 /// `p = c · rows + r`: transmittance in front of the current Gaussian, the number of list
 /// entries up to the pixel's last contributor, the upstream colour gradient and the
@@ -723,7 +822,14 @@ macro_rules! rasterize_kernels {
             ///
             /// With `plane_ops` plane lane 0 reads each list entry and broadcasts it, and the 9
             /// gradients are summed over the plane before one lane's atomics (forward+backward
-            /// on/off 0.84 at 100k, 648×420, docs/rasterizer.md). Launch: cube count
+            /// on/off 0.84 at 100k, 648×420, docs/rasterizer.md).
+            ///
+            /// With `ordered` (the deterministic mode) nothing is added atomically and
+            /// `v_projected` is left as it is: every thread stores its partial gradient of each
+            /// entry in shared memory, and after every round of `TILE_PIXELS / threads` entries
+            /// the tile sums them in thread order into the entry's row (its emission slot
+            /// `emission_slots[entry]`) of `v_entries [M, ENTRY_GRADIENT_WIDTH]` (zeroed);
+            /// [`reduce_entry_gradients`] then sums each Gaussian's rows in a fixed order. Launch: cube count
             /// `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE / cols_per_thread, TILE_SIZE /
             /// rows_per_thread)`.
             #[cube(launch)]
@@ -734,6 +840,8 @@ macro_rules! rasterize_kernels {
                 aux: &[u32],
                 v_image: &[f32],
                 v_projected: &[Atomic<$elem>],
+                emission_slots: &[u32],
+                v_entries: &mut [f32],
                 grid: ImageGrid,
                 background_r: f32,
                 background_g: f32,
@@ -742,6 +850,7 @@ macro_rules! rasterize_kernels {
                 #[comptime] cols_per_thread: u32,
                 #[comptime] merged_buffer: bool,
                 #[comptime] plane_ops: bool,
+                #[comptime] ordered: bool,
             ) {
                 let t = UNIT_POS;
                 let col_step = comptime![TILE_SIZE / cols_per_thread];
@@ -815,6 +924,16 @@ macro_rules! rasterize_kernels {
                 sync_cube();
                 // The tile's longest contributing list: entries past it touch no pixel.
                 let list_len = workgroup_uniform_load_atomic(&tile_longest[0]);
+                // Ordered: rounds of `batch` entries, each thread's partials in shared memory.
+                let threads =
+                    comptime![(TILE_SIZE / cols_per_thread) * (TILE_SIZE / rows_per_thread)];
+                let batch = comptime![u32::max(1u32, TILE_PIXELS / threads)];
+                let partials_len = comptime![if ordered {
+                    (batch * threads * ENTRY_GRADIENT_WIDTH) as usize
+                } else {
+                    1usize
+                }];
+                let mut partials = Shared::<[f32]>::new_slice(partials_len);
                 for offset in 0..list_len {
                     let rel = list_len - 1u32 - offset;
                     let mut grad = zero_gradient();
@@ -856,7 +975,30 @@ macro_rules! rasterize_kernels {
                             }
                         }
                     }
-                    if comptime![plane_ops] {
+                    if comptime![ordered] {
+                        // Every thread stores its partial (zeros when untouched); the round's
+                        // last entry sums them in thread order (`flush_partials`).
+                        let slot = offset % batch;
+                        store_partial(
+                            &mut partials,
+                            ((slot * threads + t) * ENTRY_GRADIENT_WIDTH) as usize,
+                            &grad,
+                        );
+                        if slot == batch - 1u32 || offset == list_len - 1u32 {
+                            sync_cube();
+                            flush_partials(
+                                &partials,
+                                slot + 1u32,
+                                offset - slot,
+                                list_len,
+                                start,
+                                emission_slots,
+                                v_entries,
+                                threads,
+                            );
+                            sync_cube();
+                        }
+                    } else if comptime![plane_ops] {
                         // One lane adds the plane's sum: 9 atomics per plane, not per thread.
                         if plane_any(touched) {
                             let sum = plane_sum_gradient(&grad);

@@ -80,6 +80,12 @@ pub struct KernelTuning {
     /// Sync after each binning and blending stage and print its time to stderr (slow; for
     /// kernel work).
     pub profile_stages: bool,
+    /// The deterministic mode: the backward sums each Gaussian's gradient in a fixed order
+    /// (per-tile partials in thread order, then each Gaussian's tiles in emission order; no
+    /// float atomics), so the same inputs give the same bits on every run. Runs the direct
+    /// kernels on every adapter (on GPUs the shared-memory pair is faster); its cost is
+    /// measured in docs/rasterizer.md.
+    pub deterministic: bool,
 }
 
 impl KernelTuning {

@@ -145,6 +145,8 @@ pub fn render_tensors(
             accumulate_stats: options.accumulate_stats,
             atomics: options.atomics,
             tile_kernel: match options.tile_kernel {
+                // The ordered backward exists for the direct kernels only.
+                _ if options.kernels.deterministic => TileKernel::Direct,
                 TileKernel::Auto if crate::device::is_cpu_adapter(&device) => {
                     if crate::device::fixed_plane_size(&device).is_some()
                         && options.kernels.is_on(kernel_tuning::Refinement::PlaneOps)
@@ -178,6 +180,7 @@ pub fn render_tensors(
                 width: camera.width,
                 height: camera.height,
                 profile_stages: options.kernels.profile_stages,
+                deterministic: options.kernels.deterministic,
             },
         );
         let out = splat::splat(inputs, &binning, mask, config);

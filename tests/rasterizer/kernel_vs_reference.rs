@@ -5,6 +5,7 @@ use crate::common::*;
 use burn::tensor::Tensor;
 use prisplat::camera::Camera;
 use prisplat::gaussians::GaussianData;
+use prisplat::render::kernel_tuning::{KernelTuning, Refinement};
 use prisplat::render::{AtomicMode, Rasterizer, RenderOptions, TileKernel};
 use prisplat::synthetic::random_gaussians;
 
@@ -65,12 +66,26 @@ fn compare_gradients(
     atomics: AtomicMode,
     tile_kernel: TileKernel,
 ) {
+    compare_gradients_with(seed, n, w, h, atomics, tile_kernel, Default::default());
+}
+
+fn compare_gradients_with(
+    seed: u64,
+    n: usize,
+    w: u32,
+    h: u32,
+    atomics: AtomicMode,
+    tile_kernel: TileKernel,
+    kernels: KernelTuning,
+) {
     let data = random_gaussians(n, 3, seed);
     let cam = camera(w, h);
+    let deterministic = kernels.deterministic;
     let options = RenderOptions {
         atomics,
         tile_kernel,
         background: [0.1, 0.2, 0.3],
+        kernels,
         ..RenderOptions::default()
     };
     let kernel = gradients(
@@ -105,7 +120,81 @@ fn compare_gradients(
     use std::io::Write;
     let _ = writeln!(
         std::io::stderr().lock(),
-        "RAN: backward gradients on the {atomics:?} atomic path, {tile_kernel:?} tile kernel, match the reference"
+        "RAN: backward gradients on the {atomics:?} atomic path, {tile_kernel:?} tile kernel \
+         (deterministic: {deterministic}), match the reference"
+    );
+}
+
+/// The kernel's gradients (f32 bits) of [`gradients`]' loss for `data` seen by `cam`.
+fn kernel_gradient_bits(data: &GaussianData, cam: &Camera, kernels: &KernelTuning) -> Vec<u32> {
+    let options = RenderOptions {
+        background: [0.1, 0.2, 0.3],
+        kernels: kernels.clone(),
+        ..RenderOptions::default()
+    };
+    let grads = gradients(
+        &upload(data, &wgpu().autodiff()),
+        cam,
+        Rasterizer::Kernel,
+        options,
+    );
+    grads
+        .iter()
+        .flat_map(|g| g.iter().map(|&v| (v as f32).to_bits()))
+        .collect()
+}
+
+#[test]
+fn deterministic_gradients_match_the_reference_and_repeat_bit_for_bit() {
+    let deterministic = KernelTuning {
+        deterministic: true,
+        ..KernelTuning::default()
+    };
+    // Every tile kernel request (the mode runs the direct pair), both row layouts.
+    for (seed, kernel) in [(21, TileKernel::Auto), (22, TileKernel::SharedMemory)] {
+        compare_gradients_with(
+            seed,
+            300,
+            123,
+            82,
+            AtomicMode::Auto,
+            kernel,
+            deterministic.clone(),
+        );
+    }
+    compare_gradients_with(
+        23,
+        300,
+        61,
+        47,
+        AtomicMode::Auto,
+        TileKernel::Auto,
+        KernelTuning {
+            rows_per_thread: 4,
+            off: vec![Refinement::TwoColumnsBackward],
+            ..deterministic.clone()
+        },
+    );
+    // A crowded scene (thousands of Gaussians over a few tiles: many threads and tiles add
+    // into each Gaussian), rendered three times: the same bits every time.
+    let data = random_gaussians(3000, 3, 24);
+    let cam = camera(96, 64);
+    let first = kernel_gradient_bits(&data, &cam, &deterministic);
+    for run in 1..3 {
+        let again = kernel_gradient_bits(&data, &cam, &deterministic);
+        let differing = first.iter().zip(&again).filter(|(a, b)| a != b).count();
+        assert_eq!(
+            differing,
+            0,
+            "run {run}: {differing} of {} deterministic gradient values changed",
+            first.len()
+        );
+    }
+    let atomic = kernel_gradient_bits(&data, &cam, &KernelTuning::default());
+    let moved = first.iter().zip(&atomic).filter(|(a, b)| a != b).count();
+    eprintln!(
+        "deterministic vs atomic backward: {moved} of {} gradient values differ in their bits",
+        first.len()
     );
 }
 
@@ -338,6 +427,7 @@ fn a_binning_for_other_inputs_is_refused() {
         width: cam.width,
         height: cam.height,
         profile_stages: false,
+        deterministic: false,
     };
     let binning = splat::bin(&inputs_of(100, 1), grid);
     let mask = Tensor::<2>::zeros([1, 1], &device);

@@ -87,6 +87,10 @@ fn inner_lists<B: SplatBackend, C: CheckpointStrategy>(
     TileLists {
         gaussian_ids: lists.gaussian_ids,
         ranges: lists.ranges,
+        emission_slots: lists.emission_slots,
+        depth_order: lists.depth_order,
+        depth_offsets: lists.depth_offsets,
+        depth_counts: lists.depth_counts,
     }
 }
 
@@ -97,6 +101,10 @@ fn outer_lists<B: SplatBackend, C: CheckpointStrategy>(
     TileLists {
         gaussian_ids: lists.gaussian_ids,
         ranges: lists.ranges,
+        emission_slots: lists.emission_slots,
+        depth_order: lists.depth_order,
+        depth_offsets: lists.depth_offsets,
+        depth_counts: lists.depth_counts,
     }
 }
 

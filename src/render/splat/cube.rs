@@ -18,7 +18,7 @@ use burn_cubecl::tensor::CubeTensor;
 use cubecl::client::Client;
 use cubecl::prelude::*;
 use prisplat_kernels::binning::{
-    ImageGridLaunch, emit_intersections, gather_u32, tile_bounds, tile_ranges,
+    ImageGridLaunch, emit_intersections, gather_u32, iota_u32, tile_bounds, tile_ranges,
 };
 use prisplat_kernels::constants::{
     BLOCK, RADIX_BINS, RADIX_BITS, RADIX_BLOCK, TILE_SIZE, WORKGROUP,
@@ -27,7 +27,7 @@ use prisplat_kernels::project::{
     PROJECTED_WIDTH, ProjectionCameraLaunch, project_backward, project_forward,
 };
 use prisplat_kernels::radix::{radix_count, radix_scatter};
-use prisplat_kernels::rasterize::{cas, native};
+use prisplat_kernels::rasterize::{ENTRY_GRADIENT_WIDTH, cas, native, reduce_entry_gradients};
 use prisplat_kernels::scan::{add_block_offsets, scan_blocks};
 
 /// Largest number of 1024-element blocks one scan / radix launch covers (one cube per block
@@ -196,6 +196,7 @@ struct Grid {
     width: u32,
     height: u32,
     profile: bool,
+    deterministic: bool,
     tiles_x: u32,
     tiles_y: u32,
 }
@@ -208,6 +209,7 @@ impl Grid {
             tiles_x: grid.width.div_ceil(TILE_SIZE),
             tiles_y: grid.height.div_ceil(TILE_SIZE),
             profile: grid.profile_stages,
+            deterministic: grid.deterministic,
         }
     }
     fn of(config: &RasterConfig) -> Self {
@@ -215,6 +217,7 @@ impl Grid {
             width: config.width,
             height: config.height,
             profile_stages: config.kernels.profile_stages,
+            deterministic: config.kernels.deterministic,
         })
     }
     fn num_tiles(&self) -> usize {
@@ -294,15 +297,30 @@ fn emit_tiles(
     let client = &alloc.like.client;
     let n = counts.radii.shape()[0];
     let ranges = alloc.zeros(Shape::new([grid.num_tiles() * 2]), DType::U32);
+    // The deterministic backward's segments: depth order, offsets and counts as stage 1 left
+    // them (1-element placeholders otherwise).
+    let (depth_order, depth_offsets, depth_counts) = if grid.deterministic {
+        (
+            counts.sorted_ids.clone(),
+            counts.offsets.clone(),
+            counts.sorted_counts.clone(),
+        )
+    } else {
+        (alloc.u32s(1), alloc.u32s(1), alloc.u32s(1))
+    };
     if num_intersections == 0 {
         return TileLists {
             gaussian_ids: alloc.u32s(1),
             ranges,
+            emission_slots: alloc.u32s(1),
+            depth_order,
+            depth_offsets,
+            depth_counts,
         };
     }
     let mut t0 = std::time::Instant::now();
     let tile_keys = alloc.u32s(num_intersections);
-    let gaussian_ids = alloc.u32s(num_intersections);
+    let emitted_ids = alloc.u32s(num_intersections);
     let (count, dim) = elementwise(client, n);
     emit_intersections::launch(
         client,
@@ -312,14 +330,41 @@ fn emit_tiles(
         counts.offsets.into_buffer_arg(),
         counts.bounds.into_buffer_arg(),
         tile_keys.clone().into_buffer_arg(),
-        gaussian_ids.clone().into_buffer_arg(),
+        emitted_ids.clone().into_buffer_arg(),
         grid.launch_arg(),
         n as u32,
     );
     stage(client, grid.profile, "emit", &mut t0);
     let tile_bits = u32::BITS - (grid.num_tiles().max(2) as u32 - 1).leading_zeros();
-    let (tile_keys, gaussian_ids) =
-        radix_sort(alloc, tile_keys, gaussian_ids, num_intersections, tile_bits);
+    let (tile_keys, gaussian_ids, emission_slots) = if grid.deterministic {
+        // Sort emission slots instead of ids, then gather the ids through them: the slots
+        // say where each sorted entry's gradient goes in the ordered backward.
+        let (count, dim) = elementwise(client, num_intersections);
+        let slots = alloc.u32s(num_intersections);
+        iota_u32::launch(
+            client,
+            count.clone(),
+            dim,
+            slots.clone().into_buffer_arg(),
+            num_intersections as u32,
+        );
+        let (tile_keys, slots) = radix_sort(alloc, tile_keys, slots, num_intersections, tile_bits);
+        let gaussian_ids = alloc.u32s(num_intersections);
+        gather_u32::launch(
+            client,
+            count,
+            dim,
+            emitted_ids.into_buffer_arg(),
+            slots.clone().into_buffer_arg(),
+            gaussian_ids.clone().into_buffer_arg(),
+            num_intersections as u32,
+        );
+        (tile_keys, gaussian_ids, slots)
+    } else {
+        let (tile_keys, gaussian_ids) =
+            radix_sort(alloc, tile_keys, emitted_ids, num_intersections, tile_bits);
+        (tile_keys, gaussian_ids, alloc.u32s(1))
+    };
     stage(client, grid.profile, "tile sort", &mut t0);
     let (count, dim) = elementwise(client, num_intersections);
     tile_ranges::launch(
@@ -333,6 +378,10 @@ fn emit_tiles(
     TileLists {
         gaussian_ids,
         ranges,
+        emission_slots,
+        depth_order,
+        depth_offsets,
+        depth_counts,
     }
 }
 
@@ -378,6 +427,88 @@ fn camera_arg(config: &ProjectConfig, sh_stored: u32) -> ProjectionCameraLaunch 
         sh_stored,
         config.sh_used.min(sh_stored),
     )
+}
+
+/// The tensors of one ordered (deterministic) backward.
+struct OrderedBackward {
+    /// `[N, PROJECTED_WIDTH]` the forward's packed projection.
+    projected: CubeTensor,
+    /// The forward's deterministic binning (with emission slots and depth segments).
+    lists: TileLists<CubeBackend>,
+    /// `[H,W,2]` the forward's backward state.
+    aux: CubeTensor,
+    /// `[H,W,5]` upstream gradient.
+    v_image: CubeTensor,
+    /// `[N, PROJECTED_WIDTH]` zeroed output.
+    v_projected: CubeTensor,
+}
+
+/// The deterministic backward (`KernelTuning::deterministic`): the direct kernel writes each
+/// intersection's tile-summed gradient to its emission slot of `v_entries [M, 9]` (no atomics),
+/// then [`reduce_entry_gradients`] sums each Gaussian's slots in emission order. Always the
+/// direct kernel (without plane sums), on every adapter; `u32` bindings only, so no float
+/// atomics are needed.
+fn ordered_backward(alloc: &Alloc, t: OrderedBackward, config: &RasterConfig) -> CubeTensor {
+    let client = &t.projected.client.clone();
+    let n = t.projected.shape()[0];
+    let grid = Grid::of(config);
+    let num_entries = t.lists.gaussian_ids.shape()[0];
+    assert!(
+        t.lists.emission_slots.shape()[0] == num_entries && t.lists.depth_order.shape()[0] == n,
+        "splat: the deterministic backward needs a deterministic binning \
+         (TileGrid::deterministic, from KernelTuning::deterministic)"
+    );
+    let v_entries = alloc.zeros(
+        Shape::new([num_entries * ENTRY_GRADIENT_WIDTH as usize]),
+        DType::F32,
+    );
+    let cols = direct_cols(&config.kernels, Refinement::TwoColumnsBackward);
+    let merged = config.kernels.is_on(Refinement::MergedBuffer);
+    let rows = config.kernels.rows_per_thread();
+    let (count, dim) = grid.tile_launch(true, rows, cols);
+    let [bg_r, bg_g, bg_b] = config.background;
+    let mut t0 = std::time::Instant::now();
+    cas::rasterize_backward_direct::launch(
+        client,
+        count,
+        dim,
+        t.projected.into_buffer_arg(),
+        t.lists.gaussian_ids.into_buffer_arg(),
+        t.lists.ranges.into_buffer_arg(),
+        t.aux.into_buffer_arg(),
+        t.v_image.into_buffer_arg(),
+        t.v_projected.clone().into_buffer_arg(),
+        t.lists.emission_slots.into_buffer_arg(),
+        v_entries.clone().into_buffer_arg(),
+        grid.launch_arg(),
+        bg_r,
+        bg_g,
+        bg_b,
+        rows,
+        cols,
+        merged,
+        false,
+        true,
+    );
+    let (count, dim) = elementwise(client, n);
+    reduce_entry_gradients::launch(
+        client,
+        count,
+        dim,
+        v_entries.into_buffer_arg(),
+        t.lists.depth_order.into_buffer_arg(),
+        t.lists.depth_offsets.into_buffer_arg(),
+        t.lists.depth_counts.into_buffer_arg(),
+        t.v_projected.clone().into_buffer_arg(),
+        n as u32,
+    );
+    stage(
+        client,
+        config.kernels.profile_stages,
+        "rasterize backward (ordered)",
+        &mut t0,
+    );
+    t.v_projected
 }
 
 impl SplatBackend for CubeBackend {
@@ -585,8 +716,23 @@ impl SplatBackend for CubeBackend {
         let (count, dim) = grid.tile_launch(direct, rows, cols);
         let [bg_r, bg_g, bg_b] = config.background;
         let native = use_native_atomics(config.atomics, &projected);
+        if config.kernels.deterministic {
+            return ordered_backward(
+                &alloc,
+                OrderedBackward {
+                    projected: projected.clone(),
+                    lists,
+                    aux,
+                    v_image,
+                    v_projected,
+                },
+                &config,
+            );
+        }
+        let dummy_slots = alloc.u32s(1);
+        let dummy_entries = alloc.empty(Shape::new([1]), DType::F32);
         macro_rules! launch_backward {
-            ($module:ident, $kernel:ident $(, $extra:expr)*) => {
+            ($module:ident, $kernel:ident; $($buffer:ident),*; $($extra:expr),*) => {
                 $module::$kernel::launch(
                     client,
                     count,
@@ -597,6 +743,7 @@ impl SplatBackend for CubeBackend {
                     aux.into_buffer_arg(),
                     v_image.into_buffer_arg(),
                     v_projected.clone().into_buffer_arg(),
+                    $($buffer.clone().into_buffer_arg(),)*
                     grid.launch_arg(),
                     bg_r,
                     bg_g,
@@ -607,19 +754,30 @@ impl SplatBackend for CubeBackend {
         }
         let mut t0 = std::time::Instant::now();
         match (native, direct) {
-            (true, false) => launch_backward!(native, rasterize_backward),
+            (true, false) => launch_backward!(native, rasterize_backward;;),
             (true, true) => launch_backward!(
                 native,
-                rasterize_backward_direct,
+                rasterize_backward_direct;
+                dummy_slots,
+                dummy_entries;
                 rows,
                 cols,
                 merged,
-                planes
+                planes,
+                false
             ),
-            (false, false) => launch_backward!(cas, rasterize_backward),
-            (false, true) => {
-                launch_backward!(cas, rasterize_backward_direct, rows, cols, merged, planes)
-            }
+            (false, false) => launch_backward!(cas, rasterize_backward;;),
+            (false, true) => launch_backward!(
+                cas,
+                rasterize_backward_direct;
+                dummy_slots,
+                dummy_entries;
+                rows,
+                cols,
+                merged,
+                planes,
+                false
+            ),
         }
         stage(
             client,

@@ -162,6 +162,9 @@ pub struct TileGrid {
     pub height: u32,
     /// Sync after each binning stage and print its time (`KernelTuning::profile_stages`).
     pub profile_stages: bool,
+    /// Also record where each intersection was emitted ([`TileLists::emission_slots`] and the
+    /// depth-order segments), for the deterministic backward (`KernelTuning::deterministic`).
+    pub deterministic: bool,
 }
 
 impl TileGrid {
@@ -198,6 +201,16 @@ pub struct TileLists<B: Backend> {
     pub gaussian_ids: IntTensor<B>,
     /// `[T·2]` `u32` per-tile `[start, end)` into `gaussian_ids` (T tiles, row-major).
     pub ranges: IntTensor<B>,
+    /// `[max(M,1)]` `u32`, deterministic binning only (a 1-element placeholder otherwise):
+    /// each sorted intersection's position in emission order, where the Gaussian of depth rank
+    /// `j` owns the `depth_counts[j]` slots from `depth_offsets[j]` (its tiles row by row).
+    pub emission_slots: IntTensor<B>,
+    /// `[N]` (deterministic only, else `[1]`) Gaussian ids in front-to-back depth order.
+    pub depth_order: IntTensor<B>,
+    /// `[N]` (deterministic only, else `[1]`) first emission slot of each depth rank.
+    pub depth_offsets: IntTensor<B>,
+    /// `[N]` (deterministic only, else `[1]`) tiles touched by each depth rank.
+    pub depth_counts: IntTensor<B>,
 }
 
 fn u32_spec(len: usize) -> TensorSpec {
@@ -217,13 +230,22 @@ fn count_meta(projected: &TensorSpec, _: &TileGrid) -> TileCountsMetadata {
 }
 
 fn emit_meta(
-    _: &TileCountsMetadata,
+    counts: &TileCountsMetadata,
     num_intersections: &usize,
     grid: &TileGrid,
 ) -> TileListsMetadata {
+    let (slots, per_gaussian) = if grid.deterministic {
+        (*num_intersections, counts.radii.shape[0])
+    } else {
+        (1, 1)
+    };
     TileListsMetadata {
         gaussian_ids: u32_spec(*num_intersections),
         ranges: u32_spec(grid.num_tiles() * 2),
+        emission_slots: u32_spec(slots),
+        depth_order: u32_spec(per_gaussian),
+        depth_offsets: u32_spec(per_gaussian),
+        depth_counts: u32_spec(per_gaussian),
     }
 }
 
