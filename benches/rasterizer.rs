@@ -3,7 +3,8 @@
 //!
 //! `cargo bench --bench rasterizer` (add `-- --quick` for one repetition per row, `-- --only N`
 //! for the rows with N Gaussians without writing the doc, `-- --ab NAME [--only N]` for an
-//! alternating A/B of one kernel refinement at 648×420, see [`ab_compare`]; `--off NAME,…`,
+//! alternating A/B of one kernel refinement, or of `deterministic` (the deterministic mode), at
+//! 648×420, see [`ab_compare`]; `--off NAME,…`,
 //! `--rows N` and `--profile-stages` set the kernel switches of every measurement). Writes
 //! `docs/generated/benchmarks.md` (docs/benchmarks.md reads it). Gaussians are initialised from `../shared/data/garden_points`
 //! (replicated with jitter above its 138 766 points); without that folder a random scene is used.
@@ -126,10 +127,10 @@ fn ab_compare(
     garden: &common::Garden,
     base: &KernelTuning,
 ) -> Result<()> {
-    let refinement = common::refinement(name)?;
+    let pair = common::ab_pair(base, name)?;
     let data = garden_gaussians(garden, n);
     // One repetition after a warm-up run inside `time_render`.
-    let times = common::ab_rounds(base, refinement, AB_ROUNDS, |kernels| {
+    let times = common::ab_rounds(&pair, AB_ROUNDS, |kernels| {
         let t = time_render(&data, camera, device, Rasterizer::Kernel, 1, kernels);
         (t.forward_s, t.backward_s)
     });

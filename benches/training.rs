@@ -5,7 +5,8 @@
 //! `docs/generated/training_benchmark.md` (docs/training_benchmark.md reads it). Target on this 2-core lavapipe machine: ≤ 0.5 s per iteration.
 //! `-- --ab NAME` times the fused SSIM term alone with the kernel refinement `NAME` off and on
 //! (`prisplat::render::kernel_tuning`), alternating in one process, and writes nothing;
-//! `-- --ab-step NAME` does the same for the whole 100k-Gaussian step.
+//! `-- --ab-step NAME` does the same for the whole 100k-Gaussian step (`NAME` = `deterministic`:
+//! the atomic backward against the deterministic mode).
 
 #![allow(deprecated)]
 mod common;
@@ -231,10 +232,8 @@ const AB_ROUNDS: usize = 12;
 /// `--ab NAME`: the fused SSIM term alone with `NAME` off and on, alternating; prints medians
 /// and the median of the per-round on/off ratios.
 fn ssim_ab(name: &str, a: &Tensor<3>, b: &Tensor<3>) -> Result<()> {
-    let refinement = common::refinement(name)?;
-    let times = common::ab_rounds(&KernelTuning::default(), refinement, AB_ROUNDS, |k| {
-        time_ssim(a, b, true, k)
-    });
+    let pair = common::ab_pair(&KernelTuning::default(), name)?;
+    let times = common::ab_rounds(&pair, AB_ROUNDS, |k| time_ssim(a, b, true, k));
     print_ab(
         name,
         &format!("fused SSIM fwd+bwd 480×270, {AB_ROUNDS} alternating rounds"),
@@ -305,12 +304,12 @@ fn garden_trainer(
 /// round) with the kernel refinement `NAME` off and on, alternating; prints medians and the
 /// median of the per-round on/off ratios.
 fn step_ab(name: &str, garden: &common::Garden, device: &burn::tensor::Device) -> Result<()> {
-    let refinement = common::refinement(name)?;
+    let pair = common::ab_pair(&KernelTuning::default(), name)?;
     let camera = with_size(&garden.camera, 480, 270);
     let (data, view) = garden_case(garden, &camera, 100_000, 3, device);
     let mut trainer = garden_trainer(&data, view, 3, device);
     const ROUNDS: usize = 6;
-    let times = common::ab_rounds(&KernelTuning::default(), refinement, ROUNDS, |kernels| {
+    let times = common::ab_rounds(&pair, ROUNDS, |kernels| {
         trainer.config.kernels = kernels.clone();
         time_steps(&mut trainer, 1, 3).median
     });

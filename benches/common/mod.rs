@@ -136,17 +136,34 @@ pub fn refinement(name: &str) -> anyhow::Result<Refinement> {
     Refinement::parse(name).map_err(anyhow::Error::msg)
 }
 
-/// Times `measure` with `refinement` off and on (the [`KernelTuning`] it is handed; `base`'s
-/// other switches stay as they are in both) for `rounds` rounds after one warm-up round,
-/// alternating the order within each round (ABBA), so that a shared machine's drift falls on
-/// both alike. Returns `[off, on]` in round order.
+/// The two kernel settings an `--ab NAME` compares, `[off, on]`: `NAME` a refinement
+/// (`prisplat::render::kernel_tuning::Refinement`) switched off and on in `base`, or
+/// `deterministic` for the atomic backward against the deterministic mode.
+pub fn ab_pair(base: &KernelTuning, name: &str) -> anyhow::Result<[KernelTuning; 2]> {
+    if name == "deterministic" {
+        let on = KernelTuning {
+            deterministic: true,
+            ..base.clone()
+        };
+        let off = KernelTuning {
+            deterministic: false,
+            ..base.clone()
+        };
+        return Ok([off, on]);
+    }
+    let refinement = refinement(name)
+        .map_err(|e| anyhow::anyhow!("{e}, or `deterministic` (the deterministic mode)"))?;
+    Ok([base.without(refinement), base.clone()])
+}
+
+/// Times `measure` with the settings `[off, on]` (see [`ab_pair`]) for `rounds` rounds after
+/// one warm-up round, alternating the order within each round (ABBA), so that a shared
+/// machine's drift falls on both alike. Returns `[off, on]` in round order.
 pub fn ab_rounds<T>(
-    base: &KernelTuning,
-    refinement: Refinement,
+    pair: &[KernelTuning; 2],
     rounds: usize,
     mut measure: impl FnMut(&KernelTuning) -> T,
 ) -> [Vec<T>; 2] {
-    let off = base.without(refinement);
     let mut times: [Vec<T>; 2] = [Vec::new(), Vec::new()];
     for round in 0..rounds + 1 {
         let order = if round % 2 == 0 {
@@ -155,7 +172,7 @@ pub fn ab_rounds<T>(
             [true, false]
         };
         for on in order {
-            let t = measure(if on { base } else { &off });
+            let t = measure(&pair[on as usize]);
             if round > 0 {
                 times[on as usize].push(t);
             }

@@ -53,6 +53,38 @@ pub fn atomic_add_cas(buf: &[Atomic<u32>], i: usize, v: f32) {
     }
 }
 
+/// Units per 1.0 of the deterministic mode's fixed-point `weight_sq` (2²⁴: a per-thread
+/// partial, at most `ROWS_PER_THREAD · 2` pixels of `mask·(α·T)² ≤ 1`, stays below 2³² units;
+/// one unit is 6·10⁻⁸, far below the statistic's use as a pruning and overlap score).
+pub const STATS_FIXED_POINT_SCALE: f32 = 16_777_216.0;
+
+/// `buf[2i..2i+2]` (low, high `u32` words of a 64-bit integer) `+= round(v · scale)`: integer
+/// adds commute, so the total is the same bits in any order (the deterministic mode's
+/// `weight_sq`). A carry goes to the high word when the low word wraps. `v` is clamped to
+/// `[0, 2³²/scale)`.
+#[cube]
+pub fn add_fixed_point(buf: &[Atomic<u32>], i: usize, v: f32) {
+    let limit = 4_294_967_040.0f32 / STATS_FIXED_POINT_SCALE;
+    let units = u32::cast_from(f32::clamp(v, 0.0f32, limit) * STATS_FIXED_POINT_SCALE + 0.5f32);
+    let old = buf[2 * i].fetch_add(units);
+    if old > 4_294_967_295u32 - units {
+        buf[2 * i + 1].fetch_add(1u32);
+    }
+}
+
+/// `out[i] = (high·2³² + low) / STATS_FIXED_POINT_SCALE` of the fixed-point sums `fixed [2n]`
+/// written by [`add_fixed_point`].
+#[cube(launch)]
+pub fn fixed_point_to_f32(fixed: &[u32], out: &mut [f32], n: u32) {
+    let i = ABSOLUTE_POS as u32;
+    if i < n {
+        let low = fixed[(2 * i) as usize];
+        let high = fixed[(2 * i + 1) as usize];
+        out[i as usize] = f32::cast_from(high) * (4_294_967_296.0f32 / STATS_FIXED_POINT_SCALE)
+            + f32::cast_from(low) / STATS_FIXED_POINT_SCALE;
+    }
+}
+
 /// Slack (in units of `σ`) added to the visibility cut of the culling tests, far above f32
 /// rounding of `ln`/`exp` (~1e-6 relative), so culling never changes which pixels blend.
 const SIGMA_CUT_MARGIN: f32 = 1e-3;
@@ -635,7 +667,10 @@ macro_rules! rasterize_kernels {
             /// index is not a compile-time constant is a loop over the SIMD lanes, one scalar
             /// read per lane and component. With `plane_ops` (adapters with subgroups) plane
             /// lane 0 reads each Gaussian and broadcasts it, the statistics are summed over the
-            /// plane before one lane's atomics, and a plane leaves the list together. Launch:
+            /// plane before one lane's atomics, and a plane leaves the list together. With
+            /// `fixed_point` (the deterministic mode; without `plane_ops`) `weight_sq` goes to
+            /// the 64-bit integer sums `weight_sq_fixed [2N]` instead ([`add_fixed_point`]).
+            /// Launch:
             /// cube count `(tiles_x, tiles_y)`, cube dim `(TILE_SIZE / cols_per_thread,
             /// TILE_SIZE / rows_per_thread)`.
             #[cube(launch)]
@@ -648,6 +683,7 @@ macro_rules! rasterize_kernels {
                 stats_mask: &[f32],
                 pixel_counts: &[Atomic<$elem>],
                 weight_sq: &[Atomic<$elem>],
+                weight_sq_fixed: &[Atomic<u32>],
                 grid: ImageGrid,
                 background_r: f32,
                 background_g: f32,
@@ -656,6 +692,7 @@ macro_rules! rasterize_kernels {
                 #[comptime] rows_per_thread: u32,
                 #[comptime] cols_per_thread: u32,
                 #[comptime] plane_ops: bool,
+                #[comptime] fixed_point: bool,
             ) {
                 let px0 = CUBE_POS_X * TILE_SIZE + UNIT_POS_X;
                 let py0 = CUBE_POS_Y * TILE_SIZE + UNIT_POS_Y * rows_per_thread;
@@ -762,8 +799,13 @@ macro_rules! rasterize_kernels {
                                 accumulate(weight_sq, gi, weight_sq_total);
                             }
                         } else if count_sum > 0.0f32 {
+                            // Counts are whole numbers: exact in f32 in any order (< 2²⁴).
                             accumulate(pixel_counts, gi, count_sum);
-                            accumulate(weight_sq, gi, weight_sq_sum);
+                            if comptime![fixed_point] {
+                                add_fixed_point(weight_sq_fixed, gi, weight_sq_sum);
+                            } else {
+                                accumulate(weight_sq, gi, weight_sq_sum);
+                            }
                         }
                     }
                     if comptime![plane_ops] {

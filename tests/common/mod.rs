@@ -66,10 +66,23 @@ pub fn fit_options(
     }
 }
 
-/// Gaussian counts of a resumed and an uninterrupted run agree within 1 %: float atomics in the
-/// rasterizer backward add in a nondeterministic order, so gradients differ in the last bits and
-/// a densification threshold can flip for a Gaussian or two.
-pub fn assert_similar_gaussian_counts(a: usize, b: usize) {
-    let (na, nb) = (a as f64, b as f64);
-    assert!((na - nb).abs() <= 0.01 * na, "{na} vs {nb} Gaussians");
+/// `metrics.json` without what measures the machine rather than the fit: wall times, seconds
+/// of any stage, peak memory.
+pub fn fit_figures(run: &Path) -> serde_json::Value {
+    fn strip(v: &mut serde_json::Value) {
+        match v {
+            serde_json::Value::Object(map) => {
+                map.retain(|k, _| {
+                    !(k.ends_with("_s") || k.starts_with("seconds") || k == "peak_memory_bytes")
+                });
+                map.values_mut().for_each(strip);
+            }
+            serde_json::Value::Array(items) => items.iter_mut().for_each(strip),
+            _ => {}
+        }
+    }
+    let text = std::fs::read_to_string(run.join("metrics.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    strip(&mut v);
+    v
 }

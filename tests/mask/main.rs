@@ -7,7 +7,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 use burn::tensor::{Device, Tensor, TensorData};
-use common::{assert_similar_gaussian_counts, fit_options, shared, temp_dir};
+use common::{fit_figures, fit_options, shared, temp_dir};
 use prisplat::fit::{FitOutcome, fit};
 use prisplat::mask::config::{BackboneKind, FeatureDevice, MaskConfig};
 use prisplat::mask::{DistractorMask, Supervision};
@@ -501,15 +501,19 @@ fn a_masked_fit_scores_its_masks_and_resumes_to_the_same_result() {
     let FitOutcome::Finished(b) = fit(&second, &device).unwrap() else {
         panic!()
     };
-    assert_similar_gaussian_counts(a.num_gaussians, b.num_gaussians);
+    // tiny.toml's deterministic mode: the resumed run (mask MLP, its gate and optimiser
+    // restored from the checkpoint) writes the same scene and figures, bit for bit.
+    let ply = |run: &Path| std::fs::read(run.join("scene.ply")).unwrap();
     assert!(
-        (a.mean.psnr - b.mean.psnr).abs() < 0.05,
-        "{} vs {}",
+        ply(&straight) == ply(&split),
+        "the resumed masked run wrote another scene: {:.4} dB / {} G / {:?} against {:.4} dB / {} G / {scores:?}",
+        b.mean.psnr,
+        b.num_gaussians,
+        b.mask,
         a.mean.psnr,
-        b.mean.psnr
+        a.num_gaussians
     );
-    let (sa, sb) = (scores, b.mask.unwrap());
-    assert!((sa.iou - sb.iou).abs() < 0.02, "{sa:?} vs {sb:?}");
+    assert_eq!(fit_figures(&straight), fit_figures(&split));
     for d in [data, straight, split] {
         std::fs::remove_dir_all(d).ok();
     }

@@ -318,15 +318,31 @@ fn stats_match_reference() {
     if plane_ops_available() {
         check_stats(TileKernel::DirectPlanes);
     }
+    // The deterministic mode's fixed-point weight_sq: the reference's values, the same bits on
+    // every run.
+    let deterministic = KernelTuning {
+        deterministic: true,
+        ..KernelTuning::default()
+    };
+    let first = check_stats_with(TileKernel::Auto, deterministic.clone());
+    let again = check_stats_with(TileKernel::SharedMemory, deterministic);
+    assert_eq!(first, again, "deterministic weight_sq changed between runs");
 }
 
 fn check_stats(tile_kernel: TileKernel) {
+    check_stats_with(tile_kernel, KernelTuning::default());
+}
+
+/// Compares the kernel's statistics with the reference's; returns the kernel's `weight_sq`
+/// bits.
+fn check_stats_with(tile_kernel: TileKernel, kernels: KernelTuning) -> Vec<u32> {
     let data = random_gaussians(500, 1, 21);
     let cam = camera(40, 30);
     let opts = |rasterizer| RenderOptions {
         rasterizer,
         tile_kernel,
         accumulate_stats: true,
+        kernels: kernels.clone(),
         ..RenderOptions::default()
     };
     let k = prisplat::render::render(&upload(&data, &wgpu()), &cam, &opts(Rasterizer::Kernel));
@@ -360,6 +376,7 @@ fn check_stats(tile_kernel: TileKernel) {
         radius_diff <= 2,
         "{radius_diff} radii differ by more than a pixel"
     );
+    kw.iter().map(|&v| (v as f32).to_bits()).collect()
 }
 
 /// Each backward blends over its own forward's tile lists (kept in the autodiff node), so two

@@ -8,7 +8,7 @@
 mod common;
 mod sizing;
 use burn::tensor::{Device, Tensor, TensorData};
-use common::{assert_similar_gaussian_counts, fit_options, shared, temp_dir};
+use common::{fit_figures, fit_options, shared, temp_dir};
 use prisplat::fit::{FitOutcome, fit};
 use prisplat::fused_ssim::ssim_value;
 use prisplat::lpips::{Lpips, LpipsNet};
@@ -451,6 +451,34 @@ fn builtin_scene_fit_reaches_the_psnr_floor_and_writes_every_output() {
 }
 
 #[test]
+fn the_same_fit_twice_in_deterministic_mode_writes_the_same_scene_and_figures() {
+    let device = device();
+    let mut config = tiny_config();
+    config.kernels.deterministic = true;
+    // Past three densifications: any difference in a gradient would change which Gaussians
+    // split.
+    config.schedule.iterations = 140.into();
+    let runs = ["deterministic_a", "deterministic_b"].map(|tag| {
+        let out = temp_dir(tag);
+        let FitOutcome::Finished(_) =
+            fit(&fit_options(None, &out, config.clone()), &device).unwrap()
+        else {
+            panic!("the fit did not finish")
+        };
+        out
+    });
+    let ply = |run: &Path| std::fs::read(run.join("scene.ply")).unwrap();
+    assert!(
+        ply(&runs[0]) == ply(&runs[1]),
+        "the two runs wrote different scene.ply files"
+    );
+    assert_eq!(fit_figures(&runs[0]), fit_figures(&runs[1]));
+    for run in runs {
+        std::fs::remove_dir_all(run).ok();
+    }
+}
+
+#[test]
 fn a_resumed_run_matches_the_uninterrupted_one() {
     let device = device();
     let mut config = tiny_config();
@@ -486,13 +514,18 @@ fn a_resumed_run_matches_the_uninterrupted_one() {
         a.mean.psnr, a.num_gaussians, b.mean.psnr, b.num_gaussians
     );
     assert_eq!(a.iterations, b.iterations);
-    assert_similar_gaussian_counts(a.num_gaussians, b.num_gaussians);
+    // tiny.toml runs the deterministic mode: the resumed run is the same scene, bit for bit.
+    assert!(config.kernels.deterministic);
+    let ply = |run: &Path| std::fs::read(run.join("scene.ply")).unwrap();
     assert!(
-        (a.mean.psnr - b.mean.psnr).abs() < 0.05,
-        "{} vs {}",
+        ply(&straight) == ply(&split),
+        "the resumed run wrote another scene: {:.4} dB / {} G against {:.4} dB / {} G",
+        b.mean.psnr,
+        b.num_gaussians,
         a.mean.psnr,
-        b.mean.psnr
+        a.num_gaussians
     );
+    assert_eq!(fit_figures(&straight), fit_figures(&split));
     // A different config cannot resume the run.
     let mut other = fit_options(
         None,

@@ -27,7 +27,9 @@ use prisplat_kernels::project::{
     PROJECTED_WIDTH, ProjectionCameraLaunch, project_backward, project_forward,
 };
 use prisplat_kernels::radix::{radix_count, radix_scatter};
-use prisplat_kernels::rasterize::{ENTRY_GRADIENT_WIDTH, cas, native, reduce_entry_gradients};
+use prisplat_kernels::rasterize::{
+    ENTRY_GRADIENT_WIDTH, cas, fixed_point_to_f32, native, reduce_entry_gradients,
+};
 use prisplat_kernels::scan::{add_block_offsets, scan_blocks};
 
 /// Largest number of 1024-element blocks one scan / radix launch covers (one cube per block
@@ -643,14 +645,23 @@ impl SplatBackend for CubeBackend {
         let aux = alloc.empty(Shape::new([h, w, 2]), DType::F32);
         let pixel_counts = alloc.zeros(Shape::new([n]), DType::F32);
         let weight_sq = alloc.zeros(Shape::new([n]), DType::F32);
-        let direct = config.tile_kernel.is_direct();
-        let planes = config.tile_kernel == TileKernel::DirectPlanes;
+        // The deterministic mode's fixed-point statistics exist in the direct kernel without
+        // plane sums only.
+        let deterministic = config.kernels.deterministic;
+        let direct = config.tile_kernel.is_direct() || deterministic;
+        let planes = config.tile_kernel == TileKernel::DirectPlanes && !deterministic;
         let cols = direct_cols(&config.kernels, Refinement::TwoColumns);
         let rows = config.kernels.rows_per_thread();
         let (count, dim) = grid.tile_launch(direct, rows, cols);
         let [bg_r, bg_g, bg_b] = config.background;
+        let fixed_point = config.kernels.deterministic && config.accumulate_stats;
+        let weight_sq_fixed = if fixed_point {
+            alloc.zeros(Shape::new([2 * n]), DType::U32)
+        } else {
+            alloc.u32s(1)
+        };
         macro_rules! launch_forward {
-            ($module:ident, $kernel:ident $(, $extra:expr)*) => {
+            ($module:ident, $kernel:ident; $($buffer:ident),*; $($extra:expr),*) => {
                 $module::$kernel::launch(
                     client,
                     count,
@@ -663,6 +674,7 @@ impl SplatBackend for CubeBackend {
                     stats_mask.into_buffer_arg(),
                     pixel_counts.clone().into_buffer_arg(),
                     weight_sq.clone().into_buffer_arg(),
+                    $($buffer.clone().into_buffer_arg(),)*
                     grid.launch_arg(),
                     bg_r,
                     bg_g,
@@ -676,14 +688,37 @@ impl SplatBackend for CubeBackend {
         let mut t0 = std::time::Instant::now();
 
         match (native, direct) {
-            (true, false) => launch_forward!(native, rasterize_forward),
-            (true, true) => {
-                launch_forward!(native, rasterize_forward_direct, rows, cols, planes)
-            }
-            (false, false) => launch_forward!(cas, rasterize_forward),
-            (false, true) => {
-                launch_forward!(cas, rasterize_forward_direct, rows, cols, planes)
-            }
+            (true, false) => launch_forward!(native, rasterize_forward;;),
+            (true, true) => launch_forward!(
+                native,
+                rasterize_forward_direct;
+                weight_sq_fixed;
+                rows,
+                cols,
+                planes,
+                fixed_point
+            ),
+            (false, false) => launch_forward!(cas, rasterize_forward;;),
+            (false, true) => launch_forward!(
+                cas,
+                rasterize_forward_direct;
+                weight_sq_fixed;
+                rows,
+                cols,
+                planes,
+                fixed_point
+            ),
+        }
+        if fixed_point {
+            let (count, dim) = elementwise(client, n);
+            fixed_point_to_f32::launch(
+                client,
+                count,
+                dim,
+                weight_sq_fixed.into_buffer_arg(),
+                weight_sq.clone().into_buffer_arg(),
+                n as u32,
+            );
         }
         stage(
             client,
