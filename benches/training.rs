@@ -64,12 +64,7 @@ fn phase_breakdown(
         let out = prisplat::render::render_tensors(&leaves, &view.camera, &options);
         sync();
         let t_render = start.elapsed().as_secs_f64();
-        let loss = photometric_loss(
-            out.rgb.clone(),
-            view.image.clone(),
-            0.2,
-            &KernelTuning::default(),
-        );
+        let loss = photometric_loss(out.rgb.clone(), view.image(), 0.2, &KernelTuning::default());
         sync();
         let t_loss = start.elapsed().as_secs_f64();
         let grads = loss.backward();
@@ -159,17 +154,7 @@ fn fox_rows(device: &burn::tensor::Device, quick: bool) -> Result<(String, Strin
         .with_override("model.random_init_count=10000")?
         .with_override("densify.stop=0")?
         .with_override("schedule.eval_every=0")?;
-    let request = DataRequest {
-        folder: Some(&folder),
-        split: Default::default(),
-        resolution: config.resolution(),
-        cache_dir: None,
-        sh_degree: config.model.sh_degree,
-        random_count: config.model.random_init_count,
-        random_scale: config.model.random_init_scale,
-        seed: config.schedule.seed,
-        progress: false,
-    };
+    let request = DataRequest::from_config(Some(&folder), &config);
     let prepared = prepare(&request, device)?;
     let [w, h] = [
         prepared.train[0].camera.width,

@@ -8,6 +8,7 @@ use crate::scene::images::{Resolution, load_view};
 use crate::scene::{Split, SplitRule, load_scene};
 use crate::synthetic::builtin_scene;
 use crate::train::TrainView;
+use crate::train::view::DeviceImageCache;
 use anyhow::{Context, Result};
 use burn::tensor::Device;
 use glam::Vec3;
@@ -41,10 +42,29 @@ pub struct PreparedData {
     pub random_init: bool,
     /// Scene extent E.
     pub extent: f32,
-    /// Ground-truth distractor alpha `[H·W]` of each training view (1 = distractor), from the
-    /// benchmark layout's `distractor_masks/NAME.png`, for scoring only; `None` where the data
-    /// has none.
-    pub train_masks: Vec<Option<Vec<f32>>>,
+    /// Ground-truth distractor mask of each training view, from the benchmark layout's
+    /// `distractor_masks/NAME.png`, for scoring only; `None` where the data has none.
+    pub train_masks: Vec<Option<TruthMask>>,
+}
+
+/// A benchmark view's ground-truth distractor mask: read (so a bad file fails the load, not
+/// the end of the fit) and kept as its file, read again when the fit's masks are scored, so a
+/// large capture does not hold a float per pixel for scoring.
+#[derive(Clone, Debug)]
+pub struct TruthMask {
+    /// The mask's PNG.
+    pub path: std::path::PathBuf,
+    /// Fitting resolution, pixels.
+    pub width: u32,
+    /// Fitting resolution, pixels.
+    pub height: u32,
+}
+
+impl TruthMask {
+    /// The distractor alpha `[H·W]` at fitting resolution (1 = distractor).
+    pub fn values(&self) -> Result<Vec<f32>> {
+        crate::scene::benchmark::read_mask(&self.path, self.width, self.height)
+    }
 }
 
 /// Loads the scene at `folder` with `rule` at `resolution`; images are cached in `cache_dir`.
@@ -68,6 +88,31 @@ pub struct DataRequest<'a> {
     pub seed: u64,
     /// Show a progress bar while loading images.
     pub progress: bool,
+    /// Where the photos are kept (`data.image_storage`).
+    pub storage: crate::train::config::ImageStorage,
+    /// Device copies a host-stored capture keeps (`data.image_cache_views`).
+    pub cache_views: usize,
+}
+
+impl<'a> DataRequest<'a> {
+    /// The request `config` makes for `folder` (the built-in scene when `None`): its
+    /// resolution, initialisation and image storage; the layout's own split, no image cache,
+    /// no progress bar.
+    pub fn from_config(folder: Option<&'a Path>, config: &crate::train::TrainConfig) -> Self {
+        Self {
+            folder,
+            split: SplitRule::default(),
+            resolution: config.resolution(),
+            cache_dir: None,
+            sh_degree: config.model.sh_degree,
+            random_count: config.model.random_init_count,
+            random_scale: config.model.random_init_scale,
+            seed: config.schedule.seed,
+            progress: false,
+            storage: config.data.image_storage,
+            cache_views: config.data.image_cache_views,
+        }
+    }
 }
 
 /// Prepares data for a fit (see [`DataRequest`]).
@@ -171,6 +216,30 @@ fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<
         indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} {elapsed}")
             .expect("valid template"),
     );
+    let f32_bytes: u64 = scene
+        .views
+        .iter()
+        .map(|v| {
+            let (w, h) = request
+                .resolution
+                .target_size(v.camera.width, v.camera.height);
+            w as u64 * h as u64 * 3 * 4
+        })
+        .sum();
+    let cache = request
+        .storage
+        .on_host(f32_bytes)
+        .then(|| DeviceImageCache::new(request.cache_views));
+    if cache.is_some() {
+        eprintln!(
+            "images: {} views kept 8-bit on the host ({:.0} MB; {:.0} MB as f32 on the device), \
+             {} uploaded at a time (data.image_storage, data.image_cache_views)",
+            scene.views.len(),
+            f32_bytes as f64 / 4.0 / 1e6,
+            f32_bytes as f64 / 1e6,
+            request.cache_views.max(1)
+        );
+    }
     let mut train = Vec::new();
     let mut test = Vec::new();
     let mut train_masks = Vec::new();
@@ -180,17 +249,28 @@ fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<
         let mask_file = folder
             .join(crate::scene::benchmark::GROUND_TRUTH_MASKS)
             .join(format!("{}.png", view.stem()));
-        let tv = TrainView::new(&loaded.name, loaded.camera.clone(), &loaded.rgb, device);
+        let tv = match &cache {
+            Some(cache) => TrainView::new_on_host(
+                &loaded.name,
+                loaded.camera.clone(),
+                &loaded.rgb,
+                cache,
+                device,
+            ),
+            None => TrainView::new(&loaded.name, loaded.camera.clone(), &loaded.rgb, device),
+        };
         match loaded.split {
             Split::Train => {
                 let user_mask = crate::scene::user_masks::load(folder, view, &loaded.camera)?;
                 train.push(tv.with_user_mask(user_mask.as_deref(), device));
                 train_masks.push(if mask_file.is_file() {
-                    Some(crate::scene::benchmark::read_mask(
-                        &mask_file,
-                        loaded.camera.width,
-                        loaded.camera.height,
-                    )?)
+                    let truth = TruthMask {
+                        path: mask_file,
+                        width: loaded.camera.width,
+                        height: loaded.camera.height,
+                    };
+                    truth.values()?;
+                    Some(truth)
                 } else {
                     None
                 });

@@ -167,17 +167,11 @@ pub fn fit(options: &FitOptions, device: &burn::tensor::Device) -> Result<FitOut
 
 /// The data request of `options`.
 fn data_request(options: &FitOptions) -> DataRequest<'_> {
-    let config = &options.config;
     DataRequest {
-        folder: options.data.as_deref(),
         split: options.split.clone(),
-        resolution: config.resolution(),
         cache_dir: options.cache_dir.as_deref(),
-        sh_degree: config.model.sh_degree,
-        random_count: config.model.random_init_count,
-        random_scale: config.model.random_init_scale,
-        seed: config.schedule.seed,
         progress: options.progress,
+        ..DataRequest::from_config(options.data.as_deref(), &options.config)
     }
 }
 
@@ -285,8 +279,7 @@ fn finish(
     let (views, timing) =
         evaluate_timed(trainer, &prepared.test, lpips.as_ref(), |view, render| {
             let file = format!("{}.png", sanitize(&view.name));
-            let side_by_side =
-                burn::tensor::Tensor::cat(vec![render.clone(), view.image.clone()], 1);
+            let side_by_side = burn::tensor::Tensor::cat(vec![render.clone(), view.image()], 1);
             let r1 = crate::image_io::save_png(render, &out.join("renders").join(&file));
             let r2 = crate::image_io::save_png(side_by_side, &out.join("compare").join(&file));
             if let Err(e) = r1.and(r2) {

@@ -25,7 +25,7 @@ pub(super) fn write_harmonized_views(
         let panel = match &h.panel {
             Some(panel) => panel.clone(),
             None => {
-                let hidden = view.image.clone() * h.frozen_mask.clone().unsqueeze_dim::<3>(2);
+                let hidden = view.image() * h.frozen_mask.clone().unsqueeze_dim::<3>(2);
                 burn::tensor::Tensor::cat(vec![hidden, h.image.clone()], 1)
             }
         };
@@ -132,7 +132,7 @@ pub(super) fn write_train_views(
     for (i, view) in trainer.views.iter().enumerate() {
         let trained = !validation.contains(&i);
         let (w, h) = (view.camera.width as usize, view.camera.height as usize);
-        let device = view.image.device();
+        let device = view.device();
         let predicted = trainer.predicted_mask(i);
         let loss_mask = match &predicted {
             Some((probability, loss_mask)) => {
@@ -149,16 +149,15 @@ pub(super) fn write_train_views(
             }
             None => vec![1.0; w * h],
         };
-        if let (true, Some(Some(truth))) = (trained, prepared.train_masks.get(i)) {
+        let truth = match prepared.train_masks.get(i) {
+            Some(Some(truth)) => Some(truth.values()?),
+            _ => None,
+        };
+        if let (true, Some(truth)) = (trained, &truth) {
             counts.add(&loss_mask, truth);
         }
         if i < REPORT_TRAIN_PANELS {
-            let truth = prepared
-                .train_masks
-                .get(i)
-                .cloned()
-                .flatten()
-                .unwrap_or(vec![0.0; w * h]);
+            let truth = truth.unwrap_or(vec![0.0; w * h]);
             let grey = |v: Vec<f32>| {
                 Tensor::<3>::from_data(burn::tensor::TensorData::new(v, [h, w, 1]), &device)
                     .repeat_dim(2, 3)
@@ -168,11 +167,10 @@ pub(super) fn write_train_views(
                 &device,
             );
             let red = Tensor::<1>::from_floats([1.0, 0.0, 0.0], &device).reshape([1, 1, 3]);
-            let overlay = view.image.clone() * keep.clone()
-                + (view.image.clone().mul_scalar(0.4) + red.mul_scalar(0.6))
-                    * keep.neg().add_scalar(1.0);
+            let overlay = view.image() * keep.clone()
+                + (view.image().mul_scalar(0.4) + red.mul_scalar(0.6)) * keep.neg().add_scalar(1.0);
             let render = crate::train::eval::quantise(trainer.render(&view.camera));
-            let panel = Tensor::cat(vec![view.image.clone(), grey(truth), overlay, render], 1);
+            let panel = Tensor::cat(vec![view.image(), grey(truth), overlay, render], 1);
             let file = format!("train_views/{}.png", sanitize(&view.name));
             crate::image_io::save_png(panel, &out.join(&file))?;
             let label = if trained {

@@ -231,6 +231,11 @@ pub struct DataConfig {
     pub downscale: f32,
     /// When > 0, scale so the longer side is at most this many pixels.
     pub max_side: u32,
+    /// Where the photos are kept during the fit.
+    pub image_storage: ImageStorage,
+    /// With host storage: how many views' device copies are kept (the step's view and the
+    /// few a stage reads beside it), ≥ 1.
+    pub image_cache_views: usize,
 }
 
 impl Default for DataConfig {
@@ -238,6 +243,45 @@ impl Default for DataConfig {
         Self {
             downscale: 4.0,
             max_side: 0,
+            image_storage: ImageStorage::Auto,
+            image_cache_views: DEFAULT_IMAGE_CACHE_VIEWS,
+        }
+    }
+}
+
+/// Device copies a host-stored capture keeps by default: the step's view, its neighbours in
+/// a stage (the mask's residual, the sizing's checks) and one spare.
+pub const DEFAULT_IMAGE_CACHE_VIEWS: usize = 4;
+
+/// Largest capture (all views' images as f32 at the fitting resolution, bytes) that
+/// [`ImageStorage::Auto`] keeps on the device: 1 GiB, e.g. 180 photos at 1280×720; fox at 1/4
+/// (67 views at 480×270, 104 MB) and every benchmark stay there as before.
+pub const AUTO_DEVICE_IMAGE_BYTES: u64 = 1 << 30;
+
+/// Where a fit keeps its photos (`data.image_storage`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImageStorage {
+    /// `device` when the capture's images take at most [`AUTO_DEVICE_IMAGE_BYTES`] as f32,
+    /// else `host`.
+    #[default]
+    Auto,
+    /// Every image as `[H,W,3]` f32 on the device: no upload per step, memory grows with the
+    /// capture (4 bytes per channel).
+    Device,
+    /// 8-bit RGB on the host (exact for photos), uploaded per step through a cache of
+    /// `image_cache_views` views: device memory grows with the batch, host memory by 1 byte
+    /// per channel.
+    Host,
+}
+
+impl ImageStorage {
+    /// Whether a capture whose images take `f32_bytes` as f32 is kept on the host.
+    pub fn on_host(self, f32_bytes: u64) -> bool {
+        match self {
+            ImageStorage::Auto => f32_bytes > AUTO_DEVICE_IMAGE_BYTES,
+            ImageStorage::Device => false,
+            ImageStorage::Host => true,
         }
     }
 }

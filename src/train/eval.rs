@@ -120,12 +120,12 @@ pub fn evaluate_timed(
         .map(|view| {
             let mut t = std::time::Instant::now();
             let render = quantise(trainer.render(&view.camera));
-            let psnr = psnr(render.clone(), view.image.clone());
+            let psnr = psnr(render.clone(), view.image());
             // PSNR's read-back waited for the render: charge it there.
             timing.render_s += lap(&mut t);
-            let ssim = ssim_value(render.clone(), view.image.clone(), SsimPadding::Valid);
+            let ssim = ssim_value(render.clone(), view.image(), SsimPadding::Valid);
             timing.psnr_ssim_s += lap(&mut t);
-            let lpips = lpips.map(|net| net.distance_value(render.clone(), view.image.clone()));
+            let lpips = lpips.map(|net| net.distance_value(render.clone(), view.image()));
             timing.lpips_s += lap(&mut t);
             each(view, render);
             timing.each_s += lap(&mut t);

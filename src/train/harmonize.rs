@@ -261,8 +261,8 @@ pub struct EventView<'a> {
     pub name: &'a str,
     /// Camera at training resolution.
     pub camera: &'a Camera,
-    /// `[H,W,3]` training image.
-    pub image: &'a Tensor<3>,
+    /// `[H,W,3]` training image (a device handle; a host-stored view uploads it for the event).
+    pub image: Tensor<3>,
     /// `[H,W]` frozen loss mask (1 = static).
     pub static_mask: Tensor<2>,
 }
@@ -810,7 +810,7 @@ mod tests {
         let view = |name| EventView {
             name,
             camera: &camera,
-            image: &image,
+            image: image.clone(),
             static_mask: Tensor::ones([2, 4], &device),
         };
         let mut png = image::RgbImage::new(4, 2);

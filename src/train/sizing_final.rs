@@ -184,7 +184,7 @@ impl TestAudit {
 fn views_psnr_at(trainer: &Trainer, views: &[super::TrainView], degree: u32) -> f64 {
     let total: f64 = views
         .iter()
-        .map(|v| crate::metrics::psnr(trainer.render_at(&v.camera, degree), v.image.clone()))
+        .map(|v| crate::metrics::psnr(trainer.render_at(&v.camera, degree), v.image()))
         .sum();
     total / views.len().max(1) as f64
 }

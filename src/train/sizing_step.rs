@@ -127,7 +127,7 @@ impl Trainer {
     /// PSNR of `render` (`[H,W,3]`) against training view `view`'s photo over `pixels`
     /// (`[H,W]`, from [`Self::fitted_pixels`]; every pixel when `None`), dB.
     pub fn photo_psnr(&self, view: usize, render: Tensor<3>, pixels: Option<&Tensor<2>>) -> f64 {
-        let image = self.views[view].image.clone();
+        let image = self.views[view].image();
         match pixels {
             Some(mask) => crate::metrics::masked_psnr(render, image, mask.clone()),
             None => crate::metrics::psnr(render, image),

@@ -512,7 +512,7 @@ impl Trainer {
             loss,
         } = forward;
         let camera = &self.views[v].camera;
-        let mse = (rgb.detach().inner() - self.views[v].image.clone())
+        let mse = (rgb.detach().inner() - self.views[v].image())
             .powi_scalar(2)
             .mean();
         let grads = loss.backward();

@@ -53,7 +53,7 @@ fn the_final_prune_keeps_every_training_render_within_its_bound() {
     let mut trainer = Trainer::new(config, &init, views, 1.0, &device).unwrap();
     let before = renders(&trainer);
     let n = trainer.params.len();
-    let images: Vec<_> = trainer.views.iter().map(|v| v.image.clone()).collect();
+    let images: Vec<_> = trainer.views.iter().map(|v| v.image()).collect();
     let photo = |r: &[burn::tensor::Tensor<3>]| {
         r.iter()
             .zip(&images)
@@ -405,7 +405,7 @@ fn dropping_sh_bands_of_a_view_independent_scene_loses_nothing() {
     let checks = drop_bands(&mut trainer);
     eprintln!("view-independent: {checks:?}");
     assert_eq!(trainer.sh_degree_at(300), 0, "{checks:?}");
-    let images: Vec<_> = trainer.views.iter().map(|v| v.image.clone()).collect();
+    let images: Vec<_> = trainer.views.iter().map(|v| v.image()).collect();
     let dropped = renders(&trainer);
     assert!(worst(&dropped, &full) >= trainer.config.sizing.sh_drop_psnr);
     let (before, after) = (worst(&full, &images), worst(&dropped, &images));

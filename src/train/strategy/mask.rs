@@ -66,7 +66,7 @@ impl MaskStrategy {
     /// Loads the mask backbone and caches the features of `views`' images (errors: unreadable
     /// backbone weights).
     pub fn new(config: &TrainConfig, views: &[TrainView], device: &Device) -> Result<Self> {
-        let images: Vec<_> = views.iter().map(|v| v.image.clone()).collect();
+        let images: Vec<_> = views.iter().map(|v| v.image()).collect();
         Ok(Self {
             mask: DistractorMask::new(&config.mask, &images, config.schedule.seed, device)?,
             schedule: MaskSchedule::of(config),
@@ -102,7 +102,7 @@ impl MaskStrategy {
             self.mask.supervision_loss(
                 input.view_index,
                 input.render.clone().detach().inner(),
-                input.view.image.clone(),
+                input.view.image(),
                 it,
                 self.schedule.prior_decay,
                 supervision,
@@ -113,7 +113,7 @@ impl MaskStrategy {
             self.mask.update_gate(
                 input.view_index,
                 input.render.clone().detach().inner(),
-                input.view.image.clone(),
+                input.view.image(),
                 supervision,
             );
         }
@@ -178,7 +178,7 @@ impl MethodStrategy for MaskStrategy {
     fn target(&mut self, mut input: TargetInput) -> StepTarget {
         let (loss_mask, own_loss) = self.step_mask(&mut input, true);
         StepTarget {
-            image: input.view.image.clone(),
+            image: input.view.image(),
             pixels: input.view.and_user_mask(loss_mask),
             weight: 1.0,
             own_loss,

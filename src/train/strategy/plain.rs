@@ -16,7 +16,7 @@ impl MethodStrategy for PlainTargets {
 
     fn target(&mut self, input: TargetInput) -> StepTarget {
         StepTarget {
-            image: input.view.image.clone(),
+            image: input.view.image(),
             pixels: input.view.and_user_mask(None),
             weight: 1.0,
             own_loss: None,

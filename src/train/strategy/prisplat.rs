@@ -120,7 +120,7 @@ impl PrisplatStrategy {
             .map(|(i, v)| EventView {
                 name: &v.name,
                 camera: &v.camera,
-                image: &v.image,
+                image: v.image(),
                 // The MLP's region, not the gated mask: the fill covers every pixel the MLP
                 // doubts (the prior is the render where the scene is static), and after the
                 // event the gate stays live on the frozen region (`with_frozen_mask`). The
@@ -166,11 +166,11 @@ impl MethodStrategy for PrisplatStrategy {
                 harmonize::loss_weight(it, self.harmonize_at, self.config.warmup),
             ),
             (Some(_), Stage::Refinement, Some(s)) => (
-                view.image.clone(),
+                view.image(),
                 Some(self.with_frozen_mask(input.view_index, view, s)),
                 1.0,
             ),
-            (_, _, s) => (view.image.clone(), view.and_user_mask(s), 1.0),
+            (_, _, s) => (view.image(), view.and_user_mask(s), 1.0),
         };
         StepTarget {
             image,
