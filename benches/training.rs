@@ -6,7 +6,8 @@
 //! `-- --ab NAME` times the fused SSIM term alone with the kernel refinement `NAME` off and on
 //! (`prisplat::render::kernel_tuning`), alternating in one process, and writes nothing;
 //! `-- --ab-step NAME` does the same for the whole 100k-Gaussian step (`NAME` = `deterministic`:
-//! the atomic backward against the deterministic mode).
+//! the atomic backward against the deterministic mode). `-- --densify` times one
+//! `densify_and_prune` at 1M Gaussians.
 
 #![allow(deprecated)]
 mod common;
@@ -306,9 +307,95 @@ fn step_ab(name: &str, garden: &common::Garden, device: &burn::tensor::Device) -
     Ok(())
 }
 
+/// Gaussians of the `--densify` benchmark (issue 39's paper-scale step).
+const DENSIFY_GAUSSIANS: usize = 1_000_000;
+
+/// `--densify`: one `densify_and_prune` at 1M garden Gaussians (SH degree 3, Adam moments
+/// present) with statistics that make ~8 % of them candidates (half clone, half split) and
+/// prune ~5 %, each rep on a fresh copy; prints the median seconds (a device sync before the
+/// clock stops) and the counts.
+fn densify_bench(garden: &common::Garden, device: &burn::tensor::Device) -> Result<()> {
+    use prisplat::train::density::{DensifyStep, DensityStats, densify_and_prune};
+    let data =
+        prisplat::train::trainer::with_sh_degree(&garden_gaussians(garden, DENSIFY_GAUSSIANS), 3);
+    let n = data.len();
+    let mut params = GaussianParams::from_data(&data, device);
+    // One Adam step so the moments exist, as in a fit.
+    let adam = gaussian_adam(1e-15);
+    let rates = StepRates {
+        means: 1e-9,
+        scaling: 1e-9,
+        rotation: 1e-9,
+        sh_dc: 1e-9,
+        sh_rest: 1e-9,
+        opacity: 1e-9,
+    };
+    let leaves = params.leaves();
+    let mut loss = leaves.means.clone().sum()
+        + leaves.log_scales.clone().sum()
+        + leaves.quats.clone().sum()
+        + leaves.sh_dc.clone().sum()
+        + leaves.opacity_logits.clone().sum();
+    if let Some(rest) = &leaves.sh_rest {
+        loss = loss + rest.clone().sum();
+    }
+    let grads = loss.backward();
+    params.step(&adam, rates, &leaves, &grads);
+    // Deterministic statistics: every 12th Gaussian above the threshold, every 20th faint.
+    let grad: Vec<f32> = (0..n)
+        .map(|i| if i % 12 == 0 { 1e-3 } else { 1e-5 })
+        .collect();
+    let stats = DensityStats {
+        grad_sum: Tensor::from_floats(grad.as_slice(), device),
+        visible_count: Tensor::ones([n], device),
+        max_radius: Tensor::ones([n], device).mul_scalar(4.0),
+    };
+    let faint: Vec<f32> = (0..n)
+        .map(|i| if i % 20 == 1 { -8.0 } else { 0.0 })
+        .collect();
+    params.opacity_logits.value = Tensor::from_floats(faint.as_slice(), device);
+    let config = prisplat::train::config::DensifyConfig::default();
+    let mut times = Vec::new();
+    let mut report = None;
+    for rep in 0..4 {
+        let mut copy = params.clone();
+        device.sync()?;
+        let start = Instant::now();
+        let r = densify_and_prune(
+            &mut copy,
+            &stats,
+            &DensifyStep {
+                config: &config,
+                extent: 1.0,
+                iteration: 1000,
+                max_gaussians: 2 * n,
+                seed: 7,
+            },
+        );
+        copy.means.value.clone().slice([0..1, 0..1]).into_data();
+        if rep > 0 {
+            times.push(start.elapsed().as_secs_f64());
+        }
+        report = Some(r);
+    }
+    println!(
+        "densify_and_prune at {n} Gaussians (SH 3): median {:.3} s over {} reps ({:?})",
+        median(times.clone()),
+        times.len(),
+        report.expect("one rep ran")
+    );
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
+    if args.iter().any(|a| a == "--densify") {
+        let device = prisplat::device::wgpu_device();
+        let garden = load_garden()
+            .ok_or_else(|| anyhow::anyhow!("../shared/data/garden_points is required"))?;
+        return densify_bench(&garden, &device);
+    }
     let start_load = common::load_average();
     let device = prisplat::device::wgpu_device();
     let adapter = prisplat::device::adapter_name(&device);

@@ -8,6 +8,7 @@ use crate::scene::images::{Resolution, load_view};
 use crate::scene::{Split, SplitRule, load_scene};
 use crate::synthetic::builtin_scene;
 use crate::train::TrainView;
+use crate::train::config::ImageStorage;
 use crate::train::view::DeviceImageCache;
 use anyhow::{Context, Result};
 use burn::tensor::Device;
@@ -226,19 +227,31 @@ fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<
             w as u64 * h as u64 * 3 * 4
         })
         .sum();
-    let cache = request
-        .storage
-        .on_host(f32_bytes)
-        .then(|| DeviceImageCache::new(request.cache_views));
-    if cache.is_some() {
-        eprintln!(
+    let storage = request.storage.resolve(f32_bytes);
+    anyhow::ensure!(
+        storage != ImageStorage::Disk || request.cache_dir.is_some(),
+        "data.image_storage = \"disk\" reads each step's photo from the image cache: drop \
+         --no-cache (or pick \"host\")"
+    );
+    let cache =
+        (storage != ImageStorage::Device).then(|| DeviceImageCache::new(request.cache_views));
+    match storage {
+        ImageStorage::Host => eprintln!(
             "images: {} views kept 8-bit on the host ({:.0} MB; {:.0} MB as f32 on the device), \
              {} uploaded at a time (data.image_storage, data.image_cache_views)",
             scene.views.len(),
             f32_bytes as f64 / 4.0 / 1e6,
             f32_bytes as f64 / 1e6,
             request.cache_views.max(1)
-        );
+        ),
+        ImageStorage::Disk => eprintln!(
+            "images: {} views read from the image cache per step ({:.0} MB as f32 on the \
+             device otherwise), {} kept at a time (data.image_storage, data.image_cache_views)",
+            scene.views.len(),
+            f32_bytes as f64 / 1e6,
+            request.cache_views.max(1)
+        ),
+        _ => {}
     }
     let mut train = Vec::new();
     let mut test = Vec::new();
@@ -249,15 +262,26 @@ fn from_folder(folder: &Path, request: &DataRequest, device: &Device) -> Result<
         let mask_file = folder
             .join(crate::scene::benchmark::GROUND_TRUTH_MASKS)
             .join(format!("{}.png", view.stem()));
-        let tv = match &cache {
-            Some(cache) => TrainView::new_on_host(
+        let tv = match (&cache, storage, &loaded.cached) {
+            (Some(cache), ImageStorage::Disk, Some(file)) => TrainView::new_on_disk(
+                &loaded.name,
+                loaded.camera.clone(),
+                &loaded.rgb,
+                file,
+                cache,
+                device,
+            ),
+            // A view whose cache file could not be written stays on the host.
+            (Some(cache), _, _) => TrainView::new_on_host(
                 &loaded.name,
                 loaded.camera.clone(),
                 &loaded.rgb,
                 cache,
                 device,
             ),
-            None => TrainView::new(&loaded.name, loaded.camera.clone(), &loaded.rgb, device),
+            (None, _, _) => {
+                TrainView::new(&loaded.name, loaded.camera.clone(), &loaded.rgb, device)
+            }
         };
         match loaded.split {
             Split::Train => {

@@ -45,6 +45,9 @@ pub struct LoadedView {
     pub rgb: Vec<f32>,
     /// Train or test.
     pub split: Split,
+    /// The cache file holding exactly `rgb` (8-bit PNG), when the cache is on and was
+    /// written: what `data.image_storage = "disk"` reads back per step.
+    pub cached: Option<std::path::PathBuf>,
 }
 
 /// `camera` with its image resized to `width × height` (intrinsics scaled per axis).
@@ -130,6 +133,7 @@ pub fn load_view(
             camera,
             rgb,
             split: view.split,
+            cached,
         });
     }
     let (rgb, w, h) = read_rgb(&view.image_path)?;
@@ -171,15 +175,13 @@ pub fn load_view(
         let png = image::RgbImage::from_raw(width, height, bytes).expect("buffer matches its size");
         let mut encoded = Vec::new();
         // A failed cache write only costs the next run a reload; never fail the load for it.
-        if png
+        let written = png
             .write_to(
                 &mut std::io::Cursor::new(&mut encoded),
                 image::ImageFormat::Png,
             )
             .is_ok()
-        {
-            let _ = crate::image_io::write_atomic(path, &encoded);
-        }
+            && crate::image_io::write_atomic(path, &encoded).is_ok();
         // Return exactly what a cached load would return, so runs do not depend on the cache.
         let rgb = encoded_rgb(&rgb);
         return Ok(LoadedView {
@@ -187,6 +189,7 @@ pub fn load_view(
             camera,
             rgb,
             split: view.split,
+            cached: written.then(|| path.clone()),
         });
     }
     Ok(LoadedView {
@@ -194,6 +197,7 @@ pub fn load_view(
         camera,
         rgb: encoded_rgb(&rgb),
         split: view.split,
+        cached: None,
     })
 }
 

@@ -273,15 +273,21 @@ pub enum ImageStorage {
     /// `image_cache_views` views: device memory grows with the batch, host memory by 1 byte
     /// per channel.
     Host,
+    /// Nothing kept: each step decodes its view from the image cache's 8-bit PNG (the same
+    /// values) into a cache of `image_cache_views` device copies, so memory does not grow with
+    /// the capture at all; needs the image cache (not `--no-cache`), costs a PNG decode per
+    /// step that misses the cache.
+    Disk,
 }
 
 impl ImageStorage {
-    /// Whether a capture whose images take `f32_bytes` as f32 is kept on the host.
-    pub fn on_host(self, f32_bytes: u64) -> bool {
+    /// What `auto` means for a capture whose images take `f32_bytes` as f32 (other values
+    /// are returned as they are).
+    pub fn resolve(self, f32_bytes: u64) -> Self {
         match self {
-            ImageStorage::Auto => f32_bytes > AUTO_DEVICE_IMAGE_BYTES,
-            ImageStorage::Device => false,
-            ImageStorage::Host => true,
+            ImageStorage::Auto if f32_bytes > AUTO_DEVICE_IMAGE_BYTES => ImageStorage::Host,
+            ImageStorage::Auto => ImageStorage::Device,
+            chosen => chosen,
         }
     }
 }

@@ -114,15 +114,23 @@ pub fn densify_and_prune(
         before: n,
         ..Default::default()
     };
+    // Five floats per Gaussian through the host (the decisions' inputs), not every parameter;
+    // the rows that split are read back alone below.
     let grad_sum = host(stats.grad_sum.clone());
     let count = host(stats.visible_count.clone());
     let max_radius = host(stats.max_radius.clone());
-    let data = params.to_data();
-    let max_scale: Vec<f32> = data
-        .log_scales
-        .chunks_exact(3)
-        .map(|s| s[0].max(s[1]).max(s[2]).exp())
-        .collect();
+    let max_scale: Vec<f32> = host(
+        params
+            .log_scales
+            .value
+            .clone()
+            .max_dim(1)
+            .squeeze_dim::<1>(1),
+    )
+    .into_iter()
+    .map(f32::exp)
+    .collect();
+    let opacity_logits = host(params.opacity_logits.value.clone());
     let threshold_scale = step.config.percent_dense * step.extent;
 
     // Candidates, strongest gradient first, cut to the budget.
@@ -154,14 +162,16 @@ pub fn densify_and_prune(
     report.cloned = clone_rows.len();
     report.split = split_rows.len();
 
-    let children = split_children(&data, &split_rows, step.seed);
+    let split_parents = params.rows_to_data(&split_rows);
+    let parent_rows: Vec<u32> = (0..split_rows.len() as u32).collect();
+    let children = split_children(&split_parents, &parent_rows, step.seed);
     params.duplicate_rows(&clone_rows);
     params.append(&children);
 
     // Opacity and size of every Gaussian of the grown set, in its order:
     // originals, clones, children.
     let sigmoid = |x: f32| 1.0 / (1.0 + (-x).exp());
-    let mut opacity: Vec<f32> = data.opacity_logits.iter().map(|&l| sigmoid(l)).collect();
+    let mut opacity: Vec<f32> = opacity_logits.iter().map(|&l| sigmoid(l)).collect();
     let cloned_opacity: Vec<f32> = clone_rows.iter().map(|&i| opacity[i as usize]).collect();
     opacity.extend(cloned_opacity);
     opacity.extend(children.opacity_logits.iter().map(|&l| sigmoid(l)));

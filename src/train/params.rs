@@ -212,6 +212,24 @@ impl GaussianParams {
     pub fn to_data(&self) -> GaussianData {
         self.module().to_data()
     }
+
+    /// Host copy of the Gaussians at `rows` only (in that order): gathered on the device
+    /// first, so reading a few rows back does not move the whole set through the host.
+    pub fn rows_to_data(&self, rows: &[u32]) -> GaussianData {
+        let mut subset = Self {
+            means: ParamTensor::new(self.means.value.clone()),
+            log_scales: ParamTensor::new(self.log_scales.value.clone()),
+            quats: ParamTensor::new(self.quats.value.clone()),
+            sh_dc: ParamTensor::new(self.sh_dc.value.clone()),
+            sh_rest: self
+                .sh_rest
+                .as_ref()
+                .map(|rest| ParamTensor::new(rest.value.clone())),
+            opacity_logits: ParamTensor::new(self.opacity_logits.value.clone()),
+        };
+        subset.select_rows(rows);
+        subset.to_data()
+    }
 }
 
 /// Gaussian row numbers `[len]` as an index tensor on `device`, for `select` along dim 0.

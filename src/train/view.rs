@@ -23,6 +23,14 @@ enum Pixels {
         cache: DeviceImageCache,
         key: u64,
     },
+    /// An 8-bit PNG of exactly the view's values (the image cache's file), decoded and
+    /// uploaded through `cache` under `key`.
+    Disk {
+        file: Arc<std::path::Path>,
+        device: Device,
+        cache: DeviceImageCache,
+        key: u64,
+    },
 }
 
 /// The device copies of the host-stored views asked for last, at most `capacity` of them (the
@@ -169,9 +177,39 @@ impl TrainView {
         }
     }
 
+    /// Keeps only `file`, an 8-bit PNG holding exactly `rgb` (the image cache's), read back
+    /// and uploaded through `cache` when asked for; `rgb` gives the content hash.
+    pub fn new_on_disk(
+        name: &str,
+        camera: Camera,
+        rgb: &[f32],
+        file: &std::path::Path,
+        cache: &DeviceImageCache,
+        device: &Device,
+    ) -> Self {
+        let mut hash = crate::hash::Fnv1a::default();
+        hash.write_f32s(rgb);
+        Self {
+            name: name.to_string(),
+            pixels: Pixels::Disk {
+                file: file.into(),
+                device: device.clone(),
+                cache: cache.clone(),
+                key: cache.new_key(),
+            },
+            camera,
+            user_mask: None,
+            content_hash: hash.finish(),
+        }
+    }
+
     /// `[H,W,3]` ground truth in [0,1] on the device: the stored tensor, or the host photo's
-    /// upload (held by the cache for the next few asks).
+    /// (or cache file's) upload, held by the cache for the next few asks.
+    ///
+    /// Panics, naming the file, when a disk-stored view's cache file was removed or damaged
+    /// while the fit ran.
     pub fn image(&self) -> Tensor<3> {
+        let (w, h) = (self.camera.width as usize, self.camera.height as usize);
         match &self.pixels {
             Pixels::Device(image) => image.clone(),
             Pixels::Host {
@@ -180,8 +218,30 @@ impl TrainView {
                 cache,
                 key,
             } => cache.get(*key, || {
-                let (w, h) = (self.camera.width as usize, self.camera.height as usize);
                 crate::gaussians::float_tensor(dequantize(rgb), [h, w, 3], device)
+            }),
+            Pixels::Disk {
+                file,
+                device,
+                cache,
+                key,
+            } => cache.get(*key, || {
+                let rgb = match crate::scene::images::read_rgb(file) {
+                    Ok((rgb, fw, fh)) if (fw as usize, fh as usize) == (w, h) => rgb,
+                    Ok((_, fw, fh)) => panic!(
+                        "{}: the cached image of {} is {fw}x{fh}, its camera {w}x{h} \
+                         (data.image_storage = \"disk\" needs the image cache left alone \
+                         while the fit runs)",
+                        file.display(),
+                        self.name
+                    ),
+                    Err(e) => panic!(
+                        "{e} (data.image_storage = \"disk\" reads {}'s photo from the image \
+                         cache each step: leave the cache alone while the fit runs)",
+                        self.name
+                    ),
+                };
+                crate::gaussians::float_tensor(rgb, [h, w, 3], device)
             }),
         }
     }
@@ -190,13 +250,14 @@ impl TrainView {
     pub fn device(&self) -> Device {
         match &self.pixels {
             Pixels::Device(image) => image.device(),
-            Pixels::Host { device, .. } => device.clone(),
+            Pixels::Host { device, .. } | Pixels::Disk { device, .. } => device.clone(),
         }
     }
 
-    /// Whether the photo is kept on the host (see [`Self::new_on_host`]).
+    /// Whether the photo is kept off the device (see [`Self::new_on_host`],
+    /// [`Self::new_on_disk`]).
     pub fn on_host(&self) -> bool {
-        matches!(self.pixels, Pixels::Host { .. })
+        !matches!(self.pixels, Pixels::Device(_))
     }
 
     /// A view of an image already on the device (`[H,W,3]` in [0,1]; rendered scenes), read

@@ -1041,12 +1041,13 @@ fn a_users_masks_folder_keeps_a_masked_square_out_of_the_fit() {
 }
 
 #[test]
-fn photos_kept_8_bit_on_the_host_fit_the_same_scene_as_photos_on_the_device() {
+fn photos_kept_8_bit_on_the_host_or_read_from_the_cache_fit_the_same_scene_as_on_the_device() {
     use prisplat::train::config::ImageStorage;
     let device = device();
     let data = temp_dir("storage_data");
     scene_with_a_square(&data, false, &device);
-    let runs = [ImageStorage::Device, ImageStorage::Host].map(|storage| {
+    let cache = temp_dir("storage_cache");
+    let runs = [ImageStorage::Device, ImageStorage::Host, ImageStorage::Disk].map(|storage| {
         let mut config = tiny_config();
         config.schedule.iterations = 100.into();
         config.schedule.eval_every = 0;
@@ -1055,21 +1056,31 @@ fn photos_kept_8_bit_on_the_host_fit_the_same_scene_as_photos_on_the_device() {
         // Fewer device copies than views: every step's view is uploaded again.
         config.data.image_cache_views = 2;
         let out = temp_dir(&format!("storage_{storage:?}"));
-        let FitOutcome::Finished(_) =
-            fit(&fit_options(Some(&data), &out, config), &device).unwrap()
-        else {
+        let mut options = fit_options(Some(&data), &out, config);
+        if storage == ImageStorage::Disk {
+            options.cache_dir = Some(cache.clone());
+        }
+        let FitOutcome::Finished(_) = fit(&options, &device).unwrap() else {
             panic!("the fit did not finish")
         };
         out
     });
     let ply = |run: &Path| std::fs::read(run.join("scene.ply")).unwrap();
-    assert!(
-        ply(&runs[0]) == ply(&runs[1]),
-        "host-stored photos fitted another scene"
-    );
-    // The figures agree too, but for the storage key itself in config.toml.
-    assert_eq!(fit_figures(&runs[0]), fit_figures(&runs[1]));
-    for d in runs.into_iter().chain([data]) {
+    for (run, what) in runs[1..].iter().zip(["host-stored", "disk-read"]) {
+        assert!(ply(&runs[0]) == ply(run), "{what} photos fitted another scene");
+        assert_eq!(fit_figures(&runs[0]), fit_figures(run), "{what}");
+    }
+    // Disk storage needs the image cache.
+    let mut config = tiny_config();
+    config.data.image_storage = ImageStorage::Disk;
+    let err = fit(
+        &fit_options(Some(&data), &temp_dir("storage_nocache"), config),
+        &device,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("--no-cache"), "{err}");
+    for d in runs.into_iter().chain([data, cache]) {
         std::fs::remove_dir_all(d).ok();
     }
 }
