@@ -310,14 +310,21 @@ fn step_ab(name: &str, garden: &common::Garden, device: &burn::tensor::Device) -
 /// Gaussians of the `--densify` benchmark (issue 39's paper-scale step).
 const DENSIFY_GAUSSIANS: usize = 1_000_000;
 
-/// `--densify`: one `densify_and_prune` at 1M garden Gaussians (SH degree 3, Adam moments
+/// SH degree of the `--densify` benchmark: at degree 3 the `[1M, 15, 3]` rest band (180 MB) is
+/// past lavapipe's 128 MiB storage binding (the step fails with CubeCL's "bytes were never
+/// written"); degree 2 (96 MB) fits.
+const DENSIFY_SH_DEGREE: u32 = 2;
+
+/// `--densify`: one `densify_and_prune` at 1M garden Gaussians (SH degree 2, Adam moments
 /// present) with statistics that make ~8 % of them candidates (half clone, half split) and
 /// prune ~5 %, each rep on a fresh copy; prints the median seconds (a device sync before the
 /// clock stops) and the counts.
 fn densify_bench(garden: &common::Garden, device: &burn::tensor::Device) -> Result<()> {
     use prisplat::train::density::{DensifyStep, DensityStats, densify_and_prune};
-    let data =
-        prisplat::train::trainer::with_sh_degree(&garden_gaussians(garden, DENSIFY_GAUSSIANS), 3);
+    let data = prisplat::train::trainer::with_sh_degree(
+        &garden_gaussians(garden, DENSIFY_GAUSSIANS),
+        DENSIFY_SH_DEGREE,
+    );
     let n = data.len();
     let mut params = GaussianParams::from_data(&data, device);
     // One Adam step so the moments exist, as in a fit.
@@ -379,7 +386,7 @@ fn densify_bench(garden: &common::Garden, device: &burn::tensor::Device) -> Resu
         report = Some(r);
     }
     println!(
-        "densify_and_prune at {n} Gaussians (SH 3): median {:.3} s over {} reps ({:?})",
+        "densify_and_prune at {n} Gaussians (SH {DENSIFY_SH_DEGREE}): median {:.3} s over {} reps ({:?})",
         median(times.clone()),
         times.len(),
         report.expect("one rep ran")

@@ -354,7 +354,12 @@ mod tests {
         let mut off = photo.clone();
         off[0] = 0.3;
         let rounded = TrainView::new_on_host("r", camera(w, h), &off, &cache, &device);
-        let first = rounded.image().into_data().to_vec::<f32>().unwrap()[0];
+        let first = rounded
+            .image()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .unwrap()[0];
         assert_eq!(first, 77.0 / 255.0);
     }
 }

@@ -674,7 +674,7 @@ fn the_event_renders_the_scene_without_the_floaters_fitted_to_distractors() {
         .map(|(i, (v, image))| EventView {
             name: &v.name,
             camera: &v.camera,
-            image,
+            image: image.clone(),
             static_mask: disc(if i == 0 {
                 centre
             } else {
@@ -763,7 +763,7 @@ fn the_harmonisation_event_fills_masked_views_from_selected_supports() {
         .map(|(v, image)| EventView {
             name: &v.name,
             camera: &v.camera,
-            image,
+            image: image.clone(),
             static_mask: mask.clone(),
         })
         .collect();

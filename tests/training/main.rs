@@ -1067,7 +1067,10 @@ fn photos_kept_8_bit_on_the_host_or_read_from_the_cache_fit_the_same_scene_as_on
     });
     let ply = |run: &Path| std::fs::read(run.join("scene.ply")).unwrap();
     for (run, what) in runs[1..].iter().zip(["host-stored", "disk-read"]) {
-        assert!(ply(&runs[0]) == ply(run), "{what} photos fitted another scene");
+        assert!(
+            ply(&runs[0]) == ply(run),
+            "{what} photos fitted another scene"
+        );
         assert_eq!(fit_figures(&runs[0]), fit_figures(run), "{what}");
     }
     // Disk storage needs the image cache.
