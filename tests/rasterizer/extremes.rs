@@ -223,9 +223,35 @@ fn failed_child_output(name: &str) -> String {
 
 /// In the child: renders `n` covering Gaussians at `side`² (2048² = 16 384 tiles).
 fn render_covering(n: usize, side: u32) {
+    render_covering_with(n, side, RenderOptions::default());
+}
+
+fn render_covering_with(n: usize, side: u32, options: RenderOptions) {
     let g = upload(&covering(n), &wgpu());
-    let out = render(&g, &front_camera(side, side), &RenderOptions::default());
+    let out = render(&g, &front_camera(side, side), &options);
     let _ = values(out.rgb);
+}
+
+#[test]
+fn the_deterministic_modes_per_intersection_gradients_past_one_binding_are_a_clear_error() {
+    let name = "extremes::the_deterministic_modes_per_intersection_gradients_past_one_binding_are_a_clear_error";
+    if std::env::var_os("PRISPLAT_EDGE_CHILD").is_some() {
+        // 250 × 16 384 = 4 096 000 intersections: 140 MiB of 9-float gradients > 128 MiB.
+        let options = RenderOptions {
+            kernels: prisplat::render::kernel_tuning::KernelTuning {
+                deterministic: true,
+                ..Default::default()
+            },
+            ..RenderOptions::default()
+        };
+        render_covering_with(250, 2048, options);
+        return;
+    }
+    let text = failed_child_output(name);
+    assert!(
+        text.contains("4096000 tile intersections") && text.contains("kernels.deterministic"),
+        "{text}"
+    );
 }
 
 #[test]

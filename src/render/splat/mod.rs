@@ -27,6 +27,7 @@ use prisplat_kernels::constants::TILE_SIZE;
 pub use prisplat_kernels::project::{
     P_COLOR, P_CONIC, P_DEPTH, P_MEAN2D, P_OPACITY, PROJECTED_WIDTH,
 };
+use prisplat_kernels::rasterize::ENTRY_GRADIENT_WIDTH;
 
 /// How the backward pass (and the forward statistics) accumulate floats across threads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -405,7 +406,8 @@ pub struct Binning {
 /// the intersection total, stage 2 on the device.
 ///
 /// Panics, naming the counts, when the intersections exceed [`MAX_INTERSECTIONS`] (one storage
-/// binding of keys).
+/// binding of keys), or, in the deterministic mode, when their 9 gradient floats each exceed
+/// one binding (3.7 M intersections at 128 MiB).
 pub fn bin(inputs: &SplatInputs, grid: TileGrid) -> Binning {
     let n = inputs.len();
     let counts = Dispatch::splat_count(inputs.projected.clone().detach().into_dispatch(), grid);
@@ -435,6 +437,19 @@ pub fn bin(inputs: &SplatInputs, grid: TileGrid) -> Binning {
         grid.height.div_ceil(TILE_SIZE),
         grid.width,
         grid.height,
+        MAX_STORAGE_BINDING_BYTES >> 20
+    );
+    // The ordered backward keeps 9 floats per intersection in one binding.
+    let entry_bytes = ENTRY_GRADIENT_WIDTH as u64 * 4;
+    assert!(
+        !grid.deterministic || exact * entry_bytes <= MAX_STORAGE_BINDING_BYTES,
+        "splat: {exact} tile intersections ({n} Gaussians on a {}x{} image) need {} MiB of \
+         per-intersection gradients in the deterministic mode, more than one {} MiB storage \
+         binding: turn kernels.deterministic off for this scene, or lower the resolution or \
+         the Gaussian budget",
+        grid.width,
+        grid.height,
+        (exact * entry_bytes) >> 20,
         MAX_STORAGE_BINDING_BYTES >> 20
     );
     let radii = Tensor::from_dispatch(counts.radii.clone());
