@@ -125,19 +125,12 @@ impl TrainView {
             w * h * 3,
             "image of {name} does not match its camera"
         );
-        let mut hash = crate::hash::Fnv1a::default();
-        hash.write_f32s(rgb);
-        Self {
-            name: name.to_string(),
-            pixels: Pixels::Device(crate::gaussians::float_tensor(
-                rgb.to_vec(),
-                [h, w, 3],
-                device,
-            )),
-            camera,
-            user_mask: None,
-            content_hash: hash.finish(),
-        }
+        let pixels = Pixels::Device(crate::gaussians::float_tensor(
+            rgb.to_vec(),
+            [h, w, 3],
+            device,
+        ));
+        Self::with_pixels(name, camera, pixels, rgb)
     }
 
     /// Keeps a host image `[H][W][3]` for `camera` as 8-bit RGB on the host, uploaded through
@@ -161,17 +154,24 @@ impl TrainView {
             .iter()
             .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
             .collect();
+        let values = dequantize(&bytes);
+        let pixels = Pixels::Host {
+            rgb: bytes,
+            device: device.clone(),
+            cache: cache.clone(),
+            key: cache.new_key(),
+        };
+        Self::with_pixels(name, camera, pixels, &values)
+    }
+
+    /// A view of `pixels` without a user mask, hashed from `values` (what it holds).
+    fn with_pixels(name: &str, camera: Camera, pixels: Pixels, values: &[f32]) -> Self {
         let mut hash = crate::hash::Fnv1a::default();
-        hash.write_f32s(&dequantize(&bytes));
+        hash.write_f32s(values);
         Self {
             name: name.to_string(),
-            pixels: Pixels::Host {
-                rgb: bytes,
-                device: device.clone(),
-                cache: cache.clone(),
-                key: cache.new_key(),
-            },
             camera,
+            pixels,
             user_mask: None,
             content_hash: hash.finish(),
         }
@@ -187,20 +187,13 @@ impl TrainView {
         cache: &DeviceImageCache,
         device: &Device,
     ) -> Self {
-        let mut hash = crate::hash::Fnv1a::default();
-        hash.write_f32s(rgb);
-        Self {
-            name: name.to_string(),
-            pixels: Pixels::Disk {
-                file: file.into(),
-                device: device.clone(),
-                cache: cache.clone(),
-                key: cache.new_key(),
-            },
-            camera,
-            user_mask: None,
-            content_hash: hash.finish(),
-        }
+        let pixels = Pixels::Disk {
+            file: file.into(),
+            device: device.clone(),
+            cache: cache.clone(),
+            key: cache.new_key(),
+        };
+        Self::with_pixels(name, camera, pixels, rgb)
     }
 
     /// `[H,W,3]` ground truth in [0,1] on the device: the stored tensor, or the host photo's

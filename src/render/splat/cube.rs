@@ -687,27 +687,27 @@ impl SplatBackend for CubeBackend {
         let native = use_native_atomics(config.atomics, &projected);
         let mut t0 = std::time::Instant::now();
 
-        match (native, direct) {
-            (true, false) => launch_forward!(native, rasterize_forward;;),
-            (true, true) => launch_forward!(
-                native,
-                rasterize_forward_direct;
-                weight_sq_fixed;
-                rows,
-                cols,
-                planes,
-                fixed_point
-            ),
-            (false, false) => launch_forward!(cas, rasterize_forward;;),
-            (false, true) => launch_forward!(
-                cas,
-                rasterize_forward_direct;
-                weight_sq_fixed;
-                rows,
-                cols,
-                planes,
-                fixed_point
-            ),
+        macro_rules! launch_forward_in {
+            ($module:ident) => {
+                if direct {
+                    launch_forward!(
+                        $module,
+                        rasterize_forward_direct;
+                        weight_sq_fixed;
+                        rows,
+                        cols,
+                        planes,
+                        fixed_point
+                    )
+                } else {
+                    launch_forward!($module, rasterize_forward;;)
+                }
+            };
+        }
+        if native {
+            launch_forward_in!(native)
+        } else {
+            launch_forward_in!(cas)
         }
         if fixed_point {
             let (count, dim) = elementwise(client, n);
@@ -788,31 +788,29 @@ impl SplatBackend for CubeBackend {
             };
         }
         let mut t0 = std::time::Instant::now();
-        match (native, direct) {
-            (true, false) => launch_backward!(native, rasterize_backward;;),
-            (true, true) => launch_backward!(
-                native,
-                rasterize_backward_direct;
-                dummy_slots,
-                dummy_entries;
-                rows,
-                cols,
-                merged,
-                planes,
-                false
-            ),
-            (false, false) => launch_backward!(cas, rasterize_backward;;),
-            (false, true) => launch_backward!(
-                cas,
-                rasterize_backward_direct;
-                dummy_slots,
-                dummy_entries;
-                rows,
-                cols,
-                merged,
-                planes,
-                false
-            ),
+        macro_rules! launch_backward_in {
+            ($module:ident) => {
+                if direct {
+                    launch_backward!(
+                        $module,
+                        rasterize_backward_direct;
+                        dummy_slots,
+                        dummy_entries;
+                        rows,
+                        cols,
+                        merged,
+                        planes,
+                        false
+                    )
+                } else {
+                    launch_backward!($module, rasterize_backward;;)
+                }
+            };
+        }
+        if native {
+            launch_backward_in!(native)
+        } else {
+            launch_backward_in!(cas)
         }
         stage(
             client,
