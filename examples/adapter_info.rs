@@ -1,6 +1,6 @@
-//! Prints the wgpu adapter, whether it supports float atomic add, and its fixed plane
-//! (subgroup) size if any, which picks the `DirectPlanes` tile kernels on CPU adapters (used by
-//! `.ci/run`).
+//! Prints the wgpu adapter, whether it supports float atomic add, its fixed plane (subgroup)
+//! size if any (which picks the `DirectPlanes` tile kernels on CPU adapters; used by `.ci/run`)
+//! and its largest storage binding.
 
 fn main() {
     // SAFETY: the first statement of `main`, before any thread exists.
@@ -22,4 +22,7 @@ fn main() {
             None => "not fixed (the direct kernels read without plane operations)".into(),
         }
     );
+    if let Some(bytes) = prisplat::device::max_binding_bytes(&device) {
+        println!("largest storage binding: {} MiB", bytes >> 20);
+    }
 }

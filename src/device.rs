@@ -102,6 +102,17 @@ pub fn fixed_plane_size(device: &Device) -> Option<u32> {
     }
 }
 
+/// The largest buffer one kernel binding of `device` may hold, bytes (CubeCL's page size: the
+/// adapter's `max_storage_buffer_binding_size`, capped by its `max_buffer_size`), or `None`
+/// off CubeCL devices. One tensor larger than this cannot be read by a kernel (e.g. a 1M-row
+/// SH degree-3 rest band of 180 MB on lavapipe's 128 MiB).
+pub fn max_binding_bytes(device: &Device) -> Option<u64> {
+    match device.clone().inner().as_dispatch() {
+        DispatchDevice::Cube(cube) => Some(cube.client().properties().memory.max_page_size),
+        _ => None,
+    }
+}
+
 /// The CPU tensor backend for the work that runs beside a CPU Vulkan driver (the mask
 /// backbone, the harmonizer): burn's Flex (pure Rust, gemm + SIMD). Measured against the
 /// deprecated NdArray in one alternating run (docs/generated/cpu_backends.md, 2026-12-16): 3.1× faster

@@ -147,11 +147,13 @@ fn project_backward_meta(
     )
 }
 
-/// Largest storage-buffer binding, bytes: wgpu's default `max_storage_buffer_binding_size`
-/// (128 MiB; lavapipe's and WebGPU's limit). The tile-key and id buffers of the intersections
-/// (4 bytes each) must fit one binding.
+/// Largest storage-buffer binding assumed where the device states none, bytes: wgpu's default
+/// `max_storage_buffer_binding_size` (128 MiB; lavapipe's and WebGPU's limit). A CubeCL
+/// device's own limit ([`crate::device::max_binding_bytes`]) is used where it has one. The
+/// tile-key and id buffers of the intersections (4 bytes each) must fit one binding.
 pub const MAX_STORAGE_BINDING_BYTES: u64 = 128 << 20;
-/// Most tile intersections one render can hold: one binding of u32 keys (33 554 432).
+/// Most tile intersections one render holds at [`MAX_STORAGE_BINDING_BYTES`]: one binding of
+/// u32 keys (33 554 432; a device with larger bindings holds more).
 pub const MAX_INTERSECTIONS: u64 = MAX_STORAGE_BINDING_BYTES / 4;
 
 /// The image a binning is for, pixels (tiles of `TILE_SIZE`² pixels).
@@ -405,9 +407,9 @@ pub struct Binning {
 /// Bins projected Gaussians into the tiles of `grid`: stage 1 on the device, the readback of
 /// the intersection total, stage 2 on the device.
 ///
-/// Panics, naming the counts, when the intersections exceed [`MAX_INTERSECTIONS`] (one storage
-/// binding of keys), or, in the deterministic mode, when their 9 gradient floats each exceed
-/// one binding (3.7 M intersections at 128 MiB).
+/// Panics, naming the counts, when the intersections exceed one storage binding of keys (the
+/// device's limit; [`MAX_INTERSECTIONS`] at 128 MiB), or, in the deterministic mode, when their
+/// 9 gradient floats each exceed one binding (3.7 M intersections at 128 MiB).
 pub fn bin(inputs: &SplatInputs, grid: TileGrid) -> Binning {
     let n = inputs.len();
     let counts = Dispatch::splat_count(inputs.projected.clone().detach().into_dispatch(), grid);
@@ -428,21 +430,25 @@ pub fn bin(inputs: &SplatInputs, grid: TileGrid) -> Binning {
     } else {
         scanned
     };
+    // The device's own binding limit (CubeCL asks the adapter for its largest).
+    let binding = crate::device::max_binding_bytes(&inputs.projected.device())
+        .unwrap_or(MAX_STORAGE_BINDING_BYTES);
+    let max_intersections = binding / 4;
     assert!(
-        exact <= MAX_INTERSECTIONS,
+        exact <= max_intersections,
         "splat: {exact} tile intersections ({n} Gaussians over {}x{} tiles of a {}x{} image) \
-         exceed the {MAX_INTERSECTIONS} that fit one {} MiB storage binding: lower the \
-         resolution or the Gaussian budget, or shrink oversized Gaussians",
+         exceed the {max_intersections} that fit one {} MiB storage binding of this device: \
+         lower the resolution or the Gaussian budget, or shrink oversized Gaussians",
         grid.width.div_ceil(TILE_SIZE),
         grid.height.div_ceil(TILE_SIZE),
         grid.width,
         grid.height,
-        MAX_STORAGE_BINDING_BYTES >> 20
+        binding >> 20
     );
     // The ordered backward keeps 9 floats per intersection in one binding.
     let entry_bytes = ENTRY_GRADIENT_WIDTH as u64 * 4;
     assert!(
-        !grid.deterministic || exact * entry_bytes <= MAX_STORAGE_BINDING_BYTES,
+        !grid.deterministic || exact * entry_bytes <= binding,
         "splat: {exact} tile intersections ({n} Gaussians on a {}x{} image) need {} MiB of \
          per-intersection gradients in the deterministic mode, more than one {} MiB storage \
          binding: turn kernels.deterministic off for this scene, or lower the resolution or \
@@ -450,7 +456,7 @@ pub fn bin(inputs: &SplatInputs, grid: TileGrid) -> Binning {
         grid.width,
         grid.height,
         (exact * entry_bytes) >> 20,
-        MAX_STORAGE_BINDING_BYTES >> 20
+        binding >> 20
     );
     let radii = Tensor::from_dispatch(counts.radii.clone());
     let lists = Dispatch::splat_emit(counts, exact as usize, grid);
