@@ -755,6 +755,21 @@ fn a_failed_step_names_its_stage_and_puts_the_state_before_it_back() {
         trainer.step().unwrap();
     }
     assert_eq!(trainer.iteration, 20);
+    // tiny.toml's deterministic mode: the retried run ends where a run that never failed does,
+    // bit for bit (the failed step left no trace: parameters, moments, statistics, seeds).
+    let config = trainer.config.clone();
+    let views = trainer.views.clone();
+    let mut straight = Trainer::new(config, &init, views, 1.0, &device).unwrap();
+    while !straight.finished() {
+        straight.step().unwrap();
+    }
+    let (a, b) = (trainer.params.to_data(), straight.params.to_data());
+    assert_eq!(
+        a.means, b.means,
+        "the retried run's means differ from a run without failure"
+    );
+    assert_eq!(a.sh_coeffs, b.sh_coeffs);
+    assert_eq!(a.opacity_logits, b.opacity_logits);
 }
 
 #[test]
