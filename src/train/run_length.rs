@@ -189,8 +189,12 @@ fn scale_step(value: usize, from: usize, to: usize) -> usize {
     ((value as f64) * (to as f64) / (from.max(1) as f64)).round() as usize
 }
 
-fn scale_slot(slot: &mut Slot<'_>, from: usize, to: usize) {
+/// Scales one boundary's value; a length of at least one step stays at least one step (a
+/// schedule compressed to a few steps would otherwise give a 0-step warm-up, which the
+/// configuration refuses).
+fn scale_slot(slot: &mut Slot<'_>, role: Role, from: usize, to: usize) {
     match slot {
+        Slot::Step(v) if role == Role::Length && **v > 0 => **v = scale_step(**v, from, to).max(1),
         Slot::Step(v) => **v = scale_step(**v, from, to),
         Slot::Window(w) => w.iter_mut().for_each(|v| *v = scale_step(*v, from, to)),
         Slot::Steps(list) => list.iter_mut().for_each(|v| *v = scale_step(*v, from, to)),
@@ -232,7 +236,7 @@ pub fn fill_unset(c: &mut TrainConfig, given: impl Fn(&str) -> bool) {
         if given(target.key) {
             continue;
         }
-        scale_slot(&mut default.slot, REFERENCE_RUN, run);
+        scale_slot(&mut default.slot, default.role, REFERENCE_RUN, run);
         match (&mut target.slot, &default.slot) {
             (Slot::Step(t), Slot::Step(d)) => **t = **d,
             (Slot::Window(t), Slot::Window(d)) => **t = **d,
@@ -266,7 +270,7 @@ pub fn rescale(c: &mut TrainConfig, from: usize, to: usize) {
         return;
     }
     for mut boundary in boundaries(c) {
-        scale_slot(&mut boundary.slot, from, to);
+        scale_slot(&mut boundary.slot, boundary.role, from, to);
     }
     if to < from {
         let spacing = reset_spacing(c);
@@ -344,6 +348,20 @@ mod tests {
         assert_eq!(c.robust_densify.extra_resets, vec![333, 433, 900]);
         assert!((c.stages.prior_decay - 66.666_67).abs() < 1e-3);
         assert_eq!(c.densify.stop, 500);
+    }
+
+    #[test]
+    fn a_length_compressed_to_a_few_steps_stays_at_least_one_step() {
+        let mut c = TrainConfig::default();
+        let warmup = c.harmonize.warmup;
+        assert!(warmup > 0);
+        // 3 000 → 2 steps: the warm-up would round to 0, which validation refuses.
+        rescale(&mut c, REFERENCE_RUN, 2);
+        assert_eq!(c.harmonize.warmup, 1);
+        let mut off = TrainConfig::default();
+        off.stages.mlp_pause_after_reset = 0;
+        rescale(&mut off, REFERENCE_RUN, 2);
+        assert_eq!(off.stages.mlp_pause_after_reset, 0, "a length of 0 stays 0");
     }
 
     #[test]
