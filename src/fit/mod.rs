@@ -211,7 +211,7 @@ fn finish_sizing(
     let sizing = crate::train::sizing_final::finalize(trainer, &prepared.test)?;
     if sizing.gaussians.pruned > 0 || !sizing.sh.drops.is_empty() {
         eprintln!(
-            "sizing: pruned {} of {} Gaussians (worst training render {} dB vs unpruned, bound {}; training PSNR {} dB lost, bound {}); SH degree {} → {} ({:.1} s: prune {:.1} s, bands {:.1} s, test audit {:.1} s)",
+            "sizing: pruned {} of {} Gaussians (worst training render {} dB vs unpruned, bound {}; training PSNR {} dB lost, bound {}; validation views' static pixels {} dB lost, bound {}); SH degree {} → {} ({:.1} s: prune {:.1} s, bands {:.1} s, test audit {:.1} s)",
             sizing.gaussians.pruned,
             sizing.gaussians.trained,
             sizing
@@ -224,6 +224,14 @@ fn finish_sizing(
                 .prune_loss_db
                 .map_or("-".into(), |l| format!("{l:.3}")),
             sizing.gaussians.max_loss_db,
+            sizing
+                .gaussians
+                .prune_held_out_loss_db
+                .map_or("-".into(), |l| format!("{l:.4}")),
+            sizing
+                .gaussians
+                .prune_allowed_loss_db
+                .map_or("-".into(), |l| format!("{l:.4}")),
             sizing.sh.trained,
             sizing.sh.written,
             sized.elapsed().as_secs_f64(),

@@ -180,16 +180,28 @@ fn write_gaussians_row(md: &mut String, g: &crate::train::sizing_final::Gaussian
     } else {
         format!("{growth}; shrink trials {}", trials.join("; "))
     };
+    let held_out = match (g.prune_held_out_loss_db, g.prune_allowed_loss_db) {
+        (Some(loss), Some(allowed)) => {
+            format!("; validation views' static pixels {loss:.4} dB lost, bound {allowed:.4}")
+        }
+        _ => String::new(),
+    };
     let prune = match g.prune_worst_psnr {
         Some(p) => format!(
             "; pruned {} (worst training render {p:.1} dB from the unpruned, bound {}; \
-             training PSNR {:.3} dB lost, bound {})",
+             training PSNR {:.3} dB lost, bound {}{held_out})",
             g.pruned,
             g.prune_min_psnr,
             g.prune_loss_db.unwrap_or(f64::NAN),
             g.max_loss_db
         ),
-        None => String::new(),
+        None => match g.held_out_static_share {
+            Some(share) if g.pruned == 0 => format!(
+                "; nothing pruned (validation views {:.0} % static)",
+                100.0 * share
+            ),
+            _ => String::new(),
+        },
     };
     let _ = writeln!(
         md,
@@ -238,9 +250,15 @@ fn write_sh_row(md: &mut String, sh: &crate::train::sizing_final::ShSizing) {
         .iter()
         .map(|c| format!("band {} at {}: {:+.3} dB", c.band, c.iteration, c.gain_db))
         .chain(sh.drops.iter().map(|d| {
-            let held_out = d
-                .held_out_gain_db
-                .map_or(String::new(), |g| format!(", {g:+.3} dB on {unseen}"));
+            let held_out = d.held_out_gain_db.map_or(String::new(), |g| {
+                format!(
+                    ", {g:+.3} dB on the static pixels of the {unseen} ({:.0} % of them; \
+                     bought {:+.3} dB, may give back {:.3})",
+                    100.0 * d.static_share.unwrap_or(f64::NAN),
+                    d.bought_db,
+                    d.allowed_loss_db
+                )
+            });
             format!(
                 "band {} after the fit: renders {:.1} dB from those without it, {:+.3} dB on \
                  the training views{held_out} ({})",

@@ -10,6 +10,7 @@ pub mod eval;
 pub mod exposure;
 pub mod harmonize;
 pub mod harmonize_tune;
+pub mod held_out;
 pub mod loss;
 pub mod params;
 pub mod profile;

@@ -171,10 +171,16 @@ impl Trainer {
     /// Compares the whole branch (live) with the shrunk one on the same views and pixels and
     /// goes on with the winner. Returns the trial's start when the shrunk branch was put back.
     fn decide_shrink_trial(&mut self, shrunk: ShrunkEnd) -> Result<Option<usize>> {
+        // Both branches on the static pixels of the views: a distractor on a validation view
+        // is fitted by neither, and its error would dilute the difference
+        // (src/train/held_out.rs).
         let views = self.trial_views();
-        let pixels: Vec<_> = views.iter().map(|&v| self.fitted_pixels(v)).collect();
-        let full_psnr = self.mean_photo_psnr(&views, &self.trial_renders(), &pixels);
-        let shrunk_psnr = self.mean_photo_psnr(&views, &shrunk.scored, &pixels);
+        let full_renders = self.trial_renders();
+        let pixels = self
+            .held_out_static_pixels(&views, &[&full_renders, &shrunk.scored])
+            .context("sizing: the shrink trial's static pixels")?;
+        let full_psnr = pixels.psnr(self, &full_renders);
+        let shrunk_psnr = pixels.psnr(self, &shrunk.scored);
         let config = self.config.sizing.clone();
         let shrink = self
             .sizing

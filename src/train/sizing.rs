@@ -269,6 +269,23 @@ pub struct SizingConfig {
     /// After the fit a band is dropped when the renders without it stay at least this PSNR
     /// (dB) from the renders with it, on every training view.
     pub sh_drop_psnr: f64,
+    /// A pixel of a held-out view counts as static when its residual against the reference
+    /// render is at most `median + static_outlier_factor · 1.4826 · MAD` of the view's
+    /// residuals over the method's fitted pixels (`src/train/held_out.rs`): a distractor in a
+    /// view no step trained on is never fitted and stands far above that noise. 3: three
+    /// standard deviations of the static noise.
+    pub static_outlier_factor: f64,
+    /// A removal (the final prune, an SH band drop) is judged on the held-out static pixels
+    /// only when they are at least this share of the held-out views' pixels; with fewer the
+    /// evidence cannot tell a harmless removal from a costly one and the removal is not taken
+    /// (a band goes then only when it changes no training render, `sh_drop_psnr`).
+    pub min_static_share: f64,
+    /// A removal may give back on the held-out static pixels at most this share of what the
+    /// removed part bought when it was added — an SH band its gain at its ramp check (the top
+    /// band, never checked there, its gain on the training views), the Gaussians the growth
+    /// threshold `min_gain_db_per_1k` per 1 000 — each at least the threshold that admitted
+    /// it (`sh_min_gain_db`, `min_gain_db_per_1k`), and never more than `max_loss_db`.
+    pub max_drop_share: f64,
     /// Hard cap on the steps under `schedule.iterations = "auto"`.
     pub iteration_cap: usize,
     /// No automatic stop before this iteration (nor before densification and the staged loop
@@ -309,6 +326,9 @@ impl Default for SizingConfig {
             sparse_sh: SparseSh::Ramp,
             sparse_sh_degree: 1,
             sh_drop_psnr: 45.0,
+            static_outlier_factor: 3.0,
+            min_static_share: 0.25,
+            max_drop_share: 0.5,
             iteration_cap: 10_000,
             min_iterations: 0,
             stop_min_gain_db: 0.05,
@@ -359,6 +379,14 @@ impl SizingConfig {
             ("sizing.sh_min_gain_db", self.sh_min_gain_db, 0.0, 100.0),
             ("sizing.max_loss_db", self.max_loss_db, 0.0, 10.0),
             ("sizing.sh_drop_psnr", self.sh_drop_psnr, 10.0, 200.0),
+            (
+                "sizing.static_outlier_factor",
+                self.static_outlier_factor,
+                0.5,
+                100.0,
+            ),
+            ("sizing.min_static_share", self.min_static_share, 0.0, 1.0),
+            ("sizing.max_drop_share", self.max_drop_share, 0.0, 1.0),
             ("sizing.stop_min_gain_db", self.stop_min_gain_db, 0.0, 100.0),
             ("sizing.cooldown_fraction", self.cooldown_fraction, 0.0, 1.0),
         ];
@@ -1993,6 +2021,12 @@ mod tests {
             (|c| c.sh_drop_psnr = f64::INFINITY, "sizing.sh_drop_psnr"),
             (|c| c.growth_step = 0.0, "sizing.growth_step"),
             (|c| c.max_loss_db = -1.0, "sizing.max_loss_db"),
+            (
+                |c| c.static_outlier_factor = f64::NAN,
+                "sizing.static_outlier_factor",
+            ),
+            (|c| c.min_static_share = 1.5, "sizing.min_static_share"),
+            (|c| c.max_drop_share = -0.1, "sizing.max_drop_share"),
             (
                 |c| c.validation_min_views = 3,
                 "sizing.validation_min_views",

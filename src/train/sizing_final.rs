@@ -1,12 +1,17 @@
 //! What the automatic sizing does after the last step ([`super::sizing`]): prune the Gaussians
 //! that contribute least, as many as keep every training render within `sizing.prune_min_psnr`
-//! of the unpruned one and the training views' PSNR against their photos within
-//! `sizing.max_loss_db`, and drop the SH bands whose removal changes no training render by more
-//! than `sizing.sh_drop_psnr` (and costs at most `max_loss_db`) or that do not lift the views
-//! no band fitted (the validation views, else the held-out SH check views). The bounds are checked by rendering every training view, so they hold by
-//! construction, not by a model of the error. When the run has test views, what each step did
-//! to them is measured and reported ([`TestAudit`]), never used.
+//! of the unpruned one, the training views' PSNR against their photos within
+//! `sizing.max_loss_db`, and — on captures with validation views — the held-out static pixels'
+//! PSNR within what the pruned Gaussians bought ([`super::held_out`]); and drop the SH bands
+//! that change no training render by more than `sizing.sh_drop_psnr` (costing at most
+//! `max_loss_db`) or whose removal gives back, on the held-out static pixels, at most
+//! `sizing.max_drop_share` of what the band bought and at most `max_loss_db`. A removal the
+//! held-out evidence cannot judge (too few static pixels, `sizing.min_static_share`) is not
+//! taken. The bounds are checked by rendering the views, so they hold by construction, not by
+//! a model of the error. When the run has test views, what each step did to them is measured
+//! and reported ([`TestAudit`]), never used.
 
+use super::held_out::HeldOutPixels;
 use super::sizing::{
     BandCheck, GrowthStop, Measurement, StopDecision, largest_acceptable, prune_order,
     psnr_difference,
@@ -14,6 +19,7 @@ use super::sizing::{
 use super::trainer::Trainer;
 use crate::gaussians::GaussianTensors;
 use crate::render::{RenderOptions, render_tensors};
+use anyhow::Context;
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
@@ -53,6 +59,18 @@ pub struct GaussianSizing {
     /// Bound on that loss (`sizing.max_loss_db`), dB.
     #[serde(default)]
     pub max_loss_db: f64,
+    /// Mean PSNR the prune lost on the validation views' static pixels, dB (`None`: no prune,
+    /// or no validation views to read).
+    #[serde(default)]
+    pub prune_held_out_loss_db: Option<f64>,
+    /// The bound of that loss for the Gaussians pruned: `min(max_loss_db, max_drop_share ·
+    /// min_gain_db_per_1k · pruned / 1 000)`, dB.
+    #[serde(default)]
+    pub prune_allowed_loss_db: Option<f64>,
+    /// Share of the validation views' pixels that were static by the fit's account (`None`:
+    /// no validation views); below `sizing.min_static_share` nothing is pruned.
+    #[serde(default)]
+    pub held_out_static_share: Option<f64>,
 }
 
 /// How the SH degree was chosen.
@@ -93,10 +111,22 @@ pub struct BandDrop {
     /// Mean training-view PSNR against the photos with the band minus without it, dB.
     #[serde(default)]
     pub loss_db: f64,
-    /// The SH check views' PSNR against their images with the band minus without it, dB:
-    /// the validation views' (they trained with nothing) when there are any, else under
-    /// `sizing.sh_holdout` the held-out views' (the bands never trained on them).
+    /// The SH check views' PSNR against their images with the band minus without it, over
+    /// their static pixels ([`super::held_out`]), dB: the validation views' (they trained
+    /// with nothing) when there are any, else under `sizing.sh_holdout` the held-out views'
+    /// (the bands never trained on them).
     pub held_out_gain_db: Option<f64>,
+    /// What the band bought when it was added, dB: its gain at its ramp check, or for a band
+    /// never checked there (the top band) its gain on the training views (`loss_db`).
+    #[serde(default)]
+    pub bought_db: f64,
+    /// The most the drop may give back on the held-out static pixels: `min(max_loss_db,
+    /// max_drop_share · max(bought_db, sh_min_gain_db))`, dB.
+    #[serde(default)]
+    pub allowed_loss_db: f64,
+    /// Share of the held-out views' pixels that were static (`None`: no held-out views).
+    #[serde(default)]
+    pub static_share: Option<f64>,
     /// Whether the band was dropped.
     pub dropped: bool,
 }
@@ -289,21 +319,40 @@ fn photo_psnr(trainer: &Trainer, renders: &[Tensor<3>], pixels: &[Option<Tensor<
     trainer.mean_photo_psnr(trainer.training_views(), renders, pixels)
 }
 
-/// Mean PSNR against their photos of views `views` rendered from `gaussians` at SH degree
-/// `degree`, over the pixels the fit learns from, dB: the SH check views' reading of a band.
-fn views_photo_psnr(
+/// Renders `[H,W,3]` of views `views` from `gaussians` at SH degree `degree`.
+fn renders_of(
     trainer: &Trainer,
     gaussians: &GaussianTensors,
     degree: u32,
     views: &[usize],
-) -> f64 {
+) -> Vec<Tensor<3>> {
     let options = after_fit_options(trainer, degree, false);
-    let renders: Vec<Tensor<3>> = views
+    views
         .iter()
         .map(|&v| render_tensors(gaussians, &trainer.views[v].camera, &options).rgb)
+        .collect()
+}
+
+/// The held-out static pixels of `views` for a comparison of `gaussians` at the degrees
+/// `degrees` (`None` without views), with each degree's renders of the views.
+fn held_out_evidence(
+    trainer: &Trainer,
+    gaussians: &GaussianTensors,
+    degrees: &[u32],
+    views: &[usize],
+) -> anyhow::Result<Option<(HeldOutPixels, Vec<Vec<Tensor<3>>>)>> {
+    if views.is_empty() {
+        return Ok(None);
+    }
+    let renders: Vec<Vec<Tensor<3>>> = degrees
+        .iter()
+        .map(|&d| renders_of(trainer, gaussians, d, views))
         .collect();
-    let pixels: Vec<Option<Tensor<2>>> = views.iter().map(|&v| trainer.fitted_pixels(v)).collect();
-    trainer.mean_photo_psnr(views, &renders, &pixels)
+    let references: Vec<&[Tensor<3>]> = renders.iter().map(|r| r.as_slice()).collect();
+    let pixels = trainer
+        .held_out_static_pixels(views, &references)
+        .context("sizing: the held-out views' static pixels")?;
+    Ok(Some((pixels, renders)))
 }
 
 /// Renders of every training view at the trainer's current SH degree and each Gaussian's
@@ -344,7 +393,7 @@ pub fn trim_to(trainer: &mut Trainer, keep: usize) -> anyhow::Result<usize> {
 }
 
 /// What the final prune did.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Pruned {
     /// Gaussians removed.
     pub count: usize,
@@ -352,25 +401,65 @@ pub struct Pruned {
     pub worst_psnr: Option<f64>,
     /// Mean training-view PSNR against the photos lost, dB (`None`: none removed).
     pub loss_db: Option<f64>,
+    /// Mean PSNR lost on the validation views' static pixels, dB (`None`: none removed, or no
+    /// validation views).
+    pub held_out_loss_db: Option<f64>,
+    /// Its bound for the Gaussians removed, dB ([`allowed_prune_loss`]).
+    pub allowed_loss_db: Option<f64>,
+    /// Share of the validation views' pixels that were static (`None`: none).
+    pub static_share: Option<f64>,
+}
+
+/// The most a prune of `count` Gaussians may lose on the held-out static pixels, dB:
+/// `max_drop_share` of what they bought when added, priced at the growth threshold
+/// (`min_gain_db_per_1k` per 1 000: growth that paid less was undone), and at most
+/// `max_loss_db`.
+pub fn allowed_prune_loss(config: &super::sizing::SizingConfig, count: usize) -> f64 {
+    let bought = config.min_gain_db_per_1k * count as f64 / 1000.0;
+    config.max_loss_db.min(config.max_drop_share * bought)
+}
+
+/// The most dropping an SH band may lose on the held-out static pixels, dB:
+/// `max_drop_share` of what the band bought (`bought_db`, at least `sh_min_gain_db`, the gain
+/// that admits a band), and at most `max_loss_db`.
+pub fn allowed_band_loss(config: &super::sizing::SizingConfig, bought_db: f64) -> f64 {
+    config
+        .max_loss_db
+        .min(config.max_drop_share * bought_db.max(config.sh_min_gain_db))
 }
 
 /// Prunes `trainer`'s Gaussians (see the module docs).
 pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
     let n = trainer.params.len();
-    let none = Pruned {
-        count: 0,
-        worst_psnr: None,
-        loss_db: None,
-    };
     if n == 0 {
-        return Ok(none);
+        return Ok(Pruned::default());
     }
     let degree = trainer.sh_degree_at(trainer.iteration.max(1));
     let full = trainer.params.tensors();
+    let cfg = trainer.config.sizing.clone();
+    // The validation views: no step trained on them (the SH check views held out of the
+    // bands still trained every Gaussian).
+    // The static pixels are those the whole model explains: a prune only removes, so the
+    // pruned model explains no static pixel the whole one misses, beyond noise.
+    let validation = trainer.validation_views().to_vec();
+    let evidence = held_out_evidence(trainer, &full, &[degree], &validation)?;
+    let static_share = evidence.as_ref().map(|(h, _)| h.static_share);
+    if evidence
+        .as_ref()
+        .is_some_and(|(h, _)| !h.enough(cfg.min_static_share))
+    {
+        // Too few static pixels to tell a harmless prune from a costly one: keep.
+        return Ok(Pruned {
+            static_share,
+            ..Pruned::default()
+        });
+    }
+    let held_out_reference = evidence
+        .as_ref()
+        .map(|(h, renders)| h.psnr(trainer, &renders[0]));
+    let held_out = evidence.map(|(h, _)| h);
     let (reference, weight) = renders_and_weights(trainer, &full, degree)?;
-    let order = prune_order(&weight, trainer.config.sizing.prune_max_fraction);
-    let bound = trainer.config.sizing.prune_min_psnr;
-    let max_loss = trainer.config.sizing.max_loss_db;
+    let order = prune_order(&weight, cfg.prune_max_fraction);
     let pixels = fitted_pixels(trainer);
     let reference_photo_psnr = photo_psnr(trainer, &reference, &pixels);
     let device = trainer.device().clone();
@@ -381,34 +470,53 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
         }
         (0..n as u32).filter(|&i| !removed[i as usize]).collect()
     };
-    let mut found = none;
+    let mut found = Pruned::default();
     let mut first_views: Vec<usize> = (0..reference.len()).collect();
     let k = largest_acceptable(order.len(), |k| {
         let rows = super::params::row_index(&keep_without(k), &device);
         let candidate = full.select_rows(&rows);
+        // The held-out static pixels first: two views, and the bound that binds first.
+        let allowed = allowed_prune_loss(&cfg, k);
+        let held_out_loss = match (&held_out, held_out_reference) {
+            (Some(h), Some(before)) => {
+                let after = h.psnr(trainer, &renders_of(trainer, &candidate, degree, &h.views));
+                let loss = psnr_difference(before, after);
+                if loss > allowed {
+                    return false;
+                }
+                Some(loss)
+            }
+            _ => None,
+        };
         let Some((renders, w)) = renders_within(
             trainer,
             &candidate,
             degree,
             &reference,
-            bound,
+            cfg.prune_min_psnr,
             &mut first_views,
         ) else {
             return false;
         };
         let loss = psnr_difference(reference_photo_psnr, photo_psnr(trainer, &renders, &pixels));
-        let ok = w >= bound && loss <= max_loss;
+        let ok = w >= cfg.prune_min_psnr && loss <= cfg.max_loss_db;
         if ok {
             found = Pruned {
                 count: k,
                 worst_psnr: Some(w),
                 loss_db: Some(loss),
+                held_out_loss_db: held_out_loss,
+                allowed_loss_db: held_out_loss.map(|_| allowed),
+                static_share,
             };
         }
         ok
     });
     if k == 0 {
-        return Ok(none);
+        return Ok(Pruned {
+            static_share,
+            ..Pruned::default()
+        });
     }
     trainer.params.select_rows(&keep_without(k));
     trainer.stats = super::density::DensityStats::zeros(trainer.params.len(), &device);
@@ -417,20 +525,17 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
 
 /// Drops the top SH bands that carry nothing (see the module docs): lowers the trainer's SH
 /// limit. A band goes when the renders without it stay `sh_drop_psnr` from the renders with it
-/// on every training view, or when it lifts the views no band fitted — the validation views,
-/// else under `sizing.sh_holdout` the held-out SH check views — by less than `sh_min_gain_db`
-/// (view dependence that does not carry over to views the bands did not fit is per-view
-/// residual). Returns the checks, top band first.
-pub fn drop_bands(trainer: &mut Trainer) -> Vec<BandDrop> {
+/// on every training view (costing at most `max_loss_db` against the photos), or when its
+/// removal gives back at most [`allowed_band_loss`] of the views no band fitted — the
+/// validation views, else under `sizing.sh_holdout` the held-out SH check views — over their
+/// static pixels ([`super::held_out`]: those the renders with or without the band explain). With
+/// too few static pixels (`sizing.min_static_share`) only the first rule can drop a band.
+/// Returns the checks, top band first.
+pub fn drop_bands(trainer: &mut Trainer) -> anyhow::Result<Vec<BandDrop>> {
     let mut degree = trainer.sh_degree_at(trainer.iteration.max(1));
     let tensors = trainer.params.tensors();
     let cfg = trainer.config.sizing.clone();
-    // Views no band fitted: the validation views (they train with nothing), else under
-    // `sh_holdout` the held-out SH check views; none on a sparse capture whose bands followed
-    // the ramp (`sparse_sh = "ramp"`: no view was held out).
-    let held_out = ((cfg.sh_holdout && trainer.sparse_sh_ceiling().is_none())
-        || !trainer.validation_views().is_empty())
-    .then(|| trainer.sh_check_views());
+    let held_out_views = trainer.held_out_views();
     let pixels = fitted_pixels(trainer);
     let mut checks = Vec::new();
     let mut with_band = render_views(trainer, &tensors, degree, false).0;
@@ -441,19 +546,37 @@ pub fn drop_bands(trainer: &mut Trainer) -> Vec<BandDrop> {
             photo_psnr(trainer, &with_band, &pixels),
             photo_psnr(trainer, &without, &pixels),
         );
-        let held_out_gain_db = held_out.as_ref().map(|views| {
-            psnr_difference(
-                views_photo_psnr(trainer, &tensors, degree, views),
-                views_photo_psnr(trainer, &tensors, degree - 1, views),
-            )
+        // This comparison's static pixels: those the renders with or without the band explain.
+        let evidence =
+            held_out_evidence(trainer, &tensors, &[degree, degree - 1], &held_out_views)?;
+        let held_out_gain_db = evidence.as_ref().map(|(h, renders)| {
+            psnr_difference(h.psnr(trainer, &renders[0]), h.psnr(trainer, &renders[1]))
         });
-        let dropped = (worst_render_psnr >= cfg.sh_drop_psnr && loss_db <= cfg.max_loss_db)
-            || held_out_gain_db.is_some_and(|g| g < cfg.sh_min_gain_db);
+        let static_share = evidence.as_ref().map(|(h, _)| h.static_share);
+        // What the band bought when it was added: its last check at the ramp, else (the top
+        // band, never checked there) what it buys the views it trained on.
+        let bought_db = trainer
+            .sizing
+            .band_checks
+            .iter()
+            .rev()
+            .find(|c| c.band == degree)
+            .map_or(loss_db, |c| c.gain_db);
+        let allowed_loss_db = allowed_band_loss(&cfg, bought_db);
+        let carries_nothing = worst_render_psnr >= cfg.sh_drop_psnr && loss_db <= cfg.max_loss_db;
+        let judged = evidence
+            .as_ref()
+            .filter(|(h, _)| h.enough(cfg.min_static_share))
+            .and(held_out_gain_db);
+        let dropped = carries_nothing || judged.is_some_and(|g| g <= allowed_loss_db);
         checks.push(BandDrop {
             band: degree,
             worst_render_psnr,
             loss_db,
             held_out_gain_db,
+            bought_db,
+            allowed_loss_db,
+            static_share,
             dropped,
         });
         if !dropped {
@@ -463,7 +586,7 @@ pub fn drop_bands(trainer: &mut Trainer) -> Vec<BandDrop> {
         with_band = without;
     }
     trainer.sizing.sh_limit = Some(degree);
-    checks
+    Ok(checks)
 }
 
 /// Runs the after-fit sizing the configuration asks for and reports every choice, with what
@@ -485,11 +608,7 @@ pub fn finalize(
     let pruned = if auto_gaussians && cfg.sizing.final_prune {
         final_prune(trainer)?
     } else {
-        Pruned {
-            count: 0,
-            worst_psnr: None,
-            loss_db: None,
-        }
+        Pruned::default()
     };
     seconds.prune = clock.elapsed().as_secs_f64();
     let clock = std::time::Instant::now();
@@ -507,7 +626,7 @@ pub fn finalize(
     seconds.audit += clock.elapsed().as_secs_f64();
     let clock = std::time::Instant::now();
     let drops = if cfg.sizing.auto_sh {
-        drop_bands(trainer)
+        drop_bands(trainer)?
     } else {
         Vec::new()
     };
@@ -538,6 +657,9 @@ pub fn finalize(
             prune_worst_psnr: pruned.worst_psnr,
             prune_loss_db: pruned.loss_db,
             max_loss_db: cfg.sizing.max_loss_db,
+            prune_held_out_loss_db: pruned.held_out_loss_db,
+            prune_allowed_loss_db: pruned.allowed_loss_db,
+            held_out_static_share: pruned.static_share,
         },
         sh: ShSizing {
             mode: mode(cfg.sizing.auto_sh),

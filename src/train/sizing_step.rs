@@ -305,12 +305,15 @@ impl Trainer {
 
     /// `sizing.auto_sh`: at the step before a ramp boundary, whether the current band pays
     /// (the SH check views' PSNR with it minus without it ≥ `sizing.sh_min_gain_db`; views the
-    /// band did not train on under `sizing.sh_holdout`); if so the next band may be raised,
-    /// else the degree waits for the next boundary.
-    pub(super) fn check_band(&mut self) -> Option<BandCheck> {
-        let limit = self.sizing.sh_limit?;
+    /// band did not train on under `sizing.sh_holdout`), read on their static pixels
+    /// ([`Trainer::held_out_static_pixels`] of the renders with and without it); if so the next band
+    /// may be raised, else the degree waits for the next boundary.
+    pub(super) fn check_band(&mut self) -> Result<Option<BandCheck>> {
+        let Some(limit) = self.sizing.sh_limit else {
+            return Ok(None);
+        };
         if self.sparse_sh_ceiling().is_some() {
-            return None;
+            return Ok(None);
         }
         let next = self.iteration + 1;
         let interval = self.config.schedule.sh_degree_interval;
@@ -321,12 +324,17 @@ impl Trainer {
             || band >= self.config.model.sh_degree
             || (next / interval) as u32 <= band
         {
-            return None;
+            return Ok(None);
         }
         let views = self.sh_check_views();
+        let with_band = self.views_renders(&views, band);
+        let without = self.views_renders(&views, band - 1);
+        let pixels = self
+            .held_out_static_pixels(&views, &[&with_band, &without])
+            .context("sizing: the SH check views' static pixels")?;
         let gain_db = super::sizing::psnr_difference(
-            self.views_psnr(&views, band),
-            self.views_psnr(&views, band - 1),
+            pixels.psnr(self, &with_band),
+            pixels.psnr(self, &without),
         );
         let raised = gain_db >= self.config.sizing.sh_min_gain_db;
         if raised {
@@ -339,7 +347,7 @@ impl Trainer {
             raised,
         };
         self.sizing.band_checks.push(check.clone());
-        Some(check)
+        Ok(Some(check))
     }
 
     /// The sizing measurement's scores at iteration `it`: the check views' mean PSNR over the
@@ -432,15 +440,12 @@ impl Trainer {
         )
     }
 
-    /// Mean PSNR of training views `views` against their images at SH degree `degree`, over
-    /// the pixels the fit learns from ([`Self::fitted_pixels`]).
-    fn views_psnr(&self, views: &[usize], degree: u32) -> f64 {
-        let renders: Vec<Tensor<3>> = views
+    /// Renders `[H,W,3]` of views `views` by the model now at SH degree `degree`.
+    fn views_renders(&self, views: &[usize], degree: u32) -> Vec<Tensor<3>> {
+        views
             .iter()
             .map(|&v| self.render_at(&self.views[v].camera, degree))
-            .collect();
-        let pixels: Vec<Option<Tensor<2>>> = views.iter().map(|&v| self.fitted_pixels(v)).collect();
-        self.mean_photo_psnr(views, &renders, &pixels)
+            .collect()
     }
 
     /// Mean of [`Self::photo_psnr`] over training views `views`, with `renders[i]` (`[H,W,3]`)

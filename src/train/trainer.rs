@@ -382,7 +382,10 @@ impl Trainer {
             None => (it, plan),
         };
         let densified = self.density_control(control_it, &plan);
-        let band_check = self.check_band();
+        let band_check = match self.check_band() {
+            Ok(check) => check,
+            Err(cause) => return Err(self.failed(start.take(), "automatic sizing", it, cause)),
+        };
         self.profile.mark("sizing + density control", &self.device);
         Ok(StepResult {
             blends_per_pixel,

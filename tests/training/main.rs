@@ -7,6 +7,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 mod sizing;
+mod sizing_held_out;
 use burn::tensor::{Device, Tensor, TensorData};
 use common::{fit_figures, fit_options, shared, temp_dir};
 use prisplat::fit::{FitOutcome, fit};

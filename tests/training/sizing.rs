@@ -402,7 +402,7 @@ fn dropping_sh_bands_of_a_view_independent_scene_loses_nothing() {
     let (truth, views) = scene_with_rest(0.0);
     let mut trainer = sh_trainer(&truth, views);
     let full = renders(&trainer);
-    let checks = drop_bands(&mut trainer);
+    let checks = drop_bands(&mut trainer).unwrap();
     eprintln!("view-independent: {checks:?}");
     assert_eq!(trainer.sh_degree_at(300), 0, "{checks:?}");
     let images: Vec<_> = trainer.views.iter().map(|v| v.image()).collect();
@@ -416,7 +416,7 @@ fn dropping_sh_bands_of_a_view_independent_scene_loses_nothing() {
 fn an_sh_band_that_carries_view_dependence_is_kept() {
     let (truth, views) = scene_with_rest(0.3);
     let mut trainer = sh_trainer(&truth, views);
-    let checks = drop_bands(&mut trainer);
+    let checks = drop_bands(&mut trainer).unwrap();
     eprintln!("view-dependent: {checks:?}");
     // Band 2 is empty and goes; band 1 carries the scene's view dependence and stays.
     assert_eq!(trainer.sh_degree_at(300), 1, "{checks:?}");
@@ -633,7 +633,7 @@ fn an_sh_band_that_fits_per_view_residuals_does_not_pay_on_views_it_did_not_trai
     // After the fit the band goes, although the renders with and without it differ (it fitted
     // the other views' offsets): it does not lift the views it did not train on.
     let mut trainer = trainer;
-    let drops = drop_bands(&mut trainer);
+    let drops = drop_bands(&mut trainer).unwrap();
     eprintln!("after-fit checks: {drops:?}");
     let band1 = drops.iter().find(|d| d.band == 1).expect("band 1 checked");
     assert!(band1.dropped && band1.worst_render_psnr < trainer.config.sizing.sh_drop_psnr);
@@ -667,7 +667,7 @@ fn a_sparse_capture_ramps_its_bands_unchecked_and_drops_only_what_carries_nothin
     assert!(trainer.sizing.band_checks.is_empty());
     // After the fit the band is read on the training renders only, and kept: it carries the
     // scene's view dependence.
-    let drops = drop_bands(&mut trainer);
+    let drops = drop_bands(&mut trainer).unwrap();
     eprintln!("sparse after-fit checks: {drops:?}");
     assert!(
         drops.iter().all(|d| d.held_out_gain_db.is_none()),
@@ -703,7 +703,7 @@ fn validation_views_train_with_nothing_and_decide_the_bands() {
         picked.insert(trainer.step().unwrap().view);
     }
     assert!(!picked.contains(&4) && !picked.contains(&12), "{picked:?}");
-    let drops = drop_bands(&mut trainer);
+    let drops = drop_bands(&mut trainer).unwrap();
     eprintln!("after-fit checks: {drops:?}");
     let band1 = drops.iter().find(|d| d.band == 1).expect("band 1 checked");
     assert!(band1.dropped, "{band1:?}");
@@ -733,7 +733,7 @@ fn fit_and_drop(
     while trainer.iteration < 400 {
         trainer.step().unwrap();
     }
-    let drops = drop_bands(&mut trainer);
+    let drops = drop_bands(&mut trainer).unwrap();
     (drops, trainer)
 }
 

@@ -1,0 +1,172 @@
+//! The pixels the automatic sizing judges its choices on: **held out** (views no step trains
+//! on — the validation views, else the SH check views held out of the bands) and **static by
+//! the fit's own account** (docs/sizing.md, "Judged on held-out static pixels").
+//!
+//! Why: a held-out view of a cluttered capture carries its distractors, which no model fits,
+//! so their error sits in every PSNR read on it and dilutes what a band or a prune changes on
+//! the scene. On a procedural benchmark scene at low occlusion the validation views read the
+//! drop of SH band 2 at −0.016 dB while it cost the clean test views 1.60 dB (issue 40): with
+//! a distractor's squared error near 0.1 on a tenth of a view and the static pixels' near
+//! 10⁻⁴, a 1.6 dB change of the static error moves the whole view's by about 0.01 dB.
+//!
+//! A pixel of a held-out view is static when the method's loss mask keeps it
+//! ([`Trainer::fitted_pixels`]: the mask MLP's prediction for the masked methods, every pixel
+//! for a fit without a mask) **and** some model of the comparison explains it: the smallest of
+//! its residuals `mean_c |R − I|` against the compared renders is no outlier of the view's own
+//! static noise, `median + sizing.static_outlier_factor · 1.4826 · MAD` over the kept pixels
+//! ([`crate::mask::gate::outlier_threshold`]) and at least [`STATIC_RESIDUAL_FLOOR`], and no
+//! neighbour is an outlier (a distractor's soft edge). A distractor in a view no step trained on was
+//! never fitted, so no model explains it and its residual stands far above that noise whatever
+//! share of the view it takes, as long as static pixels are the majority. The smallest residual
+//! and the floor, because the set must not select on which model is better: a set taken from
+//! the render with a band keeps the pixels the band happens to fit and drops those it misses,
+//! and on 16 views with per-view brightness offsets such a set read a band that costs novel
+//! views 1.7 dB at +2.26 dB, where the static pixels read it at −0.11 dB
+//! (`tests/training/sizing_held_out.rs`). Each comparison scores both its models on the one
+//! set.
+
+use super::Trainer;
+use crate::mask::gate::outlier_threshold;
+use burn::tensor::{Tensor, TensorData};
+
+/// Residuals up to this (`mean_c |R − I|`, colours in [0,1]) are static whatever the view's
+/// noise: the RMSE of a 20 dB fit, the worst rows of the benchmark table (fox). Without a
+/// floor the threshold follows the better model of a comparison down to its own noise, and
+/// the pixels it misses by more — where the other model may well be right — leave the set:
+/// on 16 views with per-view brightness offsets, a set cut at 3·MAD of the smaller residual
+/// read a band at +0.32 dB that every static pixel reads at −0.11 dB and that costs novel
+/// views 1.7 dB (`tests/training/sizing_held_out.rs`). A distractor in a view no step trained
+/// on stands above it by its whole contrast.
+const STATIC_RESIDUAL_FLOOR: f32 = 0.1;
+
+/// Outlier pixels also take their 8 neighbours out of the set: a distractor's soft edge
+/// (composited with partial alpha) has residuals between the static noise and its own.
+fn dilate_outliers(outlier: &[bool], width: usize, height: usize) -> Vec<bool> {
+    let mut out = vec![false; outlier.len()];
+    for y in 0..height {
+        for x in 0..width {
+            if !outlier[y * width + x] {
+                continue;
+            }
+            for ny in y.saturating_sub(1)..(y + 2).min(height) {
+                for nx in x.saturating_sub(1)..(x + 2).min(width) {
+                    out[ny * width + nx] = true;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The held-out static pixels of some views, fixed for one decision or a group of them.
+#[derive(Clone, Debug)]
+pub struct HeldOutPixels {
+    /// The views read (indices into [`Trainer::views`]).
+    pub views: Vec<usize>,
+    /// Per view, `[H,W]` in {0,1}: 1 where the pixel is static by the fit's account.
+    pub pixels: Vec<Tensor<2>>,
+    /// Share of the views' pixels that are static, in [0,1].
+    pub static_share: f64,
+}
+
+impl HeldOutPixels {
+    /// Whether the set is large enough to decide on: at least `min_share` of the views'
+    /// pixels (`sizing.min_static_share`) and at least one view. Where it is not, the
+    /// decisions that remove something keep it (docs/sizing.md).
+    pub fn enough(&self, min_share: f64) -> bool {
+        !self.views.is_empty() && self.static_share >= min_share
+    }
+
+    /// Mean PSNR of `renders` (`[H,W,3]`, one per [`Self::views`], in order) against the
+    /// views' photos over the static pixels, dB.
+    pub fn psnr(&self, trainer: &Trainer, renders: &[Tensor<3>]) -> f64 {
+        assert_eq!(
+            renders.len(),
+            self.views.len(),
+            "one render per held-out view"
+        );
+        let pixels: Vec<Option<Tensor<2>>> = self.pixels.iter().cloned().map(Some).collect();
+        trainer.mean_photo_psnr(&self.views, renders, &pixels)
+    }
+}
+
+impl Trainer {
+    /// The held-out static pixels of `views` (see the module docs) for a comparison of the
+    /// models that rendered `references` (each `[H,W,3]` renders of `views`, in order): the
+    /// method's fitted pixels without the outliers of each view's smallest residual over the
+    /// references.
+    pub fn held_out_static_pixels(
+        &self,
+        views: &[usize],
+        references: &[&[Tensor<3>]],
+    ) -> anyhow::Result<HeldOutPixels> {
+        assert!(
+            references.iter().all(|r| r.len() == views.len()),
+            "one reference render per view"
+        );
+        let factor = self.config.sizing.static_outlier_factor;
+        let (mut kept, mut total) = (0.0f64, 0.0f64);
+        let mut pixels = Vec::with_capacity(views.len());
+        for (i, &v) in views.iter().enumerate() {
+            let image = self.views[v].image();
+            let [h, w, _] = image.dims();
+            let smallest = references
+                .iter()
+                .map(|r| (r[i].clone() - image.clone()).abs().mean_dim(2))
+                .reduce(|a, b| a.min_pair(b))
+                .expect("at least one reference");
+            let residual =
+                crate::host::to_host(smallest.reshape([h * w]), "a held-out view's residual map")?;
+            let base = match self.fitted_pixels(v) {
+                Some(mask) => {
+                    crate::host::to_host(mask.reshape([h * w]), "a held-out view's fitted pixels")?
+                }
+                None => vec![1.0; h * w],
+            };
+            let static_residuals: Vec<f32> = residual
+                .iter()
+                .zip(&base)
+                .filter(|&(_, &b)| b >= 0.5)
+                .map(|(&r, _)| r)
+                .collect();
+            let threshold = outlier_threshold(&static_residuals, factor).max(STATIC_RESIDUAL_FLOOR);
+            // NaN counts as an outlier: a broken render explains nothing.
+            let outlier: Vec<bool> = residual
+                .iter()
+                .map(|&r| r.is_nan() || r > threshold)
+                .collect();
+            let outlier = dilate_outliers(&outlier, w, h);
+            let mask: Vec<f32> = outlier
+                .iter()
+                .zip(&base)
+                .map(|(&o, &b)| f32::from(b >= 0.5 && !o))
+                .collect();
+            kept += mask.iter().map(|&m| f64::from(m)).sum::<f64>();
+            total += (h * w) as f64;
+            pixels.push(Tensor::<2>::from_data(
+                TensorData::new(mask, [h, w]),
+                self.device(),
+            ));
+        }
+        Ok(HeldOutPixels {
+            views: views.to_vec(),
+            pixels,
+            static_share: if total > 0.0 { kept / total } else { 0.0 },
+        })
+    }
+
+    /// The views the after-fit choices and the SH checks read as held out: the validation
+    /// views (they train with nothing), else under `sizing.sh_holdout` the SH check views
+    /// held out of the bands; none on a sparse capture whose bands followed the ramp (no view
+    /// was held out) or with neither.
+    pub fn held_out_views(&self) -> Vec<usize> {
+        let cfg = &self.config.sizing;
+        if !self.validation_views().is_empty() {
+            return self.validation_views().to_vec();
+        }
+        if cfg.auto_sh && cfg.sh_holdout && self.sparse_sh_ceiling().is_none() {
+            return self.sh_check_views();
+        }
+        Vec::new()
+    }
+}
