@@ -349,7 +349,10 @@ fn unpaid_growth_is_rewound_with_the_step_count_and_the_steps_are_spent_again() 
 }
 
 /// `truth` at SH degree 2 with rest coefficient `j` (1..9, per channel) set to `value(j)`.
-fn degree2_with_rest(truth: &GaussianData, value: impl Fn(usize) -> f32) -> GaussianData {
+pub(super) fn degree2_with_rest(
+    truth: &GaussianData,
+    value: impl Fn(usize) -> f32,
+) -> GaussianData {
     let mut data = prisplat::train::trainer::with_sh_degree(truth, 2);
     let k = 9;
     for i in 0..data.len() {
@@ -361,7 +364,7 @@ fn degree2_with_rest(truth: &GaussianData, value: impl Fn(usize) -> f32) -> Gaus
 }
 
 /// Training views `v0…` of `data` rendered from `cameras`.
-fn views_of(
+pub(super) fn views_of(
     data: &GaussianData,
     cameras: &[prisplat::camera::Camera],
 ) -> Vec<prisplat::train::TrainView> {
@@ -386,7 +389,7 @@ fn scene_with_rest(rest: f32) -> (GaussianData, Vec<prisplat::train::TrainView>)
     (data, views)
 }
 
-fn sh_trainer(init: &GaussianData, views: Vec<prisplat::train::TrainView>) -> Trainer {
+pub(super) fn sh_trainer(init: &GaussianData, views: Vec<prisplat::train::TrainView>) -> Trainer {
     let mut config = tiny_config();
     config.model.sh_degree = 2;
     config.sizing.auto_sh = true;
@@ -516,7 +519,7 @@ fn an_auto_fit_reports_its_choices_and_writes_what_it_chose() {
 /// The built-in scene, view-independent (SH degree 2, rest bands zero), seen by 16 cameras whose
 /// images each carry their own brightness offset (±0.06, random signs): a per-view residual the
 /// rest bands can fit on the views they train on, with nothing to carry over to other views.
-fn scene_with_per_view_offsets() -> (GaussianData, Vec<prisplat::train::TrainView>) {
+pub(super) fn scene_with_per_view_offsets() -> (GaussianData, Vec<prisplat::train::TrainView>) {
     use rand::{Rng, SeedableRng};
     let device = device();
     let (truth, cameras) = prisplat::synthetic::builtin_scene(16, 32, 24, 0);
@@ -561,7 +564,7 @@ fn novel_view_psnr(trainer: &Trainer, band: u32) -> (f64, f64) {
 /// the DC rate so 100 steps can fit them. (With the check at step 99 instead of 199, band 1
 /// still "paid" +0.48 dB on the held-out views: an unconverged model has errors a low band
 /// corrects on nearby views too.)
-fn auto_sh_trainer(
+pub(super) fn auto_sh_trainer(
     init: &GaussianData,
     views: Vec<prisplat::train::TrainView>,
     holdout: bool,
@@ -581,7 +584,7 @@ fn auto_sh_trainer(
 /// Trains `init` on `views` with automatic SH (`holdout`: `sizing.sh_holdout`; `validation`:
 /// `sizing.validation_views`, applied from 16 views) until the first band check, and returns
 /// it with the trainer.
-fn first_band_check(
+pub(super) fn first_band_check(
     init: &GaussianData,
     views: Vec<prisplat::train::TrainView>,
     holdout: bool,

@@ -3,6 +3,9 @@
 //! a prune changes, a band that fits nothing the other views share still goes, and a prune's
 //! loss on those pixels bounds what it costs views the fit never saw.
 
+use super::sizing::{
+    degree2_with_rest, first_band_check, scene_with_per_view_offsets, sh_trainer, views_of,
+};
 use super::{device, host, tiny_config};
 use prisplat::gaussians::GaussianData;
 use prisplat::metrics::psnr;
@@ -30,47 +33,25 @@ fn with_distractor(rgb: &[f32], width: usize) -> Vec<f32> {
     out
 }
 
-/// Views `v0…` of `data` from `cameras`, the validation views carrying a distractor.
-fn views_with_distracted_validation(
-    data: &GaussianData,
-    cameras: &[prisplat::camera::Camera],
-) -> Vec<TrainView> {
+/// `views` with a distractor ([`with_distractor`]) on the validation views.
+fn distract_validation(views: Vec<TrainView>) -> Vec<TrainView> {
     let device = device();
-    let g = prisplat::gaussians::Gaussians::from_data(data, &device);
-    cameras
-        .iter()
+    views
+        .into_iter()
         .enumerate()
-        .map(|(i, c)| {
-            let mut rgb = host(prisplat::render::render(&g, c, &Default::default()).rgb);
-            if VALIDATION.contains(&i) {
-                rgb = with_distractor(&rgb, c.width as usize);
+        .map(|(i, view)| {
+            if !VALIDATION.contains(&i) {
+                return view;
             }
-            TrainView::new(&format!("v{i}"), c.clone(), &rgb, &device)
+            let rgb = with_distractor(&host(view.image()), view.camera.width as usize);
+            TrainView::new(&view.name, view.camera.clone(), &rgb, &device)
         })
         .collect()
 }
 
 /// `truth` at SH degree 2 with its first band-1 coefficient (every channel) set to `rest`.
 fn with_band1(truth: &GaussianData, rest: f32) -> GaussianData {
-    let mut data = prisplat::train::trainer::with_sh_degree(truth, 2);
-    for i in 0..data.len() {
-        data.sh_coeffs[i * 27 + 3..i * 27 + 6].fill(rest);
-    }
-    data
-}
-
-/// A trainer on `views` from `init` with automatic SH up to degree 2 and validation views,
-/// past the ramp with every band allowed (what a fit holds at its end).
-fn ended_sh_trainer(init: &GaussianData, views: Vec<TrainView>) -> Trainer {
-    let mut config = tiny_config();
-    config.model.sh_degree = 2;
-    config.sizing.auto_sh = true;
-    config.sizing.validation_views = 2;
-    config.sizing.validation_min_views = 16;
-    let mut trainer = Trainer::new(config, init, views, 1.0, &device()).unwrap();
-    trainer.iteration = 300;
-    trainer.sizing.sh_limit = Some(2);
-    trainer
+    degree2_with_rest(truth, |j| if j == 1 { rest } else { 0.0 })
 }
 
 #[test]
@@ -80,8 +61,9 @@ fn a_band_read_on_validation_views_with_distractors_is_kept_by_their_static_pixe
     // carry a distractor over a third of the view.
     let (truth, cameras) = prisplat::synthetic::builtin_scene(16, 32, 24, 0);
     let data = with_band1(&truth, 0.05);
-    let views = views_with_distracted_validation(&data, &cameras);
-    let mut trainer = ended_sh_trainer(&data, views);
+    let views = distract_validation(views_of(&data, &cameras));
+    // 16 views: the default `sizing.validation_views` (2 of ≥ 16) leaves two out.
+    let mut trainer = sh_trainer(&data, views);
     assert_eq!(trainer.validation_views(), &VALIDATION);
     // What the band does on the validation views over every pixel: the distractor's error
     // swamps it, and that reading (the rule before static pixels) would drop it.
@@ -128,41 +110,8 @@ fn a_band_that_fits_per_view_offsets_goes_although_the_validation_views_carry_di
     // The per-view-offset scene of sizing.rs (view-independent truth, each view ±0.06): band 1
     // fits the training views' offsets, lifts them, and costs novel views. With distractors on
     // the validation views the band is still read on their static pixels and dropped.
-    use rand::{Rng, SeedableRng};
-    let device = device();
-    let (truth, cameras) = prisplat::synthetic::builtin_scene(16, 32, 24, 0);
-    let data = prisplat::train::trainer::with_sh_degree(&truth, 2);
-    let g = prisplat::gaussians::Gaussians::from_data(&data, &device);
-    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
-    let views: Vec<TrainView> = cameras
-        .iter()
-        .enumerate()
-        .map(|(i, c)| {
-            let offset = if rng.random_bool(0.5) { 0.06 } else { -0.06 };
-            let mut rgb: Vec<f32> = host(prisplat::render::render(&g, c, &Default::default()).rgb)
-                .into_iter()
-                .map(|x| (x + offset).clamp(0.0, 1.0))
-                .collect();
-            if VALIDATION.contains(&i) {
-                rgb = with_distractor(&rgb, c.width as usize);
-            }
-            TrainView::new(&format!("v{i}"), c.clone(), &rgb, &device)
-        })
-        .collect();
-    let mut config = tiny_config();
-    config.model.sh_degree = 2;
-    config.sizing.auto_sh = true;
-    config.sizing.validation_views = 2;
-    config.sizing.validation_min_views = 16;
-    config.densify.stop = 0;
-    config.lr.sh_rest = config.lr.sh_dc;
-    let mut trainer = Trainer::new(config, &data, views, 1.0, &device).unwrap();
-    let check = loop {
-        if let Some(check) = trainer.step().unwrap().band_check {
-            break check;
-        }
-        assert!(trainer.iteration < 300, "no band check");
-    };
+    let (init, views) = scene_with_per_view_offsets();
+    let (check, mut trainer) = first_band_check(&init, distract_validation(views), true, 2);
     eprintln!("band 1 at its check on the validation views' static pixels: {check:?}");
     assert!(!check.raised, "{check:?}");
     let drops = drop_bands(&mut trainer).unwrap();
@@ -217,7 +166,7 @@ fn the_prunes_loss_on_held_out_static_pixels_bounds_what_it_costs_novel_views() 
         config.sizing.auto_sh = true;
         config.sizing.validation_views = validation;
         config.sizing.validation_min_views = 16;
-        let views = views_with_distracted_validation(&scene, &seen);
+        let views = distract_validation(views_of(&scene, &seen));
         let mut trainer = Trainer::new(config, &scene, views, 1.0, &device()).unwrap();
         let before = psnr_against(&trainer, &scene, &novel);
         let pruned = final_prune(&mut trainer).unwrap();
