@@ -14,16 +14,18 @@
 //! for a fit without a mask) **and** some model of the comparison explains it: the smallest of
 //! its residuals `mean_c |R − I|` against the compared renders is no outlier of the view's own
 //! static noise, `median + sizing.static_outlier_factor · 1.4826 · MAD` over the kept pixels
-//! ([`crate::mask::gate::outlier_threshold`]) and at least [`STATIC_RESIDUAL_FLOOR`], and no
-//! neighbour is an outlier (a distractor's soft edge). A distractor in a view no step trained on was
+//! ([`crate::mask::gate::outlier_threshold`]) taken between [`STATIC_RESIDUAL_FLOOR`] and
+//! [`STATIC_RESIDUAL_CEILING`], and no neighbour is an outlier (a distractor's soft edge). A distractor in a view no step trained on was
 //! never fitted, so no model explains it and its residual stands far above that noise whatever
 //! share of the view it takes, as long as static pixels are the majority. The smallest residual
 //! and the floor, because the set must not select on which model is better: a set taken from
-//! the render with a band keeps the pixels the band happens to fit and drops those it misses,
-//! and on 16 views with per-view brightness offsets such a set read a band that costs novel
-//! views 1.7 dB at +2.26 dB, where the static pixels read it at −0.11 dB
-//! (`tests/training/sizing_held_out.rs`). Each comparison scores both its models on the one
-//! set.
+//! the render with a band keeps the pixels the band happens to fit and drops those it misses.
+//! On 16 views with per-view brightness offsets (`tests/training/sizing_held_out.rs`; the band
+//! costs novel views 1.7 dB), with one block distractor per validation view, the set cut at
+//! 3·MAD of the render with the band read the band at +2.26 dB and the set of the smaller
+//! residual at +1.11 dB; with the test's striped distractor the smaller residual's set read
+//! +0.32 dB where the distractor-free pixels read −0.11 dB, and with the floor and the
+//! dilation −0.07 dB. Each comparison scores both its models on the one set.
 
 use super::Trainer;
 use crate::mask::gate::outlier_threshold;
@@ -32,12 +34,17 @@ use burn::tensor::{Tensor, TensorData};
 /// Residuals up to this (`mean_c |R − I|`, colours in [0,1]) are static whatever the view's
 /// noise: the RMSE of a 20 dB fit, the worst rows of the benchmark table (fox). Without a
 /// floor the threshold follows the better model of a comparison down to its own noise, and
-/// the pixels it misses by more — where the other model may well be right — leave the set:
-/// on 16 views with per-view brightness offsets, a set cut at 3·MAD of the smaller residual
-/// read a band at +0.32 dB that every static pixel reads at −0.11 dB and that costs novel
-/// views 1.7 dB (`tests/training/sizing_held_out.rs`). A distractor in a view no step trained
-/// on stands above it by its whole contrast.
+/// the pixels it misses by more — where the other model may well be right — leave the set
+/// (the module docs' measurements). A distractor in a view no step trained on stands above it
+/// by its whole contrast.
 const STATIC_RESIDUAL_FLOOR: f32 = 0.1;
+
+/// Residuals above this are distractors whatever the view's noise: a quarter of the colour
+/// range, which no static pixel of a fit worth sizing misses by. The noise estimate assumes
+/// static pixels are most of the view; where distractors are, the median is theirs and the
+/// threshold would call them static, and the ceiling takes them out, so that the set is small
+/// and `sizing.min_static_share` keeps what it cannot judge.
+const STATIC_RESIDUAL_CEILING: f32 = 0.25;
 
 /// Outlier pixels also take their 8 neighbours out of the set: a distractor's soft edge
 /// (composited with partial alpha) has residuals between the static noise and its own.
@@ -67,14 +74,17 @@ pub struct HeldOutPixels {
     pub pixels: Vec<Tensor<2>>,
     /// Share of the views' pixels that are static, in [0,1].
     pub static_share: f64,
+    /// Each view's share of static pixels, in [`Self::views`]' order.
+    pub view_shares: Vec<f64>,
 }
 
 impl HeldOutPixels {
-    /// Whether the set is large enough to decide on: at least `min_share` of the views'
-    /// pixels (`sizing.min_static_share`) and at least one view. Where it is not, the
+    /// Whether the set is large enough to decide on: at least one view, and at least
+    /// `min_share` of every view's pixels (`sizing.min_static_share`; a view with none would
+    /// be read on its whole image, [`crate::metrics::masked_psnr`]). Where it is not, the
     /// decisions that remove something keep it (docs/sizing.md).
     pub fn enough(&self, min_share: f64) -> bool {
-        !self.views.is_empty() && self.static_share >= min_share
+        !self.views.is_empty() && self.view_shares.iter().all(|&s| s >= min_share)
     }
 
     /// Mean PSNR of `renders` (`[H,W,3]`, one per [`Self::views`], in order) against the
@@ -107,6 +117,7 @@ impl Trainer {
         let factor = self.config.sizing.static_outlier_factor;
         let (mut kept, mut total) = (0.0f64, 0.0f64);
         let mut pixels = Vec::with_capacity(views.len());
+        let mut view_shares = Vec::with_capacity(views.len());
         for (i, &v) in views.iter().enumerate() {
             let image = self.views[v].image();
             let [h, w, _] = image.dims();
@@ -129,7 +140,8 @@ impl Trainer {
                 .filter(|&(_, &b)| b >= 0.5)
                 .map(|(&r, _)| r)
                 .collect();
-            let threshold = outlier_threshold(&static_residuals, factor).max(STATIC_RESIDUAL_FLOOR);
+            let threshold = outlier_threshold(&static_residuals, factor)
+                .clamp(STATIC_RESIDUAL_FLOOR, STATIC_RESIDUAL_CEILING);
             // NaN counts as an outlier: a broken render explains nothing.
             let outlier: Vec<bool> = residual
                 .iter()
@@ -141,7 +153,9 @@ impl Trainer {
                 .zip(&base)
                 .map(|(&o, &b)| f32::from(b >= 0.5 && !o))
                 .collect();
-            kept += mask.iter().map(|&m| f64::from(m)).sum::<f64>();
+            let view_kept = mask.iter().map(|&m| f64::from(m)).sum::<f64>();
+            view_shares.push(view_kept / (h * w).max(1) as f64);
+            kept += view_kept;
             total += (h * w) as f64;
             pixels.push(Tensor::<2>::from_data(
                 TensorData::new(mask, [h, w]),
@@ -152,6 +166,7 @@ impl Trainer {
             views: views.to_vec(),
             pixels,
             static_share: if total > 0.0 { kept / total } else { 0.0 },
+            view_shares,
         })
     }
 

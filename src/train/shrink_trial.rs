@@ -182,9 +182,14 @@ impl Trainer {
         let full_psnr = pixels.psnr(self, &full_renders);
         let shrunk_psnr = pixels.psnr(self, &shrunk.scored);
         let config = self.config.sizing.clone();
-        let shrink = self
-            .sizing
-            .decide_shrink_trial(&config, full_psnr, shrunk_psnr);
+        // Too few static pixels to tell what the removed Gaussians paid: keep the whole model
+        // (the trial is still recorded with its readings).
+        let shrink = self.sizing.decide_shrink_trial(
+            &config,
+            full_psnr,
+            shrunk_psnr,
+            pixels.enough(config.min_static_share),
+        );
         let Some(mut record) = self.sizing.shrink_trials.last().cloned() else {
             return Ok(None);
         };

@@ -24,12 +24,14 @@
 //!   window scored, is checked again after densification by paired shrink trials
 //!   (`shrink_trials`, [`ShrinkTrial`], [`super::shrink_trial`]): the model and a copy shrunk
 //!   by a growth step train the same steps from one state, and the smaller goes on unless the
-//!   Gaussians it lacks paid on the validation views. At the end, Gaussians whose accumulated
-//!   blend weight over the training views is smallest are pruned, as many as keep every
-//!   training render within `prune_min_psnr` dB of the unpruned one ([`super::sizing_final`]).
+//!   Gaussians it lacks paid on the validation views' static pixels ([`super::held_out`]). At
+//!   the end, Gaussians whose accumulated blend weight over the training views is smallest are
+//!   pruned, as many as keep every training render within `prune_min_psnr` dB of the unpruned
+//!   one, the training photos within `max_loss_db`, and the validation views' static pixels
+//!   within `max_drop_share` of what the pruned Gaussians bought ([`super::sizing_final`]).
 //! - SH (`sizing.auto_sh`): at each ramp boundary the next band is raised only if the current
-//!   band pays — rendering the SH check views with it raises their PSNR against the images by
-//!   at least `sh_min_gain_db`; otherwise the degree waits for the next boundary. Under
+//!   band pays — rendering the SH check views with it raises their PSNR against the images,
+//!   over their static pixels, by at least `sh_min_gain_db`; otherwise the degree waits for the next boundary. Under
 //!   `sh_holdout` those views give the bands no gradient and train at the confirmed degree
 //!   ([`SizingState::confirmed_sh_degree`]), so only view dependence that carries over to
 //!   unseen views pays. On captures of at least `validation_min_views` views the check views
@@ -37,7 +39,9 @@
 //!   (`sparse_sh`, [`SparseSh`]) let the bands follow the ramp up to `sparse_sh_degree`
 //!   unchecked. After the fit,
 //!   bands whose removal changes every training render by less than `sh_drop_psnr` (PSNR
-//!   between the two renders) are dropped and the PLY is written at the lower degree.
+//!   between the two renders), or gives back on the held-out static pixels at most
+//!   `max_drop_share` of what the band bought, are dropped and the PLY is written at the lower
+//!   degree.
 //! - Steps (`schedule.iterations = "auto"`): once densification and the staged loop are over,
 //!   the fit stops after `stop_patience` measurements in a row gain less than
 //!   `stop_min_gain_db`; the position learning rate then decays to its final value over a
@@ -241,8 +245,9 @@ pub struct SizingConfig {
     pub max_loss_db: f64,
     /// Raise SH bands only when they pay, drop the ones that do not after the fit.
     pub auto_sh: bool,
-    /// A band pays when the SH check views' PSNR against their images rises by at least this
-    /// (dB).
+    /// A band pays when the SH check views' PSNR against their images, over their static
+    /// pixels ([`super::held_out`]), rises by at least this (dB). Also the least a band is
+    /// deemed to have bought when its drop is priced (`max_drop_share`).
     pub sh_min_gain_db: f64,
     /// Leave the SH check views (at most a quarter of the training views) out of the training
     /// of the bands 1.. until the degree is decided, so a band checked on them pays only with
@@ -269,16 +274,18 @@ pub struct SizingConfig {
     /// After the fit a band is dropped when the renders without it stay at least this PSNR
     /// (dB) from the renders with it, on every training view.
     pub sh_drop_psnr: f64,
-    /// A pixel of a held-out view counts as static when its residual against the reference
-    /// render is at most `median + static_outlier_factor · 1.4826 · MAD` of the view's
-    /// residuals over the method's fitted pixels (`src/train/held_out.rs`): a distractor in a
-    /// view no step trained on is never fitted and stands far above that noise. 3: three
-    /// standard deviations of the static noise.
+    /// A pixel of a held-out view counts as static when the smallest of its residuals over the
+    /// compared renders is at most `median + static_outlier_factor · 1.4826 · MAD` of the
+    /// view's residuals over the method's fitted pixels (clamped to [0.1, 0.25]) and no
+    /// neighbour's is above it
+    /// (`src/train/held_out.rs`): a distractor in a view no step trained on is never fitted and
+    /// stands far above that noise. 3: three standard deviations of the static noise.
     pub static_outlier_factor: f64,
-    /// A removal (the final prune, an SH band drop) is judged on the held-out static pixels
-    /// only when they are at least this share of the held-out views' pixels; with fewer the
-    /// evidence cannot tell a harmless removal from a costly one and the removal is not taken
-    /// (a band goes then only when it changes no training render, `sh_drop_psnr`).
+    /// A removal — the final prune, an SH band drop, a shrink trial's shrink — is judged on
+    /// the held-out static pixels only when they are at least this share of every held-out
+    /// view's pixels; with fewer the evidence cannot tell a harmless removal from a costly one
+    /// and the removal is not taken (a band goes then only when it changes no training render,
+    /// `sh_drop_psnr`; a trial keeps the whole model).
     pub min_static_share: f64,
     /// A removal may give back on the held-out static pixels at most this share of what the
     /// removed part bought when it was added — an SH band its gain at its ramp check (the top
@@ -1002,13 +1009,15 @@ impl SizingState {
 
     /// Decides the running shrink trial from the two branches' check-view PSNR over the same
     /// pixels (dB): the shrunk model goes on when the Gaussians it lacks paid less than
-    /// `min_gain_db_per_1k` per 1 000. Records the scores and the outcome; returns whether the
-    /// shrunk model goes on. No running trial: `false`.
+    /// `min_gain_db_per_1k` per 1 000 and `evidence` (the pixels were enough to read them on,
+    /// `min_static_share`). Records the scores and the outcome; returns whether the shrunk
+    /// model goes on. No running trial: `false`.
     pub fn decide_shrink_trial(
         &mut self,
         config: &SizingConfig,
         full_psnr: f64,
         shrunk_psnr: f64,
+        evidence: bool,
     ) -> bool {
         let Some(t) = self
             .shrink_trials
@@ -1019,7 +1028,8 @@ impl SizingState {
         };
         let removed = t.gaussians.saturating_sub(t.shrunk_to).max(1) as f64;
         let gain = psnr_difference(full_psnr, shrunk_psnr) / (removed / 1000.0);
-        let shrink = gain < config.min_gain_db_per_1k;
+        // Without enough static pixels to read them on, the removed Gaussians are kept.
+        let shrink = evidence && gain < config.min_gain_db_per_1k;
         t.full_psnr = Some(full_psnr);
         t.shrunk_psnr = Some(shrunk_psnr);
         t.gain_db_per_1k = Some(gain);
@@ -1523,7 +1533,10 @@ mod tests {
             None,
             "one trial at a time"
         );
-        assert!(!kept.decide_shrink_trial(&config, 26.0, 25.0), "1 dB paid");
+        assert!(
+            !kept.decide_shrink_trial(&config, 26.0, 25.0, true),
+            "1 dB paid"
+        );
         let t = kept.shrink_trials[0].clone();
         assert_eq!(t.outcome, TrialOutcome::Kept);
         assert!((t.gain_db_per_1k.unwrap() - 1.0 / 66.0).abs() < 1e-12);
@@ -1533,9 +1546,16 @@ mod tests {
             None,
             "none after a kept one"
         );
+        let mut unread = paid.clone();
+        trial(&mut unread);
+        assert!(
+            !unread.decide_shrink_trial(&config, 25.5, 25.0, false),
+            "too few static pixels keep the whole model"
+        );
+        assert_eq!(unread.shrink_trials[0].outcome, TrialOutcome::Kept);
         trial(&mut paid);
         assert!(
-            paid.decide_shrink_trial(&config, 25.5, 25.0),
+            paid.decide_shrink_trial(&config, 25.5, 25.0, true),
             "0.5 dB did not pay"
         );
         assert_eq!(paid.shrink_trials[0].outcome, TrialOutcome::Shrunk);
@@ -1547,10 +1567,10 @@ mod tests {
             "the next trial from the shrunk model"
         );
         trial(&mut paid);
-        assert!(paid.decide_shrink_trial(&config, f64::INFINITY, f64::INFINITY));
+        assert!(paid.decide_shrink_trial(&config, f64::INFINITY, f64::INFINITY, true));
         assert_eq!(due(&paid, &shrunk_m), None, "the trials are spent");
         assert!(
-            !paid.decide_shrink_trial(&config, 1.0, 0.0),
+            !paid.decide_shrink_trial(&config, 1.0, 0.0, true),
             "no running trial"
         );
         let bad = SizingConfig {

@@ -3,11 +3,11 @@
 //! of the unpruned one, the training views' PSNR against their photos within
 //! `sizing.max_loss_db`, and — on captures with validation views — the held-out static pixels'
 //! PSNR within what the pruned Gaussians bought ([`super::held_out`]); and drop the SH bands
+//! whose removal gives back, on the held-out static pixels, at most `sizing.max_drop_share` of
+//! what the band bought and at most `max_loss_db` — or, where no held-out view can judge,
 //! that change no training render by more than `sizing.sh_drop_psnr` (costing at most
-//! `max_loss_db`) or whose removal gives back, on the held-out static pixels, at most
-//! `sizing.max_drop_share` of what the band bought and at most `max_loss_db`. A removal the
-//! held-out evidence cannot judge (too few static pixels, `sizing.min_static_share`) is not
-//! taken. The bounds are checked by rendering the views, so they hold by construction, not by
+//! `max_loss_db`). A prune the held-out evidence cannot judge (too few static pixels,
+//! `sizing.min_static_share`) is not taken. The bounds are checked by rendering the views, so they hold by construction, not by
 //! a model of the error. When the run has test views, what each step did to them is measured
 //! and reported ([`TestAudit`]), never used.
 
@@ -428,7 +428,10 @@ pub fn allowed_band_loss(config: &super::sizing::SizingConfig, bought_db: f64) -
         .min(config.max_drop_share * bought_db.max(config.sh_min_gain_db))
 }
 
-/// Prunes `trainer`'s Gaussians (see the module docs).
+/// Prunes `trainer`'s Gaussians (see the module docs). The search assumes that a prefix that
+/// passes every bound has passing prefixes below it; the held-out bound grows with the count
+/// ([`allowed_prune_loss`]), so where that fails the count found is one that passed, not
+/// always the largest.
 pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
     let n = trainer.params.len();
     if n == 0 {
@@ -481,7 +484,8 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
             (Some(h), Some(before)) => {
                 let after = h.psnr(trainer, &renders_of(trainer, &candidate, degree, &h.views));
                 let loss = psnr_difference(before, after);
-                if loss > allowed {
+                // NaN (a broken render) fails the bound.
+                if !(loss <= allowed) {
                     return false;
                 }
                 Some(loss)
@@ -524,13 +528,13 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
 }
 
 /// Drops the top SH bands that carry nothing (see the module docs): lowers the trainer's SH
-/// limit. A band goes when the renders without it stay `sh_drop_psnr` from the renders with it
-/// on every training view (costing at most `max_loss_db` against the photos), or when its
-/// removal gives back at most [`allowed_band_loss`] of the views no band fitted — the
-/// validation views, else under `sizing.sh_holdout` the held-out SH check views — over their
-/// static pixels ([`super::held_out`]: those the renders with or without the band explain). With
-/// too few static pixels (`sizing.min_static_share`) only the first rule can drop a band.
-/// Returns the checks, top band first.
+/// limit. A band goes when its removal gives back at most [`allowed_band_loss`] on the views no
+/// band fitted — the validation views, else under `sizing.sh_holdout` the held-out SH check
+/// views — over their static pixels ([`super::held_out`]: those the renders with or without
+/// the band explain). Where there are none, or too few static pixels
+/// (`sizing.min_static_share`), a band goes only when the renders without it stay
+/// `sh_drop_psnr` from the renders with it on every training view, costing at most
+/// `max_loss_db` against the photos. Returns the checks, top band first.
 pub fn drop_bands(trainer: &mut Trainer) -> anyhow::Result<Vec<BandDrop>> {
     let mut degree = trainer.sh_degree_at(trainer.iteration.max(1));
     let tensors = trainer.params.tensors();
@@ -568,7 +572,12 @@ pub fn drop_bands(trainer: &mut Trainer) -> anyhow::Result<Vec<BandDrop>> {
             .as_ref()
             .filter(|(h, _)| h.enough(cfg.min_static_share))
             .and(held_out_gain_db);
-        let dropped = carries_nothing || judged.is_some_and(|g| g <= allowed_loss_db);
+        // The held-out static pixels decide where they can; the training renders only where
+        // no held-out evidence can (a band that carries nothing there).
+        let dropped = match judged {
+            Some(gain) => gain <= allowed_loss_db,
+            None => carries_nothing,
+        };
         checks.push(BandDrop {
             band: degree,
             worst_render_psnr,

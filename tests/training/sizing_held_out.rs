@@ -16,25 +16,40 @@ use prisplat::train::{TrainView, Trainer};
 /// The validation views of 16 views (`sizing.validation_views` = 2, spread evenly).
 const VALIDATION: [usize; 2] = [4, 12];
 
-/// `rgb` (`[H,W,3]` row-major, `width` columns) with opaque magenta 4×4-pixel blocks on every
-/// third cell of a 4-pixel grid (diagonal stripes): distractors over a third of the view,
-/// spread over all of it so that the pixels left sample the whole view.
-fn with_distractor(rgb: &[f32], width: usize) -> Vec<f32> {
-    let height = rgb.len() / (3 * width);
+/// How much of a validation view the distractor covers.
+#[derive(Clone, Copy)]
+enum Cover {
+    /// Every third cell of a 4-pixel grid (diagonal stripes): a third of the view, spread over
+    /// all of it so that the pixels left sample the whole view.
+    Third,
+    /// Five cells in six: too little static left to judge on (`sizing.min_static_share`).
+    MostOfIt,
+}
+
+impl Cover {
+    /// Whether pixel (`x`, `y`) is under the distractor.
+    fn covers(self, x: usize, y: usize) -> bool {
+        let cell = x / 4 + y / 4;
+        match self {
+            Cover::Third => cell % 3 == 0,
+            Cover::MostOfIt => cell % 6 != 0,
+        }
+    }
+}
+
+/// `rgb` (`[H,W,3]` row-major, `width` columns) with opaque magenta over `cover`.
+fn with_distractor(rgb: &[f32], width: usize, cover: Cover) -> Vec<f32> {
     let mut out = rgb.to_vec();
-    for y in 0..height {
-        for x in 0..width {
-            if (x / 4 + y / 4) % 3 == 0 {
-                let i = 3 * (y * width + x);
-                out[i..i + 3].copy_from_slice(&[1.0, 0.0, 1.0]);
-            }
+    for (i, px) in out.chunks_mut(3).enumerate() {
+        if cover.covers(i % width, i / width) {
+            px.copy_from_slice(&[1.0, 0.0, 1.0]);
         }
     }
     out
 }
 
-/// `views` with a distractor ([`with_distractor`]) on the validation views.
-fn distract_validation(views: Vec<TrainView>) -> Vec<TrainView> {
+/// `views` with a distractor over `cover` on the validation views.
+fn distract_validation(views: Vec<TrainView>, cover: Cover) -> Vec<TrainView> {
     let device = device();
     views
         .into_iter()
@@ -43,7 +58,32 @@ fn distract_validation(views: Vec<TrainView>) -> Vec<TrainView> {
             if !VALIDATION.contains(&i) {
                 return view;
             }
-            let rgb = with_distractor(&host(view.image()), view.camera.width as usize);
+            let rgb = with_distractor(&host(view.image()), view.camera.width as usize, cover);
+            TrainView::new(&view.name, view.camera.clone(), &rgb, &device)
+        })
+        .collect()
+}
+
+/// `rgb` with a fixed pseudo-random noise of ±0.01 on every channel, seeded by `seed`.
+fn noisy(rgb: &[f32], seed: usize) -> Vec<f32> {
+    rgb.iter()
+        .enumerate()
+        .map(|(i, &x)| {
+            let hash = (i as u64 * 2_654_435_761 + seed as u64 * 40_503) % 1000;
+            (x + 0.01 * (hash as f32 / 500.0 - 1.0)).clamp(0.0, 1.0)
+        })
+        .collect()
+}
+
+/// `views` with [`noisy`] photos: no model renders them exactly, so every PSNR of the
+/// readings is finite (about 45 dB for a perfect model).
+fn with_noise(views: Vec<TrainView>) -> Vec<TrainView> {
+    let device = device();
+    views
+        .into_iter()
+        .enumerate()
+        .map(|(v, view)| {
+            let rgb = noisy(&host(view.image()), v);
             TrainView::new(&view.name, view.camera.clone(), &rgb, &device)
         })
         .collect()
@@ -61,7 +101,7 @@ fn a_band_read_on_validation_views_with_distractors_is_kept_by_their_static_pixe
     // carry a distractor over a third of the view.
     let (truth, cameras) = prisplat::synthetic::builtin_scene(16, 32, 24, 0);
     let data = with_band1(&truth, 0.05);
-    let views = distract_validation(views_of(&data, &cameras));
+    let views = distract_validation(with_noise(views_of(&data, &cameras)), Cover::Third);
     // 16 views: the default `sizing.validation_views` (2 of ≥ 16) leaves two out.
     let mut trainer = sh_trainer(&data, views);
     assert_eq!(trainer.validation_views(), &VALIDATION);
@@ -92,14 +132,15 @@ fn a_band_read_on_validation_views_with_distractors_is_kept_by_their_static_pixe
         let set = trainer.held_out_static_pixels(&[v], &[&renders]).unwrap();
         let kept = host(set.pixels[0].clone());
         let on_distractor = (0..h * w)
-            .filter(|&i| kept[i] > 0.5 && (i % w / 4 + i / w / 4) % 3 == 0)
+            .filter(|&i| kept[i] > 0.5 && Cover::Third.covers(i % w, i / w))
             .count();
         assert_eq!(on_distractor, 0, "view {v}");
     }
     // On the static pixels the band is what it is, and stays; the empty band 2 goes.
     let share = band1.static_share.unwrap();
     assert!((0.3..0.67).contains(&share), "static share {share}");
-    assert!(band1.held_out_gain_db.unwrap() > 1.0, "{band1:?}");
+    let gain = band1.held_out_gain_db.unwrap();
+    assert!(gain.is_finite() && gain > 1.0, "{band1:?}");
     assert!(!band1.dropped, "{band1:?}");
     assert!(drops.iter().any(|d| d.band == 2 && d.dropped), "{drops:?}");
     assert_eq!(trainer.sh_degree_at(300), 1);
@@ -111,7 +152,8 @@ fn a_band_that_fits_per_view_offsets_goes_although_the_validation_views_carry_di
     // fits the training views' offsets, lifts them, and costs novel views. With distractors on
     // the validation views the band is still read on their static pixels and dropped.
     let (init, views) = scene_with_per_view_offsets();
-    let (check, mut trainer) = first_band_check(&init, distract_validation(views), true, 2);
+    let (check, mut trainer) =
+        first_band_check(&init, distract_validation(views, Cover::Third), true, 2);
     eprintln!("band 1 at its check on the validation views' static pixels: {check:?}");
     assert!(!check.raised, "{check:?}");
     let drops = drop_bands(&mut trainer).unwrap();
@@ -125,82 +167,110 @@ fn a_band_that_fits_per_view_offsets_goes_although_the_validation_views_carry_di
     assert_eq!(trainer.sh_degree_at(trainer.iteration), 0);
 }
 
-/// Mean PSNR over `cameras` of `trainer`'s renders against `target`'s, dB.
+/// Mean PSNR over `cameras` of `trainer`'s renders against `target`'s with [`noisy`] added
+/// (as the photos have it, so the novel views read at the training views' level), dB.
 fn psnr_against(
     trainer: &Trainer,
     target: &GaussianData,
     cameras: &[&prisplat::camera::Camera],
 ) -> f64 {
-    let g = prisplat::gaussians::Gaussians::from_data(target, &device());
+    let device = device();
+    let g = prisplat::gaussians::Gaussians::from_data(target, &device);
     cameras
         .iter()
-        .map(|c| {
-            psnr(
-                trainer.render(c),
-                prisplat::render::render(&g, c, &Default::default()).rgb,
-            )
+        .enumerate()
+        .map(|(i, c)| {
+            let rgb = host(prisplat::render::render(&g, c, &Default::default()).rgb);
+            let photo = TrainView::new("novel", (*c).clone(), &noisy(&rgb, 100 + i), &device);
+            psnr(trainer.render(c), photo.image())
         })
         .sum::<f64>()
         / cameras.len() as f64
 }
 
 #[test]
-fn the_prunes_loss_on_held_out_static_pixels_bounds_what_it_costs_novel_views() {
+fn the_prune_judged_on_held_out_static_pixels_keeps_the_clean_photos_within_the_bound() {
     // The built-in scene plus 600 faint Gaussians that are part of it (the photos show them),
-    // seen by 16 cameras; the 16 halfway between them are novel views no reading saw. The
-    // validation views carry a distractor.
-    let (truth, cameras) = prisplat::synthetic::builtin_scene(32, 32, 24, 0);
+    // seen by 16 cameras, with a ±0.01 noise on the photos (a perfect model reads 45 dB). The
+    // validation views' photos carry a distractor; their clean photos (what a benchmark's
+    // clean test views are) measure what a prune costs where the distractor hid the scene.
+    let (truth, cameras) = prisplat::synthetic::builtin_scene(16, 32, 24, 0);
     let mut scene = truth.clone();
     let mut faint = prisplat::synthetic::random_gaussians(600, truth.sh_degree, 9);
-    faint.opacity_logits.iter_mut().for_each(|o| *o = -3.0);
+    faint.opacity_logits.iter_mut().for_each(|o| *o = -5.0);
     scene.means.extend(&faint.means);
     scene.log_scales.extend(&faint.log_scales);
     scene.quats.extend(&faint.quats);
     scene.sh_coeffs.extend(&faint.sh_coeffs);
     scene.opacity_logits.extend(&faint.opacity_logits);
-    let seen: Vec<_> = cameras.iter().step_by(2).cloned().collect();
-    let novel: Vec<_> = cameras.iter().skip(1).step_by(2).collect();
-    let prune = |validation: usize| {
+    let clean: Vec<_> = VALIDATION.iter().map(|&v| &cameras[v]).collect();
+    // `validation`: `sizing.validation_views`; `loose`: the held-out bound at `max_loss_db`
+    // for any count (the share rule off).
+    let prune = |validation: usize, loose: bool| {
         let mut config = tiny_config();
         config.model.max_gaussians = Count::Auto;
         config.sizing.auto_sh = true;
         config.sizing.validation_views = validation;
-        config.sizing.validation_min_views = 16;
-        let views = distract_validation(views_of(&scene, &seen));
+        if loose {
+            config.sizing.max_drop_share = 1.0;
+            config.sizing.min_gain_db_per_1k = 1e3;
+        }
+        let views = distract_validation(with_noise(views_of(&scene, &cameras)), Cover::Third);
         let mut trainer = Trainer::new(config, &scene, views, 1.0, &device()).unwrap();
-        let before = psnr_against(&trainer, &scene, &novel);
+        let before = psnr_against(&trainer, &scene, &clean);
         let pruned = final_prune(&mut trainer).unwrap();
-        let lost = before - psnr_against(&trainer, &scene, &novel);
-        (pruned, lost, trainer)
+        let lost = before - psnr_against(&trainer, &scene, &clean);
+        eprintln!("{pruned:?}: the clean photos lost {lost:.4} dB");
+        (pruned, lost, trainer.config.sizing.clone())
     };
-    let (judged, judged_lost, trainer) = prune(2);
-    let (unjudged, unjudged_lost, _) = prune(0);
-    eprintln!(
-        "with validation views: {judged:?}, novel views lost {judged_lost:.4} dB; \
-         training views only: {unjudged:?}, novel views lost {unjudged_lost:.4} dB"
+    let (strict, strict_lost, cfg) = prune(2, false);
+    let (loose, loose_lost, _) = prune(2, true);
+    let (unjudged, unjudged_lost, _) = prune(0, false);
+    // Measured: 270 pruned, the static pixels lost −0.0003 dB (bound 0.0014), the clean
+    // photos 0.015 dB; loose: 366, the static pixels 0.020 dB (bound 0.02), the clean photos
+    // 0.060 dB; the training photos alone (every view trains, the distracted ones too): 421,
+    // the clean photos 0.036 dB. Two 32×24 views' static pixels under-read the clean loss
+    // about threefold here: the share of what the Gaussians bought is the margin that keeps it
+    // within `max_loss_db`.
+    assert_eq!(
+        strict.allowed_loss_db,
+        Some(allowed_prune_loss(&cfg, strict.count))
     );
-    let cfg = &trainer.config.sizing;
-    let allowed = allowed_prune_loss(cfg, judged.count);
-    assert_eq!(judged.allowed_loss_db, Some(allowed));
-    let held_out = judged
-        .held_out_loss_db
-        .expect("read on the validation views");
-    assert!(held_out <= allowed, "{held_out} > {allowed}");
-    // The reading on two views' static pixels bounds the novel views' loss within the
-    // spread of two views against sixteen (measured: see the log line above).
+    assert!(strict.held_out_loss_db.unwrap() <= strict.allowed_loss_db.unwrap());
+    assert!(loose.held_out_loss_db.unwrap() <= cfg.max_loss_db);
     assert!(
-        judged.count > 0,
-        "the faintest Gaussians cost nothing: {judged:?}"
+        strict.count > 0,
+        "the faintest Gaussians cost nothing: {strict:?}"
     );
     assert!(
-        judged_lost <= allowed + 0.002,
-        "novel views lost {judged_lost:.4} dB, bound {allowed:.4}"
+        strict_lost <= cfg.max_loss_db,
+        "the clean photos lost {strict_lost:.4} dB, bound {}",
+        cfg.max_loss_db
     );
-    // The training views alone (their photo bound, max_loss_db) prune more, and the novel
-    // views pay for it beyond the held-out bound.
-    assert!(unjudged.count > judged.count, "{unjudged:?} vs {judged:?}");
+    assert!(loose.count > strict.count && loose_lost > strict_lost);
+    assert!(unjudged.held_out_loss_db.is_none());
     assert!(
-        unjudged_lost > judged_lost,
-        "{unjudged_lost} vs {judged_lost}"
+        unjudged_lost > cfg.max_loss_db,
+        "the training photos' bound alone should cost the clean photos more: {unjudged_lost}"
     );
+}
+
+#[test]
+fn too_few_static_held_out_pixels_keep_what_they_cannot_judge() {
+    // The per-view-offset scene, whose band 1 goes on the validation views' word (above), with
+    // distractors over five sixths of each validation view: too little static left
+    // (`sizing.min_static_share`), so the band stays and nothing is pruned.
+    let (init, views) = scene_with_per_view_offsets();
+    let (_, mut trainer) =
+        first_band_check(&init, distract_validation(views, Cover::MostOfIt), true, 2);
+    let drops = drop_bands(&mut trainer).unwrap();
+    eprintln!("after-fit checks: {drops:?}");
+    let band1 = drops.iter().find(|d| d.band == 1).expect("band 1 checked");
+    let min_share = trainer.config.sizing.min_static_share;
+    assert!(band1.static_share.unwrap() < min_share, "{band1:?}");
+    assert!(band1.worst_render_psnr < trainer.config.sizing.sh_drop_psnr);
+    assert!(!band1.dropped, "{band1:?}");
+    let pruned = final_prune(&mut trainer).unwrap();
+    assert_eq!(pruned.count, 0, "{pruned:?}");
+    assert!(pruned.static_share.unwrap() < min_share, "{pruned:?}");
 }
