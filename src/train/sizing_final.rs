@@ -485,7 +485,7 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
                 let after = h.psnr(trainer, &renders_of(trainer, &candidate, degree, &h.views));
                 let loss = psnr_difference(before, after);
                 // NaN (a broken render) fails the bound.
-                if !(loss <= allowed) {
+                if loss.is_nan() || loss > allowed {
                     return false;
                 }
                 Some(loss)

@@ -31,8 +31,8 @@ impl Cover {
     fn covers(self, x: usize, y: usize) -> bool {
         let cell = x / 4 + y / 4;
         match self {
-            Cover::Third => cell % 3 == 0,
-            Cover::MostOfIt => cell % 6 != 0,
+            Cover::Third => cell.is_multiple_of(3),
+            Cover::MostOfIt => !cell.is_multiple_of(6),
         }
     }
 }
