@@ -22,8 +22,20 @@ pub(super) fn sizing_log(trainer: &Trainer, step: &StepResult) -> Vec<String> {
             .map_or(String::new(), |(_, g)| {
                 format!(", growth scored {g:+.4} dB per 1 000 added")
             });
+        let read_on = match m.static_share {
+            Some(share) if !m.evidence(&trainer.config.sizing) => format!(
+                "validation views' static pixels (smallest share {:.0} % < {:.0} %: no evidence, not scored)",
+                100.0 * share,
+                100.0 * trainer.config.sizing.min_static_share
+            ),
+            Some(share) => format!(
+                "validation views' static pixels (smallest share {:.0} %)",
+                100.0 * share
+            ),
+            None => "check views".into(),
+        };
         lines.push(format!(
-            "sizing: check views {:.2} dB at iteration {} with {} Gaussians{}{score}",
+            "sizing: {read_on} {:.2} dB at iteration {} with {} Gaussians{}{score}",
             m.psnr,
             m.iteration,
             m.gaussians,

@@ -41,7 +41,7 @@ pub(super) enum TrialBranch {
 pub(super) struct ShrunkEnd {
     /// Its whole state.
     state: KeptState,
-    /// Its renders `[H,W,3]` of the views the trial is scored on ([`Trainer::trial_views`]).
+    /// Its renders `[H,W,3]` of the views the trial is scored on ([`Trainer::proxy_views`]).
     scored: Vec<Tensor<3>>,
     /// Its proxy renders and their iteration ([`Trainer::check_renders`]).
     check_renders: Option<(usize, Vec<Tensor<3>>)>,
@@ -73,7 +73,7 @@ impl Trainer {
                 let start = whole.iteration;
                 self.restore_state(whole);
                 // The whole branch's next gain is scored against its own renders at the start.
-                self.check_view_scores(start);
+                self.refresh_check_renders(start);
                 self.sizing_memory.trial = Some(TrialBranch::ShrunkAtEnd(shrunk));
                 Ok(None)
             }
@@ -90,29 +90,18 @@ impl Trainer {
         }
     }
 
-    /// The views a trial is scored on: the validation views when there are any, else the
-    /// proxy's check views.
-    fn trial_views(&self) -> Vec<usize> {
-        if self.validation_views().is_empty() {
-            self.proxy_views()
-        } else {
-            self.validation_views().to_vec()
-        }
-    }
-
-    /// Renders `[H,W,3]` of [`Self::trial_views`] by the model now, at its SH degree. Without
-    /// validation views they are the proxy's check views, whose renders this iteration's
-    /// measurement has just made ([`Trainer::check_view_scores`], same degree): those are
-    /// reused.
+    /// Renders `[H,W,3]` of the proxy's views ([`Trainer::proxy_views`]: the validation views
+    /// when there are any), which a trial is scored on, by the model now at its SH degree:
+    /// this iteration's measurement has just made them ([`Trainer::check_view_scores`], same
+    /// degree), and those are reused.
     fn trial_renders(&self) -> Vec<Tensor<3>> {
-        if self.validation_views().is_empty()
-            && let Some((it, renders)) = &self.sizing_memory.check_renders
+        if let Some((it, renders)) = &self.sizing_memory.check_renders
             && *it == self.iteration
         {
             return renders.clone();
         }
         let degree = self.sh_degree_at(self.iteration.max(1));
-        self.trial_views()
+        self.proxy_views()
             .iter()
             .map(|&v| self.render_at(&self.views[v].camera, degree))
             .collect()
@@ -163,7 +152,7 @@ impl Trainer {
             .context("sizing: shrinking the model for a shrink trial")?;
         self.sizing.budget = Some(target);
         // The shrunk branch's next gain is scored against the shrunk model, not the removal.
-        self.check_view_scores(m.iteration);
+        self.refresh_check_renders(m.iteration);
         self.sizing_memory.trial = Some(TrialBranch::WholeAtStart(whole));
         Ok(())
     }
@@ -174,7 +163,7 @@ impl Trainer {
         // Both branches on the static pixels of the views: a distractor on a validation view
         // is fitted by neither, and its error would dilute the difference
         // (src/train/held_out.rs).
-        let views = self.trial_views();
+        let views = self.proxy_views();
         let full_renders = self.trial_renders();
         let pixels = self
             .held_out_static_pixels(&views, &[&full_renders, &shrunk.scored])

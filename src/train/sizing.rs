@@ -434,7 +434,9 @@ impl SizingConfig {
 pub struct Measurement {
     /// Iteration it was taken at (after the update, before density control).
     pub iteration: usize,
-    /// Mean PSNR of the check views against their images, dB.
+    /// Mean PSNR of the proxy's views against their images, dB: the validation views' held-out
+    /// static pixels where there are validation views, else the training check views' fitted
+    /// pixels (`Trainer::check_view_scores`).
     pub psnr: f64,
     /// Gaussians at the measurement.
     pub gaussians: usize,
@@ -465,9 +467,24 @@ pub struct Measurement {
     /// Iteration of the measurement `gain_db` is relative to.
     #[serde(default)]
     pub gain_from: Option<usize>,
+    /// Read on validation views: the smallest view's share of held-out static pixels, in
+    /// [0,1]. Below `sizing.min_static_share` the measurement is no evidence
+    /// ([`Self::evidence`]). `None`: read on training views (no validation views, or an older
+    /// checkpoint).
+    #[serde(default)]
+    pub static_share: Option<f64>,
 }
 
 impl Measurement {
+    /// Whether the measurement may take part in a decision: read on training views, or on
+    /// enough held-out static pixels (`sizing.min_static_share` of every view). Growth a
+    /// measurement without evidence would score stays unscored, and a stop waits: what cannot
+    /// be judged is kept (docs/sizing.md).
+    pub fn evidence(&self, config: &SizingConfig) -> bool {
+        self.static_share
+            .is_none_or(|share| share >= config.min_static_share)
+    }
+
     /// The gain from measurement `earlier` to this one, dB: [`Self::gain_db`] when it was
     /// scored against `earlier`, else the difference of the two levels.
     pub fn gain_since(&self, earlier: &Measurement) -> f64 {
@@ -790,7 +807,8 @@ impl SizingState {
         (a, b): (&Measurement, &Measurement),
         c: &Measurement,
     ) {
-        if a.recovering || b.recovering || c.recovering || !a.densifying {
+        let judged = |m: &Measurement| !m.recovering && m.evidence(config);
+        if !judged(a) || !judged(b) || !judged(c) || !a.densifying {
             return;
         }
         let added = b.gaussians as f64 - a.gaussians as f64;
@@ -809,8 +827,8 @@ impl SizingState {
         };
         let mut holds = Vec::new();
         if let Some((p, q)) = before
-            && !p.recovering
-            && !q.recovering
+            && judged(p)
+            && judged(q)
             && q.iteration == a.iteration
             && alike(p, q)
         {
@@ -855,12 +873,12 @@ impl SizingState {
     }
 
     fn decide_stop(&mut self, config: &SizingConfig, run: &RunFacts) {
-        // Consecutive pairs of the measurements not recovering from a reset, both at or after
-        // the earliest stop.
+        // Consecutive pairs of the measurements not recovering from a reset and read on enough
+        // static pixels, both at or after the earliest stop.
         let clean: Vec<&Measurement> = self
             .measurements
             .iter()
-            .filter(|m| !m.recovering && m.iteration >= run.earliest_stop)
+            .filter(|m| !m.recovering && m.evidence(config) && m.iteration >= run.earliest_stop)
             .collect();
         let pairs: Vec<(&Measurement, &Measurement)> =
             clean.windows(2).map(|w| (w[0], w[1])).collect();
@@ -878,7 +896,7 @@ impl SizingState {
                 iteration: at,
                 end,
                 reason: format!(
-                    "the check views' PSNR changed {} dB over the last {} windows of {} steps \
+                    "the proxy views' PSNR changed {} dB over the last {} windows of {} steps \
                      (threshold {} dB each); cool-down to {end}",
                     gains
                         .iter()
@@ -949,10 +967,11 @@ impl SizingState {
     /// due there ([`SizingConfig::shrink_trials`]): an automatic budget, densification over, no
     /// reset recovery, no stop decided, room for both branches before `end`, trials left, and
     /// either the previous trial shrank the model or, for the first, the model still holds the
-    /// growth of a window that paid, or growth past the initial windows that no window scored
-    /// (no score, no freeze; more than `min_growth_fraction` above the count at the initial
-    /// windows' end). A model whose scored growth was all undone holds the unscored initial
-    /// budget only, and no trial starts.
+    /// growth of a window that paid, or growth that no window scored (no score, no freeze, the
+    /// initial windows over, and more than `min_growth_fraction` above the count before them:
+    /// the initial windows' growth and any after it). A model whose scored growth was all
+    /// undone holds the unscored initial budget only, and no trial starts: the freeze's score
+    /// judged the growth there.
     pub fn shrink_trial_due(
         &self,
         config: &SizingConfig,
@@ -980,20 +999,35 @@ impl SizingState {
             .any(|(&(_, gain), &from)| {
                 gain >= config.min_gain_db_per_1k && undone_from.is_none_or(|u| from < u)
             });
-        // Growth past the initial windows that no score judged: the budget never froze and no
-        // window was scored (procedural medium, mask method: the growth 600–700 met resets on
-        // both sides, no hold window compared alike, and 75 954 Gaussians stayed unchecked).
+        // Growth that no score judged: the budget never froze and no window was scored, so
+        // everything grown since the count before the initial windows is unjudged. Past the
+        // initial windows (procedural medium, mask method: the growth 600–700 met resets on
+        // both sides, no hold window compared alike, and 75 954 Gaussians stayed unchecked),
+        // and the initial windows' own growth (every benchmark row with the mask method:
+        // procedural 3 462 → 31 158, fox 18 008–20 265 → the cap of 100 000 in the windows
+        // 300–500, kept to the end of the fit unscored; docs/sizing.md).
         let kept_unscored_growth = self.growth_stop.is_none()
             && self.growth_gains.is_empty()
-            && self.initial_windows_gaussians(config).is_some_and(|n| {
-                m.gaussians as f64 > n as f64 * (1.0 + config.min_growth_fraction)
-            });
+            && self.initial_windows_gaussians(config).is_some()
+            && m.gaussians as f64
+                > self.count_before_growth() as f64 * (1.0 + config.min_growth_fraction);
         let previous_shrank = match self.shrink_trials.last() {
             Some(t) => t.outcome == TrialOutcome::Shrunk,
             None => kept_paid_growth || kept_unscored_growth,
         };
         let target = (m.gaussians as f64 / (1.0 + config.growth_step)).floor() as usize;
         (eligible && previous_shrank && target > 0 && target < m.gaussians).then_some(target)
+    }
+
+    /// Gaussians before the initial grow windows: those of the last measurement whose window
+    /// could not grow before the first that could (the masked methods' delayed growth), else
+    /// 0 (growth ran from the first window on).
+    fn count_before_growth(&self) -> usize {
+        self.measurements
+            .iter()
+            .take_while(|m| !m.could_grow)
+            .last()
+            .map_or(0, |m| m.gaussians)
     }
 
     /// Gaussians at the end of the initial grow windows (the measurement that completed
@@ -1458,10 +1492,32 @@ mod tests {
             Some(25_318),
             "unscored growth past the initial windows is tried"
         );
+        // The fox rows: the initial windows grew from 3 462 (before them) to the cap, and no
+        // window after them could grow or be scored.
+        let mut at_cap = at(800, false, false);
+        at_cap.gaussians = 99_386;
         assert_eq!(
-            due(&initial_windows_ending_at(74_000), &unscored),
+            due(&initial_windows_ending_at(99_955), &at_cap),
+            Some(33_128),
+            "the initial windows' own unscored growth is tried"
+        );
+        let mut nothing_grew = at(800, false, false);
+        nothing_grew.gaussians = 3_500;
+        assert_eq!(
+            due(&initial_windows_ending_at(3_500), &nothing_grew),
             None,
-            "within min_growth_fraction of the initial windows' end: nothing grew since"
+            "within min_growth_fraction of the count before the initial windows: nothing grew"
+        );
+        assert_eq!(
+            due(
+                &SizingState {
+                    measurements: initial_windows_ending_at(99_955).measurements[..2].to_vec(),
+                    ..SizingState::default()
+                },
+                &at_cap
+            ),
+            None,
+            "the initial windows have not ended"
         );
         // The growth 300–500 scored below the threshold at 500 and was rewound to `gaussians`.
         let unscored_then_frozen = SizingState {
@@ -1630,6 +1686,7 @@ mod tests {
                     window_resets: Vec::new(),
                     gain_db: None,
                     gain_from: None,
+                    static_share: None,
                 },
             );
             if until(&state) {
@@ -1670,6 +1727,7 @@ mod tests {
                     window_resets: Vec::new(),
                     gain_db: None,
                     gain_from: None,
+                    static_share: None,
                 },
             );
         }
@@ -1735,6 +1793,7 @@ mod tests {
                     window_resets: Vec::new(),
                     gain_db: None,
                     gain_from: None,
+                    static_share: None,
                 },
             );
             if state.grow_window_starts_at(iteration) {
@@ -1862,6 +1921,7 @@ mod tests {
             window_resets: Vec::new(),
             gain_db: None,
             gain_from: None,
+            static_share: None,
         }
     }
 
@@ -1873,6 +1933,7 @@ mod tests {
             .map(|&(iteration, psnr, gaussians, gain_db)| Measurement {
                 gain_db,
                 gain_from: gain_db.map(|_| iteration - 100),
+                static_share: None,
                 ..measured(iteration, psnr, gaussians)
             })
             .collect();
@@ -2002,6 +2063,45 @@ mod tests {
             |s| s.stop.is_some(),
         );
         assert_eq!(flat.stop.expect("should stop").iteration, 700);
+    }
+
+    #[test]
+    fn measurements_without_enough_static_pixels_neither_stop_nor_freeze() {
+        let config = SizingConfig {
+            initial_grow_windows: 1,
+            ..SizingConfig::default()
+        };
+        // Flat from the start on validation views whose static share is `share`: a stop and a
+        // growth freeze are due at once when the share is enough.
+        let replay = |share: f64| {
+            let facts = run(true, true, 0);
+            let mut state = SizingState::new(&config, 0, 32, Some((1000, facts.gaussian_cap)));
+            for w in 0..12 {
+                let n = state.budget.unwrap();
+                state.record(
+                    &config,
+                    &facts,
+                    Measurement {
+                        static_share: Some(share),
+                        densifying: true,
+                        ..measured((w + 1) * 100, 20.0, n)
+                    },
+                );
+            }
+            state
+        };
+        let judged = replay(config.min_static_share);
+        assert!(judged.stop.is_some(), "a flat proxy on enough pixels stops");
+        assert!(judged.growth_stop.is_some(), "growth that buys nothing freezes");
+        let unjudged = replay(config.min_static_share - 0.01);
+        assert!(unjudged.stop.is_none(), "no evidence: the run goes on");
+        assert!(unjudged.growth_stop.is_none(), "no evidence: the growth is not judged");
+        assert!(unjudged.growth_gains.is_empty());
+        let training_views = Measurement {
+            static_share: None,
+            ..measured(100, 20.0, 1000)
+        };
+        assert!(training_views.evidence(&config), "training views are read as before");
     }
 
     #[test]

@@ -34,6 +34,18 @@ pub(super) struct SizingMemory {
     pub(super) trial: Option<super::shrink_trial::TrialBranch>,
 }
 
+/// The scores of one sizing measurement ([`Trainer::check_view_scores`]).
+pub(super) struct ProxyScores {
+    /// Mean PSNR of the proxy's views, dB ([`Measurement::psnr`]).
+    pub(super) psnr: f64,
+    /// The gain over the previous measurement's renders on the same pixels, dB, and that
+    /// measurement's iteration ([`Measurement::gain_db`], [`Measurement::gain_from`]).
+    pub(super) gain: Option<(f64, usize)>,
+    /// The smallest view's share of held-out static pixels, in [0,1] (`None`: read on
+    /// training views, [`Measurement::static_share`]).
+    pub(super) static_share: Option<f64>,
+}
+
 /// What the sizing did after a step's update.
 pub(super) struct SizingOutcome {
     /// The proxy measurement taken, if one was due.
@@ -77,7 +89,7 @@ impl Trainer {
         it: usize,
         densifying: bool,
     ) -> Result<SizingOutcome> {
-        let measurement = self.measure(densifying);
+        let measurement = self.measure(densifying)?;
         if self.sizing.trim_pending {
             self.remove_unpaid_growth()?;
         }
@@ -185,26 +197,27 @@ impl Trainer {
 
     /// The sizing proxy measurement of this iteration, when one is due (after the update,
     /// before density control); recorded in [`Self::sizing`], which takes its decisions.
-    fn measure(&mut self, densifying: bool) -> Option<Measurement> {
+    fn measure(&mut self, densifying: bool) -> Result<Option<Measurement>> {
         let run = self.run_facts();
         let cfg = &self.config.sizing;
         let it = self.iteration;
         if !SizingState::measurement_due(cfg, &run, it) {
-            return None;
+            return Ok(None);
         }
         let recovering = self.recovering_at(it);
         let window_resets = self.resets_in_window(it.saturating_sub(cfg.window));
-        let (psnr, gain_db, gain_from) = self.check_view_scores(it);
+        let scores = self.check_view_scores(it)?;
         let m = Measurement {
             iteration: it,
-            psnr,
+            psnr: scores.psnr,
             gaussians: self.params.len(),
             recovering,
             densifying,
             could_grow: self.could_grow_before(it),
             window_resets,
-            gain_db,
-            gain_from,
+            gain_db: scores.gain.map(|(gain, _)| gain),
+            gain_from: scores.gain.map(|(_, from)| from),
+            static_share: scores.static_share,
         };
         let config = self.config.sizing.clone();
         let upcoming = self.upcoming_windows(it);
@@ -220,7 +233,7 @@ impl Trainer {
                 .saturating_sub(config.growth_patience);
             self.sizing_memory.growth_starts.drain(..excess);
         }
-        Some(m)
+        Ok(Some(m))
     }
 
     /// Removes the growth that did not pay (the budget went back below the count,
@@ -295,7 +308,7 @@ impl Trainer {
         self.sizing_memory.growth_starts.clear();
         // The next measurement's gain is the restored model's, not the removal's.
         let it = self.iteration;
-        self.check_view_scores(it);
+        self.refresh_check_renders(it);
         if let Some(stop) = self.sizing.growth_stop.as_mut() {
             stop.removal = Some(removal);
         }
@@ -350,33 +363,76 @@ impl Trainer {
         Ok(Some(check))
     }
 
-    /// The sizing measurement's scores at iteration `it`: the check views' mean PSNR over the
-    /// pixels the fit learns from now, and the gain over the renders kept from the previous
-    /// measurement on those same pixels with that measurement's iteration (`None` without
-    /// one). Keeps this measurement's renders for the next.
-    pub(super) fn check_view_scores(&mut self, it: usize) -> (f64, Option<f64>, Option<usize>) {
+    /// The sizing measurement's scores at iteration `it` on the proxy's views
+    /// ([`Self::proxy_views`]): their mean PSNR, and the gain over the renders kept from the
+    /// previous measurement scored on the same pixels, with that measurement's iteration
+    /// (`None` without one). Keeps this measurement's renders for the next.
+    ///
+    /// On validation views the pixels are their held-out static pixels for the comparison of
+    /// the two renders ([`Self::held_out_static_pixels`]: a distractor on a view no step
+    /// trains on is fitted by neither and would dilute the gain), and the scores carry the
+    /// smallest view's static share. Without validation views (a capture too sparse to spare
+    /// them) the training check views are read over the pixels the fit learns from now.
+    pub(super) fn check_view_scores(&mut self, it: usize) -> Result<ProxyScores> {
         let views = self.proxy_views();
-        let degree = self.sh_degree_at(it);
-        let renders: Vec<Tensor<3>> = views
-            .iter()
-            .map(|&v| self.render_at(&self.views[v].camera, degree))
-            .collect();
-        let pixels: Vec<Option<Tensor<2>>> = views.iter().map(|&v| self.fitted_pixels(v)).collect();
-        let psnr = self.mean_photo_psnr(&views, &renders, &pixels);
-        let (gain_db, gain_from) = match &self.sizing_memory.check_renders {
-            Some((from, previous)) if previous.len() == renders.len() => (
-                Some(psnr - self.mean_photo_psnr(&views, previous, &pixels)),
-                Some(*from),
-            ),
-            _ => (None, None),
+        let renders = self.views_renders(&views, self.sh_degree_at(it));
+        let previous = match &self.sizing_memory.check_renders {
+            Some((from, previous)) if previous.len() == renders.len() => {
+                Some((*from, previous.clone()))
+            }
+            _ => None,
+        };
+        let scores = if self.validation_views().is_empty() {
+            let pixels: Vec<Option<Tensor<2>>> =
+                views.iter().map(|&v| self.fitted_pixels(v)).collect();
+            let psnr = self.mean_photo_psnr(&views, &renders, &pixels);
+            ProxyScores {
+                psnr,
+                gain: previous.map(|(from, previous)| {
+                    (
+                        psnr - self.mean_photo_psnr(&views, &previous, &pixels),
+                        from,
+                    )
+                }),
+                static_share: None,
+            }
+        } else {
+            let mut references: Vec<&[Tensor<3>]> = vec![&renders];
+            if let Some((_, previous)) = &previous {
+                references.push(previous);
+            }
+            let pixels = self
+                .held_out_static_pixels(&views, &references)
+                .context("sizing: the proxy measurement's static pixels")?;
+            let psnr = pixels.psnr(self, &renders);
+            ProxyScores {
+                psnr,
+                gain: previous
+                    .as_ref()
+                    .map(|(from, previous)| (psnr - pixels.psnr(self, previous), *from)),
+                static_share: Some(pixels.view_shares.iter().copied().fold(1.0, f64::min)),
+            }
         };
         self.sizing_memory.check_renders = Some((it, renders));
-        (psnr, gain_db, gain_from)
+        Ok(scores)
     }
 
-    /// The sizing proxy's check views: `sizing.check_views` of the views the steps train on,
-    /// spread evenly.
+    /// Renders the proxy's views now and keeps them as the renders the next measurement's
+    /// gain is scored against (after a removal, a restore or a branch switch: the next gain
+    /// is the model's own, not the change's).
+    pub(super) fn refresh_check_renders(&mut self, it: usize) {
+        let views = self.proxy_views();
+        let renders = self.views_renders(&views, self.sh_degree_at(it));
+        self.sizing_memory.check_renders = Some((it, renders));
+    }
+
+    /// The sizing proxy's views: the validation views when there are any (they train with
+    /// nothing, so a gain read there is one on novel views), else `sizing.check_views` of the
+    /// views the steps train on, spread evenly.
     pub(super) fn proxy_views(&self) -> Vec<usize> {
+        if !self.validation_views().is_empty() {
+            return self.validation_views().to_vec();
+        }
         check_views(self.training_views().len(), self.config.sizing.check_views)
             .into_iter()
             .map(|i| self.training_views()[i])

@@ -274,3 +274,61 @@ fn too_few_static_held_out_pixels_keep_what_they_cannot_judge() {
     assert_eq!(pruned.count, 0, "{pruned:?}");
     assert!(pruned.static_share.unwrap() < min_share, "{pruned:?}");
 }
+
+/// Steps a trainer of 16 noisy views of the built-in scene, with a distractor over `cover` of
+/// each validation view, automatic bands and an automatic budget measured every 50 steps, to
+/// iteration 100; returns it.
+fn measured_with_distractors(cover: Cover) -> Trainer {
+    let (truth, cameras) = prisplat::synthetic::builtin_scene(16, 32, 24, 0);
+    let views = distract_validation(with_noise(views_of(&truth, &cameras)), cover);
+    let mut config = tiny_config();
+    config.model.max_gaussians = Count::Auto;
+    config.sizing.window = 50;
+    // Validation views come with the automatic bands (`sizing.validation_views`).
+    config.sizing.auto_sh = true;
+    let mut trainer = Trainer::new(config, &truth, views, 1.0, &device()).unwrap();
+    assert_eq!(trainer.validation_views(), &VALIDATION);
+    while trainer.iteration < 100 {
+        trainer.step().unwrap();
+    }
+    trainer
+}
+
+#[test]
+fn the_sizing_proxy_reads_the_validation_views_static_pixels() {
+    // Growth and the stop are judged on views no step trains on, over the pixels static by
+    // the fit's account: the distractor (a third of each validation view) is no part of it.
+    let trainer = measured_with_distractors(Cover::Third);
+    let ms = &trainer.sizing.measurements;
+    assert_eq!(ms.iter().map(|m| m.iteration).collect::<Vec<_>>(), [50, 100]);
+    let whole_view: f64 = VALIDATION
+        .iter()
+        .map(|&v| {
+            let view = &trainer.views[v];
+            psnr(trainer.render(&view.camera), view.image())
+        })
+        .sum::<f64>()
+        / 2.0;
+    let last = &ms[1];
+    eprintln!("measurements {ms:?}; whole validation views {whole_view:.2} dB");
+    let share = last.static_share.expect("read on validation views");
+    assert!((0.3..0.67).contains(&share), "static share {share}");
+    assert!(last.evidence(&trainer.config.sizing));
+    assert!(
+        last.psnr > whole_view + 5.0,
+        "the distractor's error is out of the reading: {:.2} vs {whole_view:.2} dB",
+        last.psnr
+    );
+    assert_eq!(last.gain_from, Some(50), "scored against the previous renders");
+    assert!(last.gain_db.is_some_and(f64::is_finite));
+}
+
+#[test]
+fn a_proxy_read_on_too_few_static_pixels_is_no_evidence() {
+    let trainer = measured_with_distractors(Cover::MostOfIt);
+    let cfg = &trainer.config.sizing;
+    for m in &trainer.sizing.measurements {
+        assert!(m.static_share.unwrap() < cfg.min_static_share, "{m:?}");
+        assert!(!m.evidence(cfg), "{m:?}");
+    }
+}
