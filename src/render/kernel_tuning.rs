@@ -12,6 +12,11 @@ use serde::{Deserialize, Serialize};
 /// evenly).
 pub const ALLOWED_ROWS_PER_THREAD: [u32; 5] = [1, 2, 4, 8, 16];
 
+/// Smallest `kernels.max_intersections` a config may set: 65 536 intersections, a 1080p
+/// image's 8 160 tiles at 8 Gaussians each. Renders with less per pass would split into
+/// hundreds of passes; tests set smaller limits on [`KernelTuning`] directly.
+pub const MIN_PASS_INTERSECTIONS: u64 = 1 << 16;
+
 /// One kernel refinement that can be switched off.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -86,6 +91,12 @@ pub struct KernelTuning {
     /// kernels on every adapter (on GPUs the shared-memory pair is faster); its cost is
     /// measured in docs/rasterizer.md.
     pub deterministic: bool,
+    /// Most tile intersections one binning pass holds; 0 (default) = what one storage binding
+    /// of the device holds (33.5 M `u32` keys at 128 MiB). A render that needs more is split
+    /// into tile-aligned regions binned one after another (`crate::render::regions`), with
+    /// the same pixels and gradients up to float rounding. Lower it to bound a pass's memory
+    /// (each intersection costs about 20 bytes in the binning's buffers).
+    pub max_intersections: u64,
 }
 
 impl KernelTuning {
@@ -112,8 +123,15 @@ impl KernelTuning {
         }
     }
 
-    /// Checks `rows_per_thread` (the message names the key).
+    /// Checks `rows_per_thread` and `max_intersections` (the message names the key).
     pub fn validate(&self) -> Result<(), String> {
+        if self.max_intersections != 0 && self.max_intersections < MIN_PASS_INTERSECTIONS {
+            return Err(format!(
+                "kernels.max_intersections = {}: must be 0 (the device's limit) or at least \
+                 {MIN_PASS_INTERSECTIONS} (fewer splits a render into a pass per few tiles)",
+                self.max_intersections
+            ));
+        }
         if self.rows_per_thread != 0 && !ALLOWED_ROWS_PER_THREAD.contains(&self.rows_per_thread) {
             return Err(format!(
                 "kernels.rows_per_thread = {}: must be 0 (built-in) or one of {ALLOWED_ROWS_PER_THREAD:?}",
@@ -168,5 +186,20 @@ mod tests {
                 .unwrap_err()
                 .contains("kernels.rows_per_thread")
         );
+        let tiny_pass = KernelTuning {
+            max_intersections: 1000,
+            ..KernelTuning::default()
+        };
+        assert!(
+            tiny_pass
+                .validate()
+                .unwrap_err()
+                .contains("kernels.max_intersections")
+        );
+        let bounded = KernelTuning {
+            max_intersections: MIN_PASS_INTERSECTIONS,
+            ..KernelTuning::default()
+        };
+        assert!(bounded.validate().is_ok());
     }
 }

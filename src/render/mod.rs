@@ -7,6 +7,7 @@
 pub mod kernel_tuning;
 pub mod project;
 pub mod reference;
+pub mod regions;
 pub mod sh;
 pub mod splat;
 
@@ -86,6 +87,10 @@ pub struct RenderOutput {
     /// Tile intersections the kernels blended (each covers ≤ 256 pixels); 0 on the reference
     /// path. Divided by the pixel count it is the intersections per pixel of the log.
     pub intersections: u64,
+    /// Binning passes of the kernels: 1, or more where the intersections exceeded one pass
+    /// and the image was split into tile-aligned regions ([`regions`]); 0 on the reference
+    /// path and for an empty scene.
+    pub passes: usize,
 }
 
 impl RenderOutput {
@@ -137,7 +142,7 @@ pub fn render_tensors(
         Rasterizer::Reference => false,
     };
     let degree = options.sh_degree.min(gaussians.sh_degree());
-    let (image, radii, pixel_counts, weight_sq, intersections) = if use_kernel {
+    let (image, radii, pixel_counts, weight_sq, intersections, passes) = if use_kernel {
         let config = RasterConfig {
             width: camera.width,
             height: camera.height,
@@ -174,22 +179,27 @@ pub fn render_tensors(
         } else {
             inputs
         };
-        let binning = splat::bin(
-            &inputs,
-            splat::TileGrid {
-                width: camera.width,
-                height: camera.height,
-                profile_stages: options.kernels.profile_stages,
-                deterministic: options.kernels.deterministic,
-            },
-        );
-        let out = splat::splat(inputs, &binning, mask, config);
+        let grid = splat::TileGrid {
+            width: camera.width,
+            height: camera.height,
+            profile_stages: options.kernels.profile_stages,
+            deterministic: options.kernels.deterministic,
+        };
+        let whole = regions::Region {
+            x0: 0,
+            y0: 0,
+            width: camera.width,
+            height: camera.height,
+        };
+        let requested = options.kernels.max_intersections;
+        let out = regions::splat_regions(&inputs, whole, &mask, &config, grid, requested);
         (
             out.image,
-            binning.radii,
+            out.radii,
             out.pixel_counts,
             out.weight_sq,
-            binning.num_intersections,
+            out.intersections,
+            out.passes,
         )
     } else {
         let mut projected = project::project(&gaussians.to_module(), camera, degree);
@@ -207,7 +217,7 @@ pub fn render_tensors(
         } else {
             (Tensor::zeros([n], &device), Tensor::zeros([n], &device))
         };
-        (out.image, radii, counts, wsq, 0)
+        (out.image, radii, counts, wsq, 0, 0)
     };
     let channel = |c: usize| image.clone().slice([0..h, 0..w, c..c + 1]).reshape([h, w]);
     RenderOutput {
@@ -219,6 +229,7 @@ pub fn render_tensors(
         weight_sq,
         means2d_grad_holder,
         intersections,
+        passes,
     }
 }
 
@@ -267,5 +278,6 @@ fn empty_render(camera: &Camera, options: &RenderOptions, device: &Device) -> Re
         weight_sq: Tensor::zeros([0], device),
         means2d_grad_holder: Tensor::zeros([0, 2], device),
         intersections: 0,
+        passes: 0,
     }
 }

@@ -36,9 +36,19 @@ pub struct Projected {
 
 /// Logistic sigmoid in the input's own precision (burn's `activation::sigmoid` computes in
 /// f32), stable at both ends: `e = exp(−|x|)`, `σ = 1/(1+e)` for x ≥ 0 and `e/(1+e)` below,
-/// so neither the value nor its autodiff gradient overflows.
+/// so neither the value nor its autodiff gradient overflows. `|x|` is `x · s` with the sign
+/// `s` (+1 from 0 up) held constant: burn's `abs` has a zero gradient at exactly 0, which
+/// made σ'(0) = 0 instead of ¼ (opacity logits initialised to 0 got no gradient).
 pub fn sigmoid(x: Tensor<1>) -> Tensor<1> {
-    let e = x.clone().abs().neg().exp();
+    let sign = x
+        .clone()
+        .detach()
+        .greater_equal_elem(0.0)
+        .float()
+        .cast(x.dtype())
+        .mul_scalar(2.0)
+        .sub_scalar(1.0);
+    let e = (x.clone() * sign).neg().exp();
     let denom = e.clone().add_scalar(1.0);
     let positive = denom.clone().recip();
     let negative = e / denom;
@@ -224,13 +234,15 @@ pub fn project(gaussians: &Gaussians, camera: &Camera, sh_degree: u32) -> Projec
     let y_over_z = yc.clone() / z.clone();
     let a = a.add_scalar(BLUR_2D);
     let c = c.add_scalar(BLUR_2D);
-    // Uniform shrink of huge covariances (keeps the shape, keeps det in range).
+    // Uniform shrink of huge covariances (keeps the shape, keeps det in range), a constant
+    // of the backward as in the kernel (`prisplat_kernels::project`).
     let shrink = (a
         .clone()
         .max_pair(c.clone())
         .recip()
         .mul_scalar(MAX_VARIANCE_2D))
-    .clamp_max(1.0);
+    .clamp_max(1.0)
+    .detach();
     let (a, b, c) = (a * shrink.clone(), b * shrink.clone(), c * shrink);
     let det = a.clone() * c.clone() - b.clone() * b.clone();
     let det_ok = det

@@ -2092,16 +2092,25 @@ mod tests {
         };
         let judged = replay(config.min_static_share);
         assert!(judged.stop.is_some(), "a flat proxy on enough pixels stops");
-        assert!(judged.growth_stop.is_some(), "growth that buys nothing freezes");
+        assert!(
+            judged.growth_stop.is_some(),
+            "growth that buys nothing freezes"
+        );
         let unjudged = replay(config.min_static_share - 0.01);
         assert!(unjudged.stop.is_none(), "no evidence: the run goes on");
-        assert!(unjudged.growth_stop.is_none(), "no evidence: the growth is not judged");
+        assert!(
+            unjudged.growth_stop.is_none(),
+            "no evidence: the growth is not judged"
+        );
         assert!(unjudged.growth_gains.is_empty());
         let training_views = Measurement {
             static_share: None,
             ..measured(100, 20.0, 1000)
         };
-        assert!(training_views.evidence(&config), "training views are read as before");
+        assert!(
+            training_views.evidence(&config),
+            "training views are read as before"
+        );
     }
 
     #[test]

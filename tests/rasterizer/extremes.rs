@@ -2,7 +2,9 @@
 
 use crate::common::*;
 use prisplat::gaussians::GaussianData;
-use prisplat::render::{Rasterizer, RenderOptions, render};
+use prisplat::render::kernel_tuning::KernelTuning;
+use prisplat::render::splat::{self, TileGrid};
+use prisplat::render::{Rasterizer, RenderOptions, RenderOutput, render};
 use prisplat::synthetic::random_gaussians;
 
 /// Renders on the kernel path with autodiff and returns (rgba values, all gradients).
@@ -203,83 +205,114 @@ fn covering(n: usize) -> GaussianData {
     data
 }
 
-/// Runs this binary's test `name` alone in a child process with `PRISPLAT_EDGE_CHILD=1` (a
-/// render that panics cannot poison the device shared by the other tests), asserts that it
-/// failed, and returns its output.
-fn failed_child_output(name: &str) -> String {
-    let out = std::process::Command::new(std::env::current_exe().unwrap())
-        .args([name, "--exact", "--test-threads=1", "--include-ignored"])
-        .env("PRISPLAT_EDGE_CHILD", "1")
-        .output()
-        .unwrap();
-    let text =
-        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success(),
-        "the render should have failed: {text}"
+/// The first `k` rows of `data`.
+fn first_rows(data: &GaussianData, k: usize) -> GaussianData {
+    let per = data.sh_coeffs.len() / data.len();
+    GaussianData {
+        means: data.means[..3 * k].to_vec(),
+        log_scales: data.log_scales[..3 * k].to_vec(),
+        quats: data.quats[..4 * k].to_vec(),
+        sh_coeffs: data.sh_coeffs[..per * k].to_vec(),
+        opacity_logits: data.opacity_logits[..k].to_vec(),
+        sh_degree: data.sh_degree,
+    }
+}
+
+/// Renders `data` at `side`² (2048² = 16 384 tiles) with `options` on the kernel path, and the
+/// 20 nearest of its Gaussians in one pass: at opacity σ(4) each, they leave a transmittance
+/// of 10⁻³⁵ behind them, so both images must be the same. Returns the first render.
+fn render_against_the_nearest(
+    data: &GaussianData,
+    side: u32,
+    options: RenderOptions,
+) -> RenderOutput {
+    let cam = front_camera(side, side);
+    let out = render(&upload(data, &wgpu()), &cam, &options);
+    let nearest = render(
+        &upload(&first_rows(data, 20), &wgpu()),
+        &cam,
+        &RenderOptions::default(),
     );
-    text
-}
-
-/// In the child: renders `n` covering Gaussians at `side`² (2048² = 16 384 tiles).
-fn render_covering(n: usize, side: u32) {
-    render_covering_with(n, side, RenderOptions::default());
-}
-
-fn render_covering_with(n: usize, side: u32, options: RenderOptions) {
-    let g = upload(&covering(n), &wgpu());
-    let out = render(&g, &front_camera(side, side), &options);
-    let _ = values(out.rgb);
+    assert_eq!(nearest.passes, 1);
+    let error = max_abs_diff(&values(out.rgba()), &values(nearest.rgba()));
+    assert!(
+        error < 1e-5,
+        "image differs from the nearest Gaussians' by {error:.2e}"
+    );
+    out
 }
 
 #[test]
-fn the_deterministic_modes_per_intersection_gradients_past_one_binding_are_a_clear_error() {
-    let name = "extremes::the_deterministic_modes_per_intersection_gradients_past_one_binding_are_a_clear_error";
-    if std::env::var_os("PRISPLAT_EDGE_CHILD").is_some() {
-        // 250 × 16 384 = 4 096 000 intersections: 140 MiB of 9-float gradients > 128 MiB.
-        let options = RenderOptions {
-            kernels: prisplat::render::kernel_tuning::KernelTuning {
-                deterministic: true,
-                ..Default::default()
-            },
-            ..RenderOptions::default()
-        };
-        render_covering_with(250, 2048, options);
-        return;
-    }
-    let text = failed_child_output(name);
-    assert!(
-        text.contains("4096000 tile intersections") && text.contains("kernels.deterministic"),
-        "{text}"
+fn more_intersections_than_one_storage_binding_holds_are_rendered_in_passes() {
+    // 2 100 × 16 384 = 34 406 400 intersections, more than the 33 554 432 keys of one 128 MiB
+    // binding (the pass limit is set to that binding on every device).
+    let options = RenderOptions {
+        kernels: KernelTuning {
+            max_intersections: prisplat::render::splat::MAX_INTERSECTIONS,
+            ..KernelTuning::default()
+        },
+        ..RenderOptions::default()
+    };
+    let out = render_against_the_nearest(&covering(2_100), 2048, options);
+    eprintln!(
+        "{} intersections in {} passes",
+        out.intersections, out.passes
     );
+    assert_eq!(out.intersections, 34_406_400);
+    assert!(out.passes >= 2, "{} passes", out.passes);
 }
 
 #[test]
-fn more_intersections_than_one_storage_binding_holds_is_a_clear_error() {
-    let name = "extremes::more_intersections_than_one_storage_binding_holds_is_a_clear_error";
-    if std::env::var_os("PRISPLAT_EDGE_CHILD").is_some() {
-        // 2 100 × 16 384 = 34 406 400 intersections > 33 554 432.
-        render_covering(2_100, 2048);
-        return;
-    }
-    let text = failed_child_output(name);
-    assert!(
-        text.contains("34406400 tile intersections") && text.contains("storage binding"),
-        "{text}"
+fn the_deterministic_modes_gradients_past_one_binding_are_rendered_in_passes() {
+    // 250 × 16 384 = 4 096 000 intersections: 140 MiB of 9-float gradients, more than one
+    // 128 MiB binding (the device's own limit decides how many passes).
+    let options = RenderOptions {
+        kernels: KernelTuning {
+            deterministic: true,
+            ..KernelTuning::default()
+        },
+        ..RenderOptions::default()
+    };
+    let grid = TileGrid {
+        width: 2048,
+        height: 2048,
+        profile_stages: false,
+        deterministic: true,
+    };
+    let limit = splat::pass_limit(&wgpu(), &grid, 0);
+    let out = render_against_the_nearest(&covering(250), 2048, options);
+    eprintln!(
+        "{} intersections in {} passes of at most {limit}",
+        out.intersections, out.passes
     );
+    assert_eq!(out.intersections, 4_096_000);
+    assert!(out.passes as u64 >= 4_096_000u64.div_ceil(limit));
 }
 
 #[test]
-fn an_intersection_total_past_u32_is_caught_not_wrapped() {
-    let name = "extremes::an_intersection_total_past_u32_is_caught_not_wrapped";
-    if std::env::var_os("PRISPLAT_EDGE_CHILD").is_some() {
-        // 262 244 × 16 384 = 4 296 605 696 = 2³² + 1 638 400: the u32 scan wraps to a total
-        // that would fit, and buffers sized from it would be overrun.
-        render_covering(262_244, 2048);
-        return;
-    }
-    let text = failed_child_output(name);
-    assert!(text.contains("4296605696 tile intersections"), "{text}");
+fn an_intersection_total_past_u32_is_counted_exactly_not_wrapped() {
+    // 262 244 × 16 384 = 4 296 605 696 = 2³² + 1 638 400: the u32 scan wraps to a total that
+    // would fit one pass, and buffers sized from it would be overrun.
+    let data = covering(262_244);
+    let g = upload(&data, &wgpu());
+    let cam = front_camera(2048, 2048);
+    let packed = splat::project_packed(
+        &prisplat::gaussians::GaussianTensors::from_module(&g),
+        prisplat::render::project_config(&cam, 0),
+    );
+    let inputs = splat::SplatInputs::from_packed(packed);
+    let grid = TileGrid {
+        width: 2048,
+        height: 2048,
+        profile_stages: false,
+        deterministic: false,
+    };
+    let limit = splat::pass_limit(&wgpu(), &grid, 0);
+    let overflow = splat::try_bin(&inputs, grid, limit)
+        .err()
+        .expect("more than one pass holds");
+    assert_eq!(overflow.needed, 4_296_605_696);
+    assert_eq!(overflow.limit, limit);
 }
 
 #[test]

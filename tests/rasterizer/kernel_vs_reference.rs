@@ -469,3 +469,57 @@ fn panic_text(payload: Box<dyn std::any::Any + Send>) -> String {
         .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
         .unwrap_or_default()
 }
+
+#[test]
+fn gaussians_centred_outside_the_image_get_the_references_gradients() {
+    // Large Gaussians whose centres project left of, right of, above and below the image (up
+    // to twice its size away) while their footprints reach into it: at an image's border a
+    // fit holds many.
+    let mut data = random_gaussians(40, 3, 77);
+    for i in 0..40 {
+        let t = i as f32 * 0.754_877_7;
+        let (side, depth) = (i % 4, 3.0 + (i % 5) as f32 * 0.4);
+        let reach = 0.6 + 0.6 * t.sin().abs();
+        let along = 0.5 * t.cos();
+        let (x, y) = match side {
+            0 => (-reach, along),
+            1 => (reach, along),
+            2 => (along, -reach),
+            _ => (along, reach),
+        };
+        data.means[3 * i..3 * i + 3].copy_from_slice(&[x * depth, y * depth, depth]);
+        data.log_scales[3 * i..3 * i + 3].copy_from_slice(&[-0.7, -1.0, -0.9]);
+    }
+    let cam = camera(64, 48);
+    let options = RenderOptions {
+        background: [0.1, 0.2, 0.3],
+        ..RenderOptions::default()
+    };
+    let kernel = gradients(
+        &upload(&data, &wgpu().autodiff()),
+        &cam,
+        Rasterizer::Kernel,
+        options.clone(),
+    );
+    let reference = gradients(
+        &upload(&data, &cpu64().autodiff()),
+        &cam,
+        Rasterizer::Reference,
+        options,
+    );
+    for (name, (k, r)) in PARAM_NAMES.iter().zip(kernel.iter().zip(&reference)) {
+        let rel = relative_l2(k, r);
+        eprintln!(
+            "outside the image, {name}: relative L2 {rel:.2e} (|ref|∞ {:.2e})",
+            max_abs(r)
+        );
+        assert!(
+            max_abs(r) > 0.0,
+            "{name}: the Gaussians must reach the image"
+        );
+        // 2e-3 as for the random scenes (docs/rasterizer.md): two of the 40, at the left
+        // edge, read 7e-4 each (f32 sums over the few border pixels they reach), the rest
+        // 1e-5; a wrong clamp or a dropped channel reads 1e-1 and more.
+        assert!(rel <= 2e-3, "{name}: relative L2 error {rel:.3e}");
+    }
+}

@@ -11,5 +11,6 @@ mod kernel_vs_reference;
 #[allow(dead_code)]
 mod npz;
 mod parity;
+mod split;
 #[path = "../common/mod.rs"]
 mod test_data;

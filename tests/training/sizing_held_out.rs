@@ -300,7 +300,10 @@ fn the_sizing_proxy_reads_the_validation_views_static_pixels() {
     // the fit's account: the distractor (a third of each validation view) is no part of it.
     let trainer = measured_with_distractors(Cover::Third);
     let ms = &trainer.sizing.measurements;
-    assert_eq!(ms.iter().map(|m| m.iteration).collect::<Vec<_>>(), [50, 100]);
+    assert_eq!(
+        ms.iter().map(|m| m.iteration).collect::<Vec<_>>(),
+        [50, 100]
+    );
     let whole_view: f64 = VALIDATION
         .iter()
         .map(|&v| {
@@ -319,7 +322,11 @@ fn the_sizing_proxy_reads_the_validation_views_static_pixels() {
         "the distractor's error is out of the reading: {:.2} vs {whole_view:.2} dB",
         last.psnr
     );
-    assert_eq!(last.gain_from, Some(50), "scored against the previous renders");
+    assert_eq!(
+        last.gain_from,
+        Some(50),
+        "scored against the previous renders"
+    );
     assert!(last.gain_db.is_some_and(f64::is_finite));
 }
 

@@ -5,9 +5,11 @@
 //!
 //! 1. [`SplatBackend::splat_count`]: per-Gaussian tile rectangles, depth sort, scan of the tile
 //!    counts ([`TileCounts`]).
-//! 2. The host reads the intersection total (one scalar readback; its value sizes the next
-//!    buffers, so it cannot stay on the device) and [`SplatBackend::splat_emit`] writes the
-//!    per-tile, depth-ordered Gaussian lists ([`TileLists`]).
+//! 2. The host reads the intersection total (one read-back of per-chunk partial sums; its
+//!    value sizes the next buffers, so it cannot stay on the device) and
+//!    [`SplatBackend::splat_emit`] writes the per-tile, depth-ordered Gaussian lists
+//!    ([`TileLists`]). A total above what one pass holds ([`pass_limit`]) is returned instead
+//!    ([`try_bin`]), and `crate::render::regions` bins tile-aligned regions of the image apart.
 //! 3. [`SplatBackend::splat_forward`] blends the tiles from those lists; the autodiff node keeps
 //!    the same lists for [`SplatBackend::splat_backward`], so a backward can only ever use its
 //!    own forward's binning, however many renders are in flight.
@@ -404,68 +406,108 @@ pub struct Binning {
     pub grid: TileGrid,
 }
 
-/// Bins projected Gaussians into the tiles of `grid`: stage 1 on the device, the readback of
-/// the intersection total, stage 2 on the device.
-///
-/// Panics, naming the counts, when the intersections exceed one storage binding of keys (the
-/// device's limit; [`MAX_INTERSECTIONS`] at 128 MiB), or, in the deterministic mode, when their
-/// 9 gradient floats each exceed one binding (3.7 M intersections at 128 MiB).
-pub fn bin(inputs: &SplatInputs, grid: TileGrid) -> Binning {
+/// Tile counts summed per chunk on the device before the host adds the partial sums: each
+/// partial is at most `COUNT_CHUNK` × tiles, below `u32::MAX` for images up to 16.7 M tiles
+/// (65 536² pixels), and the read-back is `N / COUNT_CHUNK` values instead of N.
+const COUNT_CHUNK: usize = 256;
+
+/// The exact sum of the `[N]` `u32` tile counts `counts`: partial sums of [`COUNT_CHUNK`]
+/// counts on the device, read back (one read-back of `⌈N / COUNT_CHUNK⌉` values) and added in
+/// `u64`. The scan's own `u32` total wraps once N × tiles can pass `u32::MAX` (1.5 M
+/// Gaussians over the 8 160 tiles of a 1080p image can), and would then size the buffers too
+/// small.
+fn exact_total(counts: &IntTensor<Dispatch>, n: usize) -> u64 {
+    let counts = Tensor::<1, Int>::from_dispatch(counts.clone()).narrow(0, 0, n);
+    let chunks = n.div_ceil(COUNT_CHUNK);
+    let padded = chunks * COUNT_CHUNK;
+    let counts = if padded > n {
+        let pad = Tensor::<1, Int>::zeros([padded - n], &counts.device()).cast(counts.dtype());
+        Tensor::cat(vec![counts, pad], 0)
+    } else {
+        counts
+    };
+    counts
+        .reshape([chunks, COUNT_CHUNK])
+        .sum_dim(1)
+        .into_data()
+        .iter::<u64>()
+        .sum()
+}
+
+/// A binning that one pass cannot hold: the tile intersections the grid needs and the most
+/// one pass holds ([`pass_limit`]). [`crate::render`] then splits the image into tile-aligned
+/// regions and bins each alone.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PassOverflow {
+    /// Tile intersections the grid needs.
+    pub needed: u64,
+    /// Most tile intersections one pass holds.
+    pub limit: u64,
+}
+
+/// Most tile intersections one binning pass of `grid` holds on `device`: one storage binding
+/// of `u32` keys (the device's own limit, [`crate::device::max_binding_bytes`], else
+/// [`MAX_STORAGE_BINDING_BYTES`]), in the deterministic mode also one binding of the ordered
+/// backward's 9 gradient floats per intersection, and at most `requested` when it is not 0
+/// (`kernels.max_intersections`).
+pub fn pass_limit(device: &burn::tensor::Device, grid: &TileGrid, requested: u64) -> u64 {
+    let binding = crate::device::max_binding_bytes(device).unwrap_or(MAX_STORAGE_BINDING_BYTES);
+    let mut limit = binding / 4;
+    if grid.deterministic {
+        limit = limit.min(binding / (ENTRY_GRADIENT_WIDTH as u64 * 4));
+    }
+    if requested > 0 {
+        limit = limit.min(requested);
+    }
+    limit
+}
+
+/// Bins projected Gaussians into the tiles of `grid` in one pass, when at most `limit` tile
+/// intersections ([`pass_limit`]) need it: stage 1 on the device, the read-back of the exact
+/// total ([`exact_total`]), stage 2 on the device. Above `limit` nothing is emitted and the
+/// counts come back as [`PassOverflow`].
+pub fn try_bin(inputs: &SplatInputs, grid: TileGrid, limit: u64) -> Result<Binning, PassOverflow> {
     let n = inputs.len();
     let counts = Dispatch::splat_count(inputs.projected.clone().detach().into_dispatch(), grid);
-    let read_u64 = |t: &IntTensor<Dispatch>| -> Vec<u64> {
-        Tensor::<1, Int>::from_dispatch(t.clone())
-            .into_data()
-            .iter::<u64>()
-            .collect()
-    };
-    // The one readback per render: the intersection count sizes the next buffers.
-    let scanned = read_u64(&counts.total)[0];
-    // The scan sums in u32: when N × tiles could pass u32::MAX the total may have wrapped (and
-    // would then size the buffers too small), so the counts are summed again in u64. Each count
-    // is at most the tile count, so below that bound the u32 total is exact.
-    let bound = n as u64 * grid.num_tiles() as u64;
-    let exact = if bound > u32::MAX as u64 {
-        read_u64(&counts.sorted_counts)[..n].iter().sum::<u64>()
-    } else {
-        scanned
-    };
-    // The device's own binding limit (CubeCL asks the adapter for its largest).
-    let binding = crate::device::max_binding_bytes(&inputs.projected.device())
-        .unwrap_or(MAX_STORAGE_BINDING_BYTES);
-    let max_intersections = binding / 4;
-    assert!(
-        exact <= max_intersections,
-        "splat: {exact} tile intersections ({n} Gaussians over {}x{} tiles of a {}x{} image) \
-         exceed the {max_intersections} that fit one {} MiB storage binding of this device: \
-         lower the resolution or the Gaussian budget, or shrink oversized Gaussians",
-        grid.width.div_ceil(TILE_SIZE),
-        grid.height.div_ceil(TILE_SIZE),
-        grid.width,
-        grid.height,
-        binding >> 20
-    );
-    // The ordered backward keeps 9 floats per intersection in one binding.
-    let entry_bytes = ENTRY_GRADIENT_WIDTH as u64 * 4;
-    assert!(
-        !grid.deterministic || exact * entry_bytes <= binding,
-        "splat: {exact} tile intersections ({n} Gaussians on a {}x{} image) need {} MiB of \
-         per-intersection gradients in the deterministic mode, more than one {} MiB storage \
-         binding: turn kernels.deterministic off for this scene, or lower the resolution or \
-         the Gaussian budget",
-        grid.width,
-        grid.height,
-        (exact * entry_bytes) >> 20,
-        binding >> 20
-    );
+    // The one read-back per pass: the intersection count sizes the next buffers.
+    let exact = exact_total(&counts.sorted_counts, n);
+    if exact > limit {
+        return Err(PassOverflow {
+            needed: exact,
+            limit,
+        });
+    }
     let radii = Tensor::from_dispatch(counts.radii.clone());
     let lists = Dispatch::splat_emit(counts, exact as usize, grid);
-    Binning {
+    Ok(Binning {
         lists,
         radii,
         num_intersections: exact,
         grid,
-    }
+    })
+}
+
+/// [`try_bin`] at the device's own limit, for callers that bin one image in one pass.
+///
+/// Panics, naming the counts, when the intersections exceed what one pass holds (one storage
+/// binding of keys: [`MAX_INTERSECTIONS`] at 128 MiB; in the deterministic mode one binding of
+/// their 9 gradient floats, 3.7 M intersections at 128 MiB). [`crate::render`] splits such an
+/// image instead.
+pub fn bin(inputs: &SplatInputs, grid: TileGrid) -> Binning {
+    let limit = pass_limit(&inputs.projected.device(), &grid, 0);
+    try_bin(inputs, grid, limit).unwrap_or_else(|o| {
+        panic!(
+            "splat: {} tile intersections ({} Gaussians over {}x{} tiles of a {}x{} image) \
+             exceed the {} one binning pass holds on this device",
+            o.needed,
+            inputs.len(),
+            grid.width.div_ceil(TILE_SIZE),
+            grid.height.div_ceil(TILE_SIZE),
+            grid.width,
+            grid.height,
+            o.limit
+        )
+    })
 }
 
 /// Tensor-level outputs of [`splat`].
@@ -550,6 +592,24 @@ impl SplatInputs {
     /// Whether there are no Gaussians.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+
+    /// The inputs seen from a region of the image whose top-left pixel is (`x0`, `y0`): the
+    /// centres moved by (−x0, −y0) pixels, everything else as it is (the conic and depth do
+    /// not depend on where the image starts). Differentiable: the centres' gradient passes
+    /// through unchanged.
+    pub fn shifted(&self, x0: u32, y0: u32) -> Self {
+        let mut row = vec![0.0f32; PROJECTED_WIDTH];
+        row[P_MEAN2D] = -(x0 as f32);
+        row[P_MEAN2D + 1] = -(y0 as f32);
+        let shift = Tensor::<2>::from_data(
+            burn::tensor::TensorData::new(row, [1, PROJECTED_WIDTH]),
+            &self.projected.device(),
+        )
+        .cast(self.projected.dtype());
+        Self {
+            projected: self.projected.clone() + shift,
+        }
     }
 
     /// Adds `offset` `[N,2]` (pixels) to the centres: with a zero `offset` that requires a
