@@ -11,6 +11,37 @@ pub fn wgpu_device() -> Device {
     Device::wgpu(Default::default())
 }
 
+/// The device named `name`: `cpu` (burn's Flex CPU backend), `wgpu` (the default adapter,
+/// [`wgpu_device`]), `wgpu:cpu` (the CPU Vulkan adapter, e.g. lavapipe, as a device of its
+/// own), `wgpu:discrete:N`, `wgpu:integrated:N` or `wgpu:virtual:N` (the N-th such adapter).
+/// Two names of one adapter (`wgpu` and `wgpu:cpu` under lavapipe) are two devices, each with
+/// its own queue and memory. For configuration keys that list devices
+/// (`training.devices` of a harmonizer preset).
+pub fn named_device(name: &str) -> Result<Device, String> {
+    use burn::tensor::DeviceKind;
+    let indexed = |rest: &str| -> Result<usize, String> {
+        rest.parse()
+            .map_err(|_| format!("device `{name}`: `{rest}` is not an adapter index"))
+    };
+    let kind = match name.trim() {
+        "cpu" => return Ok(cpu_device()),
+        "wgpu" => DeviceKind::DefaultDevice,
+        "wgpu:cpu" => DeviceKind::Cpu,
+        other => match other.split_once(':').and_then(|(_, r)| r.split_once(':')) {
+            Some(("discrete", n)) => DeviceKind::DiscreteGpu(indexed(n)?),
+            Some(("integrated", n)) => DeviceKind::IntegratedGpu(indexed(n)?),
+            Some(("virtual", n)) => DeviceKind::VirtualGpu(indexed(n)?),
+            _ => {
+                return Err(format!(
+                    "unknown device `{name}` (known: cpu, wgpu, wgpu:cpu, wgpu:discrete:N, \
+                     wgpu:integrated:N, wgpu:virtual:N)"
+                ));
+            }
+        },
+    };
+    Ok(Device::wgpu(kind))
+}
+
 /// On a machine without a desktop session `XDG_RUNTIME_DIR` is unset, and Mesa's Vulkan
 /// loader prints "error: XDG_RUNTIME_DIR is invalid or not set" several times at start-up,
 /// which new users read as a failure. When it is unset (or not a directory), this points it at

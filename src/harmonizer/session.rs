@@ -302,7 +302,20 @@ pub fn run(options: &SessionOptions) -> Result<()> {
         preset.training.steps = s;
     }
     let render_device = crate::device::wgpu_device();
-    let device = network_device(&options.device, &render_device)?;
+    // `training.devices`: the first holds the model and the optimiser, the rest are
+    // data-parallel replicas; empty: `--device` alone.
+    let named: Vec<Device> = preset
+        .training
+        .devices
+        .iter()
+        .map(|name| {
+            crate::device::named_device(name).map_err(|e| anyhow::anyhow!("training.devices: {e}"))
+        })
+        .collect::<Result<_>>()?;
+    let device = match named.first() {
+        Some(first) => first.clone(),
+        None => network_device(&options.device, &render_device)?,
+    };
     let out = &options.out;
     let model_file = out.join(MODEL_FILE);
     if model_file.exists() && !options.resume {
@@ -344,7 +357,16 @@ pub fn run(options: &SessionOptions) -> Result<()> {
         validation_sets.len(),
         crate::device::adapter_name(&device)
     );
-    let mut trainer = HarmonizerTrainer::new(preset.clone(), scenes, &device)?;
+    let mut trainer = HarmonizerTrainer::new(preset.clone(), scenes, &device)?
+        .with_replicas(named.get(1..).unwrap_or(&[]));
+    if trainer.examples_per_step() > 1 {
+        println!(
+            "data-parallel: {} devices ({}), {} examples per step, gradients averaged on the first",
+            trainer.examples_per_step(),
+            preset.training.devices.join(", "),
+            trainer.examples_per_step()
+        );
+    }
     let mut history = History::default();
     if options.resume {
         let meta = trainer.resume(out)?;

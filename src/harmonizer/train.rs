@@ -14,7 +14,7 @@ use super::model::Harmonizer;
 use super::ttt::TokenWeighting;
 use anyhow::{Context, Result};
 use burn::module::{Module, ModuleMapper, Param, ParamId};
-use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamWConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -63,6 +63,13 @@ pub struct TrainingConfig {
     pub exposure_jitter: f32,
     /// Geometry models: per-view, per-channel white-balance gain half-range (0 = off).
     pub white_balance_jitter: f32,
+    /// Data-parallel devices (names as [`crate::device::named_device`] reads them: `cpu`,
+    /// `wgpu`, `wgpu:cpu`, `wgpu:discrete:N`, `wgpu:integrated:N`): each step trains one
+    /// example per device on a copy of the model there, the gradients are averaged on the
+    /// first device, which holds the optimiser, and one step is taken. A step then sees as
+    /// many examples as devices (step `s`'s are `s·K … s·K + K − 1`). Empty (default): the
+    /// one device of `--device`.
+    pub devices: Vec<String>,
 }
 
 impl TrainingConfig {
@@ -96,6 +103,7 @@ impl Default for TrainingConfig {
             geometry_fit: "configs/geometry-fit.toml".into(),
             exposure_jitter: 0.0,
             white_balance_jitter: 0.0,
+            devices: Vec::new(),
         }
     }
 }
@@ -252,6 +260,9 @@ pub struct HarmonizerTrainer {
     /// Training scenes.
     pub scenes: Vec<ViewSet>,
     device: Device,
+    /// The other data-parallel devices (autodiff), [`TrainingConfig::devices`] after the
+    /// first; empty on one device.
+    replicas: Vec<Device>,
 }
 
 impl HarmonizerTrainer {
@@ -285,7 +296,20 @@ impl HarmonizerTrainer {
             step: 0,
             scenes,
             device,
+            replicas: Vec::new(),
         })
+    }
+
+    /// This trainer with data-parallel replicas on `devices` besides its own
+    /// ([`TrainingConfig::devices`]): each step then trains `1 + devices.len()` examples.
+    pub fn with_replicas(mut self, devices: &[Device]) -> Self {
+        self.replicas = devices.iter().map(|d| d.clone().autodiff()).collect();
+        self
+    }
+
+    /// Examples each step trains: one per device.
+    pub fn examples_per_step(&self) -> usize {
+        1 + self.replicas.len()
     }
 
     /// The example of 0-based `step` (a function of the seed and step, so resumed runs repeat).
@@ -350,47 +374,96 @@ impl HarmonizerTrainer {
         )
     }
 
-    /// One optimisation step; returns the loss.
-    pub fn train_step(&mut self) -> Result<f32> {
+    /// The loss of example `index` for `model` on `device` (autodiff), scaled by `scale`.
+    fn example_loss(
+        &self,
+        model: &Harmonizer,
+        index: usize,
+        device: &Device,
+        scale: f32,
+    ) -> Result<Tensor<1>> {
         let s = self.preset.model.image_size;
         let masked_weight = self.preset.training.masked_weight;
         let loss = if self.preset.model.geometry {
-            let example = self.geometry_example_at(self.step)?;
-            let prediction = self.model.forward_geometry(&example.input, &self.device)?;
+            let example = self.geometry_example_at(index)?;
+            let prediction = model.forward_geometry(&example.input, device)?;
             reconstruction_loss(
                 prediction,
                 &example.target_rgb,
                 &example.hidden,
                 masked_weight,
                 s,
-                &self.device,
+                device,
             )
         } else {
-            let example = self.example_at(self.step);
-            let prediction = self.model.forward(&example.input, &self.device)?;
+            let example = self.example_at(index);
+            let prediction = model.forward(&example.input, device)?;
             reconstruction_loss(
                 prediction.reshape([s, s, 3]),
                 &example.target_rgb,
                 &example.hidden,
                 masked_weight,
                 s,
-                &self.device,
+                device,
             )
         };
-        let value: f32 = loss
-            .clone()
-            .into_data()
-            .convert::<f32>()
-            .try_into_vec::<f32>()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?[0];
-        let grads = GradientsParams::from_grads(loss.backward(), &self.model);
+        Ok(loss.mul_scalar(scale))
+    }
+
+    /// One optimisation step; returns the loss (the mean over the step's examples).
+    ///
+    /// With data-parallel replicas ([`Self::with_replicas`]) the step's examples are
+    /// `step·K + d` for the K devices: device `d` trains its own on a copy of the model
+    /// ([`Module::fork`]), its gradients (of the loss divided by K) come to the first device,
+    /// where [`GradientsAccumulator`] sums them in device order, and the optimiser takes one
+    /// step there. burn 0.22's collective `all_reduce` would keep every replica's optimiser
+    /// instead, but it runs on CUDA and the CubeCL CPU runtime only (wgpu answers "no device
+    /// transport", Flex has none: docs/harmonizer.md).
+    pub fn train_step(&mut self) -> Result<f32> {
+        let k = self.examples_per_step();
+        let scale = 1.0 / k as f32;
+        let read = |loss: &Tensor<1>| -> Result<f32> {
+            Ok(loss
+                .clone()
+                .into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?[0]
+                / scale)
+        };
+        let mut accumulator = GradientsAccumulator::<Harmonizer>::new();
+        // Read once every device's work is queued, so the devices overlap.
+        let mut losses = Vec::with_capacity(k);
+        for d in 0..k {
+            let index = self.step * k + d;
+            let (device, model) = if d == 0 {
+                (self.device.clone(), self.model.clone())
+            } else {
+                let device = self.replicas[d - 1].clone();
+                (device.clone(), self.model.clone().fork(&device))
+            };
+            let loss = self.example_loss(&model, index, &device, scale)?;
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            let grads = if d == 0 {
+                grads
+            } else {
+                grads.to_device(&self.device, &model)
+            };
+            accumulator.accumulate(&self.model, grads);
+            losses.push(loss);
+        }
+        let mut total = 0.0f32;
+        for loss in &losses {
+            total += read(loss)?;
+        }
+        let grads = accumulator.grads();
         let lr = learning_rate(&self.preset.training, self.step);
         let decayed = self.model.clone().map(&mut DecayMatrices {
             keep: (1.0 - lr * self.preset.training.weight_decay as f64) as f32,
         });
         self.model = self.optimizer.step(lr, decayed, grads);
         self.step += 1;
-        Ok(value)
+        Ok(total / k as f32)
     }
 
     /// Writes the optimiser state (`DIR/optimizer.HASH.bin`) and then the model
@@ -702,6 +775,60 @@ mod tests {
             views,
             points: None,
         }
+    }
+
+    #[test]
+    fn two_devices_train_as_one_device_with_both_examples() {
+        // Data-parallel on two devices (the CPU backend and the wgpu adapter) against the same
+        // two examples per step on the CPU backend alone: the same model up to the two
+        // backends' float rounding; one example per step trains another model.
+        let preset = HarmonizerPreset {
+            model: HarmonizerConfig::test_size(),
+            training: TrainingConfig {
+                steps: 2,
+                warmup: 1,
+                context_views: 3,
+                ..TrainingConfig::default()
+            },
+        };
+        let main = crate::device::named_device("cpu").expect("cpu");
+        let second = crate::device::named_device("wgpu").expect("wgpu");
+        let trained = |replicas: &[Device]| {
+            let mut t = HarmonizerTrainer::new(preset.clone(), vec![gradient_scene()], &main)
+                .expect("trainer")
+                .with_replicas(replicas);
+            let losses: Vec<f32> = (0..2).map(|_| t.train_step().expect("step")).collect();
+            (losses, values(t.model.embed.weight.val()))
+        };
+        let (parallel_losses, parallel) = trained(std::slice::from_ref(&second));
+        let (serial_losses, serial) = trained(std::slice::from_ref(&main));
+        let (_, alone) = trained(&[]);
+        let largest = |a: &[f32], b: &[f32]| {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max)
+        };
+        let differ = largest(&parallel, &serial);
+        let moved = largest(&alone, &serial);
+        eprintln!(
+            "two devices vs one: weights {differ:.2e} apart; one example per step: {moved:.2e}; \
+             losses {parallel_losses:?} vs {serial_losses:?}"
+        );
+        assert!(differ <= 1e-5, "weights differ by {differ:.2e}");
+        assert!(
+            moved > 100.0 * differ.max(1e-7),
+            "one example per step: {moved:.2e}"
+        );
+        for (p, s) in parallel_losses.iter().zip(&serial_losses) {
+            assert!((p - s).abs() <= 1e-5 * s.abs().max(1.0), "{p} vs {s}");
+        }
+        assert!(crate::device::named_device("wgpu:gpu").is_err());
+        assert!(
+            crate::device::named_device("wgpu:discrete:x")
+                .unwrap_err()
+                .contains("adapter index")
+        );
     }
 
     #[test]
