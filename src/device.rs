@@ -27,7 +27,10 @@ pub fn named_device(name: &str) -> Result<Device, String> {
         "cpu" => return Ok(cpu_device()),
         "wgpu" => DeviceKind::DefaultDevice,
         "wgpu:cpu" => DeviceKind::Cpu,
-        other => match other.split_once(':').and_then(|(_, r)| r.split_once(':')) {
+        other => match other
+            .strip_prefix("wgpu:")
+            .and_then(|rest| rest.split_once(':'))
+        {
             Some(("discrete", n)) => DeviceKind::DiscreteGpu(indexed(n)?),
             Some(("integrated", n)) => DeviceKind::IntegratedGpu(indexed(n)?),
             Some(("virtual", n)) => DeviceKind::VirtualGpu(indexed(n)?),

@@ -25,7 +25,7 @@ use std::path::Path;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainingConfig {
-    /// Optimiser steps (one example each).
+    /// Optimiser steps (one example each, one per device with [`Self::devices`]).
     pub steps: usize,
     /// Peak AdamW learning rate (docs/method.md CPU proposal: 1e-3).
     pub lr: f64,
@@ -431,9 +431,10 @@ impl HarmonizerTrainer {
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?[0]
                 / scale)
         };
-        let mut accumulator = GradientsAccumulator::<Harmonizer>::new();
-        // Read once every device's work is queued, so the devices overlap.
+        // Every device's forward and backward are queued first; the gradients move to the
+        // first device afterwards (a move syncs the device it leaves), so the devices overlap.
         let mut losses = Vec::with_capacity(k);
+        let mut per_device = Vec::with_capacity(k);
         for d in 0..k {
             let index = self.step * k + d;
             let (device, model) = if d == 0 {
@@ -443,14 +444,17 @@ impl HarmonizerTrainer {
                 (device.clone(), self.model.clone().fork(&device))
             };
             let loss = self.example_loss(&model, index, &device, scale)?;
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            per_device.push((GradientsParams::from_grads(loss.backward(), &model), model));
+            losses.push(loss);
+        }
+        let mut accumulator = GradientsAccumulator::<Harmonizer>::new();
+        for (d, (grads, model)) in per_device.into_iter().enumerate() {
             let grads = if d == 0 {
                 grads
             } else {
                 grads.to_device(&self.device, &model)
             };
             accumulator.accumulate(&self.model, grads);
-            losses.push(loss);
         }
         let mut total = 0.0f32;
         for loss in &losses {
@@ -824,6 +828,7 @@ mod tests {
             assert!((p - s).abs() <= 1e-5 * s.abs().max(1.0), "{p} vs {s}");
         }
         assert!(crate::device::named_device("wgpu:gpu").is_err());
+        assert!(crate::device::named_device("cpu:discrete:0").is_err());
         assert!(
             crate::device::named_device("wgpu:discrete:x")
                 .unwrap_err()

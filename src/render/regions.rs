@@ -92,8 +92,8 @@ pub struct SplitOutput {
 /// carries the stage timer and the deterministic mode; `requested` is
 /// `kernels.max_intersections` (0: the device's limit).
 ///
-/// Panics, naming the counts, when a single tile needs more intersections than one pass
-/// holds.
+/// A single tile above `requested` is binned at the device's own limit; panics, naming the
+/// counts, when a single tile needs more intersections than one binding holds.
 pub fn splat_regions(
     inputs: &SplatInputs,
     region: Region,
@@ -144,6 +144,10 @@ pub fn splat_regions(
         }
         Err(overflow) => {
             let Some((a, b, axis)) = region.halves() else {
+                // A tile alone above the configured limit goes at the device's own.
+                if requested != 0 {
+                    return splat_regions(inputs, region, stats_mask, config, grid, 0);
+                }
                 panic!("{}", single_tile_message(overflow, region, inputs.len()));
             };
             let first = splat_regions(inputs, a, stats_mask, config, grid, requested);
@@ -161,12 +165,12 @@ pub fn splat_regions(
 }
 
 /// The error of a tile no split can help: one tile's intersections (one per Gaussian over it)
-/// exceed a pass.
+/// exceed what one storage binding of the device holds.
 fn single_tile_message(overflow: PassOverflow, region: Region, n: usize) -> String {
     format!(
         "splat: the tile at pixel ({}, {}) alone needs {} intersections ({} Gaussians in the \
-         scene), more than the {} one binning pass holds: lower the Gaussian budget or raise \
-         kernels.max_intersections",
+         scene), more than the {} one storage binding of this device holds: lower the \
+         Gaussian budget",
         region.x0, region.y0, overflow.needed, n, overflow.limit
     )
 }

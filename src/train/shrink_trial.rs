@@ -43,7 +43,7 @@ pub(super) struct ShrunkEnd {
     state: KeptState,
     /// Its renders `[H,W,3]` of the views the trial is scored on ([`Trainer::proxy_views`]).
     scored: Vec<Tensor<3>>,
-    /// Its proxy renders and their iteration ([`Trainer::check_renders`]).
+    /// Its proxy renders and their iteration (the sizing memory's `check_renders`).
     check_renders: Option<(usize, Vec<Tensor<3>>)>,
 }
 

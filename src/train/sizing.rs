@@ -476,6 +476,21 @@ pub struct Measurement {
 }
 
 impl Measurement {
+    /// Whether this measurement's gain over `earlier` can be read: on training views (both
+    /// read there) any pair, as before; on validation views only the gain scored against
+    /// `earlier`'s own renders ([`Self::gain_db`]), since each level is read on the pixel set
+    /// of its own comparison. A switch between the two kinds (a resume across the change)
+    /// compares nothing.
+    pub fn comparable_to(&self, earlier: &Measurement) -> bool {
+        match (earlier.static_share, self.static_share) {
+            (None, None) => true,
+            (Some(_), Some(_)) => {
+                self.gain_db.is_some() && self.gain_from == Some(earlier.iteration)
+            }
+            _ => false,
+        }
+    }
+
     /// Whether the measurement may take part in a decision: read on training views, or on
     /// enough held-out static pixels (`sizing.min_static_share` of every view). Growth a
     /// measurement without evidence would score stays unscored, and a stop waits: what cannot
@@ -647,6 +662,11 @@ pub struct SizingState {
     /// no hold window to score it against ([`Self::record_scheduled`]).
     #[serde(default)]
     pub unscorable_holds: Vec<usize>,
+    /// Gaussians the fit started with under an automatic budget (`None`: a fixed budget, or
+    /// an older checkpoint): the count unscored growth is measured from when growth ran from
+    /// the first window on ([`Self::shrink_trial_due`]).
+    #[serde(default)]
+    pub initial_gaussians: Option<usize>,
 }
 
 /// The scheduled opacity resets of the two windows after a measurement at iteration `it`
@@ -695,6 +715,7 @@ impl SizingState {
             budget: initial_budget.map(|(n, cap)| {
                 (0..config.initial_grow_windows).fold(n, |b, _| grown(b, config.growth_step, cap))
             }),
+            initial_gaussians: initial_budget.map(|(n, _)| n),
             ..Self::default()
         }
     }
@@ -807,8 +828,13 @@ impl SizingState {
         (a, b): (&Measurement, &Measurement),
         c: &Measurement,
     ) {
+        // `b` and `c` carry the gains of the grow window and the hold after it; `a`'s own
+        // gain enters only through the hold before it (`q`, below).
         let judged = |m: &Measurement| !m.recovering && m.evidence(config);
-        if !judged(a) || !judged(b) || !judged(c) || !a.densifying {
+        if a.recovering || !judged(b) || !judged(c) || !a.densifying {
+            return;
+        }
+        if !b.comparable_to(a) {
             return;
         }
         let added = b.gaussians as f64 - a.gaussians as f64;
@@ -830,11 +856,12 @@ impl SizingState {
             && judged(p)
             && judged(q)
             && q.iteration == a.iteration
+            && q.comparable_to(p)
             && alike(p, q)
         {
             holds.push(rate(p, q));
         }
-        if alike(b, c) {
+        if alike(b, c) && c.comparable_to(b) {
             holds.push(rate(b, c));
         }
         if holds.is_empty() {
@@ -880,8 +907,11 @@ impl SizingState {
             .iter()
             .filter(|m| !m.recovering && m.evidence(config) && m.iteration >= run.earliest_stop)
             .collect();
-        let pairs: Vec<(&Measurement, &Measurement)> =
-            clean.windows(2).map(|w| (w[0], w[1])).collect();
+        let pairs: Vec<(&Measurement, &Measurement)> = clean
+            .windows(2)
+            .map(|w| (w[0], w[1]))
+            .filter(|(a, b)| b.comparable_to(a))
+            .collect();
         if pairs.len() < config.stop_patience {
             return;
         }
@@ -1021,13 +1051,15 @@ impl SizingState {
 
     /// Gaussians before the initial grow windows: those of the last measurement whose window
     /// could not grow before the first that could (the masked methods' delayed growth), else
-    /// 0 (growth ran from the first window on).
+    /// the count the fit started with ([`Self::initial_gaussians`]; 0 where unknown).
     fn count_before_growth(&self) -> usize {
         self.measurements
             .iter()
             .take_while(|m| !m.could_grow)
             .last()
-            .map_or(0, |m| m.gaussians)
+            .map(|m| m.gaussians)
+            .or(self.initial_gaussians)
+            .unwrap_or(0)
     }
 
     /// Gaussians at the end of the initial grow windows (the measurement that completed
@@ -1131,7 +1163,8 @@ pub fn sparse_sh_ceiling(config: &SizingConfig, num_views: usize, max_degree: u3
         .then(|| config.sparse_sh_degree.min(max_degree))
 }
 
-/// The views left out of all training for the SH decisions ([`SizingConfig::validation_views`]):
+/// The views left out of all training, read by the proxy, the SH decisions and the after-fit
+/// removals ([`SizingConfig::validation_views`]):
 /// `validation_views` indices spread evenly over `num_views`, half a spacing from view 0 (so
 /// they fall between the check views), or none when `auto_sh` is off or the capture has
 /// fewer than `validation_min_views` views.
@@ -1518,6 +1551,28 @@ mod tests {
             ),
             None,
             "the initial windows have not ended"
+        );
+        // Growth from the first window on (vanilla): measured from the count the fit
+        // started with.
+        let from_the_start = |initial: usize| SizingState {
+            measurements: [(100, 20_000), (200, 60_000)]
+                .into_iter()
+                .map(|(iteration, n)| measured(iteration, 25.0, n))
+                .collect(),
+            initial_gaussians: Some(initial),
+            ..SizingState::default()
+        };
+        let mut grown_from_start = at(800, false, false);
+        grown_from_start.gaussians = 60_000;
+        assert_eq!(
+            due(&from_the_start(5_000), &grown_from_start),
+            Some(20_000),
+            "grown from 5 000 unscored"
+        );
+        assert_eq!(
+            due(&from_the_start(60_000), &grown_from_start),
+            None,
+            "started at this count: nothing grew"
         );
         // The growth 300–500 scored below the threshold at 500 and was rewound to `gaussians`.
         let unscored_then_frozen = SizingState {
@@ -2078,12 +2133,16 @@ mod tests {
             let mut state = SizingState::new(&config, 0, 32, Some((1000, facts.gaussian_cap)));
             for w in 0..12 {
                 let n = state.budget.unwrap();
+                // Each gain scored against the previous measurement's renders, as on
+                // validation views.
                 state.record(
                     &config,
                     &facts,
                     Measurement {
                         static_share: Some(share),
                         densifying: true,
+                        gain_db: (w > 0).then_some(0.0),
+                        gain_from: (w > 0).then_some(w * 100),
                         ..measured((w + 1) * 100, 20.0, n)
                     },
                 );
@@ -2111,6 +2170,56 @@ mod tests {
             training_views.evidence(&config),
             "training views are read as before"
         );
+        // On validation views only a gain scored against the earlier renders compares.
+        let earlier = Measurement {
+            static_share: Some(0.5),
+            ..measured(100, 20.0, 1000)
+        };
+        let scored = Measurement {
+            static_share: Some(0.5),
+            gain_db: Some(0.1),
+            gain_from: Some(100),
+            ..measured(200, 25.0, 1000)
+        };
+        assert!(scored.comparable_to(&earlier));
+        let unscored = Measurement {
+            gain_db: None,
+            gain_from: None,
+            ..scored.clone()
+        };
+        assert!(
+            !unscored.comparable_to(&earlier),
+            "levels of two pixel sets"
+        );
+        assert!(
+            !scored.comparable_to(&training_views),
+            "training then validation views"
+        );
+        let flat = replay_unscored(&config);
+        assert!(
+            flat.stop.is_none(),
+            "levels alone do not stop a run read on validation views"
+        );
+    }
+
+    /// [`measurements_without_enough_static_pixels_neither_stop_nor_freeze`]'s flat run on
+    /// validation views with no gain scored against earlier renders (a resume every window).
+    fn replay_unscored(config: &SizingConfig) -> SizingState {
+        let facts = run(true, true, 0);
+        let mut state = SizingState::new(config, 0, 32, Some((1000, facts.gaussian_cap)));
+        for w in 0..12 {
+            let n = state.budget.unwrap();
+            state.record(
+                config,
+                &facts,
+                Measurement {
+                    static_share: Some(1.0),
+                    densifying: true,
+                    ..measured((w + 1) * 100, 20.0, n)
+                },
+            );
+        }
+        state
     }
 
     #[test]

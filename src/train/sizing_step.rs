@@ -21,9 +21,9 @@ const SH_HOLDOUT_SHARE: usize = 4;
 /// What the sizing keeps in memory between its measurements; none of it is checkpointed.
 #[derive(Default)]
 pub(super) struct SizingMemory {
-    /// The check-view renders `[H,W,3]` of the last measurement and that measurement's
-    /// iteration: the next measurement scores them and its own renders on the same pixels
-    /// ([`Measurement::gain_db`]).
+    /// The proxy views' renders `[H,W,3]` of the last measurement ([`Trainer::proxy_views`])
+    /// and that measurement's iteration: the next measurement scores them and its own renders
+    /// on the same pixels ([`Measurement::gain_db`]).
     pub(super) check_renders: Option<(usize, Vec<Tensor<3>>)>,
     /// The state at the start of the last `sizing.growth_patience` grow windows: what
     /// [`UnpaidGrowth::Rollback`] and [`UnpaidGrowth::Rewind`] restore when their growth did

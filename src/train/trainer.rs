@@ -604,8 +604,9 @@ impl Trainer {
         &self.training
     }
 
-    /// Indices of the views left out of all training for the SH decisions (empty when the
-    /// config or the capture leaves none out).
+    /// Indices of the views left out of all training, on which the sizing reads its proxy
+    /// (growth, stop, shrink trials), the SH decisions and the after-fit removals (empty when
+    /// the config or the capture leaves none out).
     pub fn validation_views(&self) -> &[usize] {
         &self.validation
     }

@@ -491,6 +491,12 @@ fn gaussians_centred_outside_the_image_get_the_references_gradients() {
         data.log_scales[3 * i..3 * i + 3].copy_from_slice(&[-0.7, -1.0, -0.9]);
     }
     let cam = camera(64, 48);
+    // The projection's frustum clamp (1.3× the half-extent, `FRUSTUM_MARGIN`) acts on some.
+    let limit_x = cam.cx / cam.fx + 0.3 * 0.5 * cam.width as f32 / cam.fx;
+    let clamped = (0..40)
+        .filter(|&i| (data.means[3 * i] / data.means[3 * i + 2]).abs() > limit_x)
+        .count();
+    assert!(clamped >= 5, "{clamped} Gaussians beyond the clamp");
     let options = RenderOptions {
         background: [0.1, 0.2, 0.3],
         ..RenderOptions::default()

@@ -128,20 +128,19 @@ fn split_statistics_and_positional_gradients_add_up_to_one_pass() {
 }
 
 #[test]
-fn a_tile_no_pass_can_hold_is_refused_with_its_counts() {
+fn a_tile_above_the_configured_limit_goes_at_the_devices_own() {
+    // One intersection per pass cannot hold any tile: each tile alone is binned at the
+    // device's limit instead, and the image is the one-pass image.
     let (data, cam) = scene();
     let g = upload(&data, &wgpu());
-    let err = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        render(&g, &cam, &options(1, false))
-    }))
-    .expect_err("a one-intersection pass cannot hold a tile");
-    let text = err
-        .downcast_ref::<String>()
-        .cloned()
-        .or_else(|| err.downcast_ref::<&str>().map(|s| s.to_string()))
-        .unwrap_or_default();
+    let whole = render(&g, &cam, &options(0, false));
+    let tiny = render(&g, &cam, &options(1, false));
+    assert_eq!(tiny.intersections, whole.intersections);
     assert!(
-        text.contains("alone needs") && text.contains("kernels.max_intersections"),
-        "{text}"
+        tiny.passes > 8,
+        "passes of a tile or a few: {}",
+        tiny.passes
     );
+    let error = max_abs_diff(&values(tiny.rgba()), &values(whole.rgba()));
+    assert!(error < 1e-5, "{error:.2e}");
 }

@@ -334,6 +334,7 @@ fn the_sizing_proxy_reads_the_validation_views_static_pixels() {
 fn a_proxy_read_on_too_few_static_pixels_is_no_evidence() {
     let trainer = measured_with_distractors(Cover::MostOfIt);
     let cfg = &trainer.config.sizing;
+    assert_eq!(trainer.sizing.measurements.len(), 2);
     for m in &trainer.sizing.measurements {
         assert!(m.static_share.unwrap() < cfg.min_static_share, "{m:?}");
         assert!(!m.evidence(cfg), "{m:?}");
