@@ -98,7 +98,69 @@ impl HeldOutPixels {
         let pixels: Vec<Option<Tensor<2>>> = self.pixels.iter().cloned().map(Some).collect();
         trainer.mean_photo_psnr(&self.views, renders, &pixels)
     }
+
+    /// The reading of the decisions on the Gaussian count: [`Self::colour_fitted_psnr`] under
+    /// `sizing.held_out_colour_fit`, else [`Self::psnr`].
+    pub fn count_psnr(&self, trainer: &Trainer, renders: &[Tensor<3>]) -> f64 {
+        if trainer.config.sizing.held_out_colour_fit {
+            self.colour_fitted_psnr(trainer, renders)
+        } else {
+            self.psnr(trainer, renders)
+        }
+    }
+
+    /// Mean PSNR of `renders` (as in [`Self::psnr`]) after each view's own least-squares
+    /// affine colour fit `a_c · R + b_c` per channel over its static pixels, dB: what the
+    /// render shows up to the view's exposure and white balance, which no step fitted. Each
+    /// render gets its own fit, so two models are compared each at its best colour match.
+    pub fn colour_fitted_psnr(&self, trainer: &Trainer, renders: &[Tensor<3>]) -> f64 {
+        assert_eq!(
+            renders.len(),
+            self.views.len(),
+            "one render per held-out view"
+        );
+        let total: f64 = self
+            .views
+            .iter()
+            .zip(renders)
+            .zip(&self.pixels)
+            .map(|((&v, render), mask)| {
+                colour_fitted_view_psnr(render.clone(), trainer.views[v].image(), mask.clone())
+            })
+            .sum();
+        total / self.views.len().max(1) as f64
+    }
 }
+
+/// PSNR of `render` against `photo` (`[H,W,3]`) over `mask` (`[H,W]` in {0,1}) after the
+/// least-squares affine fit per channel of the render to the photo over the mask, dB. Fewer
+/// than 2 pixels: the plain masked PSNR.
+fn colour_fitted_view_psnr(render: Tensor<3>, photo: Tensor<3>, mask: Tensor<2>) -> f64 {
+    let [h, w, c] = render.dims();
+    let m = mask.reshape([h, w, 1]);
+    let count = m.clone().sum().into_scalar::<f32>() as f64;
+    if count < 2.0 {
+        return crate::metrics::masked_psnr(render, photo, m.reshape([h, w]));
+    }
+    let n = count as f32;
+    // Per-channel means, centred products and the fit `a = cov / var`, `b = m_p − a·m_r`.
+    let mean = |t: Tensor<3>| (t * m.clone()).sum_dim(0).sum_dim(1).div_scalar(n);
+    let (mr, mp) = (mean(render.clone()), mean(photo.clone()));
+    let (dr, dp) = (render.clone() - mr.clone(), photo.clone() - mp.clone());
+    let var = mean(dr.clone() * dr.clone());
+    let cov = mean(dr * dp);
+    let a = cov / var.clamp_min(COLOUR_FIT_MIN_VARIANCE);
+    let b = mp - a.clone() * mr;
+    let fitted = render * a + b;
+    let se = ((fitted - photo).powi_scalar(2) * m)
+        .sum()
+        .into_scalar::<f32>() as f64;
+    -10.0 * (se / (count * c as f64)).max(1e-20).log10()
+}
+
+/// Smallest render variance per channel a colour fit divides by: a flat render channel gets
+/// a gain near 0 and its photo's mean, not a division by 0.
+const COLOUR_FIT_MIN_VARIANCE: f32 = 1e-8;
 
 impl Trainer {
     /// The held-out static pixels of `views` (see the module docs) for a comparison of the
@@ -183,5 +245,45 @@ impl Trainer {
             return self.sh_check_views();
         }
         Vec::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn image(values: Vec<f32>, device: &burn::tensor::Device) -> Tensor<3> {
+        let n = values.len() / 3;
+        Tensor::from_data(TensorData::new(values, [1, n, 3]), device)
+    }
+
+    #[test]
+    fn the_colour_fit_removes_a_views_exposure_and_keeps_what_it_cannot_fit() {
+        let device = crate::device::cpu_device();
+        let n = 200;
+        let photo: Vec<f32> = (0..3 * n)
+            .map(|i| 0.1 + 0.8 * ((i as f32 * 0.618_034).fract()))
+            .collect();
+        // The same scene under another exposure and white balance: gain and offset per channel.
+        let exposed: Vec<f32> = photo
+            .iter()
+            .enumerate()
+            .map(|(i, &p)| [0.8, 0.9, 1.1][i % 3] * p + [0.05, -0.02, 0.01][i % 3])
+            .collect();
+        let mask = Tensor::<2>::ones([1, n], &device);
+        let (p, e) = (image(photo.clone(), &device), image(exposed, &device));
+        let plain = crate::metrics::masked_psnr(e.clone(), p.clone(), mask.clone());
+        let fitted = colour_fitted_view_psnr(e, p.clone(), mask.clone());
+        assert!(plain < 30.0 && fitted > 60.0, "plain {plain:.1}, fitted {fitted:.1} dB");
+        // Per-pixel errors no affine map removes stay: noise of ±0.05 reads about the same.
+        let noisy: Vec<f32> = photo
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| x + 0.05 * if (i * 7919) % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        let noisy = image(noisy, &device);
+        let plain = crate::metrics::masked_psnr(noisy.clone(), p.clone(), mask.clone());
+        let fitted = colour_fitted_view_psnr(noisy, p, mask);
+        assert!((fitted - plain).abs() < 0.5, "plain {plain:.2}, fitted {fitted:.2} dB");
     }
 }

@@ -168,8 +168,8 @@ impl Trainer {
         let pixels = self
             .held_out_static_pixels(&views, &[&full_renders, &shrunk.scored])
             .context("sizing: the shrink trial's static pixels")?;
-        let full_psnr = pixels.psnr(self, &full_renders);
-        let shrunk_psnr = pixels.psnr(self, &shrunk.scored);
+        let full_psnr = pixels.count_psnr(self, &full_renders);
+        let shrunk_psnr = pixels.count_psnr(self, &shrunk.scored);
         let config = self.config.sizing.clone();
         // Too few static pixels to tell what the removed Gaussians paid: keep the whole model
         // (the trial is still recorded with its readings).

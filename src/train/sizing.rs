@@ -293,6 +293,15 @@ pub struct SizingConfig {
     /// threshold `min_gain_db_per_1k` per 1 000 — each at least the threshold that admitted
     /// it (`sh_min_gain_db`, `min_gain_db_per_1k`), and never more than `max_loss_db`.
     pub max_drop_share: f64,
+    /// The decisions on the Gaussian count (the proxy's growth scores and stop, the shrink
+    /// trials, the final prune) read each held-out view after a per-view, per-channel affine
+    /// colour fit of the render to the photo over its static pixels (`src/train/held_out.rs`):
+    /// a view no step trained on keeps its own exposure and white balance, which no count of
+    /// Gaussians fits, and on the benchmark's exposure-jittered row that error hid what 20 000
+    /// Gaussians bought (whole 26.05 dB, shrunk 26.07: two trials cut the model to 3 461 and
+    /// the test views lost 0.22 dB against the fixed preset; docs/sizing.md). The SH decisions
+    /// read without it: a band can fit exposure, and the fit would hide what that costs.
+    pub held_out_colour_fit: bool,
     /// Hard cap on the steps under `schedule.iterations = "auto"`.
     pub iteration_cap: usize,
     /// No automatic stop before this iteration (nor before densification and the staged loop
@@ -334,6 +343,7 @@ impl Default for SizingConfig {
             sparse_sh_degree: 1,
             sh_drop_psnr: 45.0,
             static_outlier_factor: 3.0,
+            held_out_colour_fit: true,
             min_static_share: 0.25,
             max_drop_share: 0.5,
             iteration_cap: 10_000,

@@ -459,7 +459,7 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
     }
     let held_out_reference = evidence
         .as_ref()
-        .map(|(h, renders)| h.psnr(trainer, &renders[0]));
+        .map(|(h, renders)| h.count_psnr(trainer, &renders[0]));
     let held_out = evidence.map(|(h, _)| h);
     let (reference, weight) = renders_and_weights(trainer, &full, degree)?;
     let order = prune_order(&weight, cfg.prune_max_fraction);
@@ -482,7 +482,8 @@ pub fn final_prune(trainer: &mut Trainer) -> anyhow::Result<Pruned> {
         let allowed = allowed_prune_loss(&cfg, k);
         let held_out_loss = match (&held_out, held_out_reference) {
             (Some(h), Some(before)) => {
-                let after = h.psnr(trainer, &renders_of(trainer, &candidate, degree, &h.views));
+                let after =
+                    h.count_psnr(trainer, &renders_of(trainer, &candidate, degree, &h.views));
                 let loss = psnr_difference(before, after);
                 // NaN (a broken render) fails the bound.
                 if loss.is_nan() || loss > allowed {

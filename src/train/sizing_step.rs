@@ -404,12 +404,12 @@ impl Trainer {
             let pixels = self
                 .held_out_static_pixels(&views, &references)
                 .context("sizing: the proxy measurement's static pixels")?;
-            let psnr = pixels.psnr(self, &renders);
+            let psnr = pixels.count_psnr(self, &renders);
             ProxyScores {
                 psnr,
                 gain: previous
                     .as_ref()
-                    .map(|(from, previous)| (psnr - pixels.psnr(self, previous), *from)),
+                    .map(|(from, previous)| (psnr - pixels.count_psnr(self, previous), *from)),
                 static_share: Some(pixels.view_shares.iter().copied().fold(1.0, f64::min)),
             }
         };
