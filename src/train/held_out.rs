@@ -274,7 +274,10 @@ mod tests {
         let (p, e) = (image(photo.clone(), &device), image(exposed, &device));
         let plain = crate::metrics::masked_psnr(e.clone(), p.clone(), mask.clone());
         let fitted = colour_fitted_view_psnr(e, p.clone(), mask.clone());
-        assert!(plain < 30.0 && fitted > 60.0, "plain {plain:.1}, fitted {fitted:.1} dB");
+        assert!(
+            plain < 30.0 && fitted > 60.0,
+            "plain {plain:.1}, fitted {fitted:.1} dB"
+        );
         // Per-pixel errors no affine map removes stay: noise of ±0.05 reads about the same.
         let noisy: Vec<f32> = photo
             .iter()
@@ -284,6 +287,9 @@ mod tests {
         let noisy = image(noisy, &device);
         let plain = crate::metrics::masked_psnr(noisy.clone(), p.clone(), mask.clone());
         let fitted = colour_fitted_view_psnr(noisy, p, mask);
-        assert!((fitted - plain).abs() < 0.5, "plain {plain:.2}, fitted {fitted:.2} dB");
+        assert!(
+            (fitted - plain).abs() < 0.5,
+            "plain {plain:.2}, fitted {fitted:.2} dB"
+        );
     }
 }

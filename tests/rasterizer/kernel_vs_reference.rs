@@ -69,6 +69,28 @@ fn compare_gradients(
     compare_gradients_with(seed, n, w, h, atomics, tile_kernel, Default::default());
 }
 
+/// [`gradients`] of `data` seen by `cam` with `options` on the kernel path (wgpu) and on the
+/// f64 reference (Flex).
+fn kernel_and_reference_gradients(
+    data: &GaussianData,
+    cam: &Camera,
+    options: RenderOptions,
+) -> ([Vec<f64>; 5], [Vec<f64>; 5]) {
+    let kernel = gradients(
+        &upload(data, &wgpu().autodiff()),
+        cam,
+        Rasterizer::Kernel,
+        options.clone(),
+    );
+    let reference = gradients(
+        &upload(data, &cpu64().autodiff()),
+        cam,
+        Rasterizer::Reference,
+        options,
+    );
+    (kernel, reference)
+}
+
 fn compare_gradients_with(
     seed: u64,
     n: usize,
@@ -88,18 +110,7 @@ fn compare_gradients_with(
         kernels,
         ..RenderOptions::default()
     };
-    let kernel = gradients(
-        &upload(&data, &wgpu().autodiff()),
-        &cam,
-        Rasterizer::Kernel,
-        options.clone(),
-    );
-    let reference = gradients(
-        &upload(&data, &cpu64().autodiff()),
-        &cam,
-        Rasterizer::Reference,
-        options,
-    );
+    let (kernel, reference) = kernel_and_reference_gradients(&data, &cam, options);
     for (name, (k, r)) in PARAM_NAMES.iter().zip(kernel.iter().zip(&reference)) {
         let rel = relative_l2(k, r);
         eprintln!(
@@ -501,18 +512,7 @@ fn gaussians_centred_outside_the_image_get_the_references_gradients() {
         background: [0.1, 0.2, 0.3],
         ..RenderOptions::default()
     };
-    let kernel = gradients(
-        &upload(&data, &wgpu().autodiff()),
-        &cam,
-        Rasterizer::Kernel,
-        options.clone(),
-    );
-    let reference = gradients(
-        &upload(&data, &cpu64().autodiff()),
-        &cam,
-        Rasterizer::Reference,
-        options,
-    );
+    let (kernel, reference) = kernel_and_reference_gradients(&data, &cam, options);
     for (name, (k, r)) in PARAM_NAMES.iter().zip(kernel.iter().zip(&reference)) {
         let rel = relative_l2(k, r);
         eprintln!(
