@@ -100,11 +100,10 @@ impl Trainer {
         {
             return renders.clone();
         }
-        let degree = self.sh_degree_at(self.iteration.max(1));
-        self.proxy_views()
-            .iter()
-            .map(|&v| self.render_at(&self.views[v].camera, degree))
-            .collect()
+        self.views_renders(
+            &self.proxy_views(),
+            self.sh_degree_at(self.iteration.max(1)),
+        )
     }
 
     /// Last iteration of the running trial's branches (`None`: no running trial).

@@ -497,7 +497,7 @@ impl Trainer {
     }
 
     /// Renders `[H,W,3]` of views `views` by the model now at SH degree `degree`.
-    fn views_renders(&self, views: &[usize], degree: u32) -> Vec<Tensor<3>> {
+    pub(super) fn views_renders(&self, views: &[usize], degree: u32) -> Vec<Tensor<3>> {
         views
             .iter()
             .map(|&v| self.render_at(&self.views[v].camera, degree))

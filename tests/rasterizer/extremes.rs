@@ -242,6 +242,16 @@ fn render_against_the_nearest(
     out
 }
 
+/// The tile grid of a 2048² image (16 384 tiles).
+fn grid_2048(deterministic: bool) -> TileGrid {
+    TileGrid {
+        width: 2048,
+        height: 2048,
+        profile_stages: false,
+        deterministic,
+    }
+}
+
 #[test]
 fn more_intersections_than_one_storage_binding_holds_are_rendered_in_passes() {
     // 2 100 × 16 384 = 34 406 400 intersections, more than the 33 554 432 keys of one 128 MiB
@@ -273,12 +283,7 @@ fn the_deterministic_modes_gradients_past_one_binding_are_rendered_in_passes() {
         },
         ..RenderOptions::default()
     };
-    let grid = TileGrid {
-        width: 2048,
-        height: 2048,
-        profile_stages: false,
-        deterministic: true,
-    };
+    let grid = grid_2048(true);
     let limit = splat::pass_limit(&wgpu(), &grid, 0);
     let out = render_against_the_nearest(&covering(250), 2048, options);
     eprintln!(
@@ -301,12 +306,7 @@ fn an_intersection_total_past_u32_is_counted_exactly_not_wrapped() {
         prisplat::render::project_config(&cam, 0),
     );
     let inputs = splat::SplatInputs::from_packed(packed);
-    let grid = TileGrid {
-        width: 2048,
-        height: 2048,
-        profile_stages: false,
-        deterministic: false,
-    };
+    let grid = grid_2048(false);
     let limit = splat::pass_limit(&wgpu(), &grid, 0);
     let overflow = splat::try_bin(&inputs, grid, limit)
         .err()

@@ -191,7 +191,8 @@ pub struct TileCounts<B: Backend> {
     pub sorted_counts: IntTensor<B>,
     /// `[N]` exclusive scan of `sorted_counts`: where each Gaussian's intersections start.
     pub offsets: IntTensor<B>,
-    /// `[1]` sum of the tile counts in `u32` (wraps past `u32::MAX`: see [`bin`]).
+    /// `[1]` sum of the tile counts in `u32` (wraps past `u32::MAX`), written by the scan; the
+    /// binning reads the exact total from `sorted_counts` instead ([`try_bin`]).
     pub total: IntTensor<B>,
     /// `[N]` screen radius in pixels, 0 when culled.
     pub radii: FloatTensor<B>,
