@@ -7,7 +7,7 @@
 //! (`prisplat::render::kernel_tuning`), alternating in one process, and writes nothing;
 //! `-- --ab-step NAME` does the same for the whole 100k-Gaussian step (`NAME` = `deterministic`:
 //! the atomic backward against the deterministic mode). `-- --densify` times one
-//! `densify_and_prune` at 1M Gaussians.
+//! `densify_and_prune` at 1M Gaussians, its host and its device decisions alternating (A/B).
 
 #![allow(deprecated)]
 mod common;
@@ -317,10 +317,12 @@ const DENSIFY_SH_DEGREE: u32 = 2;
 
 /// `--densify`: one `densify_and_prune` at 1M garden Gaussians (SH degree 2, Adam moments
 /// present) with statistics that make ~8 % of them candidates (half clone, half split) and
-/// prune ~5 %, each rep on a fresh copy; prints the median seconds (a device sync before the
-/// clock stops) and the counts.
+/// prune ~5 %, each rep on a fresh copy, the host path and the device path alternating;
+/// prints each path's median seconds (a device sync before the clock stops) and the counts.
 fn densify_bench(garden: &common::Garden, device: &burn::tensor::Device) -> Result<()> {
-    use prisplat::train::density::{DensifyStep, DensityStats, densify_and_prune};
+    use prisplat::train::density::{DensifyReport, DensifyStep, DensityStats};
+    use prisplat::train::density_device::densify_and_prune_on_device;
+    use prisplat::train::density_host::densify_and_prune_on_host;
     let data = prisplat::train::trainer::with_sh_degree(
         &garden_gaussians(garden, DENSIFY_GAUSSIANS),
         DENSIFY_SH_DEGREE,
@@ -362,35 +364,48 @@ fn densify_bench(garden: &common::Garden, device: &burn::tensor::Device) -> Resu
         .collect();
     params.opacity_logits.value = Tensor::from_floats(faint.as_slice(), device);
     let config = prisplat::train::config::DensifyConfig::default();
-    let mut times = Vec::new();
-    let mut report = None;
+    let step = DensifyStep {
+        config: &config,
+        extent: 1.0,
+        iteration: 1000,
+        max_gaussians: 2 * n,
+        seed: 7,
+    };
+    // The two paths alternate, each rep on a fresh copy; the first rep of each is a warm-up.
+    type Path = fn(&mut GaussianParams, &DensityStats, &DensifyStep) -> DensifyReport;
+    let paths: [(&str, Path); 2] = [
+        (
+            "host decisions (5 floats per Gaussian read back)",
+            densify_and_prune_on_host,
+        ),
+        (
+            "device decisions (6 counts read back)",
+            densify_and_prune_on_device,
+        ),
+    ];
+    let mut times = vec![Vec::new(); paths.len()];
+    let mut reports = vec![None; paths.len()];
     for rep in 0..4 {
-        let mut copy = params.clone();
-        device.sync()?;
-        let start = Instant::now();
-        let r = densify_and_prune(
-            &mut copy,
-            &stats,
-            &DensifyStep {
-                config: &config,
-                extent: 1.0,
-                iteration: 1000,
-                max_gaussians: 2 * n,
-                seed: 7,
-            },
-        );
-        copy.means.value.clone().slice([0..1, 0..1]).into_data();
-        if rep > 0 {
-            times.push(start.elapsed().as_secs_f64());
+        for (p, (_, run)) in paths.iter().enumerate() {
+            let mut copy = params.clone();
+            device.sync()?;
+            let start = Instant::now();
+            let r = run(&mut copy, &stats, &step);
+            device.sync()?;
+            if rep > 0 {
+                times[p].push(start.elapsed().as_secs_f64());
+            }
+            reports[p] = Some(r);
         }
-        report = Some(r);
     }
-    println!(
-        "densify_and_prune at {n} Gaussians (SH {DENSIFY_SH_DEGREE}): median {:.3} s over {} reps ({:?})",
-        median(times.clone()),
-        times.len(),
-        report.expect("one rep ran")
-    );
+    for (p, (label, _)) in paths.iter().enumerate() {
+        println!(
+            "densify_and_prune at {n} Gaussians (SH {DENSIFY_SH_DEGREE}), {label}: median {:.3} s over {} reps ({:?})",
+            median(times[p].clone()),
+            times[p].len(),
+            reports[p].expect("one rep ran")
+        );
+    }
     Ok(())
 }
 

@@ -27,6 +27,7 @@ pub mod plot;
 pub mod ply;
 pub mod random;
 pub mod render;
+pub mod row_order;
 pub mod scene;
 pub mod synthetic;
 pub mod train;

@@ -51,6 +51,28 @@ impl<const D: usize> ParamTensor<D> {
         self.value = Tensor::cat(vec![self.value.clone(), rows], 0);
     }
 
+    /// Rebuilds the rows as `[value at keep; fresh]` in one gather and one concatenation per
+    /// tensor: kept rows keep their moments, fresh rows start at zero. `keep`: `[K]` row index
+    /// (`None`: no row kept); `fresh`: `[F, …]` new rows (`None`: none). Densification's single
+    /// assembly of survivors, clones and children: on lavapipe at 1M Gaussians each extra pass
+    /// over the moments costs about a second.
+    pub fn rebuild(&mut self, keep: Option<&Tensor<1, Int>>, fresh: Option<Tensor<D>>) {
+        assert!(
+            keep.is_some() || fresh.is_some(),
+            "a rebuild keeps or adds rows (burn holds no empty tensors)"
+        );
+        let select = |t: &Tensor<D>| keep.map(|k| t.clone().select(0, k.clone()));
+        if let Some(state) = &mut self.state {
+            let zeros = fresh
+                .as_ref()
+                .map(|f| Tensor::<D>::zeros(f.dims(), &f.device()));
+            let m = &mut state.momentum;
+            m.moment_1 = join_rows(select(&m.moment_1), zeros.clone());
+            m.moment_2 = join_rows(select(&m.moment_2), zeros);
+        }
+        self.value = join_rows(select(&self.value), fresh);
+    }
+
     /// Zeroes both moments (Inria's opacity reset replaces the optimiser state with zeros).
     pub fn reset_moments(&mut self) {
         if let Some(state) = &mut self.state {
@@ -63,5 +85,14 @@ impl<const D: usize> ParamTensor<D> {
     /// An autodiff leaf of the value whose gradient the backward pass retains.
     pub fn leaf(&self) -> Tensor<D> {
         self.value.clone().autodiff().require_grad()
+    }
+}
+
+/// `a` then `b` along rows, whichever are present (at least one is).
+fn join_rows<const D: usize>(a: Option<Tensor<D>>, b: Option<Tensor<D>>) -> Tensor<D> {
+    match (a, b) {
+        (Some(a), Some(b)) => Tensor::cat(vec![a, b], 0),
+        (Some(t), None) | (None, Some(t)) => t,
+        (None, None) => unreachable!("ParamTensor::rebuild checks that one is present"),
     }
 }

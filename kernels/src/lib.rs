@@ -1,4 +1,4 @@
-//! CubeCL kernels of the PriSplat tile rasterizer, and nothing else.
+//! CubeCL kernels of the PriSplat tile rasterizer, its SSIM loss and its row ordering.
 //!
 //! The pipeline (host orchestration lives in `prisplat::render::splat`):
 //!
@@ -12,13 +12,15 @@
 //! 5. [`rasterize::native::rasterize_backward`] / [`rasterize::cas::rasterize_backward`] — the
 //!    reverse walk, gradients accumulated with float atomics or a compare-and-swap loop.
 //!
-//! Also [`ssim`]: the fused SSIM loss forward/backward.
+//! Also [`ssim`]: the fused SSIM loss forward/backward; [`order`]: sort keys that rank rows by
+//! a float on the device (density control sorts and compacts its rows with the radix sort).
 //!
 //! Conventions: pixel centres at `(x + 0.5, y + 0.5)`; conics are the upper triangle `(a, b, c)`
 //! of the inverse 2D covariance; all buffers are flat and contiguous.
 
 pub mod binning;
 pub mod constants;
+pub mod order;
 pub mod project;
 pub mod radix;
 pub mod rasterize;

@@ -6,6 +6,8 @@ pub mod checkpoint;
 pub mod config;
 pub mod density;
 pub mod density_control;
+pub mod density_device;
+pub mod density_host;
 pub mod eval;
 pub mod exposure;
 pub mod harmonize;

@@ -180,15 +180,19 @@ impl GaussianParams {
 
     /// Keeps the Gaussians at `rows` (values and moments).
     pub fn select_rows(&mut self, rows: &[u32]) {
-        let idx = row_index(rows, &self.means.value.device());
-        self.means.select_rows(&idx);
-        self.log_scales.select_rows(&idx);
-        self.quats.select_rows(&idx);
-        self.sh_dc.select_rows(&idx);
+        self.select_rows_at(&row_index(rows, &self.means.value.device()));
+    }
+
+    /// Keeps the Gaussians at the device index `idx [K]` (values and moments, in that order).
+    pub fn select_rows_at(&mut self, idx: &Tensor<1, Int>) {
+        self.means.select_rows(idx);
+        self.log_scales.select_rows(idx);
+        self.quats.select_rows(idx);
+        self.sh_dc.select_rows(idx);
         if let Some(rest) = &mut self.sh_rest {
-            rest.select_rows(&idx);
+            rest.select_rows(idx);
         }
-        self.opacity_logits.select_rows(&idx);
+        self.opacity_logits.select_rows(idx);
     }
 
     /// Appends host Gaussians (same SH degree) with zero moments.
@@ -249,18 +253,61 @@ impl GaussianParams {
         if rows.is_empty() {
             return;
         }
-        let idx = row_index(rows, &self.means.value.device());
-        fn dup<const D: usize>(p: &mut ParamTensor<D>, idx: &Tensor<1, Int>) {
-            let rows = p.value.clone().select(0, idx.clone());
-            p.append_rows(rows);
+        self.duplicate_rows_at(&row_index(rows, &self.means.value.device()));
+    }
+
+    /// The values of the Gaussians at the device index `idx [K]`, in that order (no moments).
+    pub fn rows_at(&self, idx: &Tensor<1, Int>) -> GaussianTensors {
+        let t = self.tensors();
+        GaussianTensors {
+            means: t.means.select(0, idx.clone()),
+            log_scales: t.log_scales.select(0, idx.clone()),
+            quats: t.quats.select(0, idx.clone()),
+            sh_dc: t.sh_dc.select(0, idx.clone()),
+            sh_rest: t.sh_rest.map(|rest| rest.select(0, idx.clone())),
+            opacity_logits: t.opacity_logits.select(0, idx.clone()),
         }
-        dup(&mut self.means, &idx);
-        dup(&mut self.log_scales, &idx);
-        dup(&mut self.quats, &idx);
-        dup(&mut self.sh_dc, &idx);
+    }
+
+    /// Appends device Gaussians (same SH degree) with zero moments.
+    pub fn append_tensors(&mut self, rows: GaussianTensors) {
+        self.means.append_rows(rows.means);
+        self.log_scales.append_rows(rows.log_scales);
+        self.quats.append_rows(rows.quats);
+        self.sh_dc.append_rows(rows.sh_dc);
+        if let (Some(rest), Some(new)) = (&mut self.sh_rest, rows.sh_rest) {
+            rest.append_rows(new);
+        }
+        self.opacity_logits.append_rows(rows.opacity_logits);
+    }
+
+    /// Rebuilds the set as the Gaussians at `keep [K]` (with their moments) followed by `fresh`
+    /// (zero moments), one gather and one concatenation per tensor ([`ParamTensor::rebuild`]).
+    /// At least one of the two is present.
+    pub fn rebuild(&mut self, keep: Option<&Tensor<1, Int>>, fresh: Option<GaussianTensors>) {
+        let (means, log_scales, quats, sh_dc, sh_rest, opacity) = match fresh {
+            Some(f) => (
+                Some(f.means),
+                Some(f.log_scales),
+                Some(f.quats),
+                Some(f.sh_dc),
+                f.sh_rest,
+                Some(f.opacity_logits),
+            ),
+            None => (None, None, None, None, None, None),
+        };
+        self.means.rebuild(keep, means);
+        self.log_scales.rebuild(keep, log_scales);
+        self.quats.rebuild(keep, quats);
+        self.sh_dc.rebuild(keep, sh_dc);
         if let Some(rest) = &mut self.sh_rest {
-            dup(rest, &idx);
+            rest.rebuild(keep, sh_rest);
         }
-        dup(&mut self.opacity_logits, &idx);
+        self.opacity_logits.rebuild(keep, opacity);
+    }
+
+    /// Appends copies of the Gaussians at the device index `idx [K]` with zero moments.
+    pub fn duplicate_rows_at(&mut self, idx: &Tensor<1, Int>) {
+        self.append_tensors(self.rows_at(idx));
     }
 }

@@ -6,6 +6,7 @@
 
 #[path = "../common/mod.rs"]
 mod common;
+mod density;
 mod sizing;
 mod sizing_held_out;
 use burn::tensor::{Device, Tensor, TensorData};

@@ -63,8 +63,9 @@ fn use_native_atomics(mode: AtomicMode, tensor: &CubeTensor) -> bool {
 }
 
 /// Allocation helper bound to one client/device.
-struct Alloc<'a> {
-    like: &'a CubeTensor,
+pub(crate) struct Alloc<'a> {
+    /// The tensor whose client and device new buffers share.
+    pub(crate) like: &'a CubeTensor,
 }
 
 impl Alloc<'_> {
@@ -77,7 +78,7 @@ impl Alloc<'_> {
         )
     }
     /// Uninitialised `u32` buffer of `len.max(1)` elements (no zero-size bindings).
-    fn u32s(&self, len: usize) -> CubeTensor {
+    pub(crate) fn u32s(&self, len: usize) -> CubeTensor {
         self.empty(Shape::new([len.max(1)]), DType::U32)
     }
     fn zeros(&self, shape: Shape, dtype: DType) -> CubeTensor {
@@ -90,7 +91,8 @@ impl Alloc<'_> {
     }
 }
 
-fn elementwise(client: &Client, n: usize) -> (CubeCount, CubeDim) {
+/// Launch shape of one thread per element over `n` elements.
+pub(crate) fn elementwise(client: &Client, n: usize) -> (CubeCount, CubeDim) {
     let dim = CubeDim::new_1d(WORKGROUP);
     (
         cubecl::calculate_cube_count_elemwise(client, n.max(1), dim),
@@ -116,7 +118,11 @@ fn blocks_of(n: usize, block: usize) -> usize {
 
 /// Exclusive scan of the first `n` `u32`s of `input`. Returns the scanned buffer and a
 /// one-element buffer holding the total.
-fn scan_exclusive(alloc: &Alloc, input: &CubeTensor, n: usize) -> (CubeTensor, CubeTensor) {
+pub(crate) fn scan_exclusive(
+    alloc: &Alloc,
+    input: &CubeTensor,
+    n: usize,
+) -> (CubeTensor, CubeTensor) {
     let client = &alloc.like.client;
     let num_blocks = blocks(n);
     let output = alloc.u32s(n);
@@ -147,7 +153,7 @@ fn scan_exclusive(alloc: &Alloc, input: &CubeTensor, n: usize) -> (CubeTensor, C
 }
 
 /// Stable LSD radix sort of `n` (key, value) pairs on the low `bits` bits of the keys.
-fn radix_sort(
+pub(crate) fn radix_sort(
     alloc: &Alloc,
     mut keys: CubeTensor,
     mut values: CubeTensor,

@@ -19,7 +19,7 @@
 //! `Autodiff` (hand-written backward in [`autodiff`]).
 
 mod autodiff;
-mod cube;
+pub(crate) mod cube;
 
 use burn::backend::fusion::custom::TensorSpec;
 use burn::backend::tensor::{FloatTensor, IntTensor};
