@@ -64,12 +64,68 @@ impl OutlierMap {
         }
     }
 
+    /// The map closed by a `side × side` square (dilation, then erosion; `side` odd, 1 =
+    /// unchanged): gaps narrower than `side` between outliers close, isolated outliers keep
+    /// their size. A distractor the fit has partly reconstructed in its own view leaves its
+    /// textured or edge pixels above the gate and its flat inside below it; closing returns
+    /// that inside to the map. Outside the image counts as not outlier (an unbounded plane),
+    /// so closing only ever adds outliers.
+    pub fn closed(&self, side: usize) -> Self {
+        if side <= 1 {
+            return self.clone();
+        }
+        // On a canvas padded by the radius (false there, as on an unbounded plane), so that
+        // neither the border nor a blob touching it changes what closing does.
+        let r = side / 2;
+        let (pw, ph) = (self.width + 2 * r, self.height + 2 * r);
+        let mut padded = vec![false; pw * ph];
+        for (i, v) in self.values().iter().enumerate() {
+            padded[(i / self.width + r) * pw + i % self.width + r] = *v > 0.5;
+        }
+        let dilated = box_filter(&padded, pw, ph, r, true);
+        let eroded = box_filter(&dilated, pw, ph, r, false);
+        let closed: Vec<bool> = (0..self.height * self.width)
+            .map(|i| eroded[(i / self.width + r) * pw + i % self.width + r])
+            .collect();
+        let mut words = vec![0u16; self.words.len()];
+        for (i, _) in closed.iter().enumerate().filter(|(_, b)| **b) {
+            words[i / BITS_PER_WORD] |= 1 << (i % BITS_PER_WORD);
+        }
+        Self {
+            height: self.height,
+            width: self.width,
+            words,
+        }
+    }
+
     /// The map as 0/1 values, `[h][w]` row-major.
     pub fn values(&self) -> Vec<f32> {
         (0..self.height * self.width)
             .map(|i| f32::from(self.words[i / BITS_PER_WORD] >> (i % BITS_PER_WORD) & 1))
             .collect()
     }
+}
+
+/// Binary dilation (`any`) or erosion (not `any`) of a `[h][w]` map by a square of half-side
+/// `radius`, separably: rows, then columns; windows are cut at the map's edge.
+fn box_filter(bits: &[bool], width: usize, height: usize, radius: usize, any: bool) -> Vec<bool> {
+    let pass = |src: &[bool], len: usize, lines: usize, at: &dyn Fn(usize, usize) -> usize| {
+        let mut out = vec![false; src.len()];
+        for line in 0..lines {
+            for i in 0..len {
+                let (lo, hi) = (i.saturating_sub(radius), (i + radius).min(len - 1));
+                let mut window = (lo..=hi).map(|j| src[at(line, j)]);
+                out[at(line, i)] = if any {
+                    window.any(|b| b)
+                } else {
+                    window.all(|b| b)
+                };
+            }
+        }
+        out
+    };
+    let rows = pass(bits, width, height, &|y, x| y * width + x);
+    pass(&rows, height, width, &|x, y| y * width + x)
 }
 
 /// Shape of one view's stored map in a checkpoint (`None`: the view has none yet).
@@ -148,6 +204,35 @@ impl OutlierMaps {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn closing_fills_gaps_inside_a_blob_and_keeps_isolated_outliers() {
+        // 12×9: a ring of outliers around a 3×3 hole, and a diagonal pair in the far corner.
+        let (w, h) = (12, 9);
+        let mut r = vec![0.0f32; w * h];
+        for y in 1..6 {
+            for x in 1..6 {
+                let inside = (2..5).contains(&x) && (2..5).contains(&y);
+                if !inside {
+                    r[y * w + x] = 1.0;
+                }
+            }
+        }
+        r[7 * w + 10] = 1.0;
+        r[8 * w + 11] = 1.0;
+        let map = OutlierMap::new(&r, w, h, 0.5);
+        let closed = map.closed(5).values();
+        for y in 1..6 {
+            for x in 1..6 {
+                assert_eq!(closed[y * w + x], 1.0, "({x}, {y}) closed");
+            }
+        }
+        assert_eq!(closed[7 * w + 10], 1.0, "the isolated outliers stay …");
+        assert_eq!(closed[8 * w + 11], 1.0, "… in the corner too");
+        let set = closed.iter().filter(|&&v| v > 0.5).count();
+        assert_eq!(set, 27, "the 5×5 blob and the pair, nothing else");
+        assert_eq!(map.closed(1), map);
+    }
 
     #[test]
     fn the_threshold_is_the_maps_own_median_plus_its_mad() {

@@ -402,7 +402,8 @@ impl DistractorMask {
     fn store_gate(&mut self, view: usize, residual: &[f32], w: usize, h: usize) {
         if self.config.residual_gate > 0.0 {
             let threshold = gate::outlier_threshold(residual, self.config.residual_gate);
-            self.outliers.maps[view] = Some(gate::OutlierMap::new(residual, w, h, threshold));
+            let map = gate::OutlierMap::new(residual, w, h, threshold);
+            self.outliers.maps[view] = Some(map.closed(self.config.gate_closing));
         }
     }
 

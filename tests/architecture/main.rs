@@ -4,7 +4,7 @@
 //! | layer | modules |
 //! |---|---|
 //! | 0 base | hash, host, device, image_io, weights, camera, gaussians, optim, plot, ply, random |
-//! | 1 render | render (kernels' host side), fused_ssim, metrics, lpips, synthetic, init |
+//! | 1 render | render (kernels' host side), fused_ssim, row_order, metrics, lpips, synthetic, init |
 //! | 2 data | scene (its loaders, splits, user masks) |
 //! | 3 model pieces | mask, harmonizer (the model: config, model, ttt, rays, warp, masks, fill, checkpoint, shipped) |
 //! | 4 train | train (trainer, stages, density control, sizing, the event) |
@@ -37,6 +37,7 @@ const LAYERS: &[(&str, u8)] = &[
     ("lpips", 1),
     ("synthetic", 1),
     ("init", 1),
+    ("row_order", 1),
     ("scene", 2),
     ("mask", 3),
     ("harmonizer", 3),
