@@ -538,6 +538,31 @@ impl TrainConfig {
                 "must be ≥ 1 or \"auto\"",
             ));
         }
+        let limit = crate::render::splat::MAX_GAUSSIANS;
+        for (key, count) in [
+            (
+                "model.max_gaussians",
+                match self.model.max_gaussians {
+                    Count::Fixed(n) => n,
+                    Count::Auto => 0,
+                },
+            ),
+            ("sizing.gaussian_cap", self.sizing.gaussian_cap),
+            ("model.random_init_count", self.model.random_init_count),
+            (
+                "model.point_bootstrap_max_gaussians",
+                self.model.point_bootstrap_max_gaussians,
+            ),
+        ] {
+            if count > limit {
+                return Err(range(
+                    key,
+                    count.to_string(),
+                    "must be at most 67 107 840 (one render's scan over the Gaussians: \
+                     65 535 blocks of 1 024)",
+                ));
+            }
+        }
         let scale = self.model.random_init_scale;
         if !(scale.is_finite() && scale > 0.0 && scale <= 1.0) {
             return Err(range(
@@ -861,6 +886,27 @@ mod tests {
             text.contains("intervall") && text.contains("x.toml"),
             "{text}"
         );
+    }
+
+    #[test]
+    fn gaussian_budgets_above_one_renders_scan_are_refused_naming_the_key() {
+        for key in [
+            "model.max_gaussians",
+            "sizing.gaussian_cap",
+            "model.random_init_count",
+            "model.point_bootstrap_max_gaussians",
+        ] {
+            let mut config = TrainConfig::default();
+            let over = crate::render::splat::MAX_GAUSSIANS + 1;
+            match key {
+                "model.max_gaussians" => config.model.max_gaussians = Count::Fixed(over),
+                "sizing.gaussian_cap" => config.sizing.gaussian_cap = over,
+                "model.random_init_count" => config.model.random_init_count = over,
+                _ => config.model.point_bootstrap_max_gaussians = over,
+            }
+            let err = config.validate("big.toml").unwrap_err().to_string();
+            assert!(err.contains(key) && err.contains("67 107 840"), "{err}");
+        }
     }
 
     #[test]

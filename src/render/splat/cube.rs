@@ -33,7 +33,7 @@ use prisplat_kernels::rasterize::{
 use prisplat_kernels::scan::{add_block_offsets, scan_blocks};
 
 /// Largest number of 1024-element blocks one scan / radix launch covers (one cube per block
-/// along x, the dispatch limit of WebGPU/Vulkan).
+/// along x, the dispatch limit of WebGPU/Vulkan; `super::MAX_GAUSSIANS` is its scan bound).
 const MAX_BLOCKS: usize = 65_535;
 /// With `enabled` (`KernelTuning::profile_stages`): waits for the device, prints the time
 /// since `start` under `label` and restarts the clock.

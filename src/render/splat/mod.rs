@@ -158,6 +158,11 @@ pub const MAX_STORAGE_BINDING_BYTES: u64 = 128 << 20;
 /// u32 keys (33 554 432; a device with larger bindings holds more).
 pub const MAX_INTERSECTIONS: u64 = MAX_STORAGE_BINDING_BYTES / 4;
 
+/// Most Gaussians one render bins: its scan over the Gaussians' tile counts launches one cube
+/// per 1 024 (`BLOCK`) along x, at most 65 535 (WebGPU's and Vulkan's dispatch limit), so
+/// 67 107 840. The configuration refuses budgets above it (`TrainConfig::validate`).
+pub const MAX_GAUSSIANS: usize = 65_535 * prisplat_kernels::constants::BLOCK as usize;
+
 /// The image a binning is for, pixels (tiles of `TILE_SIZE`² pixels).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct TileGrid {
