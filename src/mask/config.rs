@@ -79,11 +79,11 @@ pub struct MaskConfig {
     /// excluded only where its view's latest residual exceeds `median + gate·1.4826·MAD` of that
     /// residual map (2: beyond the view's static noise). 0: off, the reference code's mask.
     pub residual_gate: f64,
-    /// Side of the square that closes each view's gate map (dilation then erosion; odd, 1 =
-    /// off): holes narrower than this inside a distractor whose flat inside the fit has partly
-    /// reconstructed go back to the mask (`mask::gate::OutlierMap::closed`; issue 42's
-    /// recall).
-    pub gate_closing: usize,
+    /// Hysteresis of the gate, in the same robust deviations (`1.4826·MAD`): pixels within this
+    /// many below the gate join the outliers where 4-connected to one above it (0 = off;
+    /// `mask::gate::OutlierMap::with_hysteresis`). Distractors partly coloured like the scene
+    /// behind them keep only their edges and other colours above the gate.
+    pub gate_hysteresis: f64,
     /// Residual percentile below which pixels must be static (0.6).
     pub lower_percentile: f64,
     /// Residual percentile above which pixels may not be static (0.8).
@@ -123,7 +123,7 @@ impl Default for MaskConfig {
             threshold: 0.25,
             erosion: 7,
             residual_gate: 2.0,
-            gate_closing: 1,
+            gate_hysteresis: 0.0,
             lower_percentile: 0.6,
             upper_percentile: 0.8,
             upper_mad_factor: 0.0,
@@ -172,9 +172,11 @@ impl MaskConfig {
         )?;
         check(self.erosion % 2 == 1, "erosion", "must be odd (1 = off)")?;
         check(
-            self.gate_closing % 2 == 1,
-            "gate_closing",
-            "must be odd (1 = off)",
+            self.gate_hysteresis.is_finite()
+                && self.gate_hysteresis >= 0.0
+                && self.gate_hysteresis <= self.residual_gate,
+            "gate_hysteresis",
+            "must be in [0, residual_gate]",
         )?;
         check(
             self.residual_gate.is_finite() && self.residual_gate >= 0.0,

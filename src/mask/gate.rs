@@ -49,51 +49,52 @@ pub struct OutlierMap {
 impl OutlierMap {
     /// The map of `residuals` (`[height][width]`) above `threshold`.
     pub fn new(residuals: &[f32], width: usize, height: usize, threshold: f32) -> Self {
+        Self::with_hysteresis(residuals, width, height, threshold, threshold)
+    }
+
+    /// The map of `residuals` (`[height][width]`) above `threshold`, grown by hysteresis: a
+    /// pixel above `low` (≤ `threshold`) is an outlier too when a 4-connected path of pixels
+    /// above `low` joins it to one above `threshold`. A distractor whose colour is close to the
+    /// scene behind it in parts leaves those parts below the gate, while its edges and its
+    /// other colours stand out; the growth returns the connected remainder (on fox high the
+    /// gate alone kept recall 0.69–0.88: docs/masks.md). NaN counts as above both: a broken
+    /// render explains nothing.
+    pub fn with_hysteresis(
+        residuals: &[f32],
+        width: usize,
+        height: usize,
+        threshold: f32,
+        low: f32,
+    ) -> Self {
         assert_eq!(residuals.len(), width * height, "a [h][w] residual map");
-        let mut words = vec![0u16; (width * height).div_ceil(BITS_PER_WORD)];
-        for (i, &r) in residuals.iter().enumerate() {
-            // NaN counts as unexplained: a broken render explains nothing.
-            if r > threshold || r.is_nan() {
-                words[i / BITS_PER_WORD] |= 1 << (i % BITS_PER_WORD);
+        let above = |i: usize, t: f32| residuals[i] > t || residuals[i].is_nan();
+        let mut outlier: Vec<bool> = (0..residuals.len()).map(|i| above(i, threshold)).collect();
+        if low < threshold {
+            // Flood fill from every seed through pixels above `low`.
+            let mut stack: Vec<usize> = (0..outlier.len()).filter(|&i| outlier[i]).collect();
+            while let Some(i) = stack.pop() {
+                let (x, y) = (i % width, i / width);
+                let neighbours = [
+                    (x > 0).then(|| i - 1),
+                    (x + 1 < width).then(|| i + 1),
+                    (y > 0).then(|| i - width),
+                    (y + 1 < height).then(|| i + width),
+                ];
+                for j in neighbours.into_iter().flatten() {
+                    if !outlier[j] && above(j, low) {
+                        outlier[j] = true;
+                        stack.push(j);
+                    }
+                }
             }
+        }
+        let mut words = vec![0u16; (width * height).div_ceil(BITS_PER_WORD)];
+        for (i, _) in outlier.iter().enumerate().filter(|(_, o)| **o) {
+            words[i / BITS_PER_WORD] |= 1 << (i % BITS_PER_WORD);
         }
         Self {
             height,
             width,
-            words,
-        }
-    }
-
-    /// The map closed by a `side × side` square (dilation, then erosion; `side` odd, 1 =
-    /// unchanged): gaps narrower than `side` between outliers close, isolated outliers keep
-    /// their size. A distractor the fit has partly reconstructed in its own view leaves its
-    /// textured or edge pixels above the gate and its flat inside below it; closing returns
-    /// that inside to the map. Outside the image counts as not outlier (an unbounded plane),
-    /// so closing only ever adds outliers.
-    pub fn closed(&self, side: usize) -> Self {
-        if side <= 1 {
-            return self.clone();
-        }
-        // On a canvas padded by the radius (false there, as on an unbounded plane), so that
-        // neither the border nor a blob touching it changes what closing does.
-        let r = side / 2;
-        let (pw, ph) = (self.width + 2 * r, self.height + 2 * r);
-        let mut padded = vec![false; pw * ph];
-        for (i, v) in self.values().iter().enumerate() {
-            padded[(i / self.width + r) * pw + i % self.width + r] = *v > 0.5;
-        }
-        let dilated = box_filter(&padded, pw, ph, r, true);
-        let eroded = box_filter(&dilated, pw, ph, r, false);
-        let closed: Vec<bool> = (0..self.height * self.width)
-            .map(|i| eroded[(i / self.width + r) * pw + i % self.width + r])
-            .collect();
-        let mut words = vec![0u16; self.words.len()];
-        for (i, _) in closed.iter().enumerate().filter(|(_, b)| **b) {
-            words[i / BITS_PER_WORD] |= 1 << (i % BITS_PER_WORD);
-        }
-        Self {
-            height: self.height,
-            width: self.width,
             words,
         }
     }
@@ -104,28 +105,6 @@ impl OutlierMap {
             .map(|i| f32::from(self.words[i / BITS_PER_WORD] >> (i % BITS_PER_WORD) & 1))
             .collect()
     }
-}
-
-/// Binary dilation (`any`) or erosion (not `any`) of a `[h][w]` map by a square of half-side
-/// `radius`, separably: rows, then columns; windows are cut at the map's edge.
-fn box_filter(bits: &[bool], width: usize, height: usize, radius: usize, any: bool) -> Vec<bool> {
-    let pass = |src: &[bool], len: usize, lines: usize, at: &dyn Fn(usize, usize) -> usize| {
-        let mut out = vec![false; src.len()];
-        for line in 0..lines {
-            for i in 0..len {
-                let (lo, hi) = (i.saturating_sub(radius), (i + radius).min(len - 1));
-                let mut window = (lo..=hi).map(|j| src[at(line, j)]);
-                out[at(line, i)] = if any {
-                    window.any(|b| b)
-                } else {
-                    window.all(|b| b)
-                };
-            }
-        }
-        out
-    };
-    let rows = pass(bits, width, height, &|y, x| y * width + x);
-    pass(&rows, height, width, &|x, y| y * width + x)
 }
 
 /// Shape of one view's stored map in a checkpoint (`None`: the view has none yet).
@@ -206,32 +185,24 @@ mod tests {
     use super::*;
 
     #[test]
-    fn closing_fills_gaps_inside_a_blob_and_keeps_isolated_outliers() {
-        // 12×9: a ring of outliers around a 3×3 hole, and a diagonal pair in the far corner.
-        let (w, h) = (12, 9);
-        let mut r = vec![0.0f32; w * h];
-        for y in 1..6 {
-            for x in 1..6 {
-                let inside = (2..5).contains(&x) && (2..5).contains(&y);
-                if !inside {
-                    r[y * w + x] = 1.0;
-                }
-            }
-        }
-        r[7 * w + 10] = 1.0;
-        r[8 * w + 11] = 1.0;
-        let map = OutlierMap::new(&r, w, h, 0.5);
-        let closed = map.closed(5).values();
-        for y in 1..6 {
-            for x in 1..6 {
-                assert_eq!(closed[y * w + x], 1.0, "({x}, {y}) closed");
-            }
-        }
-        assert_eq!(closed[7 * w + 10], 1.0, "the isolated outliers stay …");
-        assert_eq!(closed[8 * w + 11], 1.0, "… in the corner too");
-        let set = closed.iter().filter(|&&v| v > 0.5).count();
-        assert_eq!(set, 27, "the 5×5 blob and the pair, nothing else");
-        assert_eq!(map.closed(1), map);
+    fn hysteresis_grows_seeds_through_connected_pixels_above_the_low_threshold() {
+        // One row of 10: a seed at 3 (0.9), its neighbours 0.4 (above low 0.3, below the gate
+        // 0.5) on 1–2 and 4–5, then 0.1 at 6, and 0.4 again at 7–8 with no seed of its own.
+        let r = [0.0, 0.4, 0.4, 0.9, 0.4, 0.4, 0.1, 0.4, 0.4, 0.0];
+        let grown = OutlierMap::with_hysteresis(&r, 10, 1, 0.5, 0.3).values();
+        assert_eq!(
+            grown,
+            vec![0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0]
+        );
+        assert_eq!(
+            OutlierMap::with_hysteresis(&r, 10, 1, 0.5, 0.5),
+            OutlierMap::new(&r, 10, 1, 0.5),
+            "low = threshold: the plain gate"
+        );
+        // 4-connectivity: a column in a 3×3 map joins a seed below it, a diagonal does not.
+        let r = [0.4, 0.0, 0.0, 0.4, 0.0, 0.4, 0.9, 0.0, 0.0];
+        let grown = OutlierMap::with_hysteresis(&r, 3, 3, 0.5, 0.3).values();
+        assert_eq!(grown, vec![1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
     }
 
     #[test]

@@ -401,9 +401,12 @@ impl DistractorMask {
     /// `mask.residual_gate = 0`).
     fn store_gate(&mut self, view: usize, residual: &[f32], w: usize, h: usize) {
         if self.config.residual_gate > 0.0 {
-            let threshold = gate::outlier_threshold(residual, self.config.residual_gate);
-            let map = gate::OutlierMap::new(residual, w, h, threshold);
-            self.outliers.maps[view] = Some(map.closed(self.config.gate_closing));
+            let gate = self.config.residual_gate;
+            let threshold = gate::outlier_threshold(residual, gate);
+            let low = gate::outlier_threshold(residual, gate - self.config.gate_hysteresis);
+            self.outliers.maps[view] = Some(gate::OutlierMap::with_hysteresis(
+                residual, w, h, threshold, low,
+            ));
         }
     }
 
