@@ -224,8 +224,11 @@ fn event_log(
             t.steps, t.groups, t.seconds, t.first_loss, t.last_loss
         )
     });
+    let candidates = s.candidates.as_ref().map_or(String::new(), |c| {
+        format!("\nharmonize.score_dir: fill candidates {}", c.summary())
+    });
     format!(
-        "harmonised {} of {} training views at iteration {} ({:.1} s; not harmonised: {} without masked pixels, {} without relevant Gaussians, {} with too few supports, {} with a supervised share of masked pixels below harmonize.min_fill_share; {} floater Gaussians left out of the event's renders{tuning})",
+        "harmonised {} of {} training views at iteration {} ({:.1} s; not harmonised: {} without masked pixels, {} without relevant Gaussians, {} with too few supports, {} with a supervised share of masked pixels below harmonize.min_fill_share; {} floater Gaussians left out of the event's renders{tuning}){candidates}",
         event.harmonized,
         trainer.views.len(),
         step.iteration,

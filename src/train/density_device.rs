@@ -17,9 +17,12 @@ use super::density::{
 use super::density_host::most_opaque_rows;
 use super::params::GaussianParams;
 use crate::gaussians::GaussianTensors;
+use crate::random::standard_normal;
 use crate::row_order::{count_set, order_descending, set_rows_first};
 use burn::tensor::activation::sigmoid;
-use burn::tensor::{Bool, Distribution, IndexingUpdateOp, Int, Tensor};
+use burn::tensor::{Bool, IndexingUpdateOp, Int, Tensor, TensorData};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
 
 /// What each Gaussian of the set before growth becomes, as `[N]` device flags.
 struct RowDecisions {
@@ -85,17 +88,36 @@ fn cat_rows(a: GaussianTensors, b: GaussianTensors) -> GaussianTensors {
     }
 }
 
-/// The new rows: copies of the Gaussians at `clones`, then the children of those at
-/// `split_parents` (each listed once; two children each), or `None` when both are empty.
+/// The split parents of one densification and which of their children survive the prune.
+struct SplitRows {
+    /// Every split parent's row, ascending (each listed once).
+    parents: Tensor<1, Int>,
+    /// `[N]` flags of the parents whose children are kept and how many are set; `None` keeps
+    /// every child.
+    keep: Option<(Tensor<1, Bool>, usize)>,
+}
+
+/// The new rows: copies of the Gaussians at `clones`, then the kept children of `split` (two
+/// per parent), or `None` when both are empty. Every split parent's children are drawn, kept
+/// or not, so the draws follow the host path's sequence.
 fn new_rows(
     params: &GaussianParams,
     clones: Option<Tensor<1, Int>>,
-    split_parents: Option<Tensor<1, Int>>,
+    split: Option<SplitRows>,
     seed: u64,
 ) -> Option<GaussianTensors> {
     let clones = clones.map(|rows| params.rows_at(&rows));
-    let children =
-        split_parents.map(|rows| split_children(params.rows_at(&children_of(rows)), seed));
+    let children = split.and_then(|split| {
+        let child_parents = children_of(split.parents);
+        let all = split_children(params.rows_at(&child_parents), seed);
+        match split.keep {
+            None => Some(all),
+            Some((flags, kept)) => {
+                let child_flags = flags.int().select(0, child_parents).equal_elem(1);
+                set_rows(child_flags, SPLIT_CHILDREN * kept).map(|rows| all.select_rows(&rows))
+            }
+        }
+    });
     match (clones, children) {
         (Some(a), Some(b)) => Some(cat_rows(a, b)),
         (a, b) => a.or(b),
@@ -129,12 +151,11 @@ pub fn densify_and_prune_on_device(
         // The prune would empty the set: grow it whole, then keep the most opaque (the host
         // path's rule, on the same grown set: split parents included).
         let all = Tensor::<1, Int>::arange(0..n as i64, &params.means.value.device());
-        let fresh = new_rows(
-            params,
-            set_rows(d.clone, counts.cloned),
-            set_rows(d.split, counts.split),
-            step.seed,
-        );
+        let split = set_rows(d.split, counts.split).map(|parents| SplitRows {
+            parents,
+            keep: None,
+        });
+        let fresh = new_rows(params, set_rows(d.clone, counts.cloned), split, step.seed);
         params.rebuild(Some(&all), fresh);
         let opacity = crate::host::to_host(
             sigmoid(params.opacity_logits.value.clone()),
@@ -148,10 +169,14 @@ pub fn densify_and_prune_on_device(
         report.pruned = grown - counts.split - kept;
         if kept != n || counts.kept != n {
             let survivors = set_rows(d.keep, counts.kept);
+            let split = set_rows(d.split.clone(), counts.split).map(|parents| SplitRows {
+                parents,
+                keep: Some((d.split.bool_and(d.child_keeps), counts.kept_split)),
+            });
             let fresh = new_rows(
                 params,
                 set_rows(d.clone.bool_and(d.clone_keeps), counts.kept_clones),
-                set_rows(d.split.bool_and(d.child_keeps), counts.kept_split),
+                split,
                 step.seed,
             );
             params.rebuild(survivors.as_ref(), fresh);
@@ -260,14 +285,18 @@ fn read_counts(d: &RowDecisions) -> DecisionCounts {
 }
 
 /// The children of `parents` (each parent's row already repeated once per child): positions
-/// sampled from the parent's Gaussian, `μ + R(q)·(ε ⊙ σ)` with `ε ~ N(0, I)` from the device's
-/// generator seeded with `seed`, scales divided by 1.6, everything else copied (Inria
-/// `densify_and_split`). A zero quaternion rotates by nothing, as on the host.
+/// sampled from the parent's Gaussian, `μ + R(q)·(ε ⊙ σ)` with `ε ~ N(0, I)` drawn on the host
+/// from a generator seeded with `seed` (the host path's draws, in its order: 12 bytes per child
+/// uploaded), scales divided by 1.6, everything else copied (Inria `densify_and_split`). A zero
+/// quaternion rotates by nothing, as on the host. Not the device's generator: burn seeds one
+/// generator per process, so a fit beside another (tests, several trainers) would draw from a
+/// sequence the other moved, and a run would not repeat.
 fn split_children(parents: GaussianTensors, seed: u64) -> GaussianTensors {
     let [k, _] = parents.means.dims();
     let device = parents.means.device();
-    device.seed(seed);
-    let noise = Tensor::<2>::random([k, 3], Distribution::Normal(0.0, 1.0), &device);
+    let mut rng = StdRng::seed_from_u64(seed);
+    let noise: Vec<f32> = (0..k * 3).map(|_| standard_normal(&mut rng)).collect();
+    let noise = Tensor::<2>::from_data(TensorData::new(noise, [k, 3]), &device);
     let offset = noise * parents.log_scales.clone().exp();
     let q = parents.quats.clone();
     let norm = q.clone().powi_scalar(2).sum_dim(1).sqrt();

@@ -101,6 +101,11 @@ pub struct HarmonizeConfig {
     /// Its examples replace the target's render inside each random mask by a flat colour
     /// ([`super::harmonize_tune::TuneExample::new`]).
     pub tune_withhold_render: bool,
+    /// Diagnostic (issue 42 §2; [`super::harmonize_scores`]): a folder of clean training images
+    /// under the views' file names (a benchmark's `clean/`). When set, the event scores each
+    /// of the geometry model's fill candidates inside every harmonised view's mask against them
+    /// at S and logs it. Empty (the default): no scoring.
+    pub score_dir: String,
 }
 
 impl Default for HarmonizeConfig {
@@ -133,6 +138,7 @@ impl Default for HarmonizeConfig {
             // The offline presets' `masked_weight`.
             tune_masked_weight: 1.0,
             tune_withhold_render: true,
+            score_dir: String::new(),
         }
     }
 }
@@ -283,6 +289,8 @@ pub struct EventSummary {
     pub floaters: usize,
     /// The fine-tuning before the fill (`harmonize.tune_steps` > 0, geometry models).
     pub tuning: Option<super::harmonize_tune::TuneReport>,
+    /// The fill candidates inside the masks against the clean images (`harmonize.score_dir`).
+    pub candidates: Option<super::harmonize_scores::CandidateScores>,
 }
 
 /// Runs the event over `views`: one entry per view, `None` for views without masked pixels or
@@ -326,6 +334,9 @@ pub fn harmonize_views(
         sh_degree,
         extent,
         config,
+        scores: std::cell::RefCell::new(
+            (!config.score_dir.is_empty()).then(super::harmonize_scores::CandidateScores::default),
+        ),
     };
     let plans: Vec<Plan> = (0..views.len())
         .map(|t| event.plan(t))
@@ -376,6 +387,7 @@ pub fn harmonize_views(
             }
         });
     }
+    summary.candidates = event.scores.into_inner();
     Ok((out, summary))
 }
 
@@ -460,6 +472,8 @@ struct Event<'a> {
     extent: f32,
     /// `[harmonize]`.
     config: &'a HarmonizeConfig,
+    /// The candidates' scores so far (`harmonize.score_dir` set).
+    scores: std::cell::RefCell<Option<super::harmonize_scores::CandidateScores>>,
 }
 
 impl Event<'_> {
@@ -601,7 +615,13 @@ impl Event<'_> {
         // Real pixels outside the mask (the geometry model's output is a fill, not a view).
         let image = back_to_training_resolution(predicted.clone(), s, view, true);
         let prior = back_to_training_resolution(input.prior_composited(), s, view, true);
-        let panel = event_panel(&input, &inputs.squares, predicted, s, &view.image.device());
+        let panel = event_panel(
+            &input,
+            &inputs.squares,
+            predicted.clone(),
+            s,
+            &view.image.device(),
+        );
         let fillable = input.confident_pixels(
             target_alpha,
             FILL_MIN_ALPHA,
@@ -612,6 +632,25 @@ impl Event<'_> {
         let fill = resize_nearest_rect(&fillable, s, s, w, h);
         if fill_share(&fill, &self.host_masks[t]) < self.config.min_fill_share {
             return Ok(None);
+        }
+        if let Some(scores) = self.scores.borrow_mut().as_mut() {
+            let clean = clean_image(
+                Path::new(&self.config.score_dir),
+                &view.name,
+                view.camera.width,
+                view.camera.height,
+            )
+            .context("harmonize.score_dir")?;
+            let (w, h) = (view.camera.width, view.camera.height);
+            let clean = resize_rgb(
+                clean,
+                w,
+                h,
+                s as u32,
+                s as u32,
+                image::imageops::FilterType::Lanczos3,
+            );
+            scores.add(&input, &predicted, &clean, &inputs.squares[0].mask);
         }
         // Static pixels of the frozen mask are always trusted (real pixels there).
         let fill = Tensor::<2>::from_data(TensorData::new(fill, [h, w]), &view.image.device())

@@ -11,6 +11,7 @@ pub mod density_host;
 pub mod eval;
 pub mod exposure;
 pub mod harmonize;
+pub mod harmonize_scores;
 pub mod harmonize_tune;
 pub mod held_out;
 pub mod loss;

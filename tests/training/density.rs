@@ -173,7 +173,7 @@ fn densification_on_the_device_decides_as_the_host_does() {
         assert_eq!(d.sh_coeffs, h.sh_coeffs);
         assert_eq!(d.opacity_logits, h.opacity_logits);
         assert_eq!(moment_1(&on_device), moment_1(&on_host));
-        // Only the children's positions differ, and they are the last rows.
+        // Only the children's positions may differ (rounding), and they are the last rows.
         let first_moved = (0..h.len())
             .find(|&r| d.means[3 * r..3 * r + 3] != h.means[3 * r..3 * r + 3])
             .unwrap_or(h.len());
@@ -182,15 +182,16 @@ fn densification_on_the_device_decides_as_the_host_does() {
         if !all_faint {
             assert!(children > 50, "the children survive: {children}");
         }
-        // Each child lies within a few of its parent's (child-scale × 1.6) deviations of where
-        // the host's sibling lies: both sample N(μ, Σ) of the same parent.
+        // The device path draws the host's normals in the host's order (one seeded generator,
+        // not the device's process-wide one): each child lies where the host's does, up to the
+        // rounding of the two rotation formulas.
         for r in first_moved..h.len() {
-            let sigma = (h.log_scales[3 * r] + (1.6f32).ln()).exp();
             let gap: f32 = (0..3)
                 .map(|k| (d.means[3 * r + k] - h.means[3 * r + k]).powi(2))
                 .sum::<f32>()
                 .sqrt();
-            assert!(gap < 12.0 * sigma, "child row {r}: {gap} apart, σ {sigma}");
+            let size: f32 = (0..3).map(|k| h.means[3 * r + k].abs()).sum();
+            assert!(gap < 1e-5 * (1.0 + size), "child row {r}: {gap} apart");
         }
     }
 }
