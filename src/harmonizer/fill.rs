@@ -68,10 +68,22 @@ pub fn push_pull(values: &[f32], weights: &[f32], width: usize, height: usize) -
     parent
 }
 
+/// Robust deviations (`median + k·1.4826·MAD` of the visible pixels' channel-mean |error|)
+/// above which a visible pixel's error is not spread by [`local_correction`]: such a pixel is
+/// not the fit's smooth colour drift but something the render does not hold — a distractor
+/// the frozen mask missed at its edge. Measured (procedural high, the event at step 500,
+/// `harmonize.score_dir`): spreading every visible pixel's error put the locally corrected
+/// render at 21.36 dB inside the masks where the render alone read 29.40 (docs/results.md).
+/// The gate's factor for the same reading of a residual map (`mask.residual_gate`, 2) would
+/// also drop the ordinary static error; 3 keeps it.
+pub const LOCAL_CORRECTION_OUTLIER_FACTOR: f64 = 3.0;
+
 /// `base` `[H][W][3]` plus the error `target − base` measured on the target's visible pixels
 /// (`static_mask ≥ 0.5`) and spread into the hidden ones by [`push_pull`], clamped to [0, 1].
-/// On visible pixels this is the target itself; inside the mask, the base shifted by the error
-/// of the nearest visible surroundings.
+/// Visible pixels whose error is an outlier of the visible pixels' errors
+/// ([`LOCAL_CORRECTION_OUTLIER_FACTOR`]) do not spread theirs. On visible pixels this is the
+/// target itself; inside the mask, the base shifted by the error of the nearest visible
+/// surroundings that the render explains.
 pub fn local_correction(
     target: &[f32],
     static_mask: &[f32],
@@ -79,15 +91,36 @@ pub fn local_correction(
     width: usize,
     height: usize,
 ) -> Vec<f32> {
-    let visible: Vec<f32> = static_mask
-        .iter()
-        .map(|&m| if m >= 0.5 { 1.0 } else { 0.0 })
-        .collect();
     let error: Vec<f32> = target.iter().zip(base).map(|(t, b)| t - b).collect();
-    let spread = push_pull(&error, &visible, width, height);
-    base.iter()
+    let size: Vec<f32> = error
+        .chunks_exact(3)
+        .map(|e| (e[0].abs() + e[1].abs() + e[2].abs()) / 3.0)
+        .collect();
+    let visible_sizes: Vec<f32> = size
+        .iter()
+        .zip(static_mask)
+        .filter(|(_, m)| **m >= 0.5)
+        .map(|(s, _)| *s)
+        .collect();
+    let limit =
+        crate::mask::gate::outlier_threshold(&visible_sizes, LOCAL_CORRECTION_OUTLIER_FACTOR);
+    let trusted: Vec<f32> = static_mask
+        .iter()
+        .zip(&size)
+        .map(|(&m, &s)| if m >= 0.5 && s <= limit { 1.0 } else { 0.0 })
+        .collect();
+    let spread = push_pull(&error, &trusted, width, height);
+    let corrected: Vec<f32> = base
+        .iter()
         .zip(&spread)
         .map(|(b, e)| (b + e).clamp(0.0, 1.0))
+        .collect();
+    // Visible pixels are the target itself, outliers included.
+    corrected
+        .chunks_exact(3)
+        .zip(target.chunks_exact(3))
+        .zip(static_mask)
+        .flat_map(|((c, t), &m)| if m >= 0.5 { t.to_vec() } else { c.to_vec() })
         .collect()
 }
 
@@ -124,6 +157,44 @@ mod tests {
         // Nothing known: zeros, no NaN.
         let none = push_pull(&values, &vec![0.0; w * h], w, h);
         assert!(none.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn a_distractor_left_at_the_holes_edge_is_not_spread_into_it() {
+        // 16×16, a constant offset everywhere (the fit's colour drift), a 4×4 hole, and the
+        // column left of it white in the photo: a distractor's edge the mask missed.
+        let (w, h) = (16, 16);
+        let scene: Vec<f32> = (0..w * h)
+            .flat_map(|p| {
+                let v = (p % w) as f32 / 40.0 + 0.2;
+                [v, 0.5 * v, 0.3]
+            })
+            .collect();
+        let base: Vec<f32> = scene.iter().map(|t| t - 0.05).collect();
+        let hole = |x: usize, y: usize| (6..10).contains(&x) && (6..10).contains(&y);
+        let edge = |x: usize, y: usize| x == 5 && (5..11).contains(&y);
+        let mut photo = scene.clone();
+        let mut mask = vec![1.0f32; w * h];
+        for p in 0..w * h {
+            let (x, y) = (p % w, p / w);
+            if hole(x, y) {
+                mask[p] = 0.0;
+            }
+            if edge(x, y) {
+                photo[p * 3..p * 3 + 3].copy_from_slice(&[1.0, 1.0, 1.0]);
+            }
+        }
+        let corrected = local_correction(&photo, &mask, &base, w, h);
+        for p in (0..w * h).filter(|&p| hole(p % w, p / w)) {
+            for c in 0..3 {
+                let (got, want) = (corrected[p * 3 + c], scene[p * 3 + c]);
+                assert!((got - want).abs() < 0.01, "pixel {p}: {got} vs {want}");
+            }
+        }
+        // Visible pixels stay the photo, the edge included.
+        for p in (0..w * h).filter(|&p| mask[p] >= 0.5) {
+            assert_eq!(&corrected[p * 3..p * 3 + 3], &photo[p * 3..p * 3 + 3]);
+        }
     }
 
     #[test]
