@@ -636,7 +636,7 @@ impl Event<'_> {
         if let Some(scores) = self.scores.borrow_mut().as_mut() {
             let clean = clean_image(
                 Path::new(&self.config.score_dir),
-                &view.name,
+                view.name,
                 view.camera.width,
                 view.camera.height,
             )
