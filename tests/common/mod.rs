@@ -86,3 +86,17 @@ pub fn fit_figures(run: &Path) -> serde_json::Value {
     strip(&mut v);
     v
 }
+
+/// `n` deterministic pseudo-random 64-bit states from `seed` (Knuth's MMIX LCG), so a test's
+/// inputs need no RNG crate and are the same on every machine.
+pub fn lcg_states(n: usize, seed: u64) -> impl Iterator<Item = u64> {
+    let step = |s: u64| {
+        s.wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407)
+    };
+    let mut state = step(seed);
+    (0..n).map(move |_| {
+        state = step(state);
+        state
+    })
+}

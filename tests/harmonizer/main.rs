@@ -9,6 +9,8 @@ use prisplat::harmonizer::ttt::{FastWeights, UpdateInputs, fast_weight_update, n
 use prisplat::harmonizer::{ContextView, Harmonizer, HarmonizerConfig, HarmonizerInput};
 use prisplat::synthetic::look_at;
 
+#[path = "../common/mod.rs"]
+mod common;
 mod geometry;
 
 /// The CPU tensor backend (Flex, `device::cpu_device`) configured for f64 once, before any
@@ -35,16 +37,8 @@ fn f64_tensor<const D: usize>(values: Vec<f64>, shape: [usize; D], device: &Devi
 }
 
 fn pseudo_random(n: usize, seed: u64) -> Vec<f64> {
-    let mut state = seed
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    (0..n)
-        .map(|_| {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        })
+    common::lcg_states(n, seed)
+        .map(|state| ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0)
         .collect()
 }
 

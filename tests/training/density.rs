@@ -16,16 +16,8 @@ fn ids(t: Tensor<1, Int>) -> Vec<i64> {
 
 /// Deterministic pseudo-random values in [0, 1) (a 64-bit LCG), so the test needs no RNG.
 fn uniform(n: usize, seed: u64) -> Vec<f32> {
-    let mut state = seed
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    (0..n)
-        .map(|_| {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 40) as f32 / (1u64 << 24) as f32
-        })
+    crate::common::lcg_states(n, seed)
+        .map(|state| (state >> 40) as f32 / (1u64 << 24) as f32)
         .collect()
 }
 
