@@ -110,17 +110,15 @@ pub fn local_correction(
         .map(|(&m, &s)| if m >= 0.5 && s <= limit { 1.0 } else { 0.0 })
         .collect();
     let spread = push_pull(&error, &trusted, width, height);
-    let corrected: Vec<f32> = base
-        .iter()
-        .zip(&spread)
-        .map(|(b, e)| (b + e).clamp(0.0, 1.0))
-        .collect();
     // Visible pixels are the target itself, outliers included.
-    corrected
-        .chunks_exact(3)
-        .zip(target.chunks_exact(3))
-        .zip(static_mask)
-        .flat_map(|((c, t), &m)| if m >= 0.5 { t.to_vec() } else { c.to_vec() })
+    (0..base.len())
+        .map(|i| {
+            if static_mask[i / 3] >= 0.5 {
+                target[i]
+            } else {
+                (base[i] + spread[i]).clamp(0.0, 1.0)
+            }
+        })
         .collect()
 }
 
